@@ -1,0 +1,371 @@
+"""Robot parameters: frozen dataclasses loaded from a TOML file.
+
+The shipped ``default_params.toml`` holds the paper's values and the assumptions of ERRATA.md, each
+with its source. :func:`load_params` reads a user's file of the same layout and rejects a missing key,
+an unknown key, a non-finite value or one outside its physical range with a message naming the key.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control.delta import DeltaGeometry
+from control.errors import InvalidInputError, ParamsError
+from control.stiffness import StiffnessModel
+
+DEFAULT_PARAMS_FILE = "default_params.toml"
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Tri-tiltrotor platform. Allocation geometry in ERRATA.md 1: group 12 at y = -l1, group 34 at
+    y = +l1, tail at x = -l2; all rotors in the CoM plane."""
+
+    mass: float  # kg
+    inertia_diag: tuple[float, float, float]  # kg m^2
+    l1: float  # m
+    l2: float  # m
+    k_d: float  # m, rear rotor drag torque per N of thrust
+    k_f: float  # N s^2, main rotor
+    k_f_rear: float  # N s^2, rear rotor
+    omega_max: float  # rad/s
+    tilt_max: float  # rad, symmetric tilt range
+    tilt_rate_max: float  # rad/s
+    tilt_tau_s: float
+    motor_tau_s: float
+    gravity: float  # m/s^2
+
+    @property
+    def inertia(self) -> NDArray[np.float64]:
+        """Inertia matrix in B, shape (3, 3)."""
+        return np.diag(self.inertia_diag)
+
+    @property
+    def weight_N(self) -> float:
+        return self.mass * self.gravity
+
+    @property
+    def group_thrust_max(self) -> float:
+        """Maximum thrust of one coaxial group (two rotors), N."""
+        return 2.0 * self.k_f * self.omega_max**2
+
+    @property
+    def tail_thrust_max(self) -> float:
+        """Maximum thrust magnitude of the bidirectional tail rotor, N."""
+        return self.k_f_rear * self.omega_max**2
+
+
+@dataclass(frozen=True)
+class MountParams:
+    """Where the delta base sits on the body: ``p_BD`` (3,) m in B and ``R_BD`` (3, 3)."""
+
+    p_BD: NDArray[np.float64]
+    R_BD: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        self.p_BD.setflags(write=False)
+        self.R_BD.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class FoldingParams:
+    """Critical-folding model and monitor thresholds (control/folding.py)."""
+
+    knee_force_extended_N: float
+    ankle_force_retracted_N: float
+    knee_exponent: float
+    ankle_exponent: float
+    h_floor: float
+    lateral_weight: float
+    caution_margin: float
+    critical_margin: float
+    joint_limit_caution: float  # rad
+    workspace_caution_m: float
+    singularity_caution: float
+
+
+@dataclass(frozen=True)
+class BatteryParams:
+    capacity_mAh: float
+    cells: int
+    cell_voltage_nominal: float
+    usable_fraction: float
+    mass_a_kg: float
+    time_a_min: float
+    mass_b_kg: float
+    time_b_min: float
+
+    @property
+    def energy_Wh(self) -> float:
+        """Nominal pack energy, Wh."""
+        return self.capacity_mAh / 1000.0 * self.cells * self.cell_voltage_nominal
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Pose-controller gains (diagonal), body frame."""
+
+    kp: tuple[float, float, float]
+    kd: tuple[float, float, float]
+    ki: tuple[float, float, float]
+    integral_limit_N: float
+    integral_zone_m: float
+    kR: tuple[float, float, float]
+    kw: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ArmServoParams:
+    rate_max: float  # rad/s
+    resolution: float  # rad
+    tau_s: float
+    delay_s: float
+
+
+@dataclass(frozen=True)
+class Params:
+    """The whole parameter bundle. ``sources`` maps "section.key" to the value's stated source."""
+
+    vehicle: VehicleParams
+    delta: DeltaGeometry
+    mount: MountParams
+    stiffness: StiffnessModel
+    folding: FoldingParams
+    battery: BatteryParams
+    control: ControlGains
+    arm_servo: ArmServoParams
+    sources: dict[str, str]
+    path: str
+
+
+# --- schema ---------------------------------------------------------------------------------------
+# (key, kind, lo, hi): kind is "f" scalar, "i" integer, "v3" three scalars, "m3" 3x3; the range is
+# inclusive and applies to every element. Ranges are physical plausibility bounds, not tuning advice.
+_INF = math.inf
+SCHEMA: dict[str, list[tuple[str, str, float, float]]] = {
+    "vehicle": [
+        ("mass", "f", 0.05, 50.0),
+        ("inertia_diag", "v3", 1e-5, 10.0),
+        ("l1", "f", 0.01, 2.0),
+        ("l2", "f", 0.01, 2.0),
+        ("k_d", "f", 0.0, 1.0),
+        ("k_f", "f", 1e-9, 1e-2),
+        ("k_f_rear", "f", 1e-9, 1e-2),
+        ("omega_max", "f", 10.0, 1e4),
+        ("tilt_max_deg", "f", 1.0, 90.0),
+        ("tilt_rate_max", "f", 0.1, 100.0),
+        ("tilt_tau_s", "f", 1e-4, 1.0),
+        ("motor_tau_s", "f", 1e-4, 1.0),
+        ("gravity", "f", 9.0, 10.0),
+    ],
+    "delta": [
+        ("r_D", "f", 1e-3, 1.0),
+        ("r_E", "f", 1e-3, 1.0),
+        ("l_p", "f", 1e-3, 1.0),
+        ("l_m", "f", 1e-3, 1.0),
+        ("l_e", "f", 0.0, 1.0),
+        ("leg_angles_deg", "v3", -360.0, 360.0),
+        ("theta_min_deg", "f", -179.0, 179.0),
+        ("theta_max_deg", "f", -179.0, 180.0),
+    ],
+    "mount": [("p_BD", "v3", -2.0, 2.0), ("R_BD", "m3", -1.0, 1.0)],
+    "stiffness": [
+        ("c0", "f", -1e6, 1e6),
+        ("c1", "f", -1e7, 1e7),
+        ("c2", "f", -1e8, 1e8),
+        ("z_min", "f", 1e-3, 1.0),
+        ("z_max", "f", 1e-3, 1.0),
+    ],
+    "folding": [
+        ("knee_force_extended_N", "f", 0.01, 1e3),
+        ("ankle_force_retracted_N", "f", 0.01, 1e3),
+        ("knee_exponent", "f", 0.0, 10.0),
+        ("ankle_exponent", "f", 0.0, 10.0),
+        ("h_floor", "f", 1e-3, 1.0),
+        ("lateral_weight", "f", 0.0, 10.0),
+        ("caution_margin", "f", 0.0, 1.0),
+        ("critical_margin", "f", 0.0, 1.0),
+        ("joint_limit_caution_deg", "f", 0.0, 45.0),
+        ("workspace_caution_m", "f", 0.0, 0.1),
+        ("singularity_caution", "f", 0.0, 1.0),
+    ],
+    "battery": [
+        ("capacity_mAh", "f", 10.0, 1e6),
+        ("cells", "i", 1, 14),
+        ("cell_voltage_nominal", "f", 1.0, 5.0),
+        ("usable_fraction", "f", 0.05, 1.0),
+        ("mass_a_kg", "f", 0.05, 50.0),
+        ("time_a_min", "f", 0.1, 600.0),
+        ("mass_b_kg", "f", 0.05, 50.0),
+        ("time_b_min", "f", 0.1, 600.0),
+    ],
+    "control": [
+        ("kp", "v3", 0.0, 1e4),
+        ("kd", "v3", 0.0, 1e4),
+        ("ki", "v3", 0.0, 1e4),
+        ("integral_limit_N", "f", 0.0, 1e3),
+        ("integral_zone_m", "f", 0.0, 100.0),
+        ("kR", "v3", 0.0, 1e4),
+        ("kw", "v3", 0.0, 1e4),
+    ],
+    "arm_servo": [
+        ("rate_max", "f", 0.01, 100.0),
+        ("resolution_deg", "f", 0.0, 10.0),
+        ("tau_s", "f", 1e-4, 1.0),
+        ("delay_s", "f", 0.0, 1.0),
+    ],
+}
+
+
+def _value_and_source(raw: Any) -> tuple[Any, str]:
+    if isinstance(raw, dict):
+        if "value" not in raw:
+            raise KeyError("value")
+        return raw["value"], str(raw.get("source", ""))
+    return raw, ""
+
+
+def _number(x: Any, where: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise ParamsError(f"{where}: expected a number, got {x!r}")
+    v = float(x)
+    if not math.isfinite(v):
+        raise ParamsError(f"{where}: value must be finite, got {v}")
+    return v
+
+
+def _check(where: str, kind: str, lo: float, hi: float, x: Any) -> Any:
+    if kind in ("f", "i"):
+        v = _number(x, where)
+        if kind == "i" and v != int(v):
+            raise ParamsError(f"{where}: expected an integer, got {x!r}")
+        vals = [v]
+        out: Any = int(v) if kind == "i" else v
+    elif kind == "v3":
+        if not isinstance(x, list) or len(x) != 3:
+            raise ParamsError(f"{where}: expected a list of 3 numbers, got {x!r}")
+        vals = [_number(e, f"{where}[{i}]") for i, e in enumerate(x)]
+        out = tuple(vals)
+    elif kind == "m3":
+        if not isinstance(x, list) or len(x) != 3 or any(
+            not isinstance(r, list) or len(r) != 3 for r in x
+        ):
+            raise ParamsError(f"{where}: expected a 3x3 list of lists, got {x!r}")
+        vals = [_number(e, f"{where}[{i}][{j}]") for i, r in enumerate(x) for j, e in enumerate(r)]
+        out = np.array(vals).reshape(3, 3)
+    else:  # pragma: no cover - schema error
+        raise AssertionError(kind)
+    for v in vals:
+        if not lo <= v <= hi:
+            raise ParamsError(f"{where}: {v} is outside the allowed range [{lo}, {hi}]")
+    return out
+
+
+def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
+    """Validate a parsed parameter document and build :class:`Params`."""
+    sources: dict[str, str] = {}
+    vals: dict[str, dict[str, Any]] = {}
+    for section, fields in SCHEMA.items():
+        sec = doc.get(section)
+        if not isinstance(sec, dict):
+            raise ParamsError(f"{path}: missing section [{section}]")
+        known = {f[0] for f in fields}
+        unknown = sorted(set(sec) - known)
+        if unknown:
+            raise ParamsError(f"{path}: unknown key {section}.{unknown[0]}")
+        vals[section] = {}
+        for key, kind, lo, hi in fields:
+            where = f"{section}.{key}"
+            if key not in sec:
+                raise ParamsError(f"{path}: missing key {where}")
+            try:
+                raw, src = _value_and_source(sec[key])
+            except KeyError:
+                raise ParamsError(f"{path}: {where} is a table without 'value'") from None
+            vals[section][key] = _check(where, kind, lo, hi, raw)
+            sources[where] = src
+    unknown_sections = sorted(set(doc) - set(SCHEMA))
+    if unknown_sections:
+        raise ParamsError(f"{path}: unknown section [{unknown_sections[0]}]")
+
+    v = vals["vehicle"]
+    vehicle = VehicleParams(
+        mass=v["mass"], inertia_diag=v["inertia_diag"], l1=v["l1"], l2=v["l2"], k_d=v["k_d"],
+        k_f=v["k_f"], k_f_rear=v["k_f_rear"], omega_max=v["omega_max"],
+        tilt_max=math.radians(v["tilt_max_deg"]), tilt_rate_max=v["tilt_rate_max"],
+        tilt_tau_s=v["tilt_tau_s"], motor_tau_s=v["motor_tau_s"], gravity=v["gravity"],
+    )  # fmt: skip
+    d = vals["delta"]
+    if d["theta_min_deg"] >= d["theta_max_deg"]:
+        raise ParamsError(f"{path}: delta.theta_min_deg must be below delta.theta_max_deg")
+    try:
+        delta = DeltaGeometry(
+            d["r_D"], d["r_E"], d["l_p"], d["l_m"], d["l_e"],
+            tuple(math.radians(a) for a in d["leg_angles_deg"]),  # type: ignore[arg-type]
+            math.radians(d["theta_min_deg"]), math.radians(d["theta_max_deg"]),
+        )  # fmt: skip
+    except InvalidInputError as exc:
+        raise ParamsError(f"{path}: [delta] {exc}") from None
+    R_BD = vals["mount"]["R_BD"]
+    if not np.allclose(R_BD.T @ R_BD, np.eye(3), atol=1e-6) or abs(np.linalg.det(R_BD) - 1) > 1e-6:
+        raise ParamsError(f"{path}: mount.R_BD must be a rotation matrix (orthonormal, det = +1)")
+    mount = MountParams(np.array(vals["mount"]["p_BD"]), R_BD)
+    s = vals["stiffness"]
+    try:
+        stiffness = StiffnessModel(s["c0"], s["c1"], s["c2"], s["z_min"], s["z_max"])
+    except InvalidInputError as exc:
+        raise ParamsError(f"{path}: [stiffness] {exc}") from None
+    f = vals["folding"]
+    if f["critical_margin"] >= f["caution_margin"]:
+        raise ParamsError(f"{path}: folding.critical_margin must be below folding.caution_margin")
+    folding = FoldingParams(
+        f["knee_force_extended_N"], f["ankle_force_retracted_N"], f["knee_exponent"],
+        f["ankle_exponent"], f["h_floor"], f["lateral_weight"], f["caution_margin"],
+        f["critical_margin"], math.radians(f["joint_limit_caution_deg"]), f["workspace_caution_m"],
+        f["singularity_caution"],
+    )  # fmt: skip
+    b = vals["battery"]
+    if b["mass_a_kg"] == b["mass_b_kg"] or (b["mass_a_kg"] - b["mass_b_kg"]) * (
+        b["time_a_min"] - b["time_b_min"]
+    ) >= 0:
+        raise ParamsError(
+            f"{path}: battery points must have distinct masses, the heavier with the shorter time"
+        )
+    battery = BatteryParams(**b)
+    control = ControlGains(**vals["control"])
+    a = vals["arm_servo"]
+    arm_servo = ArmServoParams(a["rate_max"], math.radians(a["resolution_deg"]), a["tau_s"], a["delay_s"])
+    return Params(vehicle, delta, mount, stiffness, folding, battery, control, arm_servo, sources, path)
+
+
+def load_params(path: str | Path) -> Params:
+    """Load and validate a parameter file (TOML). Raises ParamsError naming the offending key."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ParamsError(f"cannot read parameter file {p}: {exc.strerror}") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParamsError(f"{p}: not valid TOML: {exc}") from None
+    return params_from_dict(doc, str(p))
+
+
+def default_params_text() -> str:
+    return resources.files("control").joinpath(DEFAULT_PARAMS_FILE).read_text(encoding="utf-8")
+
+
+@functools.cache
+def default_params() -> Params:
+    """The shipped defaults (the paper's robot). Parsed once; the result is immutable."""
+    return params_from_dict(tomllib.loads(default_params_text()), DEFAULT_PARAMS_FILE)

@@ -1,0 +1,209 @@
+"""Geometric pose controller of the overactuated platform (paper Sec. III-A, with ERRATA.md 2-3).
+
+Position loop (body frame)::
+
+    e_p = R_BW (p_ref - p),   e_v = R_BW v_ref - v_B
+    f_c = K_p e_p + D_p e_v - f_g,B + m R_BW a_ref  [+ R_BW sat(K_i * integral of (p_ref - p) dt)]
+
+The integral runs only on axes whose error is inside ``integral_zone_m`` (conditional integration).
+
+Derivation note: the paper also adds ``m w x v_B`` to the feed-forward. With the body-frame dynamics
+``m (dv_B/dt + w x v_B) = f_g + f_c`` that term leaves ``-m w x (R_BW v_ref)`` in the error dynamics,
+which does not vanish while the body rotates and moves; without it the error dynamics are
+``m de_v/dt = -K_p e_p - D_p e_v - m w x e_v`` (the last term is skew: V = K_p|e_p|^2/2 + m|e_v|^2/2
+decreases as -D_p|e_v|^2). So the term is left out; it is zero at hover either way. The integral is
+an addition (off with ``ki = 0``) that removes steady offsets from wind; it is bounded (anti-windup).
+
+Desired attitude: the x-force is produced directly by tilting the rotors, so it is removed from the
+command, ``fbar = [0, f_c,y, f_c,z]``; the body must roll so that thrust covers y and z:
+``z_d = -R_WB fbar / |R_WB fbar|`` (ERRATA 2: thrust acts along -z_B in NED), ``y_d = z_d x x_ref /
+|...|`` and ``R_d = [x_ref, y_d, x_ref x y_d]``, which keeps the reference pitch and yaw exactly.
+
+Attitude loop (ERRATA 3, Lee-Leok-McClamroch 2010)::
+
+    e_R = 1/2 (R_d^T R - R^T R_d)^vee,   e_w = w - R^T R_d w_d
+    tau = -K_R e_R - D_w e_w + w x J w - J (hat(w) R^T R_d w_d - R^T R_d dw_d)
+
+Output: the allocation wrench ``[f_c,x, f_c,z, tau_x, tau_y, tau_z]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from control import _fast
+from control._check import finite, vec
+from control.errors import InvalidInputError
+from control.dynamics import RigidBodyState
+from control.params import ControlGains, VehicleParams
+
+V3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PoseReference:
+    """Body reference in W: position (3,) m, velocity (3,) m/s, acceleration (3,) m/s^2, pitch and
+    yaw (rad, ZYX Euler; roll is not independent on this platform), optional angular velocity and
+    acceleration references in W (3,)."""
+
+    p_WB: NDArray[np.float64]
+    v_WB: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    a_WB: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    pitch: float = 0.0
+    yaw: float = 0.0
+    w_W: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    dw_W: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        for name in ("p_WB", "v_WB", "a_WB", "w_W", "dw_W"):
+            object.__setattr__(self, name, vec(getattr(self, name), 3, name))
+        object.__setattr__(self, "pitch", finite(self.pitch, "pitch"))
+        object.__setattr__(self, "yaw", finite(self.yaw, "yaw"))
+
+    @property
+    def R_WB(self) -> NDArray[np.float64]:
+        """Reference attitude ``Rz(yaw) Ry(pitch)``."""
+        return np.array(reference_rotation(self.pitch, self.yaw)).reshape(3, 3)
+
+
+@dataclass(frozen=True)
+class PoseCommand:
+    """Controller output: ``wrench`` (5,) for :func:`control.allocation.allocate`; ``f_c_B`` (3,) the
+    full body-frame force command (its y part is realised by rolling); ``R_d`` (3, 3) the attitude
+    target; ``e_p_B``, ``e_R`` (3,) the errors; ``integral_W`` (3,) the integrator state to pass back."""
+
+    wrench: NDArray[np.float64]
+    f_c_B: NDArray[np.float64]
+    R_d: NDArray[np.float64]
+    e_p_B: NDArray[np.float64]
+    e_R: NDArray[np.float64]
+    integral_W: NDArray[np.float64]
+
+
+def reference_rotation(pitch: float, yaw: float) -> _fast.Mat3:
+    """Row-major ``Rz(yaw) @ Ry(pitch)`` as a 9-tuple."""
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return (cy * cp, -sy, cy * sp, sy * cp, cy, sy * sp, -sp, 0.0, cp)
+
+
+def pose_tuple(
+    p: V3, v: V3, R: _fast.Mat3, w: V3,
+    p_ref: V3, v_ref: V3, a_ref: V3, pitch: float, yaw: float,
+    integral: V3, dt: float,
+    gains: ControlGains, veh: VehicleParams,
+    w_ref_W: V3 = (0.0, 0.0, 0.0), dw_ref_W: V3 = (0.0, 0.0, 0.0),
+) -> tuple[tuple[float, float, float, float, float], V3, _fast.Mat3, V3, V3, V3]:
+    """Plain-float controller for the hot path: (wrench, f_c_B, R_d, e_p_B, e_R, integral_W)."""  # noqa: D401
+    m = veh.mass
+    g = veh.gravity
+    ex_W = (p_ref[0] - p[0], p_ref[1] - p[1], p_ref[2] - p[2])
+    # Integral of the world-frame error, each axis bounded so that |K_i * I| <= limit.
+    ki = gains.ki
+    lim = gains.integral_limit_N
+    zone = gains.integral_zone_m
+    iw = list(integral)
+    fi = [0.0, 0.0, 0.0]
+    for k in range(3):
+        if ki[k] > 0.0:
+            if abs(ex_W[k]) < zone:  # conditional integration: no windup during large transients
+                iw[k] += ex_W[k] * dt
+            bound = lim / ki[k]
+            iw[k] = min(max(iw[k], -bound), bound)
+            fi[k] = ki[k] * iw[k]
+        else:
+            iw[k] = 0.0
+    e_p = _fast.mtv(R, ex_W)
+    v_B = _fast.mtv(R, v)
+    vr_B = _fast.mtv(R, v_ref)
+    e_v = (vr_B[0] - v_B[0], vr_B[1] - v_B[1], vr_B[2] - v_B[2])
+    # - f_g,B + m R_BW a_ref + R_BW f_i  =  R_BW (m a_ref - m g e3 + f_i)
+    ff = _fast.mtv(R, (m * a_ref[0] + fi[0], m * a_ref[1] + fi[1], m * (a_ref[2] - g) + fi[2]))
+    kp, kd = gains.kp, gains.kd
+    f_c = (
+        kp[0] * e_p[0] + kd[0] * e_v[0] + ff[0],
+        kp[1] * e_p[1] + kd[1] * e_v[1] + ff[1],
+        kp[2] * e_p[2] + kd[2] * e_v[2] + ff[2],
+    )
+    # Desired attitude (eq. desRot with ERRATA 2).
+    Rr = reference_rotation(pitch, yaw)
+    x_ref = (Rr[0], Rr[3], Rr[6])
+    fbar_W = _fast.mv(R, (0.0, f_c[1], f_c[2]))
+    nf = _fast.norm(fbar_W)
+    if nf > 1e-9:
+        z_d = (-fbar_W[0] / nf, -fbar_W[1] / nf, -fbar_W[2] / nf)
+    else:  # no y/z force asked (free fall): keep the reference's z axis
+        z_d = (Rr[2], Rr[5], Rr[8])
+    y_d = _fast.cross(z_d, x_ref)
+    ny = _fast.norm(y_d)
+    y_d = (y_d[0] / ny, y_d[1] / ny, y_d[2] / ny) if ny > 1e-9 else (Rr[1], Rr[4], Rr[7])
+    z3 = _fast.cross(x_ref, y_d)
+    n3 = _fast.norm(z3)
+    z3 = (z3[0] / n3, z3[1] / n3, z3[2] / n3)
+    Rd = (x_ref[0], y_d[0], z3[0], x_ref[1], y_d[1], z3[1], x_ref[2], y_d[2], z3[2])
+    # Attitude errors and torque (ERRATA 3).
+    RdtR = _fast.mtm(Rd, R)  # R_d^T R ; (R^T R_d) = its transpose
+    e_R = (
+        0.5 * (RdtR[7] - RdtR[5]),
+        0.5 * (RdtR[2] - RdtR[6]),
+        0.5 * (RdtR[3] - RdtR[1]),
+    )
+    # R^T R_d w_d with w_d in the body frame of R_d: w_d,B = R_d^T w_ref_W.
+    wd_Bd = _fast.mtv(Rd, w_ref_W)
+    dwd_Bd = _fast.mtv(Rd, dw_ref_W)
+    wd = _fast.mtv(RdtR, wd_Bd)  # (R_d^T R)^T = R^T R_d
+    dwd = _fast.mtv(RdtR, dwd_Bd)
+    e_w = (w[0] - wd[0], w[1] - wd[1], w[2] - wd[2])
+    J = veh.inertia_diag
+    Jw = (J[0] * w[0], J[1] * w[1], J[2] * w[2])
+    gyro = _fast.cross(w, Jw)
+    wxwd = _fast.cross(w, wd)
+    kR, kw = gains.kR, gains.kw
+    tau = (
+        -kR[0] * e_R[0] - kw[0] * e_w[0] + gyro[0] - J[0] * (wxwd[0] - dwd[0]),
+        -kR[1] * e_R[1] - kw[1] * e_w[1] + gyro[1] - J[1] * (wxwd[1] - dwd[1]),
+        -kR[2] * e_R[2] - kw[2] * e_w[2] + gyro[2] - J[2] * (wxwd[2] - dwd[2]),
+    )
+    wrench = (f_c[0], f_c[2], tau[0], tau[1], tau[2])
+    return wrench, f_c, Rd, e_p, e_R, (iw[0], iw[1], iw[2])
+
+
+def pose_control(
+    state: RigidBodyState,
+    ref: PoseReference,
+    gains: ControlGains,
+    vehicle: VehicleParams,
+    integral_W: ArrayLike = (0.0, 0.0, 0.0),
+    dt_s: float = 0.0,
+) -> PoseCommand:
+    """One update of the pose controller.
+
+    Args:
+        state: measured body state.
+        ref: body reference (position, velocity, acceleration, pitch, yaw).
+        gains, vehicle: parameters.
+        integral_W: integrator state from the previous call, shape (3,) m s.
+        dt_s: time since the previous call (0 freezes the integrator).
+    """
+    s = state.as_tuple()
+    for name, a in zip(("p_WB", "v_WB", "q_WB", "w_B"), s, strict=True):
+        if not all(math.isfinite(x) for x in a):
+            raise InvalidInputError(f"state.{name} is not finite")
+    R = _fast.quat_to_mat(s[2])
+    out = pose_tuple(
+        s[0], s[1], R, s[3],
+        tuple(ref.p_WB.tolist()), tuple(ref.v_WB.tolist()), tuple(ref.a_WB.tolist()),  # type: ignore[arg-type]
+        ref.pitch, ref.yaw,
+        tuple(vec(integral_W, 3, "integral_W").tolist()),  # type: ignore[arg-type]
+        finite(dt_s, "dt_s"), gains, vehicle,
+        tuple(ref.w_W.tolist()), tuple(ref.dw_W.tolist()),  # type: ignore[arg-type]
+    )  # fmt: skip
+    wrench, f_c, Rd, e_p, e_R, iw = out
+    return PoseCommand(
+        np.array(wrench), np.array(f_c), np.array(Rd).reshape(3, 3), np.array(e_p), np.array(e_R),
+        np.array(iw),
+    )
