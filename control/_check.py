@@ -13,7 +13,10 @@ from control.errors import InvalidInputError
 
 def vec(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
     """Return ``x`` as a finite float array of shape (n,), or raise InvalidInputError naming it."""
-    a = np.asarray(x, dtype=np.float64)
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be numeric, got {x!r}") from exc
     if a.shape != (n,):
         raise InvalidInputError(f"{name} must have shape ({n},), got {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -23,7 +26,10 @@ def vec(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
 
 def mat3(x: ArrayLike, name: str) -> NDArray[np.float64]:
     """Return ``x`` as a finite (3, 3) float array."""
-    a = np.asarray(x, dtype=np.float64)
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be numeric, got {x!r}") from exc
     if a.shape != (3, 3):
         raise InvalidInputError(f"{name} must have shape (3, 3), got {a.shape}")
     if not np.all(np.isfinite(a)):

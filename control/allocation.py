@@ -160,7 +160,12 @@ def allocate_tuple(w: Wrench5, v: VehicleParams) -> tuple[Wrench5, tuple[str, ..
 def setpoint_of_u(u: Wrench5, v: VehicleParams) -> tuple[float, float, float, float, float]:
     """(T12, T34, T5, alpha0, alpha1) from the input vector (ERRATA 1 form of eq. thrusts_tilts)."""
     u0, u1, u2, u3, u4 = u
-    return math.hypot(u0, u1), math.hypot(u2, u3), u4, math.atan2(u2, u3), math.atan2(u0, u1)
+    am = v.tilt_max
+    T12, T34 = math.hypot(u0, u1), math.hypot(u2, u3)
+    # A zero thrust has no tilt; rounding inside the feasibility tolerance must not flip a tilt by pi.
+    a1 = min(max(math.atan2(u0, max(u1, 0.0)), -am), am) if T12 > 1e-9 else 0.0
+    a0 = min(max(math.atan2(u2, max(u3, 0.0)), -am), am) if T34 > 1e-9 else 0.0
+    return T12, T34, u4, a0, a1
 
 
 def rotor_speeds(T12: float, T34: float, T5: float, v: VehicleParams) -> tuple[float, ...]:

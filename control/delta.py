@@ -137,7 +137,7 @@ def _ik_leg(g: DeltaGeometry, c: float, s: float, x: float, y: float, z: float) 
     F = -2.0 * g.l_p * z
     G = xl * xl + dy * dy + z * z + g.l_p * g.l_p - ld2
     D = E * E + F * F - G * G
-    if D < 0.0:
+    if not D >= 0.0:  # also catches NaN from overflowing squares of huge inputs
         return IK_REACH, 0.0
     th = 2.0 * math.atan2(-F - math.sqrt(D), G - E)
     if th > math.pi:
@@ -202,6 +202,12 @@ def _ik_batch(p: NDArray[np.float64], g: DeltaGeometry) -> IkResult:
     y = np.ascontiguousarray(p[:, 1])
     z = np.ascontiguousarray(p[:, 2])
     code = np.zeros(n, dtype=np.int8)
+    # Huge finite inputs overflow to inf in the squares; they end as "unreachable", not as warnings.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _ik_batch_body(x, y, z, code, n, g)
+
+
+def _ik_batch_body(x, y, z, code, n, g):  # type: ignore[no-untyped-def]
     finite_mask = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
     if not finite_mask.all():
         code[~finite_mask] = IK_NONFINITE
@@ -230,7 +236,7 @@ def _ik_batch(p: NDArray[np.float64], g: DeltaGeometry) -> IkResult:
         # rem = l_m^2 - xl^2 (lateral reach); its sqrt enters l_d^2.
         np.multiply(xl, xl, out=t)
         np.subtract(lm2, t, out=t)
-        bad_lat = t <= 0.0
+        bad_lat = ~(t > 0.0)
         np.maximum(t, 0.0, out=t)
         np.sqrt(t, out=t)
         # G = base - 2 r_DE yl - 4 l_e sqrt(rem)
@@ -246,7 +252,7 @@ def _ik_batch(p: NDArray[np.float64], g: DeltaGeometry) -> IkResult:
         np.multiply(E, E, out=t)
         t += F2
         t -= G * G
-        bad_reach = t < 0.0
+        bad_reach = ~(t >= 0.0)  # NaN (overflow) counts as unreachable
         np.maximum(t, 0.0, out=t)
         np.sqrt(t, out=t)
         np.subtract(nF, t, out=t)
@@ -254,6 +260,7 @@ def _ik_batch(p: NDArray[np.float64], g: DeltaGeometry) -> IkResult:
         th = np.arctan2(t, G, out=theta[:, i])
         th *= 2.0
         th[th > math.pi] -= 2.0 * math.pi
+        th[th <= -math.pi] += 2.0 * math.pi
         bad_lim = (th < g.theta_min - 1e-12) | (th > g.theta_max + 1e-12)
         free = code == 0
         code[free & bad_lat] = IK_LATERAL

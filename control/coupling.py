@@ -1,0 +1,106 @@
+"""Kinematic coupling: move the arm so the end effector stays at its reference (ERRATA.md 5).
+
+The end effector's world position is ``p_WB + R_WB (p_BD + R_BD p_DE)``. Requiring it to equal the
+position it would have with the body exactly at its reference,
+``p_WB_ref + R_WB_ref (p_BD + R_BD p_DE_ref)``, gives the exact compensation::
+
+    p_DE_des = R_DB [ e_p + R_WB^T R_WB_ref (p_BD + R_BD p_DE_ref) - p_BD ],  e_p = R_BW (p_WB_ref - p_WB)
+
+With no rotation error it reduces to ``p_DE_ref + R_DB e_p`` (the paper's translational part); with no
+error at all it is ``p_DE_ref`` (the paper's printed last term does not vanish there).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from control import _fast
+from control._check import rotation, vec
+from control.delta import IK_OK, DeltaGeometry, clamp_tuple, home_position, ik_tuple
+
+V3 = tuple[float, float, float]
+
+
+def compensated_tuple(
+    p_DE_ref: V3, p_WB: V3, R_WB: _fast.Mat3, p_WB_ref: V3, R_WB_ref: _fast.Mat3, p_BD: V3, R_BD: _fast.Mat3
+) -> V3:
+    """Plain-float form of :func:`compensated_arm_target`."""
+    e_p = _fast.mtv(R_WB, _fast.sub(p_WB_ref, p_WB))
+    arm_ref_B = _fast.add(p_BD, _fast.mv(R_BD, p_DE_ref))  # p_BE at the reference, in B
+    rot = _fast.mtm(R_WB, R_WB_ref)  # R_WB^T R_WB_ref
+    inner = _fast.sub(_fast.add(e_p, _fast.mv(rot, arm_ref_B)), p_BD)
+    return _fast.mtv(R_BD, inner)
+
+
+def compensated_arm_target(
+    p_DE_ref: ArrayLike,
+    p_WB: ArrayLike,
+    R_WB: ArrayLike,
+    p_WB_ref: ArrayLike,
+    R_WB_ref: ArrayLike,
+    p_BD: ArrayLike,
+    R_BD: ArrayLike,
+) -> NDArray[np.float64]:
+    """Arm target in D (3,) that puts the end effector where the reference pose would.
+
+    Args: ``p_DE_ref`` (3,) the arm reference in D; ``p_WB``, ``R_WB`` the measured body pose;
+    ``p_WB_ref``, ``R_WB_ref`` the body reference; ``p_BD`` (3,), ``R_BD`` (3, 3) the arm mount.
+    The result may be unreachable: see :func:`compensated_arm_target_clamped`.
+    """
+    out = compensated_tuple(
+        tuple(vec(p_DE_ref, 3, "p_DE_ref").tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_WB, 3, "p_WB").tolist()),  # type: ignore[arg-type]
+        tuple(rotation(R_WB, "R_WB").ravel().tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_WB_ref, 3, "p_WB_ref").tolist()),  # type: ignore[arg-type]
+        tuple(rotation(R_WB_ref, "R_WB_ref").ravel().tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_BD, 3, "p_BD").tolist()),  # type: ignore[arg-type]
+        tuple(rotation(R_BD, "R_BD").ravel().tolist()),  # type: ignore[arg-type]
+    )
+    return np.array(out)
+
+
+@dataclass(frozen=True)
+class ClampedTarget:
+    """``p_DE`` (3,) the reachable target; ``clamped`` whether it differs from the exact one;
+    ``requested`` (3,) the exact compensation; ``error_m`` their distance."""
+
+    p_DE: NDArray[np.float64]
+    clamped: bool
+    requested: NDArray[np.float64]
+    error_m: float
+
+
+def clamp_target_tuple(g: DeltaGeometry, p: V3, home: V3) -> tuple[V3, bool]:
+    if ik_tuple(g, *p)[0] == IK_OK:
+        return p, False
+    return clamp_tuple(g, p, home)
+
+
+def compensated_arm_target_clamped(
+    p_DE_ref: ArrayLike,
+    p_WB: ArrayLike,
+    R_WB: ArrayLike,
+    p_WB_ref: ArrayLike,
+    R_WB_ref: ArrayLike,
+    p_BD: ArrayLike,
+    R_BD: ArrayLike,
+    geometry: DeltaGeometry,
+) -> ClampedTarget:
+    """As :func:`compensated_arm_target`, clamped into the reachable workspace (joint limits
+    included) towards the workspace centre, and reporting whether it was."""
+    req = compensated_arm_target(p_DE_ref, p_WB, R_WB, p_WB_ref, R_WB_ref, p_BD, R_BD)
+    home = tuple(home_position(geometry).tolist())
+    q, clamped = clamp_target_tuple(geometry, tuple(req.tolist()), home)  # type: ignore[arg-type]
+    qa = np.array(q)
+    return ClampedTarget(qa, clamped, req, float(np.linalg.norm(qa - req)))
+
+
+def end_effector_W(
+    p_WB: ArrayLike, R_WB: ArrayLike, p_BD: ArrayLike, R_BD: ArrayLike, p_DE: ArrayLike
+) -> NDArray[np.float64]:
+    """World position of the end effector, ``p_WB + R_WB (p_BD + R_BD p_DE)``, shape (3,)."""
+    R = rotation(R_WB, "R_WB")
+    return vec(p_WB, 3, "p_WB") + R @ (vec(p_BD, 3, "p_BD") + rotation(R_BD, "R_BD") @ vec(p_DE, 3, "p_DE"))

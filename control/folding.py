@@ -1,0 +1,178 @@
+"""Critical-folding monitor of the origami arm (paper Sec. IV-C, ERRATA.md's folding assumptions).
+
+The paper observes two unrecoverable folds: the *knee* fold when pushing on the extended, stiff arm
+(~4 N at 290 N/m) and the *ankle* fold when pushing on the retracted, soft arm (~2 N), with mid-range
+configurations folding later. It gives no law between these points, so this model is an assumption to
+calibrate (every number is in ``[folding]`` of the parameter file). With the normalised height
+``h = (z - z_min) / (z_max - z_min)`` over the characterised stiffness range::
+
+    F_knee(h)  = F_knee,ext  * max(h, h_floor)^-n_knee          (4 N at h = 1)
+    F_ankle(h) = F_ankle,ret * max(1 - h, h_floor)^-n_ankle      (2 N at h = 0)
+
+The load on the folds is the compressive axial contact force plus ``lateral_weight`` times the lateral
+force. Each fold's margin is ``1 - load / F_fold``: 1 unloaded, 0 at the fold, negative beyond it.
+The level is ``critical`` below ``critical_margin``, ``caution`` below ``caution_margin`` (or near a
+joint limit, the workspace boundary or an IK singularity) and ``ok`` otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from control._check import finite, vec
+from control.delta import DeltaGeometry, WorkspaceMargins, margins_tuple
+from control.params import FoldingParams
+from control.stiffness import StiffnessModel
+
+OK = "ok"
+CAUTION = "caution"
+CRITICAL = "critical"
+LEVELS = (OK, CAUTION, CRITICAL)
+
+
+def level_rank(level: str) -> int:
+    """0 ok, 1 caution, 2 critical: for "did the level rise?" comparisons."""
+    return LEVELS.index(level)
+
+
+@dataclass(frozen=True)
+class FoldingStatus:
+    """Monitor output.
+
+    ``level`` ok/caution/critical; ``knee_margin``, ``ankle_margin`` (1 unloaded .. 0 folding);
+    ``mode`` the fold nearer to happening ("knee" or "ankle"); ``load_N`` the fold-relevant contact
+    load; ``knee_force_N``/``ankle_force_N`` the fold forces at this configuration;
+    ``compression_to_fold_m`` how much further the arm can be compressed at its stiffness before the
+    nearer fold; ``height_m`` and ``stiffness_N_per_m`` the configuration; ``workspace`` the arm's
+    other margins; ``reason`` a sentence for the operator.
+    """
+
+    level: str
+    knee_margin: float
+    ankle_margin: float
+    mode: str
+    load_N: float
+    knee_force_N: float
+    ankle_force_N: float
+    compression_to_fold_m: float
+    height_m: float
+    stiffness_N_per_m: float
+    workspace: WorkspaceMargins
+    reason: str
+
+    @property
+    def folded(self) -> bool:
+        """True when the load has reached a fold force (margin <= 0): the arm folds."""
+        return min(self.knee_margin, self.ankle_margin) <= 0.0
+
+
+def fold_forces(h: float, p: FoldingParams) -> tuple[float, float]:
+    """(F_knee, F_ankle) in N at normalised height ``h`` (clamped to [0, 1])."""
+    h = min(max(h, 0.0), 1.0)
+    fk = p.knee_force_extended_N * max(h, p.h_floor) ** (-p.knee_exponent)
+    fa = p.ankle_force_retracted_N * max(1.0 - h, p.h_floor) ** (-p.ankle_exponent)
+    return fk, fa
+
+
+def assess_tuple(
+    p_DE: tuple[float, float, float],
+    f_D: tuple[float, float, float],
+    k: float | None,
+    geometry: DeltaGeometry,
+    model: StiffnessModel,
+    p: FoldingParams,
+    with_reason: bool = True,
+) -> FoldingStatus:
+    """Plain-float form of :func:`assess`."""
+    z = p_DE[2]
+    span = model.z_max - model.z_min
+    h = (z - model.z_min) / span
+    if k is None or not math.isfinite(k) or k <= 0.0:
+        k = model.stiffness_clamped(z)
+    fx, fy, fz = f_D
+    load = max(0.0, -fz) + p.lateral_weight * math.hypot(fx, fy)
+    fk, fa = fold_forces(h, p)
+    mk = 1.0 - load / fk
+    ma = 1.0 - load / fa
+    mode = "knee" if mk <= ma else "ankle"
+    m = min(mk, ma)
+    f_fold = fk if mode == "knee" else fa
+    to_fold = max(f_fold - load, 0.0) / k
+    ws = margins_tuple(geometry, *p_DE)
+    if m < p.critical_margin:
+        level = CRITICAL
+    elif (
+        m < p.caution_margin
+        or ws.joint_limit_rad < p.joint_limit_caution
+        or ws.boundary_m < p.workspace_caution_m
+        or ws.ik_singularity < p.singularity_caution
+    ):
+        level = CAUTION
+    else:
+        level = OK
+    reason = ""
+    if with_reason:
+        reason = _reason(level, mode, m, load, f_fold, to_fold, z, k, ws, p)
+    return FoldingStatus(level, mk, ma, mode, load, fk, fa, to_fold, z, k, ws, reason)
+
+
+def _reason(
+    level: str, mode: str, m: float, load: float, f_fold: float, to_fold: float, z: float, k: float,
+    ws: WorkspaceMargins, p: FoldingParams,
+) -> str:  # fmt: skip
+    where = f"at {z * 1e3:.0f} mm ({k:.0f} N/m)"
+    if m <= 0.0:
+        return (
+            f"{mode} fold force reached: {load:.2f} N of {f_fold:.2f} N {where}; "
+            "the arm folds and cannot recover in flight"
+        )
+    if m < p.caution_margin:
+        what = "retract or reduce the push" if mode == "knee" else "extend the arm or reduce the push"
+        return (
+            f"{mode} folding risk: {load:.2f} N of {f_fold:.2f} N {where}, "
+            f"{to_fold * 1e3:.1f} mm more compression folds it; {what}"
+        )
+    if ws.joint_limit_rad < p.joint_limit_caution:
+        return f"a hip joint is {math.degrees(ws.joint_limit_rad):.1f} deg from its limit"
+    if ws.boundary_m < p.workspace_caution_m:
+        return f"end effector {ws.boundary_m * 1e3:.1f} mm from the workspace boundary"
+    if ws.ik_singularity < p.singularity_caution:
+        return "a leg is near full stretch or fold (IK singularity)"
+    return f"{load:.2f} N load {where}: {mode} margin {m * 100:.0f} %"
+
+
+def assess(
+    p_DE: ArrayLike,
+    f_contact_D: ArrayLike,
+    geometry: DeltaGeometry,
+    model: StiffnessModel,
+    params: FoldingParams,
+    stiffness_N_per_m: float | None = None,
+) -> FoldingStatus:
+    """Folding status of the arm.
+
+    Args:
+        p_DE: the arm's configuration as its end-effector position in D, shape (3,) m (from the
+            forward kinematics of the measured joint angles).
+        f_contact_D: force the environment applies to the end effector, in D, shape (3,) N (pushing
+            on a surface ahead gives a negative z component).
+        geometry, model, params: the arm, its stiffness model and the folding parameters.
+        stiffness_N_per_m: the arm's stiffness; default the model's at this height.
+    """
+    pv = vec(p_DE, 3, "p_DE")
+    fv = vec(f_contact_D, 3, "f_contact_D")
+    k = None if stiffness_N_per_m is None else finite(stiffness_N_per_m, "stiffness_N_per_m")
+    return assess_tuple(
+        tuple(pv.tolist()), tuple(fv.tolist()), k, geometry, model, params  # type: ignore[arg-type]
+    )
+
+
+def force_to_fold_N(p_DE: ArrayLike, model: StiffnessModel, params: FoldingParams) -> float:
+    """Axial push (N) that folds the arm at this configuration: min(F_knee, F_ankle)."""
+    z = float(np.asarray(p_DE, dtype=np.float64)[2])
+    fk, fa = fold_forces((z - model.z_min) / (model.z_max - model.z_min), params)
+    return min(fk, fa)

@@ -1,0 +1,1 @@
+"""Everything that touches a device or pretends to: backend interfaces, simulator, drivers."""

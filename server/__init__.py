@@ -1,0 +1,1 @@
+"""The onboard application: settings, the fixed-rate loop, safety, missions, API, CLI."""

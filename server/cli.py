@@ -1,0 +1,81 @@
+"""The ``pliant`` command line. Subcommands grow with the product."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from control.errors import ParamsError
+
+
+def _cmd_params(args: argparse.Namespace) -> int:
+    from control.allocation import hover_rotor_speed, max_thrust_N
+    from control.battery import flight_time_min
+    from control.delta import on_axis_height_range
+    from control.params import default_params, default_params_text, load_params
+
+    if args.action == "default":
+        sys.stdout.write(default_params_text())
+        return 0
+    try:
+        p = load_params(args.file) if args.file else default_params()
+    except ParamsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    v = p.vehicle
+    lo, hi = on_axis_height_range(p.delta)
+    kmin, kmax = p.stiffness.k_range
+    print(f"parameters: {p.path}")
+    print(f"  mass {v.mass:.3f} kg, max thrust {max_thrust_N(v) / v.gravity:.2f} kgf, "
+          f"thrust/weight {max_thrust_N(v) / v.weight_N:.2f}")  # fmt: skip
+    print(f"  hover main-rotor speed {hover_rotor_speed(v):.0f} rad/s of {v.omega_max:.0f}")
+    print(f"  arm on-axis reach {lo * 1e3:.1f}-{hi * 1e3:.1f} mm, "
+          f"stiffness {kmin:.0f}-{kmax:.0f} N/m over {p.stiffness.z_min * 1e3:.0f}-"
+          f"{p.stiffness.z_max * 1e3:.0f} mm")  # fmt: skip
+    print(f"  hover time {flight_time_min(v.mass, p.battery):.1f} min at {v.mass:.2f} kg")
+    n_assumed = sum(1 for s in p.sources.values() if s.startswith("assumption"))
+    print(f"  {len(p.sources)} values, {n_assumed} of them assumptions (see the file's sources)")
+    if args.action == "check":
+        print("ok")
+    return 0
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    print(
+        "pliant serve: not yet available - the onboard server and browser UI land with the "
+        "'Onboard server' issue. Try `pliant params show` meanwhile.",
+        file=sys.stderr,
+    )
+    return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="pliant",
+        description="Ground control and teleoperation for the overactuated aerial manipulator "
+        "with an origami delta arm.",
+    )
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sp = sub.add_parser("params", help="show, check or print the robot parameters")
+    sp.add_argument("action", choices=["show", "check", "default"], nargs="?", default="show",
+                    help="show a summary (default), check a file, or print the default file")  # fmt: skip
+    sp.add_argument("file", nargs="?", help="a parameter TOML file (default: the shipped one)")
+    sp.set_defaults(func=_cmd_params)
+    ss = sub.add_parser("serve", help="run the onboard server and operator UI")
+    ss.set_defaults(func=_cmd_serve)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not getattr(args, "command", None):
+        ap.print_help()
+        return 0
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
+

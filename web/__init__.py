@@ -1,0 +1,1 @@
+"""Operator UI (viser), bound to the server's state snapshots and command API."""
