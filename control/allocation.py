@@ -84,7 +84,8 @@ class _Limits:
         self.tg = 2.0 * v.k_f * v.omega_max * v.omega_max
         self.t5 = v.k_f_rear * v.omega_max * v.omega_max
         self.sa = math.sin(v.tilt_max)
-        self.ca = math.cos(v.tilt_max)
+        ca = math.cos(v.tilt_max)
+        self.ca = 0.0 if abs(ca) < 1e-12 else ca  # cos(pi/2) is 6e-17 in floats, not 0
 
 
 def _feasible(u: Wrench5, lim: _Limits, eps: float = 1e-9) -> bool:
@@ -94,11 +95,9 @@ def _feasible(u: Wrench5, lim: _Limits, eps: float = 1e-9) -> bool:
         return False
     if abs(u4) > lim.t5 * (1.0 + eps):
         return False
-    tol = eps * lim.tg
+    # The tilt cone is exact (no tolerance): a group cannot pull, so no negative thrust slips in.
     sa, ca = lim.sa, lim.ca
-    return (
-        u1 * sa - abs(u0) * ca >= -tol and u3 * sa - abs(u2) * ca >= -tol
-    )
+    return u1 * sa - abs(u0) * ca >= 0.0 and u3 * sa - abs(u2) * ca >= 0.0
 
 
 def _max_step(ua: Wrench5, du: Wrench5, lim: _Limits) -> float:
@@ -119,7 +118,7 @@ def _max_step(ua: Wrench5, du: Wrench5, lim: _Limits) -> float:
             g0 = a1 * lim.sa - sign * a0 * lim.ca
             gd = d1 * lim.sa - sign * d0 * lim.ca
             if gd < 0.0:
-                s = min(s, -g0 / gd)
+                s = min(s, max(g0, 0.0) / -gd)
     a4, d4 = ua[4], du[4]
     if d4 > 0.0:
         s = min(s, (lim.t5 - a4) / d4)
@@ -163,8 +162,8 @@ def setpoint_of_u(u: Wrench5, v: VehicleParams) -> tuple[float, float, float, fl
     am = v.tilt_max
     T12, T34 = math.hypot(u0, u1), math.hypot(u2, u3)
     # A zero thrust has no tilt; rounding inside the feasibility tolerance must not flip a tilt by pi.
-    a1 = min(max(math.atan2(u0, max(u1, 0.0)), -am), am) if T12 > 1e-9 else 0.0
-    a0 = min(max(math.atan2(u2, max(u3, 0.0)), -am), am) if T34 > 1e-9 else 0.0
+    a1 = min(max(math.atan2(u0, max(u1, 0.0)), -am), am) if T12 > 0.0 else 0.0
+    a0 = min(max(math.atan2(u2, max(u3, 0.0)), -am), am) if T34 > 0.0 else 0.0
     return T12, T34, u4, a0, a1
 
 

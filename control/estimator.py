@@ -57,8 +57,9 @@ def update_wrench_estimate(
     gain_force: float = 10.0,
     gain_torque: float = 20.0,
 ) -> WrenchEstimate:
-    """One observer step with the measured velocity (W), attitude and body rates, and the wrench
-    commanded over the last ``dt_s`` (``f_cmd_B`` (3,) N and ``tau_cmd_B`` (3,) N m in B).
+    """One observer step with the measured velocity (W) and body rates, the attitude the command
+    acted at (the previous measurement; at high body rates using the new one biases the estimate by
+    |f| w dt), and the wrench commanded over the last ``dt_s`` (``f_cmd_B`` (3,) N and ``tau_cmd_B`` (3,) N m in B).
     ``gain_force``/``gain_torque`` are the observer bandwidths in 1/s; keep ``gain * dt_s < 1``."""
     v = vec(v_WB, 3, "v_WB")
     R = rotation(R_WB, "R_WB")

@@ -1,0 +1,25 @@
+import subprocess
+import sys
+
+from control.params import default_params_text
+from server.cli import main
+
+
+def test_cli_help_works(capsys):
+    assert main([]) == 0
+    assert "params" in capsys.readouterr().out
+    out = subprocess.run([sys.executable, "-m", "server.cli", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "serve" in out.stdout
+
+
+def test_cli_params_show_prints_paper_numbers(capsys):
+    assert main(["params", "show"]) == 0
+    out = capsys.readouterr().out
+    assert "thrust/weight 2.43" in out and "778 rad/s" in out
+
+
+def test_cli_params_check_reports_the_bad_key(tmp_path, capsys):
+    f = tmp_path / "p.toml"
+    f.write_text(default_params_text().replace("value = 0.070, source", "value = -0.07, source"))
+    assert main(["params", "check", str(f)]) == 2
+    assert "delta.l_p" in capsys.readouterr().err
