@@ -28,6 +28,7 @@ The result says which stages were limited and carries the wrench actually produc
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -88,6 +89,11 @@ class _Limits:
         self.ca = 0.0 if abs(ca) < 1e-12 else ca  # cos(pi/2) is 6e-17 in floats, not 0
 
 
+@functools.lru_cache(maxsize=32)
+def _limits(v: VehicleParams) -> _Limits:
+    return _Limits(v)
+
+
 def _feasible(u: Wrench5, lim: _Limits, eps: float = 1e-9) -> bool:
     u0, u1, u2, u3, u4 = u
     tg2 = lim.tg * lim.tg * (1.0 + eps)
@@ -130,7 +136,11 @@ def _max_step(ua: Wrench5, du: Wrench5, lim: _Limits) -> float:
 def allocate_tuple(w: Wrench5, v: VehicleParams) -> tuple[Wrench5, tuple[str, ...]]:
     """Plain-float allocation: (u, limited stages). ``w`` must be finite."""
     l1, l2, kd = v.l1, v.l2, v.k_d
-    lim = _Limits(v)
+    lim = _limits(v)
+    # Any component beyond 1e6 (N or N m) is saturated anyway; bounding it first keeps the closed
+    # form from overflowing for any finite input.
+    if max(map(abs, w)) > 1e6:
+        w = tuple(min(max(x, -1e6), 1e6) for x in w)  # type: ignore[assignment]
     u = _u_of(w, l1, l2, kd)
     if _feasible(u, lim):
         return u, ()
@@ -151,8 +161,7 @@ def allocate_tuple(w: Wrench5, v: VehicleParams) -> tuple[Wrench5, tuple[str, ..
         s = _max_step(ua, du, lim)
         if s < 1.0 - 1e-9:
             limited.append(name)
-        ua = (ua[0] + s * du[0], ua[1] + s * du[1], ua[2] + s * du[2], ua[3] + s * du[3],
-              ua[4] + s * du[4])  # fmt: skip
+        ua = (ua[0] + s * du[0], ua[1] + s * du[1], ua[2] + s * du[2], ua[3] + s * du[3], ua[4] + s * du[4])
     return ua, tuple(limited)
 
 
@@ -182,13 +191,11 @@ def allocate(wrench: ArrayLike, vehicle: VehicleParams) -> ActuatorSetpoint:
     actuator. An infeasible wrench is saturated in the documented priority and flagged.
     """
     w = vec(wrench, 5, "wrench").tolist()
-    u, limited = allocate_tuple(tuple(w), vehicle)  # type: ignore[arg-type]
+    u, limited = allocate_tuple(tuple(w), vehicle)
     T12, T34, T5, a0, a1 = setpoint_of_u(u, vehicle)
     om = rotor_speeds(T12, T34, T5, vehicle)
     achieved = _w_of(u, vehicle.l1, vehicle.l2, vehicle.k_d)
-    return ActuatorSetpoint(
-        T12, T34, T5, a0, a1, np.array(om), bool(limited), limited, np.array(achieved)
-    )
+    return ActuatorSetpoint(T12, T34, T5, a0, a1, np.array(om), bool(limited), limited, np.array(achieved))
 
 
 def wrench_of(setpoint: ActuatorSetpoint, vehicle: VehicleParams) -> NDArray[np.float64]:
@@ -208,8 +215,7 @@ def wrench_of_actuators(
     T12: float, T34: float, T5: float, alpha0: float, alpha1: float, vehicle: VehicleParams
 ) -> Wrench5:
     """Plain-float forward map for the simulator's hot path."""
-    u = (T12 * math.sin(alpha1), T12 * math.cos(alpha1), T34 * math.sin(alpha0),
-         T34 * math.cos(alpha0), T5)  # fmt: skip
+    u = (T12 * math.sin(alpha1), T12 * math.cos(alpha1), T34 * math.sin(alpha0), T34 * math.cos(alpha0), T5)
     return _w_of(u, vehicle.l1, vehicle.l2, vehicle.k_d)
 
 

@@ -47,8 +47,9 @@ def power_W(mass_kg: float, thrust_N: float, gravity: float, battery: BatteryPar
     return hover_power_W(m, battery) * (t / (m * gravity)) ** 1.5
 
 
-def remaining_time_s(energy_used_Wh: float, mass_kg: float, battery: BatteryParams,
-                     power: float | None = None) -> float:  # fmt: skip
+def remaining_time_s(
+    energy_used_Wh: float, mass_kg: float, battery: BatteryParams, power: float | None = None
+) -> float:
     """Time left (s) at ``power`` W (default the hover power at ``mass_kg``) after ``energy_used_Wh``."""
     used = finite(energy_used_Wh, "energy_used_Wh")
     if used < 0.0:

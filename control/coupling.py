@@ -25,7 +25,13 @@ V3 = tuple[float, float, float]
 
 
 def compensated_tuple(
-    p_DE_ref: V3, p_WB: V3, R_WB: _fast.Mat3, p_WB_ref: V3, R_WB_ref: _fast.Mat3, p_BD: V3, R_BD: _fast.Mat3
+    p_DE_ref: V3,
+    p_WB: V3,
+    R_WB: _fast.Mat3,
+    p_WB_ref: V3,
+    R_WB_ref: _fast.Mat3,
+    p_BD: V3,
+    R_BD: _fast.Mat3,
 ) -> V3:
     """Plain-float form of :func:`compensated_arm_target`."""
     e_p = _fast.mtv(R_WB, _fast.sub(p_WB_ref, p_WB))
@@ -51,12 +57,12 @@ def compensated_arm_target(
     The result may be unreachable: see :func:`compensated_arm_target_clamped`.
     """
     out = compensated_tuple(
-        tuple(vec(p_DE_ref, 3, "p_DE_ref").tolist()),  # type: ignore[arg-type]
-        tuple(vec(p_WB, 3, "p_WB").tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_DE_ref, 3, "p_DE_ref").tolist()),
+        tuple(vec(p_WB, 3, "p_WB").tolist()),
         tuple(rotation(R_WB, "R_WB").ravel().tolist()),  # type: ignore[arg-type]
-        tuple(vec(p_WB_ref, 3, "p_WB_ref").tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_WB_ref, 3, "p_WB_ref").tolist()),
         tuple(rotation(R_WB_ref, "R_WB_ref").ravel().tolist()),  # type: ignore[arg-type]
-        tuple(vec(p_BD, 3, "p_BD").tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_BD, 3, "p_BD").tolist()),
         tuple(rotation(R_BD, "R_BD").ravel().tolist()),  # type: ignore[arg-type]
     )
     return np.array(out)
@@ -93,7 +99,7 @@ def compensated_arm_target_clamped(
     included) towards the workspace centre, and reporting whether it was."""
     req = compensated_arm_target(p_DE_ref, p_WB, R_WB, p_WB_ref, R_WB_ref, p_BD, R_BD)
     home = tuple(home_position(geometry).tolist())
-    q, clamped = clamp_target_tuple(geometry, tuple(req.tolist()), home)  # type: ignore[arg-type]
+    q, clamped = clamp_target_tuple(geometry, tuple(req.tolist()), home)
     qa = np.array(q)
     return ClampedTarget(qa, clamped, req, float(np.linalg.norm(qa - req)))
 

@@ -23,8 +23,10 @@ Newton's method with the analytic Jacobian, started from the classical delta sol
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -93,8 +95,7 @@ class DeltaGeometry:
         return self.l_m + 2.0 * self.l_e
 
 
-@dataclass(frozen=True)
-class IkResult:
+class IkResult(NamedTuple):
     """Inverse kinematics result.
 
     Scalar form: ``ok`` bool, ``theta`` shape (3,) rad, ``reason`` str ("" when ok), ``code`` int.
@@ -108,8 +109,7 @@ class IkResult:
     code: int | NDArray[np.int8] = 0
 
 
-@dataclass(frozen=True)
-class FkResult:
+class FkResult(NamedTuple):
     """Forward kinematics result: ``p_DE`` shape (3,) m (zeros when not ok), ``reason`` str."""
 
     ok: bool
@@ -150,16 +150,43 @@ def _ik_leg(g: DeltaGeometry, c: float, s: float, x: float, y: float, z: float) 
 
 
 def ik_tuple(g: DeltaGeometry, x: float, y: float, z: float) -> tuple[int, int, tuple[float, ...]]:
-    """Plain-float IK for the hot path: (code, failing leg index or -1, (theta1, theta2, theta3))."""
+    """Plain-float IK for the hot path: (code, failing leg index or -1, (theta1, theta2, theta3)).
+
+    Same arithmetic as :func:`_ik_leg`, with the three legs inlined (this runs at 1 kHz).
+    """
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return IK_NONFINITE, -1, (0.0, 0.0, 0.0)
-    out = []
+    lp = g.l_p
+    lm2 = g.l_m * g.l_m
+    le4 = 4.0 * g.l_e
+    rde = g.r_DE
+    F = -2.0 * lp * z
+    FF = F * F
+    # G without the leg-dependent terms: x^2 + y^2 + z^2 + r_DE^2 + l_p^2 - l_m^2 - 4 l_e^2
+    base = x * x + y * y + z * z + rde * rde + lp * lp - lm2 - le4 * g.l_e
+    lo, hi = g.theta_min - 1e-12, g.theta_max + 1e-12
+    out = [0.0, 0.0, 0.0]
+    pi = math.pi
     for i, (c, s) in enumerate(g._cs):
-        code, th = _ik_leg(g, c, s, x, y, z)
-        if code != IK_OK:
-            return code, i, (0.0, 0.0, 0.0)
-        out.append(th)
-    return IK_OK, -1, tuple(out)
+        xl = c * x + s * y
+        yl = c * y - s * x
+        rem = lm2 - xl * xl
+        if not rem > 0.0:
+            return IK_LATERAL, i, (0.0, 0.0, 0.0)
+        E = 2.0 * lp * (rde - yl)
+        G = base - 2.0 * rde * yl - le4 * math.sqrt(rem)
+        D = E * E + FF - G * G
+        if not D >= 0.0:  # also catches NaN from overflowing squares of huge inputs
+            return IK_REACH, i, (0.0, 0.0, 0.0)
+        th = 2.0 * math.atan2(-F - math.sqrt(D), G - E)
+        if th > pi:
+            th -= 2.0 * pi
+        elif th <= -pi:
+            th += 2.0 * pi
+        if th < lo or th > hi:
+            return IK_LIMITS, i, (0.0, 0.0, 0.0)
+        out[i] = th
+    return IK_OK, -1, (out[0], out[1], out[2])
 
 
 def inverse_kinematics(p_DE: ArrayLike, geometry: DeltaGeometry) -> IkResult:
@@ -207,14 +234,14 @@ def _ik_batch(p: NDArray[np.float64], g: DeltaGeometry) -> IkResult:
         return _ik_batch_body(x, y, z, code, n, g)
 
 
-def _ik_batch_body(x, y, z, code, n, g):  # type: ignore[no-untyped-def]
+def _ik_batch_body(x, y, z, code, n, g):
     finite_mask = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
-    if not finite_mask.all():
-        code[~finite_mask] = IK_NONFINITE
+    all_finite = bool(finite_mask.all())
+    if not all_finite:
         x = np.where(finite_mask, x, 0.0)
         y = np.where(finite_mask, y, 0.0)
         z = np.where(finite_mask, z, 0.0)
-    theta = np.empty((n, 3))
+    theta = np.empty((3, n))
     lp, lm2, le = g.l_p, g.l_m * g.l_m, g.l_e
     # Constant part of G: r_DE^2 + l_p^2 - l_m^2 - 4 l_e^2; x_l^2 + y_l^2 = x^2 + y^2 for every leg.
     k0 = g.r_DE * g.r_DE + lp * lp - lm2 - 4.0 * le * le
@@ -228,6 +255,8 @@ def _ik_batch_body(x, y, z, code, n, g):  # type: ignore[no-untyped-def]
     xl = np.empty(n)
     yl = np.empty(n)
     t = np.empty(n)
+    G = np.empty(n)
+    flags = []
     for i, (c, s) in enumerate(g._cs):
         np.multiply(x, c, out=xl)
         xl += s * y
@@ -239,12 +268,11 @@ def _ik_batch_body(x, y, z, code, n, g):  # type: ignore[no-untyped-def]
         bad_lat = ~(t > 0.0)
         np.maximum(t, 0.0, out=t)
         np.sqrt(t, out=t)
-        # G = base - 2 r_DE yl - 4 l_e sqrt(rem)
-        G = yl * (-2.0 * g.r_DE)
+        # G = base - 2 r_DE yl - 4 l_e sqrt(rem);  E = 2 l_p (r_DE - yl) (kept in yl)
+        np.multiply(yl, -2.0 * g.r_DE, out=G)
         G += base
         t *= 4.0 * le
         G -= t
-        # E = 2 l_p (r_DE - yl)
         E = yl
         E *= -2.0 * lp
         E += 2.0 * lp * g.r_DE
@@ -255,21 +283,34 @@ def _ik_batch_body(x, y, z, code, n, g):  # type: ignore[no-untyped-def]
         bad_reach = ~(t >= 0.0)  # NaN (overflow) counts as unreachable
         np.maximum(t, 0.0, out=t)
         np.sqrt(t, out=t)
-        np.subtract(nF, t, out=t)
-        G -= E
-        th = np.arctan2(t, G, out=theta[:, i])
+        np.subtract(nF, t, out=t)  # numerator -F - sqrt(D)
+        G -= E  # denominator G - E
+        # theta = 2 atan2(num, den) wrapped to (-pi, pi]: flip both signs where den < 0 so that
+        # atan2 sees a non-negative x and returns (-pi/2, pi/2]; this is the same angle mod 2 pi.
+        sgn = np.copysign(1.0, G, out=xl)
+        t *= sgn
+        np.abs(G, out=G)
+        th = np.arctan2(t, G, out=theta[i])
         th *= 2.0
-        th[th > math.pi] -= 2.0 * math.pi
-        th[th <= -math.pi] += 2.0 * math.pi
         bad_lim = (th < g.theta_min - 1e-12) | (th > g.theta_max + 1e-12)
-        free = code == 0
-        code[free & bad_lat] = IK_LATERAL
-        code[free & ~bad_lat & bad_reach] = IK_REACH
-        code[free & ~bad_lat & ~bad_reach & bad_lim] = IK_LIMITS
+        flags.append((bad_lat, bad_reach, bad_lim))
+    any_bad = not all_finite
+    for bl, br, bm in flags:
+        any_bad = any_bad or bool(bl.any() or br.any() or bm.any())
+    out = theta.T
+    if not any_bad:
+        return IkResult(np.ones(n, dtype=bool), out, _REASON_ARRAY[code], code)
+    # First failing leg decides the code, as in the scalar form.
+    per_leg = [
+        np.where(bl, IK_LATERAL, np.where(br, IK_REACH, np.where(bm, IK_LIMITS, IK_OK))).astype(np.int8)
+        for bl, br, bm in flags
+    ]
+    c = np.where(per_leg[0] != 0, per_leg[0], np.where(per_leg[1] != 0, per_leg[1], per_leg[2]))
+    code = np.where(finite_mask, c, IK_NONFINITE).astype(np.int8)
     ok = code == IK_OK
-    if not ok.all():
-        theta[~ok] = 0.0
-    return IkResult(ok, theta, _REASON_ARRAY[code], code)
+    out = np.ascontiguousarray(out)
+    out[~ok] = 0.0
+    return IkResult(ok, out, _REASON_ARRAY[code], code)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -300,9 +341,7 @@ def _leg_residual_and_grad(
     return f, c * gx - s * gy, s * gx + c * gy, gz, dth
 
 
-def _solve3(
-    a: tuple[float, ...], b: tuple[float, float, float]
-) -> tuple[float, float, float] | None:
+def _solve3(a: tuple[float, ...], b: tuple[float, float, float]) -> tuple[float, float, float] | None:
     """Solve the row-major 3x3 system a @ x = b by Cramer's rule; None if singular."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
     c0 = a4 * a8 - a5 * a7
@@ -359,36 +398,77 @@ def _classical_start(g: DeltaGeometry, th: tuple[float, ...]) -> tuple[float, fl
 
 
 def fk_tuple(
-    g: DeltaGeometry, th: tuple[float, ...], tol_m: float = 1e-12, max_iter: int = 30
+    g: DeltaGeometry,
+    th: tuple[float, ...],
+    tol_m: float = 1e-12,
+    max_iter: int = 30,
+    start: tuple[float, float, float] | None = None,
 ) -> tuple[bool, tuple[float, float, float], str, int, float]:
-    """Plain-float FK: (ok, p, reason, iterations, residual estimate in m)."""
-    if not all(math.isfinite(t) for t in th):
+    """Plain-float FK: (ok, p, reason, iterations, last Newton step in m).
+
+    ``start`` is an optional warm start (e.g. the previous solution in a loop); by default the
+    classical-delta solution is used.
+    """
+    if not all(map(math.isfinite, th)):
         return False, (0.0, 0.0, 0.0), "joint angles are not finite", 0, math.inf
-    p = _classical_start(g, th)
+    p = start if start is not None else _classical_start(g, th)
     if p is None:
         # Degenerate start (legs in a plane): begin on the axis, mid-height.
         p = (0.0, 0.0, 0.5 * (g.l_p + g.l_d_classical))
     x, y, z = p
+    lm2 = g.l_m * g.l_m
+    le = g.l_e
+    k_ld = lm2 + 4.0 * le * le
+    # Per leg: (c, s, knee offset along the leg's y and z). The knee is fixed by theta.
+    legs = [
+        (c, s, g.r_DE + g.l_p * math.cos(t), g.l_p * math.sin(t)) for (c, s), t in zip(g._cs, th, strict=True)
+    ]
     step = math.inf
     for it in range(1, max_iter + 1):
-        rows = []
-        res = []
-        for (c, s), t in zip(g._cs, th, strict=True):
-            r = _leg_residual_and_grad(g, c, s, t, x, y, z)
-            if r is None:
-                return False, (0.0, 0.0, 0.0), "no assembly: a leg's lateral offset exceeds l_m", it, math.inf
-            res.append(-r[0])
-            rows.extend(r[1:4])
+        rows: list[float] = []
+        res: list[float] = []
+        for c, s, ky, kz in legs:
+            xl = c * x + s * y
+            rem = lm2 - xl * xl
+            if rem <= 0.0:
+                return (
+                    False,
+                    (0.0, 0.0, 0.0),
+                    "no assembly: a leg's lateral offset exceeds l_m",
+                    it,
+                    math.inf,
+                )
+            sq = math.sqrt(rem)
+            dy = c * y - s * x - ky
+            dz = z - kz
+            res.append(-(xl * xl + dy * dy + dz * dz - k_ld - 4.0 * le * sq))
+            gx = 2.0 * xl + 4.0 * le * xl / sq
+            gy = 2.0 * dy
+            rows.extend((c * gx - s * gy, s * gx + c * gy, 2.0 * dz))
         dp = _solve3(tuple(rows), (res[0], res[1], res[2]))
         if dp is None:
-            return False, (0.0, 0.0, 0.0), "singular configuration: closure Jacobian is singular", it, math.inf
+            return (
+                False,
+                (0.0, 0.0, 0.0),
+                "singular configuration: closure Jacobian is singular",
+                it,
+                math.inf,
+            )
         x, y, z = x + dp[0], y + dp[1], z + dp[2]
         step = math.sqrt(dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2])
-        if step < tol_m:
+        # Newton converges quadratically: after a step of s the error left is ~ s^2 / l (l ~ 0.1 m),
+        # so a step below sqrt(tol * l) already leaves less than tol.
+        if step < tol_m or step * step < tol_m * 0.01:
             return True, (x, y, z), "", it, step
     if step < 1e-9:
         return True, (x, y, z), "", max_iter, step
-    return False, (0.0, 0.0, 0.0), f"Newton did not converge (last step {step:.2e} m)", max_iter, step
+    return (
+        False,
+        (0.0, 0.0, 0.0),
+        f"Newton did not converge (last step {step:.2e} m)",
+        max_iter,
+        step,
+    )
 
 
 def forward_kinematics(theta: ArrayLike, geometry: DeltaGeometry) -> FkResult:
@@ -431,7 +511,8 @@ def jacobian(theta: ArrayLike, geometry: DeltaGeometry) -> NDArray[np.float64]:
     # A dp + B dtheta = 0
     if abs(np.linalg.det(A)) < 1e-18:
         raise InvalidInputError("no Jacobian: parallel singularity")
-    return -np.linalg.solve(A, B)
+    J = np.asarray(-np.linalg.solve(A, B), dtype=np.float64)
+    return J
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -446,6 +527,7 @@ def on_axis_height(theta: float, geometry: DeltaGeometry) -> float:
     return g.l_p * math.sin(theta) + math.sqrt(max(L * L - rad * rad, 0.0))
 
 
+@functools.lru_cache(maxsize=32)
 def on_axis_height_range(geometry: DeltaGeometry, samples: int = 2001) -> tuple[float, float]:
     """(z_min, z_max) in m reachable on the z_D axis within the joint limits."""
     ts = np.linspace(geometry.theta_min, geometry.theta_max, samples)
@@ -467,22 +549,36 @@ def is_reachable(p_DE: ArrayLike, geometry: DeltaGeometry) -> bool:
 
 
 def clamp_tuple(
-    g: DeltaGeometry, p: tuple[float, float, float], home: tuple[float, float, float], iters: int = 40
+    g: DeltaGeometry,
+    p: tuple[float, float, float],
+    home: tuple[float, float, float],
+    tol_m: float = 1e-6,
 ) -> tuple[tuple[float, float, float], bool]:
-    """Plain-float clamp: the reachable point farthest from ``home`` on the segment home -> p."""
+    """Plain-float clamp: the reachable point farthest from ``home`` on the segment home -> p,
+    within ``tol_m`` of the boundary on the reachable side (1 um: 1/100 of a servo tick at l_p)."""
     if ik_tuple(g, *p)[0] == IK_OK:
         return p, False
+    dx, dy, dz = p[0] - home[0], p[1] - home[1], p[2] - home[2]
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    ratio = length / tol_m
+    iters = 60 if not ratio < 2.0**60 else max(1, math.ceil(math.log2(max(ratio, 1.0))))
     lo, hi = 0.0, 1.0  # fraction along home -> p; lo reachable, hi not
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
-        q = (home[0] + mid * (p[0] - home[0]), home[1] + mid * (p[1] - home[1]),
-             home[2] + mid * (p[2] - home[2]))
+        q = (
+            home[0] + mid * (p[0] - home[0]),
+            home[1] + mid * (p[1] - home[1]),
+            home[2] + mid * (p[2] - home[2]),
+        )
         if ik_tuple(g, *q)[0] == IK_OK:
             lo = mid
         else:
             hi = mid
-    return (home[0] + lo * (p[0] - home[0]), home[1] + lo * (p[1] - home[1]),
-            home[2] + lo * (p[2] - home[2])), True
+    return (
+        home[0] + lo * (p[0] - home[0]),
+        home[1] + lo * (p[1] - home[1]),
+        home[2] + lo * (p[2] - home[2]),
+    ), True
 
 
 def clamp_to_workspace(
@@ -492,7 +588,7 @@ def clamp_to_workspace(
 
     A reachable target comes back unchanged with ``False``. Otherwise the result is the reachable point
     farthest along the segment from ``home`` (default :func:`home_position`) towards the target, found
-    by bisection to ~1e-12 of the segment, and ``True``. A non-finite target raises InvalidInputError:
+    by bisection to within 1 um of the boundary, and ``True``. A non-finite target raises InvalidInputError:
     there is no direction to clamp along.
     """
     p = np.asarray(p_DE, dtype=np.float64)
@@ -502,12 +598,11 @@ def clamp_to_workspace(
     hx, hy, hz = h.tolist()
     if ik_tuple(geometry, hx, hy, hz)[0] != IK_OK:
         raise InvalidInputError("clamp centre is not reachable")
-    q, clamped = clamp_tuple(geometry, tuple(p.tolist()), (hx, hy, hz))  # type: ignore[arg-type]
+    q, clamped = clamp_tuple(geometry, tuple(p.tolist()), (hx, hy, hz))
     return np.array(q), clamped
 
 
-@dataclass(frozen=True)
-class WorkspaceMargins:
+class WorkspaceMargins(NamedTuple):
     """Distances of a configuration from the limits of the arm.
 
     ``boundary_m``: first-order distance to the reach boundary (E^2+F^2-G^2 = 0 or |p_par| = l_m),
@@ -523,47 +618,64 @@ class WorkspaceMargins:
     parallel_singularity: float
 
 
-def margins_tuple(g: DeltaGeometry, x: float, y: float, z: float) -> WorkspaceMargins:
-    """Workspace margins at the end-effector position (x, y, z) in D."""
-    boundary = math.inf
+def margins_tuple(
+    g: DeltaGeometry, x: float, y: float, z: float, theta: tuple[float, ...] | None = None
+) -> WorkspaceMargins:
+    """Workspace margins at the end-effector position (x, y, z) in D. ``theta``, when known (the
+    measured angles whose FK gave the point), saves re-solving the IK."""
+    boundary = g.l_m
     jl = math.inf
-    sing = math.inf
+    sing = 1.0
     dirs = []
-    for c, s in g._cs:
+    lm2 = g.l_m * g.l_m
+    le = g.l_e
+    lp = g.l_p
+    k0 = lm2 + 4.0 * le * le
+    for i, (c, s) in enumerate(g._cs):
         xl = c * x + s * y
         yl = c * y - s * x
-        rem = g.l_m * g.l_m - xl * xl
-        boundary = min(boundary, g.l_m - abs(xl))
+        rem = lm2 - xl * xl
+        lat = g.l_m - abs(xl)
+        if lat < boundary:
+            boundary = lat
         if rem <= 0.0:
             return WorkspaceMargins(min(boundary, 0.0), -1.0, 0.0, 0.0)
         sq = math.sqrt(rem)
-        ld2 = g.l_m * g.l_m + 4.0 * g.l_e * g.l_e + 4.0 * g.l_e * sq
         dy = yl - g.r_DE
-        E = -2.0 * g.l_p * dy
-        F = -2.0 * g.l_p * z
-        G = xl * xl + dy * dy + z * z + g.l_p * g.l_p - ld2
+        E = -2.0 * lp * dy
+        F = -2.0 * lp * z
+        G = xl * xl + dy * dy + z * z + lp * lp - k0 - 4.0 * le * sq
         D = E * E + F * F - G * G
-        # Gradient of D in the leg frame (its norm does not depend on the frame).
-        dGx = 2.0 * xl + 4.0 * g.l_e * xl / sq
-        dGy = 2.0 * dy
-        dGz = 2.0 * z
-        gx = -2.0 * G * dGx
-        gy = 2.0 * E * (-2.0 * g.l_p) - 2.0 * G * dGy
-        gz = 2.0 * F * (-2.0 * g.l_p) - 2.0 * G * dGz
-        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
-        boundary = min(boundary, D / gn if gn > 0.0 else (math.inf if D > 0 else 0.0))
         if D < 0.0:
             return WorkspaceMargins(min(boundary, 0.0), -1.0, 0.0, 0.0)
-        ef = math.sqrt(E * E + F * F)
-        sing = min(sing, math.sqrt(D) / ef if ef > 0.0 else 0.0)
-        th = 2.0 * math.atan2(-F - math.sqrt(D), G - E)
-        if th > math.pi:
-            th -= 2.0 * math.pi
-        jl = min(jl, th - g.theta_min, g.theta_max - th)
-        # Distal link direction knee -> ankle, in D.
+        # First-order distance to D = 0: D / |grad D| (the gradient's norm is frame-independent).
+        gx = -2.0 * G * (2.0 * xl + 4.0 * le * xl / sq)
+        gy = -4.0 * lp * E - 4.0 * G * dy
+        gz = -4.0 * lp * F - 4.0 * G * z
+        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if gn > 0.0 and D / gn < boundary:
+            boundary = D / gn
+        ef2 = E * E + F * F
+        r = math.sqrt(D / ef2) if ef2 > 0.0 else 0.0
+        if r < sing:
+            sing = r
+        if theta is not None:
+            th = theta[i]
+        else:
+            th = 2.0 * math.atan2(-F - math.sqrt(D), G - E)
+            if th > math.pi:
+                th -= 2.0 * math.pi
+            elif th <= -math.pi:
+                th += 2.0 * math.pi
+        a = th - g.theta_min
+        b = g.theta_max - th
+        m = a if a < b else b
+        if m < jl:
+            jl = m
+        # Distal link direction knee -> ankle (leg frame), rotated into D.
         dx = xl
-        dyy = yl + g.r_E - (g.r_D + g.l_p * math.cos(th))
-        dz = z - g.l_p * math.sin(th)
+        dyy = yl + g.r_E - g.r_D - lp * math.cos(th)
+        dz = z - lp * math.sin(th)
         n = math.sqrt(dx * dx + dyy * dyy + dz * dz)
         dirs.append(((c * dx - s * dyy) / n, (s * dx + c * dyy) / n, dz / n))
     (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = dirs

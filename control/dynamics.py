@@ -34,6 +34,7 @@ StateTuple = tuple[
     tuple[float, float, float],
 ]
 
+
 @dataclass(frozen=True)
 class RigidBodyState:
     """Body state: ``p_WB`` (3,) m, ``v_WB`` (3,) m/s in W, ``q_WB`` (4,) wxyz, ``w_B`` (3,) rad/s."""
@@ -45,9 +46,7 @@ class RigidBodyState:
 
     @staticmethod
     def hover(p_WB: ArrayLike = (0.0, 0.0, -1.0), q_WB: ArrayLike = (1.0, 0.0, 0.0, 0.0)) -> RigidBodyState:
-        return RigidBodyState(
-            vec(p_WB, 3, "p_WB"), np.zeros(3), quat_normalize(q_WB), np.zeros(3)
-        )
+        return RigidBodyState(vec(p_WB, 3, "p_WB"), np.zeros(3), quat_normalize(q_WB), np.zeros(3))
 
     @property
     def R_WB(self) -> NDArray[np.float64]:
@@ -64,16 +63,18 @@ class RigidBodyState:
             tuple(self.v_WB.tolist()),
             tuple(self.q_WB.tolist()),
             tuple(self.w_B.tolist()),
-        )  # type: ignore[return-value]
+        )
 
     @staticmethod
     def from_tuple(s: StateTuple) -> RigidBodyState:
         return RigidBodyState(np.array(s[0]), np.array(s[1]), np.array(s[2]), np.array(s[3]))
 
+
 def body_force_of_wrench(wrench5: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Split an allocation wrench [f_x, f_z, tau_x, tau_y, tau_z] into f_B (3,) (f_y = 0) and tau_B (3,)."""
     fx, fz, tx, ty, tz = vec(wrench5, 5, "wrench").tolist()
     return np.array([fx, 0.0, fz]), np.array([tx, ty, tz])
+
 
 def derivatives(
     state: RigidBodyState,
@@ -85,12 +86,18 @@ def derivatives(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Time derivatives (p_dot (3,), v_dot (3,), q_dot (4,), w_dot (3,)) of the state."""
     s = state.as_tuple()
-    pd, vd, qd, wd = _deriv(s, tuple(vec(f_B, 3, "f_B").tolist()), tuple(vec(tau_B, 3, "tau_B").tolist()),
-                            vehicle, tuple(vec(f_ext_W, 3, "f_ext_W").tolist()),
-                            tuple(vec(tau_ext_B, 3, "tau_ext_B").tolist()))  # type: ignore[arg-type]
+    pd, vd, qd, wd = _deriv(
+        s,
+        tuple(vec(f_B, 3, "f_B").tolist()),
+        tuple(vec(tau_B, 3, "tau_B").tolist()),
+        vehicle,
+        tuple(vec(f_ext_W, 3, "f_ext_W").tolist()),
+        tuple(vec(tau_ext_B, 3, "tau_ext_B").tolist()),
+    )
     return np.array(pd), np.array(vd), np.array(qd), np.array(wd)
 
-def _deriv(s: StateTuple, f_B, tau_B, v: VehicleParams, f_ext_W, tau_ext_B):  # type: ignore[no-untyped-def]
+
+def _deriv(s: StateTuple, f_B, tau_B, v: VehicleParams, f_ext_W, tau_ext_B):
     p, vel, q, w = s
     R = _fast.quat_to_mat(q)
     fw = _fast.mv(R, f_B)
@@ -109,6 +116,7 @@ def _deriv(s: StateTuple, f_B, tau_B, v: VehicleParams, f_ext_W, tau_ext_B):  # 
         0.5 * (qw * wz + qx * wy - qy * wx),
     )
     return vel, acc, qd, (tx / Jx, ty / Jy, tz / Jz)
+
 
 def step_tuple(
     s: StateTuple,
@@ -141,6 +149,7 @@ def step_tuple(
         w2,
     )
 
+
 def step(
     state: RigidBodyState,
     f_B: ArrayLike,
@@ -157,14 +166,15 @@ def step(
         raise InvalidInputError(f"dt_s must be > 0, got {dt}")
     s = step_tuple(
         state.as_tuple(),
-        tuple(vec(f_B, 3, "f_B").tolist()),  # type: ignore[arg-type]
-        tuple(vec(tau_B, 3, "tau_B").tolist()),  # type: ignore[arg-type]
+        tuple(vec(f_B, 3, "f_B").tolist()),
+        tuple(vec(tau_B, 3, "tau_B").tolist()),
         vehicle,
         dt,
-        tuple(vec(f_ext_W, 3, "f_ext_W").tolist()),  # type: ignore[arg-type]
-        tuple(vec(tau_ext_B, 3, "tau_ext_B").tolist()),  # type: ignore[arg-type]
+        tuple(vec(f_ext_W, 3, "f_ext_W").tolist()),
+        tuple(vec(tau_ext_B, 3, "tau_ext_B").tolist()),
     )
     return RigidBodyState.from_tuple(s)
+
 
 def kinetic_energy(state: RigidBodyState, vehicle: VehicleParams) -> float:
     """Translational + rotational kinetic energy, J."""
@@ -173,9 +183,11 @@ def kinetic_energy(state: RigidBodyState, vehicle: VehicleParams) -> float:
     J = np.asarray(vehicle.inertia_diag)
     return float(0.5 * vehicle.mass * v @ v + 0.5 * np.sum(J * w * w))
 
+
 def angular_momentum_W(state: RigidBodyState, vehicle: VehicleParams) -> NDArray[np.float64]:
     """Angular momentum about the CoM in W, ``R_WB J w_B``."""
     return state.R_WB @ (np.asarray(vehicle.inertia_diag) * state.w_B)
+
 
 __all__ = [
     "RigidBodyState",
@@ -184,7 +196,6 @@ __all__ = [
     "body_force_of_wrench",
     "derivatives",
     "kinetic_energy",
-
     "step",
     "step_tuple",
 ]

@@ -57,9 +57,11 @@ def update_wrench_estimate(
     gain_force: float = 10.0,
     gain_torque: float = 20.0,
 ) -> WrenchEstimate:
-    """One observer step with the measured velocity (W) and body rates, the attitude the command
-    acted at (the previous measurement; at high body rates using the new one biases the estimate by
-    |f| w dt), and the wrench commanded over the last ``dt_s`` (``f_cmd_B`` (3,) N and ``tau_cmd_B`` (3,) N m in B).
+    """One observer step.
+
+    Takes the measured velocity (W) and body rates, the attitude the command acted at (the previous
+    measurement; at high body rates the new one biases the estimate by |f| w dt), and the wrench
+    commanded over the last ``dt_s`` (``f_cmd_B`` (3,) N and ``tau_cmd_B`` (3,) N m in B).
     ``gain_force``/``gain_torque`` are the observer bandwidths in 1/s; keep ``gain * dt_s < 1``."""
     v = vec(v_WB, 3, "v_WB")
     R = rotation(R_WB, "R_WB")
@@ -79,7 +81,7 @@ def update_wrench_estimate(
         return WrenchEstimate(np.zeros(3), np.zeros(3), P.copy(), L.copy(), True)
     model_f = np.array([0.0, 0.0, m * vehicle.gravity]) + R @ f
     wt = tuple(w.tolist())
-    gyro = np.array(_fast.cross(wt, tuple((J * w).tolist())))  # type: ignore[arg-type]
+    gyro = np.array(_fast.cross(wt, tuple((J * w).tolist())))
     model_t = t - gyro
     p_int = est.p_int + (model_f + est.f_ext_W) * dt
     l_int = est.l_int + (model_t + est.tau_ext_B) * dt

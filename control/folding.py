@@ -18,7 +18,7 @@ joint limit, the workspace boundary or an IK singularity) and ``ok`` otherwise.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -39,8 +39,7 @@ def level_rank(level: str) -> int:
     return LEVELS.index(level)
 
 
-@dataclass(frozen=True)
-class FoldingStatus:
+class FoldingStatus(NamedTuple):
     """Monitor output.
 
     ``level`` ok/caution/critical; ``knee_margin``, ``ankle_margin`` (1 unloaded .. 0 folding);
@@ -86,8 +85,9 @@ def assess_tuple(
     model: StiffnessModel,
     p: FoldingParams,
     with_reason: bool = True,
+    theta: tuple[float, ...] | None = None,
 ) -> FoldingStatus:
-    """Plain-float form of :func:`assess`."""
+    """Plain-float form of :func:`assess` (``theta``: the measured angles behind ``p_DE``)."""
     z = p_DE[2]
     span = model.z_max - model.z_min
     h = (z - model.z_min) / span
@@ -102,7 +102,7 @@ def assess_tuple(
     m = min(mk, ma)
     f_fold = fk if mode == "knee" else fa
     to_fold = max(f_fold - load, 0.0) / k
-    ws = margins_tuple(geometry, *p_DE)
+    ws = margins_tuple(geometry, p_DE[0], p_DE[1], p_DE[2], theta)
     if m < p.critical_margin:
         level = CRITICAL
     elif (
@@ -121,9 +121,17 @@ def assess_tuple(
 
 
 def _reason(
-    level: str, mode: str, m: float, load: float, f_fold: float, to_fold: float, z: float, k: float,
-    ws: WorkspaceMargins, p: FoldingParams,
-) -> str:  # fmt: skip
+    level: str,
+    mode: str,
+    m: float,
+    load: float,
+    f_fold: float,
+    to_fold: float,
+    z: float,
+    k: float,
+    ws: WorkspaceMargins,
+    p: FoldingParams,
+) -> str:
     where = f"at {z * 1e3:.0f} mm ({k:.0f} N/m)"
     if m <= 0.0:
         return (
@@ -167,7 +175,12 @@ def assess(
     fv = vec(f_contact_D, 3, "f_contact_D")
     k = None if stiffness_N_per_m is None else finite(stiffness_N_per_m, "stiffness_N_per_m")
     return assess_tuple(
-        tuple(pv.tolist()), tuple(fv.tolist()), k, geometry, model, params  # type: ignore[arg-type]
+        tuple(pv.tolist()),
+        tuple(fv.tolist()),
+        k,
+        geometry,
+        model,
+        params,
     )
 
 

@@ -103,7 +103,7 @@ def quat_mul(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
     """Hamilton product a ⊗ b (wxyz): ``quat_to_rot(a ⊗ b) == quat_to_rot(a) @ quat_to_rot(b)``."""
     qa = vec(a, 4, "a").tolist()
     qb = vec(b, 4, "b").tolist()
-    return np.array(_fast.quat_mul(tuple(qa), tuple(qb)))  # type: ignore[arg-type]
+    return np.array(_fast.quat_mul(tuple(qa), tuple(qb)))
 
 
 def exp_so3(w: ArrayLike) -> NDArray[np.float64]:

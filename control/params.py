@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -70,10 +70,15 @@ class MountParams:
 
     p_BD: NDArray[np.float64]
     R_BD: NDArray[np.float64]
+    # Plain-float copies for the hot paths (p_BD (3,), R_BD row-major (9,)).
+    p_BD_t: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    R_BD_t: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.p_BD.setflags(write=False)
         self.R_BD.setflags(write=False)
+        object.__setattr__(self, "p_BD_t", tuple(self.p_BD.tolist()))
+        object.__setattr__(self, "R_BD_t", tuple(self.R_BD.ravel().tolist()))
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,10 @@ class ControlGains:
     integral_zone_m: float
     kR: tuple[float, float, float]
     kw: tuple[float, float, float]
+    position_error_max_m: float
+    velocity_error_max: float  # m/s
+    accel_ref_max: float  # m/s^2
+    rate_max: float  # rad/s
 
 
 @dataclass(frozen=True)
@@ -216,6 +225,10 @@ SCHEMA: dict[str, list[tuple[str, str, float, float]]] = {
         ("integral_zone_m", "f", 0.0, 100.0),
         ("kR", "v3", 0.0, 1e4),
         ("kw", "v3", 0.0, 1e4),
+        ("position_error_max_m", "f", 0.01, 100.0),
+        ("velocity_error_max", "f", 0.01, 100.0),
+        ("accel_ref_max", "f", 0.1, 1000.0),
+        ("rate_max", "f", 1.0, 1000.0),
     ],
     "arm_servo": [
         ("rate_max", "f", 0.01, 100.0),
@@ -256,9 +269,7 @@ def _check(where: str, kind: str, lo: float, hi: float, x: Any) -> Any:
         vals = [_number(e, f"{where}[{i}]") for i, e in enumerate(x)]
         out = tuple(vals)
     elif kind == "m3":
-        if not isinstance(x, list) or len(x) != 3 or any(
-            not isinstance(r, list) or len(r) != 3 for r in x
-        ):
+        if not isinstance(x, list) or len(x) != 3 or any(not isinstance(r, list) or len(r) != 3 for r in x):
             raise ParamsError(f"{where}: expected a 3x3 list of lists, got {x!r}")
         vals = [_number(e, f"{where}[{i}][{j}]") for i, r in enumerate(x) for j, e in enumerate(r)]
         out = np.array(vals).reshape(3, 3)
@@ -299,20 +310,34 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
 
     v = vals["vehicle"]
     vehicle = VehicleParams(
-        mass=v["mass"], inertia_diag=v["inertia_diag"], l1=v["l1"], l2=v["l2"], k_d=v["k_d"],
-        k_f=v["k_f"], k_f_rear=v["k_f_rear"], omega_max=v["omega_max"],
-        tilt_max=math.radians(v["tilt_max_deg"]), tilt_rate_max=v["tilt_rate_max"],
-        tilt_tau_s=v["tilt_tau_s"], motor_tau_s=v["motor_tau_s"], gravity=v["gravity"],
-    )  # fmt: skip
+        mass=v["mass"],
+        inertia_diag=v["inertia_diag"],
+        l1=v["l1"],
+        l2=v["l2"],
+        k_d=v["k_d"],
+        k_f=v["k_f"],
+        k_f_rear=v["k_f_rear"],
+        omega_max=v["omega_max"],
+        tilt_max=math.radians(v["tilt_max_deg"]),
+        tilt_rate_max=v["tilt_rate_max"],
+        tilt_tau_s=v["tilt_tau_s"],
+        motor_tau_s=v["motor_tau_s"],
+        gravity=v["gravity"],
+    )
     d = vals["delta"]
     if d["theta_min_deg"] >= d["theta_max_deg"]:
         raise ParamsError(f"{path}: delta.theta_min_deg must be below delta.theta_max_deg")
     try:
         delta = DeltaGeometry(
-            d["r_D"], d["r_E"], d["l_p"], d["l_m"], d["l_e"],
+            d["r_D"],
+            d["r_E"],
+            d["l_p"],
+            d["l_m"],
+            d["l_e"],
             tuple(math.radians(a) for a in d["leg_angles_deg"]),  # type: ignore[arg-type]
-            math.radians(d["theta_min_deg"]), math.radians(d["theta_max_deg"]),
-        )  # fmt: skip
+            math.radians(d["theta_min_deg"]),
+            math.radians(d["theta_max_deg"]),
+        )
     except InvalidInputError as exc:
         raise ParamsError(f"{path}: [delta] {exc}") from None
     R_BD = vals["mount"]["R_BD"]
@@ -328,15 +353,23 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
     if f["critical_margin"] >= f["caution_margin"]:
         raise ParamsError(f"{path}: folding.critical_margin must be below folding.caution_margin")
     folding = FoldingParams(
-        f["knee_force_extended_N"], f["ankle_force_retracted_N"], f["knee_exponent"],
-        f["ankle_exponent"], f["h_floor"], f["lateral_weight"], f["caution_margin"],
-        f["critical_margin"], math.radians(f["joint_limit_caution_deg"]), f["workspace_caution_m"],
+        f["knee_force_extended_N"],
+        f["ankle_force_retracted_N"],
+        f["knee_exponent"],
+        f["ankle_exponent"],
+        f["h_floor"],
+        f["lateral_weight"],
+        f["caution_margin"],
+        f["critical_margin"],
+        math.radians(f["joint_limit_caution_deg"]),
+        f["workspace_caution_m"],
         f["singularity_caution"],
-    )  # fmt: skip
+    )
     b = vals["battery"]
-    if b["mass_a_kg"] == b["mass_b_kg"] or (b["mass_a_kg"] - b["mass_b_kg"]) * (
-        b["time_a_min"] - b["time_b_min"]
-    ) >= 0:
+    if (
+        b["mass_a_kg"] == b["mass_b_kg"]
+        or (b["mass_a_kg"] - b["mass_b_kg"]) * (b["time_a_min"] - b["time_b_min"]) >= 0
+    ):
         raise ParamsError(
             f"{path}: battery points must have distinct masses, the heavier with the shorter time"
         )

@@ -6,6 +6,8 @@ Position loop (body frame)::
     f_c = K_p e_p + D_p e_v - f_g,B + m R_BW a_ref  [+ R_BW sat(K_i * integral of (p_ref - p) dt)]
 
 The integral runs only on axes whose error is inside ``integral_zone_m`` (conditional integration).
+The position and velocity errors, the acceleration reference and the body rates are bounded by the
+``*_max`` gains: a far target is flown at bounded force, and no finite input can overflow.
 
 Derivation note: the paper also adds ``m w x v_B`` to the feed-forward. With the body-frame dynamics
 ``m (dv_B/dt + w x v_B) = f_g + f_c`` that term leaves ``-m w x (R_BW v_ref)`` in the error dynamics,
@@ -37,8 +39,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from control import _fast
 from control._check import finite, vec
-from control.errors import InvalidInputError
 from control.dynamics import RigidBodyState
+from control.errors import InvalidInputError
 from control.params import ControlGains, VehicleParams
 
 V3 = tuple[float, float, float]
@@ -91,38 +93,84 @@ def reference_rotation(pitch: float, yaw: float) -> _fast.Mat3:
     return (cy * cp, -sy, cy * sp, sy * cp, cy, sy * sp, -sp, 0.0, cp)
 
 
+def _clip(x: float, m: float) -> float:
+    return m if x > m else (-m if x < -m else x)
+
+
+def _clip_norm(v: V3, m: float) -> V3:
+    """v scaled down to norm m if longer (overflow-safe for any finite v)."""
+    a = max(abs(v[0]), abs(v[1]), abs(v[2]))
+    if a <= m / 1.7320508075688772:  # |v| <= sqrt(3) max|v_i| <= m: nothing to do (fast path)
+        return v
+    u = (v[0] / a, v[1] / a, v[2] / a)
+    n = a * math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    if n <= m:
+        return v
+    s = m / n
+    return (v[0] * s, v[1] * s, v[2] * s)
+
+
+def _integrate(i: float, e: float, ki: float, lim: float, zone: float, dt: float) -> tuple[float, float]:
+    """One axis of the bounded, conditional integral: (new state, force)."""
+    if ki <= 0.0:
+        return 0.0, 0.0
+    if -zone < e < zone:  # conditional integration: no windup during large transients
+        i += e * dt
+    bound = lim / ki
+    if i > bound:
+        i = bound
+    elif i < -bound:
+        i = -bound
+    return i, ki * i
+
+
 def pose_tuple(
-    p: V3, v: V3, R: _fast.Mat3, w: V3,
-    p_ref: V3, v_ref: V3, a_ref: V3, pitch: float, yaw: float,
-    integral: V3, dt: float,
-    gains: ControlGains, veh: VehicleParams,
-    w_ref_W: V3 = (0.0, 0.0, 0.0), dw_ref_W: V3 = (0.0, 0.0, 0.0),
+    p: V3,
+    v: V3,
+    R: _fast.Mat3,
+    w: V3,
+    p_ref: V3,
+    v_ref: V3,
+    a_ref: V3,
+    pitch: float,
+    yaw: float,
+    integral: V3,
+    dt: float,
+    gains: ControlGains,
+    veh: VehicleParams,
+    w_ref_W: V3 = (0.0, 0.0, 0.0),
+    dw_ref_W: V3 = (0.0, 0.0, 0.0),
 ) -> tuple[tuple[float, float, float, float, float], V3, _fast.Mat3, V3, V3, V3]:
     """Plain-float controller for the hot path: (wrench, f_c_B, R_d, e_p_B, e_R, integral_W)."""  # noqa: D401
     m = veh.mass
     g = veh.gravity
-    ex_W = (p_ref[0] - p[0], p_ref[1] - p[1], p_ref[2] - p[2])
+    lim_c = gains
+    # Bounded errors and references (parameters [control].*_max): a far target is flown at bounded
+    # force, and no finite input can overflow into inf/NaN on its way to the actuators.
+    ex_W = _clip_norm((p_ref[0] - p[0], p_ref[1] - p[1], p_ref[2] - p[2]), lim_c.position_error_max_m)
+    a_ref = _clip_norm(a_ref, lim_c.accel_ref_max)
+    rmax = lim_c.rate_max
+    w = (_clip(w[0], rmax), _clip(w[1], rmax), _clip(w[2], rmax))
+    w_ref_W = _clip_norm(w_ref_W, rmax)
+    dw_ref_W = _clip_norm(dw_ref_W, 100.0 * rmax)
     # Integral of the world-frame error, each axis bounded so that |K_i * I| <= limit.
     ki = gains.ki
     lim = gains.integral_limit_N
     zone = gains.integral_zone_m
-    iw = list(integral)
-    fi = [0.0, 0.0, 0.0]
-    for k in range(3):
-        if ki[k] > 0.0:
-            if abs(ex_W[k]) < zone:  # conditional integration: no windup during large transients
-                iw[k] += ex_W[k] * dt
-            bound = lim / ki[k]
-            iw[k] = min(max(iw[k], -bound), bound)
-            fi[k] = ki[k] * iw[k]
-        else:
-            iw[k] = 0.0
+    iw0, iw1, iw2 = integral
+    fi0 = fi1 = fi2 = 0.0
+    if ki[0] > 0.0 or ki[1] > 0.0 or ki[2] > 0.0:
+        iw0, fi0 = _integrate(iw0, ex_W[0], ki[0], lim, zone, dt)
+        iw1, fi1 = _integrate(iw1, ex_W[1], ki[1], lim, zone, dt)
+        iw2, fi2 = _integrate(iw2, ex_W[2], ki[2], lim, zone, dt)
+    else:
+        iw0 = iw1 = iw2 = 0.0
     e_p = _fast.mtv(R, ex_W)
     v_B = _fast.mtv(R, v)
     vr_B = _fast.mtv(R, v_ref)
-    e_v = (vr_B[0] - v_B[0], vr_B[1] - v_B[1], vr_B[2] - v_B[2])
+    e_v = _clip_norm((vr_B[0] - v_B[0], vr_B[1] - v_B[1], vr_B[2] - v_B[2]), lim_c.velocity_error_max)
     # - f_g,B + m R_BW a_ref + R_BW f_i  =  R_BW (m a_ref - m g e3 + f_i)
-    ff = _fast.mtv(R, (m * a_ref[0] + fi[0], m * a_ref[1] + fi[1], m * (a_ref[2] - g) + fi[2]))
+    ff = _fast.mtv(R, (m * a_ref[0] + fi0, m * a_ref[1] + fi1, m * (a_ref[2] - g) + fi2))
     kp, kd = gains.kp, gains.kd
     f_c = (
         kp[0] * e_p[0] + kd[0] * e_v[0] + ff[0],
@@ -169,7 +217,7 @@ def pose_tuple(
         -kR[2] * e_R[2] - kw[2] * e_w[2] + gyro[2] - J[2] * (wxwd[2] - dwd[2]),
     )
     wrench = (f_c[0], f_c[2], tau[0], tau[1], tau[2])
-    return wrench, f_c, Rd, e_p, e_R, (iw[0], iw[1], iw[2])
+    return wrench, f_c, Rd, e_p, e_R, (iw0, iw1, iw2)
 
 
 def pose_control(
@@ -195,15 +243,28 @@ def pose_control(
             raise InvalidInputError(f"state.{name} is not finite")
     R = _fast.quat_to_mat(s[2])
     out = pose_tuple(
-        s[0], s[1], R, s[3],
-        tuple(ref.p_WB.tolist()), tuple(ref.v_WB.tolist()), tuple(ref.a_WB.tolist()),  # type: ignore[arg-type]
-        ref.pitch, ref.yaw,
-        tuple(vec(integral_W, 3, "integral_W").tolist()),  # type: ignore[arg-type]
-        finite(dt_s, "dt_s"), gains, vehicle,
-        tuple(ref.w_W.tolist()), tuple(ref.dw_W.tolist()),  # type: ignore[arg-type]
-    )  # fmt: skip
+        s[0],
+        s[1],
+        R,
+        s[3],
+        tuple(ref.p_WB.tolist()),
+        tuple(ref.v_WB.tolist()),
+        tuple(ref.a_WB.tolist()),
+        ref.pitch,
+        ref.yaw,
+        tuple(vec(integral_W, 3, "integral_W").tolist()),
+        finite(dt_s, "dt_s"),
+        gains,
+        vehicle,
+        tuple(ref.w_W.tolist()),
+        tuple(ref.dw_W.tolist()),
+    )
     wrench, f_c, Rd, e_p, e_R, iw = out
     return PoseCommand(
-        np.array(wrench), np.array(f_c), np.array(Rd).reshape(3, 3), np.array(e_p), np.array(e_R),
+        np.array(wrench),
+        np.array(f_c),
+        np.array(Rd).reshape(3, 3),
+        np.array(e_p),
+        np.array(e_R),
         np.array(iw),
     )

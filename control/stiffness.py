@@ -166,6 +166,4 @@ def fit_stiffness(
     poly_res = K - (c0 + c1 * H + c2 * H * H)
     k_each = c0 + c1 * h + c2 * h * h
     fit_rmse = float(np.sqrt(np.mean((f - k_each * d) ** 2)))
-    return StiffnessFit(
-        model, H, K, np.array(rm), (float(c0), float(c1), float(c2)), poly_res, fit_rmse
-    )
+    return StiffnessFit(model, H, K, np.array(rm), (float(c0), float(c1), float(c2)), poly_res, fit_rmse)

@@ -27,12 +27,16 @@ def _cmd_params(args: argparse.Namespace) -> int:
     lo, hi = on_axis_height_range(p.delta)
     kmin, kmax = p.stiffness.k_range
     print(f"parameters: {p.path}")
-    print(f"  mass {v.mass:.3f} kg, max thrust {max_thrust_N(v) / v.gravity:.2f} kgf, "
-          f"thrust/weight {max_thrust_N(v) / v.weight_N:.2f}")  # fmt: skip
+    print(
+        f"  mass {v.mass:.3f} kg, max thrust {max_thrust_N(v) / v.gravity:.2f} kgf, "
+        f"thrust/weight {max_thrust_N(v) / v.weight_N:.2f}"
+    )
     print(f"  hover main-rotor speed {hover_rotor_speed(v):.0f} rad/s of {v.omega_max:.0f}")
-    print(f"  arm on-axis reach {lo * 1e3:.1f}-{hi * 1e3:.1f} mm, "
-          f"stiffness {kmin:.0f}-{kmax:.0f} N/m over {p.stiffness.z_min * 1e3:.0f}-"
-          f"{p.stiffness.z_max * 1e3:.0f} mm")  # fmt: skip
+    print(
+        f"  arm on-axis reach {lo * 1e3:.1f}-{hi * 1e3:.1f} mm, "
+        f"stiffness {kmin:.0f}-{kmax:.0f} N/m over {p.stiffness.z_min * 1e3:.0f}-"
+        f"{p.stiffness.z_max * 1e3:.0f} mm"
+    )
     print(f"  hover time {flight_time_min(v.mass, p.battery):.1f} min at {v.mass:.2f} kg")
     n_assumed = sum(1 for s in p.sources.values() if s.startswith("assumption"))
     print(f"  {len(p.sources)} values, {n_assumed} of them assumptions (see the file's sources)")
@@ -58,8 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sp = sub.add_parser("params", help="show, check or print the robot parameters")
-    sp.add_argument("action", choices=["show", "check", "default"], nargs="?", default="show",
-                    help="show a summary (default), check a file, or print the default file")  # fmt: skip
+    sp.add_argument(
+        "action",
+        choices=["show", "check", "default"],
+        nargs="?",
+        default="show",
+        help="show a summary (default), check a file, or print the default file",
+    )
     sp.add_argument("file", nargs="?", help="a parameter TOML file (default: the shipped one)")
     sp.set_defaults(func=_cmd_params)
     ss = sub.add_parser("serve", help="run the onboard server and operator UI")
@@ -78,4 +87,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
-

@@ -24,7 +24,13 @@ def _u(w):
     """Reference A^-1 by numpy, from the matrix written out as in ERRATA 1."""
     l1, l2, kd = V.l1, V.l2, V.k_d
     A = np.array(
-        [[1, 0, -1, 0, 0], [0, -1, 0, -1, -1], [0, l1, 0, -l1, 0], [0, 0, 0, 0, -l2], [l1, 0, l1, 0, -kd]],
+        [
+            [1, 0, -1, 0, 0],
+            [0, -1, 0, -1, -1],
+            [0, l1, 0, -l1, 0],
+            [0, 0, 0, 0, -l2],
+            [l1, 0, l1, 0, -kd],
+        ],
         dtype=float,
     )
     return np.linalg.solve(A, w), A
@@ -33,9 +39,12 @@ def _u(w):
 def _feasible(w):
     u, _ = _u(np.asarray(w))
     return (
-        math.hypot(u[0], u[1]) <= TG and math.hypot(u[2], u[3]) <= TG and u[1] >= 0 and u[3] >= 0
+        math.hypot(u[0], u[1]) <= TG
+        and math.hypot(u[2], u[3]) <= TG
+        and u[1] >= 0
+        and u[3] >= 0
         and abs(u[4]) <= T5
-    )  # fmt: skip
+    )
 
 
 wrenches = st.tuples(
@@ -88,7 +97,7 @@ def test_allocation_round_trip_for_feasible_wrenches(w):
     assert np.allclose(wrench_of(sp, V), sp.wrench, atol=1e-9)
 
 
-@given(st.tuples(*[st.floats(-1e6, 1e6) for _ in range(5)]))
+@given(st.tuples(*[st.floats(-1e308, 1e308) for _ in range(5)]))
 def test_allocation_output_is_finite_and_within_limits(w):
     sp = allocate(w, V)
     vals = [sp.T12, sp.T34, sp.T5, sp.alpha0, sp.alpha1, *sp.omega.tolist()]

@@ -21,8 +21,13 @@ vec3 = st.tuples(small, small, small)
 rot3 = st.tuples(ang, ang, ang)
 
 
-@given(vec3, rot3, st.floats(-0.3, 0.3), st.floats(-0.5, 0.5),
-       st.tuples(st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(0.11, 0.16)))  # fmt: skip
+@given(
+    vec3,
+    rot3,
+    st.floats(-0.3, 0.3),
+    st.floats(-0.5, 0.5),
+    st.tuples(st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(0.11, 0.16)),
+)
 def test_coupling_end_effector_stays_at_its_reference(dp, drot, pitch, yaw, p_DE_ref):
     p_ref = np.array([1.0, -2.0, -1.5])
     R_ref = exp_so3([0.0, pitch, 0.0]) @ exp_so3([0.0, 0.0, yaw])

@@ -59,7 +59,7 @@ def test_delta_on_axis_angles_match_errata(z_mm, theta_deg):
 def test_delta_ik_is_knee_outward_branch():
     r = inverse_kinematics([0.01, 0.02, 0.15], G)
     assert r.ok
-    for phi, th in zip(G.leg_angles, r.theta, strict=True):
+    for th in r.theta:
         # knee outward: knee radius larger than hip radius
         assert G.r_D + G.l_p * math.cos(th) > G.r_D
     assert np.abs(_leg_closure(r.theta, np.array([0.01, 0.02, 0.15]))).max() < 1e-12
@@ -135,9 +135,7 @@ def test_delta_jacobian_matches_finite_differences(theta):
     for j in range(3):
         d = np.zeros(3)
         d[j] = h
-        Jn[:, j] = (
-            forward_kinematics(theta + d, G).p_DE - forward_kinematics(theta - d, G).p_DE
-        ) / (2 * h)
+        Jn[:, j] = (forward_kinematics(theta + d, G).p_DE - forward_kinematics(theta - d, G).p_DE) / (2 * h)
     assert np.allclose(J, Jn, atol=1e-6)
 
 

@@ -34,8 +34,11 @@ def test_frames_quaternion_round_trip(q):
 
 @given(quats, quats)
 def test_frames_quaternion_product_composes_rotations(a, b):
-    assert np.allclose(quat_to_rot(quat_mul(quat_normalize(a), quat_normalize(b))),
-                       quat_to_rot(a) @ quat_to_rot(b), atol=1e-9)  # fmt: skip
+    assert np.allclose(
+        quat_to_rot(quat_mul(quat_normalize(a), quat_normalize(b))),
+        quat_to_rot(a) @ quat_to_rot(b),
+        atol=1e-9,
+    )
 
 
 @given(vecs, vecs)

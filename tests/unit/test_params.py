@@ -70,7 +70,10 @@ def test_params_bare_values_are_accepted():
         (lambda d: d["vehicle"].__setitem__("mass", "heavy"), "vehicle.mass"),
         (lambda d: d["vehicle"].__setitem__("massss", 1.0), "vehicle.massss"),
         (lambda d: d.pop("battery"), "[battery]"),
-        (lambda d: d["mount"].__setitem__("R_BD", [[1, 0, 0], [0, 1, 0], [0, 0, -1]]), "mount.R_BD"),
+        (
+            lambda d: d["mount"].__setitem__("R_BD", [[1, 0, 0], [0, 1, 0], [0, 0, -1]]),
+            "mount.R_BD",
+        ),
         (lambda d: d["control"]["kp"].__setitem__("value", [1.0, -2.0, 3.0]), "control.kp"),
     ],
 )

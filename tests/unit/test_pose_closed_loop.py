@@ -68,7 +68,7 @@ def test_pose_holds_position_while_tracking_pitch(pitch_deg):
 
     t, p, e, sat = fly(s0, ref, 8.0)
     err = np.linalg.norm(p - target, axis=1)
-    assert math.sqrt(np.mean(err ** 2)) < 0.02  # position held throughout the manoeuvre
+    assert math.sqrt(np.mean(err**2)) < 0.02  # position held throughout the manoeuvre
     settled = t > 3.0
     assert np.abs(e[settled, 1] - pitch_deg).max() < 0.2
     assert np.abs(e[settled, 0]).max() < 0.2  # no roll needed: the tilt rotors take the x-force
@@ -88,10 +88,17 @@ def test_pose_output_is_finite_for_extreme_but_finite_states():
     rng = np.random.default_rng(0)
     for _ in range(200):
         q = rng.normal(size=4)
-        s = RigidBodyState(rng.normal(size=3) * 1e3, rng.normal(size=3) * 1e2, q / np.linalg.norm(q),
-                           rng.normal(size=3) * 50)  # fmt: skip
-        cmd = pose_control(s, PoseReference(rng.normal(size=3), pitch=rng.uniform(-1.5, 1.5)),
-                           P.control, P.vehicle, rng.normal(size=3), 0.004)  # fmt: skip
+        s = RigidBodyState(
+            rng.normal(size=3) * 1e3, rng.normal(size=3) * 1e2, q / np.linalg.norm(q), rng.normal(size=3) * 50
+        )
+        cmd = pose_control(
+            s,
+            PoseReference(rng.normal(size=3), pitch=rng.uniform(-1.5, 1.5)),
+            P.control,
+            P.vehicle,
+            rng.normal(size=3),
+            0.004,
+        )
         assert np.all(np.isfinite(cmd.wrench))
         sp = allocate(cmd.wrench, P.vehicle)
         assert np.all(np.isfinite(sp.omega))

@@ -36,7 +36,10 @@ def test_stiffness_model_must_be_invertible():
         StiffnessModel(100.0, -2000.0, 10000.0, 0.05, 0.15)  # minimum at 0.1 m inside the range
 
 
-def _synthetic(model, noise_N, rng, heights=np.arange(0.080, 0.1951, 0.005)):
+HEIGHTS = np.arange(0.080, 0.1951, 0.005)
+
+
+def _synthetic(model, noise_N, rng, heights=HEIGHTS):
     H, D, F = [], [], []
     for z in heights:
         for d_mm in range(1, 16):  # 1 mm push increments, as in the paper

@@ -1,0 +1,245 @@
+"""One full control step of the aerial manipulator, as a pure function.
+
+pose controller -> allocation (platform) and coupling -> clamp -> IK (arm), plus the folding monitor.
+The server's loop and the simulator's experiments call this and nothing else computes control. Inputs
+and outputs are plain floats (tuples) because this runs at 250 Hz-1 kHz; every input is checked for
+finiteness here, so nothing non-finite reaches an actuator.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+from control import _fast
+from control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
+from control.coupling import compensated_tuple
+from control.delta import (
+    IK_OK,
+    IK_REASONS,
+    DeltaGeometry,
+    clamp_tuple,
+    fk_tuple,
+    home_position,
+    ik_tuple,
+)
+from control.errors import InvalidInputError
+from control.folding import FoldingStatus, assess_tuple
+from control.params import Params
+from control.pose import pose_tuple, reference_rotation
+
+V3 = tuple[float, float, float]
+
+
+class StepInput(NamedTuple):
+    """Measurements and references for one step (SI, frames as in STYLE.md).
+
+    ``theta_meas`` the measured hip angles (rad) give the arm's configuration for the folding monitor;
+    ``f_contact_D`` the contact force on the end effector in D (N; measured or estimated);
+    ``p_DE_ref`` the arm reference in D; ``compensate`` whether the arm compensates body motion.
+    """
+
+    p_WB: V3
+    v_WB: V3
+    q_WB: tuple[float, float, float, float]
+    w_B: V3
+    theta_meas: V3
+    f_contact_D: V3
+    p_WB_ref: V3
+    pitch_ref: float
+    yaw_ref: float
+    p_DE_ref: V3
+    v_WB_ref: V3 = (0.0, 0.0, 0.0)
+    a_WB_ref: V3 = (0.0, 0.0, 0.0)
+    compensate: bool = True
+    stiffness_N_per_m: float | None = None
+
+
+class ControllerMemory(NamedTuple):
+    """What the controller carries between steps: the position integral and the last good arm
+    command (held when a target cannot be reached at all)."""
+
+    integral_W: V3 = (0.0, 0.0, 0.0)
+    theta_last: V3 | None = None
+    p_DE_meas_last: V3 | None = None  # warm start of the forward kinematics
+
+
+class StepOutput(NamedTuple):
+    """Commands and diagnostics of one step.
+
+    Platform: ``T12, T34, T5`` (N), ``alpha0, alpha1`` (rad), ``omega`` (5,) rad/s, ``wrench`` the
+    requested [f_x, f_z, tau_x, tau_y, tau_z], ``saturated``/``limited`` from the allocation.
+    Arm: ``theta_cmd`` (3,) rad, ``p_DE_cmd`` the target actually commanded, ``p_DE_requested`` the
+    exact compensation, ``arm_clamped`` and ``arm_reason`` when the request was not reachable.
+    ``p_DE_meas`` is the FK of the measured angles (None if it failed), ``folding`` the monitor.
+    """
+
+    T12: float
+    T34: float
+    T5: float
+    alpha0: float
+    alpha1: float
+    omega: tuple[float, ...]
+    wrench: tuple[float, float, float, float, float]
+    saturated: bool
+    limited: tuple[str, ...]
+    theta_cmd: V3
+    p_DE_cmd: V3
+    p_DE_requested: V3
+    arm_clamped: bool
+    arm_reason: str
+    p_DE_meas: V3 | None
+    e_p_B: V3
+    e_R: V3
+    R_d: _fast.Mat3
+    folding: FoldingStatus | None
+
+
+_VECTORS = (
+    "p_WB",
+    "v_WB",
+    "q_WB",
+    "w_B",
+    "theta_meas",
+    "f_contact_D",
+    "p_WB_ref",
+    "p_DE_ref",
+    "v_WB_ref",
+    "a_WB_ref",
+)
+
+
+def _check_finite(inp: StepInput) -> None:
+    isf = math.isfinite
+    vals = (
+        *inp.p_WB,
+        *inp.v_WB,
+        *inp.q_WB,
+        *inp.w_B,
+        *inp.theta_meas,
+        *inp.f_contact_D,
+        *inp.p_WB_ref,
+        *inp.p_DE_ref,
+        *inp.v_WB_ref,
+        *inp.a_WB_ref,
+        inp.pitch_ref,
+        inp.yaw_ref,
+    )
+    try:
+        # Fast path: a sum of finite values is finite; any NaN or inf makes it non-finite.
+        if isf(math.fsum(vals)):
+            _check_quat(inp.q_WB)
+            return
+    except OverflowError:
+        pass
+    for name in _VECTORS:
+        v = getattr(inp, name)
+        if not all(map(isf, v)):
+            raise InvalidInputError(f"{name} is not finite: {v}")
+    if not (isf(inp.pitch_ref) and isf(inp.yaw_ref)):
+        raise InvalidInputError("pitch_ref and yaw_ref must be finite")
+    _check_quat(inp.q_WB)
+
+
+def _check_quat(q: tuple[float, float, float, float]) -> None:
+    qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+    if abs(qn - 1.0) > 1e-3:
+        raise InvalidInputError(f"q_WB must be a unit quaternion (|q|^2 = {qn:.4f})")
+
+
+def control_step(
+    inp: StepInput, mem: ControllerMemory, params: Params, dt_s: float, with_reason: bool = True
+) -> tuple[StepOutput, ControllerMemory]:
+    """Run one full control step. Raises InvalidInputError for a non-finite input."""
+    _check_finite(inp)
+    if not (math.isfinite(dt_s) and dt_s >= 0.0):
+        raise InvalidInputError(f"dt_s must be finite and >= 0, got {dt_s}")
+    veh = params.vehicle
+    R = _fast.quat_to_mat(inp.q_WB)
+    wrench, _f_c, Rd, e_p, e_R, integ = pose_tuple(
+        inp.p_WB,
+        inp.v_WB,
+        R,
+        inp.w_B,
+        inp.p_WB_ref,
+        inp.v_WB_ref,
+        inp.a_WB_ref,
+        inp.pitch_ref,
+        inp.yaw_ref,
+        mem.integral_W,
+        dt_s,
+        params.control,
+        veh,
+    )
+    u, limited = allocate_tuple(wrench, veh)
+    T12, T34, T5, a0, a1 = setpoint_of_u(u, veh)
+    omega = rotor_speeds(T12, T34, T5, veh)
+
+    g = params.delta
+    mount = params.mount
+    if inp.compensate:
+        R_ref = reference_rotation(inp.pitch_ref, inp.yaw_ref)
+        p_BD, R_BD = mount.p_BD_t, mount.R_BD_t
+        req = compensated_tuple(inp.p_DE_ref, inp.p_WB, R, inp.p_WB_ref, R_ref, p_BD, R_BD)  # type: ignore[arg-type]
+    else:
+        req = inp.p_DE_ref
+    code, leg, th = ik_tuple(g, *req)
+    clamped = False
+    reason = ""
+    p_cmd = req
+    if code != IK_OK:
+        clamped = True
+        reason = f"leg {leg + 1}: {IK_REASONS[code]}" if leg >= 0 else IK_REASONS[code]
+        home = _home(params)
+        p_cmd, _ = clamp_tuple(g, req, home)
+        code, leg, th = ik_tuple(g, *p_cmd)
+        if code != IK_OK:  # pragma: no cover - the clamp returns a reachable point
+            th = mem.theta_last if mem.theta_last is not None else ik_tuple(g, *home)[2]
+            p_cmd = home
+    ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas, start=mem.p_DE_meas_last)
+    if not ok and mem.p_DE_meas_last is not None:  # a bad warm start must not hide a solution
+        ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas)
+    folding = None
+    if ok:
+        folding = assess_tuple(
+            p_meas,
+            inp.f_contact_D,
+            inp.stiffness_N_per_m,
+            g,
+            params.stiffness,
+            params.folding,
+            with_reason,
+            inp.theta_meas,
+        )
+    out = StepOutput(
+        T12,
+        T34,
+        T5,
+        a0,
+        a1,
+        omega,
+        wrench,
+        bool(limited),
+        limited,
+        th,  # type: ignore[arg-type]
+        p_cmd,
+        req,
+        clamped,
+        reason,
+        p_meas if ok else None,
+        e_p,
+        e_R,
+        Rd,
+        folding,
+    )
+    return out, ControllerMemory(integ, th, p_meas if ok else None)  # type: ignore[arg-type]
+
+
+@functools.lru_cache(maxsize=32)
+def _home_of(g: DeltaGeometry) -> V3:
+    return tuple(home_position(g).tolist())
+
+
+def _home(params: Params) -> V3:
+    return _home_of(params.delta)

@@ -1,0 +1,94 @@
+import math
+
+import numpy as np
+import pytest
+
+from control.coupling import end_effector_W
+from control.delta import forward_kinematics, is_reachable
+from control.errors import InvalidInputError
+from control.params import default_params
+from control.pose import reference_rotation
+from control.step import ControllerMemory, StepInput, control_step
+
+P = default_params()
+
+
+def _inp(**kw):
+    base = dict(
+        p_WB=(0.0, 0.0, -1.0),
+        v_WB=(0.0, 0.0, 0.0),
+        q_WB=(1.0, 0.0, 0.0, 0.0),
+        w_B=(0.0, 0.0, 0.0),
+        theta_meas=(0.6, 0.6, 0.6),
+        f_contact_D=(0.0, 0.0, 0.0),
+        p_WB_ref=(0.0, 0.0, -1.0),
+        pitch_ref=0.0,
+        yaw_ref=0.0,
+        p_DE_ref=(0.0, 0.0, 0.13),
+    )
+    base.update(kw)
+    return StepInput(**base)
+
+
+def test_step_hover_commands_level_hover_and_the_reference_arm():
+    out, mem = control_step(_inp(), ControllerMemory(), P, 0.004)
+    assert out.T12 == pytest.approx(P.vehicle.weight_N / 2)
+    assert not out.arm_clamped and out.p_DE_cmd == pytest.approx((0.0, 0.0, 0.13))
+    assert forward_kinematics(out.theta_cmd, P.delta).p_DE == pytest.approx([0, 0, 0.13], abs=1e-12)
+    assert out.folding is not None and out.folding.level == "ok"
+    assert mem.theta_last == out.theta_cmd
+
+
+def test_step_compensation_keeps_the_end_effector_in_place():
+    p_ref = (0.0, 0.0, -1.0)
+    p = (0.02, -0.015, -0.99)
+    q = (math.cos(0.03), 0.0, math.sin(0.03), 0.0)  # 3.4 deg pitch error
+    out, _ = control_step(_inp(p_WB=p, q_WB=q, p_WB_ref=p_ref), ControllerMemory(), P, 0.004)
+    from control.frames import quat_to_rot
+
+    ee = end_effector_W(
+        p, quat_to_rot(q), P.mount.p_BD, P.mount.R_BD, forward_kinematics(out.theta_cmd, P.delta).p_DE
+    )
+    ee_ref = end_effector_W(
+        p_ref, np.array(reference_rotation(0, 0)).reshape(3, 3), P.mount.p_BD, P.mount.R_BD, [0, 0, 0.13]
+    )
+    assert np.linalg.norm(ee - ee_ref) < 1e-9
+
+
+def test_step_without_compensation_holds_the_arm_reference():
+    out, _ = control_step(_inp(p_WB=(0.05, 0, -1.0), compensate=False), ControllerMemory(), P, 0.004)
+    assert out.p_DE_cmd == (0.0, 0.0, 0.13)
+
+
+def test_step_unreachable_target_is_clamped_with_a_reason():
+    out, _ = control_step(_inp(p_DE_ref=(0.0, 0.0, 0.5)), ControllerMemory(), P, 0.004)
+    assert out.arm_clamped and "reach" in out.arm_reason
+    assert is_reachable(out.p_DE_cmd, P.delta)
+    assert all(math.isfinite(t) for t in out.theta_cmd)
+
+
+@pytest.mark.parametrize("field", ["p_WB", "v_WB", "w_B", "theta_meas", "f_contact_D", "p_DE_ref"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_step_rejects_non_finite_inputs(field, bad):
+    with pytest.raises(InvalidInputError, match=field):
+        control_step(_inp(**{field: (bad, 0.0, 0.1)}), ControllerMemory(), P, 0.004)
+
+
+def test_step_rejects_a_non_unit_quaternion_and_bad_dt():
+    with pytest.raises(InvalidInputError, match="unit quaternion"):
+        control_step(_inp(q_WB=(2.0, 0.0, 0.0, 0.0)), ControllerMemory(), P, 0.004)
+    with pytest.raises(InvalidInputError):
+        control_step(_inp(), ControllerMemory(), P, math.nan)
+    with pytest.raises(InvalidInputError, match="pitch_ref"):
+        control_step(_inp(pitch_ref=math.nan), ControllerMemory(), P, 0.004)
+
+
+def test_step_huge_finite_values_are_not_mistaken_for_nan():
+    out, _ = control_step(_inp(p_WB_ref=(1e308, 1e308, -1.0)), ControllerMemory(), P, 0.004)
+    assert all(math.isfinite(x) for x in (out.T12, out.T34, out.T5, out.alpha0, out.alpha1))
+
+
+def test_step_folding_monitor_sees_the_contact_force():
+    th = (1.466, 1.466, 1.466)  # ~195 mm, the stiffest configuration
+    out, _ = control_step(_inp(theta_meas=th, f_contact_D=(0.0, 0.0, -3.5)), ControllerMemory(), P, 0.004)
+    assert out.folding.level == "critical" and out.folding.mode == "knee"
