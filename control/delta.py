@@ -689,3 +689,86 @@ def workspace_margins(p_DE: ArrayLike, geometry: DeltaGeometry) -> WorkspaceMarg
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise InvalidInputError("p_DE must be a finite array of shape (3,)")
     return margins_tuple(geometry, *p.tolist())
+
+
+# ---------------------------------------------------------------------------------------------------
+# Statics: servo torques <-> end-effector force
+
+
+def _closure_parts(
+    g: DeltaGeometry, th: tuple[float, ...], p: tuple[float, float, float]
+) -> tuple[tuple[float, ...], tuple[float, float, float]] | None:
+    """Rows of A = df/dp (row-major 9) and the diagonal of B = df/dtheta at a solution."""
+    A: list[float] = []
+    B: list[float] = []
+    for (c, s), t in zip(g._cs, th, strict=True):
+        r = _leg_residual_and_grad(g, c, s, t, *p)
+        if r is None:
+            return None
+        A.extend(r[1:4])
+        B.append(r[4])
+    return tuple(A), (B[0], B[1], B[2])
+
+
+def force_from_torques_tuple(
+    g: DeltaGeometry, th: tuple[float, ...], p: tuple[float, float, float], tau: tuple[float, ...]
+) -> tuple[float, float, float] | None:
+    """External force on the end effector (D, N) balanced by hip torques ``tau`` (N m) at the
+    configuration (th, p). Virtual work: ``tau = -J^T F`` with ``J = -A^-1 B``, so
+    ``F = A^T (tau_i / B_ii)``. None at a singular configuration (B_ii = 0)."""
+    parts = _closure_parts(g, th, p)
+    if parts is None:
+        return None
+    A, B = parts
+    if min(abs(B[0]), abs(B[1]), abs(B[2])) < 1e-12:
+        return None
+    s0, s1, s2 = tau[0] / B[0], tau[1] / B[1], tau[2] / B[2]
+    return (
+        A[0] * s0 + A[3] * s1 + A[6] * s2,
+        A[1] * s0 + A[4] * s1 + A[7] * s2,
+        A[2] * s0 + A[5] * s1 + A[8] * s2,
+    )
+
+
+def torques_for_force_tuple(
+    g: DeltaGeometry, th: tuple[float, ...], p: tuple[float, float, float], f: tuple[float, float, float]
+) -> tuple[float, float, float] | None:
+    """Hip torques (N m) that hold the external end-effector force ``f`` (D, N): ``tau = B A^-T f``."""
+    parts = _closure_parts(g, th, p)
+    if parts is None:
+        return None
+    A, B = parts
+    At = (A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8])
+    y = _solve3(At, f)
+    if y is None:
+        return None
+    return (B[0] * y[0], B[1] * y[1], B[2] * y[2])
+
+
+def force_from_joint_torques(theta: ArrayLike, tau_Nm: ArrayLike, geometry: DeltaGeometry) -> NDArray[np.float64]:
+    """External end-effector force (3,) in D that the measured hip torques ``tau_Nm`` (3,) hold.
+
+    Raises InvalidInputError if the configuration cannot be assembled or is singular.
+    """
+    th = tuple(np.asarray(theta, dtype=np.float64).reshape(3).tolist())
+    tau = tuple(np.asarray(tau_Nm, dtype=np.float64).reshape(3).tolist())
+    ok, p, reason, _, _ = fk_tuple(geometry, th)
+    if not ok:
+        raise InvalidInputError(f"no statics: {reason}")
+    f = force_from_torques_tuple(geometry, th, p, tau)
+    if f is None:
+        raise InvalidInputError("no statics: singular configuration")
+    return np.array(f)
+
+
+def joint_torques_for_force(theta: ArrayLike, f_D: ArrayLike, geometry: DeltaGeometry) -> NDArray[np.float64]:
+    """Hip torques (3,) N m that hold an external end-effector force ``f_D`` (3,) N in D."""
+    th = tuple(np.asarray(theta, dtype=np.float64).reshape(3).tolist())
+    f = tuple(np.asarray(f_D, dtype=np.float64).reshape(3).tolist())
+    ok, p, reason, _, _ = fk_tuple(geometry, th)
+    if not ok:
+        raise InvalidInputError(f"no statics: {reason}")
+    tau = torques_for_force_tuple(geometry, th, p, f)  # type: ignore[arg-type]
+    if tau is None:
+        raise InvalidInputError("no statics: singular configuration")
+    return np.array(tau)

@@ -21,6 +21,7 @@ from control.delta import (
     DeltaGeometry,
     clamp_tuple,
     fk_tuple,
+    force_from_torques_tuple,
     home_position,
     ik_tuple,
 )
@@ -54,6 +55,8 @@ class StepInput(NamedTuple):
     a_WB_ref: V3 = (0.0, 0.0, 0.0)
     compensate: bool = True
     stiffness_N_per_m: float | None = None
+    joint_torque_Nm: V3 | None = None  # measured servo loads; when given, the contact force for the
+    # folding monitor is the one they hold (statics through the arm), not ``f_contact_D``
 
 
 class ControllerMemory(NamedTuple):
@@ -72,7 +75,8 @@ class StepOutput(NamedTuple):
     requested [f_x, f_z, tau_x, tau_y, tau_z], ``saturated``/``limited`` from the allocation.
     Arm: ``theta_cmd`` (3,) rad, ``p_DE_cmd`` the target actually commanded, ``p_DE_requested`` the
     exact compensation, ``arm_clamped`` and ``arm_reason`` when the request was not reachable.
-    ``p_DE_meas`` is the FK of the measured angles (None if it failed), ``folding`` the monitor.
+    ``p_DE_meas`` is the FK of the measured angles (None if it failed), ``f_contact_D`` the contact
+    force the monitor used, ``folding`` the monitor.
     """
 
     T12: float
@@ -90,6 +94,7 @@ class StepOutput(NamedTuple):
     arm_clamped: bool
     arm_reason: str
     p_DE_meas: V3 | None
+    f_contact_D: V3
     e_p_B: V3
     e_R: V3
     R_d: _fast.Mat3
@@ -201,10 +206,18 @@ def control_step(
     if not ok and mem.p_DE_meas_last is not None:  # a bad warm start must not hide a solution
         ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas)
     folding = None
+    f_used = inp.f_contact_D
+    if ok and inp.joint_torque_Nm is not None:
+        tau = inp.joint_torque_Nm
+        if not all(map(math.isfinite, tau)):
+            raise InvalidInputError(f"joint_torque_Nm is not finite: {tau}")
+        f_est = force_from_torques_tuple(g, inp.theta_meas, p_meas, tau)
+        if f_est is not None:
+            f_used = f_est
     if ok:
         folding = assess_tuple(
             p_meas,
-            inp.f_contact_D,
+            f_used,
             inp.stiffness_N_per_m,
             g,
             params.stiffness,
@@ -228,6 +241,7 @@ def control_step(
         clamped,
         reason,
         p_meas if ok else None,
+        f_used,
         e_p,
         e_R,
         Rd,

@@ -182,3 +182,15 @@ def test_delta_geometry_validates():
         DeltaGeometry(-0.06, 0.02, 0.07, 0.11, 0.012)
     with pytest.raises(InvalidInputError):
         DeltaGeometry(0.06, 0.02, 0.07, 0.11, 0.012, theta_min=1.0, theta_max=0.5)
+
+
+@given(thetas, st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5)))
+def test_delta_statics_round_trip_and_virtual_work(theta, f):
+    from control.delta import force_from_joint_torques, joint_torques_for_force
+
+    theta = np.clip(np.array(theta), LO + 1e-2, HI - 1e-2)
+    tau = joint_torques_for_force(theta, f, G)
+    assert np.allclose(force_from_joint_torques(theta, tau, G), f, atol=1e-6)
+    # virtual work: the servos' power balances the external force's: tau . dtheta = -F . dp
+    J = jacobian(theta, G)
+    assert np.allclose(tau, -J.T @ np.asarray(f), atol=1e-9)

@@ -92,3 +92,14 @@ def test_step_folding_monitor_sees_the_contact_force():
     th = (1.466, 1.466, 1.466)  # ~195 mm, the stiffest configuration
     out, _ = control_step(_inp(theta_meas=th, f_contact_D=(0.0, 0.0, -3.5)), ControllerMemory(), P, 0.004)
     assert out.folding.level == "critical" and out.folding.mode == "knee"
+
+
+def test_step_contact_force_from_servo_torques():
+    from control.delta import joint_torques_for_force
+
+    th = (1.2, 1.2, 1.2)
+    f = (0.3, -0.2, -2.5)
+    tau = tuple(joint_torques_for_force(th, f, P.delta).tolist())
+    out, _ = control_step(_inp(theta_meas=th, joint_torque_Nm=tau), ControllerMemory(), P, 0.004)
+    assert out.f_contact_D == pytest.approx(f, abs=1e-9)
+    assert out.folding.load_N > 2.5
