@@ -190,6 +190,86 @@ def bench_control(quick: bool) -> list[tuple[str, str, str, str]]:
     return rows
 
 
+def naive_numpy_rigid_body_step() -> Callable[[], object]:
+    """The reference the issue quotes (~34 us on a quiet machine): one numpy Euler step with a
+    Rodrigues rotation update and np.cross, written the straightforward way."""
+    st = {"p": np.zeros(3), "v": np.zeros(3), "R": np.eye(3), "w": np.array([0.1, 0.2, 0.3])}
+    J = np.diag([0.025, 0.03, 0.045])
+    Ji = np.linalg.inv(J)
+    f = np.array([0.0, 0.0, -19.6])
+    g = np.array([0.0, 0.0, 9.81])
+
+    def step(dt: float = 0.001) -> object:
+        a = st["R"] @ f / 2.0 + g
+        st["v"] = st["v"] + a * dt
+        st["p"] = st["p"] + st["v"] * dt
+        w = st["w"]
+        st["w"] = w + Ji @ (-np.cross(w, J @ w)) * dt
+        th = np.linalg.norm(st["w"]) * dt
+        k = st["w"] / np.linalg.norm(st["w"])
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        st["R"] = st["R"] @ (np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K)
+        return st
+
+    return step
+
+
+def bench_sim(quick: bool) -> list[tuple[str, str, str, str]]:
+    from control.dynamics import step_tuple
+    from hardware.sim import SimConfig, Surface
+    from server.controller import Targets
+    from server.experiments.common import make_rig, run
+
+    P = default_params()
+    rows = []
+    n = 2000 if quick else 20000
+    med, p99 = per_call(naive_numpy_rigid_body_step(), n)
+    rows.append(
+        (
+            "reference: naive numpy rigid-body step (same run)",
+            f"{med:.1f} µs",
+            f"{p99:.1f} µs",
+            "issue quotes ≈34 µs on a quiet machine",
+        )
+    )
+    s0 = ((0.0, 0.0, -1.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.1, 0.2, 0.3))
+    med2, p99b = per_call(lambda: step_tuple(s0, (0.0, 0.0, -19.6), (0.0, 0.0, 0.0), P.vehicle, 0.001), n)
+    rows.append(
+        (
+            "pliant rigid-body step (`control.dynamics.step_tuple`)",
+            f"{med2:.2f} µs",
+            f"{p99b:.2f} µs",
+            f"{med / med2:.0f}× faster than the naive step",
+        )
+    )
+    seconds = 5.0 if quick else 30.0
+    cases = [
+        ("still air, arm compensating", SimConfig(seed=0), True),
+        ("gusts 1 m/s, arm compensating", SimConfig(seed=0, gust_m_s=1.0), True),
+        (
+            "pushing on a surface",
+            SimConfig(seed=0, surface=Surface((0.318, 0.0, -1.0), (-1.0, 0.0, 0.0))),
+            False,
+        ),
+    ]
+    for label, cfg, comp in cases:
+        rig = make_rig(P, cfg, Targets(p_DE=(0.0, 0.0, 0.1375), compensate=comp))
+        rfs = []
+        for _ in range(3):
+            run(rig, seconds / 3)
+            rfs.append(rig.sim_s / rig.wall_s)
+        rtf = rig.real_time_factor
+        rows.append(
+            (
+                f"simulator real-time factor, 1 kHz physics + 250 Hz full controller: {label}",
+                f"{rtf:.1f}×",
+                f"{min(rfs):.1f}× (worst third)",
+                f"target ≥ 20×; ×{med / 34.0:.2f} machine slowdown vs the quoted 34 µs",
+            )
+        )
+    return rows
+
+
 def table(rows: list[tuple[str, str, str, str]]) -> str:
     out = ["| what | median | p99 | target / note |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
@@ -206,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Python {platform.python_version()}, numpy {np.__version__}, "
         f"{__import__('os').cpu_count()} CPUs{' (quick)' if args.quick else ''}."
     )
-    sections = [("Control core", bench_control(args.quick))]
+    sections = [("Control core", bench_control(args.quick)), ("Simulator", bench_sim(args.quick))]
     text = header + "\n\n" + "\n\n".join(f"### {name}\n\n{table(rows)}" for name, rows in sections)
     print(text)
     if args.write:

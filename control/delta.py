@@ -403,11 +403,13 @@ def fk_tuple(
     tol_m: float = 1e-12,
     max_iter: int = 30,
     start: tuple[float, float, float] | None = None,
+    accept: bool = False,
 ) -> tuple[bool, tuple[float, float, float], str, int, float]:
     """Plain-float FK: (ok, p, reason, iterations, last Newton step in m).
 
     ``start`` is an optional warm start (e.g. the previous solution in a loop); by default the
-    classical-delta solution is used.
+    classical-delta solution is used. ``accept`` returns the iterate after ``max_iter`` iterations
+    even if not converged (tracking use: one iteration per step from the last solution).
     """
     if not all(map(math.isfinite, th)):
         return False, (0.0, 0.0, 0.0), "joint angles are not finite", 0, math.inf
@@ -745,7 +747,9 @@ def torques_for_force_tuple(
     return (B[0] * y[0], B[1] * y[1], B[2] * y[2])
 
 
-def force_from_joint_torques(theta: ArrayLike, tau_Nm: ArrayLike, geometry: DeltaGeometry) -> NDArray[np.float64]:
+def force_from_joint_torques(
+    theta: ArrayLike, tau_Nm: ArrayLike, geometry: DeltaGeometry
+) -> NDArray[np.float64]:
     """External end-effector force (3,) in D that the measured hip torques ``tau_Nm`` (3,) hold.
 
     Raises InvalidInputError if the configuration cannot be assembled or is singular.

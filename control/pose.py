@@ -3,7 +3,7 @@
 Position loop (body frame)::
 
     e_p = R_BW (p_ref - p),   e_v = R_BW v_ref - v_B
-    f_c = K_p e_p + D_p e_v - f_g,B + m R_BW a_ref  [+ R_BW sat(K_i * integral of (p_ref - p) dt)]
+    f_c = K_p e_p + D_p e_v - f_g,B + m R_BW a_ref  [+ R_BW R_WH sat(K_i * integral of R_HW (p_ref - p) dt)]
 
 The integral runs only on axes whose error is inside ``integral_zone_m`` (conditional integration).
 The position and velocity errors, the acceleration reference and the body rates are bounded by the
@@ -76,7 +76,8 @@ class PoseReference:
 class PoseCommand:
     """Controller output: ``wrench`` (5,) for :func:`control.allocation.allocate`; ``f_c_B`` (3,) the
     full body-frame force command (its y part is realised by rolling); ``R_d`` (3, 3) the attitude
-    target; ``e_p_B``, ``e_R`` (3,) the errors; ``integral_W`` (3,) the integrator state to pass back."""
+    target; ``e_p_B``, ``e_R`` (3,) the errors; ``integral_W`` (3,) the integrator state to pass back
+    (in the heading frame H: world turned by the reference yaw)."""
 
     wrench: NDArray[np.float64]
     f_c_B: NDArray[np.float64]
@@ -153,16 +154,22 @@ def pose_tuple(
     w = (_clip(w[0], rmax), _clip(w[1], rmax), _clip(w[2], rmax))
     w_ref_W = _clip_norm(w_ref_W, rmax)
     dw_ref_W = _clip_norm(dw_ref_W, 100.0 * rmax)
-    # Integral of the world-frame error, each axis bounded so that |K_i * I| <= limit.
+    # Integral of the error in the heading frame H (world rotated by the reference yaw: forward,
+    # right, down), each axis bounded so that |K_i * I| <= limit; applied back in W.
     ki = gains.ki
     lim = gains.integral_limit_N
     zone = gains.integral_zone_m
     iw0, iw1, iw2 = integral
     fi0 = fi1 = fi2 = 0.0
     if ki[0] > 0.0 or ki[1] > 0.0 or ki[2] > 0.0:
-        iw0, fi0 = _integrate(iw0, ex_W[0], ki[0], lim, zone, dt)
-        iw1, fi1 = _integrate(iw1, ex_W[1], ki[1], lim, zone, dt)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        eh0 = cy * ex_W[0] + sy * ex_W[1]
+        eh1 = -sy * ex_W[0] + cy * ex_W[1]
+        iw0, fh0 = _integrate(iw0, eh0, ki[0], lim, zone, dt)
+        iw1, fh1 = _integrate(iw1, eh1, ki[1], lim, zone, dt)
         iw2, fi2 = _integrate(iw2, ex_W[2], ki[2], lim, zone, dt)
+        fi0 = cy * fh0 - sy * fh1
+        fi1 = sy * fh0 + cy * fh1
     else:
         iw0 = iw1 = iw2 = 0.0
     e_p = _fast.mtv(R, ex_W)

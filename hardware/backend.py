@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import abc
 import math
-from dataclasses import dataclass, field
-from enum import Enum
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import NamedTuple
 
 from control.errors import InvalidInputError
 
 V3 = tuple[float, float, float]
 
 
-class LinkStatus(str, Enum):
+class LinkStatus(StrEnum):
     OK = "ok"
     DEGRADED = "degraded"  # late or missing messages
     LOST = "lost"
@@ -31,8 +32,7 @@ def _finite(name: str, values: tuple[float, ...]) -> None:
         raise InvalidInputError(f"{name} must be finite, got {values}")
 
 
-@dataclass(frozen=True, slots=True)
-class VehicleState:
+class VehicleState(NamedTuple):
     """The flight side's state estimate at ``t_s`` (backend clock, s).
 
     ``p_WB`` m, ``v_WB`` m/s (W, NED), ``q_WB`` wxyz, ``w_B`` rad/s; ``armed``; ``landed`` (on the
@@ -68,7 +68,10 @@ class ActuatorCommand:
     def validated(self, thrust_group_max: float, thrust_tail_max: float, tilt_max: float) -> ActuatorCommand:
         _finite("ActuatorCommand", (self.T12, self.T34, self.T5, self.alpha0, self.alpha1))
         tol = 1e-6
-        if not (-tol <= self.T12 <= thrust_group_max * (1 + tol) and -tol <= self.T34 <= thrust_group_max * (1 + tol)):
+        if not (
+            -tol <= self.T12 <= thrust_group_max * (1 + tol)
+            and -tol <= self.T34 <= thrust_group_max * (1 + tol)
+        ):
             raise InvalidInputError(f"group thrust outside [0, {thrust_group_max:.2f}] N: {self}")
         if abs(self.T5) > thrust_tail_max * (1 + tol):
             raise InvalidInputError(f"tail thrust outside +-{thrust_tail_max:.2f} N: {self.T5}")
@@ -101,8 +104,7 @@ class ServoStatus:
     temperature_C: float = 25.0
 
 
-@dataclass(frozen=True, slots=True)
-class ArmState:
+class ArmState(NamedTuple):
     """The arm at ``t_s``: ``theta`` (3,) rad (measured hip angles, project convention), ``velocity``
     rad/s, ``torque_Nm`` (3,) the load each servo holds (from its current), ``torque_enabled``,
     ``servos`` the status of each, and ``cycle_hz`` the measured bus rate."""
@@ -112,9 +114,7 @@ class ArmState:
     velocity: V3
     torque_Nm: V3
     torque_enabled: bool
-    servos: tuple[ServoStatus, ServoStatus, ServoStatus] = field(
-        default_factory=lambda: (ServoStatus(), ServoStatus(), ServoStatus())
-    )
+    servos: tuple[ServoStatus, ...] = (ServoStatus(), ServoStatus(), ServoStatus())
     cycle_hz: float = 0.0
 
     @property

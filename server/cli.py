@@ -45,6 +45,22 @@ def _cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from control.params import default_params, load_params
+    from server.experiments import run_experiment
+
+    try:
+        p = load_params(args.params) if args.params else default_params()
+    except ParamsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    _, text = run_experiment(args.name, p, args, Path(args.out))
+    print(text)
+    return 0
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     print(
         "pliant serve: not yet available - the onboard server and browser UI land with the "
@@ -71,6 +87,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("file", nargs="?", help="a parameter TOML file (default: the shipped one)")
     sp.set_defaults(func=_cmd_params)
+    from server.experiments import EXPERIMENTS
+
+    se = sub.add_parser("experiment", help="reproduce one of the paper's experiments on the simulator")
+    esub = se.add_subparsers(dest="name", metavar="NAME", required=True)
+    for e in EXPERIMENTS.values():
+        ep = esub.add_parser(e.name, help=e.help, description=f"{e.help}. Writes DIR/{e.name}.json and .png.")
+        ep.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+        ep.add_argument("--out", default="out", metavar="DIR", help="output directory (default ./out)")
+        ep.add_argument("--params", metavar="FILE", help="robot parameter file (default: the shipped one)")
+        e.add_options(ep)
+        ep.set_defaults(func=_cmd_experiment)
     ss = sub.add_parser("serve", help="run the onboard server and operator UI")
     ss.set_defaults(func=_cmd_serve)
     return ap

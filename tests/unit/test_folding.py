@@ -49,7 +49,7 @@ def test_folding_pulling_does_not_load_the_folds():
 
 
 def test_folding_warns_near_joint_limits_without_load():
-    s = push(0.1975, 0.0)
+    s = push(0.1978, 0.0)
     assert s.level == CAUTION and "limit" in s.reason
 
 

@@ -1,0 +1,170 @@
+"""The control tick: read the backends, run the pure control step, write validated commands.
+
+One :class:`Controller` is owned by one loop (the server's fixed-rate task, or an experiment stepping
+the simulator); nothing else computes control. The operator's intent lives in :class:`Targets`; the
+flight phase (idle, take-off, flying, landing) shapes the body reference the pose controller sees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+
+from control.delta import IK_OK, ik_tuple
+from control.errors import InvalidInputError
+from control.params import Params
+from control.step import ControllerMemory, StepInput, StepOutput, control_step
+from hardware.backend import (
+    ActuatorCommand,
+    ArmBackend,
+    ArmState,
+    FlightBackend,
+    VehicleState,
+    validate_joint_targets,
+)
+
+V3 = tuple[float, float, float]
+
+
+class Phase(StrEnum):
+    IDLE = "idle"  # on the ground, motors off
+    TAKEOFF = "takeoff"
+    FLYING = "flying"
+    LANDING = "landing"
+    KILLED = "killed"
+
+
+@dataclass(frozen=True)
+class Targets:
+    """What the operator asked for. ``p_WB`` body position (W, m), ``pitch``/``yaw`` rad, ``p_DE`` arm
+    reference (D, m), ``compensate`` whether the arm compensates body motion."""
+
+    p_WB: V3 = (0.0, 0.0, -1.0)
+    pitch: float = 0.0
+    yaw: float = 0.0
+    p_DE: V3 = (0.0, 0.0, 0.1375)
+    compensate: bool = True
+
+
+@dataclass
+class TickResult:
+    """Everything one tick saw and did."""
+
+    t_s: float
+    vehicle: VehicleState
+    arm: ArmState
+    out: StepOutput | None
+    phase: Phase
+    body_ref: V3
+    sent_actuators: ActuatorCommand | None
+    sent_theta: V3 | None
+    error: str = ""
+
+
+@dataclass
+class Controller:
+    params: Params
+    flight: FlightBackend
+    arm: ArmBackend
+    targets: Targets = field(default_factory=Targets)
+    phase: Phase = Phase.FLYING
+    climb_rate_m_s: float = 0.5
+    mem: ControllerMemory = field(default_factory=ControllerMemory)
+    _ref: V3 | None = None  # shaped body reference (ramps in take-off and landing)
+    _last_t: float | None = None
+
+    # --- operator intent --------------------------------------------------------------------
+
+    def set_targets(self, **changes: object) -> Targets:
+        """Replace some targets (validated: finite, arm target reachable or clamped by the step)."""
+        t = replace(self.targets, **changes)  # type: ignore[arg-type]
+        for name in ("p_WB", "p_DE"):
+            vals = getattr(t, name)
+            if len(vals) != 3 or not all(map(math.isfinite, vals)):
+                raise InvalidInputError(f"{name} must be three finite numbers, got {vals}")
+        if not (math.isfinite(t.pitch) and math.isfinite(t.yaw)):
+            raise InvalidInputError("pitch and yaw must be finite")
+        self.targets = t
+        return t
+
+    def takeoff(self, altitude_m: float) -> None:
+        vs = self.flight.read_state()
+        self.set_targets(p_WB=(vs.p_WB[0], vs.p_WB[1], -abs(altitude_m)))
+        self._ref = vs.p_WB
+        self.phase = Phase.TAKEOFF
+
+    def land(self) -> None:
+        self.phase = Phase.LANDING
+
+    # --- the tick ----------------------------------------------------------------------------
+
+    def _shaped_reference(self, vs: VehicleState, dt: float) -> V3:
+        goal = self.targets.p_WB
+        if self.phase in (Phase.TAKEOFF, Phase.LANDING) or self._ref is None:
+            ref = self._ref if self._ref is not None else vs.p_WB
+            if self.phase == Phase.LANDING:
+                goal = (ref[0], ref[1], 1.0)  # below the ground: the gear stops it
+            d = [goal[i] - ref[i] for i in range(3)]
+            n = math.sqrt(sum(x * x for x in d))
+            stepmax = self.climb_rate_m_s * dt
+            if n > stepmax:
+                d = [x * stepmax / n for x in d]
+            ref = (ref[0] + d[0], ref[1] + d[1], ref[2] + d[2])
+            if self.phase == Phase.TAKEOFF and n <= stepmax:
+                self.phase = Phase.FLYING
+            self._ref = ref
+            return ref
+        self._ref = goal
+        return goal
+
+    def tick(self, dt_s: float) -> TickResult:
+        vs = self.flight.read_state()
+        ast = self.arm.read_state()
+        P = self.params
+        v = P.vehicle
+        if self.phase == Phase.KILLED:
+            return TickResult(vs.t_s, vs, ast, None, self.phase, vs.p_WB, None, None, "killed")
+        if self.phase == Phase.LANDING and vs.landed:
+            self.flight.disarm()
+            self.phase = Phase.IDLE
+        ref = self._shaped_reference(vs, dt_s) if self.phase != Phase.IDLE else vs.p_WB
+        tg = self.targets
+        inp = StepInput(
+            vs.p_WB,
+            vs.v_WB,
+            vs.q_WB,
+            vs.w_B,
+            ast.theta,
+            (0.0, 0.0, 0.0),
+            ref,
+            tg.pitch,
+            tg.yaw,
+            tg.p_DE,
+            compensate=tg.compensate and self.phase == Phase.FLYING,
+            joint_torque_Nm=ast.torque_Nm,
+        )
+        try:
+            out, mem = control_step(inp, self.mem, P, dt_s)
+        except InvalidInputError as exc:
+            # A bad measurement: command nothing new this tick (the backends hold the last command).
+            return TickResult(vs.t_s, vs, ast, None, self.phase, ref, None, None, str(exc))
+        self.mem = mem
+        sent = None
+        if self.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and vs.armed:
+            cmd = ActuatorCommand(out.T12, out.T34, out.T5, out.alpha0, out.alpha1).validated(
+                v.group_thrust_max, v.tail_thrust_max, v.tilt_max
+            )
+            self.flight.send_actuators(cmd)
+            sent = cmd
+        theta = validate_joint_targets(out.theta_cmd, P.delta.theta_min, P.delta.theta_max)
+        self.arm.send_joint_targets(theta)
+        return TickResult(vs.t_s, vs, ast, out, self.phase, ref, sent, theta)
+
+    def kill(self) -> None:
+        self.flight.kill()
+        self.phase = Phase.KILLED
+
+
+def arm_target_reachable(p_DE: V3, params: Params) -> bool:
+    return ik_tuple(params.delta, *p_DE)[0] == IK_OK

@@ -1,0 +1,112 @@
+"""Shared pieces of the experiments: a simulated rig, the stepped closed loop, output files."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control import _fast
+from control.params import Params
+from control.pose import reference_rotation
+from hardware.sim import SimArm, SimConfig, SimFlight, Simulator
+from server.controller import Controller, Targets, TickResult
+
+PHYSICS_DT_S = 0.001
+CONTROL_EVERY = 4  # 250 Hz control on 1 kHz physics (the server's default rates)
+
+
+@dataclass
+class Rig:
+    """A simulator and the product's controller, wired through the backend interfaces."""
+
+    params: Params
+    sim: Simulator
+    controller: Controller
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    ticks: list[TickResult] = field(default_factory=list)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def make_rig(params: Params, config: SimConfig, targets: Targets) -> Rig:
+    sim = Simulator(params, config)
+    ctl = Controller(params, SimFlight(sim), SimArm(sim), targets)
+    return Rig(params, sim, ctl)
+
+
+def run(rig: Rig, seconds: float, on_tick: Callable[[Rig, TickResult], None] | None = None) -> None:
+    """Step the rig for ``seconds`` of simulated time, as fast as possible (stepped mode)."""
+    sim, ctl = rig.sim, rig.controller
+    n = int(round(seconds / PHYSICS_DT_S))
+    dt_ctl = PHYSICS_DT_S * CONTROL_EVERY
+    t0 = time.perf_counter()
+    for k in range(n):
+        if k % CONTROL_EVERY == 0:
+            r = ctl.tick(dt_ctl)
+            if on_tick is not None:
+                on_tick(rig, r)
+        sim.step()
+    rig.wall_s += time.perf_counter() - t0
+    rig.sim_s += seconds
+
+
+def ee_reference_W(params: Params, targets: Targets) -> np.ndarray:
+    """Where the end effector should be: the body reference pose plus the arm reference."""
+    R = np.array(reference_rotation(targets.pitch, targets.yaw)).reshape(3, 3)
+    return np.asarray(targets.p_WB) + R @ (params.mount.p_BD + params.mount.R_BD @ np.asarray(targets.p_DE))
+
+
+def body_axis_W(params: Params, targets: Targets, axis_D: tuple[float, float, float]) -> np.ndarray:
+    """A delta-frame direction in W at the body reference attitude."""
+    R = np.array(reference_rotation(targets.pitch, targets.yaw)).reshape(3, 3)
+    return R @ params.mount.R_BD @ np.asarray(axis_D)
+
+
+def rot_of(q: tuple[float, float, float, float]) -> np.ndarray:
+    return np.array(_fast.quat_to_mat(q)).reshape(3, 3)
+
+
+def write_outputs(out_dir: Path, name: str, result: dict[str, Any], fig: Any) -> tuple[Path, Path]:
+    """Write ``NAME.json`` and ``NAME.png``; returns their paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jpath = out_dir / f"{name}.json"
+    ppath = out_dir / f"{name}.png"
+    jpath.write_text(json.dumps(_jsonable(result), indent=2) + "\n")
+    fig.savefig(ppath, dpi=110, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return jpath, ppath
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.floating | np.integer):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def figure(nrows: int = 1, ncols: int = 1, **kw: Any) -> tuple[Any, Any]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(nrows, ncols, **kw)

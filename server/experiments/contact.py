@@ -1,0 +1,274 @@
+"""Contact experiments: the arm's stiffness characterisation and the two pushes that fold it
+(paper Sec. V-B and V-C)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from control.folding import level_rank
+from control.params import Params
+from control.stiffness import fit_stiffness
+from hardware.sim import SimConfig, Surface
+from server.controller import Targets
+from server.experiments.common import figure, make_rig, rot_of, run
+
+# ---------------------------------------------------------------------------------------------------
+# Virtual load cell
+
+
+def stiffness(
+    params: Params, seed: int = 0, step_mm: float = 5.0, max_push_mm: int = 10, samples_per_push: int = 20
+) -> tuple[dict[str, Any], Any]:
+    """The paper's load-cell characterisation on the simulated arm: the body clamped on a stand, the
+    centred end effector pushed along z_D in 1 mm increments at heights 80-195 mm, the F/T force
+    recorded (noisy, filtered), then :func:`control.stiffness.fit_stiffness` identifies the model.
+    The push stops at ``max_push_mm`` (10 mm: 2.9 N at 290 N/m, below the 4 N knee fold); an arm that
+    folds anyway is unfolded by hand and that push is dropped, as an experimenter would."""
+    from control.delta import inverse_kinematics
+
+    model = params.stiffness
+    heights = np.arange(model.z_min, model.z_max + 1e-9, step_mm / 1000.0)
+    rig = make_rig(params, SimConfig(seed=seed, hold_body=True), Targets())
+    sim = rig.sim
+    H, Dd, F = [], [], []
+    R = rot_of(sim.state[2])
+    n_W = -(R @ params.mount.R_BD @ np.array([0.0, 0.0, 1.0]))  # surface normal: towards the base
+    for z in heights:
+        sim.set_surface(None)
+        th = inverse_kinematics([0.0, 0.0, float(z)], params.delta).theta
+        sim.command_arm(tuple(th.tolist()))
+        sim.run(0.6)
+        e_kin = np.asarray(sim.truth().p_WE)
+        for d_mm in range(1, max_push_mm + 1):
+            d = d_mm / 1000.0
+            point = e_kin + d * n_W
+            sim.set_surface(Surface(tuple(point.tolist()), tuple(n_W.tolist())))
+            sim.run(0.12)  # the F/T filter settles (6 time constants)
+            if sim.folded:
+                sim.reset_fold()
+                break
+            for _ in range(samples_per_push):
+                sim.step()
+                H.append(float(z))
+                Dd.append(d)
+                F.append(sim.ft_normal_N())
+    fit = fit_stiffness(H, Dd, F)
+    k80 = model.stiffness(model.z_min)
+    k195 = model.stiffness(model.z_max)
+    f80 = fit.model.stiffness_clamped(model.z_min)
+    f195 = fit.model.stiffness_clamped(model.z_max)
+    res = {
+        "heights_m": fit.heights_m.tolist(),
+        "stiffness_N_per_m": fit.stiffness_N_per_m.tolist(),
+        "coefficients": list(fit.coefficients),
+        "fit_rmse_N": fit.fit_rmse_N,
+        "spring_rmse_N": fit.spring_rmse_N.tolist(),
+        "model_coefficients": [model.c0, model.c1, model.c2],
+        "stiffness_80mm_fit_N_per_m": f80,
+        "stiffness_195mm_fit_N_per_m": f195,
+        "stiffness_80mm_model_N_per_m": k80,
+        "stiffness_195mm_model_N_per_m": k195,
+        "relative_error_80mm": abs(f80 - k80) / k80,
+        "relative_error_195mm": abs(f195 - k195) / k195,
+        "samples": len(F),
+    }
+    fig, (a1, a2) = figure(1, 2, figsize=(11, 4.2))
+    Ha, Da, Fa = np.array(H), np.array(Dd), np.array(F)
+    cmap = __import__("matplotlib").colormaps["viridis"]
+    for i, (z, k) in enumerate(zip(fit.heights_m, fit.stiffness_N_per_m, strict=True)):
+        m = np.isclose(Ha, z)
+        col = cmap(i / max(len(fit.heights_m) - 1, 1))
+        a1.plot(Da[m] * 1000, Fa[m], ".", ms=2, color=col, alpha=0.4)
+        dd = np.linspace(0, max_push_mm / 1000.0, 2)
+        a1.plot(dd * 1000, k * dd, "-", color=col, lw=1, label=f"{z * 1000:.0f} mm" if i % 4 == 0 else None)
+    a1.set_xlabel("push displacement δz (mm)")
+    a1.set_ylabel("force F_z (N)")
+    a1.set_title("Linear spring fits F_z = k_s δz at each height")
+    a1.legend(title="height", fontsize=8)
+    a1.grid(alpha=0.3)
+    zz = np.linspace(model.z_min, model.z_max, 100)
+    a2.plot(fit.heights_m * 1000, fit.stiffness_N_per_m, "o", label="spring fits")
+    a2.plot(zz * 1000, [fit.model.stiffness_clamped(z) for z in zz], "-", label="quadratic fit")
+    a2.plot(zz * 1000, [model.stiffness(z) for z in zz], "k--", lw=1, label="model in the simulator")
+    a2.set_xlabel("end-effector height along z_D (mm)")
+    a2.set_ylabel("stiffness k_s (N/m)")
+    a2.set_title(f"k_s: {f80:.0f} N/m at 80 mm, {f195:.0f} N/m at 195 mm")
+    a2.legend()
+    a2.grid(alpha=0.3)
+    return res, fig
+
+
+# ---------------------------------------------------------------------------------------------------
+# Pushing until the arm folds
+
+BODY_P = (0.0, 0.0, -1.0)
+
+
+def _push(
+    params: Params,
+    seed: int,
+    mode: str,
+    duration: float,
+    k_start: float,
+    k_end: float,
+    preload_mm: float,
+    base_push_m_s: float,
+    ramp_s: float,
+) -> tuple[dict[str, Any], Any]:
+    model = params.stiffness
+    z0 = model.height_for(k_start)
+    # A wall ahead (normal -x_W), placed so that the end effector at z0 presses it by preload_mm.
+    ee_x = BODY_P[0] + params.mount.p_BD[0] + z0
+    wall_x = ee_x - preload_mm / 1000.0
+    surface = Surface((wall_x, 0.0, -1.0), (-1.0, 0.0, 0.0))
+    targets = Targets(p_WB=BODY_P, p_DE=(0.0, 0.0, z0), compensate=False)
+    rig = make_rig(params, SimConfig(seed=seed, surface=None), targets)
+    ctl = rig.controller
+    run(rig, 3.0)  # settle in free flight
+    rig.sim.set_surface(surface)
+    run(rig, 2.0)  # settle in contact
+    log: dict[str, list[float]] = {
+        k: [] for k in ("t", "ft", "k", "level", "fold_level", "knee", "ankle", "est", "x")
+    }
+    t0 = rig.sim.t
+
+    def rec(rig_, r) -> None:  # noqa: ANN001
+        sim = rig_.sim
+        t = sim.t - t0
+        # The operator's inputs: the stiffness slider (the arm height follows) or the base pushing.
+        frac = min(max(t / ramp_s, 0.0), 1.0)
+        k = k_start + (k_end - k_start) * frac
+        z = model.height_for(k)
+        bx = BODY_P[0] + base_push_m_s * t
+        ctl.set_targets(p_DE=(0.0, 0.0, z), p_WB=(bx, BODY_P[1], BODY_P[2]))
+        f = r.out.folding if r.out is not None else None
+        log["t"].append(t)
+        log["ft"].append(sim.ft_normal_N())
+        log["k"].append(k)
+        log["level"].append(level_rank(f.level) if f else 0)
+        # The folding warning proper: the fold margin below the caution / critical thresholds.
+        m = min(f.knee_margin, f.ankle_margin) if f else 1.0
+        fp = params.folding
+        log["fold_level"].append(2 if m < fp.critical_margin else (1 if m < fp.caution_margin else 0))
+        log["knee"].append(f.knee_margin if f else 1.0)
+        log["ankle"].append(f.ankle_margin if f else 1.0)
+        log["est"].append(f.load_N if f else 0.0)
+        log["x"].append(sim.state[0][0])
+
+    # Run until the fold (plus 2 s to see the force drop) or the duration.
+    t_end = duration
+    step = 0.5
+    t = 0.0
+    while t < t_end:
+        run(rig, step, rec)
+        t += step
+        if rig.sim.folded and t_end == duration:
+            t_end = min(duration, (rig.sim.fold_time or 0.0) - t0 + 2.0)
+    sim = rig.sim
+    ts = np.array(log["t"])
+    ft = np.array(log["ft"])
+    lv = np.array(log["fold_level"])
+    fold_t = (sim.fold_time - t0) if sim.fold_time is not None else None
+    before = ts <= (fold_t if fold_t is not None else ts[-1])
+    caution = ts[(lv >= 1) & before]
+    critical = ts[(lv >= 2) & before]
+    first_caution = float(caution[0]) if caution.size else None
+    first_critical = float(critical[0]) if critical.size else None
+    res = {
+        "mode": mode,
+        "fold_mode": sim.folded or None,
+        "peak_force_N": float(ft[before].max()) if before.any() else 0.0,
+        "fold_time_s": fold_t,
+        "first_caution_time_s": first_caution,
+        "first_critical_time_s": first_critical,
+        "warning_lead_s": (fold_t - first_caution)
+        if (fold_t is not None and first_caution is not None)
+        else None,
+        "critical_lead_s": (fold_t - first_critical)
+        if (fold_t is not None and first_critical is not None)
+        else None,
+        "stiffness_start_N_per_m": k_start,
+        "stiffness_end_N_per_m": k_end,
+        "base_push_m_s": base_push_m_s,
+        "real_time_factor": rig.real_time_factor,
+        "series": {
+            "t_s": ts.tolist()[::5],
+            "force_N": ft.tolist()[::5],
+            "stiffness_N_per_m": log["k"][::5],
+            "level": lv.tolist()[::5],
+            "estimated_load_N": log["est"][::5],
+        },
+    }
+    fig, ax = figure(figsize=(8, 4.2))
+    ax.plot(ts, ft, color="C0", alpha=0.35, lw=0.6, label="F/T force (raw)")
+    kern = np.ones(25) / 25
+    ax.plot(
+        ts[12:-12],
+        np.convolve(ft, kern, mode="same")[12:-12],
+        color="C0",
+        lw=1.6,
+        label="F/T force (filtered)",
+    )
+    ax.plot(ts, log["est"], color="C2", lw=0.6, alpha=0.5, label="monitor's load (from servo torques)")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("interaction force (N)", color="C0")
+    ax2 = ax.twinx()
+    ax2.plot(ts, log["k"], color="C3", lw=1.5, label="arm stiffness")
+    ax2.set_ylabel("stiffness k_s (N/m)", color="C3")
+    ax2.set_ylim(0, 320)
+    if fold_t is not None:
+        ax.axvline(fold_t, color="k", ls="--", label=f"{sim.folded} folding")
+    if first_caution is not None:
+        ax.axvline(first_caution, color="orange", ls=":", label="caution")
+    if first_critical is not None:
+        ax.axvline(first_critical, color="red", ls=":", label="critical")
+    title = (
+        "Interaction with increasing stiffness"
+        if mode == "stiff"
+        else "Interaction with constant low stiffness"
+    )
+    ax.set_title(f"{title}: peak {res['peak_force_N']:.2f} N, {sim.folded or 'no'} fold")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    return res, fig
+
+
+def push_stiff(
+    params: Params, seed: int = 0, duration: float = 40.0, ramp_s: float = 24.0
+) -> tuple[dict[str, Any], Any]:
+    """In light contact, raise the stiffness to 290 N/m by extending the arm until it folds."""
+    return _push(
+        params,
+        seed,
+        "stiff",
+        duration,
+        k_start=200.0,
+        k_end=model_max(params),
+        preload_mm=3.0,
+        base_push_m_s=0.0,
+        ramp_s=ramp_s,
+    )
+
+
+def push_soft(
+    params: Params, seed: int = 0, duration: float = 40.0, push_m_s: float = 0.01
+) -> tuple[dict[str, Any], Any]:
+    """Keep the softest configuration and push further with the base until the arm folds."""
+    k0 = params.stiffness.k_range[0]
+    return _push(
+        params,
+        seed,
+        "soft",
+        duration,
+        k_start=k0,
+        k_end=k0,
+        preload_mm=1.0,
+        base_push_m_s=push_m_s,
+        ramp_s=1.0,
+    )
+
+
+def model_max(params: Params) -> float:
+    return params.stiffness.k_range[1]
