@@ -62,12 +62,50 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    print(
-        "pliant serve: not yet available - the onboard server and browser UI land with the "
-        "'Onboard server' issue. Try `pliant params show` meanwhile.",
-        file=sys.stderr,
-    )
-    return 2
+    import uvicorn
+    from pydantic import ValidationError
+
+    from server.app import create_app, install_log_redaction
+    from server.settings import Settings
+
+    overrides = {k: v for k, v in vars(args).items() if k in Settings.model_fields and v is not None}
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        print(f"error: {'.'.join(map(str, e['loc']))}: {e['msg']}", file=sys.stderr)
+        return 2
+    token, generated = settings.resolved_token()
+    try:
+        app = create_app(settings, token)
+    except ParamsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    install_log_redaction()
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning", access_log=False,
+                            ws_max_size=settings.max_message_bytes, lifespan="on")  # fmt: skip
+    server = uvicorn.Server(config)
+
+    # Print the one URL once the socket is bound (the port may be 0 = any free port).
+    orig_startup = server.startup
+
+    async def startup(sockets=None):  # noqa: ANN001, ANN202
+        await orig_startup(sockets)
+        port = settings.port
+        for srv in getattr(server, "servers", []):
+            for sock in srv.sockets:
+                port = sock.getsockname()[1]
+        host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+        print(
+            f"pliant: {settings.backend} backend, control loop {settings.control_rate_hz:.0f} Hz", flush=True
+        )
+        print(f"pliant: open http://{host}:{port}/?token={token}", flush=True)
+        if not generated:
+            print("pliant: token from PLIANT_TOKEN", flush=True)
+
+    server.startup = startup  # type: ignore[method-assign]
+    server.run()
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,7 +136,27 @@ def build_parser() -> argparse.ArgumentParser:
         ep.add_argument("--params", metavar="FILE", help="robot parameter file (default: the shipped one)")
         e.add_options(ep)
         ep.set_defaults(func=_cmd_experiment)
-    ss = sub.add_parser("serve", help="run the onboard server and operator UI")
+    ss = sub.add_parser(
+        "serve",
+        help="run the onboard server and operator UI",
+        description="Run the onboard server and the browser UI. Every option also reads PLIANT_<OPTION> "
+        "(e.g. PLIANT_PORT=9000); the token comes from PLIANT_TOKEN or is generated and printed.",
+    )
+    ss.add_argument("--backend", choices=["sim"], help="backend (default: sim, the built-in simulator)")
+    ss.add_argument("--host", help="bind address (default 127.0.0.1)")
+    ss.add_argument("--port", type=int, help="HTTP port (default 8000; 0 = any free port)")
+    ss.add_argument("--params", metavar="FILE", help="robot parameter file (default: the shipped one)")
+    ss.add_argument(
+        "--control-rate-hz", dest="control_rate_hz", type=float, help="control loop rate (default 250)"
+    )
+    ss.add_argument(
+        "--viser-port", dest="viser_port", type=int, help="viser's loopback port (default: any free)"
+    )
+    ss.add_argument(
+        "--sim-gust", dest="sim_gust_m_s", type=float, help="simulated gusts, m/s RMS (default 0)"
+    )
+    ss.add_argument("--sim-seed", dest="sim_seed", type=int, help="simulator seed")
+    ss.add_argument("--sim-surface-x", dest="sim_surface_x_m", help="wall ahead at this x (m), or 'none'")
     ss.set_defaults(func=_cmd_serve)
     return ap
 

@@ -1,0 +1,213 @@
+"""FastAPI app factory and lifespan: backend, control loop, command API, missions, operator UI.
+
+The UI is viser, which runs its own HTTP/websocket server; it listens on loopback only and is reached
+through this app: ``/`` checks the token and redirects to ``/ui``, which serves viser's bundled client
+pointed (``?websocket=``) at ``/viser``, a websocket proxy that checks the token before it connects
+upstream. Nothing but ``/api/health`` answers without the token.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import logging
+import re
+import urllib.parse
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Query, Request, WebSocket
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+
+from control.params import Params, default_params, load_params
+from hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
+from server.api import make_router, make_ws_router, validation_error_handler
+from server.commands import Commands
+from server.controller import Controller, Phase, Targets
+from server.loop import ControlLoop
+from server.missions import MissionRunner
+from server.settings import Settings
+
+log = logging.getLogger("pliant")
+
+
+class _RedactToken(logging.Filter):
+    """Tokens never reach a log line (uvicorn's access log prints query strings)."""
+
+    _re = re.compile(r"(token=)[^&\s\"']+", re.IGNORECASE)
+    _bearer = re.compile(r"(bearer\s+)\S+", re.IGNORECASE)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.args:
+            record.args = (
+                tuple(self._scrub(a) for a in record.args) if isinstance(record.args, tuple) else record.args
+            )
+        record.msg = self._scrub(record.msg)
+        return True
+
+    def _scrub(self, x: Any) -> Any:
+        if isinstance(x, str):
+            return self._bearer.sub(r"\1<redacted>", self._re.sub(r"\1<redacted>", x))
+        return x
+
+
+def install_log_redaction() -> None:
+    f = _RedactToken()
+    for name in ("uvicorn", "uvicorn.access", "uvicorn.error", "pliant", ""):
+        lg = logging.getLogger(name)
+        if not any(isinstance(x, _RedactToken) for x in lg.filters):
+            lg.addFilter(f)
+        for h in lg.handlers:
+            if not any(isinstance(x, _RedactToken) for x in h.filters):
+                h.addFilter(f)
+
+
+def build_simulator(params: Params, s: Settings) -> Simulator:
+    surface = None
+    if s.sim_surface_x_m is not None:
+        surface = Surface((s.sim_surface_x_m, 0.0, -1.0), (-1.0, 0.0, 0.0))
+    cfg = SimConfig(
+        seed=s.sim_seed, gust_m_s=s.sim_gust_m_s, surface=surface, start_hovering=not s.sim_start_landed
+    )
+    return Simulator(params, cfg)
+
+
+def create_app(settings: Settings | None = None, token: str | None = None) -> FastAPI:
+    """The app. ``token`` overrides the settings' one (tests); otherwise it is read or generated."""
+    s = settings or Settings()
+    tok = token or s.resolved_token()[0]
+    params = load_params(s.params) if s.params else default_params()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        install_log_redaction()
+        sim = build_simulator(params, s)
+        controller = Controller(params, SimFlight(sim), SimArm(sim), Targets())
+        if s.sim_start_landed:
+            controller.phase = Phase.IDLE
+        loop = ControlLoop(params, controller, s.control_rate_hz, sim=sim, deadman_s=s.deadman_s)
+        loop.start()
+        commands = Commands(loop, params, s)
+        app.state.loop = loop
+        app.state.sim = sim
+        app.state.commands = commands
+        app.state.missions = MissionRunner(commands)
+        app.state.ui = None
+        if s.ui:
+            from web.ui import OperatorUI
+
+            app.state.ui = OperatorUI(commands, loop, params, app.state.missions, asyncio.get_running_loop(),
+                                      port=s.viser_port)  # fmt: skip
+        try:
+            yield
+        finally:
+            await app.state.missions.stop()
+            if app.state.ui is not None:
+                app.state.ui.stop()
+            loop.stop()
+
+    app = FastAPI(title="pliant", version="0.1.0", lifespan=lifespan,
+                  description="Ground control for the overactuated aerial manipulator with an origami delta arm. "
+                  "All routes except /api/health need `Authorization: Bearer <token>`.")  # fmt: skip
+    app.state.settings = s
+    app.state.params = params
+    app.state.token = tok
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
+
+    @app.middleware("http")
+    async def limit_body(request: Request, call_next: Any) -> Response:
+        cl = request.headers.get("content-length")
+        if cl is not None and cl.isdigit() and int(cl) > s.max_message_bytes:
+            return JSONResponse({"detail": f"request body over {s.max_message_bytes} bytes"}, status_code=413)
+        return await call_next(request)
+
+    app.include_router(make_router(tok))
+    app.include_router(make_ws_router(tok))
+
+    def _ok(t: str | None) -> bool:
+        return bool(t) and hmac.compare_digest(t.encode(), tok.encode())  # type: ignore[union-attr]
+
+    @app.get("/", include_in_schema=False)
+    def root(request: Request, token: str | None = Query(None)) -> Response:
+        if not _ok(token):
+            return HTMLResponse("<h1>pliant</h1><p>Open the URL printed at start-up (it carries the token).</p>",
+                                status_code=401)  # fmt: skip
+        host = request.headers.get("host", f"{s.host}:{s.port}")
+        scheme = "wss" if request.url.scheme == "https" else "ws"
+        ws_url = f"{scheme}://{host}/viser?token={urllib.parse.quote(token or '')}"
+        q = urllib.parse.urlencode({"token": token, "websocket": ws_url})
+        return RedirectResponse(f"/ui?{q}", status_code=307)
+
+    @app.get("/ui", include_in_schema=False)
+    def ui(token: str | None = Query(None)) -> Response:
+        if not _ok(token):
+            return HTMLResponse("missing or wrong token", status_code=401)
+        return HTMLResponse(_viser_index(), headers={"Cache-Control": "no-store"})
+
+    @app.websocket("/viser")
+    async def viser_proxy(ws: WebSocket, token: str | None = Query(None)) -> None:
+        if not _ok(token):
+            await ws.close(code=4401, reason="missing or wrong token")
+            return
+        ui_ = ws.app.state.ui
+        if ui_ is None:
+            await ws.close(code=4404, reason="UI disabled")
+            return
+        await proxy_websocket(ws, ui_.port, s.max_message_bytes)
+
+    return app
+
+
+def _viser_index() -> str:
+    import viser
+
+    return (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text(encoding="utf-8")
+
+
+async def proxy_websocket(ws: WebSocket, port: int, max_bytes: int) -> None:
+    """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol."""
+    import websockets
+
+    protos = list(ws.scope.get("subprotocols") or [])
+    try:
+        up = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=protos or None,  # type: ignore[arg-type]
+                                      max_size=None, compression=None, open_timeout=5)  # fmt: skip
+    except Exception as exc:  # noqa: BLE001
+        await ws.close(code=1011, reason=f"UI backend unavailable: {type(exc).__name__}")
+        return
+    await ws.accept(subprotocol=up.subprotocol)
+
+    async def client_to_viser() -> None:
+        while True:
+            msg = await ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                return
+            data = msg.get("bytes")
+            if data is None:
+                data = msg.get("text")
+            if data is None:
+                continue
+            if len(data) > max_bytes:  # oversize: drop it (viser's client messages are small)
+                continue
+            await up.send(data)
+
+    async def viser_to_client() -> None:
+        async for m in up:
+            if isinstance(m, bytes):
+                await ws.send_bytes(m)
+            else:
+                await ws.send_text(m)
+
+    tasks = [asyncio.create_task(client_to_viser()), asyncio.create_task(viser_to_client())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await up.close()
+        with contextlib.suppress(Exception):
+            await ws.close()

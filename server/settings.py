@@ -1,0 +1,49 @@
+"""Server settings: command-line options, each also read from a ``PLIANT_*`` environment variable."""
+
+from __future__ import annotations
+
+import secrets
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """``pliant serve`` settings. Every field reads ``PLIANT_<NAME>`` (e.g. ``PLIANT_PORT``)."""
+
+    model_config = SettingsConfigDict(env_prefix="PLIANT_", extra="ignore")
+
+    backend: Literal["sim"] = Field("sim", description="backend: the built-in simulator")
+    host: str = Field("127.0.0.1", description="address to bind (loopback by default)")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
+    params: str | None = Field(None, description="robot parameter file (TOML); default: the shipped one")
+    token: str | None = Field(None, description="API token; generated and printed at start when unset")
+    control_rate_hz: float = Field(250.0, ge=10.0, le=2000.0, description="pose control, allocation, IK rate")
+    viser_port: int = Field(0, ge=0, le=65535, description="viser's loopback port (0 = any free port)")
+    ui: bool = Field(True, description="start the viser operator UI")
+    # Simulator world.
+    sim_seed: int = Field(0, description="simulator seed")
+    sim_gust_m_s: float = Field(0.0, ge=0.0, le=10.0, description="simulated gusts, m/s RMS")
+    sim_surface_x_m: float | None = Field(
+        1.2, description="a wall at this x (north, m) facing the robot; none: no wall"
+    )
+    sim_start_landed: bool = Field(True, description="start on the ground (take off from the UI or API)")
+    # Safety limits on operator targets.
+    geofence_xy_m: float = Field(10.0, gt=0.0, description="targets within |x|, |y| <= this, m")
+    altitude_max_m: float = Field(5.0, gt=0.0, description="highest target altitude, m")
+    altitude_min_m: float = Field(0.3, ge=0.0, description="lowest flying target altitude, m")
+    pitch_max_deg: float = Field(30.0, gt=0.0, le=60.0, description="largest pitch reference, deg")
+    deadman_s: float = Field(0.5, gt=0.0, le=10.0, description="teleop: no message for this long -> hold")
+    max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
+
+    @field_validator("sim_surface_x_m", mode="before")
+    @classmethod
+    def _none_surface(cls, v: object) -> object:
+        return None if isinstance(v, str) and v.strip().lower() in ("", "none", "off") else v
+
+    def resolved_token(self) -> tuple[str, bool]:
+        """(token, generated?)"""
+        if self.token:
+            return self.token, False
+        return secrets.token_urlsafe(24), True

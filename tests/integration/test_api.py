@@ -1,0 +1,171 @@
+"""The HTTP and WebSocket API, in-process on the simulator (real FastAPI app, real control loop)."""
+
+import json
+import math
+import time
+
+import pytest
+from starlette.websockets import WebSocketDisconnect
+
+from control.params import default_params
+from tests.integration.conftest import TOKEN
+
+
+def wait_for(client, pred, timeout=15.0, poll=0.05):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = client.get("/api/state").json()
+        if pred(s):
+            return s
+        time.sleep(poll)
+    raise AssertionError(f"condition not met in {timeout} s; last state phase={s['phase']} p={s['p_WB']}")
+
+
+def fly(client, alt=1.0):
+    assert client.post("/api/vehicle/arm").status_code == 200
+    r = client.post("/api/vehicle/takeoff", json={"altitude_m": alt})
+    assert r.status_code == 200, r.text
+    return wait_for(client, lambda s: s["phase"] == "flying" and abs(s["p_WB"][2] + alt) < 0.05)
+
+
+def test_api_health_is_open_and_everything_else_needs_the_token(client):
+    anon = {"Authorization": ""}
+    assert client.get("/api/health", headers=anon).json()["ok"] is True
+    for method, path in [
+        ("get", "/api/state"),
+        ("get", "/api/params"),
+        ("post", "/api/vehicle/arm"),
+        ("post", "/api/missions"),
+        ("get", "/api/missions/m1"),
+    ]:
+        assert getattr(client, method)(path, headers=anon).status_code == 401, path
+        assert getattr(client, method)(path, headers={"Authorization": "Bearer wrong"}).status_code == 401, (
+            path
+        )
+    assert client.get("/", headers=anon).status_code == 401
+    assert client.get("/ui", headers=anon).status_code == 401
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with client.websocket_connect("/ws/state", headers=anon) as ws:
+            ws.receive_text()
+    assert exc.value.code == 4401
+
+
+def test_api_state_and_params(client):
+    s = client.get("/api/state").json()
+    assert s["phase"] == "idle" and s["landed"] and not s["armed"]
+    assert s["loop"]["rate_hz"] == 250.0
+    p = client.get("/api/params").json()
+    assert p["vehicle"]["mass"] == 2.0 and "vehicle.mass" in p["sources"]
+
+
+def test_api_take_off_move_and_change_stiffness(client):
+    fly(client)
+    # move the end effector in the world: within reach, the arm moves
+    s = client.get("/api/state").json()
+    target = [s["ee_ref_W"][0] + 0.02, s["ee_ref_W"][1] - 0.01, s["ee_ref_W"][2]]
+    r = client.post("/api/ee/target", json={"p_WE_m": target}).json()
+    assert r["ok"] and r["applied"]["moved"] == "arm"
+    s = wait_for(client, lambda s: s["ee_W"] is not None and math.dist(s["ee_W"], target) < 0.01)
+    # stiffness -> arm height through the stiffness model
+    r = client.post("/api/arm/stiffness", json={"k_N_per_m": 250}).json()
+    h = default_params().stiffness.height_for(250) * 1e3
+    assert r["applied"]["height_mm"] == pytest.approx(h, abs=0.01)
+    s = wait_for(client, lambda s: s["p_DE_meas"] and abs(s["p_DE_meas"][2] * 1e3 - h) < 2.0)
+    assert s["stiffness_N_per_m"] == pytest.approx(250, abs=5)
+    # far target: the body moves, the arm keeps its reference
+    r = client.post("/api/ee/target", json={"p_WE_m": [0.0, 0.5, -1.0]}).json()
+    assert r["applied"]["moved"] == "body"
+    # land
+    assert client.post("/api/vehicle/land").status_code == 200
+    wait_for(client, lambda s: s["landed"] and s["phase"] == "idle", timeout=20)
+
+
+def test_api_unreachable_arm_target_is_clamped_with_a_warning(client):
+    r = client.post("/api/arm/target", json={"p_DE_m": [0.0, 0.0, 0.5]}).json()
+    assert r["ok"] and r["applied"]["clamped"]
+    assert "outside the workspace" in r["warnings"][0]
+    assert r["applied"]["p_DE"][2] < 0.2
+
+
+@pytest.mark.parametrize(
+    "path, body",
+    [
+        ("/api/arm/target", '{"p_DE_m": [0, 0, NaN]}'),
+        ("/api/arm/target", '{"p_DE_m": [0, 0, Infinity]}'),
+        ("/api/arm/target", '{"p_DE_m": [0, 0]}'),
+        ("/api/arm/target", '{"p_DE_m": "up"}'),
+        ("/api/arm/target", '{"p_DE_m": [0, 0, 0.1], "extra": 1}'),
+        ("/api/arm/target", '{"p_DE_m": [0, 0, 0.1'),
+        ("/api/arm/stiffness", '{"k_N_per_m": 1000}'),
+        ("/api/arm/stiffness", '{"k_N_per_m": -1e309}'),
+        ("/api/ee/target", '{"p_WE_m": [1, 2, 3], "mode": "fly"}'),
+        ("/api/vehicle/kill", "{}"),
+        ("/api/vehicle/kill", '{"confirm": false}'),
+        ("/api/missions", '{"steps": []}'),
+        ("/api/missions", '{"steps": [{"type": "teleport"}]}'),
+        ("/api/body/attitude", '{"pitch_deg": 80}'),
+    ],
+)
+def test_api_bad_input_gets_422_with_a_message(client, path, body):
+    before = client.get("/api/state").json()["p_DE_ref"]
+    r = client.post(path, content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422, (path, body, r.text)
+    assert r.json()["detail"]
+    assert client.get("/api/state").json()["p_DE_ref"] == before  # nothing changed
+
+
+def test_api_oversize_body_is_rejected(client):
+    r = client.post(
+        "/api/arm/target", content=b"{" + b" " * 100_000 + b"}", headers={"content-type": "application/json"}
+    )
+    assert r.status_code == 413
+
+
+def test_api_commands_in_the_wrong_phase_get_409(client):
+    assert client.post("/api/vehicle/takeoff", json={"altitude_m": 1}).status_code == 409  # not armed
+    assert client.post("/api/vehicle/land").status_code == 409
+    assert client.post("/api/body/target", json={"p_WB_m": [0, 0, -1]}).status_code == 409
+
+
+def test_api_kill_needs_confirmation_and_stops_the_motors(client):
+    fly(client)
+    assert client.post("/api/vehicle/kill", json={}).status_code == 422
+    r = client.post("/api/vehicle/kill", json={"confirm": True})
+    assert r.status_code == 200
+    s = wait_for(client, lambda s: s["phase"] == "killed")
+    assert not s["armed"]
+    assert client.post("/api/vehicle/arm").status_code == 409
+
+
+def test_api_ws_state_streams_at_the_requested_rate(client):
+    with client.websocket_connect(f"/ws/state?token={TOKEN}&rate_hz=20") as ws:
+        t0 = time.monotonic()
+        seqs = [json.loads(ws.receive_text())["seq"] for _ in range(10)]
+        dt = time.monotonic() - t0
+    assert seqs == sorted(seqs) and len(set(seqs)) == 10
+    assert 0.3 < dt < 1.5  # ~0.5 s for 10 messages at 20 Hz
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with client.websocket_connect(f"/ws/state?token={TOKEN}&rate_hz=1e9") as ws:
+            ws.receive_text()
+    assert exc.value.code == 4422
+
+
+def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):
+    fly(client)
+    with client.websocket_connect("/ws/teleop", headers={"Authorization": f"Bearer {TOKEN}"}) as ws:
+        ws.send_text(json.dumps({"p_DE_m": [0.01, 0.0, 0.15], "id": 7}))
+        r = ws.receive_json()
+        assert r["ok"] and r["id"] == 7
+        ws.send_text('{"p_DE_m": [0, NaN, 0.1]}')
+        assert ws.receive_json()["status"] == 422
+        ws.send_text("not json")
+        assert ws.receive_json()["status"] == 422
+        ws.send_text('{"p_DE_m": [0, 0, 0.1], "x": ' + "1" * 70000 + "}")
+        assert ws.receive_json()["status"] == 413
+        wait_for(client, lambda s: s["p_DE_meas"] and abs(s["p_DE_meas"][2] - 0.15) < 0.003)
+        # now go silent: the deadman holds the robot
+        s = wait_for(client, lambda s: s["teleop"]["deadman_tripped"], timeout=3.0)
+        assert any("deadman" in w for w in s["warnings"])
+        ws.send_text('{"heartbeat": true}')
+        assert ws.receive_json()["ok"]
+        assert not client.get("/api/state").json()["teleop"]["deadman_tripped"]
