@@ -79,8 +79,11 @@ def make_router(token: str) -> APIRouter:
         h = request.headers.get("authorization", "")
         given = h[7:] if h.lower().startswith("bearer ") else ""
         if not given or not hmac.compare_digest(given.encode(), token.encode()):
-            raise HTTPException(401, "missing or wrong token (send 'Authorization: Bearer <token>')",
-                                headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
+            raise HTTPException(
+                401,
+                "missing or wrong token (send 'Authorization: Bearer <token>')",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
 
     r = APIRouter(prefix="/api")
     auth = [Depends(require_token)]
@@ -204,8 +207,9 @@ def make_ws_router(token: str) -> APIRouter:
         return bool(given) and hmac.compare_digest(given.encode(), token.encode())
 
     @r.websocket("/ws/state")
-    async def ws_state(ws: WebSocket, token_q: str | None = Query(None, alias="token"),
-                       rate_hz: float = Query(30.0)) -> None:  # fmt: skip
+    async def ws_state(
+        ws: WebSocket, token_q: str | None = Query(None, alias="token"), rate_hz: float = Query(30.0)
+    ) -> None:
         if not ok_token(ws, token_q):
             await ws.close(code=4401, reason="missing or wrong token")
             return
@@ -261,8 +265,15 @@ def make_ws_router(token: str) -> APIRouter:
                         res = await asyncio.to_thread(c.set_ee_target, msg.p_WE_m, msg.mode)
                     else:
                         res = CommandResult(message="heartbeat")
-                    await ws.send_json({"ok": True, "seq": seq, "id": msg.id, "warnings": res.warnings,
-                                        "applied": res.applied})  # fmt: skip
+                    await ws.send_json(
+                        {
+                            "ok": True,
+                            "seq": seq,
+                            "id": msg.id,
+                            "warnings": res.warnings,
+                            "applied": res.applied,
+                        }
+                    )
                 except CommandError as exc:
                     await ws.send_json(
                         {"ok": False, "seq": seq, "id": msg.id, "status": exc.status, "error": str(exc)}

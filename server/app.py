@@ -99,8 +99,9 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
         if s.ui:
             from web.ui import OperatorUI
 
-            app.state.ui = OperatorUI(commands, loop, params, app.state.missions, asyncio.get_running_loop(),
-                                      port=s.viser_port)  # fmt: skip
+            app.state.ui = OperatorUI(
+                commands, loop, params, app.state.missions, asyncio.get_running_loop(), port=s.viser_port
+            )
         try:
             yield
         finally:
@@ -109,9 +110,13 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
                 app.state.ui.stop()
             loop.stop()
 
-    app = FastAPI(title="pliant", version="0.1.0", lifespan=lifespan,
-                  description="Ground control for the overactuated aerial manipulator with an origami delta arm. "
-                  "All routes except /api/health need `Authorization: Bearer <token>`.")  # fmt: skip
+    app = FastAPI(
+        title="pliant",
+        version="0.1.0",
+        lifespan=lifespan,
+        description="Ground control for the overactuated aerial manipulator with an origami delta arm. "
+        "All routes except /api/health need `Authorization: Bearer <token>`.",
+    )
     app.state.settings = s
     app.state.params = params
     app.state.token = tok
@@ -133,8 +138,10 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
     @app.get("/", include_in_schema=False)
     def root(request: Request, token: str | None = Query(None)) -> Response:
         if not _ok(token):
-            return HTMLResponse("<h1>pliant</h1><p>Open the URL printed at start-up (it carries the token).</p>",
-                                status_code=401)  # fmt: skip
+            return HTMLResponse(
+                "<h1>pliant</h1><p>Open the URL printed at start-up (it carries the token).</p>",
+                status_code=401,
+            )
         host = request.headers.get("host", f"{s.host}:{s.port}")
         scheme = "wss" if request.url.scheme == "https" else "ws"
         ws_url = f"{scheme}://{host}/viser?token={urllib.parse.quote(token or '')}"
@@ -173,8 +180,13 @@ async def proxy_websocket(ws: WebSocket, port: int, max_bytes: int) -> None:
 
     protos = list(ws.scope.get("subprotocols") or [])
     try:
-        up = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=protos or None,  # type: ignore[arg-type]
-                                      max_size=None, compression=None, open_timeout=5)  # fmt: skip
+        up = await websockets.connect(
+            f"ws://127.0.0.1:{port}",
+            subprotocols=protos or None,  # type: ignore[arg-type]
+            max_size=None,
+            compression=None,
+            open_timeout=5,
+        )
     except Exception as exc:  # noqa: BLE001
         await ws.close(code=1011, reason=f"UI backend unavailable: {type(exc).__name__}")
         return

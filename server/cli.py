@@ -82,8 +82,15 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     install_log_redaction()
-    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning", access_log=False,
-                            ws_max_size=settings.max_message_bytes, lifespan="on")  # fmt: skip
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        access_log=False,
+        ws_max_size=settings.max_message_bytes,
+        lifespan="on",
+    )
     server = uvicorn.Server(config)
 
     # Print the one URL once the socket is bound (the port may be 0 = any free port).

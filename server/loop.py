@@ -109,8 +109,14 @@ def _finite_json(x: Any) -> Any:
 class ControlLoop:
     """Runs the controller at a fixed rate in its own thread."""
 
-    def __init__(self, params: Params, controller: Controller, rate_hz: float, sim: Simulator | None = None,
-                 deadman_s: float = 0.5) -> None:  # fmt: skip
+    def __init__(
+        self,
+        params: Params,
+        controller: Controller,
+        rate_hz: float,
+        sim: Simulator | None = None,
+        deadman_s: float = 0.5,
+    ) -> None:
         self.params = params
         self.controller = controller
         self.sim = sim
@@ -184,8 +190,9 @@ class ControlLoop:
     def wait_snapshot(self, after_seq: int, timeout: float = 1.0) -> Snapshot:
         """Block until a snapshot newer than ``after_seq`` is published (for threads and tests)."""
         with self._snapshot_event:
-            self._snapshot_event.wait_for(lambda: self._snapshot is not None and self._snapshot.seq > after_seq,
-                                          timeout)  # fmt: skip
+            self._snapshot_event.wait_for(
+                lambda: self._snapshot is not None and self._snapshot.seq > after_seq, timeout
+            )
         return self.snapshot()
 
     def warn(self, text: str) -> None:
@@ -272,8 +279,16 @@ class ControlLoop:
             return a[min(len(a) - 1, int(f * len(a)))] if a else 0.0
 
         elapsed = time.perf_counter() - self._t_start if self._ticks else 0.0
-        return LoopStats(self.rate_hz, self._ticks, 1e3 * elapsed / self._ticks if self._ticks else 0.0,
-                         q(j, 0.5), q(j, 0.99), j[-1] if j else 0.0, self._overruns, q(c, 0.5))  # fmt: skip
+        return LoopStats(
+            self.rate_hz,
+            self._ticks,
+            1e3 * elapsed / self._ticks if self._ticks else 0.0,
+            q(j, 0.5),
+            q(j, 0.99),
+            j[-1] if j else 0.0,
+            self._overruns,
+            q(c, 0.5),
+        )
 
     def _cached_stats(self) -> LoopStats:
         # Sorting the jitter window costs ~1 ms: refresh the statistics ten times a second.
@@ -306,14 +321,30 @@ class ControlLoop:
         fold = None
         if out is not None and out.folding is not None:
             f = out.folding
-            fold = {"level": f.level, "knee_margin": f.knee_margin, "ankle_margin": f.ankle_margin, "mode": f.mode,
-                    "load_N": f.load_N, "knee_force_N": f.knee_force_N, "ankle_force_N": f.ankle_force_N,
-                    "compression_to_fold_mm": f.compression_to_fold_m * 1e3, "reason": f.reason}  # fmt: skip
+            fold = {
+                "level": f.level,
+                "knee_margin": f.knee_margin,
+                "ankle_margin": f.ankle_margin,
+                "mode": f.mode,
+                "load_N": f.load_N,
+                "knee_force_N": f.knee_force_N,
+                "ankle_force_N": f.ankle_force_N,
+                "compression_to_fold_mm": f.compression_to_fold_m * 1e3,
+                "reason": f.reason,
+            }
         act: dict[str, Any] = {}
         if out is not None:
-            act = {"T12_N": out.T12, "T34_N": out.T34, "T5_N": out.T5, "alpha0_deg": math.degrees(out.alpha0),
-                   "alpha1_deg": math.degrees(out.alpha1), "omega_rad_s": list(out.omega),
-                   "saturated": out.saturated, "limited": list(out.limited), "sent": r.sent_actuators is not None}  # fmt: skip
+            act = {
+                "T12_N": out.T12,
+                "T34_N": out.T34,
+                "T5_N": out.T5,
+                "alpha0_deg": math.degrees(out.alpha0),
+                "alpha1_deg": math.degrees(out.alpha1),
+                "omega_rad_s": list(out.omega),
+                "saturated": out.saturated,
+                "limited": list(out.limited),
+                "sent": r.sent_actuators is not None,
+            }
         m = P.vehicle.mass
         used = self.sim.energy_Wh if self.sim is not None else None
         rem_s = (
@@ -331,16 +362,51 @@ class ControlLoop:
         if self.sim is not None:
             tr = self.sim.truth()
             surf = self.sim.config.surface
-            sim = {"p_WB_true": tr.p_WB, "ee_W_true": tr.p_WE, "contact_force_N": tr.contact_normal_N,
-                   "ft_force_N": tr.ft_normal_N, "folded": tr.folded, "surface": None if surf is None else
-                   {"point_W": surf.point_W, "normal_W": surf.normal_W}}  # fmt: skip
+            sim = {
+                "p_WB_true": tr.p_WB,
+                "ee_W_true": tr.p_WE,
+                "contact_force_N": tr.contact_normal_N,
+                "ft_force_N": tr.ft_normal_N,
+                "folded": tr.folded,
+                "surface": None if surf is None else {"point_W": surf.point_W, "normal_W": surf.normal_W},
+            }
         teleop = {"active": self.teleop_last is not None, "deadman_tripped": self.teleop_tripped}
         height_mm = z * 1e3
         return Snapshot(
-            self._seq, vs.t_s, time.time(), r.phase.value, vs.armed, vs.landed, vs.link.value, vs.p_WB, vs.v_WB,
-            vs.q_WB, eul, r.body_ref, math.degrees(tg.pitch), math.degrees(tg.yaw), tg.compensate, tg.p_DE,
-            out.p_DE_cmd if out else tg.p_DE, p_meas, ast.theta, out.theta_cmd if out else None,
-            out.arm_clamped if out else False, out.arm_reason if out else "", ee_W, ee_ref, k_now, height_mm, fold,
-            out.f_contact_D if out else (0.0, 0.0, 0.0), act, batt, servos, self._cached_stats(), teleop,
-            tuple(self.warnings), r.error, sim,
-        )  # fmt: skip
+            self._seq,
+            vs.t_s,
+            time.time(),
+            r.phase.value,
+            vs.armed,
+            vs.landed,
+            vs.link.value,
+            vs.p_WB,
+            vs.v_WB,
+            vs.q_WB,
+            eul,
+            r.body_ref,
+            math.degrees(tg.pitch),
+            math.degrees(tg.yaw),
+            tg.compensate,
+            tg.p_DE,
+            out.p_DE_cmd if out else tg.p_DE,
+            p_meas,
+            ast.theta,
+            out.theta_cmd if out else None,
+            out.arm_clamped if out else False,
+            out.arm_reason if out else "",
+            ee_W,
+            ee_ref,
+            k_now,
+            height_mm,
+            fold,
+            out.f_contact_D if out else (0.0, 0.0, 0.0),
+            act,
+            batt,
+            servos,
+            self._cached_stats(),
+            teleop,
+            tuple(self.warnings),
+            r.error,
+            sim,
+        )

@@ -121,8 +121,21 @@ class MissionStatus:
     log: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("id", "name", "state", "step_index", "step_type", "progress",
-                                              "message", "started_at", "ended_at", "log")}  # fmt: skip
+        return {
+            k: getattr(self, k)
+            for k in (
+                "id",
+                "name",
+                "state",
+                "step_index",
+                "step_type",
+                "progress",
+                "message",
+                "started_at",
+                "ended_at",
+                "log",
+            )
+        }
 
 
 class MissionAbort(Exception):
@@ -191,8 +204,9 @@ class MissionRunner:
                 if "folding risk" in f["reason"] or f["level"] == "critical":
                     raise MissionAbort(f"folding {lv}: {f['reason']}")
 
-    async def _wait(self, spec: MissionSpec, st: MissionStatus, seconds: float, t0: float, total: float,
-                    until: Any = None) -> bool:  # fmt: skip
+    async def _wait(
+        self, spec: MissionSpec, st: MissionStatus, seconds: float, t0: float, total: float, until: Any = None
+    ) -> bool:
         """Wait ``seconds`` (or until ``until()`` is true), checking aborts; True if ``until`` fired."""
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -257,8 +271,14 @@ class MissionRunner:
                 raise CommandError(f"take-off did not complete in {step.timeout_s:.0f} s")
         elif isinstance(step, GotoStep):
             await self._cmd(c.set_body_target, step.p_WB)
-            ok = await self._wait(spec, st, step.timeout_s, t0, step.timeout_s,
-                                  lambda: math.dist(self._snap().p_WB, step.p_WB) < step.tolerance_m)  # fmt: skip
+            ok = await self._wait(
+                spec,
+                st,
+                step.timeout_s,
+                t0,
+                step.timeout_s,
+                lambda: math.dist(self._snap().p_WB, step.p_WB) < step.tolerance_m,
+            )
             if not ok:
                 raise CommandError(f"goto did not reach {list(step.p_WB)} within {step.tolerance_m} m")
         elif isinstance(step, SetPitchStep):

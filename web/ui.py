@@ -75,8 +75,15 @@ class OperatorUI:
     PLOT_HZ = 5.0
     PLOT_WINDOW_S = 20.0
 
-    def __init__(self, commands: Commands, loop: ControlLoop, params: Params, missions: MissionRunner,
-                 app_loop: asyncio.AbstractEventLoop, port: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        commands: Commands,
+        loop: ControlLoop,
+        params: Params,
+        missions: MissionRunner,
+        app_loop: asyncio.AbstractEventLoop,
+        port: int = 0,
+    ) -> None:
         import viser
 
         self.commands = commands
@@ -141,8 +148,13 @@ class OperatorUI:
             "/ned/body/thrust", points=np.zeros((3, 2, 3)), colors=(255, 80, 0), line_width=4.0
         )
         m = P.mount
-        self.delta = sc.add_frame("/ned/body/delta", position=tuple(m.p_BD.tolist()),
-                                  wxyz=tuple(_rot_to_wxyz(m.R_BD)), axes_length=0.05, axes_radius=0.002)  # fmt: skip
+        self.delta = sc.add_frame(
+            "/ned/body/delta",
+            position=tuple(m.p_BD.tolist()),
+            wxyz=tuple(_rot_to_wxyz(m.R_BD)),
+            axes_length=0.05,
+            axes_radius=0.002,
+        )
         sc.add_cylinder("/ned/body/delta/base", radius=P.delta.r_D * 1.1, height=0.006, color=(200, 200, 200))
         self.legs = sc.add_line_segments(
             "/ned/body/delta/legs", points=np.zeros((15, 2, 3)), colors=(230, 230, 60), line_width=3.0
@@ -213,8 +225,13 @@ class OperatorUI:
             self.s_height = gui.add_slider(
                 "Arm height (mm)", min=round(z_lo), max=round(z_hi), step=0.5, initial_value=137.5
             )
-            self.s_stiff = gui.add_slider("Stiffness (N/m)", min=round(k_lo), max=round(k_hi), step=1.0,
-                                          initial_value=round(P.stiffness.stiffness(0.1375)))  # fmt: skip
+            self.s_stiff = gui.add_slider(
+                "Stiffness (N/m)",
+                min=round(k_lo),
+                max=round(k_hi),
+                step=1.0,
+                initial_value=round(P.stiffness.stiffness(0.1375)),
+            )
             self.c_comp = gui.add_checkbox("Compensate body motion", initial_value=True)
             self.gizmo_mode = gui.add_dropdown(
                 "Target gizmo moves", options=("auto", "arm", "body"), initial_value="auto"
@@ -223,8 +240,13 @@ class OperatorUI:
         self.s_stiff.on_update(self._on_stiffness)
         self.c_comp.on_update(lambda ev: self._cmd(ev, self.commands.set_compensation, self.c_comp.value))
         with gui.add_folder("Attitude"):
-            self.s_pitch = gui.add_slider("Pitch (deg)", min=-self.commands.settings.pitch_max_deg,
-                                          max=self.commands.settings.pitch_max_deg, step=0.5, initial_value=0.0)  # fmt: skip
+            self.s_pitch = gui.add_slider(
+                "Pitch (deg)",
+                min=-self.commands.settings.pitch_max_deg,
+                max=self.commands.settings.pitch_max_deg,
+                step=0.5,
+                initial_value=0.0,
+            )
             self.s_yaw = gui.add_slider("Yaw (deg)", min=-180.0, max=180.0, step=1.0, initial_value=0.0)
         self.s_pitch.on_update(
             lambda ev: self._guarded(ev, self.commands.set_attitude, self.s_pitch.value, None)
@@ -238,12 +260,24 @@ class OperatorUI:
             self.p_ankle = gui.add_progress_bar(100.0, color="green")
         with gui.add_folder("Plots"):
             z = np.zeros(2)
-            self.plot_force = gui.add_uplot((np.array([0.0, 1.0]), z), ({"label": "t (s)"}, {"label": "contact force (N)", "stroke": "blue"}),
-                                            title="Contact force (N)", aspect=2.0)  # fmt: skip
-            self.plot_stiff = gui.add_uplot((np.array([0.0, 1.0]), z), ({"label": "t (s)"}, {"label": "stiffness (N/m)", "stroke": "red"}),
-                                            title="Arm stiffness (N/m)", aspect=2.0)  # fmt: skip
-            self.plot_err = gui.add_uplot((np.array([0.0, 1.0]), z), ({"label": "t (s)"}, {"label": "EE error (mm)", "stroke": "green"}),
-                                          title="End-effector error (mm)", aspect=2.0)  # fmt: skip
+            self.plot_force = gui.add_uplot(
+                (np.array([0.0, 1.0]), z),
+                ({"label": "t (s)"}, {"label": "contact force (N)", "stroke": "blue"}),
+                title="Contact force (N)",
+                aspect=2.0,
+            )
+            self.plot_stiff = gui.add_uplot(
+                (np.array([0.0, 1.0]), z),
+                ({"label": "t (s)"}, {"label": "stiffness (N/m)", "stroke": "red"}),
+                title="Arm stiffness (N/m)",
+                aspect=2.0,
+            )
+            self.plot_err = gui.add_uplot(
+                (np.array([0.0, 1.0]), z),
+                ({"label": "t (s)"}, {"label": "EE error (mm)", "stroke": "green"}),
+                title="End-effector error (mm)",
+                aspect=2.0,
+            )
         with gui.add_folder("Missions"):
             self.d_mission = gui.add_dropdown(
                 "Mission", options=tuple(EXAMPLE_MISSIONS), initial_value=next(iter(EXAMPLE_MISSIONS))
@@ -376,11 +410,27 @@ class OperatorUI:
                 self.g34.wxyz = _rot_y_wxyz(math.radians(a["alpha0_deg"]))
                 v = P.vehicle
                 sc = 0.01  # m per N
-                self.thrust.points = np.array([
-                    [[0.0, -v.l1, 0.0], [-sc * a["T12_N"] * math.sin(math.radians(a["alpha1_deg"])), -v.l1, -sc * a["T12_N"] * math.cos(math.radians(a["alpha1_deg"]))]],
-                    [[0.0, v.l1, 0.0], [sc * a["T34_N"] * math.sin(math.radians(a["alpha0_deg"])), v.l1, -sc * a["T34_N"] * math.cos(math.radians(a["alpha0_deg"]))]],
-                    [[-v.l2, 0.0, 0.0], [-v.l2, 0.0, -sc * a["T5_N"]]],
-                ])  # fmt: skip
+                self.thrust.points = np.array(
+                    [
+                        [
+                            [0.0, -v.l1, 0.0],
+                            [
+                                -sc * a["T12_N"] * math.sin(math.radians(a["alpha1_deg"])),
+                                -v.l1,
+                                -sc * a["T12_N"] * math.cos(math.radians(a["alpha1_deg"])),
+                            ],
+                        ],
+                        [
+                            [0.0, v.l1, 0.0],
+                            [
+                                sc * a["T34_N"] * math.sin(math.radians(a["alpha0_deg"])),
+                                v.l1,
+                                -sc * a["T34_N"] * math.cos(math.radians(a["alpha0_deg"])),
+                            ],
+                        ],
+                        [[-v.l2, 0.0, 0.0], [-v.l2, 0.0, -sc * a["T5_N"]]],
+                    ]
+                )
             self.legs.points = _leg_segments(s.theta_meas, s.p_DE_meas, P)
             if s.p_DE_meas is not None:
                 self.plate.position = s.p_DE_meas
@@ -406,8 +456,13 @@ class OperatorUI:
                 self.force.colors = np.array([[col, col]], dtype=np.uint8)
             if s.sim is not None and s.sim.get("surface") is not None and self.surface is None:
                 sp = s.sim["surface"]
-                self.surface = srv.scene.add_box("/ned/surface", dimensions=(0.02, 1.5, 1.5), position=tuple(sp["point_W"]),
-                                                 color=(180, 150, 120), opacity=0.8)  # fmt: skip
+                self.surface = srv.scene.add_box(
+                    "/ned/surface",
+                    dimensions=(0.02, 1.5, 1.5),
+                    position=tuple(sp["point_W"]),
+                    color=(180, 150, 120),
+                    opacity=0.8,
+                )
         self._update_gui(s, lvl, f)
         if plots:
             self._update_plots(s)
@@ -437,8 +492,12 @@ class OperatorUI:
         if level_rank(lvl) > level_rank(self._last_level):
             for c in self.server.get_clients().values():
                 try:
-                    c.add_notification(f"Folding {lvl}", f["reason"] if f else "", color="red" if lvl == "critical" else "yellow",
-                                       auto_close_seconds=8.0)  # fmt: skip
+                    c.add_notification(
+                        f"Folding {lvl}",
+                        f["reason"] if f else "",
+                        color="red" if lvl == "critical" else "yellow",
+                        auto_close_seconds=8.0,
+                    )
                 except Exception:  # noqa: BLE001
                     pass
         self._last_level = lvl
