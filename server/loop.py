@@ -315,7 +315,7 @@ class ControlLoop:
         from control.pose import reference_rotation
 
         Rr = np.array(reference_rotation(tg.pitch, tg.yaw)).reshape(3, 3)
-        ee_ref = tuple((np.asarray(tg.p_WB) + Rr @ (mount.p_BD + mount.R_BD @ np.asarray(tg.p_DE))).tolist())
+        ee_ref = tuple((np.asarray(r.body_ref) + Rr @ (mount.p_BD + mount.R_BD @ np.asarray(tg.p_DE))).tolist())
         z = p_meas[2] if p_meas is not None else tg.p_DE[2]
         k_now = P.stiffness.stiffness_clamped(z)
         fold = None
