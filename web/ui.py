@@ -124,6 +124,9 @@ class OperatorUI:
         P = self.params
         v = P.vehicle
         sc.set_up_direction("+z")
+        # Start looking at the robot from behind-left, above its hover height (viser's world is z-up).
+        self.server.initial_camera.position = (-1.4, -1.6, 1.7)
+        self.server.initial_camera.look_at = (0.4, 0.0, 0.9)
         sc.add_frame("/ned", wxyz=(0.0, 1.0, 0.0, 0.0), show_axes=False)
         sc.add_grid("/ned/ground", width=6.0, height=6.0, position=(0.0, 0.0, 0.0), plane="xy")
         self.body = sc.add_frame("/ned/body", axes_length=0.12, axes_radius=0.004)
