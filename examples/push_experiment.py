@@ -52,8 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     with Client(a.url, a.token) as c:
         s = c.state()
         if s["sim"] is None or s["sim"]["surface"] is None:
-            print("error: this example needs the simulator with a wall ahead (pliant serve --sim-surface-x 1.2)",
-                  file=sys.stderr)
+            print(
+                "error: this example needs the simulator with a wall ahead (pliant serve --sim-surface-x 1.2)",
+                file=sys.stderr,
+            )
             return 2
 
         def watch() -> None:
@@ -82,8 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mission {done['state']}: {done['message']}")
     for line in done["log"]:
         print(f"  {line}")
-    print(f"peak F/T force {peak['force_N']:.2f} N; highest folding level {peak['level']}; "
-          f"arm {'folded (' + peak['folded'] + ')' if peak['folded'] else 'not folded'}")
+    print(
+        f"peak F/T force {peak['force_N']:.2f} N; highest folding level {peak['level']}; "
+        f"arm {'folded (' + peak['folded'] + ')' if peak['folded'] else 'not folded'}"
+    )
     return 0
 
 

@@ -43,7 +43,11 @@ _ROUTES: dict[str, tuple[str, str, Callable[..., dict[str, Any] | None]]] = {
     "set_arm_height": ("POST", "/api/arm/height", lambda height_mm: {"height_mm": height_mm}),
     "set_stiffness": ("POST", "/api/arm/stiffness", lambda k_N_per_m: {"k_N_per_m": k_N_per_m}),
     "set_compensation": ("POST", "/api/arm/compensation", lambda enabled: {"enabled": bool(enabled)}),
-    "set_ee_target": ("POST", "/api/ee/target", lambda p_WE_m, mode="auto": {"p_WE_m": list(p_WE_m), "mode": mode}),
+    "set_ee_target": (
+        "POST",
+        "/api/ee/target",
+        lambda p_WE_m, mode="auto": {"p_WE_m": list(p_WE_m), "mode": mode},
+    ),
     "set_body_target": ("POST", "/api/body/target", lambda p_WB_m: {"p_WB_m": list(p_WB_m)}),
     "set_attitude": (
         "POST",
@@ -63,7 +67,9 @@ _ROUTES: dict[str, tuple[str, str, Callable[..., dict[str, Any] | None]]] = {
 class Client:
     """Synchronous client."""
 
-    def __init__(self, base_url: str, token: str, timeout_s: float = 5.0, http: httpx.Client | None = None) -> None:
+    def __init__(
+        self, base_url: str, token: str, timeout_s: float = 5.0, http: httpx.Client | None = None
+    ) -> None:
         """``http``: an existing httpx client to use instead (e.g. FastAPI's TestClient)."""
         self._http = http or httpx.Client(base_url=base_url, timeout=timeout_s)
         self._http.headers["Authorization"] = f"Bearer {token}"
@@ -93,7 +99,9 @@ class Client:
     def abort_mission(self, mid: str) -> dict[str, Any]:
         return _check(self._http.post(f"/api/missions/{mid}/abort"))
 
-    def wait_for(self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0, poll_s: float = 0.05) -> dict[str, Any]:
+    def wait_for(
+        self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0, poll_s: float = 0.05
+    ) -> dict[str, Any]:
         """Poll the state until ``pred(state)``; raises TimeoutError with the last state's phase."""
         t0 = time.monotonic()
         while True:
@@ -119,7 +127,9 @@ class AsyncClient:
     """Asynchronous client (same methods, awaitable)."""
 
     def __init__(self, base_url: str, token: str, timeout_s: float = 5.0) -> None:
-        self._http = httpx.AsyncClient(base_url=base_url, headers={"Authorization": f"Bearer {token}"}, timeout=timeout_s)
+        self._http = httpx.AsyncClient(
+            base_url=base_url, headers={"Authorization": f"Bearer {token}"}, timeout=timeout_s
+        )
 
     async def __aenter__(self) -> AsyncClient:
         return self
@@ -145,7 +155,9 @@ class AsyncClient:
     async def abort_mission(self, mid: str) -> dict[str, Any]:
         return _check(await self._http.post(f"/api/missions/{mid}/abort"))
 
-    async def wait_for(self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0) -> dict[str, Any]:
+    async def wait_for(
+        self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0
+    ) -> dict[str, Any]:
         t0 = time.monotonic()
         while True:
             s = await self.state()

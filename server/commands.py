@@ -183,7 +183,9 @@ class Commands:
         R = np.array(
             reference_rotation(math.radians(snap.pitch_ref_deg), math.radians(snap.yaw_ref_deg))
         ).reshape(3, 3)
-        p_ref = np.asarray(snap.body_ref)  # the reference the controller holds (the body itself on the ground)
+        p_ref = np.asarray(
+            snap.body_ref
+        )  # the reference the controller holds (the body itself on the ground)
         p_DE = P.mount.R_BD.T @ (R.T @ (np.asarray(e) - p_ref) - P.mount.p_BD)
         p_t: V3 = tuple(p_DE.tolist())  # type: ignore[assignment]
         reach = ik_tuple(P.delta, *p_t)[0] == IK_OK

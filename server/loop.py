@@ -27,7 +27,6 @@ from typing import Any
 
 from control import _fast
 from control.battery import flight_time_min, remaining_time_s
-from control.frames import rot_to_euler
 from control.params import Params
 from hardware.sim import Simulator
 from server.controller import Controller, Phase, TickResult
@@ -94,6 +93,12 @@ class Snapshot:
 
         d = asdict(self)
         return _finite_json(d)
+
+
+def _euler_deg(R: _fast.Mat3) -> V3:
+    """(roll, pitch, yaw) in degrees of a row-major rotation (ZYX, as control.frames.rot_to_euler)."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[6])))
+    return (math.degrees(math.atan2(R[7], R[8])), math.degrees(pitch), math.degrees(math.atan2(R[3], R[0])))
 
 
 def _finite_json(x: Any) -> Any:
@@ -303,19 +308,17 @@ class ControlLoop:
         tg = c.targets
         self._seq += 1
         R = _fast.quat_to_mat(vs.q_WB)
-        import numpy as np
-
-        Rm = np.array(R).reshape(3, 3)
-        eul = tuple(math.degrees(a) for a in rot_to_euler(Rm))
+        eul = _euler_deg(R)
         p_meas = out.p_DE_meas if out is not None else None
         mount = P.mount
+        p_BD, R_BD = mount.p_BD_t, mount.R_BD_t
         ee_W = None
         if p_meas is not None:
-            ee_W = tuple((np.asarray(vs.p_WB) + Rm @ (mount.p_BD + mount.R_BD @ np.asarray(p_meas))).tolist())
+            ee_W = _fast.add(vs.p_WB, _fast.mv(R, _fast.add(p_BD, _fast.mv(R_BD, p_meas))))  # type: ignore[arg-type]
         from control.pose import reference_rotation
 
-        Rr = np.array(reference_rotation(tg.pitch, tg.yaw)).reshape(3, 3)
-        ee_ref = tuple((np.asarray(r.body_ref) + Rr @ (mount.p_BD + mount.R_BD @ np.asarray(tg.p_DE))).tolist())
+        Rr = reference_rotation(tg.pitch, tg.yaw)
+        ee_ref = _fast.add(r.body_ref, _fast.mv(Rr, _fast.add(p_BD, _fast.mv(R_BD, tg.p_DE))))  # type: ignore[arg-type]
         z = p_meas[2] if p_meas is not None else tg.p_DE[2]
         k_now = P.stiffness.stiffness_clamped(z)
         fold = None

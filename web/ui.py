@@ -148,7 +148,11 @@ class OperatorUI:
         self.tail = sc.add_frame("/ned/body/tail", position=(-v.l2, 0.0, 0.0), show_axes=False)
         sc.add_cylinder("/ned/body/tail/disc", radius=0.1, height=0.01, color=(220, 140, 90), opacity=0.55)
         self.thrust = sc.add_line_segments(
-            "/ned/body/thrust", points=np.zeros((3, 2, 3)), colors=(255, 80, 0), thickness=4.0, thickness_units="screen"
+            "/ned/body/thrust",
+            points=np.zeros((3, 2, 3)),
+            colors=(255, 80, 0),
+            thickness=4.0,
+            thickness_units="screen",
         )
         m = P.mount
         self.delta = sc.add_frame(
@@ -160,7 +164,11 @@ class OperatorUI:
         )
         sc.add_cylinder("/ned/body/delta/base", radius=P.delta.r_D * 1.1, height=0.006, color=(200, 200, 200))
         self.legs = sc.add_line_segments(
-            "/ned/body/delta/legs", points=np.zeros((15, 2, 3)), colors=(230, 230, 60), thickness=3.0, thickness_units="screen"
+            "/ned/body/delta/legs",
+            points=np.zeros((15, 2, 3)),
+            colors=(230, 230, 60),
+            thickness=3.0,
+            thickness_units="screen",
         )
         self.plate = sc.add_cylinder(
             "/ned/body/delta/plate", radius=P.delta.r_E, height=0.006, color=(250, 250, 250)
@@ -174,10 +182,18 @@ class OperatorUI:
         )
         self.ee_target.on_update(self._on_gizmo)
         self.force = sc.add_line_segments(
-            "/ned/force", points=np.zeros((1, 2, 3)), colors=(40, 180, 80), thickness=6.0, thickness_units="screen"
+            "/ned/force",
+            points=np.zeros((1, 2, 3)),
+            colors=(40, 180, 80),
+            thickness=6.0,
+            thickness_units="screen",
         )
         self.trail = sc.add_line_segments(
-            "/ned/trail", points=np.zeros((1, 2, 3)), colors=(150, 150, 255), thickness=1.5, thickness_units="screen"
+            "/ned/trail",
+            points=np.zeros((1, 2, 3)),
+            colors=(150, 150, 255),
+            thickness=1.5,
+            thickness_units="screen",
         )
         self.surface = None
         self._gizmo_dragging = False

@@ -215,6 +215,10 @@ class Simulator:
         self.ft = [0.0, 0.0, 0.0]
         self.last_folding: FoldingStatus | None = None
         self.servo_faults: list[str] = ["", "", ""]
+        g = P.delta
+        self._reach_bound = (
+            math.sqrt(sum(x * x for x in P.mount.p_BD_t)) + g.r_D + g.l_p + g.l_d_classical + 0.05
+        )
         # Battery.
         self.energy_Wh = 0.0
         self._weight = v.mass * v.gravity
@@ -413,6 +417,20 @@ class Simulator:
                 self.contact_N = 0.0
             self.last_folding = None
             return
+        n = surf.normal_W
+        # Far from the surface (farther than the mount plus the arm's longest reach): no contact, and
+        # no need for the arm's forward kinematics this step.
+        gap = (
+            (p[0] - surf.point_W[0]) * n[0]
+            + (p[1] - surf.point_W[1]) * n[1]
+            + (p[2] - surf.point_W[2]) * n[2]
+        )
+        if gap > self._reach_bound:
+            if self.contact_N:
+                self.contact_W = self.contact_D = (0.0, 0.0, 0.0)
+                self.contact_N = 0.0
+            self.last_folding = None
+            return
         p_DE = self.p_DE_kin
         folded = bool(self.folded)
         if folded:
@@ -425,7 +443,6 @@ class Simulator:
         self.contact_W = (0.0, 0.0, 0.0)
         self.contact_D = (0.0, 0.0, 0.0)
         self.contact_N = 0.0
-        n = surf.normal_W
         depth = -(
             (e_W[0] - surf.point_W[0]) * n[0]
             + (e_W[1] - surf.point_W[1]) * n[1]

@@ -41,7 +41,9 @@ def test_mission_push_aborts_on_the_folding_warning_before_the_fold(api):
 
 
 def test_mission_abort_by_the_operator(api):
-    m = api.start_mission({"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 30}]})
+    m = api.start_mission(
+        {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 30}]}
+    )
     api.wait_for(lambda s: s["phase"] == "flying", timeout_s=20)
     api.abort_mission(m["id"])
     done = api.wait_mission(m["id"], timeout_s=10)
@@ -69,8 +71,11 @@ def test_client_async_variant(client):
     async def go():
         transport = httpx.ASGITransport(app=client.app)
         async with AsyncClient("http://testserver", "test-token-123") as ac:
-            ac._http = httpx.AsyncClient(transport=transport, base_url="http://testserver",
-                                         headers={"Authorization": "Bearer test-token-123"})
+            ac._http = httpx.AsyncClient(
+                transport=transport,
+                base_url="http://testserver",
+                headers={"Authorization": "Bearer test-token-123"},
+            )
             s = await ac.state()
             r = await ac.set_stiffness(150)
             return s, r

@@ -33,8 +33,18 @@ def send(ws, **msg):
     ws.send_bytes(msgspec.msgpack.encode(msg))
 
 
-CAMERA = dict(type="ViewerCameraMessage", wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 2.0, 2.0), fov=1.0, near=0.01,
-              far=100.0, image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0))
+CAMERA = dict(
+    type="ViewerCameraMessage",
+    wxyz=(1.0, 0.0, 0.0, 0.0),
+    position=(2.0, 2.0, 2.0),
+    fov=1.0,
+    near=0.01,
+    far=100.0,
+    image_height=600,
+    image_width=800,
+    look_at=(0.0, 0.0, 0.0),
+    up_direction=(0.0, 0.0, 1.0),
+)
 
 
 def gui_uuid(msgs, label):
@@ -71,8 +81,19 @@ def test_viser_gui_exists_and_slider_and_gizmo_reach_the_loop(ui_client):
     with ui_client.websocket_connect(f"/viser?token={TOKEN}", subprotocols=[PROTO]) as ws:
         msgs = collect(ws)
         labels = {(m.get("props") or {}).get("label") for m in msgs}
-        for label in ("Arm", "Take off", "Land", "KILL motors...", "Arm height (mm)", "Stiffness (N/m)",
-                      "Pitch (deg)", "Yaw (deg)", "Compensate body motion", "Run mission", "Abort mission"):
+        for label in (
+            "Arm",
+            "Take off",
+            "Land",
+            "KILL motors...",
+            "Arm height (mm)",
+            "Stiffness (N/m)",
+            "Pitch (deg)",
+            "Yaw (deg)",
+            "Compensate body motion",
+            "Run mission",
+            "Abort mission",
+        ):
             assert label in labels, label
         types = {m["type"] for m in msgs}
         assert "TransformControlsMessage" in types and "GuiUplotMessage" in types
@@ -85,8 +106,14 @@ def test_viser_gui_exists_and_slider_and_gizmo_reach_the_loop(ui_client):
         s0 = ui_client.get("/api/state").json()
         target = (s0["ee_ref_W"][0] - 0.02, s0["ee_ref_W"][1], s0["ee_ref_W"][2])
         send(ws, type="TransformControlsDragStartMessage", name="/ned/ee_target", owner="")
-        send(ws, type="TransformControlsUpdateMessage", name="/ned/ee_target", wxyz=(1.0, 0.0, 0.0, 0.0),
-             position=target, owner="")
+        send(
+            ws,
+            type="TransformControlsUpdateMessage",
+            name="/ned/ee_target",
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=target,
+            owner="",
+        )
         send(ws, type="TransformControlsDragEndMessage", name="/ned/ee_target", owner="")
         # z_D points forward (x_W): 2 cm back is 2 cm less arm height (to the estimate's noise on the ground)
         wait_state(ui_client, lambda s: abs(s["p_DE_ref"][2] - (h - 0.02)) < 0.003)
