@@ -3,50 +3,20 @@
 from __future__ import annotations
 
 import json
-import socket
 import statistics
 import threading
 import time
 from typing import Any
 
-import uvicorn
+from server.embedded import EmbeddedServer
+from server.settings import Settings
 
 TOKEN = "bench-token"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class RunningServer:
+class RunningServer(EmbeddedServer):
     def __init__(self, ui: bool = True) -> None:
-        from server.app import create_app
-        from server.settings import Settings
-
-        self.port = _free_port()
-        self.app = create_app(Settings(port=self.port, token=TOKEN, ui=ui, sim_start_landed=False), TOKEN)
-        cfg = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="error", access_log=False)
-        self.server = uvicorn.Server(cfg)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-
-    def __enter__(self) -> RunningServer:
-        self.thread.start()
-        t0 = time.monotonic()
-        while not self.server.started:
-            if time.monotonic() - t0 > 20:
-                raise RuntimeError("server did not start")
-            time.sleep(0.05)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(10)
-
-    @property
-    def loop(self) -> Any:
-        return self.app.state.loop
+        super().__init__(Settings(port=0, ui=ui, sim_start_landed=False), TOKEN)
 
 
 def _q(a: list[float], f: float) -> float:
