@@ -143,8 +143,8 @@ def bench_control(quick: bool) -> list[tuple[str, str, str, str]]:
     )
 
     # Full control step: pose + allocation + coupling + IK + folding monitor, on a realistic input
-    # sequence: a body oscillating around its reference at 250 Hz, the arm measured where it was
-    # last commanded, a contact force that comes and goes.
+    # sequence: a body oscillating around its reference at 250 Hz, the arm measured (quantised, as
+    # the servos report it) where it was last commanded, a contact force that comes and goes.
     inputs = []
     dt = 0.004
     prev_theta = tuple(inverse_kinematics([0.0, 0.0, 0.13], g).theta.tolist())
@@ -169,7 +169,10 @@ def bench_control(quick: bool) -> list[tuple[str, str, str, str]]:
             (0.0, 0.0, 0.13),
         )  # type: ignore[arg-type]
         out, mem0 = control_step(inp, mem0, P, dt)
-        prev_theta = out.theta_cmd
+        # The servos report what they reached, quantised to their 0.088 deg ticks (the servo lags
+        # the command by a tick).
+        res = P.arm_servo.resolution
+        prev_theta = tuple(round(t / res) * res for t in out.theta_cmd)
         inputs.append(inp)
     mem = [ControllerMemory()]
 

@@ -86,8 +86,10 @@ def assess_tuple(
     p: FoldingParams,
     with_reason: bool = True,
     theta: tuple[float, ...] | None = None,
+    margins: WorkspaceMargins | None = None,
 ) -> FoldingStatus:
-    """Plain-float form of :func:`assess` (``theta``: the measured angles behind ``p_DE``)."""
+    """Plain-float form of :func:`assess` (``theta``: the measured angles behind ``p_DE``;
+    ``margins``: its workspace margins when already known)."""
     z = p_DE[2]
     span = model.z_max - model.z_min
     h = (z - model.z_min) / span
@@ -102,7 +104,7 @@ def assess_tuple(
     m = min(mk, ma)
     f_fold = fk if mode == "knee" else fa
     to_fold = max(f_fold - load, 0.0) / k
-    ws = margins_tuple(geometry, p_DE[0], p_DE[1], p_DE[2], theta)
+    ws = margins if margins is not None else margins_tuple(geometry, p_DE[0], p_DE[1], p_DE[2], theta)
     if m < p.critical_margin:
         level = CRITICAL
     elif (

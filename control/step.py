@@ -16,6 +16,7 @@ from control import _fast
 from control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
 from control.coupling import compensated_tuple
 from control.delta import (
+    WorkspaceMargins,
     IK_OK,
     IK_REASONS,
     DeltaGeometry,
@@ -66,6 +67,10 @@ class ControllerMemory(NamedTuple):
     integral_W: V3 = (0.0, 0.0, 0.0)
     theta_last: V3 | None = None
     p_DE_meas_last: V3 | None = None  # warm start of the forward kinematics
+    # The servos report quantised angles that repeat between ticks: the configuration's FK and
+    # workspace margins are kept for the last reading and reused while it does not change.
+    theta_meas_last: V3 | None = None
+    margins_last: WorkspaceMargins | None = None
 
 
 class StepOutput(NamedTuple):
@@ -202,9 +207,13 @@ def control_step(
         if code != IK_OK:  # pragma: no cover - the clamp returns a reachable point
             th = mem.theta_last if mem.theta_last is not None else ik_tuple(g, *home)[2]
             p_cmd = home
-    ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas, start=mem.p_DE_meas_last)
-    if not ok and mem.p_DE_meas_last is not None:  # a bad warm start must not hide a solution
-        ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas)
+    margins = None
+    if mem.theta_meas_last == inp.theta_meas and mem.p_DE_meas_last is not None:
+        ok, p_meas, margins = True, mem.p_DE_meas_last, mem.margins_last
+    else:
+        ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas, start=mem.p_DE_meas_last)
+        if not ok and mem.p_DE_meas_last is not None:  # a bad warm start must not hide a solution
+            ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas)
     folding = None
     f_used = inp.f_contact_D
     if ok and inp.joint_torque_Nm is not None:
@@ -224,6 +233,7 @@ def control_step(
             params.folding,
             with_reason,
             inp.theta_meas,
+            margins,
         )
     out = StepOutput(
         T12,
@@ -247,7 +257,13 @@ def control_step(
         Rd,
         folding,
     )
-    return out, ControllerMemory(integ, th, p_meas if ok else None)  # type: ignore[arg-type]
+    return out, ControllerMemory(
+        integ,
+        th,  # type: ignore[arg-type]
+        p_meas if ok else None,
+        inp.theta_meas if ok else None,
+        folding.workspace if folding else None,
+    )
 
 
 @functools.lru_cache(maxsize=32)

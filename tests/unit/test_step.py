@@ -103,3 +103,15 @@ def test_step_contact_force_from_servo_torques():
     out, _ = control_step(_inp(theta_meas=th, joint_torque_Nm=tau), ControllerMemory(), P, 0.004)
     assert out.f_contact_D == pytest.approx(f, abs=1e-9)
     assert out.folding.load_N > 2.5
+
+
+def test_step_reuses_the_configuration_of_a_repeated_reading_exactly():
+    mem = ControllerMemory()
+    out1, mem = control_step(_inp(theta_meas=(0.7, 0.6, 0.5), f_contact_D=(0, 0, -1.0)), mem, P, 0.004)
+    out2, mem = control_step(_inp(theta_meas=(0.7, 0.6, 0.5), f_contact_D=(0, 0, -1.5)), mem, P, 0.004)
+    fresh, _ = control_step(
+        _inp(theta_meas=(0.7, 0.6, 0.5), f_contact_D=(0, 0, -1.5)), ControllerMemory(), P, 0.004
+    )
+    assert out2.p_DE_meas == pytest.approx(fresh.p_DE_meas, abs=1e-12)
+    assert out2.folding.workspace == fresh.folding.workspace
+    assert out2.folding.load_N == fresh.folding.load_N == 1.5  # the force is never cached
