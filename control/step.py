@@ -16,10 +16,10 @@ from control import _fast
 from control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
 from control.coupling import compensated_tuple
 from control.delta import (
-    WorkspaceMargins,
     IK_OK,
     IK_REASONS,
     DeltaGeometry,
+    WorkspaceMargins,
     clamp_tuple,
     fk_tuple,
     force_from_torques_tuple,

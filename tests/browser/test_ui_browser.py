@@ -67,7 +67,7 @@ def test_browser_shows_the_robot_and_the_operator_controls_it(server, tmp_path):
         # The canvas shows a scene, not a blank clear colour: many distinct colours in the 3D view.
         img = Image.open(shot).convert("RGB")
         w, h = img.size
-        colours = len(set(img.crop((0, 0, int(w * 0.6), h)).resize((200, 150)).getdata()))
+        colours = len(img.crop((0, 0, int(w * 0.6), h)).resize((200, 150)).getcolors(200 * 150) or [])
         assert colours > 50, f"3D view looks blank ({colours} colours)"
         if os.environ.get("PLIANT_SCREENSHOT"):
             shutil.copy(shot, os.environ["PLIANT_SCREENSHOT"])
