@@ -109,6 +109,9 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
             if app.state.ui is not None:
                 app.state.ui.stop()
             loop.stop()
+            log.info("stopped: control loop, UI and missions shut down")
+            if s.announce_stop:
+                print("pliant: stopped cleanly", flush=True)
 
     app = FastAPI(
         title="pliant",

@@ -69,6 +69,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from server.settings import Settings
 
     overrides = {k: v for k, v in vars(args).items() if k in Settings.model_fields and v is not None}
+    overrides["announce_stop"] = True
     try:
         settings = Settings(**overrides)
     except ValidationError as exc:

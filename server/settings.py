@@ -36,6 +36,7 @@ class Settings(BaseSettings):
     pitch_max_deg: float = Field(30.0, gt=0.0, le=60.0, description="largest pitch reference, deg")
     deadman_s: float = Field(0.5, gt=0.0, le=10.0, description="teleop: no message for this long -> hold")
     max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
+    announce_stop: bool = Field(False, description="print a line when the server has shut down (the CLI sets it)")
 
     @field_validator("sim_surface_x_m", mode="before")
     @classmethod
