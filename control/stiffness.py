@@ -83,7 +83,10 @@ class StiffnessModel:
         """
         k = finite(k_N_per_m, "k_N_per_m")
         lo, hi = self.k_range
-        if k < lo - 1e-9 or k > hi + 1e-9:
+        # 0.1 % of slack absorbs the rounding of published coefficients (the paper's 290 N/m is
+        # 289.98 N/m with ERRATA's c0..c2); such a value maps to the end of the range.
+        tol = 1e-3 * hi
+        if k < lo - tol or k > hi + tol:
             raise OutOfRangeError(
                 f"stiffness {k:.1f} N/m is outside the characterised range {lo:.1f}-{hi:.1f} N/m"
             )

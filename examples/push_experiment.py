@@ -6,7 +6,8 @@
 The robot takes off, sets the arm to 200 N/m, approaches the wall the simulator places ahead, and
 raises the stiffness to 290 N/m as the paper does. With the default ``--abort-on critical`` the
 folding monitor aborts the mission into a retract *before* the arm folds; ``--abort-on never``
-lets it fold, as the paper's arm did (knee folding near 4 N). It prints the force trace's summary.
+lets it fold, as the paper's arm did (knee folding near 4 N), if the server runs with
+PLIANT_FOLD_AUTO_RETRACT=false (otherwise its failsafe retracts first). It prints the force summary.
 """
 
 from __future__ import annotations

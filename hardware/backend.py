@@ -168,6 +168,9 @@ class ArmBackend(abc.ABC):
     def set_torque(self, enabled: bool) -> None:
         """Torque on or off on every servo."""
 
+    def limit_torque(self, fraction: float) -> None:  # noqa: B027 - optional capability
+        """Limit every servo's torque to ``fraction`` of its maximum (safety retracts). Optional."""
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the bus."""
 

@@ -29,6 +29,7 @@ from server.commands import Commands
 from server.controller import Controller, Phase, Targets
 from server.loop import ControlLoop
 from server.missions import MissionRunner
+from server.safety import SafetyConfig
 from server.settings import Settings
 
 log = logging.getLogger("pliant")
@@ -88,7 +89,12 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
         controller = Controller(params, SimFlight(sim), SimArm(sim), Targets())
         if s.sim_start_landed:
             controller.phase = Phase.IDLE
-        loop = ControlLoop(params, controller, s.control_rate_hz, sim=sim, deadman_s=s.deadman_s)
+        safety = SafetyConfig(
+            deadman_s=s.deadman_s, link_hold_s=s.link_hold_s, fold_auto_retract=s.fold_auto_retract
+        )
+        loop = ControlLoop(
+            params, controller, s.control_rate_hz, sim=sim, deadman_s=s.deadman_s, safety_config=safety
+        )
         loop.start()
         commands = Commands(loop, params, s)
         app.state.loop = loop

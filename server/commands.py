@@ -254,23 +254,19 @@ class Commands:
         return CommandResult(message="landing")
 
     def kill(self) -> CommandResult:
-        """Motors off now. Tries the loop first; if it does not answer, cuts the backend directly."""
-        try:
-            self._run(lambda c: c.kill())
-        except CommandError:
-            self.loop.controller.flight.kill()
-            self.loop.controller.phase = Phase.KILLED
+        """Motors off now: the backend is cut directly from this thread (not queued behind the loop,
+        which may be what is failing); the loop then sees the killed phase and stays there."""
+        ctl = self.loop.controller
+        ctl.phase = Phase.KILLED
+        ctl.flight.kill()
         self.loop.warn("KILL: motors stopped by the operator")
         return CommandResult(message="killed: motors stopped")
 
     # --- teleop ------------------------------------------------------------------------------
 
     def teleop_heartbeat(self, now: float) -> None:
+        """An operator message on /ws/teleop (perf_counter time): feeds the deadman."""
         self.loop.teleop_last = now
-        if self.loop.teleop_tripped:
-            self.loop.teleop_tripped = False
-            self.loop.warn("teleop resumed")
 
     def teleop_end(self) -> None:
         self.loop.teleop_last = None
-        self.loop.teleop_tripped = False

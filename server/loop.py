@@ -30,6 +30,7 @@ from control.battery import flight_time_min, remaining_time_s
 from control.params import Params
 from hardware.sim import Simulator
 from server.controller import Controller, Phase, TickResult
+from server.safety import SafetyActions, SafetyConfig, SafetyInputs, SafetyState, evaluate
 
 log = logging.getLogger("pliant.loop")
 V3 = tuple[float, float, float]
@@ -85,6 +86,7 @@ class Snapshot:
     loop: LoopStats
     teleop: dict[str, Any]
     warnings: tuple[str, ...]
+    safety: dict[str, Any]
     error: str
     sim: dict[str, Any] | None
 
@@ -121,6 +123,7 @@ class ControlLoop:
         rate_hz: float,
         sim: Simulator | None = None,
         deadman_s: float = 0.5,
+        safety_config: SafetyConfig | None = None,
     ) -> None:
         self.params = params
         self.controller = controller
@@ -143,7 +146,18 @@ class ControlLoop:
         self._snapshot_event = threading.Condition()
         self.warnings: deque[str] = deque(maxlen=20)
         self.teleop_last: float | None = None
-        self.teleop_tripped = False
+        self.safety_config = safety_config or SafetyConfig(deadman_s=deadman_s)
+        self.safety_state = SafetyState.NOMINAL
+        self.safety_reason = ""
+        self.safety_log: deque[tuple[float, str, str, str]] = deque(maxlen=200)
+        self.back_off_m = 0.2
+        self.retract_torque_fraction = 0.3
+        self._last_tick: TickResult | None = None
+        self._link_lost_since: float | None = None
+        self._fold_clear_since: float | None = None
+        from control.delta import home_position
+
+        self._home = tuple(home_position(params.delta).tolist())
         self.on_tick: list[Callable[[Snapshot], None]] = []
         self._stats_cache: LoopStats | None = None
 
@@ -233,8 +247,9 @@ class ControlLoop:
                 self._apply_commands()
                 if self.sim is not None:
                     self.sim.advance_to(sim_t0 + (start - self._t_start))
-                self._teleop_deadman(start)
+                self._safety(start)
                 r = self.controller.tick(T)
+                self._last_tick = r
                 snap = self._build(r, dt)
                 self._snapshot = snap
                 with self._snapshot_event:
@@ -263,16 +278,72 @@ class ControlLoop:
                 except BaseException as exc:
                     fut.set_exception(exc)
 
-    def _teleop_deadman(self, now: float) -> None:
-        if self.teleop_last is None or self.teleop_tripped:
+    def _safety(self, now: float) -> None:
+        """Evaluate the failsafe state machine (server/safety.py) and apply its actions once, on entry."""
+        c = self.controller
+        last = self._last_tick
+        link_lost = None
+        servo_fault = ""
+        if last is not None:
+            if last.vehicle.link.value == "lost":
+                self._link_lost_since = self._link_lost_since or now
+                link_lost = now - self._link_lost_since
+            else:
+                self._link_lost_since = None
+            bad = [s_.fault or "fault" for s_ in last.arm.servos if not s_.ok]
+            servo_fault = ", ".join(sorted(set(bad)))
+        fold_level = "ok"
+        if last is not None and last.out is not None and last.out.folding is not None:
+            fold_level = last.out.folding.level
+        if fold_level == "critical":
+            self._fold_clear_since = None
+        elif self._fold_clear_since is None:
+            self._fold_clear_since = now
+        inputs = SafetyInputs(
+            t_s=now,
+            link_lost_for_s=link_lost,
+            servo_fault=servo_fault,
+            arm_can_move=not servo_fault
+            or all(f in ("overheating", "voltage") for f in servo_fault.split(", ")),
+            fold_level=fold_level,
+            fold_clear_for_s=(now - self._fold_clear_since) if self._fold_clear_since is not None else 0.0,
+            teleop_age_s=(now - self.teleop_last) if self.teleop_last is not None else None,
+            kill_requested=c.phase == Phase.KILLED,
+            flying=c.phase in (Phase.FLYING, Phase.TAKEOFF, Phase.LANDING),
+        )
+        new, act, why = evaluate(self.safety_state, inputs, self.safety_config)
+        if why is None:
             return
-        if now - self.teleop_last > self.deadman_s:
-            self.teleop_tripped = True
-            c = self.controller
-            vs = c.flight.read_state()
-            if c.phase == Phase.FLYING:
-                c.set_targets(p_WB=vs.p_WB)  # hold the body where it is
-            self.warn(f"teleop deadman: no operator message for {self.deadman_s:.1f} s; holding")
+        old = self.safety_state
+        self.safety_state = new
+        self.safety_reason = why
+        self.safety_log.append((time.time(), old.value, new.value, why))
+        self.warn(f"safety {old.value} -> {new.value}: {why}")
+        self._apply_safety(act)
+
+    def _apply_safety(self, act: SafetyActions) -> None:
+        c = self.controller
+        if act.kill:
+            c.kill()
+            return
+        vs = c.flight.read_state()
+        if act.land and c.phase in (Phase.FLYING, Phase.TAKEOFF):
+            c.land()
+        if act.hold_body and c.phase == Phase.FLYING:
+            c.set_targets(p_WB=vs.p_WB)
+        if act.back_off and c.phase == Phase.FLYING:
+            yaw = c.targets.yaw
+            p = vs.p_WB
+            c.set_targets(
+                p_WB=(p[0] - self.back_off_m * math.cos(yaw), p[1] - self.back_off_m * math.sin(yaw), p[2])
+            )
+        if act.retract_arm:
+            c.set_targets(p_DE=self._home)
+            limit = getattr(c.arm, "limit_torque", None)
+            if limit is not None and self.safety_state == SafetyState.ARM_RETRACT:
+                limit(self.retract_torque_fraction)
+        if act.torque_off:
+            c.arm.set_torque(False)
 
     # --- snapshots ------------------------------------------------------------------------------
 
@@ -373,7 +444,10 @@ class ControlLoop:
                 "folded": tr.folded,
                 "surface": None if surf is None else {"point_W": surf.point_W, "normal_W": surf.normal_W},
             }
-        teleop = {"active": self.teleop_last is not None, "deadman_tripped": self.teleop_tripped}
+        teleop = {
+            "active": self.teleop_last is not None,
+            "deadman_tripped": self.safety_state == SafetyState.TELEOP_HOLD,
+        }
         height_mm = z * 1e3
         return Snapshot(
             self._seq,
@@ -410,6 +484,7 @@ class ControlLoop:
             self._cached_stats(),
             teleop,
             tuple(self.warnings),
+            {"state": self.safety_state.value, "reason": self.safety_reason},
             r.error,
             sim,
         )

@@ -197,7 +197,11 @@ class MissionRunner:
         reason = self._abort.get(st.id)
         if reason:
             raise MissionAbort(reason)
-        f = self._snap().folding
+        snap = self._snap()
+        safety = snap.safety.get("state", "nominal")
+        if safety not in ("nominal", "teleop_hold") and spec.abort_on != "never":
+            raise MissionAbort(f"safety {safety}: {snap.safety.get('reason', '')}")
+        f = snap.folding
         if f is not None and spec.abort_on != "never":
             lv = f["level"]
             if lv == "critical" or (spec.abort_on == "caution" and lv == "caution"):

@@ -35,8 +35,16 @@ class Settings(BaseSettings):
     altitude_min_m: float = Field(0.3, ge=0.0, description="lowest flying target altitude, m")
     pitch_max_deg: float = Field(30.0, gt=0.0, le=60.0, description="largest pitch reference, deg")
     deadman_s: float = Field(0.5, gt=0.0, le=10.0, description="teleop: no message for this long -> hold")
+    link_hold_s: float = Field(
+        3.0, gt=0.0, le=60.0, description="flight link lost: hold this long, then land"
+    )
+    fold_auto_retract: bool = Field(
+        True, description="critical folding level -> back off and retract the arm"
+    )
     max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
-    announce_stop: bool = Field(False, description="print a line when the server has shut down (the CLI sets it)")
+    announce_stop: bool = Field(
+        False, description="print a line when the server has shut down (the CLI sets it)"
+    )
 
     @field_validator("sim_surface_x_m", mode="before")
     @classmethod

@@ -100,6 +100,7 @@ class OperatorUI:
         self._lock = threading.Lock()
         self._syncing = False  # guards slider updates made by the UI itself
         self._last_level = "ok"
+        self._last_safety: str | None = None
         self._hist: deque[tuple[float, float, float, float]] = deque(
             maxlen=int(self.PLOT_WINDOW_S * self.PLOT_HZ)
         )
@@ -495,6 +496,7 @@ class OperatorUI:
             f" · {'armed' if s.armed else 'disarmed'}{' · landed' if s.landed else ''}\n\n"
             f"**battery** {b['voltage_V']:.1f} V, {100 * b['remaining']:.0f} %, "
             f"{b['flight_time_remaining_s'] / 60:.1f} min left\n\n"
+            f"**safety** {s.safety['state']}{' — ' + s.safety['reason'] if s.safety['state'] != 'nominal' else ''}\n\n"
             f"**loop** {lp.rate_hz:.0f} Hz, jitter p99 {lp.jitter_p99_ms:.2f} ms"
             f"{' · **servo fault** ' + str(servo_bad) if servo_bad else ''}"
             f"{' · **teleop hold**' if s.teleop.get('deadman_tripped') else ''}"
@@ -520,6 +522,16 @@ class OperatorUI:
                 except Exception:  # noqa: BLE001
                     pass
         self._last_level = lvl
+        if s.safety["state"] != self._last_safety:
+            if self._last_safety is not None:  # every transition is shown to every client
+                color = "green" if s.safety["state"] == "nominal" else "red"
+                for c in self.server.get_clients().values():
+                    try:
+                        c.add_notification(f"Safety: {s.safety['state']}", s.safety["reason"], color=color,
+                                           auto_close_seconds=10.0)  # fmt: skip
+                    except Exception:  # noqa: BLE001
+                        pass
+            self._last_safety = s.safety["state"]
         if self._mission_id is not None:
             m = self.missions.missions.get(self._mission_id)
             if m is not None:

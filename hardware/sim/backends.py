@@ -16,17 +16,29 @@ from hardware.sim.simulator import Simulator
 
 
 class SimFlight(FlightBackend):
-    """Flight side of the simulator: the estimate is motion-capture-like (noise and latency)."""
+    """Flight side of the simulator: the estimate is motion-capture-like (noise and latency).
+
+    ``inject_link_loss(True)`` freezes the state stream (the last state, reported ``LOST``), as a
+    telemetry link that stopped would; commands still reach the simulated vehicle, standing in for
+    the autopilot's own hold and land failsafe."""
 
     def __init__(self, sim: Simulator) -> None:
         self.sim = sim
+        self._link_lost = False
+        self._last: VehicleState | None = None
+
+    def inject_link_loss(self, lost: bool) -> None:
+        self._link_lost = bool(lost)
 
     def read_state(self) -> VehicleState:
+        if self._link_lost and self._last is not None:
+            return self._last._replace(link=LinkStatus.LOST)
         s = self.sim
         p, v, q, w = s.estimate()
-        return VehicleState(
+        self._last = VehicleState(
             s.t, p, v, q, w, s.armed, s.landed, s.battery_voltage(), s.battery_remaining(), LinkStatus.OK
         )
+        return self._last
 
     def send_actuators(self, cmd: ActuatorCommand) -> None:
         self.sim.command_actuators(cmd.T12, cmd.T34, cmd.T5, cmd.alpha0, cmd.alpha1)
@@ -72,3 +84,7 @@ class SimArm(ArmBackend):
 
     def set_torque(self, enabled: bool) -> None:
         self.sim.torque_enabled = bool(enabled)
+
+    def limit_torque(self, fraction: float) -> None:
+        """Limit the servos' torque to ``fraction`` of their maximum: they move that much slower."""
+        self.sim.servo_speed_fraction = min(max(float(fraction), 0.0), 1.0)

@@ -197,6 +197,7 @@ class Simulator:
         self.theta_goal: list[float] = list(th0)
         self._goal_queue: collections.deque[tuple[float, V3]] = collections.deque()
         self.torque_enabled = True
+        self.servo_speed_fraction = 1.0  # a torque-limited servo moves slower
         self._fk_key: tuple[float, ...] | None = None
         self._fk_count = 0
         self._fk_dirty = True
@@ -362,7 +363,7 @@ class Simulator:
                 self.theta_goal = list(goal)
         if self.torque_enabled and not self.folded:
             a = dt / (s.tau_s + dt)
-            rmax = s.rate_max * dt
+            rmax = s.rate_max * dt * self.servo_speed_fraction
             moved = False
             for i in range(3):
                 d = a * (self.theta_goal[i] - self.theta[i])

@@ -18,7 +18,14 @@ def push_mission(abort_on="critical", ramp_s=8.0):
             {"type": "takeoff", "altitude_m": 1.0},
             {"type": "set_arm", "k_N_per_m": 240, "settle_s": 1.0},
             {"type": "approach", "speed_m_s": 0.15, "contact_N": 0.3, "max_distance_m": 1.0},
-            {"type": "push", "stiffness_to_N_per_m": 290, "ramp_s": ramp_s, "duration_s": ramp_s + 2},
+            # raise the stiffness and keep pressing with the base: the load must reach the critical level
+            {
+                "type": "push",
+                "stiffness_to_N_per_m": 290,
+                "ramp_s": ramp_s,
+                "base_speed_m_s": 0.02,
+                "duration_s": ramp_s + 10,
+            },
             {"type": "retract"},
             {"type": "land", "timeout_s": 20},
         ],
@@ -32,8 +39,8 @@ def test_mission_push_aborts_on_the_folding_warning_before_the_fold(api):
         api.start_mission(push_mission())
     assert exc.value.status == 409
     done = api.wait_mission(m["id"], timeout_s=90)
-    assert done["state"] == "aborted", done
-    assert "folding critical" in done["message"]
+    assert done["state"] == "aborted", (done["message"], done["log"])
+    assert "folding critical" in done["message"] or "fold_retract" in done["message"]
     assert "retracted" in done["log"]
     s = api.state()
     assert s["sim"]["folded"] == ""  # the monitor acted before the arm folded

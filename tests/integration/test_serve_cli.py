@@ -15,8 +15,13 @@ from server.embedded import free_port
 def test_serve_prints_one_url_reads_env_and_stops_on_sigterm():
     port = free_port()
     env = dict(os.environ, PLIANT_PORT=str(port), PLIANT_SIM_GUST_M_S="0.5")
-    p = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "serve"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         lines = []
         t0 = time.monotonic()
@@ -46,6 +51,10 @@ def test_serve_prints_one_url_reads_env_and_stops_on_sigterm():
 
 
 def test_serve_rejects_bad_options_clearly():
-    out = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--control-rate-hz", "5"],
-                         capture_output=True, text=True, timeout=30)
+    out = subprocess.run(
+        [sys.executable, "-m", "server.cli", "serve", "--control-rate-hz", "5"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 2 and "control_rate_hz" in out.stderr

@@ -78,3 +78,9 @@ def test_stiffness_fit_rejects_bad_samples():
         fit_stiffness([0.1, 0.12, 0.14], [0.001, np.nan, 0.001], [0.1, 0.2, 0.3])
     with pytest.raises(InvalidInputError):
         fit_stiffness([0.1, 0.12], [0.001], [0.1])
+
+
+def test_stiffness_accepts_the_papers_rounded_290():
+    assert M.height_for(290.0) == pytest.approx(0.195)
+    with pytest.raises(OutOfRangeError):
+        M.height_for(291.0)

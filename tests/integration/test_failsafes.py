@@ -1,0 +1,45 @@
+"""Failsafes closed-loop on the simulator, through the running server."""
+
+import time
+
+from tests.integration.test_api import fly, wait_for
+
+
+def test_failsafe_link_loss_holds_then_lands(client):
+    fly(client)
+    sim_flight = client.app.state.loop.controller.flight
+    sim_flight.inject_link_loss(True)
+    s = wait_for(client, lambda s: s["safety"]["state"] == "link_hold", timeout=3)
+    assert s["link"] == "lost"
+    s = wait_for(client, lambda s: s["safety"]["state"] == "link_landing", timeout=6)
+    sim_flight.inject_link_loss(False)
+    s = wait_for(client, lambda s: s["landed"], timeout=20)
+    assert any("link_hold -> link_landing" in w for w in s["warnings"])
+
+
+def test_failsafe_servo_fault_retracts_or_turns_torque_off(client):
+    fly(client)
+    sim = client.app.state.sim
+    client.post("/api/arm/stiffness", json={"k_N_per_m": 280})
+    wait_for(client, lambda s: s["p_DE_meas"] and s["p_DE_meas"][2] > 0.19)
+    sim.inject_servo_fault(1, "overheating")
+    s = wait_for(client, lambda s: s["safety"]["state"] == "arm_retract", timeout=3)
+    assert "overheating" in s["safety"]["reason"]
+    s = wait_for(client, lambda s: abs(s["p_DE_meas"][2] - 0.137) < 0.005, timeout=10)  # home, torque-limited
+    assert sim.servo_speed_fraction < 1.0
+    sim.inject_servo_fault(1, "missing")
+    s = wait_for(client, lambda s: s["safety"]["state"] == "arm_torque_off", timeout=3)
+    assert not sim.torque_enabled
+
+
+def test_failsafe_kill_works_even_when_the_loop_is_stuck(client):
+    fly(client)
+    loop = client.app.state.loop
+    # Block the loop thread with a long command: the kill must still stop the motors.
+    loop.submit(lambda c: time.sleep(3.0))
+    time.sleep(0.2)
+    t0 = time.monotonic()
+    r = client.post("/api/vehicle/kill", json={"confirm": True})
+    assert r.status_code == 200
+    assert time.monotonic() - t0 < 3.0  # did not wait for the stuck loop to finish
+    assert not client.app.state.sim.armed
