@@ -25,10 +25,10 @@ healthy again; ``killed`` never ends.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 
-class SafetyState(str, Enum):
+class SafetyState(StrEnum):
     NOMINAL = "nominal"
     TELEOP_HOLD = "teleop_hold"
     FOLD_RETRACT = "fold_retract"
