@@ -16,7 +16,7 @@ TOKEN = "bench-token"
 
 class RunningServer(EmbeddedServer):
     def __init__(self, ui: bool = True) -> None:
-        super().__init__(Settings(port=0, ui=ui, sim_start_landed=False), TOKEN)
+        super().__init__(Settings(port=0, ui=ui, sim_start_landed=False, record_dir=""), TOKEN)
 
 
 def _q(a: list[float], f: float) -> float:

@@ -95,8 +95,10 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
         loop = ControlLoop(
             params, controller, s.control_rate_hz, sim=sim, deadman_s=s.deadman_s, safety_config=safety
         )
+        recorder = _start_recorder(s, params, loop)
         loop.start()
-        commands = Commands(loop, params, s)
+        commands = Commands(loop, params, s, recorder=recorder)
+        app.state.recorder = recorder
         app.state.loop = loop
         app.state.sim = sim
         app.state.commands = commands
@@ -115,6 +117,8 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
             if app.state.ui is not None:
                 app.state.ui.stop()
             loop.stop()
+            if recorder is not None:
+                recorder.close()
             log.info("stopped: control loop, UI and missions shut down")
             if s.announce_stop:
                 print("pliant: stopped cleanly", flush=True)
@@ -175,6 +179,35 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
         await proxy_websocket(ws, ui_.port, s.max_message_bytes)
 
     return app
+
+
+def _start_recorder(s: Settings, params: Params, loop: ControlLoop) -> Any:
+    """Open this run's flight record and hook it to the loop (snapshots, warnings, safety)."""
+    if not s.record_dir:
+        return None
+    import time as _time
+    from dataclasses import asdict
+
+    from server.recorder import FlightRecorder
+
+    path = Path(s.record_dir) / f"pliant-{_time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    rec = FlightRecorder(path)
+    p = {name: asdict(getattr(params, name)) for name in ("vehicle", "delta", "stiffness", "folding", "battery",
+                                                         "control", "arm_servo")}  # fmt: skip
+    p["mount"] = {"p_BD": params.mount.p_BD.tolist(), "R_BD": params.mount.R_BD.tolist()}
+    p["sources"] = params.sources
+    p["settings"] = s.model_dump(exclude={"token"})
+    rec.record("/params", p)
+    every = max(1, round(s.control_rate_hz / s.record_rate_hz))
+
+    def on_tick(snap: Any) -> None:
+        if snap.seq % every == 0:
+            rec.record("/state", snap.as_dict())
+
+    loop.on_tick.append(on_tick)
+    loop.recorder = rec
+    log.info("recording to %s", path)
+    return rec
 
 
 def _viser_index() -> str:

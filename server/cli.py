@@ -116,6 +116,22 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from server.recorder import export_csv
+
+    src = Path(args.file)
+    if not src.is_file():
+        print(f"error: no such record: {src}", file=sys.stderr)
+        return 2
+    out = Path(args.out or src.with_suffix(""))
+    files = export_csv(src, out)
+    for topic, p in sorted(files.items()):
+        print(f"{topic}: {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="pliant",
@@ -165,7 +181,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ss.add_argument("--sim-seed", dest="sim_seed", type=int, help="simulator seed")
     ss.add_argument("--sim-surface-x", dest="sim_surface_x_m", help="wall ahead at this x (m), or 'none'")
+    ss.add_argument(
+        "--record-dir", dest="record_dir", help="flight records directory (default ./records; '' = off)"
+    )
     ss.set_defaults(func=_cmd_serve)
+    sx = sub.add_parser("export", help="export a flight record (MCAP) as plain CSV tables, one per topic")
+    sx.add_argument("file", help="a .mcap flight record (records/pliant-*.mcap)")
+    sx.add_argument("--csv", action="store_true", default=True, help="CSV tables (the only format)")
+    sx.add_argument("--out", metavar="DIR", help="output directory (default: next to the record)")
+    sx.set_defaults(func=_cmd_export)
     return ap
 
 

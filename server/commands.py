@@ -65,11 +65,47 @@ def _num(x: Any, name: str) -> float:
     return v
 
 
+def _recorded(fn: Any) -> Any:
+    """Record a command, its arguments and its outcome in the flight record."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(self: Commands, *args: Any, **kw: Any) -> Any:
+        try:
+            res = fn(self, *args, **kw)
+        except CommandError as exc:
+            if self.recorder is not None:
+                self.recorder.record("/command", {"name": fn.__name__, "args": [_plain(a) for a in args], "kw": _plain(kw),
+                                                  "ok": False, "status": exc.status, "error": str(exc)})  # fmt: skip
+            raise
+        if self.recorder is not None:
+            self.recorder.record("/command", {"name": fn.__name__, "args": [_plain(a) for a in args], "kw": _plain(kw),
+                                              "ok": True, "warnings": res.warnings, "applied": _plain(res.applied)})  # fmt: skip
+        return res
+
+    return wrapper
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, float | int | str | bool) or x is None:
+        return x
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return str(x)
+
+
 class Commands:
     """The command API. Every method validates, then runs on the loop thread and returns a result."""
 
-    def __init__(self, loop: ControlLoop, params: Params, settings: Settings, timeout_s: float = 2.0) -> None:
+    def __init__(self, loop: ControlLoop, params: Params, settings: Settings, timeout_s: float = 2.0,
+                 recorder: Any = None) -> None:  # fmt: skip
         self.loop = loop
+        self.recorder = recorder
         self.params = params
         self.settings = settings
         self.timeout_s = timeout_s
@@ -102,6 +138,7 @@ class Commands:
         )
         return q
 
+    @_recorded
     def set_arm_target(self, p_DE: Any) -> CommandResult:
         """Arm reference in D (m). Clamped into the workspace with a warning when unreachable."""
         p = _vec3(p_DE, "p_DE")
@@ -111,6 +148,7 @@ class Commands:
         res.applied = {"p_DE": list(q), "clamped": q != p}
         return res
 
+    @_recorded
     def set_arm_height(self, height_mm: Any) -> CommandResult:
         """Arm height along z_D (mm), on the axis: the stiffness follows from the stiffness model."""
         h = _num(height_mm, "height_mm") / 1000.0
@@ -119,6 +157,7 @@ class Commands:
         res.applied["stiffness_N_per_m"] = self.params.stiffness.stiffness_clamped(res.applied["p_DE"][2])
         return res
 
+    @_recorded
     def set_stiffness(self, k_N_per_m: Any) -> CommandResult:
         """Arm stiffness (N/m): the arm moves to the height with that stiffness, centred."""
         k = _num(k_N_per_m, "k_N_per_m")
@@ -131,6 +170,7 @@ class Commands:
         res.applied["k_N_per_m"] = k
         return res
 
+    @_recorded
     def set_compensation(self, enabled: bool) -> CommandResult:
         self._run(lambda c: c.set_targets(compensate=bool(enabled)))
         return CommandResult(applied={"compensate": bool(enabled)})
@@ -147,6 +187,7 @@ class Commands:
                 f"target altitude {alt:.2f} m outside [{s.altitude_min_m}, {s.altitude_max_m}] m (NED: z = -altitude)"
             )
 
+    @_recorded
     def set_body_target(self, p_WB: Any) -> CommandResult:
         p = _vec3(p_WB, "p_WB")
         self._check_body(p)
@@ -159,6 +200,7 @@ class Commands:
         self._run(apply)
         return CommandResult(applied={"p_WB": list(p)})
 
+    @_recorded
     def set_attitude(self, pitch_deg: Any = None, yaw_deg: Any = None) -> CommandResult:
         changes: dict[str, float] = {}
         if pitch_deg is not None:
@@ -172,6 +214,7 @@ class Commands:
         self._run(lambda c: c.set_targets(**changes))
         return CommandResult(applied={k + "_deg": math.degrees(v) for k, v in changes.items()})
 
+    @_recorded
     def set_ee_target(self, p_WE: Any, mode: str = "auto") -> CommandResult:
         """End-effector target in W. ``mode``: "arm" moves only the arm (clamped), "body" moves the
         body and keeps the arm reference, "auto" uses the arm when it can reach, else the body."""
@@ -201,6 +244,7 @@ class Commands:
 
     # --- vehicle -----------------------------------------------------------------------------
 
+    @_recorded
     def arm(self) -> CommandResult:
         def apply(c: Controller) -> None:
             if c.phase == Phase.KILLED:
@@ -214,6 +258,7 @@ class Commands:
         self._run(apply)
         return CommandResult(message="armed")
 
+    @_recorded
     def disarm(self) -> CommandResult:
         def apply(c: Controller) -> None:
             vs = c.flight.read_state()
@@ -225,6 +270,7 @@ class Commands:
         self._run(apply)
         return CommandResult(message="disarmed")
 
+    @_recorded
     def takeoff(self, altitude_m: Any = 1.0) -> CommandResult:
         alt = _num(altitude_m, "altitude_m")
         s = self.settings
@@ -244,6 +290,7 @@ class Commands:
         self._run(apply)
         return CommandResult(message=f"taking off to {alt:.2f} m")
 
+    @_recorded
     def land(self) -> CommandResult:
         def apply(c: Controller) -> None:
             if c.phase not in (Phase.FLYING, Phase.TAKEOFF):
@@ -253,6 +300,7 @@ class Commands:
         self._run(apply)
         return CommandResult(message="landing")
 
+    @_recorded
     def kill(self) -> CommandResult:
         """Motors off now: the backend is cut directly from this thread (not queued behind the loop,
         which may be what is failing); the loop then sees the killed phase and stays there."""

@@ -160,6 +160,7 @@ class ControlLoop:
         self._home = tuple(home_position(params.delta).tolist())
         self.on_tick: list[Callable[[Snapshot], None]] = []
         self._stats_cache: LoopStats | None = None
+        self.recorder: Any = None  # server/recorder.py FlightRecorder, when recording
 
     # --- lifecycle ------------------------------------------------------------------------------
 
@@ -217,6 +218,8 @@ class ControlLoop:
     def warn(self, text: str) -> None:
         self.warnings.append(f"{time.strftime('%H:%M:%S')} {text}")
         log.warning(text)
+        if self.recorder is not None:
+            self.recorder.record("/warning", {"text": text})
 
     # --- the loop -------------------------------------------------------------------------------
 
@@ -318,6 +321,8 @@ class ControlLoop:
         self.safety_state = new
         self.safety_reason = why
         self.safety_log.append((time.time(), old.value, new.value, why))
+        if self.recorder is not None:
+            self.recorder.record("/safety", {"from": old.value, "to": new.value, "reason": why})
         self.warn(f"safety {old.value} -> {new.value}: {why}")
         self._apply_safety(act)
 

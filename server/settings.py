@@ -42,6 +42,8 @@ class Settings(BaseSettings):
         True, description="critical folding level -> back off and retract the arm"
     )
     max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
+    record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
+    record_rate_hz: float = Field(50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second")
     announce_stop: bool = Field(
         False, description="print a line when the server has shut down (the CLI sets it)"
     )

@@ -34,7 +34,7 @@ TOKEN = "browser-test-token"
 
 @pytest.fixture(scope="module")
 def server():
-    with EmbeddedServer(Settings(port=0, sim_surface_x_m=1.2), TOKEN) as srv:
+    with EmbeddedServer(Settings(port=0, sim_surface_x_m=1.2, record_dir=""), TOKEN) as srv:
         yield srv
 
 

@@ -43,7 +43,7 @@ def test_mission_push_aborts_on_the_folding_warning_before_the_fold(api):
     assert "folding critical" in done["message"] or "fold_retract" in done["message"]
     assert "retracted" in done["log"]
     s = api.state()
-    assert s["sim"]["folded"] == ""  # the monitor acted before the arm folded
+    assert s["sim"]["folded"] == "", done  # the monitor acted before the arm folded
     assert s["folding"]["level"] != "critical"
 
 

@@ -12,9 +12,9 @@ import httpx
 from server.embedded import free_port
 
 
-def test_serve_prints_one_url_reads_env_and_stops_on_sigterm():
+def test_serve_prints_one_url_reads_env_and_stops_on_sigterm(tmp_path):
     port = free_port()
-    env = dict(os.environ, PLIANT_PORT=str(port), PLIANT_SIM_GUST_M_S="0.5")
+    env = dict(os.environ, PLIANT_PORT=str(port), PLIANT_SIM_GUST_M_S="0.5", PLIANT_RECORD_DIR=str(tmp_path))
     p = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve"],
         env=env,
