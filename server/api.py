@@ -4,7 +4,6 @@ through :class:`server.commands.Commands`. Every route but ``/api/health`` needs
 from __future__ import annotations
 
 import asyncio
-import hmac
 import json
 import math
 import time
@@ -14,6 +13,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from server.auth import Role, Tokens, bearer
 from server.commands import CommandError, CommandResult, Commands
 from server.missions import MissionRunner, MissionSpec
 
@@ -74,19 +74,24 @@ def _out(r: CommandResult) -> CommandOut:
     return CommandOut(ok=r.ok, message=r.message, warnings=r.warnings, applied=r.applied)
 
 
-def make_router(token: str) -> APIRouter:
-    def require_token(request: Request) -> None:
-        h = request.headers.get("authorization", "")
-        given = h[7:] if h.lower().startswith("bearer ") else ""
-        if not given or not hmac.compare_digest(given.encode(), token.encode()):
+def make_router(tokens: Tokens) -> APIRouter:
+    def role_of(request: Request) -> Role:
+        role = tokens.role(bearer(request.headers.get("authorization", "")))
+        if role is None:
             raise HTTPException(
                 401,
                 "missing or wrong token (send 'Authorization: Bearer <token>')",
                 headers={"WWW-Authenticate": "Bearer"},
             )
+        return role
+
+    def require_operator(request: Request) -> None:
+        if role_of(request) != Role.OPERATOR:
+            raise HTTPException(403, "viewers can watch but not command: use the operator token")
 
     r = APIRouter(prefix="/api")
-    auth = [Depends(require_token)]
+    view = [Depends(role_of)]
+    auth = [Depends(require_operator)]
 
     def cmds(request: Request) -> Commands:
         return request.app.state.commands
@@ -102,11 +107,11 @@ def make_router(token: str) -> APIRouter:
         loop = request.app.state.loop
         return {"ok": loop.running, "backend": request.app.state.settings.backend}
 
-    @r.get("/state", dependencies=auth)
+    @r.get("/state", dependencies=view)
     def state(request: Request) -> dict[str, Any]:
         return request.app.state.loop.snapshot().as_dict()
 
-    @r.get("/params", dependencies=auth)
+    @r.get("/params", dependencies=view)
     def params(request: Request) -> dict[str, Any]:
         from dataclasses import asdict
 
@@ -177,11 +182,11 @@ def make_router(token: str) -> APIRouter:
         except CommandError as exc:
             raise HTTPException(exc.status, str(exc)) from None
 
-    @r.get("/missions", dependencies=auth)
+    @r.get("/missions", dependencies=view)
     def list_missions(request: Request) -> list[dict[str, Any]]:
         return [m.as_dict() for m in missions(request).missions.values()]
 
-    @r.get("/missions/{mid}", dependencies=auth)
+    @r.get("/missions/{mid}", dependencies=view)
     def get_mission(mid: str, request: Request) -> dict[str, Any]:
         m = missions(request).missions.get(mid)
         if m is None:
@@ -198,13 +203,14 @@ def make_router(token: str) -> APIRouter:
     return r
 
 
-def make_ws_router(token: str) -> APIRouter:
+def make_ws_router(tokens: Tokens) -> APIRouter:
     r = APIRouter()
 
+    def ws_role(ws: WebSocket, query_token: str | None) -> Role | None:
+        return tokens.role(bearer(ws.headers.get("authorization", "")) or query_token)
+
     def ok_token(ws: WebSocket, query_token: str | None) -> bool:
-        h = ws.headers.get("authorization", "")
-        given = h[7:] if h.lower().startswith("bearer ") else (query_token or "")
-        return bool(given) and hmac.compare_digest(given.encode(), token.encode())
+        return ws_role(ws, query_token) is not None
 
     @r.websocket("/ws/state")
     async def ws_state(
@@ -235,9 +241,13 @@ def make_ws_router(token: str) -> APIRouter:
     async def ws_teleop(ws: WebSocket, token_q: str | None = Query(None, alias="token")) -> None:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
         ``{"heartbeat": true}``. Each answers ``{"ok": .., "seq": .., ...}``. No message for the
-        deadman time -> the robot holds."""
-        if not ok_token(ws, token_q):
+        deadman time -> the robot holds. Operator only."""
+        role = ws_role(ws, token_q)
+        if role is None:
             await ws.close(code=4401, reason="missing or wrong token")
+            return
+        if role != Role.OPERATOR:
+            await ws.close(code=4403, reason="viewers cannot teleoperate")
             return
         await ws.accept()
         c: Commands = ws.app.state.commands

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hmac
 import logging
 import re
+import time
 import urllib.parse
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -25,6 +25,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from control.params import Params, default_params, load_params
 from hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
 from server.api import make_router, make_ws_router, validation_error_handler
+from server.auth import Role, Tokens, viewer_may_send
 from server.commands import Commands
 from server.controller import Controller, Phase, Targets
 from server.loop import ControlLoop
@@ -76,10 +77,14 @@ def build_simulator(params: Params, s: Settings) -> Simulator:
     return Simulator(params, cfg)
 
 
-def create_app(settings: Settings | None = None, token: str | None = None) -> FastAPI:
-    """The app. ``token`` overrides the settings' one (tests); otherwise it is read or generated."""
+def create_app(
+    settings: Settings | None = None, token: str | None = None, viewer_token: str | None = None
+) -> FastAPI:
+    """The app. ``token`` (operator) and ``viewer_token`` override the settings' (tests); otherwise
+    they are read from the settings or generated."""
     s = settings or Settings()
     tok = token or s.resolved_token()[0]
+    tokens = Tokens(tok, viewer_token or s.viewer_token)
     params = load_params(s.params) if s.params else default_params()
 
     @contextlib.asynccontextmanager
@@ -135,6 +140,25 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
     app.state.token = tok
     app.add_exception_handler(RequestValidationError, validation_error_handler)
 
+    buckets: dict[str, list[float]] = {}
+
+    @app.middleware("http")
+    async def rate_limit(request: Request, call_next: Any) -> Response:
+        """Token bucket per client address on /api: ``rate_limit_per_s`` sustained, twice that in a burst."""
+        if request.url.path.startswith("/api/") and request.url.path != "/api/health":
+            key = request.client.host if request.client else "?"
+            now = time.monotonic()
+            cap = 2.0 * s.rate_limit_per_s
+            b = buckets.setdefault(key, [cap, now])
+            b[0] = min(cap, b[0] + (now - b[1]) * s.rate_limit_per_s)
+            b[1] = now
+            if b[0] < 1.0:
+                return JSONResponse(
+                    {"detail": f"rate limit: over {s.rate_limit_per_s:.0f} requests/s"}, status_code=429
+                )
+            b[0] -= 1.0
+        return await call_next(request)
+
     @app.middleware("http")
     async def limit_body(request: Request, call_next: Any) -> Response:
         cl = request.headers.get("content-length")
@@ -142,11 +166,12 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
             return JSONResponse({"detail": f"request body over {s.max_message_bytes} bytes"}, status_code=413)
         return await call_next(request)
 
-    app.include_router(make_router(tok))
-    app.include_router(make_ws_router(tok))
+    app.state.tokens = tokens
+    app.include_router(make_router(tokens))
+    app.include_router(make_ws_router(tokens))
 
     def _ok(t: str | None) -> bool:
-        return bool(t) and hmac.compare_digest(t.encode(), tok.encode())  # type: ignore[union-attr]
+        return tokens.role(t) is not None
 
     @app.get("/", include_in_schema=False)
     def root(request: Request, token: str | None = Query(None)) -> Response:
@@ -169,14 +194,15 @@ def create_app(settings: Settings | None = None, token: str | None = None) -> Fa
 
     @app.websocket("/viser")
     async def viser_proxy(ws: WebSocket, token: str | None = Query(None)) -> None:
-        if not _ok(token):
+        role = tokens.role(token)
+        if role is None:
             await ws.close(code=4401, reason="missing or wrong token")
             return
         ui_ = ws.app.state.ui
         if ui_ is None:
             await ws.close(code=4404, reason="UI disabled")
             return
-        await proxy_websocket(ws, ui_.port, s.max_message_bytes)
+        await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=role == Role.VIEWER)
 
     return app
 
@@ -216,8 +242,9 @@ def _viser_index() -> str:
     return (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text(encoding="utf-8")
 
 
-async def proxy_websocket(ws: WebSocket, port: int, max_bytes: int) -> None:
-    """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol."""
+async def proxy_websocket(ws: WebSocket, port: int, max_bytes: int, viewer: bool = False) -> None:
+    """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol.
+    For a viewer only camera messages go upstream (GUI and gizmo frames are dropped)."""
     import websockets
 
     protos = list(ws.scope.get("subprotocols") or [])
@@ -245,6 +272,8 @@ async def proxy_websocket(ws: WebSocket, port: int, max_bytes: int) -> None:
             if data is None:
                 continue
             if len(data) > max_bytes:  # oversize: drop it (viser's client messages are small)
+                continue
+            if viewer and not viewer_may_send(data):
                 continue
             await up.send(data)
 

@@ -108,6 +108,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             f"pliant: {settings.backend} backend, control loop {settings.control_rate_hz:.0f} Hz", flush=True
         )
         print(f"pliant: open http://{host}:{port}/?token={token}", flush=True)
+        print(
+            f"pliant: viewers (watch only) use the same address with token={app.state.tokens.viewer}",
+            flush=True,
+        )
         if not generated:
             print("pliant: token from PLIANT_TOKEN", flush=True)
 

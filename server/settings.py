@@ -18,7 +18,10 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="address to bind (loopback by default)")
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
     params: str | None = Field(None, description="robot parameter file (TOML); default: the shipped one")
-    token: str | None = Field(None, description="API token; generated and printed at start when unset")
+    token: str | None = Field(None, description="operator token; generated and printed at start when unset")
+    viewer_token: str | None = Field(
+        None, description="viewer (read-only) token; generated and printed when unset"
+    )
     control_rate_hz: float = Field(250.0, ge=10.0, le=2000.0, description="pose control, allocation, IK rate")
     viser_port: int = Field(0, ge=0, le=65535, description="viser's loopback port (0 = any free port)")
     ui: bool = Field(True, description="start the viser operator UI")
@@ -42,6 +45,7 @@ class Settings(BaseSettings):
         True, description="critical folding level -> back off and retract the arm"
     )
     max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
+    rate_limit_per_s: float = Field(200.0, gt=0.0, description="API requests per second per client address")
     record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
     record_rate_hz: float = Field(50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second")
     announce_stop: bool = Field(

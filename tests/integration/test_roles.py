@@ -1,0 +1,79 @@
+"""Viewers watch, operators command; a viewer's crafted viser frames cannot move the robot."""
+
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from server.app import create_app
+from server.settings import Settings
+from tests.integration.test_viser_ui import CAMERA, PROTO, collect, gui_uuid, send, wait_state
+
+OP, VIEW = "operator-token", "viewer-token"
+
+
+@pytest.fixture
+def app_client():
+    app = create_app(Settings(port=0, ui=True, record_dir="", rate_limit_per_s=20), OP, VIEW)
+    with TestClient(app) as c:
+        yield c
+
+
+def test_roles_viewer_reads_but_cannot_command(app_client):
+    c = app_client
+    v = {"Authorization": f"Bearer {VIEW}"}
+    o = {"Authorization": f"Bearer {OP}"}
+    assert c.get("/api/state", headers=v).status_code == 200
+    assert c.get("/api/params", headers=v).status_code == 200
+    r = c.post("/api/arm/stiffness", headers=v, json={"k_N_per_m": 200})
+    assert r.status_code == 403 and "viewers" in r.json()["detail"]
+    assert c.post("/api/vehicle/kill", headers=v, json={"confirm": True}).status_code == 403
+    assert c.post("/api/arm/stiffness", headers=o, json={"k_N_per_m": 200}).status_code == 200
+    with c.websocket_connect(f"/ws/state?token={VIEW}") as ws:
+        assert "seq" in ws.receive_text()
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with c.websocket_connect(f"/ws/teleop?token={VIEW}") as ws:
+            ws.send_text('{"p_DE_m": [0, 0, 0.12]}')
+            ws.receive_json()
+    assert exc.value.code == 4403
+    assert c.get(f"/ui?token={VIEW}").status_code == 200
+
+
+def test_roles_viewer_viser_frames_are_dropped_by_the_proxy(app_client):
+    c = app_client
+    o = {"Authorization": f"Bearer {OP}"}
+    before = c.get("/api/state", headers=o).json()["p_DE_ref"]
+    with c.websocket_connect(f"/viser?token={VIEW}", subprotocols=[PROTO]) as ws:
+        msgs = collect(ws, 1.0)
+        send(ws, **CAMERA)
+        send(ws, type="GuiUpdateMessage", uuid=gui_uuid(msgs, "Stiffness (N/m)"), updates={"value": 280.0})
+        send(ws, type="GuiUpdateMessage", uuid=gui_uuid(msgs, "Take off"), updates={"value": True})
+        send(
+            ws,
+            type="TransformControlsUpdateMessage",
+            name="/ned/ee_target",
+            wxyz=(1.0, 0, 0, 0),
+            position=(0.0, 0.0, -0.5),
+            owner="",
+        )
+        ws.send_bytes(b"\xff\x00garbage")
+        collect(ws, 1.0)  # the viewer still receives the scene
+    assert c.get("/api/state", headers=o).json()["p_DE_ref"] == before
+    # the same frames from the operator's connection do move the arm
+    with c.websocket_connect(f"/viser?token={OP}", subprotocols=[PROTO]) as ws:
+        msgs = collect(ws, 1.0)
+        send(ws, **CAMERA)
+        send(ws, type="GuiUpdateMessage", uuid=gui_uuid(msgs, "Stiffness (N/m)"), updates={"value": 280.0})
+        c.headers.update(o)
+        wait_state(c, lambda s: s["p_DE_ref"] != before)
+
+
+def test_roles_api_rate_limit(app_client):
+    o = {"Authorization": f"Bearer {OP}"}
+    codes = [app_client.get("/api/missions", headers=o).status_code for _ in range(150)]
+    assert 429 in codes and codes[0] == 200
+    assert app_client.get("/api/health").status_code == 200  # the health check is never limited
+
+
+def test_roles_tokens_must_differ():
+    with pytest.raises(ValueError):
+        create_app(Settings(record_dir=""), "same", "same")
