@@ -1,0 +1,23 @@
+# pliant onboard image (Raspberry Pi 4: linux/arm64; also linux/amd64).
+#   docker buildx build --platform linux/arm64,linux/amd64 -f docker/Dockerfile -t pliant .
+FROM python:3.11-slim-bookworm
+
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
+    PLIANT_HOST=0.0.0.0 PLIANT_PORT=8000 PLIANT_RECORD_DIR=/data/records
+# numpy, matplotlib and msgspec ship arm64 wheels; gcc covers the rest.
+RUN apt-get update && apt-get install -y --no-install-recommends gcc && rm -rf /var/lib/apt/lists/*
+RUN useradd --create-home --uid 1000 pliant && mkdir -p /data/records && chown -R pliant /data
+WORKDIR /opt/pliant
+COPY pyproject.toml README.md ./
+COPY control control
+COPY hardware hardware
+COPY server server
+COPY web web
+RUN pip install --no-cache-dir . && apt-get purge -y gcc && apt-get autoremove -y
+USER pliant
+EXPOSE 8000
+VOLUME ["/data"]
+HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,os; urllib.request.urlopen('http://127.0.0.1:%s/api/health' % os.environ.get('PLIANT_PORT','8000'))"
+# The token comes from PLIANT_TOKEN, or from a file (a compose/docker secret) via the entrypoint.
+ENTRYPOINT ["python", "-m", "server.container"]
+CMD ["serve"]

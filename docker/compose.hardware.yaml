@@ -1,0 +1,23 @@
+# On the robot's Raspberry Pi 4, with the flight controller on USB and the Dynamixel bus on a U2D2.
+# (The hardware backends land with the "Real hardware drivers" issue; until then PLIANT_BACKEND=sim.)
+services:
+  pliant:
+    build: {context: .., dockerfile: docker/Dockerfile}
+    image: pliant
+    network_mode: host                # MAVLink over UDP from the autopilot, and the UI on the Pi's address
+    devices:
+      - /dev/ttyACM0:/dev/ttyACM0     # Pixhawk Cube (MAVLink)
+      - /dev/ttyUSB0:/dev/ttyUSB0     # Dynamixel bus (XL-330 x 3)
+    group_add: [dialout]
+    environment:
+      PLIANT_HOST: 0.0.0.0
+      PLIANT_BACKEND: sim
+      PLIANT_TOKEN_FILE: /run/secrets/pliant_token
+      PLIANT_VIEWER_TOKEN_FILE: /run/secrets/pliant_viewer_token
+      PLIANT_PARAMS: /data/robot.toml
+    secrets: [pliant_token, pliant_viewer_token]
+    volumes: [/srv/pliant:/data]
+    restart: unless-stopped
+secrets:
+  pliant_token: {file: /srv/pliant/token.txt}
+  pliant_viewer_token: {file: /srv/pliant/viewer_token.txt}
