@@ -25,7 +25,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from control.params import Params, default_params, load_params
 from hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
 from server.api import make_router, make_ws_router, validation_error_handler
-from server.auth import Role, Tokens, viewer_may_send
+from server.auth import Role, Tokens, bearer, viewer_may_send
 from server.commands import Commands
 from server.controller import Controller, Phase, Targets
 from server.loop import ControlLoop
@@ -129,6 +129,8 @@ def create_app(
                 print("pliant: stopped cleanly", flush=True)
 
     app = FastAPI(
+        docs_url=None,
+        openapi_url=None,
         title="pliant",
         version="0.1.0",
         lifespan=lifespan,
@@ -172,6 +174,26 @@ def create_app(
 
     def _ok(t: str | None) -> bool:
         return tokens.role(t) is not None
+
+    def _token_of(request: Request, token: str | None) -> str | None:
+        return bearer(request.headers.get("authorization", "")) or token
+
+    @app.get("/openapi.json", include_in_schema=False)
+    def openapi(request: Request, token: str | None = Query(None)) -> Response:
+        if not _ok(_token_of(request, token)):
+            return JSONResponse({"detail": "missing or wrong token"}, status_code=401)
+        return JSONResponse(app.openapi())
+
+    @app.get("/docs", include_in_schema=False)
+    def docs(request: Request, token: str | None = Query(None)) -> Response:
+        from fastapi.openapi.docs import get_swagger_ui_html
+
+        t = _token_of(request, token)
+        if not _ok(t):
+            return HTMLResponse("missing or wrong token: open /docs?token=<token>", status_code=401)
+        return get_swagger_ui_html(
+            openapi_url=f"/openapi.json?token={urllib.parse.quote(t or '')}", title="pliant API"
+        )
 
     @app.get("/", include_in_schema=False)
     def root(request: Request, token: str | None = Query(None)) -> Response:

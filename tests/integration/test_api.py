@@ -44,6 +44,10 @@ def test_api_health_is_open_and_everything_else_needs_the_token(client):
         )
     assert client.get("/", headers=anon).status_code == 401
     assert client.get("/ui", headers=anon).status_code == 401
+    assert client.get("/docs", headers=anon).status_code == 401
+    assert client.get("/openapi.json", headers=anon).status_code == 401
+    assert client.get("/openapi.json").status_code == 200  # with the token
+    assert client.get(f"/docs?token={TOKEN}", headers=anon).status_code == 200
     with pytest.raises(WebSocketDisconnect) as exc:
         with client.websocket_connect("/ws/state", headers=anon) as ws:
             ws.receive_text()
