@@ -289,12 +289,17 @@ def main(argv: list[str] | None = None) -> int:
         f"Python {platform.python_version()}, numpy {np.__version__}, "
         f"{__import__('os').cpu_count()} CPUs{' (quick)' if args.quick else ''}."
     )
+    from bench.load import bench_load
     from bench.server import bench_server
 
     sections = [
         ("Control core", bench_control(args.quick)),
         ("Simulator", bench_sim(args.quick)),
         ("Server (real uvicorn on loopback, real websocket clients)", bench_server(args.quick)),
+        (
+            "Load (clients in a second process: 20 /ws/state + 20 viser viewers + 200 API req/s)",
+            bench_load(args.quick),
+        ),
     ]
     text = header + "\n\n" + "\n\n".join(f"### {name}\n\n{table(rows)}" for name, rows in sections)
     print(text)

@@ -115,7 +115,7 @@ def jitter_window(srv: RunningServer, seconds: float) -> tuple[float, float]:
     loop = srv.loop
     loop._jitter.clear()
     time.sleep(seconds)
-    j = list(loop._jitter)
+    j = loop.jitter_samples()
     return _q(j, 0.5), _q(j, 0.99)
 
 

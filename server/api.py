@@ -10,7 +10,7 @@ import time
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from server.auth import Role, Tokens, bearer
@@ -108,8 +108,9 @@ def make_router(tokens: Tokens) -> APIRouter:
         return {"ok": loop.running, "backend": request.app.state.settings.backend}
 
     @r.get("/state", dependencies=view)
-    def state(request: Request) -> dict[str, Any]:
-        return request.app.state.loop.snapshot().as_dict()
+    def state(request: Request) -> Response:
+        """The latest snapshot (see server/loop.py Snapshot for the fields)."""
+        return Response(request.app.state.loop.snapshot().as_json(), media_type="application/json")
 
     @r.get("/params", dependencies=view)
     def params(request: Request) -> dict[str, Any]:
@@ -232,7 +233,7 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                 snap = loop.snapshot()
                 if snap.seq != last:
                     last = snap.seq
-                    await ws.send_text(json.dumps(snap.as_dict()))
+                    await ws.send_text(snap.as_json())
                 await asyncio.sleep(max(0.0, period - (time.perf_counter() - t0)))
         except (WebSocketDisconnect, RuntimeError):
             return

@@ -90,6 +90,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         log_level="warning",
         access_log=False,
         ws_max_size=settings.max_message_bytes,
+        ws_per_message_deflate=False,  # state JSON is small and viser frames are zstd already: deflate only burns CPU
         lifespan="on",
     )
     server = uvicorn.Server(config)

@@ -96,6 +96,17 @@ class Snapshot:
         d = asdict(self)
         return _finite_json(d)
 
+    def as_json(self) -> str:
+        """The snapshot as JSON, encoded once and shared by every reader (20 subscribers at 30 Hz
+        would otherwise re-encode it 600 times a second)."""
+        cached = self.__dict__.get("_json")
+        if cached is None:
+            import json
+
+            cached = json.dumps(self.as_dict(), separators=(",", ":"))
+            object.__setattr__(self, "_json", cached)
+        return cached
+
 
 def _euler_deg(R: _fast.Mat3) -> V3:
     """(roll, pitch, yaw) in degrees of a row-major rotation (ZYX, as control.frames.rot_to_euler)."""
@@ -214,6 +225,15 @@ class ControlLoop:
                 lambda: self._snapshot is not None and self._snapshot.seq > after_seq, timeout
             )
         return self.snapshot()
+
+    def jitter_samples(self) -> list[float]:
+        """A copy of the recent period-jitter samples (ms), safe from any thread."""
+        for _ in range(10):
+            try:
+                return list(self._jitter)
+            except RuntimeError:  # appended to while copying
+                continue
+        return []
 
     def warn(self, text: str) -> None:
         self.warnings.append(f"{time.strftime('%H:%M:%S')} {text}")

@@ -45,7 +45,7 @@ class Settings(BaseSettings):
         True, description="critical folding level -> back off and retract the arm"
     )
     max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
-    rate_limit_per_s: float = Field(200.0, gt=0.0, description="API requests per second per client address")
+    rate_limit_per_s: float = Field(500.0, gt=0.0, description="API requests per second per client address")
     record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
     record_rate_hz: float = Field(50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second")
     announce_stop: bool = Field(
