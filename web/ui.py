@@ -1,6 +1,6 @@
 """The operator UI: a viser scene and GUI bound to the control loop's snapshots.
 
-A thin binding: it reads :class:`server.loop.Snapshot` at 30 Hz and draws it; every GUI callback goes
+A thin binding: it reads :class:`server.loop.Snapshot` at 20 Hz and draws it; every GUI callback goes
 through :class:`server.commands.Commands`, the same API as HTTP. viser listens on loopback only and
 is reached through the FastAPI app's authenticating proxy.
 
@@ -71,7 +71,7 @@ EXAMPLE_MISSIONS: dict[str, dict[str, Any]] = {
 class OperatorUI:
     """The viser server, its scene and GUI, and the thread that keeps them current."""
 
-    RATE_HZ = 30.0
+    RATE_HZ = 20.0  # 3D view refresh; each viewer costs viser a serialisation per frame (docs/benchmarks.md)
     PLOT_HZ = 5.0
     PLOT_WINDOW_S = 20.0
 
@@ -104,7 +104,7 @@ class OperatorUI:
         self._hist: deque[tuple[float, float, float, float]] = deque(
             maxlen=int(self.PLOT_WINDOW_S * self.PLOT_HZ)
         )
-        self._trail: deque[tuple[float, float, float]] = deque(maxlen=150)
+        self._trail: deque[tuple[float, float, float]] = deque(maxlen=100)  # 5 s at 20 Hz
         self._mission_id: str | None = None
         self._build_scene()
         self._build_gui()
@@ -457,7 +457,7 @@ class OperatorUI:
             if s.ee_W is not None:
                 self.ee_achieved.position = s.ee_W
                 self._trail.append(s.ee_W)
-                if len(self._trail) > 2:
+                if len(self._trail) > 2 and plots:  # the trail is redrawn at the plot rate
                     pts = np.array(self._trail)
                     self.trail.points = np.stack([pts[:-1], pts[1:]], axis=1)
             if not self._gizmo_initialised or getattr(self, "_snap_gizmo_to_target", False):
