@@ -179,7 +179,8 @@ class ControlLoop:
         if self._thread is not None:
             return
         # Python threads switch every 5 ms by default: a request handler could hold the GIL that long.
-        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+        # 0.2 ms keeps the loop within its 1 ms jitter budget with ten viser viewers (docs/benchmarks.md).
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0002))
         self._stop.clear()
         self._snapshot = self._build(self.controller.tick(0.0), 0.0)
         self._thread = threading.Thread(target=self._run, name="pliant-control-loop", daemon=True)
