@@ -88,11 +88,11 @@ def bench_load(quick: bool) -> list[tuple[str, str, str, str]]:
     r = run_load(seconds=10.0 if quick else 60.0, unloaded_s=3.0 if quick else 10.0)
     u, ld = r["unloaded"], r["loaded"]
     return [
-        ("loop jitter p99 (columns: unloaded | under load)", f"{u['jitter_p99_ms']:.3f} ms",
+        ("loop jitter p99 (columns: unloaded, under load)", f"{u['jitter_p99_ms']:.3f} ms",
          f"{ld['jitter_p99_ms']:.3f} ms", f"loop rate {u['loop_rate_hz']:.1f} → {ld['loop_rate_hz']:.1f} Hz"),
-        ("command latency p95, POST /api/arm/target (columns: unloaded | under load)", f"{u['command_latency_p95_ms']:.2f} ms",
+        ("command latency p95, POST /api/arm/target (columns: unloaded, under load)", f"{u['command_latency_p95_ms']:.2f} ms",
          f"{ld['command_latency_p95_ms']:.2f} ms", f"{ld['requests']} requests, status {ld['codes']}"),
-        ("server memory RSS (columns: before | after → 5 s later)", f"{u['rss_mb']:.0f} MB",
+        ("server memory RSS (columns: before, after → 5 s later)", f"{u['rss_mb']:.0f} MB",
          f"{r['rss_after_mb']:.0f} → {r['rss_after_settle_mb']:.0f} MB", f"{r['seconds']:.0f} s of load"),
     ]  # fmt: skip
 

@@ -106,6 +106,7 @@ class OperatorUI:
         )
         self._trail: deque[tuple[float, float, float]] = deque(maxlen=100)  # 5 s at 20 Hz
         self._mission_id: str | None = None
+        self._viser_loop = self.server.get_event_loop()
         self._build_scene()
         self._build_gui()
         self._stop = threading.Event()
@@ -410,11 +411,19 @@ class OperatorUI:
             t0 = time.perf_counter()
             try:
                 snap = self.loop.snapshot()
-                self._update(snap, k % plot_every == 0)
+                # Update the scene on viser's own event loop: its message buffer pulses an asyncio
+                # event from the calling thread, which races with the loop thread otherwise.
+                fut = asyncio.run_coroutine_threadsafe(
+                    self._update_async(snap, k % plot_every == 0), self._viser_loop
+                )
+                fut.result(timeout=2.0)
             except Exception:  # the UI must not die with one bad frame
                 log.exception("UI update failed")
             k += 1
             self._stop.wait(max(0.0, period - (time.perf_counter() - t0)))
+
+    async def _update_async(self, s: Snapshot, plots: bool) -> None:
+        self._update(s, plots)
 
     def _update(self, s: Snapshot, plots: bool) -> None:
         P = self.params
