@@ -251,6 +251,8 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
             await ws.close(code=4403, reason="viewers cannot teleoperate")
             return
         await ws.accept()
+        lock = ws.app.state.lock
+        cid = lock.register("teleop")
         c: Commands = ws.app.state.commands
         limit = ws.app.state.settings.max_message_bytes
         seq = 0
@@ -269,6 +271,13 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                 except ValidationError as exc:
                     await ws.send_json({"ok": False, "seq": seq, "status": 422, "error": _first_error(exc)})
                     continue
+                if not lock.holds(cid):
+                    if msg.takeover:
+                        lock.take_over(cid)
+                    else:
+                        await ws.send_json({"ok": False, "seq": seq, "id": msg.id, "status": 409,
+                                            "error": f"{lock.describe()}: send {{\"takeover\": true}} to take it"})  # fmt: skip
+                        continue
                 try:
                     if msg.p_DE_m is not None:
                         res = await asyncio.to_thread(c.set_arm_target, msg.p_DE_m)
@@ -292,6 +301,7 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
+            lock.unregister(cid)
             c.teleop_end()
 
     return r
@@ -302,6 +312,7 @@ class TeleopIn(_In):
     p_WE_m: Vec3 | None = None
     mode: Literal["auto", "arm", "body"] = "auto"
     heartbeat: bool | None = None
+    takeover: bool | None = Field(None, description="take control from the operator who holds it")
     id: int | None = Field(None, description="echoed back, for latency measurement")
 
 

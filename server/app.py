@@ -25,9 +25,10 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from control.params import Params, default_params, load_params
 from hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
 from server.api import make_router, make_ws_router, validation_error_handler
-from server.auth import Role, Tokens, bearer, viewer_may_send
+from server.auth import Role, Tokens, bearer, is_gui_click, viewer_may_send
 from server.commands import Commands
 from server.controller import Controller, Phase, Targets
+from server.lock import OperatorLock
 from server.loop import ControlLoop
 from server.missions import MissionRunner
 from server.safety import SafetyConfig
@@ -113,7 +114,13 @@ def create_app(
             from web.ui import OperatorUI
 
             app.state.ui = OperatorUI(
-                commands, loop, params, app.state.missions, asyncio.get_running_loop(), port=s.viser_port
+                commands,
+                loop,
+                params,
+                app.state.missions,
+                asyncio.get_running_loop(),
+                port=s.viser_port,
+                lock=app.state.lock,
             )
         try:
             yield
@@ -169,6 +176,7 @@ def create_app(
         return await call_next(request)
 
     app.state.tokens = tokens
+    app.state.lock = OperatorLock()
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
 
@@ -224,7 +232,14 @@ def create_app(
         if ui_ is None:
             await ws.close(code=4404, reason="UI disabled")
             return
-        await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=role == Role.VIEWER)
+        lock: OperatorLock = ws.app.state.lock
+        cid = lock.register("browser") if role == Role.OPERATOR else None
+        try:
+            await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=role == Role.VIEWER, lock=lock, cid=cid,
+                                  takeover_uuid=ui_.takeover_uuid)  # fmt: skip
+        finally:
+            if cid is not None:
+                lock.unregister(cid)
 
     return app
 
@@ -264,9 +279,18 @@ def _viser_index() -> str:
     return (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text(encoding="utf-8")
 
 
-async def proxy_websocket(ws: WebSocket, port: int, max_bytes: int, viewer: bool = False) -> None:
+async def proxy_websocket(
+    ws: WebSocket,
+    port: int,
+    max_bytes: int,
+    viewer: bool = False,
+    lock: OperatorLock | None = None,
+    cid: int | None = None,
+    takeover_uuid: str = "",
+) -> None:
     """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol.
-    For a viewer only camera messages go upstream (GUI and gizmo frames are dropped)."""
+    For a viewer, and for an operator who does not hold control, only camera messages go upstream
+    (GUI and gizmo frames are dropped); an operator's click on "Take control" takes it over."""
     import websockets
 
     protos = list(ws.scope.get("subprotocols") or [])
@@ -295,8 +319,12 @@ async def proxy_websocket(ws: WebSocket, port: int, max_bytes: int, viewer: bool
                 continue
             if len(data) > max_bytes:  # oversize: drop it (viser's client messages are small)
                 continue
-            if viewer and not viewer_may_send(data):
-                continue
+            if viewer or (lock is not None and cid is not None and not lock.holds(cid)):
+                if not viewer and lock is not None and cid is not None and is_gui_click(data, takeover_uuid):
+                    lock.take_over(cid)
+                    continue
+                if not viewer_may_send(data):
+                    continue
             await up.send(data)
 
     async def viser_to_client() -> None:

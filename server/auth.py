@@ -57,3 +57,16 @@ def viewer_may_send(frame: bytes | str) -> bool:
     except Exception:  # noqa: BLE001 - undecodable: drop it
         return False
     return isinstance(msg, dict) and msg.get("type") in VIEWER_ALLOWED_VISER_MESSAGES
+
+
+def is_gui_click(frame: bytes | str, uuid: str) -> bool:
+    """True if a viser frame is a GUI update of the element ``uuid`` (e.g. the take-over button)."""
+    if not uuid or isinstance(frame, str):
+        return False
+    try:
+        import msgspec
+
+        msg = msgspec.msgpack.decode(frame)
+    except Exception:  # noqa: BLE001
+        return False
+    return isinstance(msg, dict) and msg.get("type") == "GuiUpdateMessage" and msg.get("uuid") == uuid

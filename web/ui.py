@@ -26,6 +26,7 @@ from control.delta import forward_kinematics
 from control.folding import level_rank
 from control.params import Params
 from server.commands import CommandError, Commands
+from server.lock import OperatorLock
 from server.loop import ControlLoop, Snapshot
 from server.missions import MissionRunner, MissionSpec
 
@@ -83,6 +84,7 @@ class OperatorUI:
         missions: MissionRunner,
         app_loop: asyncio.AbstractEventLoop,
         port: int = 0,
+        lock: OperatorLock | None = None,
     ) -> None:
         import viser
 
@@ -91,6 +93,9 @@ class OperatorUI:
         self.params = params
         self.missions = missions
         self.app_loop = app_loop
+        self.lock = lock
+        if lock is not None:
+            lock.listeners.append(self._on_lock_event)
         # viser prints its own banner with its loopback URL; the operator must only see the
         # authenticated URL that `pliant serve` prints, so the banner is swallowed.
         with contextlib.redirect_stdout(io.StringIO()):
@@ -235,6 +240,8 @@ class OperatorUI:
             self.b_takeoff = gui.add_button("Take off", color="blue")
             self.b_land = gui.add_button("Land")
             self.b_kill = gui.add_button("KILL motors...", color="red")
+            self.control_md = gui.add_markdown("")
+            self.b_takeover = gui.add_button("Take control")  # handled by the proxy (server/app.py)
         self.b_arm.on_click(lambda ev: self._cmd(ev, self.commands.arm))
         self.b_disarm.on_click(lambda ev: self._cmd(ev, self.commands.disarm))
         self.b_takeoff.on_click(lambda ev: self._cmd(ev, self.commands.takeoff, self.n_alt.value))
@@ -309,6 +316,24 @@ class OperatorUI:
             self.mission_md = gui.add_markdown("no mission")
         self.b_run.on_click(self._run_mission)
         self.b_abort.on_click(self._abort_mission)
+
+    @property
+    def takeover_uuid(self) -> str:
+        """The take-over button's id: the proxy lets an operator without control click it."""
+        return str(self.b_takeover._impl.uuid)
+
+    def _on_lock_event(self, ev: Any) -> None:
+        if ev.kind == "taken_over":
+            body = f"operator #{ev.conn} took control; #{ev.by} is now a viewer"
+        elif ev.kind == "granted":
+            body = f"operator #{ev.conn} has control"
+        else:
+            body = f"operator #{ev.conn} left; nobody holds control"
+        for c in self.server.get_clients().values():
+            try:
+                c.add_notification("Control", body, color="blue", auto_close_seconds=8.0)
+            except Exception:  # noqa: BLE001
+                pass
 
     def _notify_client(self, ev: Any, title: str, body: str, color: str) -> None:
         client = getattr(ev, "client", None)
@@ -493,6 +518,8 @@ class OperatorUI:
                     opacity=0.8,
                 )
         self._update_gui(s, lvl, f)
+        if self.lock is not None:
+            self.control_md.content = f"**control** {self.lock.describe()}"
         if plots:
             self._update_plots(s)
 
