@@ -137,6 +137,21 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from web.replay import replay
+
+    if not Path(args.file).is_file():
+        print(f"error: no such record: {args.file}", file=sys.stderr)
+        return 2
+    try:
+        return replay(args.file, port=args.port, seconds=args.seconds)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="pliant",
@@ -195,6 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
     sx.add_argument("--csv", action="store_true", default=True, help="CSV tables (the only format)")
     sx.add_argument("--out", metavar="DIR", help="output directory (default: next to the record)")
     sx.set_defaults(func=_cmd_export)
+    sr = sub.add_parser(
+        "replay", help="play a flight record into the 3D view with a timeline (loopback only)"
+    )
+    sr.add_argument("file", help="a .mcap flight record")
+    sr.add_argument("--port", type=int, default=0, help="viser port on 127.0.0.1 (default: any free)")
+    sr.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
+    sr.set_defaults(func=_cmd_replay)
     return ap
 
 

@@ -1,0 +1,68 @@
+"""`pliant replay`: a record plays into the viser view, with a timeline to seek."""
+
+import time
+
+import httpx
+import pytest
+import viser
+from websockets.sync.client import connect
+
+from server.embedded import EmbeddedServer
+from server.settings import Settings
+from tests.integration.test_viser_ui import CAMERA, decode
+
+TOKEN = "replay-token"
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    with EmbeddedServer(Settings(port=0, ui=False, record_dir=str(d)), TOKEN) as srv:
+        h = {"Authorization": f"Bearer {TOKEN}"}
+        httpx.post(f"{srv.url}/api/vehicle/arm", headers=h)
+        httpx.post(f"{srv.url}/api/vehicle/takeoff", headers=h, json={"altitude_m": 1.0})
+        time.sleep(3.0)
+    (path,) = d.glob("pliant-*.mcap")
+    return path
+
+
+def test_replay_plays_the_record_and_seeks(record):
+    import msgspec
+
+    from web.replay import ReplayUI
+
+    ui = ReplayUI(record)
+    try:
+        assert ui.t1 - ui.t0 > 2.0 and len(ui.states) > 100
+        with connect(
+            f"ws://127.0.0.1:{ui.port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+        ) as ws:
+            msgs = []
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.5:
+                msgs += decode(ws.recv())
+            labels = {(m.get("props") or {}).get("label") for m in msgs}
+            assert {"Time (s)", "Speed", "Pause", "Stiffness (N/m)"} <= labels
+            ws.send(msgspec.msgpack.encode(CAMERA))
+            uuid = next(m["uuid"] for m in msgs if (m.get("props") or {}).get("label") == "Time (s)")
+            ui.playing = False
+            ws.send(
+                msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": 1.0}})
+            )
+            t_end = time.monotonic() + 3
+            while time.monotonic() < t_end and abs(ui.t_play - (ui.t0 + 1.0)) > 1e-6:
+                time.sleep(0.05)
+            assert ui.t_play == pytest.approx(ui.t0 + 1.0)
+            # the body drawn is the recorded one at that time
+            time.sleep(0.3)
+            assert tuple(ui.body.position) == pytest.approx(ui.state_at(ui.t_play)["p_WB"], abs=1e-6)
+        with pytest.raises(Exception, match="replay"):
+            ui.commands.takeoff(1.0)
+    finally:
+        ui.stop()
+
+
+def test_replay_cli_rejects_a_missing_file(tmp_path):
+    from server.cli import main
+
+    assert main(["replay", str(tmp_path / "nope.mcap")]) == 2
