@@ -124,14 +124,21 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from server.recorder import export_csv
+    from server.recorder import RecordError, export_csv
 
     src = Path(args.file)
     if not src.is_file():
         print(f"error: no such record: {src}", file=sys.stderr)
         return 2
     out = Path(args.out or src.with_suffix(""))
-    files = export_csv(src, out)
+    try:
+        files = export_csv(src, out)
+    except RecordError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if not files:
+        print(f"error: {src} holds no messages", file=sys.stderr)
+        return 2
     for topic, p in sorted(files.items()):
         print(f"{topic}: {p}")
     return 0

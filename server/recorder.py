@@ -12,6 +12,7 @@ import json
 import logging
 import math
 import queue
+import struct
 import threading
 import time
 from pathlib import Path
@@ -106,14 +107,29 @@ class FlightRecorder:
         log.info("flight record %s: %d messages", self.path, self.count)
 
 
+class RecordError(ValueError):
+    """The file is not a pliant flight record (not MCAP, or unreadable)."""
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 def read_record(path: str | Path) -> list[tuple[str, int, dict[str, Any]]]:
     """(topic, log_time_ns, message) of every message, in file order. Works on files cut short by a
-    crash (no summary): it reads the records sequentially."""
+    crash (no summary): it reads the records sequentially. Raises RecordError for a file that is
+    not MCAP at all."""
     from mcap.exceptions import McapError
     from mcap.stream_reader import StreamReader
 
     out = []
     channels: dict[int, str] = {}
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise RecordError(f"cannot read {path}: {exc.strerror}") from None
+    if head != MCAP_MAGIC:
+        raise RecordError(f"{path} is not an MCAP file (no MCAP magic at its start)")
     with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, skip_magic=False).records:
@@ -122,7 +138,7 @@ def read_record(path: str | Path) -> list[tuple[str, int, dict[str, Any]]]:
                     channels[rec.id] = rec.topic
                 elif kind == "Message":
                     out.append((channels.get(rec.channel_id, "?"), rec.log_time, json.loads(rec.data)))
-        except (McapError, EOFError, ValueError, json.JSONDecodeError):
+        except (McapError, EOFError, ValueError, json.JSONDecodeError, struct.error):
             pass  # a record cut by the crash: everything before it is kept
     return out
 

@@ -66,3 +66,15 @@ def test_replay_cli_rejects_a_missing_file(tmp_path):
     from server.cli import main
 
     assert main(["replay", str(tmp_path / "nope.mcap")]) == 2
+
+
+def test_export_and_replay_reject_a_file_that_is_not_a_record(tmp_path, capsys):
+    from server.cli import main
+
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"garbage")
+    assert main(["export", str(bad), "--out", str(tmp_path / "out")]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+    assert main(["replay", str(bad), "--seconds", "0.1"]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
