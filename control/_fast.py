@@ -91,6 +91,12 @@ def scale(s: float, a: Vec3) -> Vec3:
     return (s * a[0], s * a[1], s * a[2])
 
 
+def euler_of(R: Mat3) -> Vec3:
+    """(roll, pitch, yaw) in radians of a row-major rotation, ZYX sequence, pitch in [-pi/2, pi/2]."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[6])))
+    return (math.atan2(R[7], R[8]), pitch, math.atan2(R[3], R[0]))
+
+
 def quat_to_mat(q: tuple[float, float, float, float]) -> Mat3:
     """Rotation matrix of a unit quaternion (w, x, y, z)."""
     w, x, y, z = q

@@ -201,14 +201,7 @@ def allocate(wrench: ArrayLike, vehicle: VehicleParams) -> ActuatorSetpoint:
 def wrench_of(setpoint: ActuatorSetpoint, vehicle: VehicleParams) -> NDArray[np.float64]:
     """Forward map: the body wrench (5,) produced by thrusts and tilts (ignores ``omega``)."""
     sp = setpoint
-    u = (
-        sp.T12 * math.sin(sp.alpha1),
-        sp.T12 * math.cos(sp.alpha1),
-        sp.T34 * math.sin(sp.alpha0),
-        sp.T34 * math.cos(sp.alpha0),
-        sp.T5,
-    )
-    return np.array(_w_of(u, vehicle.l1, vehicle.l2, vehicle.k_d))
+    return np.array(wrench_of_actuators(sp.T12, sp.T34, sp.T5, sp.alpha0, sp.alpha1, vehicle))
 
 
 def wrench_of_actuators(

@@ -57,11 +57,7 @@ def euler_to_rot(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
 
 def rot_to_euler(R: ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in radians of a rotation matrix, ZYX sequence; pitch in [-pi/2, pi/2]."""
-    M = mat3(R, "R")
-    pitch = math.asin(max(-1.0, min(1.0, -M[2, 0])))
-    roll = math.atan2(M[2, 1], M[2, 2])
-    yaw = math.atan2(M[1, 0], M[0, 0])
-    return roll, pitch, yaw
+    return _fast.euler_of(tuple(mat3(R, "R").ravel().tolist()))  # type: ignore[arg-type]
 
 
 def quat_normalize(q: ArrayLike) -> NDArray[np.float64]:

@@ -21,6 +21,7 @@ from control.errors import InvalidInputError, OutOfRangeError
 from control.params import Params
 from control.pose import reference_rotation
 from server.controller import Controller, Phase
+from server.jsonsafe import json_safe
 from server.loop import ControlLoop
 from server.settings import Settings
 
@@ -75,28 +76,15 @@ def _recorded(fn: Any) -> Any:
             res = fn(self, *args, **kw)
         except CommandError as exc:
             if self.recorder is not None:
-                self.recorder.record("/command", {"name": fn.__name__, "args": [_plain(a) for a in args], "kw": _plain(kw),
+                self.recorder.record("/command", {"name": fn.__name__, "args": [json_safe(a) for a in args], "kw": json_safe(kw),
                                                   "ok": False, "status": exc.status, "error": str(exc)})  # fmt: skip
             raise
         if self.recorder is not None:
-            self.recorder.record("/command", {"name": fn.__name__, "args": [_plain(a) for a in args], "kw": _plain(kw),
-                                              "ok": True, "warnings": res.warnings, "applied": _plain(res.applied)})  # fmt: skip
+            self.recorder.record("/command", {"name": fn.__name__, "args": [json_safe(a) for a in args], "kw": json_safe(kw),
+                                              "ok": True, "warnings": res.warnings, "applied": json_safe(res.applied)})  # fmt: skip
         return res
 
     return wrapper
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
-    if isinstance(x, float | int | str | bool) or x is None:
-        return x
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        return str(x)
 
 
 class Commands:

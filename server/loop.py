@@ -30,6 +30,7 @@ from control.battery import flight_time_min, remaining_time_s
 from control.params import Params
 from hardware.sim import Simulator
 from server.controller import Controller, Phase, TickResult
+from server.jsonsafe import json_safe
 from server.safety import SafetyActions, SafetyConfig, SafetyInputs, SafetyState, evaluate
 
 log = logging.getLogger("pliant.loop")
@@ -94,7 +95,7 @@ class Snapshot:
         from dataclasses import asdict
 
         d = asdict(self)
-        return _finite_json(d)
+        return json_safe(d)
 
     def as_json(self) -> str:
         """The snapshot as JSON, encoded once and shared by every reader (20 subscribers at 30 Hz
@@ -106,22 +107,6 @@ class Snapshot:
             cached = json.dumps(self.as_dict(), separators=(",", ":"))
             object.__setattr__(self, "_json", cached)
         return cached
-
-
-def _euler_deg(R: _fast.Mat3) -> V3:
-    """(roll, pitch, yaw) in degrees of a row-major rotation (ZYX, as control.frames.rot_to_euler)."""
-    pitch = math.asin(max(-1.0, min(1.0, -R[6])))
-    return (math.degrees(math.atan2(R[7], R[8])), math.degrees(pitch), math.degrees(math.atan2(R[3], R[0])))
-
-
-def _finite_json(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _finite_json(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite_json(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 class ControlLoop:
@@ -405,7 +390,7 @@ class ControlLoop:
         tg = c.targets
         self._seq += 1
         R = _fast.quat_to_mat(vs.q_WB)
-        eul = _euler_deg(R)
+        eul = tuple(math.degrees(a) for a in _fast.euler_of(R))
         p_meas = out.p_DE_meas if out is not None else None
         mount = P.mount
         p_BD, R_BD = mount.p_BD_t, mount.R_BD_t

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import queue
 import struct
 import threading
 import time
 from pathlib import Path
 from typing import Any
+
+from server.jsonsafe import json_safe
 
 log = logging.getLogger("pliant.recorder")
 
@@ -27,18 +28,6 @@ TOPICS = {
     "/safety": "a failsafe state transition",
     "/params": "the robot parameters of this run",
 }
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, str | int | float | bool) or x is None:
-        return x
-    return str(x)
 
 
 class FlightRecorder:
@@ -74,7 +63,7 @@ class FlightRecorder:
         if self._closed:
             return
         t = time.time_ns() if t_ns is None else t_ns
-        self._q.put((topic, t, json.dumps(_clean(data), separators=(",", ":")).encode()))
+        self._q.put((topic, t, json.dumps(json_safe(data), separators=(",", ":")).encode()))
 
     def _run(self) -> None:
         last_flush = time.monotonic()

@@ -17,6 +17,7 @@ from control.params import Params
 from control.pose import reference_rotation
 from hardware.sim import SimArm, SimConfig, SimFlight, Simulator
 from server.controller import Controller, Targets, TickResult
+from server.jsonsafe import json_safe
 
 PHYSICS_DT_S = 0.001
 CONTROL_EVERY = 4  # 250 Hz control on 1 kHz physics (the server's default rates)
@@ -81,26 +82,12 @@ def write_outputs(out_dir: Path, name: str, result: dict[str, Any], fig: Any) ->
     out_dir.mkdir(parents=True, exist_ok=True)
     jpath = out_dir / f"{name}.json"
     ppath = out_dir / f"{name}.png"
-    jpath.write_text(json.dumps(_jsonable(result), indent=2) + "\n")
+    jpath.write_text(json.dumps(json_safe(result), indent=2) + "\n")
     fig.savefig(ppath, dpi=110, bbox_inches="tight")
     import matplotlib.pyplot as plt
 
     plt.close(fig)
     return jpath, ppath
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.floating | np.integer):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def figure(nrows: int = 1, ncols: int = 1, **kw: Any) -> tuple[Any, Any]:
