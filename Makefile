@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
 
-.PHONY: serve test bench lint venv clean
+.PHONY: serve test bench lint venv clean typecheck-tree
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,10 +26,16 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench.run $(ARGS)
 
-lint: $(STAMP)
+lint: $(STAMP) typecheck-tree
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
+# The installed package's layout, as links, for mypy (it cannot follow the editable-install finder).
+typecheck-tree:
+	@mkdir -p .typecheck/pliant
+	@cp pliant/__init__.py pliant/py.typed .typecheck/pliant/
+	@for d in control hardware server web; do ln -sfn ../../$$d .typecheck/pliant/$$d; done
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .typecheck

@@ -10,7 +10,7 @@ import sys
 import threading
 import time
 
-from control.params import default_params
+from pliant.control.params import default_params
 
 P = default_params()
 
@@ -22,9 +22,9 @@ def _q(a: list[float], f: float) -> float:
 
 def arm_bus(wire_timing: bool, return_delay: int, seconds: float) -> dict[str, float]:
     """Free-running bus cycles (one sync write + one sync read of the three servos)."""
-    from hardware.dynamixel import DynamixelArm
+    from pliant.hardware.dynamixel import DynamixelArm
 
-    args = [sys.executable, "-m", "hardware.sitl.dxl_emulator", "--return-delay", str(return_delay)]
+    args = [sys.executable, "-m", "pliant.hardware.sitl.dxl_emulator", "--return-delay", str(return_delay)]
     if wire_timing:
         args.append("--wire-timing")
     emu = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -63,7 +63,7 @@ def arm_bus(wire_timing: bool, return_delay: int, seconds: float) -> dict[str, f
 
 
 def _sitl_process(port_q: mp.Queue, stop: mp.Event) -> None:  # type: ignore[type-arg]
-    from hardware.sitl.rig import SitlConfig, SitlRig
+    from pliant.hardware.sitl.rig import SitlConfig, SitlRig
 
     sys.setswitchinterval(0.0002)
     # boot_perf 0: the autopilot's microsecond timestamps are CLOCK_MONOTONIC, shared by both processes.
@@ -76,7 +76,7 @@ def _sitl_process(port_q: mp.Queue, stop: mp.Event) -> None:  # type: ignore[typ
 def mavlink_latency(seconds: float, loop_hz: float = 250.0) -> dict[str, float]:
     """ODOMETRY at 250 Hz from the SITL autopilot (another process): age of the state when the
     driver has it (sent -> published) and when a 250 Hz loop reads it (sent -> loop tick)."""
-    from hardware.mavlink import MavlinkFlight
+    from pliant.hardware.mavlink import MavlinkFlight
 
     ctx = mp.get_context("spawn")
     q: mp.Queue = ctx.Queue()  # type: ignore[type-arg]

@@ -12,8 +12,8 @@ import time
 
 import httpx
 
-from server.embedded import EmbeddedServer
-from server.settings import Settings
+from pliant.server.embedded import EmbeddedServer
+from pliant.server.settings import Settings
 
 TOKEN = "load-token"
 

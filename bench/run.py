@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from control.delta import forward_kinematics, inverse_kinematics
-from control.params import default_params
-from control.step import ControllerMemory, StepInput, control_step
+from pliant.control.delta import forward_kinematics, inverse_kinematics
+from pliant.control.params import default_params
+from pliant.control.step import ControllerMemory, StepInput, control_step
 
 ROOT = Path(__file__).resolve().parents[1]
 MARK_BEGIN = "<!-- bench:begin -->"
@@ -218,10 +218,10 @@ def naive_numpy_rigid_body_step() -> Callable[[], object]:
 
 
 def bench_sim(quick: bool) -> list[tuple[str, str, str, str]]:
-    from control.dynamics import step_tuple
-    from hardware.sim import SimConfig, Surface
-    from server.controller import Targets
-    from server.experiments.common import make_rig, run
+    from pliant.control.dynamics import step_tuple
+    from pliant.hardware.sim import SimConfig, Surface
+    from pliant.server.controller import Targets
+    from pliant.server.experiments.common import make_rig, run
 
     P = default_params()
     rows = []
@@ -239,7 +239,7 @@ def bench_sim(quick: bool) -> list[tuple[str, str, str, str]]:
     med2, p99b = per_call(lambda: step_tuple(s0, (0.0, 0.0, -19.6), (0.0, 0.0, 0.0), P.vehicle, 0.001), n)
     rows.append(
         (
-            "pliant rigid-body step (`control.dynamics.step_tuple`)",
+            "pliant rigid-body step (`pliant.control.dynamics.step_tuple`)",
             f"{med2:.2f} µs",
             f"{p99b:.2f} µs",
             f"{med / med2:.0f}× faster than the naive step",

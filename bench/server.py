@@ -8,8 +8,8 @@ import threading
 import time
 from typing import Any
 
-from server.embedded import EmbeddedServer
-from server.settings import Settings
+from pliant.server.embedded import EmbeddedServer
+from pliant.server.settings import Settings
 
 TOKEN = "bench-token"
 
@@ -40,7 +40,7 @@ def teleop_latency(srv: RunningServer, n: int) -> tuple[float, float]:
     lat = []
     try:
         with connect(f"ws://127.0.0.1:{srv.port}/ws/teleop?token={TOKEN}") as ws:
-            from control.delta import inverse_kinematics
+            from pliant.control.delta import inverse_kinematics
 
             g = srv.app.state.params.delta
             for i in range(n):

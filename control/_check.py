@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control.errors import InvalidInputError
+from pliant.control.errors import InvalidInputError
 
 
 def vec(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:

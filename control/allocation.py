@@ -35,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control._check import vec
-from control.params import VehicleParams
+from pliant.control._check import vec
+from pliant.control.params import VehicleParams
 
 Wrench5 = tuple[float, float, float, float, float]
 

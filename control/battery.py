@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 
-from control._check import finite, positive
-from control.errors import InvalidInputError
-from control.params import BatteryParams
+from pliant.control._check import finite, positive
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import BatteryParams
 
 
 def mass_exponent(b: BatteryParams) -> float:

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control import _fast
-from control._check import rotation, vec
-from control.delta import IK_OK, DeltaGeometry, clamp_tuple, home_position, ik_tuple
+from pliant.control import _fast
+from pliant.control._check import rotation, vec
+from pliant.control.delta import IK_OK, DeltaGeometry, clamp_tuple, home_position, ik_tuple
 
 V3 = tuple[float, float, float]
 

@@ -31,8 +31,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control._check import finite
-from control.errors import InvalidInputError
+from pliant.control._check import finite
+from pliant.control.errors import InvalidInputError
 
 # Reason codes of an IK result (the batch form reports codes; the scalar form a sentence).
 IK_OK = 0
@@ -544,6 +544,7 @@ def home_position(geometry: DeltaGeometry) -> NDArray[np.float64]:
 
 
 def is_reachable(p_DE: ArrayLike, geometry: DeltaGeometry) -> bool:
+    """True if the arm reaches ``p_DE`` (D, m; shape (3,)) within its joint limits."""
     p = np.asarray(p_DE, dtype=np.float64)
     if p.shape != (3,):
         raise InvalidInputError(f"p_DE must have shape (3,), got {p.shape}")

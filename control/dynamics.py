@@ -20,11 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control import _fast
-from control._check import finite, vec
-from control.errors import InvalidInputError
-from control.frames import quat_normalize, quat_to_rot
-from control.params import VehicleParams
+from pliant.control import _fast
+from pliant.control._check import finite, vec
+from pliant.control.errors import InvalidInputError
+from pliant.control.frames import quat_normalize, quat_to_rot
+from pliant.control.params import VehicleParams
 
 # Plain-float state: (p_WB, v_WB, q_WB (wxyz), w_B)
 StateTuple = tuple[

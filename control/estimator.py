@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control import _fast
-from control._check import finite, positive, rotation, vec
-from control.params import VehicleParams
+from pliant.control import _fast
+from pliant.control._check import finite, positive, rotation, vec
+from pliant.control.params import VehicleParams
 
 
 @dataclass(frozen=True)

@@ -23,10 +23,10 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from control._check import finite, vec
-from control.delta import DeltaGeometry, WorkspaceMargins, margins_tuple
-from control.params import FoldingParams
-from control.stiffness import StiffnessModel
+from pliant.control._check import finite, vec
+from pliant.control.delta import DeltaGeometry, WorkspaceMargins, margins_tuple
+from pliant.control.params import FoldingParams
+from pliant.control.stiffness import StiffnessModel
 
 OK = "ok"
 CAUTION = "caution"

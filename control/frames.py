@@ -13,9 +13,9 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control import _fast
-from control._check import mat3, vec
-from control.errors import InvalidInputError
+from pliant.control import _fast
+from pliant.control._check import mat3, vec
+from pliant.control.errors import InvalidInputError
 
 #: Standard gravity, m/s^2.
 GRAVITY_M_S2 = 9.80665

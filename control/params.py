@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from control.delta import DeltaGeometry
-from control.errors import InvalidInputError, ParamsError
-from control.stiffness import StiffnessModel
+from pliant.control.delta import DeltaGeometry
+from pliant.control.errors import InvalidInputError, ParamsError
+from pliant.control.stiffness import StiffnessModel
 
 DEFAULT_PARAMS_FILE = "default_params.toml"
 
@@ -419,7 +419,7 @@ def load_params(path: str | Path) -> Params:
 
 
 def default_params_text() -> str:
-    return resources.files("control").joinpath(DEFAULT_PARAMS_FILE).read_text(encoding="utf-8")
+    return resources.files("pliant.control").joinpath(DEFAULT_PARAMS_FILE).read_text(encoding="utf-8")
 
 
 @functools.cache

@@ -37,11 +37,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control import _fast
-from control._check import finite, vec
-from control.dynamics import RigidBodyState
-from control.errors import InvalidInputError
-from control.params import ControlGains, VehicleParams
+from pliant.control import _fast
+from pliant.control._check import finite, vec
+from pliant.control.dynamics import RigidBodyState
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import ControlGains, VehicleParams
 
 V3 = tuple[float, float, float]
 
@@ -74,7 +74,7 @@ class PoseReference:
 
 @dataclass(frozen=True)
 class PoseCommand:
-    """Controller output: ``wrench`` (5,) for :func:`control.allocation.allocate`; ``f_c_B`` (3,) the
+    """Controller output: ``wrench`` (5,) for :func:`pliant.control.allocation.allocate`; ``f_c_B`` (3,) the
     full body-frame force command (its y part is realised by rolling); ``R_d`` (3, 3) the attitude
     target; ``e_p_B``, ``e_R`` (3,) the errors; ``integral_W`` (3,) the integrator state to pass back
     (in the heading frame H: world turned by the reference yaw)."""

@@ -12,10 +12,10 @@ import functools
 import math
 from typing import NamedTuple
 
-from control import _fast
-from control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
-from control.coupling import compensated_tuple
-from control.delta import (
+from pliant.control import _fast
+from pliant.control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
+from pliant.control.coupling import compensated_tuple
+from pliant.control.delta import (
     IK_OK,
     IK_REASONS,
     DeltaGeometry,
@@ -26,10 +26,10 @@ from control.delta import (
     home_position,
     ik_tuple,
 )
-from control.errors import InvalidInputError
-from control.folding import FoldingStatus, assess_tuple
-from control.params import Params
-from control.pose import pose_tuple, reference_rotation
+from pliant.control.errors import InvalidInputError
+from pliant.control.folding import FoldingStatus, assess_tuple
+from pliant.control.params import Params
+from pliant.control.pose import pose_tuple, reference_rotation
 
 V3 = tuple[float, float, float]
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from control._check import finite
-from control.errors import InvalidInputError, OutOfRangeError
+from pliant.control._check import finite
+from pliant.control.errors import InvalidInputError, OutOfRangeError
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ RUN apt-get update && apt-get install -y --no-install-recommends gcc && rm -rf /
 RUN useradd --create-home --uid 1000 pliant && mkdir -p /data/records && chown -R pliant /data
 WORKDIR /opt/pliant
 COPY pyproject.toml README.md ./
+COPY pliant pliant
 COPY control control
 COPY hardware hardware
 COPY server server
@@ -19,5 +20,5 @@ EXPOSE 8000
 VOLUME ["/data"]
 HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,os; urllib.request.urlopen('http://127.0.0.1:%s/api/health' % os.environ.get('PLIANT_PORT','8000'))"
 # The token comes from PLIANT_TOKEN, or from a file (a compose/docker secret) via the entrypoint.
-ENTRYPOINT ["python", "-m", "server.container"]
+ENTRYPOINT ["python", "-m", "pliant.server.container"]
 CMD ["serve"]

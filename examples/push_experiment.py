@@ -18,9 +18,7 @@ import sys
 import threading
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from server.client import Client, PliantAPIError  # noqa: E402
+from pliant import Client, PliantAPIError
 
 
 def mission(abort_on: str, ramp_s: float) -> dict:

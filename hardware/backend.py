@@ -1,6 +1,6 @@
 """Backend interfaces the server drives: a flight side and an arm side.
 
-The simulator (``hardware.sim``) and the real drivers (pymavlink, dynamixel-sdk) implement these, so
+The simulator (``pliant.hardware.sim``) and the real drivers (pymavlink, dynamixel-sdk) implement these, so
 the server cannot tell them apart. Every method is non-blocking: a driver that talks to a device owns
 its own thread and these methods only exchange the latest state and command with it. State and
 command types are in SI units and the project's frames (STYLE.md); unit conversion to ticks, PWM or
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import NamedTuple
 
-from control.errors import InvalidInputError, PliantError
+from pliant.control.errors import InvalidInputError, PliantError
 
 V3 = tuple[float, float, float]
 
@@ -77,7 +77,7 @@ class VehicleState(NamedTuple):
 class ActuatorCommand:
     """Platform actuator command: thrusts (N; ``T5`` signed: the tail is bidirectional) and tilts (rad).
 
-    Built by the server from :class:`control.step.StepOutput`; :meth:`validated` checks it against the
+    Built by the server from :class:`pliant.control.step.StepOutput`; :meth:`validated` checks it against the
     vehicle's limits before any backend sees it.
     """
 

@@ -12,8 +12,8 @@ the three goal positions and one sync read of present current, velocity and posi
 126..135, one 10-byte block), signed and converted with the joint calibration of the parameter file
 (``arm_servo.zero_ticks``, ``direction``, ``torque_per_amp``).
 
-Faults are typed (:class:`hardware.backend.ServoFault` kinds) and reported in
-:class:`hardware.backend.ArmState.servos`: a timeout when reads fail for 50 ms (one lost reply
+Faults are typed (:class:`pliant.hardware.backend.ServoFault` kinds) and reported in
+:class:`pliant.hardware.backend.ArmState.servos`: a timeout when reads fail for 50 ms (one lost reply
 is noise; after each, the stale late reply is flushed: wait, then clear the port), a missing servo (found by pinging each after a failed sync read, since
 one silent servo fails the read for every later one), and the hardware alert flag of a status packet
 (the driver then reads Hardware Error Status: overload, overheating, input voltage, encoder,
@@ -34,8 +34,8 @@ from dataclasses import dataclass
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
-from control.errors import InvalidInputError
-from hardware.backend import V3, ArmBackend, ArmState, BackendError, ServoFault, ServoStatus
+from pliant.control.errors import InvalidInputError
+from pliant.hardware.backend import V3, ArmBackend, ArmState, BackendError, ServoFault, ServoStatus
 
 log = logging.getLogger("pliant.dynamixel")
 

@@ -26,7 +26,7 @@ Command modes (``mode``):
   out without a steady stream.
 
 Arm and disarm go through COMMAND_LONG and wait for COMMAND_ACK, with retries; a refusal raises
-:class:`hardware.backend.BackendError` naming the MAV_RESULT. The raw link (both directions) is
+:class:`pliant.hardware.backend.BackendError` naming the MAV_RESULT. The raw link (both directions) is
 written to a ``.tlog`` (8-byte big-endian microsecond timestamp + packet) that pymavlink's
 ``mavlogdump.py`` reads.
 """
@@ -53,9 +53,9 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink loads: the v2 dialec
 
 from pymavlink import mavutil  # noqa: E402
 
-from control import _fast  # noqa: E402
-from control.errors import InvalidInputError  # noqa: E402
-from hardware.backend import (  # noqa: E402
+from pliant.control import _fast  # noqa: E402
+from pliant.control.errors import InvalidInputError  # noqa: E402
+from pliant.hardware.backend import (  # noqa: E402
     ActuatorCommand,
     BackendError,
     DeviceTimeout,

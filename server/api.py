@@ -1,5 +1,5 @@
 """HTTP and WebSocket API. pydantic schemas (units in field names) at the edge; everything goes
-through :class:`server.commands.Commands`. Every route but ``/api/health`` needs the token."""
+through :class:`pliant.server.commands.Commands`. Every route but ``/api/health`` needs the token."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
 
-from server.auth import Role, Tokens, bearer
-from server.commands import CommandError, CommandResult, Commands
-from server.missions import MissionRunner, MissionSpec
+from pliant.server.auth import Role, Tokens, bearer
+from pliant.server.commands import CommandError, CommandResult, Commands
+from pliant.server.missions import MissionRunner, MissionSpec
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]

@@ -23,17 +23,17 @@ from fastapi import FastAPI, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
-from control.params import Params, default_params, load_params
-from server.api import make_router, make_ws_router, validation_error_handler
-from server.auth import Role, Tokens, bearer, is_gui_click, viewer_may_send
-from server.backends import Backends, build_backends, build_simulator  # noqa: F401 - re-exported
-from server.commands import Commands
-from server.controller import Controller, Phase, Targets
-from server.lock import OperatorLock
-from server.loop import ControlLoop
-from server.missions import MissionRunner
-from server.safety import SafetyConfig
-from server.settings import Settings
+from pliant.control.params import Params, default_params, load_params
+from pliant.server.api import make_router, make_ws_router, validation_error_handler
+from pliant.server.auth import Role, Tokens, bearer, is_gui_click, viewer_may_send
+from pliant.server.backends import Backends, build_backends, build_simulator  # noqa: F401 - re-exported
+from pliant.server.commands import Commands
+from pliant.server.controller import Controller, Phase, Targets
+from pliant.server.lock import OperatorLock
+from pliant.server.loop import ControlLoop
+from pliant.server.missions import MissionRunner
+from pliant.server.safety import SafetyConfig
+from pliant.server.settings import Settings
 
 log = logging.getLogger("pliant")
 
@@ -115,7 +115,7 @@ def create_app(
         app.state.missions = MissionRunner(commands)
         app.state.ui = None
         if s.ui:
-            from web.ui import OperatorUI
+            from pliant.web.ui import OperatorUI
 
             app.state.ui = OperatorUI(
                 commands,
@@ -256,7 +256,7 @@ def _start_recorder(s: Settings, params: Params, loop: ControlLoop) -> Any:
     import time as _time
     from dataclasses import asdict
 
-    from server.recorder import FlightRecorder
+    from pliant.server.recorder import FlightRecorder
 
     path = Path(s.record_dir) / f"pliant-{_time.strftime('%Y%m%d-%H%M%S')}.mcap"
     rec = FlightRecorder(path)

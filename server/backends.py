@@ -12,10 +12,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from control.params import Params
-from hardware.backend import ArmBackend, FlightBackend
-from hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
-from server.settings import Settings
+from pliant.control.params import Params
+from pliant.hardware.backend import ArmBackend, FlightBackend
+from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
+from pliant.server.settings import Settings
 
 
 @dataclass
@@ -64,7 +64,7 @@ def build_backends(params: Params, s: Settings) -> Backends:
     flight: FlightBackend
     arm: ArmBackend
     if s.fc:
-        from hardware.mavlink import MavlinkFlight, load_signing_key
+        from pliant.hardware.mavlink import MavlinkFlight, load_signing_key
 
         key = load_signing_key(s.fc_signing_key) if s.fc_signing_key else None
         tlog = None
@@ -86,7 +86,7 @@ def build_backends(params: Params, s: Settings) -> Backends:
         flight = SimFlight(sim)
     try:
         if s.arm:
-            from hardware.dynamixel import DynamixelArm
+            from pliant.hardware.dynamixel import DynamixelArm
 
             arm = DynamixelArm(s.arm, params)
         else:

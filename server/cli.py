@@ -6,14 +6,14 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from control.errors import ParamsError
+from pliant.control.errors import ParamsError
 
 
 def _cmd_params(args: argparse.Namespace) -> int:
-    from control.allocation import hover_rotor_speed, max_thrust_N
-    from control.battery import flight_time_min
-    from control.delta import on_axis_height_range
-    from control.params import default_params, default_params_text, load_params
+    from pliant.control.allocation import hover_rotor_speed, max_thrust_N
+    from pliant.control.battery import flight_time_min
+    from pliant.control.delta import on_axis_height_range
+    from pliant.control.params import default_params, default_params_text, load_params
 
     if args.action == "default":
         sys.stdout.write(default_params_text())
@@ -48,8 +48,8 @@ def _cmd_params(args: argparse.Namespace) -> int:
 def _cmd_experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from control.params import default_params, load_params
-    from server.experiments import run_experiment
+    from pliant.control.params import default_params, load_params
+    from pliant.server.experiments import run_experiment
 
     try:
         p = load_params(args.params) if args.params else default_params()
@@ -65,8 +65,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
 
-    from server.app import create_app, install_log_redaction
-    from server.settings import Settings
+    from pliant.server.app import create_app, install_log_redaction
+    from pliant.server.settings import Settings
 
     overrides = {k: v for k, v in vars(args).items() if k in Settings.model_fields and v is not None}
     overrides["announce_stop"] = True
@@ -79,9 +79,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     token, generated = settings.resolved_token()
     backends = None
     if settings.backend == "hardware":
-        from control.errors import PliantError
-        from control.params import default_params, load_params
-        from server.backends import build_backends
+        from pliant.control.errors import PliantError
+        from pliant.control.params import default_params, load_params
+        from pliant.server.backends import build_backends
 
         try:
             params = load_params(settings.params) if settings.params else default_params()
@@ -159,16 +159,16 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from control.errors import PliantError
-    from control.params import default_params, load_params
-    from hardware.sitl.rig import SitlConfig, SitlRig
+    from pliant.control.errors import PliantError
+    from pliant.control.params import default_params, load_params
+    from pliant.hardware.sitl.rig import SitlConfig, SitlRig
 
     faults = [_parse_fault(f) for f in args.fault]  # before anything starts
     try:
         p = load_params(args.params) if args.params else default_params()
         key = None
         if args.signing_key:
-            from hardware.mavlink import load_signing_key
+            from pliant.hardware.mavlink import load_signing_key
 
             key = load_signing_key(args.signing_key)
         outs = tuple(_host_port(o) for o in args.mavlink_out)
@@ -254,14 +254,14 @@ def _inject(rig, kind: str, dxl_id: int, arg: float) -> None:  # noqa: ANN001
 
 
 def _cmd_arm_setup(args: argparse.Namespace) -> int:
-    from control.errors import PliantError
-    from hardware.dynamixel import arm_setup, parse_arm_uri
+    from pliant.control.errors import PliantError
+    from pliant.hardware.dynamixel import arm_setup, parse_arm_uri
 
     try:
         u = parse_arm_uri(args.uri)
         if args.read:
-            from control.params import default_params, load_params
-            from hardware.dynamixel import DynamixelArm
+            from pliant.control.params import default_params, load_params
+            from pliant.hardware.dynamixel import DynamixelArm
 
             p = load_params(args.params) if args.params else default_params()
             arm = DynamixelArm(u, p, start=False)
@@ -285,7 +285,7 @@ def _cmd_arm_setup(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from server.recorder import RecordError, export_csv
+    from pliant.server.recorder import RecordError, export_csv
 
     src = Path(args.file)
     if not src.is_file():
@@ -308,7 +308,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from web.replay import replay
+    from pliant.web.replay import replay
 
     if not Path(args.file).is_file():
         print(f"error: no such record: {args.file}", file=sys.stderr)
@@ -337,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("file", nargs="?", help="a parameter TOML file (default: the shipped one)")
     sp.set_defaults(func=_cmd_params)
-    from server.experiments import EXPERIMENTS
+    from pliant.server.experiments import EXPERIMENTS
 
     se = sub.add_parser("experiment", help="reproduce one of the paper's experiments on the simulator")
     esub = se.add_subparsers(dest="name", metavar="NAME", required=True)

@@ -16,15 +16,15 @@ from typing import Any
 
 import numpy as np
 
-from control.delta import IK_OK, clamp_tuple, home_position, ik_tuple
-from control.errors import InvalidInputError, OutOfRangeError
-from control.params import Params
-from control.pose import reference_rotation
-from hardware.backend import BackendError, DeviceTimeout, LinkLost
-from server.controller import Controller, Phase
-from server.jsonsafe import json_safe
-from server.loop import ControlLoop
-from server.settings import Settings
+from pliant.control.delta import IK_OK, clamp_tuple, home_position, ik_tuple
+from pliant.control.errors import InvalidInputError, OutOfRangeError
+from pliant.control.params import Params
+from pliant.control.pose import reference_rotation
+from pliant.hardware.backend import BackendError, DeviceTimeout, LinkLost
+from pliant.server.controller import Controller, Phase
+from pliant.server.jsonsafe import json_safe
+from pliant.server.loop import ControlLoop
+from pliant.server.settings import Settings
 
 V3 = tuple[float, float, float]
 

@@ -11,11 +11,11 @@ import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
-from control.delta import IK_OK, ik_tuple
-from control.errors import InvalidInputError
-from control.params import Params
-from control.step import ControllerMemory, StepInput, StepOutput, control_step
-from hardware.backend import (
+from pliant.control.delta import IK_OK, ik_tuple
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import Params
+from pliant.control.step import ControllerMemory, StepInput, StepOutput, control_step
+from pliant.hardware.backend import (
     ActuatorCommand,
     ArmBackend,
     ArmState,

@@ -15,7 +15,7 @@ from typing import Any
 
 import uvicorn
 
-from server.settings import Settings
+from pliant.server.settings import Settings
 
 
 def free_port() -> int:
@@ -26,7 +26,7 @@ def free_port() -> int:
 
 class EmbeddedServer:
     def __init__(self, settings: Settings, token: str) -> None:
-        from server.app import create_app
+        from pliant.server.app import create_app
 
         port = settings.port or free_port()
         self.settings = settings.model_copy(update={"port": port})

@@ -1,7 +1,7 @@
 """The fixed-rate control loop: the only owner of the clock.
 
 One thread runs at ``control_rate_hz``: it applies the operator's queued commands, advances the
-simulator to the wall clock (simulator backend), runs one :class:`server.controller.Controller` tick
+simulator to the wall clock (simulator backend), runs one :class:`pliant.server.controller.Controller` tick
 (pose control + allocation + coupling + IK + folding monitor, then validated commands to the
 backends) and publishes an immutable :class:`Snapshot`. Everything else (HTTP, websockets, the viser
 UI, missions) only submits commands and reads snapshots.
@@ -25,13 +25,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from control import _fast
-from control.battery import flight_time_min, remaining_time_s
-from control.params import Params
-from hardware.sim import Simulator
-from server.controller import Controller, Phase, TickResult
-from server.jsonsafe import json_safe
-from server.safety import SafetyActions, SafetyConfig, SafetyInputs, SafetyState, evaluate
+from pliant.control import _fast
+from pliant.control.battery import flight_time_min, remaining_time_s
+from pliant.control.params import Params
+from pliant.hardware.sim import Simulator
+from pliant.server.controller import Controller, Phase, TickResult
+from pliant.server.jsonsafe import json_safe
+from pliant.server.safety import SafetyActions, SafetyConfig, SafetyInputs, SafetyState, evaluate
 
 log = logging.getLogger("pliant.loop")
 V3 = tuple[float, float, float]
@@ -158,7 +158,7 @@ class ControlLoop:
         self._last_tick: TickResult | None = None
         self._link_lost_since: float | None = None
         self._fold_clear_since: float | None = None
-        from control.delta import home_position
+        from pliant.control.delta import home_position
 
         self._home = tuple(home_position(params.delta).tolist())
         self.on_tick: list[Callable[[Snapshot], None]] = []
@@ -424,7 +424,7 @@ class ControlLoop:
         ee_W = None
         if p_meas is not None:
             ee_W = _fast.add(vs.p_WB, _fast.mv(R, _fast.add(p_BD, _fast.mv(R_BD, p_meas))))  # type: ignore[arg-type]
-        from control.pose import reference_rotation
+        from pliant.control.pose import reference_rotation
 
         Rr = reference_rotation(tg.pitch, tg.yaw)
         ee_ref = _fast.add(r.body_ref, _fast.mv(Rr, _fast.add(p_BD, _fast.mv(R_BD, tg.p_DE))))  # type: ignore[arg-type]

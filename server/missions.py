@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.commands import CommandError, Commands
+from pliant.server.commands import CommandError, Commands
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 

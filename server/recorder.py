@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from server.jsonsafe import json_safe
+from pliant.server.jsonsafe import json_safe
 
 log = logging.getLogger("pliant.recorder")
 

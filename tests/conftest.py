@@ -14,8 +14,8 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.ge
 @pytest.fixture
 def sitl_rig():
     """The SITL (simulator + MAVLink autopilot on a free UDP port + emulated servos), in process."""
-    from control.params import default_params
-    from hardware.sitl.rig import SitlConfig, SitlRig
+    from pliant.control.params import default_params
+    from pliant.hardware.sitl.rig import SitlConfig, SitlRig
 
     r = SitlRig(default_params(), SitlConfig(mavlink_bind=("127.0.0.1", 0))).start()
     yield r

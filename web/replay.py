@@ -17,10 +17,10 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from control.params import Params, default_params
-from server.commands import CommandError, CommandResult
-from server.recorder import read_record
-from web.ui import OperatorUI
+from pliant.control.params import Params, default_params
+from pliant.server.commands import CommandError, CommandResult
+from pliant.server.recorder import read_record
+from pliant.web.ui import OperatorUI
 
 
 class _ReadOnly:

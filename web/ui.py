@@ -1,7 +1,7 @@
 """The operator UI: a viser scene and GUI bound to the control loop's snapshots.
 
-A thin binding: it reads :class:`server.loop.Snapshot` at 20 Hz and draws it; every GUI callback goes
-through :class:`server.commands.Commands`, the same API as HTTP. viser listens on loopback only and
+A thin binding: it reads :class:`pliant.server.loop.Snapshot` at 20 Hz and draws it; every GUI callback goes
+through :class:`pliant.server.commands.Commands`, the same API as HTTP. viser listens on loopback only and
 is reached through the FastAPI app's authenticating proxy.
 
 The scene is drawn in NED under ``/ned`` (a frame turned 180 deg about x so that viser's z-up view
@@ -22,13 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from control.delta import forward_kinematics
-from control.folding import level_rank
-from control.params import Params
-from server.commands import CommandError, Commands
-from server.lock import OperatorLock
-from server.loop import ControlLoop, Snapshot
-from server.missions import MissionRunner, MissionSpec
+from pliant.control.delta import forward_kinematics
+from pliant.control.folding import level_rank
+from pliant.control.params import Params
+from pliant.server.commands import CommandError, Commands
+from pliant.server.lock import OperatorLock
+from pliant.server.loop import ControlLoop, Snapshot
+from pliant.server.missions import MissionRunner, MissionSpec
 
 log = logging.getLogger("pliant.ui")
 
@@ -641,13 +641,13 @@ def _leg_segments(theta: Any, p_DE: Any, P: Params) -> np.ndarray:
 
 
 def _rot_to_wxyz(R: np.ndarray) -> tuple[float, ...]:
-    from control.frames import rot_to_quat
+    from pliant.control.frames import rot_to_quat
 
     return tuple(rot_to_quat(R).tolist())
 
 
 def _wxyz_to_rot(q: Any) -> np.ndarray:
-    from control.frames import quat_to_rot
+    from pliant.control.frames import quat_to_rot
 
     return quat_to_rot(q)
 
@@ -659,6 +659,6 @@ def _rot_y_wxyz(a: float) -> tuple[float, float, float, float]:
 def _pitch_yaw_wxyz(pitch: float, yaw: float) -> tuple[float, float, float, float]:
     qy = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
     qp = (math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0)
-    from control import _fast
+    from pliant.control import _fast
 
     return _fast.quat_mul(qy, qp)

@@ -1,8 +1,8 @@
-"""The simulator behind the backend interfaces of :mod:`hardware.backend`."""
+"""The simulator behind the backend interfaces of :mod:`pliant.hardware.backend`."""
 
 from __future__ import annotations
 
-from hardware.backend import (
+from pliant.hardware.backend import (
     V3,
     ActuatorCommand,
     ArmBackend,
@@ -12,7 +12,7 @@ from hardware.backend import (
     ServoStatus,
     VehicleState,
 )
-from hardware.sim.simulator import Simulator
+from pliant.hardware.sim.simulator import Simulator
 
 
 class SimFlight(FlightBackend):

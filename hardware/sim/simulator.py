@@ -1,6 +1,6 @@
 """The built-in simulator: the default backend, the test bed for every closed-loop claim.
 
-Physics at 1 kHz from :mod:`control.dynamics`, deterministic for a seed. What it models, and the
+Physics at 1 kHz from :mod:`pliant.control.dynamics`, deterministic for a seed. What it models, and the
 assumptions behind each part (all in :class:`SimConfig`, with their reasons):
 
 * Rotors: first-order speed lag (``motor_tau_s``) and speed limits; the tail is bidirectional.
@@ -30,13 +30,13 @@ import collections
 import math
 from dataclasses import dataclass, field, replace
 
-from control import _fast
-from control.allocation import wrench_of_actuators
-from control.battery import power_W, state_of_charge, usable_energy_Wh
-from control.delta import fk_tuple, torques_for_force_tuple
-from control.dynamics import StateTuple, step_tuple
-from control.folding import FoldingStatus, assess_tuple
-from control.params import Params
+from pliant.control import _fast
+from pliant.control.allocation import wrench_of_actuators
+from pliant.control.battery import power_W, state_of_charge, usable_energy_Wh
+from pliant.control.delta import fk_tuple, torques_for_force_tuple
+from pliant.control.dynamics import StateTuple, step_tuple
+from pliant.control.folding import FoldingStatus, assess_tuple
+from pliant.control.params import Params
 
 V3 = tuple[float, float, float]
 _FK_FULL_EVERY = 50
@@ -190,7 +190,7 @@ class Simulator:
             self.act.omega = [w, w, w, w, 0.0]
             self.act.omega_cmd = list(self.act.omega)
         # Arm: start at the middle of the characterised range, on axis.
-        from control.delta import home_position, inverse_kinematics
+        from pliant.control.delta import home_position, inverse_kinematics
 
         th0 = tuple(inverse_kinematics(home_position(P.delta), P.delta).theta.tolist())
         self.theta: list[float] = list(th0)

@@ -37,12 +37,12 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
-from control import _fast  # noqa: E402
-from control.allocation import allocate_tuple, setpoint_of_u  # noqa: E402
-from control.errors import InvalidInputError  # noqa: E402
-from control.params import Params  # noqa: E402
-from control.pose import pose_tuple  # noqa: E402
-from hardware.mavlink import FORCE_DISARM, actuators_of_controls  # noqa: E402
+from pliant.control import _fast  # noqa: E402
+from pliant.control.allocation import allocate_tuple, setpoint_of_u  # noqa: E402
+from pliant.control.errors import InvalidInputError  # noqa: E402
+from pliant.control.params import Params  # noqa: E402
+from pliant.control.pose import pose_tuple  # noqa: E402
+from pliant.hardware.mavlink import FORCE_DISARM, actuators_of_controls  # noqa: E402
 
 log = logging.getLogger("pliant.sitl.mavlink")
 M = mavlink2

@@ -3,7 +3,7 @@
 The unmodified dynamixel-sdk (and so the pliant driver) opens the pty's slave side like a USB
 serial adapter; this module serves the master side from one thread:
 
-* Protocol 2.0 framing with CRC-16 and byte stuffing (:mod:`hardware.sitl.protocol2`); PING, READ,
+* Protocol 2.0 framing with CRC-16 and byte stuffing (:mod:`pliant.hardware.sitl.protocol2`); PING, READ,
   WRITE, REG_WRITE/ACTION, REBOOT, SYNC_READ, SYNC_WRITE, BULK_READ, BULK_WRITE. Broadcast pings
   and sync/bulk reads answer in ID order, each servo after the previous one's status packet, as on a
   real bus: when one servo is silent, the ones after it are too.
@@ -36,7 +36,7 @@ import tty
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from hardware.sitl import protocol2 as p2
+from pliant.hardware.sitl import protocol2 as p2
 
 log = logging.getLogger("pliant.sitl.dxl")
 
@@ -195,7 +195,7 @@ class SimPlant:
     velocity and current come from the simulated servo angles and the torques they hold."""
 
     def __init__(self, sim: Any, lock: threading.Lock, params: Any) -> None:
-        from hardware.dynamixel import Calibration
+        from pliant.hardware.dynamixel import Calibration
 
         self.sim = sim
         self.lock = lock

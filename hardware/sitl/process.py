@@ -2,7 +2,7 @@
 
 The real flight controller and servos are other processors; a rig in the server's own process would
 share its interpreter lock and answer late whenever the server is busy. :class:`SitlProcess` starts
-:class:`hardware.sitl.rig.SitlRig` in a child process (spawned) and exposes the URIs and a handful
+:class:`pliant.hardware.sitl.rig.SitlRig` in a child process (spawned) and exposes the URIs and a handful
 of queries and fault injections over a pipe.
 """
 
@@ -14,12 +14,12 @@ from collections.abc import Callable
 from dataclasses import asdict
 from typing import Any
 
-from hardware.sitl.rig import SitlConfig
+from pliant.hardware.sitl.rig import SitlConfig
 
 
 def _serve(conn: Any, params_path: str | None, config: SitlConfig) -> None:
-    from control.params import default_params, load_params
-    from hardware.sitl.rig import SitlRig
+    from pliant.control.params import default_params, load_params
+    from pliant.hardware.sitl.rig import SitlRig
 
     sys.setswitchinterval(0.0002)
     params = load_params(params_path) if params_path else default_params()

@@ -1,6 +1,6 @@
 """Dynamixel Protocol 2.0 framing: CRC-16, byte stuffing, packet building and a streaming parser.
 
-Used by the servo emulator (:mod:`hardware.sitl.dxl_emulator`); the driver uses dynamixel-sdk, so the
+Used by the servo emulator (:mod:`pliant.hardware.sitl.dxl_emulator`); the driver uses dynamixel-sdk, so the
 two sides of every SITL and interop test are independent implementations.
 
 Packet: ``FF FF FD 00 | ID | LEN_L LEN_H | INST | PARAMS... | CRC_L CRC_H`` where LEN counts the

@@ -7,10 +7,10 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from control.params import Params
-from hardware.sim import SimConfig, Simulator, Surface
-from hardware.sitl.autopilot import SitlAutopilot
-from hardware.sitl.dxl_emulator import DxlBus, EmulatedServo, SimPlant
+from pliant.control.params import Params
+from pliant.hardware.sim import SimConfig, Simulator, Surface
+from pliant.hardware.sitl.autopilot import SitlAutopilot
+from pliant.hardware.sitl.dxl_emulator import DxlBus, EmulatedServo, SimPlant
 
 
 @dataclass

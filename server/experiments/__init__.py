@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from control.params import Params
-from server.experiments.common import write_outputs
+from pliant.control.params import Params
+from pliant.server.experiments.common import write_outputs
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,7 @@ def _none(ap: argparse.ArgumentParser) -> None:
 
 
 def _thrust(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
-    from server.experiments.flight import thrust
+    from pliant.server.experiments.flight import thrust
 
     return thrust(p, a.seed)
 
@@ -51,7 +51,7 @@ def _hover_opts(ap: argparse.ArgumentParser) -> None:
 
 
 def _hover(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
-    from server.experiments.flight import hover_pitch
+    from pliant.server.experiments.flight import hover_pitch
 
     return hover_pitch(p, a.seed, tuple(a.pitches), measure_s=a.measure)
 
@@ -75,7 +75,7 @@ def _comp_opts(ap: argparse.ArgumentParser) -> None:
 
 
 def _comp(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
-    from server.experiments.compensation import compensation
+    from pliant.server.experiments.compensation import compensation
 
     return compensation(p, a.seed, a.gust, a.duration)
 
@@ -99,7 +99,7 @@ def _stiff_opts(ap: argparse.ArgumentParser) -> None:
 
 
 def _stiff(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
-    from server.experiments.contact import stiffness
+    from pliant.server.experiments.contact import stiffness
 
     return stiffness(p, a.seed, a.step_mm)
 
@@ -121,13 +121,13 @@ def _push_opts(ap: argparse.ArgumentParser) -> None:
 
 
 def _push_stiff(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
-    from server.experiments.contact import push_stiff
+    from pliant.server.experiments.contact import push_stiff
 
     return push_stiff(p, a.seed, a.duration)
 
 
 def _push_soft(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
-    from server.experiments.contact import push_soft
+    from pliant.server.experiments.contact import push_soft
 
     return push_soft(p, a.seed, a.duration)
 
@@ -141,7 +141,7 @@ def _push_summary(r: dict[str, Any]) -> str:
 
 
 def _ft(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
-    from server.experiments.flight import flight_time
+    from pliant.server.experiments.flight import flight_time
 
     return flight_time(p, a.seed)
 
@@ -221,3 +221,46 @@ def run_experiment(
     jpath, ppath = write_outputs(out_dir, name, res, fig)
     text = f"{name}: {e.help}\n{e.summary(res)}\nwrote {jpath} and {ppath}"
     return res, text
+
+
+def experiment_options(name: str) -> dict[str, Any]:
+    """The options experiment ``name`` takes, with their defaults (the same as its command line)."""
+    if name not in EXPERIMENTS:
+        raise KeyError(f"no experiment {name!r}; one of {', '.join(EXPERIMENTS)}")
+    ap = argparse.ArgumentParser(add_help=False)
+    ap.add_argument("--seed", type=int, default=0)
+    EXPERIMENTS[name].add_options(ap)
+    return vars(ap.parse_args([]))
+
+
+def run(
+    name: str,
+    params: Params | None = None,
+    out_dir: str | Path | None = None,
+    **options: Any,
+) -> dict[str, Any]:
+    """Run experiment ``name`` from Python and return its result (the JSON it writes).
+
+    ``options`` are the command line's options by their Python names (``seed=3``, see
+    :func:`experiment_options`); unknown names raise ``TypeError``. With ``out_dir`` the JSON and the
+    PNG are written there too, as ``pliant experiment NAME --out DIR`` does."""
+    from pliant.control.params import default_params
+
+    opts = experiment_options(name)
+    unknown = set(options) - set(opts)
+    if unknown:
+        raise TypeError(
+            f"experiment {name!r} has no option {', '.join(sorted(unknown))}; it takes {', '.join(opts)}"
+        )
+    opts.update(options)
+    ns = argparse.Namespace(**opts)
+    p = params or default_params()
+    if out_dir is not None:
+        res, _ = run_experiment(name, p, ns, Path(out_dir))
+        return res
+    e = EXPERIMENTS[name]
+    res, fig = e.run(p, ns)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return {"experiment": name, "seed": ns.seed, **res}

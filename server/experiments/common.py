@@ -12,12 +12,12 @@ from typing import Any
 
 import numpy as np
 
-from control import _fast
-from control.params import Params
-from control.pose import reference_rotation
-from hardware.sim import SimArm, SimConfig, SimFlight, Simulator
-from server.controller import Controller, Targets, TickResult
-from server.jsonsafe import json_safe
+from pliant.control import _fast
+from pliant.control.params import Params
+from pliant.control.pose import reference_rotation
+from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator
+from pliant.server.controller import Controller, Targets, TickResult
+from pliant.server.jsonsafe import json_safe
 
 PHYSICS_DT_S = 0.001
 CONTROL_EVERY = 4  # 250 Hz control on 1 kHz physics (the server's default rates)

@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from control.params import Params
-from hardware.sim import SimConfig
-from server.controller import Targets
-from server.experiments.common import ee_reference_W, figure, make_rig, run
+from pliant.control.params import Params
+from pliant.hardware.sim import SimConfig
+from pliant.server.controller import Targets
+from pliant.server.experiments.common import ee_reference_W, figure, make_rig, run
 
 DEFAULT_GUST_M_S = 1.0
 SAMPLE_EVERY_TICKS = 5  # 50 Hz samples of the error

@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 
-from control.folding import level_rank
-from control.params import Params
-from control.stiffness import fit_stiffness
-from hardware.sim import SimConfig, Surface
-from server.controller import Targets
-from server.experiments.common import figure, make_rig, rot_of, run
+from pliant.control.folding import level_rank
+from pliant.control.params import Params
+from pliant.control.stiffness import fit_stiffness
+from pliant.hardware.sim import SimConfig, Surface
+from pliant.server.controller import Targets
+from pliant.server.experiments.common import figure, make_rig, rot_of, run
 
 # ---------------------------------------------------------------------------------------------------
 # Virtual load cell
@@ -23,10 +23,10 @@ def stiffness(
 ) -> tuple[dict[str, Any], Any]:
     """The paper's load-cell characterisation on the simulated arm: the body clamped on a stand, the
     centred end effector pushed along z_D in 1 mm increments at heights 80-195 mm, the F/T force
-    recorded (noisy, filtered), then :func:`control.stiffness.fit_stiffness` identifies the model.
+    recorded (noisy, filtered), then :func:`pliant.control.stiffness.fit_stiffness` identifies the model.
     The push stops at ``max_push_mm`` (10 mm: 2.9 N at 290 N/m, below the 4 N knee fold); an arm that
     folds anyway is unfolded by hand and that push is dropped, as an experimenter would."""
-    from control.delta import inverse_kinematics
+    from pliant.control.delta import inverse_kinematics
 
     model = params.stiffness
     heights = np.arange(model.z_min, model.z_max + 1e-9, step_mm / 1000.0)

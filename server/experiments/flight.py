@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 
-from control.allocation import max_thrust_N
-from control.battery import flight_time_min, usable_energy_Wh
-from control.params import Params
-from hardware.sim import SimConfig
-from server.controller import Targets
-from server.experiments.common import figure, make_rig, rot_of, run
+from pliant.control.allocation import max_thrust_N
+from pliant.control.battery import flight_time_min, usable_energy_Wh
+from pliant.control.params import Params
+from pliant.hardware.sim import SimConfig
+from pliant.server.controller import Targets
+from pliant.server.experiments.common import figure, make_rig, rot_of, run
 
 PAPER_THRUST_KGF = 4.85
 PAPER_TW = 2.43
@@ -80,7 +80,10 @@ def hover_pitch(
             t += 0.1
         ctl.set_targets(pitch=math.radians(pd))
         run(rig, settle_s)
-        pos_err, pitch_err, tilts, ts = [], [], [], []
+        pos_err: list[float] = []
+        pitch_err: list[float] = []
+        tilts: list[tuple[float, float]] = []
+        ts: list[float] = []
 
         def rec(rig_, r, pd=pd, target=target, pos_err=pos_err, pitch_err=pitch_err, tilts=tilts, ts=ts):  # noqa: ANN001
             tr = rig_.sim.truth()

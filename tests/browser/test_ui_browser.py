@@ -10,8 +10,8 @@ import time
 import httpx
 import pytest
 
-from server.embedded import EmbeddedServer
-from server.settings import Settings
+from pliant.server.embedded import EmbeddedServer
+from pliant.server.settings import Settings
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 pytestmark = pytest.mark.skipif(
@@ -39,7 +39,7 @@ def server(request):
         with EmbeddedServer(Settings(port=0, sim_surface_x_m=1.2, record_dir=""), TOKEN) as srv:
             yield srv
         return
-    from hardware.sitl.process import SitlProcess
+    from pliant.hardware.sitl.process import SitlProcess
 
     with SitlProcess() as rig:  # in its own process, as the real devices are
         s = Settings(port=0, record_dir="", fc=rig.fc_uri, arm=rig.arm_uri)

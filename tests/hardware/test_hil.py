@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from control.params import default_params, load_params
+from pliant.control.params import default_params, load_params
 
 pytestmark = [
     pytest.mark.hardware,
@@ -31,8 +31,8 @@ def _need(var: str) -> str:
 
 
 def test_flight_controller_link_and_state():
-    from hardware.backend import LinkStatus
-    from hardware.mavlink import MavlinkFlight
+    from pliant.hardware.backend import LinkStatus
+    from pliant.hardware.mavlink import MavlinkFlight
 
     fc = MavlinkFlight(_need("PLIANT_HIL_FC"), PARAMS)
     try:
@@ -48,7 +48,7 @@ def test_flight_controller_link_and_state():
 
 
 def test_arm_servos_follow_a_small_move():
-    from hardware.dynamixel import DynamixelArm
+    from pliant.hardware.dynamixel import DynamixelArm
 
     arm = DynamixelArm(_need("PLIANT_HIL_ARM"), PARAMS)
     try:

@@ -1,8 +1,8 @@
 import pytest
 from fastapi.testclient import TestClient
 
-from server.app import create_app
-from server.settings import Settings
+from pliant.server.app import create_app
+from pliant.server.settings import Settings
 
 TOKEN = "test-token-123"
 

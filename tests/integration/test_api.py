@@ -7,7 +7,7 @@ import time
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from control.params import default_params
+from pliant.control.params import default_params
 from tests.integration.conftest import TOKEN
 
 

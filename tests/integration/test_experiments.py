@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
-from control.params import default_params
-from server.experiments import compensation as comp_mod
-from server.experiments import contact, flight
+from pliant.control.params import default_params
+from pliant.server.experiments import compensation as comp_mod
+from pliant.server.experiments import contact, flight
 
 P = default_params()
 
@@ -76,7 +76,17 @@ def test_experiment_compensation_acceptance(seed):
 
 def test_experiment_cli_writes_json_and_png(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "server.cli", "experiment", "thrust", "--out", str(tmp_path), "--seed", "3"],
+        [
+            sys.executable,
+            "-m",
+            "pliant.server.cli",
+            "experiment",
+            "thrust",
+            "--out",
+            str(tmp_path),
+            "--seed",
+            "3",
+        ],
         capture_output=True,
         text=True,
         check=True,
@@ -93,7 +103,7 @@ def test_experiment_cli_rejects_a_bad_parameter_file(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text("[vehicle]\nmass = 1\n")
     out = subprocess.run(
-        [sys.executable, "-m", "server.cli", "experiment", "thrust", "--params", str(f)],
+        [sys.executable, "-m", "pliant.server.cli", "experiment", "thrust", "--params", str(f)],
         capture_output=True,
         text=True,
     )

@@ -10,8 +10,8 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from server.app import create_app
-from server.settings import Settings
+from pliant.server.app import create_app
+from pliant.server.settings import Settings
 
 TOKEN = "fuzz-token"
 

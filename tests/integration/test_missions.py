@@ -2,7 +2,7 @@
 
 import pytest
 
-from server.client import Client, PliantAPIError
+from pliant.server.client import Client, PliantAPIError
 
 
 @pytest.fixture
@@ -72,8 +72,8 @@ def test_client_async_variant(client):
 
     import httpx
 
-    from server.app import create_app  # noqa: F401 - the app is already running in `client`
-    from server.client import AsyncClient
+    from pliant.server.app import create_app  # noqa: F401 - the app is already running in `client`
+    from pliant.server.client import AsyncClient
 
     async def go():
         transport = httpx.ASGITransport(app=client.app)

@@ -9,8 +9,8 @@ import time
 
 import httpx
 
-from server.embedded import free_port
-from server.recorder import read_record
+from pliant.server.embedded import free_port
+from pliant.server.recorder import read_record
 
 
 def test_record_survives_kill_9_and_exports_csv(tmp_path):
@@ -23,7 +23,7 @@ def test_record_survives_kill_9_and_exports_csv(tmp_path):
         PLIANT_UI="false",
     )
     p = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve"],
+        [sys.executable, "-m", "pliant.server.cli", "serve"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -70,7 +70,7 @@ def test_record_survives_kill_9_and_exports_csv(tmp_path):
         [
             sys.executable,
             "-m",
-            "server.cli",
+            "pliant.server.cli",
             "export",
             str(files[0]),
             "--csv",

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from control.delta import inverse_kinematics
-from control.params import default_params
-from hardware.backend import ActuatorCommand, ArmBackend, FlightBackend
-from hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
-from server.controller import Controller, Phase, Targets
+from pliant.control.delta import inverse_kinematics
+from pliant.control.params import default_params
+from pliant.hardware.backend import ActuatorCommand, ArmBackend, FlightBackend
+from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
+from pliant.server.controller import Controller, Phase, Targets
 
 P = default_params()
 
@@ -39,7 +39,7 @@ def test_sim_is_deterministic_for_a_seed():
 
 def hover_through_interfaces(flight: FlightBackend, arm: ArmBackend, step, seconds: float):
     """A minimal controller that only uses the backend interfaces (no simulator internals)."""
-    from control.step import ControllerMemory, StepInput, control_step
+    from pliant.control.step import ControllerMemory, StepInput, control_step
 
     mem = ControllerMemory()
     th_target = tuple(inverse_kinematics([0.01, -0.01, 0.15], P.delta).theta.tolist())
@@ -141,7 +141,7 @@ def test_sim_contact_force_follows_the_arm_stiffness():
     assert sim.truth().contact_normal_N == pytest.approx(k * 0.004, rel=1e-6)
     assert sim.ft_normal_N() == pytest.approx(k * 0.004, rel=1e-3)
     # the servos hold it: statics through the arm gives the force back
-    from control.delta import force_from_joint_torques
+    from pliant.control.delta import force_from_joint_torques
 
     f_D = force_from_joint_torques(sim.theta, sim.servo_torques(), P.delta)
     assert f_D == pytest.approx([0, 0, -k * 0.004], abs=1e-6)

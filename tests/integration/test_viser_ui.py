@@ -8,7 +8,7 @@ import viser
 import zstandard
 from starlette.websockets import WebSocketDisconnect
 
-from control.params import default_params
+from pliant.control.params import default_params
 from tests.integration.conftest import TOKEN
 
 PROTO = f"viser-v{viser.__version__}"

@@ -9,11 +9,17 @@ import time
 import pytest
 import serial
 
-from control.errors import InvalidInputError
-from control.params import default_params
-from hardware.backend import ServoFault
-from hardware.dynamixel import Calibration, DynamixelArm, arm_setup, decode_hardware_error, parse_arm_uri
-from hardware.sitl.dxl_emulator import DxlBus, EmulatedServo, IdealPlant
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import default_params
+from pliant.hardware.backend import ServoFault
+from pliant.hardware.dynamixel import (
+    Calibration,
+    DynamixelArm,
+    arm_setup,
+    decode_hardware_error,
+    parse_arm_uri,
+)
+from pliant.hardware.sitl.dxl_emulator import DxlBus, EmulatedServo, IdealPlant
 from tests.polling import wait_for as _wait_for
 from tests.unit.test_dxl_protocol import EMANUAL
 
@@ -188,7 +194,7 @@ def test_signed_present_values_convert(bus):
     """Negative present position, velocity and current come back signed (the SDK returns unsigned)."""
     import dataclasses
 
-    from hardware.dynamixel import _s16, _s32
+    from pliant.hardware.dynamixel import _s16, _s32
 
     assert (_s32(0xFFFFFFCE), _s16(0xFF38), _s32(50)) == (-50, -200, 50)
     a = dataclasses.replace(P.arm_servo, zero_ticks=(100.0, 1024.0, 1024.0))

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from control import _fast
-from control.params import default_params
-from hardware.backend import BackendError, DeviceTimeout, LinkLost, LinkStatus, PoseSetpoint
-from hardware.mavlink import MavlinkFlight, mav
-from hardware.sitl.rig import SitlConfig, SitlRig
-from server.embedded import free_port
+from pliant.control import _fast
+from pliant.control.params import default_params
+from pliant.hardware.backend import BackendError, DeviceTimeout, LinkLost, LinkStatus, PoseSetpoint
+from pliant.hardware.mavlink import MavlinkFlight, mav
+from pliant.hardware.sitl.rig import SitlConfig, SitlRig
+from pliant.server.embedded import free_port
 from tests.polling import wait_for as _wait_for
 
 P = default_params()

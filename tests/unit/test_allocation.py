@@ -5,15 +5,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from control.allocation import (
+from pliant.control.allocation import (
     ActuatorSetpoint,
     allocate,
     hover_rotor_speed,
     max_thrust_N,
     wrench_of,
 )
-from control.errors import InvalidInputError
-from control.params import default_params
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import default_params
 
 V = default_params().vehicle
 TG = V.group_thrust_max

@@ -2,9 +2,9 @@ import math
 
 import pytest
 
-from control.errors import InvalidInputError
-from control.params import default_params
-from hardware.backend import ActuatorCommand, PoseSetpoint, validate_joint_targets
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import default_params
+from pliant.hardware.backend import ActuatorCommand, PoseSetpoint, validate_joint_targets
 
 V = default_params().vehicle
 G = default_params().delta

@@ -1,6 +1,6 @@
 import pytest
 
-from control.battery import (
+from pliant.control.battery import (
     flight_time_min,
     hover_power_W,
     mass_exponent,
@@ -8,8 +8,8 @@ from control.battery import (
     state_of_charge,
     usable_energy_Wh,
 )
-from control.errors import InvalidInputError
-from control.params import default_params
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import default_params
 
 B = default_params().battery
 

@@ -2,14 +2,14 @@ import numpy as np
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from control.coupling import (
+from pliant.control.coupling import (
     compensated_arm_target,
     compensated_arm_target_clamped,
     end_effector_W,
 )
-from control.delta import forward_kinematics, inverse_kinematics, is_reachable
-from control.frames import exp_so3
-from control.params import default_params
+from pliant.control.delta import forward_kinematics, inverse_kinematics, is_reachable
+from pliant.control.frames import exp_so3
+from pliant.control.params import default_params
 
 P = default_params()
 G = P.delta

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from control.delta import (
+from pliant.control.delta import (
     IK_LIMITS,
     IK_REACH,
     DeltaGeometry,
@@ -18,8 +18,8 @@ from control.delta import (
     on_axis_height_range,
     workspace_margins,
 )
-from control.errors import InvalidInputError
-from control.params import default_params
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import default_params
 
 G = default_params().delta
 LO, HI = G.theta_min, G.theta_max
@@ -186,7 +186,7 @@ def test_delta_geometry_validates():
 
 @given(thetas, st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5)))
 def test_delta_statics_round_trip_and_virtual_work(theta, f):
-    from control.delta import force_from_joint_torques, joint_torques_for_force
+    from pliant.control.delta import force_from_joint_torques, joint_torques_for_force
 
     theta = np.clip(np.array(theta), LO + 1e-2, HI - 1e-2)
     tau = joint_torques_for_force(theta, f, G)

@@ -5,8 +5,8 @@ import re
 
 import pytest
 
-from server.container import load_secret_files
-from server.settings import Settings
+from pliant.server.container import load_secret_files
+from pliant.server.settings import Settings
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -30,7 +30,7 @@ def test_docker_environment_is_valid_settings(monkeypatch):
         monkeypatch.setenv(k, v)
     s = Settings()
     assert s.host == "0.0.0.0" and s.port == 8000 and s.record_dir == "/data/records"
-    assert "server.container" in text
+    assert "pliant.server.container" in text
     for compose in ("compose.sim.yaml", "compose.hardware.yaml"):
         c = (ROOT / "docker" / compose).read_text()
         assert "PLIANT_TOKEN_FILE" in c and "secrets:" in c
@@ -39,7 +39,7 @@ def test_docker_environment_is_valid_settings(monkeypatch):
 
 
 def test_docker_entry_point_runs_the_cli(capsys):
-    from server.container import main
+    from pliant.server.container import main
 
     assert main(["params", "show"]) == 0
     assert "thrust/weight 2.43" in capsys.readouterr().out
@@ -47,13 +47,17 @@ def test_docker_entry_point_runs_the_cli(capsys):
 
 def test_docker_copies_every_package():
     text = (ROOT / "docker" / "Dockerfile").read_text()
-    for pkg in ("control", "hardware", "server", "web"):
+    # every folder pyproject.toml maps into the package
+    import tomllib
+
+    dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    for pkg in dirs.values():
         assert f"COPY {pkg} {pkg}" in text
 
 
 def test_hardware_compose_points_at_real_devices_with_valid_uris():
-    from hardware.dynamixel import parse_arm_uri
-    from hardware.mavlink import parse_fc_uri
+    from pliant.hardware.dynamixel import parse_arm_uri
+    from pliant.hardware.mavlink import parse_fc_uri
 
     c = (ROOT / "docker" / "compose.hardware.yaml").read_text()
     env = dict(re.findall(r"^\s+(PLIANT_\w+):\s*(\S+)", c, re.M))

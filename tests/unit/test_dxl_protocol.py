@@ -3,7 +3,7 @@
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hardware.sitl import protocol2 as p2
+from pliant.hardware.sitl import protocol2 as p2
 
 # ROBOTIS e-manual, Protocol 2.0, instruction and status packet examples (ID 1/2, an XM430-W210:
 # model 1030, firmware 38; present positions 166 and 2079). Each ends with its CRC.

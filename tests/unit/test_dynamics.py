@@ -3,16 +3,16 @@ import math
 import numpy as np
 import pytest
 
-from control.dynamics import (
+from pliant.control.dynamics import (
     RigidBodyState,
     angular_momentum_W,
     derivatives,
     kinetic_energy,
     step,
 )
-from control.errors import InvalidInputError
-from control.frames import is_rotation
-from control.params import default_params
+from pliant.control.errors import InvalidInputError
+from pliant.control.frames import is_rotation
+from pliant.control.params import default_params
 
 V = default_params().vehicle
 

@@ -1,8 +1,8 @@
 import numpy as np
 
-from control.dynamics import RigidBodyState, step
-from control.estimator import WrenchEstimate, update_wrench_estimate
-from control.params import default_params
+from pliant.control.dynamics import RigidBodyState, step
+from pliant.control.estimator import WrenchEstimate, update_wrench_estimate
+from pliant.control.params import default_params
 
 V = default_params().vehicle
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from control.folding import CAUTION, CRITICAL, OK, assess, force_to_fold_N, level_rank
-from control.params import default_params
+from pliant.control.folding import CAUTION, CRITICAL, OK, assess, force_to_fold_N, level_rank
+from pliant.control.params import default_params
 
 P = default_params()
 G, M, F = P.delta, P.stiffness, P.folding

@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from control.frames import (
+from pliant.control.frames import (
     euler_to_rot,
     exp_so3,
     hat,

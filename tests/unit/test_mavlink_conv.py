@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from control.errors import InvalidInputError
-from control.frames import euler_to_rot, quat_to_rot
-from control.params import default_params
-from hardware.backend import ActuatorCommand
-from hardware.mavlink import (
+from pliant.control.errors import InvalidInputError
+from pliant.control.frames import euler_to_rot, quat_to_rot
+from pliant.control.params import default_params
+from pliant.hardware.backend import ActuatorCommand
+from pliant.hardware.mavlink import (
     TYPEMASK_POSITION_YAW,
     actuator_controls,
     actuators_of_controls,

@@ -4,9 +4,9 @@ import tomllib
 import numpy as np
 import pytest
 
-from control.allocation import hover_rotor_speed, max_thrust_N
-from control.errors import ParamsError
-from control.params import default_params, default_params_text, load_params, params_from_dict
+from pliant.control.allocation import hover_rotor_speed, max_thrust_N
+from pliant.control.errors import ParamsError
+from pliant.control.params import default_params, default_params_text, load_params, params_from_dict
 
 
 def _doc():

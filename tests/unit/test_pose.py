@@ -4,10 +4,10 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from control import _fast
-from control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
-from control.params import default_params
-from control.pose import pose_tuple
+from pliant.control import _fast
+from pliant.control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
+from pliant.control.params import default_params
+from pliant.control.pose import pose_tuple
 
 P = default_params()
 big = st.floats(-1e300, 1e300, allow_nan=False, allow_infinity=False)

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from control.allocation import allocate
-from control.dynamics import RigidBodyState, body_force_of_wrench, step
-from control.frames import euler_to_rot, rot_to_euler, rot_to_quat
-from control.params import default_params
-from control.pose import PoseReference, pose_control
+from pliant.control.allocation import allocate
+from pliant.control.dynamics import RigidBodyState, body_force_of_wrench, step
+from pliant.control.frames import euler_to_rot, rot_to_euler, rot_to_quat
+from pliant.control.params import default_params
+from pliant.control.pose import PoseReference, pose_control
 
 P = default_params()
 DT = 0.001

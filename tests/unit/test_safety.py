@@ -2,7 +2,7 @@
 
 import pytest
 
-from server.safety import SafetyConfig, SafetyInputs, SafetyState, actions_of, evaluate
+from pliant.server.safety import SafetyConfig, SafetyInputs, SafetyState, actions_of, evaluate
 
 S = SafetyState
 CFG = SafetyConfig(deadman_s=0.5, link_hold_s=3.0, fold_auto_retract=True, fold_clear_s=1.0)

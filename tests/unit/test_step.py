@@ -3,12 +3,12 @@ import math
 import numpy as np
 import pytest
 
-from control.coupling import end_effector_W
-from control.delta import forward_kinematics, is_reachable
-from control.errors import InvalidInputError
-from control.params import default_params
-from control.pose import reference_rotation
-from control.step import ControllerMemory, StepInput, control_step
+from pliant.control.coupling import end_effector_W
+from pliant.control.delta import forward_kinematics, is_reachable
+from pliant.control.errors import InvalidInputError
+from pliant.control.params import default_params
+from pliant.control.pose import reference_rotation
+from pliant.control.step import ControllerMemory, StepInput, control_step
 
 P = default_params()
 
@@ -44,7 +44,7 @@ def test_step_compensation_keeps_the_end_effector_in_place():
     p = (0.02, -0.015, -0.99)
     q = (math.cos(0.03), 0.0, math.sin(0.03), 0.0)  # 3.4 deg pitch error
     out, _ = control_step(_inp(p_WB=p, q_WB=q, p_WB_ref=p_ref), ControllerMemory(), P, 0.004)
-    from control.frames import quat_to_rot
+    from pliant.control.frames import quat_to_rot
 
     ee = end_effector_W(
         p, quat_to_rot(q), P.mount.p_BD, P.mount.R_BD, forward_kinematics(out.theta_cmd, P.delta).p_DE
@@ -95,7 +95,7 @@ def test_step_folding_monitor_sees_the_contact_force():
 
 
 def test_step_contact_force_from_servo_torques():
-    from control.delta import joint_torques_for_force
+    from pliant.control.delta import joint_torques_for_force
 
     th = (1.2, 1.2, 1.2)
     f = (0.3, -0.2, -2.5)

@@ -3,9 +3,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from control.errors import InvalidInputError, OutOfRangeError
-from control.params import default_params
-from control.stiffness import StiffnessModel, fit_stiffness
+from pliant.control.errors import InvalidInputError, OutOfRangeError
+from pliant.control.params import default_params
+from pliant.control.stiffness import StiffnessModel, fit_stiffness
 
 M = default_params().stiffness
 
