@@ -12,8 +12,8 @@ import time
 
 import httpx
 
-from pliant.server.embedded import EmbeddedServer
 from pliant.server.settings import Settings
+from pliant.web.embedded import EmbeddedServer
 
 TOKEN = "load-token"
 

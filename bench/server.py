@@ -8,8 +8,8 @@ import threading
 import time
 from typing import Any
 
-from pliant.server.embedded import EmbeddedServer
 from pliant.server.settings import Settings
+from pliant.web.embedded import EmbeddedServer
 
 TOKEN = "bench-token"
 

@@ -20,5 +20,5 @@ EXPOSE 8000
 VOLUME ["/data"]
 HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,os; urllib.request.urlopen('http://127.0.0.1:%s/api/health' % os.environ.get('PLIANT_PORT','8000'))"
 # The token comes from PLIANT_TOKEN, or from a file (a compose/docker secret) via the entrypoint.
-ENTRYPOINT ["python", "-m", "pliant.server.container"]
+ENTRYPOINT ["python", "-m", "pliant.container"]
 CMD ["serve"]

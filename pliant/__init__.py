@@ -28,9 +28,9 @@ __version__ = "0.2.0"
 #: public name -> (module, attribute)
 _EXPORTS: dict[str, tuple[str, str]] = {
     # the client for missions and telemetry
-    "Client": ("pliant.server.client", "Client"),
-    "AsyncClient": ("pliant.server.client", "AsyncClient"),
-    "PliantAPIError": ("pliant.server.client", "PliantAPIError"),
+    "Client": ("pliant.web.client", "Client"),
+    "AsyncClient": ("pliant.web.client", "AsyncClient"),
+    "PliantAPIError": ("pliant.web.client", "PliantAPIError"),
     # parameters
     "Params": ("pliant.control.params", "Params"),
     "load_params": ("pliant.control.params", "load_params"),
@@ -83,9 +83,9 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     )
     from pliant.control.errors import ParamsError
     from pliant.control.params import Params, default_params, load_params
-    from pliant.server.client import AsyncClient, Client, PliantAPIError
     from pliant.server.experiments import EXPERIMENTS, experiment_options
     from pliant.server.experiments import run as run_experiment
+    from pliant.web.client import AsyncClient, Client, PliantAPIError
 
 
 def __getattr__(name: str) -> Any:

@@ -2,6 +2,6 @@
 
 import sys
 
-from pliant.server.cli import main
+from pliant.cli import main
 
 sys.exit(main())

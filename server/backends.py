@@ -10,11 +10,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from pliant.control.params import Params
 from pliant.hardware.backend import ArmBackend, FlightBackend
 from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
+from pliant.server.messages import DevicesView
 from pliant.server.settings import Settings
 
 
@@ -26,18 +26,18 @@ class Backends:
     sim_flies: bool  # the simulator is the flight side (its truth describes the flight)
     description: str
 
-    def devices(self) -> dict[str, Any]:
+    def devices(self) -> DevicesView:
         """Driver status for the UI and /api/state."""
-        out: dict[str, Any] = {"flight": type(self.flight).__name__, "arm": type(self.arm).__name__}
         ev = getattr(self.flight, "events", None)
-        if ev is not None:
-            out["flight_events"] = list(ev)[-5:]
-            out["flight_mode"] = self.flight.command_mode
-            out["flight_counters"] = dict(getattr(self.flight, "counters", {}))
         errs = getattr(self.arm, "errors", None)
-        if errs is not None:
-            out["arm_errors"] = list(errs)[-5:]
-        return out
+        return DevicesView(
+            flight=type(self.flight).__name__,
+            arm=type(self.arm).__name__,
+            flight_mode=self.flight.command_mode if ev is not None else "",
+            flight_events=tuple(list(ev)[-5:]) if ev is not None else (),
+            flight_counters={k: int(v) for k, v in getattr(self.flight, "counters", {}).items()},
+            arm_errors=tuple(list(errs)[-5:]) if errs is not None else (),
+        )
 
     def close(self) -> None:
         for b in (self.flight, self.arm):

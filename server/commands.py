@@ -1,16 +1,23 @@
-"""The operator's command API: one place where every command is validated, used alike by HTTP, the
-websockets and the viser GUI. Commands run on the control loop's thread between two ticks.
+"""The command semantics, in the flight core: one place where every command is checked and applied.
 
-Unreachable arm targets are *clamped* into the workspace (towards its centre) and the result carries a
-warning saying so and by how much: a teleoperator dragging a target to the edge wants the arm to go as
-far as it can, not to stop. Non-finite or malformed values are *rejected* (HTTP 422): there is no
-sensible target to clamp them to. Stiffness outside the characterised range is rejected with the
-range, since the model says nothing there.
+The web front only checks a command's shape (types, finiteness) and sends it; what a command
+*means* and whether it is allowed now is decided here, on the control loop's thread, between two
+ticks (device calls that may wait, such as arming a real flight controller, run on the core's device
+worker thread and finish on the loop thread). Each command gets exactly one
+:class:`~pliant.server.messages.Outcome`.
+
+Unreachable arm targets are *clamped* into the workspace (towards its centre) and the outcome says
+so and by how much: a teleoperator dragging a target to the edge wants the arm to go as far as it
+can. Non-finite or malformed values are *rejected* (422): there is no sensible target to clamp them
+to. Stiffness outside the characterised range is rejected with the range, since the model says
+nothing there. Changing the stiffness or the arm height changes only the height: a lateral offset
+of the arm target is kept (and said).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,9 +28,8 @@ from pliant.control.errors import InvalidInputError, OutOfRangeError
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
 from pliant.hardware.backend import BackendError, DeviceTimeout, LinkLost
+from pliant.server import messages as m
 from pliant.server.controller import Controller, Phase
-from pliant.server.jsonsafe import json_safe
-from pliant.server.loop import ControlLoop
 from pliant.server.settings import Settings
 
 V3 = tuple[float, float, float]
@@ -38,150 +44,134 @@ class CommandError(Exception):
 
 
 @dataclass
-class CommandResult:
-    ok: bool = True
+class Result:
     message: str = ""
     warnings: list[str] = field(default_factory=list)
     applied: dict[str, Any] = field(default_factory=dict)
 
 
-def _vec3(x: Any, name: str) -> V3:
-    try:
-        v = tuple(float(a) for a in x)
-    except (TypeError, ValueError):
-        raise CommandError(f"{name} must be three numbers") from None
+@dataclass(frozen=True)
+class Deferred:
+    """A command whose device call may wait: ``call`` runs on the device worker thread, then
+    ``then(result)`` on the loop thread; any BackendError of ``call`` becomes the outcome."""
+
+    call: Callable[[], Any]
+    then: Callable[[Any], Result]
+
+
+def outcome_of(cmd: m.Command, res: Result) -> m.Outcome:
+    return m.Outcome(
+        id=cmd.id, ok=True, message=res.message, warnings=tuple(res.warnings), applied=res.applied
+    )
+
+
+def refused(cmd: m.Command, exc: CommandError) -> m.Outcome:
+    return m.Outcome(id=cmd.id, ok=False, status=exc.status, message=str(exc))
+
+
+def _vec3(v: Any, name: str) -> V3:
     if len(v) != 3:
         raise CommandError(f"{name} must have 3 components, got {len(v)}")
-    if not all(map(math.isfinite, v)):
-        raise CommandError(f"{name} must be finite, got {list(v)}")
-    return v  # type: ignore[return-value]
+    out = tuple(float(a) for a in v)
+    if not all(map(math.isfinite, out)):
+        raise CommandError(f"{name} must be finite, got {list(out)}")
+    return out  # type: ignore[return-value]
 
 
 def _num(x: Any, name: str) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise CommandError(f"{name} must be a number") from None
+    v = float(x)
     if not math.isfinite(v):
         raise CommandError(f"{name} must be finite, got {v}")
     return v
 
 
-def _recorded(fn: Any) -> Any:
-    """Record a command, its arguments and its outcome in the flight record."""
-    import functools
+class CommandProcessor:
+    """Applies commands to the controller. Call only from the loop thread."""
 
-    @functools.wraps(fn)
-    def wrapper(self: Commands, *args: Any, **kw: Any) -> Any:
-        try:
-            res = fn(self, *args, **kw)
-        except CommandError as exc:
-            if self.recorder is not None:
-                self.recorder.record("/command", {"name": fn.__name__, "args": [json_safe(a) for a in args], "kw": json_safe(kw),
-                                                  "ok": False, "status": exc.status, "error": str(exc)})  # fmt: skip
-            raise
-        if self.recorder is not None:
-            self.recorder.record("/command", {"name": fn.__name__, "args": [json_safe(a) for a in args], "kw": json_safe(kw),
-                                              "ok": True, "warnings": res.warnings, "applied": json_safe(res.applied)})  # fmt: skip
-        return res
-
-    return wrapper
-
-
-class Commands:
-    """The command API. Every method validates, then runs on the loop thread and returns a result."""
-
-    def __init__(self, loop: ControlLoop, params: Params, settings: Settings, timeout_s: float = 2.0,
-                 recorder: Any = None) -> None:  # fmt: skip
-        self.loop = loop
-        self.recorder = recorder
+    def __init__(self, controller: Controller, params: Params, settings: Settings) -> None:
+        self.c = controller
         self.params = params
         self.settings = settings
-        self.timeout_s = timeout_s
-        self._home = tuple(home_position(params.delta).tolist())
+        self.home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
+        self.arming = False
 
-    def _run(self, fn: Any) -> Any:
-        fut = self.loop.submit(fn)
+    # --- dispatch ---------------------------------------------------------------------------
+
+    def apply(self, cmd: m.Command) -> Result | Deferred:
+        """Apply one command now; raises :class:`CommandError` when it is refused."""
         try:
-            return fut.result(self.timeout_s)
-        except CommandError:
-            raise
+            handler = self._handlers[type(cmd)]
+        except KeyError:
+            raise CommandError(f"unknown command {type(cmd).__name__}") from None
+        try:
+            return handler(self, cmd)
         except InvalidInputError as exc:
             raise CommandError(str(exc)) from None
-        except RuntimeError as exc:
-            raise CommandError(str(exc), 503) from None
-        except TimeoutError:
-            raise CommandError("control loop did not answer in time", 503) from None
 
-    # --- arm ---------------------------------------------------------------------------------
+    # --- arm --------------------------------------------------------------------------------
 
-    def _clamp_arm(self, p: V3, res: CommandResult) -> V3:
+    def _clamp_arm(self, p: V3, res: Result) -> V3:
         g = self.params.delta
         if ik_tuple(g, *p)[0] == IK_OK:
             return p
-        q, _ = clamp_tuple(g, p, self._home)  # type: ignore[arg-type]
+        q, _ = clamp_tuple(g, p, self.home)
         d = math.dist(p, q)
         res.warnings.append(
             f"arm target ({', '.join(f'{v * 1e3:.1f}' for v in p)}) mm is outside the workspace; "
             f"clamped by {d * 1e3:.1f} mm to ({', '.join(f'{v * 1e3:.1f}' for v in q)}) mm"
         )
-        return q
+        return q  # type: ignore[return-value]
 
-    @_recorded
-    def set_arm_target(self, p_DE: Any) -> CommandResult:
-        """Arm reference in D (m). Clamped into the workspace with a warning when unreachable."""
-        p = _vec3(p_DE, "p_DE")
-        res = CommandResult()
+    def _arm_to(self, p: V3, res: Result) -> Result:
         q = self._clamp_arm(p, res)
-        self._run(lambda c: c.set_targets(p_DE=q))
-        res.applied = {"p_DE": list(q), "clamped": q != p}
+        self.c.set_targets(p_DE=q)
+        res.applied.update({"p_DE": list(q), "clamped": q != p, "clamped_by_mm": math.dist(p, q) * 1e3})
         return res
 
-    @_recorded
-    def set_arm_height(self, height_mm: Any) -> CommandResult:
-        """Arm height along z_D (mm), on the axis: the stiffness follows from the stiffness model."""
-        h = _num(height_mm, "height_mm") / 1000.0
-        cur = self.loop.snapshot().p_DE_ref
-        res = self.set_arm_target((cur[0], cur[1], h))
+    def arm_target(self, t: m.ArmTarget) -> Result:
+        return self._arm_to(_vec3(t.p_DE, "p_DE"), Result())
+
+    def _keep_offset(self, z: float, res: Result) -> Result:
+        cur = self.c.targets.p_DE
+        if abs(cur[0]) > 1e-6 or abs(cur[1]) > 1e-6:
+            res.warnings.append(
+                f"kept the arm's lateral offset ({cur[0] * 1e3:.1f}, {cur[1] * 1e3:.1f}) mm; the stiffness "
+                "model is characterised on the arm's axis"
+            )
+        return self._arm_to((cur[0], cur[1], z), res)
+
+    def arm_height(self, t: m.ArmHeight) -> Result:
+        h = _num(t.height_mm, "height_mm") / 1e3
+        res = self._keep_offset(h, Result())
         res.applied["stiffness_N_per_m"] = self.params.stiffness.stiffness_clamped(res.applied["p_DE"][2])
         return res
 
-    @_recorded
-    def set_stiffness(self, k_N_per_m: Any) -> CommandResult:
-        """Arm stiffness (N/m): the arm moves to the height with that stiffness, centred."""
-        k = _num(k_N_per_m, "k_N_per_m")
+    def stiffness(self, t: m.Stiffness) -> Result:
+        k = _num(t.k_N_per_m, "k_N_per_m")
         try:
             z = self.params.stiffness.height_for(k)
         except OutOfRangeError as exc:
             raise CommandError(str(exc)) from None
-        res = self.set_arm_target((0.0, 0.0, z))
+        res = self._keep_offset(z, Result())
         res.applied["height_mm"] = res.applied["p_DE"][2] * 1e3
         res.applied["k_N_per_m"] = k
         return res
 
-    @_recorded
-    @_recorded
-    def set_arm_torque(self, enabled: bool) -> CommandResult:
-        """Arm servo torque on or off. After a servo fault turned it off, the operator turns it back on
-        here (the driver first holds the present position, so the arm does not jump)."""
-
-        def apply(c: Controller) -> None:
-            if enabled:
-                bad = [s.fault or "fault" for s in c.arm.read_state().servos if not s.ok]
-                if bad:
-                    raise CommandError(f"servo fault ({', '.join(bad)}): clear it before torque on", 409)
-            c.arm.set_torque(bool(enabled))
-
-        self._run(apply)
-        return CommandResult(
-            message=f"arm torque {'on' if enabled else 'off'}", applied={"torque": bool(enabled)}
+    def arm_torque(self, t: m.ArmTorque) -> Result:
+        if t.enabled:
+            bad = [s.fault or "fault" for s in self.c.arm.read_state().servos if not s.ok]
+            if bad:
+                raise CommandError(f"servo fault ({', '.join(bad)}): clear it before torque on", 409)
+        self.c.arm.set_torque(bool(t.enabled))
+        return Result(
+            message=f"arm torque {'on' if t.enabled else 'off'}", applied={"torque": bool(t.enabled)}
         )
 
-    def set_compensation(self, enabled: bool) -> CommandResult:
-        self._run(lambda c: c.set_targets(compensate=bool(enabled)))
-        return CommandResult(applied={"compensate": bool(enabled)})
+    def compensation(self, t: m.Compensation) -> Result:
+        self.c.set_targets(compensate=bool(t.enabled))
+        return Result(applied={"compensate": bool(t.enabled)})
 
-    # --- body --------------------------------------------------------------------------------
+    # --- body -------------------------------------------------------------------------------
 
     def _check_body(self, p: V3) -> None:
         s = self.settings
@@ -193,148 +183,141 @@ class Commands:
                 f"target altitude {alt:.2f} m outside [{s.altitude_min_m}, {s.altitude_max_m}] m (NED: z = -altitude)"
             )
 
-    @_recorded
-    def set_body_target(self, p_WB: Any) -> CommandResult:
-        p = _vec3(p_WB, "p_WB")
+    def _body_to(self, p: V3) -> Result:
         self._check_body(p)
+        if self.c.phase != Phase.FLYING:
+            raise CommandError(f"cannot go to a position while {self.c.phase.value}", 409)
+        self.c.set_targets(p_WB=p)
+        return Result(applied={"p_WB": list(p)})
 
-        def apply(c: Controller) -> None:
-            if c.phase not in (Phase.FLYING,):
-                raise CommandError(f"cannot go to a position while {c.phase.value}", 409)
-            c.set_targets(p_WB=p)
+    def body_target(self, t: m.BodyTarget) -> Result:
+        return self._body_to(_vec3(t.p_WB, "p_WB"))
 
-        self._run(apply)
-        return CommandResult(applied={"p_WB": list(p)})
+    def pitch(self, t: m.Pitch) -> Result:
+        pd = _num(t.pitch_deg, "pitch_deg")
+        if abs(pd) > self.settings.pitch_max_deg:
+            raise CommandError(f"pitch {pd:.1f} deg beyond +-{self.settings.pitch_max_deg:.0f} deg")
+        self.c.set_targets(pitch=math.radians(pd))
+        return Result(applied={"pitch_deg": pd})
 
-    @_recorded
-    def set_attitude(self, pitch_deg: Any = None, yaw_deg: Any = None) -> CommandResult:
-        changes: dict[str, float] = {}
-        if pitch_deg is not None:
-            pd = _num(pitch_deg, "pitch_deg")
-            if abs(pd) > self.settings.pitch_max_deg:
-                raise CommandError(f"pitch {pd:.1f} deg beyond +-{self.settings.pitch_max_deg:.0f} deg")
-            changes["pitch"] = math.radians(pd)
-        if yaw_deg is not None:
-            yd = _num(yaw_deg, "yaw_deg")
-            changes["yaw"] = math.radians((yd + 180.0) % 360.0 - 180.0)
-        self._run(lambda c: c.set_targets(**changes))
-        return CommandResult(applied={k + "_deg": math.degrees(v) for k, v in changes.items()})
+    def yaw(self, t: m.Yaw) -> Result:
+        yd = (_num(t.yaw_deg, "yaw_deg") + 180.0) % 360.0 - 180.0
+        self.c.set_targets(yaw=math.radians(yd))
+        return Result(applied={"yaw_deg": yd})
 
-    @_recorded
-    def set_ee_target(self, p_WE: Any, mode: str = "auto") -> CommandResult:
+    def ee_target(self, t: m.EeTarget) -> Result:
         """End-effector target in W. ``mode``: "arm" moves only the arm (clamped), "body" moves the
         body and keeps the arm reference, "auto" uses the arm when it can reach, else the body."""
-        e = _vec3(p_WE, "p_WE")
-        if mode not in ("auto", "arm", "body"):
-            raise CommandError("mode must be 'auto', 'arm' or 'body'")
+        e = np.asarray(_vec3(t.p_WE, "p_WE"))
         P = self.params
-        snap = self.loop.snapshot()
-        R = np.array(
-            reference_rotation(math.radians(snap.pitch_ref_deg), math.radians(snap.yaw_ref_deg))
-        ).reshape(3, 3)
-        p_ref = np.asarray(
-            snap.body_ref
-        )  # the reference the controller holds (the body itself on the ground)
-        p_DE = P.mount.R_BD.T @ (R.T @ (np.asarray(e) - p_ref) - P.mount.p_BD)
+        tg = self.c.targets
+        R = np.array(reference_rotation(tg.pitch, tg.yaw)).reshape(3, 3)
+        ref = self.c.body_ref
+        p_ref = np.asarray(ref if ref is not None else self.c.flight.read_state().p_WB)
+        p_DE = P.mount.R_BD.T @ (R.T @ (e - p_ref) - P.mount.p_BD)
         p_t: V3 = tuple(p_DE.tolist())  # type: ignore[assignment]
         reach = ik_tuple(P.delta, *p_t)[0] == IK_OK
-        if mode == "arm" or (mode == "auto" and reach):
-            res = self.set_arm_target(p_t)
+        if t.mode == "arm" or (t.mode == "auto" and reach):
+            res = self._arm_to(p_t, Result())
             res.applied["moved"] = "arm"
             return res
-        arm_ref = np.asarray(snap.p_DE_ref)
-        body = tuple((np.asarray(e) - R @ (P.mount.p_BD + P.mount.R_BD @ arm_ref)).tolist())
-        res = self.set_body_target(body)
+        body: V3 = tuple((e - R @ (P.mount.p_BD + P.mount.R_BD @ np.asarray(tg.p_DE))).tolist())  # type: ignore[assignment]
+        res = self._body_to(body)
         res.applied["moved"] = "body"
         return res
 
-    # --- vehicle -----------------------------------------------------------------------------
+    def teleop_beat(self, t: m.TeleopBeat) -> Result:
+        return Result(message="heartbeat")
 
-    @_recorded
-    def arm(self) -> CommandResult:
-        def check(c: Controller) -> Any:
+    # --- vehicle ----------------------------------------------------------------------------
+
+    def arm_motors(self, t: m.ArmMotors) -> Deferred:
+        c = self.c
+        if c.phase == Phase.KILLED:
+            raise CommandError("killed: reset the kill first (on the ground, disarmed), then arm", 409)
+        if self.arming:
+            raise CommandError("arming already in progress", 409)
+        vs = c.flight.read_state()
+        if vs.link.value == "lost":
+            raise CommandError("flight controller link lost: cannot arm", 503)
+        if not vs.landed:
+            raise CommandError("arm only on the ground", 409)
+        self.arming = True
+        flight = c.flight
+
+        def call() -> None:
+            try:
+                flight.arm()  # a real flight controller answers in milliseconds to seconds
+            except (LinkLost, DeviceTimeout) as exc:  # not answering
+                raise CommandError(str(exc), 503) from None
+            except BackendError as exc:  # it answered, and refused
+                raise CommandError(str(exc), 409) from None
+
+        def then(_: Any) -> Result:
             if c.phase == Phase.KILLED:
-                raise CommandError("killed: restart the server (or reset the simulator) to fly again", 409)
-            vs = c.flight.read_state()
-            if vs.link.value == "lost":
-                raise CommandError("flight controller link lost: cannot arm", 503)
-            if not vs.landed:
-                raise CommandError("arm only on the ground", 409)
-            return c.flight
-
-        flight = self._run(check)
-        # A real flight controller answers in milliseconds to seconds: wait here, not on the loop.
-        try:
-            flight.arm()
-        except (LinkLost, DeviceTimeout) as exc:  # the flight controller is not answering
-            raise CommandError(str(exc), 503) from None
-        except BackendError as exc:  # it answered, and refused
-            raise CommandError(str(exc), 409) from None
-
-        def done(c: Controller) -> None:
-            if c.phase != Phase.KILLED:
-                c.phase = Phase.IDLE
-
-        self._run(done)
-        return CommandResult(message="armed")
-
-    @_recorded
-    def disarm(self) -> CommandResult:
-        def apply(c: Controller) -> None:
-            vs = c.flight.read_state()
-            if not vs.landed:
-                raise CommandError("disarm only on the ground (land first, or kill)", 409)
-            c.flight.disarm()
+                raise CommandError("killed while arming: the motors stay off", 409)
             c.phase = Phase.IDLE
+            return Result(message="armed")
 
-        self._run(apply)
-        return CommandResult(message="disarmed")
+        return Deferred(call, then)
 
-    @_recorded
-    def takeoff(self, altitude_m: Any = 1.0) -> CommandResult:
-        alt = _num(altitude_m, "altitude_m")
+    def disarm_motors(self, t: m.DisarmMotors) -> Result:
+        c = self.c
+        vs = c.flight.read_state()
+        if not vs.landed:
+            raise CommandError("disarm only on the ground (land first, or kill)", 409)
+        c.flight.disarm()
+        if c.phase != Phase.KILLED:
+            c.phase = Phase.IDLE
+        return Result(message="disarmed")
+
+    def takeoff(self, t: m.Takeoff) -> Result:
+        alt = _num(t.altitude_m, "altitude_m")
         s = self.settings
         if not s.altitude_min_m <= alt <= s.altitude_max_m:
             raise CommandError(
                 f"take-off altitude {alt} m outside [{s.altitude_min_m}, {s.altitude_max_m}] m"
             )
+        c = self.c
+        if c.phase == Phase.KILLED:
+            raise CommandError("killed: reset the kill first", 409)
+        if not c.flight.read_state().armed:
+            raise CommandError("arm first", 409)
+        if c.phase != Phase.IDLE:
+            raise CommandError(f"cannot take off while {c.phase.value}", 409)
+        c.takeoff(alt)
+        return Result(message=f"taking off to {alt:.2f} m", applied={"altitude_m": alt})
 
-        def apply(c: Controller) -> None:
-            vs = c.flight.read_state()
-            if not vs.armed:
-                raise CommandError("arm first", 409)
-            if c.phase not in (Phase.IDLE,):
-                raise CommandError(f"cannot take off while {c.phase.value}", 409)
-            c.takeoff(alt)
+    def land(self, t: m.Land) -> Result:
+        if self.c.phase not in (Phase.FLYING, Phase.TAKEOFF):
+            raise CommandError(f"cannot land while {self.c.phase.value}", 409)
+        self.c.land()
+        return Result(message="landing")
 
-        self._run(apply)
-        return CommandResult(message=f"taking off to {alt:.2f} m")
+    def reset_kill(self, t: m.ResetKill) -> Result:
+        c = self.c
+        if c.phase != Phase.KILLED:
+            raise CommandError("not killed: nothing to reset", 409)
+        vs = c.flight.read_state()
+        if not vs.landed or vs.armed:
+            raise CommandError("reset the kill only on the ground with the motors disarmed", 409)
+        c.reset_kill()
+        return Result(message="kill reset: arming is allowed again")
 
-    @_recorded
-    def land(self) -> CommandResult:
-        def apply(c: Controller) -> None:
-            if c.phase not in (Phase.FLYING, Phase.TAKEOFF):
-                raise CommandError(f"cannot land while {c.phase.value}", 409)
-            c.land()
-
-        self._run(apply)
-        return CommandResult(message="landing")
-
-    @_recorded
-    def kill(self) -> CommandResult:
-        """Motors off now: the backend is cut directly from this thread (not queued behind the loop,
-        which may be what is failing); the loop then sees the killed phase and stays there."""
-        ctl = self.loop.controller
-        ctl.phase = Phase.KILLED
-        ctl.flight.kill()
-        self.loop.warn("KILL: motors stopped by the operator")
-        return CommandResult(message="killed: motors stopped")
-
-    # --- teleop ------------------------------------------------------------------------------
-
-    def teleop_heartbeat(self, now: float) -> None:
-        """An operator message on /ws/teleop (perf_counter time): feeds the deadman."""
-        self.loop.teleop_last = now
-
-    def teleop_end(self) -> None:
-        self.loop.teleop_last = None
+    _handlers: dict[type, Callable[[Any, Any], Result | Deferred]] = {
+        m.ArmTarget: arm_target,
+        m.ArmHeight: arm_height,
+        m.Stiffness: stiffness,
+        m.EeTarget: ee_target,
+        m.BodyTarget: body_target,
+        m.Pitch: pitch,
+        m.Yaw: yaw,
+        m.TeleopBeat: teleop_beat,
+        m.ArmMotors: arm_motors,
+        m.DisarmMotors: disarm_motors,
+        m.Takeoff: takeoff,
+        m.Land: land,
+        m.ArmTorque: arm_torque,
+        m.Compensation: compensation,
+        m.ResetKill: reset_kill,
+    }

@@ -1,17 +1,24 @@
 """The control tick: read the backends, run the pure control step, write validated commands.
 
-One :class:`Controller` is owned by one loop (the server's fixed-rate task, or an experiment stepping
-the simulator); nothing else computes control. The operator's intent lives in :class:`Targets`; the
-flight phase (idle, take-off, flying, landing) shapes the body reference the pose controller sees.
+One :class:`Controller` is owned by one loop (the flight core's fixed-rate loop, or an experiment
+stepping the simulator); nothing else computes control. The operator's intent lives in
+:class:`Targets`; the flight phase (idle, take-off, flying, landing) shapes the body reference the
+pose controller sees.
+
+The kill is a latch (:class:`KillSwitch`), not a phase a tick writes: :meth:`Controller.kill` may be
+called from any thread, at any moment of a tick; once it returns, no actuator command reaches the
+flight backend and :attr:`Controller.phase` reads ``killed`` until :meth:`Controller.reset_kill`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from enum import StrEnum
+from typing import Any
 
-from pliant.control.delta import IK_OK, ik_tuple
 from pliant.control.errors import InvalidInputError
 from pliant.control.params import Params
 from pliant.control.step import ControllerMemory, StepInput, StepOutput, control_step
@@ -63,17 +70,77 @@ class TickResult:
     error: str = ""
 
 
-@dataclass
+class KillSwitch:
+    """The motors-off latch. :meth:`kill` cuts the flight backend at once, from any thread, and
+    latches; :meth:`guarded` sends a command only while not latched, under the same lock, so no
+    command sent by a tick that was already running can follow a kill."""
+
+    def __init__(self, flight: FlightBackend) -> None:
+        self._flight = flight
+        self._lock = threading.Lock()
+        self._latched = False
+        self.reason = ""
+
+    @property
+    def latched(self) -> bool:
+        return self._latched
+
+    def kill(self, reason: str = "") -> None:
+        with self._lock:
+            self._latched = True
+            self.reason = reason or self.reason or "kill"
+            self._flight.kill()
+
+    def guarded(self, send: Callable[..., Any], *args: Any) -> bool:
+        with self._lock:
+            if self._latched:
+                return False
+            send(*args)
+            return True
+
+    def reset(self) -> None:
+        with self._lock:
+            self._latched = False
+            self.reason = ""
+
+
 class Controller:
-    params: Params
-    flight: FlightBackend
-    arm: ArmBackend
-    targets: Targets = field(default_factory=Targets)
-    phase: Phase = Phase.FLYING
-    climb_rate_m_s: float = 0.5
-    mem: ControllerMemory = field(default_factory=ControllerMemory)
-    _ref: V3 | None = None  # shaped body reference (ramps in take-off and landing)
-    _last_t: float | None = None
+    """The product's controller around two backends. ``phase`` starts ``flying`` (a simulator that
+    starts in the air) unless given."""
+
+    def __init__(
+        self,
+        params: Params,
+        flight: FlightBackend,
+        arm: ArmBackend,
+        targets: Targets | None = None,
+        phase: Phase = Phase.FLYING,
+        climb_rate_m_s: float = 0.5,
+    ) -> None:
+        self.params = params
+        self.flight = flight
+        self.arm = arm
+        self.targets = targets or Targets()
+        self._phase = phase
+        self.climb_rate_m_s = climb_rate_m_s
+        self.mem = ControllerMemory()
+        self._ref: V3 | None = None  # shaped body reference (ramps in take-off and landing)
+        self.kill_switch = KillSwitch(flight)
+
+    @property
+    def phase(self) -> Phase:
+        return Phase.KILLED if self.kill_switch.latched else self._phase
+
+    @phase.setter
+    def phase(self, value: Phase) -> None:
+        if value == Phase.KILLED:
+            self.kill("phase set to killed")
+        self._phase = value if value != Phase.KILLED else Phase.IDLE
+
+    @property
+    def body_ref(self) -> V3 | None:
+        """The shaped body reference of the last tick (None before the first)."""
+        return self._ref
 
     # --- operator intent --------------------------------------------------------------------
 
@@ -93,10 +160,10 @@ class Controller:
         vs = self.flight.read_state()
         self.set_targets(p_WB=(vs.p_WB[0], vs.p_WB[1], -abs(altitude_m)))
         self._ref = vs.p_WB
-        self.phase = Phase.TAKEOFF
+        self._phase = Phase.TAKEOFF
 
     def land(self) -> None:
-        self.phase = Phase.LANDING
+        self._phase = Phase.LANDING
 
     # --- the tick ----------------------------------------------------------------------------
 
@@ -113,7 +180,7 @@ class Controller:
                 d = [x * stepmax / n for x in d]
             ref = (ref[0] + d[0], ref[1] + d[1], ref[2] + d[2])
             if self.phase == Phase.TAKEOFF and n <= stepmax:
-                self.phase = Phase.FLYING
+                self._phase = Phase.FLYING
             self._ref = ref
             return ref
         self._ref = goal
@@ -125,10 +192,10 @@ class Controller:
         P = self.params
         v = P.vehicle
         if self.phase == Phase.KILLED:
-            return TickResult(vs.t_s, vs, ast, None, self.phase, vs.p_WB, None, None, "killed")
+            return TickResult(vs.t_s, vs, ast, None, Phase.KILLED, vs.p_WB, None, None, "killed")
         if self.phase == Phase.LANDING and vs.landed:
             self.flight.disarm()
-            self.phase = Phase.IDLE
+            self._phase = Phase.IDLE
         ref = self._shaped_reference(vs, dt_s) if self.phase != Phase.IDLE else vs.p_WB
         tg = self.targets
         inp = StepInput(
@@ -152,24 +219,31 @@ class Controller:
             return TickResult(vs.t_s, vs, ast, None, self.phase, ref, None, None, str(exc))
         self.mem = mem
         sent = None
-        if self.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and vs.armed:
-            if self.flight.command_mode == "setpoint":
-                # The flight controller runs the pose loop: it gets the shaped reference.
-                self.flight.send_setpoint(PoseSetpoint(ref, tg.pitch, tg.yaw).validated())
-            else:
-                cmd = ActuatorCommand(out.T12, out.T34, out.T5, out.alpha0, out.alpha1).validated(
-                    v.group_thrust_max, v.tail_thrust_max, v.tilt_max
-                )
-                self.flight.send_actuators(cmd)
-                sent = cmd
-        theta = validate_joint_targets(out.theta_cmd, P.delta.theta_min, P.delta.theta_max)
+        try:
+            if self.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and vs.armed:
+                if self.flight.command_mode == "setpoint":
+                    # The flight controller runs the pose loop: it gets the shaped reference.
+                    self.kill_switch.guarded(
+                        self.flight.send_setpoint, PoseSetpoint(ref, tg.pitch, tg.yaw).validated()
+                    )
+                else:
+                    cmd = ActuatorCommand(out.T12, out.T34, out.T5, out.alpha0, out.alpha1).validated(
+                        v.group_thrust_max, v.tail_thrust_max, v.tilt_max
+                    )
+                    if self.kill_switch.guarded(self.flight.send_actuators, cmd):
+                        sent = cmd
+            theta = validate_joint_targets(out.theta_cmd, P.delta.theta_min, P.delta.theta_max)
+        except InvalidInputError as exc:
+            # A command that fails validation is never sent; the backends hold the last one.
+            return TickResult(vs.t_s, vs, ast, out, self.phase, ref, sent, None, f"command not sent: {exc}")
         self.arm.send_joint_targets(theta)
         return TickResult(vs.t_s, vs, ast, out, self.phase, ref, sent, theta)
 
-    def kill(self) -> None:
-        self.flight.kill()
-        self.phase = Phase.KILLED
+    def kill(self, reason: str = "") -> None:
+        """Motors off now, from any thread; latched (see :class:`KillSwitch`)."""
+        self.kill_switch.kill(reason)
 
-
-def arm_target_reachable(p_DE: V3, params: Params) -> bool:
-    return ik_tuple(params.delta, *p_DE)[0] == IK_OK
+    def reset_kill(self) -> None:
+        """After a kill, on the ground and disarmed: the phase is idle again and arming is allowed."""
+        self.kill_switch.reset()
+        self._phase = Phase.IDLE

@@ -69,7 +69,21 @@ class Settings(BaseSettings):
     altitude_max_m: float = Field(5.0, gt=0.0, description="highest target altitude, m")
     altitude_min_m: float = Field(0.3, ge=0.0, description="lowest flying target altitude, m")
     pitch_max_deg: float = Field(30.0, gt=0.0, le=60.0, description="largest pitch reference, deg")
-    deadman_s: float = Field(0.5, gt=0.0, le=10.0, description="teleop: no message for this long -> hold")
+    deadman_s: float = Field(
+        0.5, gt=0.0, le=10.0, description="teleop: no message from the control holder for this long -> hold"
+    )
+    operator_hold_s: float = Field(
+        1.0, gt=0.0, le=30.0, description="operator link (web front) silent this long in flight -> hold"
+    )
+    operator_land_s: float = Field(
+        10.0, ge=0.0, le=600.0, description="then, still silent this much longer -> land"
+    )
+    shutdown_timeout_s: float = Field(
+        60.0, gt=0.0, le=600.0, description="SIGTERM in flight: land first, waiting at most this long"
+    )
+    rt_priority: int = Field(
+        50, ge=0, le=99, description="flight core: SCHED_FIFO priority to ask for (0: normal scheduling)"
+    )
     link_hold_s: float = Field(
         3.0, gt=0.0, le=60.0, description="flight link lost: hold this long, then land"
     )
@@ -79,7 +93,18 @@ class Settings(BaseSettings):
     max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
     rate_limit_per_s: float = Field(500.0, gt=0.0, description="API requests per second per client address")
     record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
-    record_rate_hz: float = Field(50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second")
+    record_rate_hz: float = Field(
+        50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second in flight"
+    )
+    record_ground_rate_hz: float = Field(
+        5.0, gt=0.0, le=1000.0, description="state snapshots recorded per second on the ground"
+    )
+    record_file_max_mb: float = Field(
+        256.0, ge=1.0, description="a record file this large continues in the next"
+    )
+    record_max_mb: float = Field(
+        2048.0, ge=1.0, description="the records directory's cap: the oldest records are removed above it"
+    )
     announce_stop: bool = Field(
         False, description="print a line when the server has shut down (the CLI sets it)"
     )

@@ -17,9 +17,12 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+import msgspec
+
 from pliant.control.params import Params, default_params
-from pliant.server.commands import CommandError, CommandResult
+from pliant.server.messages import Snapshot
 from pliant.server.recorder import read_record
+from pliant.web.commands import CommandError, CommandResult
 from pliant.web.ui import OperatorUI
 
 
@@ -28,6 +31,7 @@ class _ReadOnly:
 
     def __init__(self, settings: Any) -> None:
         self.settings = settings
+        self.sync = self
 
     def __getattr__(self, name: str) -> Any:
         def refuse(*args: Any, **kw: Any) -> CommandResult:
@@ -36,12 +40,8 @@ class _ReadOnly:
         return refuse
 
 
-def _snapshot(d: dict[str, Any]) -> SimpleNamespace:
-    s = SimpleNamespace(**d)
-    s.loop = SimpleNamespace(**(d.get("loop") or {}))
-    s.safety = d.get("safety") or {"state": "nominal", "reason": ""}
-    s.teleop = d.get("teleop") or {}
-    return s
+def _snapshot(d: dict[str, Any]) -> Snapshot:
+    return msgspec.convert(d, Snapshot)
 
 
 class ReplayUI(OperatorUI):
@@ -52,6 +52,11 @@ class ReplayUI(OperatorUI):
         self.states = [(t / 1e9, m) for topic, t, m in msgs if topic == "/state"]
         if not self.states:
             raise ValueError(f"{path}: no /state messages to replay")
+        try:
+            _snapshot(self.states[0][1])
+        except msgspec.ValidationError as exc:
+            raise ValueError(f"{path}: its states are not this version's snapshots ({exc}); replay it with the "
+                             "pliant version that recorded it") from None  # fmt: skip
         self.events = [
             (t / 1e9, topic, m) for topic, t, m in msgs if topic in ("/warning", "/safety", "/command")
         ]

@@ -1,8 +1,9 @@
-"""The operator UI: a viser scene and GUI bound to the control loop's snapshots.
+"""The operator UI: a viser scene and GUI bound to the flight core's snapshots.
 
-A thin binding: it reads :class:`pliant.server.loop.Snapshot` at 20 Hz and draws it; every GUI callback goes
-through :class:`pliant.server.commands.Commands`, the same API as HTTP. viser listens on loopback only and
-is reached through the FastAPI app's authenticating proxy.
+A thin binding: it reads :class:`pliant.server.messages.Snapshot` at 20 Hz and draws it; every GUI
+callback goes through :class:`pliant.web.commands.Commands`, the same API as HTTP (blocking twins:
+viser runs callbacks on its own threads). viser listens on loopback only and is reached through the
+FastAPI app's authenticating proxy.
 
 The scene is drawn in NED under ``/ned`` (a frame turned 180 deg about x so that viser's z-up view
 shows "down" downwards): every child uses the project's frames directly.
@@ -25,10 +26,10 @@ import numpy as np
 from pliant.control.delta import forward_kinematics
 from pliant.control.folding import level_rank
 from pliant.control.params import Params
-from pliant.server.commands import CommandError, Commands
-from pliant.server.lock import OperatorLock
-from pliant.server.loop import ControlLoop, Snapshot
-from pliant.server.missions import MissionRunner, MissionSpec
+from pliant.server.messages import Snapshot
+from pliant.web.commands import CommandError, Commands
+from pliant.web.link import CoreLink
+from pliant.web.missions import MissionRunner, MissionSpec
 
 log = logging.getLogger("pliant.ui")
 
@@ -79,23 +80,20 @@ class OperatorUI:
     def __init__(
         self,
         commands: Commands,
-        loop: ControlLoop,
+        link: CoreLink | None,
         params: Params,
-        missions: MissionRunner,
+        missions: MissionRunner | None,
         app_loop: asyncio.AbstractEventLoop,
         port: int = 0,
-        lock: OperatorLock | None = None,
     ) -> None:
         import viser
 
         self.commands = commands
-        self.loop = loop
+        self.link = link
         self.params = params
         self.missions = missions
         self.app_loop = app_loop
-        self.lock = lock
-        if lock is not None:
-            lock.listeners.append(self._on_lock_event)
+        self._last_holder: int | None = None
         # viser prints its own banner with its loopback URL; the operator must only see the
         # authenticated URL that `pliant serve` prints, so the banner is swallowed.
         with contextlib.redirect_stdout(io.StringIO()):
@@ -217,7 +215,7 @@ class OperatorUI:
             return  # clamp and command on release (viser does not show clamps made mid-drag)
         self._gizmo_dragging = False
         try:
-            res = self.commands.set_ee_target(pos, self.gizmo_mode.value)
+            res = self.commands.sync.set_ee_target(pos, self.gizmo_mode.value)
         except CommandError as exc:
             self._notify_client(ev, "Target rejected", str(exc), "red")
             return
@@ -242,10 +240,11 @@ class OperatorUI:
             self.b_kill = gui.add_button("KILL motors...", color="red")
             self.control_md = gui.add_markdown("")
             self.b_takeover = gui.add_button("Take control")  # handled by the proxy (server/app.py)
-        self.b_arm.on_click(lambda ev: self._cmd(ev, self.commands.arm))
-        self.b_disarm.on_click(lambda ev: self._cmd(ev, self.commands.disarm))
-        self.b_takeoff.on_click(lambda ev: self._cmd(ev, self.commands.takeoff, self.n_alt.value))
-        self.b_land.on_click(lambda ev: self._cmd(ev, self.commands.land))
+        cs = self.commands.sync
+        self.b_arm.on_click(lambda ev: self._cmd(ev, cs.arm))
+        self.b_disarm.on_click(lambda ev: self._cmd(ev, cs.disarm))
+        self.b_takeoff.on_click(lambda ev: self._cmd(ev, cs.takeoff, self.n_alt.value))
+        self.b_land.on_click(lambda ev: self._cmd(ev, cs.land))
         self.b_kill.on_click(self._kill_dialog)
         k_lo, k_hi = P.stiffness.k_range
         z_lo, z_hi = P.stiffness.z_min * 1e3, P.stiffness.z_max * 1e3
@@ -265,10 +264,10 @@ class OperatorUI:
                 "Target gizmo moves", options=("auto", "arm", "body"), initial_value="auto"
             )
             self.b_torque = gui.add_button("Arm torque on", color="yellow", visible=False)
-        self.b_torque.on_click(lambda ev: self._cmd(ev, self.commands.set_arm_torque, True))
+        self.b_torque.on_click(lambda ev: self._cmd(ev, cs.set_arm_torque, True))
         self.s_height.on_update(self._on_height)
         self.s_stiff.on_update(self._on_stiffness)
-        self.c_comp.on_update(lambda ev: self._cmd(ev, self.commands.set_compensation, self.c_comp.value))
+        self.c_comp.on_update(lambda ev: self._cmd(ev, cs.set_compensation, self.c_comp.value))
         with gui.add_folder("Attitude"):
             self.s_pitch = gui.add_slider(
                 "Pitch (deg)",
@@ -278,10 +277,8 @@ class OperatorUI:
                 initial_value=0.0,
             )
             self.s_yaw = gui.add_slider("Yaw (deg)", min=-180.0, max=180.0, step=1.0, initial_value=0.0)
-        self.s_pitch.on_update(
-            lambda ev: self._guarded(ev, self.commands.set_attitude, self.s_pitch.value, None)
-        )
-        self.s_yaw.on_update(lambda ev: self._guarded(ev, self.commands.set_attitude, None, self.s_yaw.value))
+        self.s_pitch.on_update(lambda ev: self._guarded(ev, cs.set_attitude, self.s_pitch.value, None))
+        self.s_yaw.on_update(lambda ev: self._guarded(ev, cs.set_attitude, None, self.s_yaw.value))
         with gui.add_folder("Critical folding"):
             self.fold_md = gui.add_markdown("**ok**")
             gui.add_markdown("knee margin")
@@ -324,13 +321,13 @@ class OperatorUI:
         """The take-over button's id: the proxy lets an operator without control click it."""
         return str(self.b_takeover._impl.uuid)
 
-    def _on_lock_event(self, ev: Any) -> None:
-        if ev.kind == "taken_over":
-            body = f"operator #{ev.conn} took control; #{ev.by} is now a viewer"
-        elif ev.kind == "granted":
-            body = f"operator #{ev.conn} has control"
+    def _on_holder_change(self, prev: int, holder: int, label: str) -> None:
+        if holder and prev:
+            body = f"{label} #{holder} took control; #{prev} is now a viewer"
+        elif holder:
+            body = f"{label} #{holder} has control"
         else:
-            body = f"operator #{ev.conn} left; nobody holds control"
+            body = f"#{prev} left; nobody holds control"
         for c in self.server.get_clients().values():
             try:
                 c.add_notification("Control", body, color="blue", auto_close_seconds=8.0)
@@ -363,7 +360,7 @@ class OperatorUI:
     def _on_height(self, ev: Any) -> None:
         if self._syncing or ev.client is None:
             return
-        self._cmd(ev, self.commands.set_arm_height, self.s_height.value)
+        self._cmd(ev, self.commands.sync.set_arm_height, self.s_height.value)
         self._sync(
             lambda: setattr(
                 self.s_stiff,
@@ -375,7 +372,7 @@ class OperatorUI:
     def _on_stiffness(self, ev: Any) -> None:
         if self._syncing or ev.client is None:
             return
-        self._cmd(ev, self.commands.set_stiffness, self.s_stiff.value)
+        self._cmd(ev, self.commands.sync.set_stiffness, self.s_stiff.value)
         self._sync(
             lambda: setattr(
                 self.s_height,
@@ -403,7 +400,7 @@ class OperatorUI:
 
             @confirm.on_click
             def _(_ev: Any) -> None:
-                self.commands.kill()
+                self.commands.sync.kill("operator (UI)")
                 modal.close()
                 self._notify_client(_ev, "KILLED", "motors stopped", "red")
 
@@ -425,7 +422,7 @@ class OperatorUI:
         return self.missions.start(spec)
 
     def _abort_mission(self, ev: Any) -> None:
-        if self._mission_id is not None:
+        if self._mission_id is not None and self.missions is not None:
             self.missions.abort(self._mission_id)
 
     # --- the update thread -------------------------------------------------------------------
@@ -437,7 +434,7 @@ class OperatorUI:
         while not self._stop.is_set():
             t0 = time.perf_counter()
             try:
-                snap = self.loop.snapshot()
+                snap = self._current()
                 # Update the scene on viser's own event loop: its message buffer pulses an asyncio
                 # event from the calling thread, which races with the loop thread otherwise.
                 fut = asyncio.run_coroutine_threadsafe(
@@ -448,6 +445,10 @@ class OperatorUI:
                 log.exception("UI update failed")
             k += 1
             self._stop.wait(max(0.0, period - (time.perf_counter() - t0)))
+
+    def _current(self) -> Any:
+        assert self.link is not None
+        return self.link.snapshot()
 
     async def _update_async(self, s: Snapshot, plots: bool) -> None:
         self._update(s, plots)
@@ -461,9 +462,9 @@ class OperatorUI:
             self.ghost.position = s.body_ref
             self.ghost.wxyz = _pitch_yaw_wxyz(math.radians(s.pitch_ref_deg), math.radians(s.yaw_ref_deg))
             a = s.actuators
-            if a:
-                self.g12.wxyz = _rot_y_wxyz(math.radians(a["alpha1_deg"]))
-                self.g34.wxyz = _rot_y_wxyz(math.radians(a["alpha0_deg"]))
+            if a is not None:
+                self.g12.wxyz = _rot_y_wxyz(math.radians(a.alpha1_deg))
+                self.g34.wxyz = _rot_y_wxyz(math.radians(a.alpha0_deg))
                 v = P.vehicle
                 sc = 0.01  # m per N
                 self.thrust.points = np.array(
@@ -471,20 +472,20 @@ class OperatorUI:
                         [
                             [0.0, -v.l1, 0.0],
                             [
-                                -sc * a["T12_N"] * math.sin(math.radians(a["alpha1_deg"])),
+                                -sc * a.T12_N * math.sin(math.radians(a.alpha1_deg)),
                                 -v.l1,
-                                -sc * a["T12_N"] * math.cos(math.radians(a["alpha1_deg"])),
+                                -sc * a.T12_N * math.cos(math.radians(a.alpha1_deg)),
                             ],
                         ],
                         [
                             [0.0, v.l1, 0.0],
                             [
-                                sc * a["T34_N"] * math.sin(math.radians(a["alpha0_deg"])),
+                                sc * a.T34_N * math.sin(math.radians(a.alpha0_deg)),
                                 v.l1,
-                                -sc * a["T34_N"] * math.cos(math.radians(a["alpha0_deg"])),
+                                -sc * a.T34_N * math.cos(math.radians(a.alpha0_deg)),
                             ],
                         ],
-                        [[-v.l2, 0.0, 0.0], [-v.l2, 0.0, -sc * a["T5_N"]]],
+                        [[-v.l2, 0.0, 0.0], [-v.l2, 0.0, -sc * a.T5_N]],
                     ]
                 )
             self.legs.points = _leg_segments(s.theta_meas, s.p_DE_meas, P)
@@ -502,7 +503,7 @@ class OperatorUI:
                 self._gizmo_initialised = True
                 self._snap_gizmo_to_target = False
             f = s.folding
-            lvl = f["level"] if f else "ok"
+            lvl = f.level if f else "ok"
             col = LEVEL_COLORS.get(lvl, (200, 200, 200))
             if s.ee_W is not None and s.contact_force_D is not None:
                 Rm = _wxyz_to_rot(s.q_WB) @ P.mount.R_BD
@@ -510,37 +511,44 @@ class OperatorUI:
                 e = np.asarray(s.ee_W)
                 self.force.points = np.array([[e, e + 0.05 * fw]])
                 self.force.colors = np.array([[col, col]], dtype=np.uint8)
-            if s.sim is not None and s.sim.get("surface") is not None and self.surface is None:
-                sp = s.sim["surface"]
+            if s.sim is not None and s.sim.surface is not None and self.surface is None:
+                sp = s.sim.surface
                 self.surface = srv.scene.add_box(
                     "/ned/surface",
                     dimensions=(0.02, 1.5, 1.5),
-                    position=tuple(sp["point_W"]),
+                    position=tuple(sp.point_W),
                     color=(180, 150, 120),
                     opacity=0.8,
                 )
         self._update_gui(s, lvl, f)
-        if self.lock is not None:
-            self.control_md.content = f"**control** {self.lock.describe()}"
+        ctl = s.control
+        self.control_md.content = (
+            f"**control** held by {ctl.label} #{ctl.holder}"
+            if ctl.holder
+            else "**control** nobody holds control"
+        )
+        if self._last_holder is not None and ctl.holder != self._last_holder:
+            self._on_holder_change(self._last_holder, ctl.holder, ctl.label)
+        self._last_holder = ctl.holder
         if plots:
             self._update_plots(s)
 
-    def _update_gui(self, s: Snapshot, lvl: str, f: dict[str, Any] | None) -> None:
+    def _update_gui(self, s: Snapshot, lvl: str, f: Any) -> None:
         b = s.battery
         lp = s.loop
-        servo_bad = [i + 1 for i, x in enumerate(s.servos) if not x["ok"]]
-        faults = ", ".join(f"{i}: {s.servos[i - 1]['fault'] or 'fault'}" for i in servo_bad)
+        servo_bad = [i + 1 for i, x in enumerate(s.servos) if not x.ok]
+        faults = ", ".join(f"{i}: {s.servos[i - 1].fault or 'fault'}" for i in servo_bad)
         devices = ""
         d = s.devices
         if self.b_torque.visible == s.arm_torque_enabled:  # shown only while the arm's torque is off
             self.b_torque.visible = not s.arm_torque_enabled
         if d:
             parts = []
-            if d.get("flight") == "MavlinkFlight":
-                parts.append(f"flight controller MAVLink ({d.get('flight_mode')})")
-            if d.get("arm") == "DynamixelArm":
-                parts.append(f"arm bus {d.get('arm_bus_hz', 0.0):.0f} Hz")
-            last = (d.get("flight_events") or [""])[-1]
+            if d.flight == "MavlinkFlight":
+                parts.append(f"flight controller MAVLink ({d.flight_mode})")
+            if d.arm == "DynamixelArm":
+                parts.append(f"arm bus {d.arm_bus_hz:.0f} Hz")
+            last = (d.flight_events or ("",))[-1]
             if last:
                 parts.append(f"last FC event: {last}")
             if parts:
@@ -548,18 +556,18 @@ class OperatorUI:
         self.status_md.content = (
             f"**backend** {self.commands.settings.backend} · **link** {s.link} · **phase** {s.phase}"
             f" · {'armed' if s.armed else 'disarmed'}{' · landed' if s.landed else ''}\n\n"
-            f"**battery** {b['voltage_V']:.1f} V, {100 * b['remaining']:.0f} %, "
-            f"{b['flight_time_remaining_s'] / 60:.1f} min left\n\n"
-            f"**safety** {s.safety['state']}{' — ' + s.safety['reason'] if s.safety['state'] != 'nominal' else ''}\n\n"
+            f"**battery** {b.voltage_V:.1f} V, {100 * b.remaining:.0f} %, "
+            f"{b.flight_time_remaining_s / 60:.1f} min left\n\n"
+            f"**safety** {s.safety.state}{' — ' + s.safety.reason if s.safety.state != 'nominal' else ''}\n\n"
             f"**loop** {lp.rate_hz:.0f} Hz, jitter p99 {lp.jitter_p99_ms:.2f} ms"
             f"{' · **servo fault** ' + faults if servo_bad else ''}"
             f"{' · **arm torque off**' if not s.arm_torque_enabled else ''}"
             f"{devices}"
-            f"{' · **teleop hold**' if s.teleop.get('deadman_tripped') else ''}"
+            f"{' · **teleop hold**' if s.teleop.deadman_tripped else ''}"
         )
         if f:
-            self.fold_md.content = f"**{lvl.upper()}** ({f['mode']} nearer) — {f['reason']}"
-            for bar, m in ((self.p_knee, f["knee_margin"]), (self.p_ankle, f["ankle_margin"])):
+            self.fold_md.content = f"**{lvl.upper()}** ({f.mode} nearer) — {f.reason}"
+            for bar, m in ((self.p_knee, f.knee_margin), (self.p_ankle, f.ankle_margin)):
                 bar.value = max(0.0, min(100.0, 100.0 * m))
                 bar.color = (
                     "green"
@@ -571,24 +579,24 @@ class OperatorUI:
                 try:
                     c.add_notification(
                         f"Folding {lvl}",
-                        f["reason"] if f else "",
+                        f.reason if f else "",
                         color="red" if lvl == "critical" else "yellow",
                         auto_close_seconds=8.0,
                     )
                 except Exception:  # noqa: BLE001
                     pass
         self._last_level = lvl
-        if s.safety["state"] != self._last_safety:
+        if s.safety.state != self._last_safety:
             if self._last_safety is not None:  # every transition is shown to every client
-                color = "green" if s.safety["state"] == "nominal" else "red"
+                color = "green" if s.safety.state == "nominal" else "red"
                 for c in self.server.get_clients().values():
                     try:
-                        c.add_notification(f"Safety: {s.safety['state']}", s.safety["reason"], color=color,
+                        c.add_notification(f"Safety: {s.safety.state}", s.safety.reason, color=color,
                                            auto_close_seconds=10.0)  # fmt: skip
                     except Exception:  # noqa: BLE001
                         pass
-            self._last_safety = s.safety["state"]
-        if self._mission_id is not None:
+            self._last_safety = s.safety.state
+        if self._mission_id is not None and self.missions is not None:
             m = self.missions.missions.get(self._mission_id)
             if m is not None:
                 self.p_mission.value = 100.0 * (
@@ -601,7 +609,7 @@ class OperatorUI:
     def _update_plots(self, s: Snapshot) -> None:
         f = s.folding
         err = math.dist(s.ee_W, s.ee_ref_W) * 1e3 if s.ee_W is not None else 0.0
-        self._hist.append((s.t_s, f["load_N"] if f else 0.0, s.stiffness_N_per_m or 0.0, err))
+        self._hist.append((s.t_s, f.load_N if f else 0.0, s.stiffness_N_per_m or 0.0, err))
         if len(self._hist) < 2:
             return
         h = np.array(self._hist)

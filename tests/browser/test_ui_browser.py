@@ -10,8 +10,8 @@ import time
 import httpx
 import pytest
 
-from pliant.server.embedded import EmbeddedServer
 from pliant.server.settings import Settings
+from pliant.web.embedded import EmbeddedServer
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 pytestmark = pytest.mark.skipif(

@@ -1,8 +1,8 @@
 import pytest
 from fastapi.testclient import TestClient
 
-from pliant.server.app import create_app
 from pliant.server.settings import Settings
+from pliant.web.app import create_app
 
 TOKEN = "test-token-123"
 
@@ -26,3 +26,8 @@ def ui_client():
     with TestClient(app) as c:
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         yield c
+
+
+def core_of(client):
+    """The in-process flight core behind a TestClient's app (tests may look inside it)."""
+    return client.app.state.core

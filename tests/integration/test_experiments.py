@@ -79,7 +79,7 @@ def test_experiment_cli_writes_json_and_png(tmp_path):
         [
             sys.executable,
             "-m",
-            "pliant.server.cli",
+            "pliant",
             "experiment",
             "thrust",
             "--out",
@@ -103,7 +103,7 @@ def test_experiment_cli_rejects_a_bad_parameter_file(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text("[vehicle]\nmass = 1\n")
     out = subprocess.run(
-        [sys.executable, "-m", "pliant.server.cli", "experiment", "thrust", "--params", str(f)],
+        [sys.executable, "-m", "pliant", "experiment", "thrust", "--params", str(f)],
         capture_output=True,
         text=True,
     )

@@ -1,13 +1,14 @@
 """Failsafes closed-loop on the simulator, through the running server."""
 
-import time
+import threading
 
+from tests.integration.conftest import core_of
 from tests.integration.test_api import fly, wait_for
 
 
 def test_failsafe_link_loss_holds_then_lands(client):
     fly(client)
-    sim_flight = client.app.state.loop.controller.flight
+    sim_flight = core_of(client).controller.flight
     sim_flight.inject_link_loss(True)
     s = wait_for(client, lambda s: s["safety"]["state"] == "link_hold", timeout=3)
     assert s["link"] == "lost"
@@ -19,7 +20,7 @@ def test_failsafe_link_loss_holds_then_lands(client):
 
 def test_failsafe_servo_fault_retracts_or_turns_torque_off(client):
     fly(client)
-    sim = client.app.state.sim
+    sim = core_of(client).sim
     client.post("/api/arm/stiffness", json={"k_N_per_m": 280})
     wait_for(client, lambda s: s["p_DE_meas"] and s["p_DE_meas"][2] > 0.19)
     sim.inject_servo_fault(1, "overheating")
@@ -34,20 +35,32 @@ def test_failsafe_servo_fault_retracts_or_turns_torque_off(client):
 
 def test_failsafe_kill_works_even_when_the_loop_is_stuck(client):
     fly(client)
-    loop = client.app.state.loop
-    # Block the loop thread with a long command: the kill must still stop the motors.
-    loop.submit(lambda c: time.sleep(3.0))
-    time.sleep(0.2)
-    t0 = time.monotonic()
-    r = client.post("/api/vehicle/kill", json={"confirm": True})
-    assert r.status_code == 200
-    assert time.monotonic() - t0 < 3.0  # did not wait for the stuck loop to finish
-    assert not client.app.state.sim.armed
+    core = core_of(client)
+    stuck, release = threading.Event(), threading.Event()
+    tick = core.controller.tick
+
+    def stuck_tick(dt):
+        stuck.set()
+        release.wait(30)
+        return tick(dt)
+
+    core.controller.tick = stuck_tick  # the loop thread blocks inside its next tick
+    try:
+        assert stuck.wait(10)
+        r = client.post("/api/vehicle/kill", json={"confirm": True})
+        assert r.status_code == 200
+        assert stuck.is_set() and not release.is_set()  # answered while the loop is still stuck
+        assert not core.sim.armed
+    finally:
+        release.set()
+        core.controller.tick = tick
+    s = wait_for(client, lambda s: s["phase"] == "killed")
+    assert s["safety"]["state"] == "killed"
 
 
 def test_after_a_servo_fault_the_operator_turns_torque_back_on(client):
     fly(client)
-    sim = client.app.state.sim
+    sim = core_of(client).sim
     sim.inject_servo_fault(0, "overheating")
     wait_for(client, lambda s: s["safety"]["state"] == "arm_retract", timeout=3)
     assert sim.servo_speed_fraction < 1.0

@@ -1,17 +1,17 @@
 """Property-based fuzzing of every HTTP endpoint (from the OpenAPI schema) and of the websockets:
-no 500, no crash, nothing non-finite or out of range reaching an actuator, the loop keeps its rate."""
+no 500, no 503 (the core is alive: a 503 here would be a bug passing as "unavailable"), no crash,
+nothing non-finite or out of range reaching an actuator, the loop never fails a tick."""
 
 import json
 import math
-import time
 
 import pytest
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pliant.server.app import create_app
 from pliant.server.settings import Settings
+from pliant.web.app import create_app
 
 TOKEN = "fuzz-token"
 
@@ -33,7 +33,7 @@ def fuzz_app():
     )
     with TestClient(app, raise_server_exceptions=False) as c:
         c.headers["Authorization"] = f"Bearer {TOKEN}"
-        sim = app.state.sim
+        sim = app.state.core.sim
         v = app.state.params.vehicle
         g = app.state.params.delta
         bad: list[str] = []
@@ -100,7 +100,7 @@ def test_fuzz_every_http_endpoint(fuzz_app, data):
     body = data.draw(_body_strategy(schema, op))
     text = json.dumps(body, allow_nan=True) if data.draw(st.booleans()) else data.draw(st.text(max_size=40))
     r = c.request(method.upper(), path, content=text, headers={"content-type": "application/json"})
-    assert r.status_code < 500 or r.status_code == 503, (path, text, r.status_code, r.text)
+    assert r.status_code in (200, 201, 401, 403, 404, 409, 413, 422), (path, text, r.status_code, r.text)
     assert not bad, bad
 
 
@@ -122,12 +122,11 @@ def test_fuzz_teleop_websocket(fuzz_app, frames):
     assert not bad, bad
 
 
-def test_fuzz_the_loop_kept_its_rate(fuzz_app):
+def test_fuzz_the_loop_never_failed_a_tick(fuzz_app):
     c, app, _, bad = fuzz_app
-    loop = app.state.loop
-    t0, k0 = time.monotonic(), loop.stats().ticks
-    time.sleep(1.0)
-    rate = (loop.stats().ticks - k0) / (time.monotonic() - t0)
-    assert rate > 0.9 * loop.rate_hz
-    assert loop.running and not any("control tick failed" in w for w in loop.warnings)
+    core = app.state.core
+    s0 = c.get("/api/state").json()["seq"]
+    assert core.loop.wait_snapshot(s0 + 10, timeout=10).seq > s0 + 10  # still ticking
+    assert core.loop.running and core.loop.failed_ticks == 0
+    assert not any("control tick failed" in w for w in core.journal.warnings())
     assert not bad

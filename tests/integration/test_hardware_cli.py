@@ -7,8 +7,8 @@ import os
 import subprocess
 import sys
 
+from pliant.cli import main
 from pliant.hardware.sitl.dxl_emulator import DxlBus, IdealPlant
-from pliant.server.cli import main
 
 
 def test_arm_setup_then_read(capsys):
@@ -34,7 +34,7 @@ def test_arm_setup_errors(capsys):
 
 def test_sitl_prints_the_uris_and_injects_a_scheduled_fault():
     p = subprocess.run(
-        [sys.executable, "-m", "pliant.server.cli", "sitl", "--mavlink", "127.0.0.1:0", "--seconds", "1.5",
+        [sys.executable, "-m", "pliant", "sitl", "--mavlink", "127.0.0.1:0", "--seconds", "1.5",
          "--fault", "overload:2@0.5"],
         capture_output=True, text=True, timeout=60, env=dict(os.environ),
     )  # fmt: skip
@@ -49,7 +49,7 @@ def test_sitl_prints_the_uris_and_injects_a_scheduled_fault():
 
 def test_sitl_rejects_a_bad_fault_spec():
     p = subprocess.run(
-        [sys.executable, "-m", "pliant.server.cli", "sitl", "--mavlink", "127.0.0.1:0", "--seconds", "0.2",
+        [sys.executable, "-m", "pliant", "sitl", "--mavlink", "127.0.0.1:0", "--seconds", "0.2",
          "--fault", "melted:2@1"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -57,7 +57,7 @@ def test_sitl_rejects_a_bad_fault_spec():
 
 
 def test_serve_offers_every_hardware_option():
-    from pliant.server.cli import build_parser
+    from pliant.cli import build_parser
 
     ap = build_parser()
     args = ap.parse_args(

@@ -2,7 +2,7 @@
 
 import pytest
 
-from pliant.server.client import Client, PliantAPIError
+from pliant.web.client import Client, PliantAPIError
 
 
 @pytest.fixture
@@ -72,8 +72,8 @@ def test_client_async_variant(client):
 
     import httpx
 
-    from pliant.server.app import create_app  # noqa: F401 - the app is already running in `client`
-    from pliant.server.client import AsyncClient
+    from pliant.web.app import create_app  # noqa: F401 - the app is already running in `client`
+    from pliant.web.client import AsyncClient
 
     async def go():
         transport = httpx.ASGITransport(app=client.app)

@@ -50,7 +50,7 @@ def test_packaging_wheel_has_one_top_level_package(wheel: Path) -> None:
     assert not outside, f"files outside pliant/: {outside[:10]}"
     # The folders are mapped into the package, data files included.
     for f in ("pliant/__init__.py", "pliant/control/delta.py", "pliant/control/default_params.toml",
-              "pliant/hardware/sim/simulator.py", "pliant/server/cli.py", "pliant/web/ui.py"):  # fmt: skip
+              "pliant/hardware/sim/simulator.py", "pliant/cli.py", "pliant/server/core.py", "pliant/web/ui.py"):  # fmt: skip
         assert f in names, f
     top = zipfile.ZipFile(wheel).read(f"{dist_info}/top_level.txt").decode().split()
     assert top in ([], ["pliant"])
@@ -100,7 +100,7 @@ def test_packaging_installs_beside_a_package_named_control(wheel: Path, tmp_path
         "from pliant import Client, load_params, default_params, inverse_kinematics, run_experiment\n"
         "p = default_params()\n"
         "assert inverse_kinematics([0.0, 0.0, 0.14], p.delta).ok\n"
-        "import pliant.control.params as pp, pliant.server.app, pliant.web.ui\n"
+        "import pliant.control.params as pp, pliant.web.app, pliant.web.ui\n"
         "assert pp.__file__.startswith(sys.argv[1]), pp.__file__\n"
         "print(pliant.__version__)\n"
     )

@@ -9,8 +9,8 @@ import time
 
 import httpx
 
-from pliant.server.embedded import free_port
 from pliant.server.recorder import read_record
+from pliant.web.embedded import free_port
 
 
 def test_record_survives_kill_9_and_exports_csv(tmp_path):
@@ -23,7 +23,7 @@ def test_record_survives_kill_9_and_exports_csv(tmp_path):
         PLIANT_UI="false",
     )
     p = subprocess.Popen(
-        [sys.executable, "-m", "pliant.server.cli", "serve"],
+        [sys.executable, "-m", "pliant", "serve"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -43,8 +43,13 @@ def test_record_survives_kill_9_and_exports_csv(tmp_path):
             httpx.post(f"{base}/api/arm/target", headers=h, json={"p_DE_m": [0, 0, 0.5]}).status_code == 200
         )
         assert httpx.post(f"{base}/api/arm/stiffness", headers=h, json={"k_N_per_m": 999}).status_code == 422
-        time.sleep(3.0)
-        last_seq = httpx.get(f"{base}/api/state", headers=h).json()["seq"]
+        # wait until the recorder has written a good stretch of flight (no sleep as synchronisation)
+        t0 = time.monotonic()
+        while (s := httpx.get(f"{base}/api/state", headers=h).json())["recorder"]["written"] < 120:
+            assert time.monotonic() - t0 < 60, s["recorder"]
+            time.sleep(0.05)
+        assert s["recorder"]["dropped"] == 0
+        last_seq = s["seq"]
         t_kill = time.time()
     finally:
         p.send_signal(signal.SIGKILL)
@@ -62,15 +67,19 @@ def test_record_survives_kill_9_and_exports_csv(tmp_path):
     assert states[-1][2]["seq"] >= last_seq - 250
     cmds = [m[2] for m in msgs if m[0] == "/command"]
     names = [c["name"] for c in cmds]
-    assert {"arm", "takeoff", "set_arm_target", "set_stiffness"} <= set(names)
-    assert any(c["name"] == "set_arm_target" and c["warnings"] for c in cmds)  # the clamp warning
-    assert any(c["name"] == "set_stiffness" and not c["ok"] for c in cmds)  # the refused command
+    # every command exactly once, with its outcome
+    assert names.count("ArmMotors") == 1 and names.count("Takeoff") == 1
+    assert names.count("ArmTarget") == 1 and names.count("Stiffness") == 1
+    assert len({c["command"]["id"] for c in cmds}) == len(cmds)
+    assert any(c["name"] == "ArmTarget" and c["warnings"] for c in cmds)  # the clamp warning
+    stiff = next(c for c in cmds if c["name"] == "Stiffness")
+    assert not stiff["ok"] and stiff["status"] == 422 and "characterised range" in stiff["message"]
     # export
     out = subprocess.run(
         [
             sys.executable,
             "-m",
-            "pliant.server.cli",
+            "pliant",
             "export",
             str(files[0]),
             "--csv",

@@ -7,8 +7,8 @@ import pytest
 import viser
 from websockets.sync.client import connect
 
-from pliant.server.embedded import EmbeddedServer
 from pliant.server.settings import Settings
+from pliant.web.embedded import EmbeddedServer
 from tests.integration.test_viser_ui import CAMERA, decode
 
 TOKEN = "replay-token"
@@ -63,13 +63,13 @@ def test_replay_plays_the_record_and_seeks(record):
 
 
 def test_replay_cli_rejects_a_missing_file(tmp_path):
-    from pliant.server.cli import main
+    from pliant.cli import main
 
     assert main(["replay", str(tmp_path / "nope.mcap")]) == 2
 
 
 def test_export_and_replay_reject_a_file_that_is_not_a_record(tmp_path, capsys):
-    from pliant.server.cli import main
+    from pliant.cli import main
 
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"garbage")

@@ -4,8 +4,8 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from pliant.server.app import create_app
 from pliant.server.settings import Settings
+from pliant.web.app import create_app
 from tests.integration.test_viser_ui import CAMERA, PROTO, collect, gui_uuid, send, wait_state
 
 OP, VIEW = "operator-token", "viewer-token"

@@ -9,14 +9,14 @@ import time
 
 import httpx
 
-from pliant.server.embedded import free_port
+from pliant.web.embedded import free_port
 
 
 def test_serve_prints_one_url_reads_env_and_stops_on_sigterm(tmp_path):
     port = free_port()
     env = dict(os.environ, PLIANT_PORT=str(port), PLIANT_SIM_GUST_M_S="0.5", PLIANT_RECORD_DIR=str(tmp_path))
     p = subprocess.Popen(
-        [sys.executable, "-m", "pliant.server.cli", "serve"],
+        [sys.executable, "-m", "pliant", "serve"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -52,7 +52,7 @@ def test_serve_prints_one_url_reads_env_and_stops_on_sigterm(tmp_path):
 
 def test_serve_rejects_bad_options_clearly():
     out = subprocess.run(
-        [sys.executable, "-m", "pliant.server.cli", "serve", "--control-rate-hz", "5"],
+        [sys.executable, "-m", "pliant", "serve", "--control-rate-hz", "5"],
         capture_output=True,
         text=True,
         timeout=30,

@@ -21,9 +21,9 @@ from fastapi.testclient import TestClient
 
 from pliant.control.params import default_params
 from pliant.hardware.sitl.process import SitlProcess
-from pliant.server.app import create_app
-from pliant.server.embedded import free_port
 from pliant.server.settings import Settings
+from pliant.web.app import create_app
+from pliant.web.embedded import free_port
 from tests.polling import wait_for as _wait_for
 
 P = default_params()
@@ -128,7 +128,7 @@ def test_link_loss_reaches_the_safety_logic(rig, tmp_path):
 
 def test_serve_refuses_a_missing_device_with_one_line(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "pliant.server.cli", "serve", "--port", "0", "--arm", "dynamixel:///dev/nope?ids=1,2,3"],
+        [sys.executable, "-m", "pliant", "serve", "--port", "0", "--arm", "dynamixel:///dev/nope?ids=1,2,3"],
         capture_output=True, text=True, timeout=60, env={**os.environ, "PLIANT_RECORD_DIR": ""},
     )  # fmt: skip
     assert out.returncode == 2
@@ -140,7 +140,7 @@ def test_end_to_end_sitl_and_serve_processes(tmp_path):
     port = free_port()
     env = {**os.environ, "PLIANT_TOKEN": TOKEN, "PLIANT_RECORD_DIR": str(tmp_path)}
     sitl = subprocess.Popen(
-        [sys.executable, "-m", "pliant.server.cli", "sitl", "--mavlink", f"127.0.0.1:{free_port()}"],
+        [sys.executable, "-m", "pliant", "sitl", "--mavlink", f"127.0.0.1:{free_port()}"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
     )  # fmt: skip
     srv = None
@@ -149,7 +149,7 @@ def test_end_to_end_sitl_and_serve_processes(tmp_path):
         cmd = re.search(r"pliant serve --fc (\S+) --arm '(\S+)'", lines[2])
         assert cmd, lines
         srv = subprocess.Popen(
-            [sys.executable, "-m", "pliant.server.cli", "serve", "--port", str(port), "--fc", cmd[1], "--arm", cmd[2]],
+            [sys.executable, "-m", "pliant", "serve", "--port", str(port), "--fc", cmd[1], "--arm", cmd[2]],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
         )  # fmt: skip
         out = []

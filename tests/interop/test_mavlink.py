@@ -18,7 +18,7 @@ from pliant.control.params import default_params
 from pliant.hardware.backend import BackendError, DeviceTimeout, LinkLost, LinkStatus, PoseSetpoint
 from pliant.hardware.mavlink import MavlinkFlight, mav
 from pliant.hardware.sitl.rig import SitlConfig, SitlRig
-from pliant.server.embedded import free_port
+from pliant.web.embedded import free_port
 from tests.polling import wait_for as _wait_for
 
 P = default_params()

@@ -1,16 +1,14 @@
 import subprocess
 import sys
 
+from pliant.cli import main
 from pliant.control.params import default_params_text
-from pliant.server.cli import main
 
 
 def test_cli_help_works(capsys):
     assert main([]) == 0
     assert "params" in capsys.readouterr().out
-    out = subprocess.run(
-        [sys.executable, "-m", "pliant.server.cli", "--help"], capture_output=True, text=True
-    )
+    out = subprocess.run([sys.executable, "-m", "pliant", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "serve" in out.stdout
 
 

@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from pliant.server.container import load_secret_files
+from pliant.container import load_secret_files
 from pliant.server.settings import Settings
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -30,7 +30,7 @@ def test_docker_environment_is_valid_settings(monkeypatch):
         monkeypatch.setenv(k, v)
     s = Settings()
     assert s.host == "0.0.0.0" and s.port == 8000 and s.record_dir == "/data/records"
-    assert "pliant.server.container" in text
+    assert "pliant.container" in text
     for compose in ("compose.sim.yaml", "compose.hardware.yaml"):
         c = (ROOT / "docker" / compose).read_text()
         assert "PLIANT_TOKEN_FILE" in c and "secrets:" in c
@@ -39,7 +39,7 @@ def test_docker_environment_is_valid_settings(monkeypatch):
 
 
 def test_docker_entry_point_runs_the_cli(capsys):
-    from pliant.server.container import main
+    from pliant.container import main
 
     assert main(["params", "show"]) == 0
     assert "thrust/weight 2.43" in capsys.readouterr().out

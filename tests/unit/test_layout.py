@@ -31,7 +31,7 @@ def _modules(path):
 
 
 def _layer(module):
-    """The pliant layer a module belongs to (``pliant.server.app`` -> ``server``), else None."""
+    """The pliant layer a module belongs to (``pliant.web.app`` -> ``server``), else None."""
     parts = module.split(".")
     return parts[1] if parts[0] == "pliant" and len(parts) > 1 and parts[1] in LAYERS else None
 

@@ -1,11 +1,13 @@
-"""The failsafe state machine, table-tested."""
+"""The failsafe state machine, table-tested against the policy in server/safety.py's docstring."""
 
 import pytest
 
 from pliant.server.safety import SafetyConfig, SafetyInputs, SafetyState, actions_of, evaluate
 
 S = SafetyState
-CFG = SafetyConfig(deadman_s=0.5, link_hold_s=3.0, fold_auto_retract=True, fold_clear_s=1.0)
+CFG = SafetyConfig(
+    link_hold_s=3.0, fold_auto_retract=True, fold_clear_s=1.0, operator_hold_s=1.0, operator_land_s=10.0
+)
 
 
 def X(**kw):
@@ -15,10 +17,9 @@ def X(**kw):
 TABLE = [
     # (state, inputs, expected next state, reason contains)
     (S.NOMINAL, X(), S.NOMINAL, None),
-    (S.NOMINAL, X(teleop_age_s=0.2), S.NOMINAL, None),
-    (S.NOMINAL, X(teleop_age_s=0.6), S.TELEOP_HOLD, "deadman"),
-    (S.TELEOP_HOLD, X(teleop_age_s=0.1), S.NOMINAL, "resumed"),
-    (S.TELEOP_HOLD, X(teleop_age_s=None), S.NOMINAL, "resumed"),
+    (S.NOMINAL, X(teleop_tripped=True, teleop_reason="teleop deadman: no message"), S.TELEOP_HOLD, "deadman"),
+    (S.TELEOP_HOLD, X(teleop_tripped=True), S.TELEOP_HOLD, None),
+    (S.TELEOP_HOLD, X(teleop_tripped=False), S.NOMINAL, "resumed"),
     (S.NOMINAL, X(fold_level="caution"), S.NOMINAL, None),
     (S.NOMINAL, X(fold_level="critical"), S.FOLD_RETRACT, "critical folding"),
     (S.FOLD_RETRACT, X(fold_level="caution", fold_clear_for_s=0.5), S.FOLD_RETRACT, None),
@@ -30,24 +31,52 @@ TABLE = [
     (S.LINK_HOLD, X(link_lost_for_s=2.9), S.LINK_HOLD, None),
     (S.LINK_HOLD, X(link_lost_for_s=3.1), S.LINK_LANDING, "landing"),
     (S.LINK_HOLD, X(link_lost_for_s=5.0, flying=False), S.LINK_HOLD, None),  # on the ground: no landing
+    (S.LINK_LANDING, X(link_lost_for_s=4.0, flying=False), S.LINK_LANDING, None),  # landed: stays until back
     (S.LINK_LANDING, X(), S.NOMINAL, "link back"),
-    # priorities: link over servo over folding over deadman
+    # the operator link (web front): hold after operator_hold_s, land after operator_land_s more
+    (S.NOMINAL, X(operator_lost_for_s=0.5), S.NOMINAL, None),
+    (S.NOMINAL, X(operator_lost_for_s=1.2), S.OPERATOR_HOLD, "operator link"),
+    (S.NOMINAL, X(operator_lost_for_s=1.2, flying=False), S.NOMINAL, None),  # on the ground: nothing to hold
+    (S.OPERATOR_HOLD, X(operator_lost_for_s=10.9), S.OPERATOR_HOLD, None),
+    (S.OPERATOR_HOLD, X(operator_lost_for_s=11.1), S.OPERATOR_LANDING, "landing"),
+    (S.OPERATOR_LANDING, X(operator_lost_for_s=20.0, flying=False), S.OPERATOR_LANDING, None),
+    (S.OPERATOR_HOLD, X(), S.NOMINAL, "operator link back"),
+    # SIGTERM in flight: land first; once down, nominal (the core exits)
+    (S.NOMINAL, X(shutdown_requested=True), S.SHUTDOWN_LANDING, "landing first"),
+    (S.SHUTDOWN_LANDING, X(shutdown_requested=True), S.SHUTDOWN_LANDING, None),
+    (S.SHUTDOWN_LANDING, X(shutdown_requested=True, flying=False), S.NOMINAL, "landed"),
+    (S.NOMINAL, X(shutdown_requested=True, flying=False), S.NOMINAL, None),
+    # priorities: flight link > operator landing > shutdown > servo > operator hold > folding > deadman
     (
         S.NOMINAL,
-        X(link_lost_for_s=1.0, servo_fault="overload", fold_level="critical", teleop_age_s=9.0),
+        X(link_lost_for_s=1.0, servo_fault="overload", fold_level="critical", teleop_tripped=True),
         S.LINK_HOLD,
         "link",
-    ),
+    ),  # fmt: skip
     (
         S.NOMINAL,
-        X(servo_fault="overload", arm_can_move=False, fold_level="critical", teleop_age_s=9.0),
+        X(operator_lost_for_s=12.0, servo_fault="overload", shutdown_requested=True),
+        S.OPERATOR_LANDING,
+        "operator",
+    ),  # fmt: skip
+    (S.NOMINAL, X(shutdown_requested=True, servo_fault="overload"), S.SHUTDOWN_LANDING, "shutting down"),
+    (
+        S.NOMINAL,
+        X(servo_fault="overload", arm_can_move=False, operator_lost_for_s=2.0),
         S.ARM_TORQUE_OFF,
         "servo",
     ),
-    (S.NOMINAL, X(fold_level="critical", teleop_age_s=9.0), S.FOLD_RETRACT, "folding"),
-    # kill wins over everything and never ends
+    (
+        S.NOMINAL,
+        X(operator_lost_for_s=2.0, fold_level="critical", teleop_tripped=True),
+        S.OPERATOR_HOLD,
+        "operator",
+    ),
+    (S.NOMINAL, X(fold_level="critical", teleop_tripped=True), S.FOLD_RETRACT, "folding"),
+    # kill wins over everything; it ends only when the latch is reset (kill_requested false)
     (S.LINK_LANDING, X(kill_requested=True, link_lost_for_s=9.0), S.KILLED, "kill"),
-    (S.KILLED, X(), S.KILLED, None),
+    (S.KILLED, X(kill_requested=True), S.KILLED, None),
+    (S.KILLED, X(flying=False), S.NOMINAL, "reset"),
 ]
 
 
@@ -56,10 +85,10 @@ def test_safety_transition_table(state, inputs, expected, reason):
     new, act, why = evaluate(state, inputs, CFG)
     assert new == expected
     assert act == actions_of(expected)
-    if reason is None:
-        assert why is None or new != state
+    if new == state:
+        assert why is None
     else:
-        assert why is not None and reason in why
+        assert why is not None and reason is not None and reason in why, why
 
 
 def test_safety_fold_auto_retract_can_be_disabled():
@@ -68,16 +97,22 @@ def test_safety_fold_auto_retract_can_be_disabled():
 
 
 def test_safety_actions_match_the_documented_policy():
-    assert actions_of(S.TELEOP_HOLD).hold_body and actions_of(S.TELEOP_HOLD).freeze_arm
-    assert actions_of(S.LINK_HOLD).hold_body and not actions_of(S.LINK_HOLD).land
-    assert actions_of(S.LINK_LANDING).land
-    assert actions_of(S.ARM_RETRACT).retract_arm and not actions_of(S.ARM_RETRACT).torque_off
-    assert actions_of(S.ARM_TORQUE_OFF).torque_off
-    assert actions_of(S.FOLD_RETRACT).retract_arm and actions_of(S.FOLD_RETRACT).back_off
-    assert actions_of(S.KILLED).kill
-    assert actions_of(S.NOMINAL) == type(actions_of(S.NOMINAL))()
-
-
-def test_safety_landing_continues_while_the_link_stays_lost():
-    new, _, _ = evaluate(S.LINK_LANDING, X(link_lost_for_s=4.0, flying=False), CFG)
-    assert new == S.LINK_LANDING
+    """The actions table, state by state, as the module docstring documents it."""
+    expect = {
+        S.NOMINAL: set(),
+        S.TELEOP_HOLD: {"hold_body"},
+        S.FOLD_RETRACT: {"retract_arm", "back_off"},
+        S.OPERATOR_HOLD: {"hold_body"},
+        S.ARM_RETRACT: {"retract_arm"},
+        S.ARM_TORQUE_OFF: {"torque_off"},
+        S.LINK_HOLD: {"hold_body"},
+        S.SHUTDOWN_LANDING: {"land"},
+        S.OPERATOR_LANDING: {"land"},
+        S.LINK_LANDING: {"land"},
+        S.KILLED: {"kill"},
+    }
+    assert set(expect) == set(S)
+    for state, on in expect.items():
+        a = actions_of(state)
+        got = {k for k, v in vars(a).items() if v}
+        assert got == on, state

@@ -1,4 +1,9 @@
-"""FastAPI app factory and lifespan: backend, control loop, command API, missions, operator UI.
+"""FastAPI app factory and lifespan of the web front: the API, the operator UI, missions.
+
+The front holds no robot state: it talks to the flight core through one channel
+(:class:`~pliant.web.link.CoreLink`). In ``pliant serve`` the core is another process; for tests,
+notebooks and benchmarks (:func:`create_app` without a link) the lifespan starts a
+:class:`~pliant.server.core.FlightCore` in this process, on the same channel.
 
 The UI is viser, which runs its own HTTP/websocket server; it listens on loopback only and is reached
 through this app: ``/`` checks the token and redirects to ``/ui``, which serves viser's bundled client
@@ -23,17 +28,14 @@ from fastapi import FastAPI, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
-from pliant.control.params import Params, default_params, load_params
-from pliant.server.api import make_router, make_ws_router, validation_error_handler
-from pliant.server.auth import Role, Tokens, bearer, is_gui_click, viewer_may_send
-from pliant.server.backends import Backends, build_backends, build_simulator  # noqa: F401 - re-exported
-from pliant.server.commands import Commands
-from pliant.server.controller import Controller, Phase, Targets
-from pliant.server.lock import OperatorLock
-from pliant.server.loop import ControlLoop
-from pliant.server.missions import MissionRunner
-from pliant.server.safety import SafetyConfig
+from pliant.control.params import default_params, load_params
+from pliant.server import messages as m
 from pliant.server.settings import Settings
+from pliant.web.api import make_router, make_ws_router, validation_error_handler
+from pliant.web.auth import Role, Tokens, bearer, is_gui_click, viewer_may_send
+from pliant.web.commands import Commands
+from pliant.web.link import CoreLink
+from pliant.web.missions import MissionRunner
 
 log = logging.getLogger("pliant")
 
@@ -73,85 +75,84 @@ def create_app(
     settings: Settings | None = None,
     token: str | None = None,
     viewer_token: str | None = None,
-    backends: Backends | None = None,
+    backends: Any = None,
+    link: CoreLink | None = None,
 ) -> FastAPI:
-    """The app. ``token`` (operator) and ``viewer_token`` override the settings' (tests); otherwise
-    they are read from the settings or generated. ``backends`` already opened (the CLI opens them
-    first for clear errors); otherwise the lifespan opens them from the settings."""
+    """The web front's app.
+
+    With ``link`` (``pliant serve``'s front process) it serves the flight core at the other end of
+    the link, with the core's tokens. Without it, the lifespan starts a flight core in this process
+    (tests, notebooks, benchmarks) from ``settings`` and ``backends`` (already opened, or built from
+    the settings); ``token``/``viewer_token`` override the settings' (or are generated)."""
     s = settings or Settings()
-    tok = token or s.resolved_token()[0]
-    tokens = Tokens(tok, viewer_token or s.viewer_token)
+    if link is not None:
+        assert link.welcome is not None, "start the link first"
+        tokens = Tokens(link.welcome.operator_token, link.welcome.viewer_token)
+    else:
+        tokens = Tokens(token or s.resolved_token()[0], viewer_token or s.viewer_token)
     params = load_params(s.params) if s.params else default_params()
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         install_log_redaction()
-        be = backends or build_backends(params, s)
-        sim = be.sim
-        controller = Controller(params, be.flight, be.arm, Targets())
-        if s.sim_start_landed or not be.sim_flies:
-            controller.phase = Phase.IDLE
-        safety = SafetyConfig(
-            deadman_s=s.deadman_s, link_hold_s=s.link_hold_s, fold_auto_retract=s.fold_auto_retract
-        )
-        loop = ControlLoop(
-            params,
-            controller,
-            s.control_rate_hz,
-            sim=sim,
-            deadman_s=s.deadman_s,
-            safety_config=safety,
-            sim_truth=be.sim_flies,
-            devices=be.devices,
-        )
-        recorder = _start_recorder(s, params, loop)
-        loop.start()
-        commands = Commands(loop, params, s, recorder=recorder)
-        app.state.recorder = recorder
-        app.state.loop = loop
-        app.state.sim = sim
-        app.state.backends = be
+        core = None
+        lk = link
+        if lk is None:
+            from pliant.server.channel import Channel
+            from pliant.server.core import FlightCore
+
+            core = FlightCore(s, params, tokens.operator, tokens.viewer, backends)
+            core_end, front_end = Channel.pair()
+            core.attach(core_end)
+            core.start()
+            lk = CoreLink(front_end)
+            await asyncio.to_thread(lk.start)
+            await asyncio.to_thread(lk.wait_snapshot, 0, 5.0)
+        app.state.core = core  # in-process only: tests may look inside
+        app.state.link = lk
+        commands = Commands(lk, s, params)
         app.state.commands = commands
-        app.state.missions = MissionRunner(commands)
+        app.state.missions = MissionRunner(commands.with_origin("mission"))
+        beat = asyncio.get_running_loop().create_task(lk.beat_forever())
         app.state.ui = None
         if s.ui:
             from pliant.web.ui import OperatorUI
 
             app.state.ui = OperatorUI(
-                commands,
-                loop,
+                commands.with_origin("ui"),
+                lk,
                 params,
                 app.state.missions,
                 asyncio.get_running_loop(),
                 port=s.viser_port,
-                lock=app.state.lock,
             )
+        lk.ready()
         try:
             yield
         finally:
+            beat.cancel()
             await app.state.missions.stop()
             if app.state.ui is not None:
                 app.state.ui.stop()
-            loop.stop()
-            be.close()
-            if recorder is not None:
-                recorder.close()
-            log.info("stopped: control loop, UI and missions shut down")
-            if s.announce_stop:
+            if core is not None:
+                lk.close()
+                await asyncio.to_thread(core.stop)
+            log.info("web front stopped: UI and missions shut down")
+            if s.announce_stop and core is not None:
                 print("pliant: stopped cleanly", flush=True)
 
     app = FastAPI(
         docs_url=None,
         openapi_url=None,
         title="pliant",
-        version="0.1.0",
+        version=__import__("pliant").__version__,
         lifespan=lifespan,
         description="Ground control for the overactuated aerial manipulator with an origami delta arm. "
         "All routes except /api/health need `Authorization: Bearer <token>`.",
     )
     app.state.settings = s
     app.state.params = params
-    app.state.token = tok
+    app.state.token = tokens.operator
     app.add_exception_handler(RequestValidationError, validation_error_handler)
 
     buckets: dict[str, list[float]] = {}
@@ -181,7 +182,6 @@ def create_app(
         return await call_next(request)
 
     app.state.tokens = tokens
-    app.state.lock = OperatorLock()
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
 
@@ -237,45 +237,29 @@ def create_app(
         if ui_ is None:
             await ws.close(code=4404, reason="UI disabled")
             return
-        lock: OperatorLock = ws.app.state.lock
-        cid = lock.register("browser") if role == Role.OPERATOR else None
+        lk: CoreLink = ws.app.state.link
+        sid = 0
+        if role == Role.OPERATOR:
+            o = await lk.call(m.OpenSession, label="browser", role="operator")
+            sid = int(o.applied.get("session", 0)) if o.ok else 0
         try:
-            await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=role == Role.VIEWER, lock=lock, cid=cid,
+            await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=role == Role.VIEWER, link=lk, sid=sid,
                                   takeover_uuid=ui_.takeover_uuid)  # fmt: skip
         finally:
-            if cid is not None:
-                lock.unregister(cid)
+            if sid:
+                lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
 
     return app
 
 
-def _start_recorder(s: Settings, params: Params, loop: ControlLoop) -> Any:
-    """Open this run's flight record and hook it to the loop (snapshots, warnings, safety)."""
-    if not s.record_dir:
-        return None
-    import time as _time
-    from dataclasses import asdict
-
-    from pliant.server.recorder import FlightRecorder
-
-    path = Path(s.record_dir) / f"pliant-{_time.strftime('%Y%m%d-%H%M%S')}.mcap"
-    rec = FlightRecorder(path)
-    p = {name: asdict(getattr(params, name)) for name in ("vehicle", "delta", "stiffness", "folding", "battery",
-                                                         "control", "arm_servo")}  # fmt: skip
-    p["mount"] = {"p_BD": params.mount.p_BD.tolist(), "R_BD": params.mount.R_BD.tolist()}
-    p["sources"] = params.sources
-    p["settings"] = s.model_dump(exclude={"token"})
-    rec.record("/params", p)
-    every = max(1, round(s.control_rate_hz / s.record_rate_hz))
-
-    def on_tick(snap: Any) -> None:
-        if snap.seq % every == 0:
-            rec.record("/state", snap.as_dict())
-
-    loop.on_tick.append(on_tick)
-    loop.recorder = rec
-    log.info("recording to %s", path)
-    return rec
+def _holds(link: CoreLink | None, sid: int) -> bool:
+    """Whether session ``sid`` holds control, as of the latest snapshot."""
+    if link is None or not sid:
+        return False
+    try:
+        return link.snapshot().control.holder == sid
+    except Exception:  # noqa: BLE001 - no snapshot: nobody holds anything
+        return False
 
 
 def _viser_index() -> str:
@@ -289,8 +273,8 @@ async def proxy_websocket(
     port: int,
     max_bytes: int,
     viewer: bool = False,
-    lock: OperatorLock | None = None,
-    cid: int | None = None,
+    link: CoreLink | None = None,
+    sid: int = 0,
     takeover_uuid: str = "",
 ) -> None:
     """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol.
@@ -325,20 +309,20 @@ async def proxy_websocket(
                 continue
             if len(data) > max_bytes:  # oversize: drop it (viser's client messages are small)
                 continue
-            if viewer or (lock is not None and cid is not None and not lock.holds(cid)):
-                if not viewer and lock is not None and cid is not None and is_gui_click(data, takeover_uuid):
-                    lock.take_over(cid)
+            if viewer or not _holds(link, sid):
+                if not viewer and link is not None and sid and is_gui_click(data, takeover_uuid):
+                    await link.call(m.TakeControl, session=sid)
                     continue
                 if not viewer_may_send(data):
                     continue
             await up.send(data)
 
     async def viser_to_client() -> None:
-        async for m in up:
-            if isinstance(m, bytes):
-                await ws.send_bytes(m)
+        async for frame in up:
+            if isinstance(frame, bytes):
+                await ws.send_bytes(frame)
             else:
-                await ws.send_text(m)
+                await ws.send_text(frame)
 
     tasks = [asyncio.create_task(client_to_viser()), asyncio.create_task(viser_to_client())]
     try:

@@ -1,9 +1,11 @@
-"""Run the whole server (API, loop, UI) inside a Python process, on its own thread: for scripts,
-notebooks, benchmarks and tests that want the real uvicorn server on loopback.
+"""Run the whole server (web front and flight core) inside one Python process, on threads: for
+scripts, notebooks and tests that want the real uvicorn server on loopback. The front still talks to
+the core only through the channel; only the process boundary is missing (so no real-time priority
+and no isolation: ``pliant serve`` is the product).
 
     with EmbeddedServer(Settings(port=0), token="...") as srv:
         print(srv.url)        # http://127.0.0.1:<port>
-        srv.app.state.loop    # the control loop, for in-process inspection
+        srv.core.loop         # the flight core, for in-process inspection
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ def free_port() -> int:
 
 class EmbeddedServer:
     def __init__(self, settings: Settings, token: str) -> None:
-        from pliant.server.app import create_app
+        from pliant.web.app import create_app
 
         port = settings.port or free_port()
         self.settings = settings.model_copy(update={"port": port})
@@ -56,5 +58,10 @@ class EmbeddedServer:
         self.thread.join(10)
 
     @property
+    def core(self) -> Any:
+        """The in-process :class:`~pliant.server.core.FlightCore`."""
+        return self.app.state.core
+
+    @property
     def loop(self) -> Any:
-        return self.app.state.loop
+        return self.app.state.core.loop

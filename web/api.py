@@ -1,5 +1,6 @@
-"""HTTP and WebSocket API. pydantic schemas (units in field names) at the edge; everything goes
-through :class:`pliant.server.commands.Commands`. Every route but ``/api/health`` needs the token."""
+"""HTTP and WebSocket API of the web front. pydantic schemas (units in field names) at the edge;
+every command goes through :class:`pliant.web.commands.Commands` to the flight core, which applies it
+and answers. Every route but ``/api/health`` needs the token."""
 
 from __future__ import annotations
 
@@ -13,9 +14,11 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
 
-from pliant.server.auth import Role, Tokens, bearer
-from pliant.server.commands import CommandError, CommandResult, Commands
-from pliant.server.missions import MissionRunner, MissionSpec
+from pliant.server import messages as m
+from pliant.web.auth import Role, Tokens, bearer
+from pliant.web.commands import CommandError, CommandResult, Commands
+from pliant.web.link import CoreLink
+from pliant.web.missions import MissionRunner, MissionSpec
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
@@ -100,21 +103,31 @@ def make_router(tokens: Tokens) -> APIRouter:
     def cmds(request: Request) -> Commands:
         return request.app.state.commands
 
-    def run(fn: Any, *args: Any) -> CommandOut:
+    async def run(coro: Any) -> CommandOut:
         try:
-            return _out(fn(*args))
+            return _out(await coro)
         except CommandError as exc:
             raise HTTPException(exc.status, str(exc)) from None
 
     @r.get("/health")
     def health(request: Request) -> dict[str, Any]:
-        loop = request.app.state.loop
-        return {"ok": loop.running, "backend": request.app.state.settings.backend}
+        """Alive: the flight core answers and its state is fresh."""
+        lk: CoreLink = request.app.state.link
+        try:
+            age = time.monotonic() - lk.snapshot().mono_time
+        except Exception:  # noqa: BLE001 - no state yet
+            age = None
+        ok = lk.up and age is not None and age < 1.0
+        return {"ok": ok, "backend": request.app.state.settings.backend, "state_age_s": age}
 
     @r.get("/state", dependencies=view)
     def state(request: Request) -> Response:
-        """The latest snapshot (see server/loop.py Snapshot for the fields)."""
-        return Response(request.app.state.loop.snapshot().as_json(), media_type="application/json")
+        """The latest snapshot (pliant.server.messages.Snapshot)."""
+        try:
+            data = request.app.state.link.snapshot_json()
+        except Exception:  # noqa: BLE001
+            raise HTTPException(503, "no state from the flight core") from None
+        return Response(data, media_type="application/json")
 
     @r.get("/params", dependencies=view)
     def params(request: Request) -> dict[str, Any]:
@@ -130,56 +143,64 @@ def make_router(tokens: Tokens) -> APIRouter:
         return json.loads(json.dumps(out, default=float))
 
     @r.post("/arm/target", dependencies=auth)
-    def arm_target(body: ArmTargetIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_arm_target, body.p_DE_m)
+    async def arm_target(body: ArmTargetIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_arm_target(body.p_DE_m))
 
     @r.post("/arm/height", dependencies=auth)
-    def arm_height(body: HeightIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_arm_height, body.height_mm)
+    async def arm_height(body: HeightIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_arm_height(body.height_mm))
 
     @r.post("/arm/stiffness", dependencies=auth)
-    def arm_stiffness(body: StiffnessIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_stiffness, body.k_N_per_m)
+    async def arm_stiffness(body: StiffnessIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_stiffness(body.k_N_per_m))
 
     @r.post("/arm/compensation", dependencies=auth)
-    def compensation(body: CompensationIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_compensation, body.enabled)
+    async def compensation(body: CompensationIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_compensation(body.enabled))
 
     @r.post("/arm/torque", dependencies=auth)
-    def arm_torque(body: TorqueIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_arm_torque, body.enabled)
+    async def arm_torque(body: TorqueIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_arm_torque(body.enabled))
 
     @r.post("/ee/target", dependencies=auth)
-    def ee_target(body: EeTargetIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_ee_target, body.p_WE_m, body.mode)
+    async def ee_target(body: EeTargetIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_ee_target(body.p_WE_m, body.mode))
 
     @r.post("/body/target", dependencies=auth)
-    def body_target(body: BodyTargetIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_body_target, body.p_WB_m)
+    async def body_target(body: BodyTargetIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_body_target(body.p_WB_m))
 
     @r.post("/body/attitude", dependencies=auth)
-    def attitude(body: AttitudeIn, request: Request) -> CommandOut:
-        return run(cmds(request).set_attitude, body.pitch_deg, body.yaw_deg)
+    async def attitude(body: AttitudeIn, request: Request) -> CommandOut:
+        return await run(cmds(request).set_attitude(body.pitch_deg, body.yaw_deg))
 
     @r.post("/vehicle/arm", dependencies=auth)
-    def arm(request: Request) -> CommandOut:
-        return run(cmds(request).arm)
+    async def arm(request: Request) -> CommandOut:
+        return await run(cmds(request).arm())
 
     @r.post("/vehicle/disarm", dependencies=auth)
-    def disarm(request: Request) -> CommandOut:
-        return run(cmds(request).disarm)
+    async def disarm(request: Request) -> CommandOut:
+        return await run(cmds(request).disarm())
 
     @r.post("/vehicle/takeoff", dependencies=auth)
-    def takeoff(request: Request, body: TakeoffIn | None = None) -> CommandOut:
-        return run(cmds(request).takeoff, (body or TakeoffIn()).altitude_m)
+    async def takeoff(request: Request, body: TakeoffIn | None = None) -> CommandOut:
+        return await run(cmds(request).takeoff((body or TakeoffIn()).altitude_m))
 
     @r.post("/vehicle/land", dependencies=auth)
-    def land(request: Request) -> CommandOut:
-        return run(cmds(request).land)
+    async def land(request: Request) -> CommandOut:
+        return await run(cmds(request).land())
 
     @r.post("/vehicle/kill", dependencies=auth)
-    def kill(body: KillIn, request: Request) -> CommandOut:
-        return run(cmds(request).kill)
+    async def kill(body: KillIn, request: Request) -> CommandOut:
+        return await run(cmds(request).kill("operator (HTTP)"))
+
+    @r.post("/diagnostics/loop/reset", dependencies=auth)
+    async def reset_loop_stats(request: Request) -> CommandOut:
+        """Start the control loop's statistics (jitter, tick cost, rate) afresh, e.g. before a measurement."""
+        o = await request.app.state.link.call(m.ResetLoopStats)
+        if not o.ok:
+            raise HTTPException(o.status, o.message)
+        return CommandOut(ok=True, message=o.message)
 
     def missions(request: Request) -> MissionRunner:
         return request.app.state.missions
@@ -232,16 +253,22 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
             await ws.close(code=4422, reason="rate_hz must be within 0.1-250")
             return
         await ws.accept()
-        loop = ws.app.state.loop
+        lk: CoreLink = ws.app.state.link
         period = 1.0 / rate_hz
         last = -1
         try:
             while True:
                 t0 = time.perf_counter()
-                snap = loop.snapshot()
-                if snap.seq != last:
+                if lk.closed.is_set():
+                    await ws.close(code=1012, reason="flight core link closed")
+                    return
+                try:
+                    snap = lk.snapshot()
+                except Exception:  # noqa: BLE001 - no state yet
+                    snap = None
+                if snap is not None and snap.seq != last:
                     last = snap.seq
-                    await ws.send_text(snap.as_json())
+                    await ws.send_text(lk.snapshot_json().decode())
                 await asyncio.sleep(max(0.0, period - (time.perf_counter() - t0)))
         except (WebSocketDisconnect, RuntimeError):
             return
@@ -249,8 +276,11 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
     @r.websocket("/ws/teleop")
     async def ws_teleop(ws: WebSocket, token_q: str | None = Query(None, alias="token")) -> None:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
-        ``{"heartbeat": true}``. Each answers ``{"ok": .., "seq": .., ...}``. No message for the
-        deadman time -> the robot holds. Operator only."""
+        ``{"heartbeat": true}`` (``"id"`` is echoed). Each gets exactly one answer
+        ``{"ok": .., "seq": .., "id": .., ...}`` with the flight core's outcome (``superseded`` when a
+        newer target took its place first). The connection is an operator session: only the control
+        holder's messages are applied and feed the deadman; no valid message from the holder for
+        the deadman time, or the holder's socket closing, holds the robot. Operator only."""
         role = ws_role(ws, token_q)
         if role is None:
             await ws.close(code=4401, reason="missing or wrong token")
@@ -259,58 +289,81 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
             await ws.close(code=4403, reason="viewers cannot teleoperate")
             return
         await ws.accept()
-        lock = ws.app.state.lock
-        cid = lock.register("teleop")
-        c: Commands = ws.app.state.commands
-        limit = ws.app.state.settings.max_message_bytes
+        lk: CoreLink = ws.app.state.link
+        s = ws.app.state.settings
+        limit = s.max_message_bytes
+        o = await lk.call(m.OpenSession, label="teleop", role="operator")
+        if not o.ok:
+            await ws.close(code=1011, reason=o.message[:120])
+            return
+        sid = int(o.applied["session"])
+        aloop = asyncio.get_running_loop()
+        out: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=4096)
+
+        def reply(d: dict[str, Any]) -> None:
+            try:
+                out.put_nowait(d)
+            except asyncio.QueueFull:
+                pass  # the client does not read its answers
+
+        async def writer() -> None:
+            while True:
+                await ws.send_json(await out.get())
+
+        def answer_later(fut: Any, seq: int, mid: int | None) -> None:
+            def done(f: Any) -> None:
+                res: m.Outcome = f.result()
+                d: dict[str, Any] = {"ok": res.ok, "seq": seq, "id": mid}
+                if res.ok:
+                    d.update(warnings=list(res.warnings), applied=res.applied, superseded=res.superseded,
+                             t_applied=res.t_applied)  # fmt: skip
+                else:
+                    err = res.message
+                    if res.status == 409 and "take control first" in err:
+                        err += ': send {"takeover": true} to take it'
+                    d.update(status=res.status, error=err)
+                aloop.call_soon_threadsafe(reply, d)
+
+            fut.add_done_callback(done)
+
+        wtask = aloop.create_task(writer())
         seq = 0
         try:
             while True:
                 text = await ws.receive_text()
+                rx = time.monotonic()
                 seq += 1
-                c.teleop_heartbeat(time.perf_counter())
                 if len(text) > limit:
-                    await ws.send_json(
-                        {"ok": False, "seq": seq, "status": 413, "error": f"message over {limit} bytes"}
-                    )
+                    reply({"ok": False, "seq": seq, "status": 413, "error": f"message over {limit} bytes"})
                     continue
                 try:
                     msg = TeleopIn.model_validate_json(text)
                 except ValidationError as exc:
-                    await ws.send_json({"ok": False, "seq": seq, "status": 422, "error": _first_error(exc)})
+                    reply({"ok": False, "seq": seq, "status": 422, "error": _first_error(exc)})
                     continue
-                if not lock.holds(cid):
-                    if msg.takeover:
-                        lock.take_over(cid)
-                    else:
-                        await ws.send_json({"ok": False, "seq": seq, "id": msg.id, "status": 409,
-                                            "error": f"{lock.describe()}: send {{\"takeover\": true}} to take it"})  # fmt: skip
+                if msg.takeover:
+                    o = await lk.call(m.TakeControl, session=sid)
+                    if not o.ok or (msg.p_DE_m is None and msg.p_WE_m is None and not msg.heartbeat):
+                        reply(
+                            {"ok": o.ok, "seq": seq, "id": msg.id, "status": o.status, "message": o.message}
+                        )
                         continue
-                try:
-                    if msg.p_DE_m is not None:
-                        res = await asyncio.to_thread(c.set_arm_target, msg.p_DE_m)
-                    elif msg.p_WE_m is not None:
-                        res = await asyncio.to_thread(c.set_ee_target, msg.p_WE_m, msg.mode)
-                    else:
-                        res = CommandResult(message="heartbeat")
-                    await ws.send_json(
-                        {
-                            "ok": True,
-                            "seq": seq,
-                            "id": msg.id,
-                            "warnings": res.warnings,
-                            "applied": res.applied,
-                        }
-                    )
-                except CommandError as exc:
-                    await ws.send_json(
-                        {"ok": False, "seq": seq, "id": msg.id, "status": exc.status, "error": str(exc)}
-                    )
+                cls: type[m.Command]
+                fields: dict[str, Any]
+                if msg.p_DE_m is not None:
+                    cls, fields = m.ArmTarget, {"p_DE": tuple(msg.p_DE_m)}
+                elif msg.p_WE_m is not None:
+                    cls, fields = m.EeTarget, {"p_WE": tuple(msg.p_WE_m), "mode": msg.mode}
+                else:
+                    cls, fields = m.TeleopBeat, {}
+                # A teleop target older than the deadman time is stale: its deadline.
+                _, fut = lk.submit(cls, s.deadman_s, session=sid, received=rx, origin="teleop", **fields)
+                answer_later(fut, seq, msg.id)
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
-            lock.unregister(cid)
-            c.teleop_end()
+            lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
+            wtask.cancel()
 
     return r
 

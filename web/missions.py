@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -16,7 +17,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from pliant.server.commands import CommandError, Commands
+from pliant.server import messages as msgs
+from pliant.web.commands import CommandError, Commands
+
+log = logging.getLogger("pliant.missions")
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -188,25 +192,28 @@ class MissionRunner:
     # --- execution ---------------------------------------------------------------------------
 
     async def _cmd(self, fn: Any, *args: Any) -> Any:
-        return await asyncio.to_thread(fn, *args)
+        return await fn(*args)
 
     def _snap(self) -> Any:
-        return self.commands.loop.snapshot()
+        return self.commands.link.snapshot()
+
+    def _warn(self, text: str) -> None:
+        self.commands.link.send(msgs.Notice(text=text))
 
     def _check(self, spec: MissionSpec, st: MissionStatus) -> None:
         reason = self._abort.get(st.id)
         if reason:
             raise MissionAbort(reason)
         snap = self._snap()
-        safety = snap.safety.get("state", "nominal")
+        safety = snap.safety.state
         if safety not in ("nominal", "teleop_hold") and spec.abort_on != "never":
-            raise MissionAbort(f"safety {safety}: {snap.safety.get('reason', '')}")
+            raise MissionAbort(f"safety {safety}: {snap.safety.reason}")
         f = snap.folding
         if f is not None and spec.abort_on != "never":
-            lv = f["level"]
+            lv = f.level
             if lv == "critical" or (spec.abort_on == "caution" and lv == "caution"):
-                if "folding risk" in f["reason"] or f["level"] == "critical":
-                    raise MissionAbort(f"folding {lv}: {f['reason']}")
+                if "folding risk" in f.reason or f.level == "critical":
+                    raise MissionAbort(f"folding {lv}: {f.reason}")
 
     async def _wait(
         self, spec: MissionSpec, st: MissionStatus, seconds: float, t0: float, total: float, until: Any = None
@@ -224,7 +231,6 @@ class MissionRunner:
     async def _run(self, spec: MissionSpec, st: MissionStatus) -> None:
         st.state = "running"
         st.started_at = time.time()
-        c = self.commands
         try:
             for i, step in enumerate(spec.steps):
                 st.step_index, st.step_type, st.progress = i, step.type, 0.0
@@ -234,7 +240,7 @@ class MissionRunner:
         except MissionAbort as exc:
             st.state, st.message = "aborted", str(exc)
             st.log.append(f"aborted: {exc}")
-            c.loop.warn(f"mission {st.id} aborted: {exc}")
+            self._warn(f"mission {st.id} aborted: {exc}")
             if "server stopping" not in str(exc):
                 try:
                     await self._retract(RetractStep(type="retract"))
@@ -244,9 +250,14 @@ class MissionRunner:
         except CommandError as exc:
             st.state, st.message = "failed", str(exc)
             st.log.append(f"failed: {exc}")
-            c.loop.warn(f"mission {st.id} failed: {exc}")
+            self._warn(f"mission {st.id} failed: {exc}")
         except asyncio.CancelledError:
             st.state, st.message = "aborted", "cancelled"
+        except Exception as exc:  # a bug must end the mission visibly, never leave it "running"
+            log.exception("mission %s failed", st.id)
+            st.state, st.message = "failed", f"internal error: {type(exc).__name__}: {exc}"
+            st.log.append(f"failed: {st.message}")
+            self._warn(f"mission {st.id} failed: {st.message}")
         finally:
             st.ended_at = time.time()
             self._abort.pop(st.id, None)
@@ -254,7 +265,7 @@ class MissionRunner:
     async def _retract(self, step: RetractStep) -> None:
         c = self.commands
         snap = self._snap()
-        await self._cmd(c.set_arm_target, c._home)
+        await self._cmd(c.set_arm_target, c.home)
         if snap.phase == "flying":
             yaw = math.radians(snap.yaw_ref_deg)
             b = snap.body_ref
@@ -304,8 +315,8 @@ class MissionRunner:
             while True:
                 self._check(spec, st)
                 f = self._snap().folding
-                if f is not None and f["load_N"] >= step.contact_N:
-                    st.log.append(f"contact at {f['load_N']:.2f} N after {dist:.2f} m")
+                if f is not None and f.load_N >= step.contact_N:
+                    st.log.append(f"contact at {f.load_N:.2f} N after {dist:.2f} m")
                     return
                 if dist >= step.max_distance_m:
                     raise CommandError(f"no contact within {step.max_distance_m} m")
@@ -324,9 +335,9 @@ class MissionRunner:
             while (el := time.monotonic() - t0) < step.duration_s:
                 self._check(spec, st)
                 f = self._snap().folding
-                if f is not None and f["load_N"] > step.max_force_N:
+                if f is not None and f.load_N > step.max_force_N:
                     raise MissionAbort(
-                        f"push force {f['load_N']:.2f} N above the step's limit {step.max_force_N} N"
+                        f"push force {f.load_N:.2f} N above the step's limit {step.max_force_N} N"
                     )
                 if step.stiffness_to_N_per_m is not None:
                     frac = min(el / step.ramp_s, 1.0)

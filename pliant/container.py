@@ -30,7 +30,7 @@ def load_secret_files(env: dict[str, str]) -> dict[str, str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     os.environ.update(load_secret_files(dict(os.environ)))
-    from pliant.server.cli import main as cli_main
+    from pliant.cli import main as cli_main
 
     return cli_main(list(argv) if argv is not None else sys.argv[1:])
 

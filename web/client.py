@@ -1,6 +1,6 @@
 """Python client of the pliant API, for scripts: :class:`Client` (sync) and :class:`AsyncClient`.
 
-    from pliant.server.client import Client
+    from pliant.web.client import Client
     with Client("http://127.0.0.1:8000", token) as c:
         c.arm(); c.takeoff(1.0); c.wait_for(lambda s: s["phase"] == "flying")
         c.set_stiffness(200)

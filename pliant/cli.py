@@ -62,10 +62,14 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    import uvicorn
+    import secrets
+
     from pydantic import ValidationError
 
-    from pliant.server.app import create_app, install_log_redaction
+    from pliant.control.errors import PliantError
+    from pliant.control.params import default_params, load_params
+    from pliant.server.backends import build_backends
+    from pliant.server.core import bind_listener, run
     from pliant.server.settings import Settings
 
     overrides = {k: v for k, v in vars(args).items() if k in Settings.model_fields and v is not None}
@@ -77,82 +81,48 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         print(f"error: {'.'.join(map(str, e['loc']))}: {e['msg']}", file=sys.stderr)
         return 2
     token, generated = settings.resolved_token()
-    backends = None
-    if settings.backend == "hardware":
-        from pliant.control.errors import PliantError
-        from pliant.control.params import default_params, load_params
-        from pliant.server.backends import build_backends
-
-        try:
-            params = load_params(settings.params) if settings.params else default_params()
+    viewer = settings.viewer_token or secrets.token_urlsafe(24)
+    if viewer == token:
+        print("error: the viewer token must differ from the operator token", file=sys.stderr)
+        return 2
+    try:
+        params = load_params(settings.params) if settings.params else default_params()
+        if settings.backend == "hardware":
             print(
                 f"pliant: opening flight {settings.fc or 'simulator'}, arm {settings.arm or 'simulator'}",
                 flush=True,
             )
-            backends = build_backends(params, settings)
-        except (PliantError, OSError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        if settings.fc:
-            import time
-
-            t_end = time.monotonic() + 5.0
-            while time.monotonic() < t_end and backends.flight.read_state().link.value == "lost":
-                time.sleep(0.05)
-            up = backends.flight.read_state().link.value != "lost"
-            print(
-                "pliant: flight controller link up"
-                if up
-                else "pliant: no heartbeat from the flight controller yet (the UI shows the link)",
-                flush=True,
-            )
-    try:
-        app = create_app(settings, token, backends=backends)
-    except ParamsError as exc:
+        backends = build_backends(params, settings)
+    except (PliantError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        if backends is not None:
-            backends.close()
         return 2
-    install_log_redaction()
-    config = uvicorn.Config(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level="warning",
-        access_log=False,
-        ws_max_size=settings.max_message_bytes,
-        ws_per_message_deflate=False,  # state JSON is small and viser frames are zstd already: deflate only burns CPU
-        lifespan="on",
+    if settings.fc:
+        import time
+
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end and backends.flight.read_state().link.value == "lost":
+            time.sleep(0.05)
+        up = backends.flight.read_state().link.value != "lost"
+        print(
+            "pliant: flight controller link up"
+            if up
+            else "pliant: no heartbeat from the flight controller yet (the UI shows the link)",
+            flush=True,
+        )
+    try:
+        listener = bind_listener(settings.host, settings.port)
+    except OSError as exc:
+        backends.close()
+        print(
+            f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}", file=sys.stderr
+        )
+        return 2
+    if not generated:
+        print("pliant: token from PLIANT_TOKEN", flush=True)
+    # The composition root: the flight core runs here, the web front in its own process.
+    return run(
+        settings, params, backends, token, viewer, listener, [sys.executable, "-m", "pliant.web.front"]
     )
-    server = uvicorn.Server(config)
-
-    # Print the one URL once the socket is bound (the port may be 0 = any free port).
-    orig_startup = server.startup
-
-    async def startup(sockets=None):  # noqa: ANN001, ANN202
-        await orig_startup(sockets)
-        port = settings.port
-        for srv in getattr(server, "servers", []):
-            for sock in srv.sockets:
-                port = sock.getsockname()[1]
-        host = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
-        be = getattr(app.state, "backends", None)
-        what = be.description if be is not None and settings.backend == "hardware" else "simulator"
-        print(
-            f"pliant: {settings.backend} backend ({what}), control loop {settings.control_rate_hz:.0f} Hz",
-            flush=True,
-        )
-        print(f"pliant: open http://{host}:{port}/?token={token}", flush=True)
-        print(
-            f"pliant: viewers (watch only) use the same address with token={app.state.tokens.viewer}",
-            flush=True,
-        )
-        if not generated:
-            print("pliant: token from PLIANT_TOKEN", flush=True)
-
-    server.startup = startup  # type: ignore[method-assign]
-    server.run()
-    return 0
 
 
 def _cmd_sitl(args: argparse.Namespace) -> int:

@@ -1,0 +1,237 @@
+"""The flight core under the web side's worst: `pliant serve` (two processes, as in production),
+measured side by side in one run.
+
+For each scenario the core's loop statistics are reset, the scenario runs for S seconds, and the
+loop's own figures are read back (rate from the mean period, period jitter p50/p99/max, overruns):
+
+0. nothing running;
+1. 20 `/ws/state` + 20 viser viewers + 200 API requests/s (a second process), with a teleop client at
+   50 Hz measuring command -> servo goal latency (client send to the tick that sent the joint goal,
+   both CLOCK_MONOTONIC on this machine);
+2. 50 MB chunked JSON bodies without a token, back to back;
+3. teleop at 1000 messages/s from the control holder;
+4. two CPU-bound processes at normal priority.
+
+Then the tick cost p50 in flight with recording on and off (two servers, one after the other).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+from bench.serve import ServeProcess
+
+TOKEN = "bench-core-token"
+
+
+def _q(a: list[float], f: float) -> float:
+    a = sorted(a)
+    return a[min(len(a) - 1, int(f * len(a)))] if a else float("nan")
+
+
+def loop_figures(srv: ServeProcess, seconds: float, during: Any = None) -> dict[str, Any]:
+    with srv.client() as c:
+        assert c.post("/api/diagnostics/loop/reset").status_code == 200
+        t_end = time.monotonic() + seconds
+        if during is not None:
+            during(t_end)
+        while time.monotonic() < t_end:
+            time.sleep(0.1)
+        time.sleep(0.15)  # the stats shown are refreshed ten times a second
+        lp = c.get("/api/state").json()["loop"]
+    return {
+        "rate_hz": 1e3 / lp["period_mean_ms"] if lp["period_mean_ms"] else 0.0,
+        "jitter_p50_ms": lp["jitter_p50_ms"],
+        "jitter_p99_ms": lp["jitter_p99_ms"],
+        "jitter_max_ms": lp["jitter_max_ms"],
+        "overruns": lp["overruns"],
+        "tick_cost_p50_ms": lp["tick_cost_p50_ms"],
+        "ticks": lp["ticks"],
+        "priority": lp["priority"],
+    }
+
+
+def _fly(srv: ServeProcess) -> None:
+    with srv.client() as c:
+        assert c.post("/api/vehicle/arm").status_code == 200
+        assert c.post("/api/vehicle/takeoff", json={"altitude_m": 1.0}).status_code == 200
+    srv.wait_state(lambda s: s["phase"] == "flying" and abs(s["p_WB"][2] + 1.0) < 0.05)
+
+
+def teleop_client(srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str, Any]) -> threading.Thread:
+    """A control holder on /ws/teleop sending arm targets at ``rate_hz`` until ``t_end``; collects
+    the latency from its send to the tick that sent the servo goal (``t_applied``)."""
+    from websockets.sync.client import connect
+
+    def run() -> None:
+        lat: list[float] = []
+        sent = answered = superseded = 0
+        sends: dict[int, float] = {}
+        with connect(
+            f"ws://127.0.0.1:{srv.port}/ws/teleop", additional_headers=srv.headers, max_size=None
+        ) as ws:
+            stop = threading.Event()
+
+            def reader() -> None:
+                nonlocal answered, superseded
+                while not stop.is_set():
+                    try:
+                        r = json.loads(ws.recv(timeout=0.5))
+                    except TimeoutError:
+                        continue
+                    except Exception:  # noqa: BLE001 - closed
+                        return
+                    answered += 1
+                    if r.get("superseded"):
+                        superseded += 1
+                    elif r.get("ok") and r.get("t_applied") and r.get("id") in sends:
+                        lat.append((r["t_applied"] - sends[r["id"]]) * 1e3)
+
+            ws.send(json.dumps({"takeover": True}))  # viewers' browsers may hold control: take it
+            rt = threading.Thread(target=reader, daemon=True)
+            rt.start()
+            period = 1.0 / rate_hz
+            nxt = time.monotonic()
+            i = 0
+            while time.monotonic() < t_end:
+                z = 0.12 + 0.03 * ((i * 7919) % 100) / 100.0
+                sends[i] = time.monotonic()
+                ws.send(json.dumps({"p_DE_m": [0.0, 0.0, z], "id": i}))
+                sent += 1
+                i += 1
+                nxt += period
+                d = nxt - time.monotonic()
+                if d > 0:
+                    time.sleep(d)
+            time.sleep(0.5)
+            stop.set()
+            rt.join(2)
+        out.update(sent=sent, answered=answered, superseded=superseded,
+                   latency_p50_ms=_q(lat, 0.5), latency_p95_ms=_q(lat, 0.95), latency_n=len(lat))  # fmt: skip
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def chunked_flood(port: int, t_end: float, mb: int = 50) -> threading.Thread:
+    """Back-to-back chunked POSTs of ``mb`` MB without a token (raw socket: nothing buffers it)."""
+
+    def run() -> None:
+        chunk = b"[" + b"1," * 32767 + b"1]"
+        n_chunks = mb * 1024 * 1024 // len(chunk)
+        while time.monotonic() < t_end:
+            try:
+                s = socket.create_connection(("127.0.0.1", port), timeout=5)
+                s.sendall(b"POST /api/arm/target HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                          b"Transfer-Encoding: chunked\r\n\r\n")  # fmt: skip
+                for _ in range(n_chunks):
+                    if time.monotonic() >= t_end:
+                        break
+                    s.sendall(f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n")
+                s.sendall(b"0\r\n\r\n")
+                s.recv(1024)
+                s.close()
+            except OSError:
+                time.sleep(0.01)  # refused or reset: the server hung up early, which is what it should do
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
+    res: dict[str, Any] = {"seconds": seconds}
+    with ServeProcess(token=TOKEN, env={"PLIANT_SIM_START_LANDED": "false"}) as srv:
+        time.sleep(2.0)
+        res["0 nothing"] = loop_figures(srv, seconds)
+
+        # (1) viewers and API load from a second process, plus a teleop holder at 50 Hz
+        tele: dict[str, Any] = {}
+
+        def load(t_end: float) -> None:
+            env = dict(os.environ, PYTHONPATH=os.getcwd())
+            secs = t_end - time.monotonic()
+            res["_load_proc"] = subprocess.Popen(
+                [sys.executable, "-m", "bench.load_clients", "--port", str(srv.port), "--token", TOKEN,
+                 "--seconds", f"{secs:.1f}", "--viewers", "20", "--rps", "200"],
+                stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
+            time.sleep(2.0)
+            res["_tele"] = teleop_client(srv, 50.0, t_end - 0.5, tele)
+
+        res["1 20+20 viewers, 200 req/s"] = loop_figures(srv, seconds, load)
+        out, _ = res.pop("_load_proc").communicate(timeout=120)
+        res.pop("_tele").join(10)
+        res["1 clients"] = json.loads(out.strip().splitlines()[-1])
+        res["1 teleop 50 Hz"] = tele
+
+        # (2) 50 MB chunked bodies without a token
+        res["2 50 MB chunked, no token"] = loop_figures(
+            srv, seconds, lambda t_end: chunked_flood(srv.port, t_end)
+        )
+
+        # (3) teleop at 1000 msg/s from the holder
+        fast: dict[str, Any] = {}
+        holder: list[threading.Thread] = []
+        res["3 teleop 1000 msg/s"] = loop_figures(
+            srv, seconds, lambda t_end: holder.append(teleop_client(srv, 1000.0, t_end, fast))
+        )
+        for t in holder:
+            t.join(10)
+        res["3 teleop client"] = fast
+
+        # (4) two CPU-bound processes at normal priority
+        hogs: list[subprocess.Popen[bytes]] = []
+
+        def burn(t_end: float) -> None:
+            for _ in range(2):
+                hogs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"]))
+
+        try:
+            res["4 two CPU-bound processes"] = loop_figures(srv, seconds, burn)
+        finally:
+            for h in hogs:
+                h.kill()
+                h.wait()
+
+    # Recording off and on, in flight (the record rate is the flying one).
+    for name, rec in (("record off", ""), ("record on", "/tmp/pliant-bench-records")):
+        with ServeProcess(token=TOKEN, record_dir=rec) as srv:
+            _fly(srv)
+            res[f"tick cost, {name}"] = loop_figures(srv, seconds)
+    return res
+
+
+def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
+    r = run_core_bench(seconds=5.0 if quick else 20.0)
+    rows = []
+    for key in ("0 nothing", "1 20+20 viewers, 200 req/s", "2 50 MB chunked, no token", "3 teleop 1000 msg/s",
+                "4 two CPU-bound processes"):  # fmt: skip
+        f = r[key]
+        rows.append((f"loop under: {key[2:]}", f"{f['rate_hz']:.2f} Hz", f"p99 {f['jitter_p99_ms']:.3f} ms",
+                     f"p50 {f['jitter_p50_ms']:.3f}, max {f['jitter_max_ms']:.2f} ms, {f['overruns']} overruns, "
+                     f"{f['priority']}"))  # fmt: skip
+    t = r["1 teleop 50 Hz"]
+    rows.append(("command → servo goal via /ws/teleop under load (1)", f"{t['latency_p50_ms']:.2f} ms",
+                 f"p95 {t['latency_p95_ms']:.2f} ms", f"{t['latency_n']} samples; goal < 4 ms period + 2 ms"))  # fmt: skip
+    c = r["1 clients"]
+    rows.append(("API POST /api/arm/target under load (1)", f"{c['command_latency_p50_ms']:.2f} ms",
+                 f"p95 {c['command_latency_p95_ms']:.2f} ms", f"{c['requests']} requests, status {c['codes']}"))  # fmt: skip
+    off, on = r["tick cost, record off"], r["tick cost, record on"]
+    ratio = on["tick_cost_p50_ms"] / off["tick_cost_p50_ms"] if off["tick_cost_p50_ms"] else float("nan")
+    rows.append(("tick cost p50 in flight, recording off → on", f"{off['tick_cost_p50_ms']:.3f} ms",
+                 f"{on['tick_cost_p50_ms']:.3f} ms", f"ratio {ratio:.3f} (goal within 1.10)"))  # fmt: skip
+    return rows
+
+
+if __name__ == "__main__":
+    print(
+        json.dumps(run_core_bench(float(sys.argv[1]) if len(sys.argv) > 1 else 20.0), indent=2, default=str)
+    )

@@ -1,0 +1,350 @@
+"""The flight core: everything that flies, in one process that owns every state change.
+
+:class:`FlightCore` holds the backends and their drivers (the simulator is the core's "hardware"),
+the controller with its latched kill, the fixed-rate loop, the safety supervisor, the operator
+sessions with the deadman, and the recorder. It talks to one web front through one
+:class:`~pliant.server.channel.Channel`; the front holds no robot state of its own.
+
+:func:`run` is ``pliant serve``'s process: it raises the core's priority where permitted, starts the
+web front as a child process (it inherits the listening socket and its end of the channel), restarts
+the front if it dies (it reattaches; the core keeps flying and treats the silence as an operator-link
+loss meanwhile), and on SIGTERM/SIGINT in flight lands first (bounded by ``shutdown_timeout_s``,
+recorded as a ``shutdown_landing`` safety transition), then exits; on the ground it exits at once. A
+second signal exits at once without waiting for the landing (with real hardware the autopilot's own
+offboard-loss failsafe then takes over).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pliant.control.delta import home_position
+from pliant.control.params import Params
+from pliant.server import messages as m
+from pliant.server.backends import Backends, build_backends
+from pliant.server.channel import Channel
+from pliant.server.commands import CommandProcessor
+from pliant.server.controller import Controller, Phase, Targets
+from pliant.server.frontlink import FrontLink
+from pliant.server.inbox import Inbox
+from pliant.server.journal import Journal
+from pliant.server.loop import ControlLoop, LoopOutputs
+from pliant.server.realtime import raise_priority, raise_process_priority, spawn_normal
+from pliant.server.recorder import FlightRecorder
+from pliant.server.safety import SafetyConfig
+from pliant.server.sessions import Sessions
+from pliant.server.settings import Settings
+
+log = logging.getLogger("pliant.core")
+
+SECRET_SETTINGS = {"token", "viewer_token"}
+
+
+class FlightCore:
+    """The flight side, in whatever process runs it (``pliant serve``'s core process, or a test's)."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        params: Params,
+        operator_token: str,
+        viewer_token: str,
+        backends: Backends | None = None,
+    ) -> None:
+        s = settings
+        self.settings = s
+        self.params = params
+        self._tokens = (operator_token, viewer_token)
+        self.backends = be = backends or build_backends(params, s)
+        self.sim = be.sim
+        start_phase = Phase.IDLE if (s.sim_start_landed or not be.sim_flies) else Phase.FLYING
+        self.controller = Controller(params, be.flight, be.arm, Targets(), phase=start_phase)
+        self.sessions = Sessions(s.deadman_s)
+        self.inbox = Inbox()
+        self.recorder = self._open_recorder()
+        self.journal = Journal(self.recorder)
+        self.processor = CommandProcessor(self.controller, params, s)
+        self.link = FrontLink(self.controller, self.sessions, self.inbox, self.journal, self.welcome)
+        from pliant.server.supervisor import Supervisor
+
+        self.supervisor = Supervisor(
+            self.controller,
+            self.sessions,
+            SafetyConfig(
+                link_hold_s=s.link_hold_s,
+                fold_auto_retract=s.fold_auto_retract,
+                operator_hold_s=s.operator_hold_s,
+                operator_land_s=s.operator_land_s,
+            ),
+            tuple(home_position(params.delta).tolist()),  # type: ignore[arg-type]
+            self.journal.record,
+            self.journal.warn,
+            self.link.lost_for,
+        )
+        self.loop = ControlLoop(
+            params,
+            self.controller,
+            s.control_rate_hz,
+            self.inbox,
+            self.processor,
+            self.supervisor,
+            self.sessions,
+            self.journal,
+            LoopOutputs(publish=self.link.publish, answer=self.link.answer, operator_link=self.link.view),
+            sim=self.sim,
+            sim_truth=be.sim_flies,
+            devices=be.devices,
+            record_rate_hz=s.record_rate_hz,
+            record_ground_rate_hz=s.record_ground_rate_hz,
+        )
+        self.started_wall = time.time()
+        self.priority = "normal priority"
+
+    def _open_recorder(self) -> FlightRecorder | None:
+        s = self.settings
+        if not s.record_dir:
+            return None
+        rec = FlightRecorder(
+            Path(s.record_dir),
+            file_max_bytes=int(s.record_file_max_mb * 1e6),
+            dir_max_bytes=int(s.record_max_mb * 1e6),
+        )
+        rec.keep_at_head("/params", self._params_record())
+        log.info("recording to %s", rec.path)
+        return rec
+
+    def _params_record(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        P = self.params
+        p: dict[str, Any] = {
+            name: asdict(getattr(P, name))
+            for name in ("vehicle", "delta", "stiffness", "folding", "battery", "control", "arm_servo")
+        }
+        p["mount"] = {"p_BD": P.mount.p_BD.tolist(), "R_BD": P.mount.R_BD.tolist()}
+        p["sources"] = P.sources
+        # No secret is ever written: the tokens are not recorded, nor a signing key's contents.
+        p["settings"] = self.settings.model_dump(mode="json", exclude=SECRET_SETTINGS)
+        return p
+
+    def welcome(self) -> m.Welcome:
+        return m.Welcome(
+            settings_json=self.settings.model_dump_json(exclude=SECRET_SETTINGS),
+            operator_token=self._tokens[0],
+            viewer_token=self._tokens[1],
+            core_pid=os.getpid(),
+            started_wall=self.started_wall,
+            priority=self.priority,
+        )
+
+    def start(self, rt_priority: int = 0) -> None:
+        # Python threads switch every 5 ms by default: a core thread holding the interpreter lock
+        # (the recorder encoding, the channel reader) could keep the loop waiting that long.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0002))
+        if rt_priority > 0:
+            self.loop.on_thread_start = lambda: raise_priority(rt_priority)
+        self.loop.start()
+        if self.recorder is not None:
+            self.recorder._warn = self.journal.warn
+        # Everything built so far lives as long as the core: keep it out of the cyclic collector,
+        # whose full passes would otherwise walk it while holding the interpreter lock.
+        gc.collect()
+        gc.freeze()
+
+    def attach(self, chan: Channel) -> None:
+        self.link.attach(chan)
+
+    def stop(self) -> None:
+        self.loop.stop()
+        self.link.close()
+        self.backends.close()
+        if self.recorder is not None:
+            self.recorder.close()
+
+    # --- shutdown ------------------------------------------------------------------------------
+
+    @property
+    def flying(self) -> bool:
+        return self.controller.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING)
+
+    def land_for_shutdown(self, timeout_s: float, interrupted: threading.Event) -> bool:
+        """In flight: land (the supervisor records it), wait until down and disarmed. True if landed."""
+        if not self.flying:
+            return True
+        self.supervisor.shutdown_requested = True
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end and not interrupted.is_set():
+            if not self.flying:
+                return True
+            interrupted.wait(0.05)
+        if self.flying:
+            self.journal.warn(
+                "shutdown: exiting before the landing finished "
+                + ("(second signal)" if interrupted.is_set() else f"(not landed after {timeout_s:.0f} s)")
+            )
+            return False
+        return True
+
+
+# --- the `pliant serve` process ------------------------------------------------------------------
+
+
+def bind_listener(host: str, port: int) -> socket.socket:
+    """The HTTP listening socket, bound here so its port is stable across front restarts."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    sock.listen(512)
+    sock.set_inheritable(True)
+    return sock
+
+
+class FrontProcess:
+    """The web front as a child process; restarted with a back-off when it dies."""
+
+    def __init__(self, core: FlightCore, argv: Sequence[str], listener: socket.socket) -> None:
+        self.core = core
+        self.argv = list(argv)
+        self.listener = listener
+        self.pid = 0
+        self.returncode: int | None = None
+        self.starts = 0
+        self._started_at = 0.0
+        self.backoff_s = 0.5
+
+    def spawn(self) -> None:
+        core_end, front_end = Channel.pair()
+        fd, lfd = front_end.fileno(), self.listener.fileno()
+        self.core.attach(core_end)
+        self.pid = spawn_normal([*self.argv, "--channel-fd", str(fd), "--listen-fd", str(lfd)], (fd, lfd))
+        self.returncode = None
+        front_end.sock.close()  # the child has its copy
+        os.set_inheritable(lfd, False)
+        self.starts += 1
+        self._started_at = time.monotonic()
+
+    def exited(self) -> int | None:
+        """The front's exit code once it has exited (reaped here), else None."""
+        if self.returncode is None and self.pid:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:
+                return -1
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def next_delay(self) -> float:
+        """Back-off before a restart: doubles up to 10 s, resets after a minute of uptime."""
+        if time.monotonic() - self._started_at > 60.0:
+            self.backoff_s = 0.5
+        d = self.backoff_s
+        self.backoff_s = min(10.0, self.backoff_s * 2)
+        return d
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        if not self.pid or self.exited() is not None:
+            return
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.pid, signal.SIGTERM)
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end and self.exited() is None:
+            time.sleep(0.02)
+        if self.exited() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, signal.SIGKILL)
+            while self.exited() is None:
+                time.sleep(0.02)
+
+
+def run(
+    settings: Settings,
+    params: Params,
+    backends: Backends,
+    operator_token: str,
+    viewer_token: str,
+    listener: socket.socket,
+    front_argv: Sequence[str],
+    say: Any = print,
+) -> int:
+    """``pliant serve``: the core in this process, the web front in a child. Returns the exit code."""
+    s = settings
+    got = raise_process_priority(s.rt_priority - 1 if s.rt_priority > 1 else s.rt_priority)  # every thread
+    core = FlightCore(s, params, operator_token, viewer_token, backends)
+    core.priority = got
+    signals = threading.Event()
+    second = threading.Event()
+    count = [0]
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        count[0] += 1
+        if count[0] >= 2:
+            second.set()
+        signals.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    core.start(rt_priority=s.rt_priority)
+    say(f"pliant: flight core pid {os.getpid()}: {got}; control loop {s.control_rate_hz:.0f} Hz", flush=True)
+    front = FrontProcess(core, front_argv, listener)
+    front.spawn()
+    announced = False
+    host, port = listener.getsockname()[:2]
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    try:
+        while not signals.is_set():
+            if not announced and core.link.ready.wait(0.05):
+                announced = True
+                be = core.backends
+                what = be.description if s.backend == "hardware" else "simulator"
+                say(
+                    f"pliant: {s.backend} backend ({what}), web front pid {front.pid}",
+                    flush=True,
+                )
+                say(f"pliant: open http://{shown}:{port}/?token={operator_token}", flush=True)
+                say(
+                    f"pliant: viewers (watch only) use the same address with token={viewer_token}", flush=True
+                )
+            rc = front.exited()
+            if rc is not None:
+                delay = front.next_delay()
+                core.journal.warn(f"web front exited (code {rc}); restarting it in {delay:.1f} s")
+                say(f"pliant: web front exited (code {rc}); restarting in {delay:.1f} s", flush=True)
+                if signals.wait(delay):
+                    break
+                front.spawn()
+                announced = True  # the URL is the same; say the front is back once it is
+                threading.Thread(target=_say_back, args=(core, front, say), daemon=True).start()
+            signals.wait(0.1)
+        if core.flying:
+            say("pliant: landing before exit (send the signal again to exit at once)", flush=True)
+            landed = core.land_for_shutdown(s.shutdown_timeout_s, second)
+            say(
+                "pliant: landed and disarmed" if landed else "pliant: exiting without a completed landing",
+                flush=True,
+            )
+    finally:
+        front.stop()
+        core.stop()
+        with contextlib.suppress(OSError):
+            listener.close()
+        if s.announce_stop:
+            say("pliant: stopped cleanly", flush=True)
+    return 0
+
+
+def _say_back(core: FlightCore, front: FrontProcess, say: Any) -> None:
+    if core.link.ready.wait(30.0):
+        say(f"pliant: web front back (pid {front.pid})", flush=True)

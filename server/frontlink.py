@@ -1,0 +1,269 @@
+"""The flight core's end of the channel to the web front: a reader thread and a sender thread.
+
+The reader handles each message the moment it arrives, off the control loop: a :class:`Kill` cuts
+the motors at once; session operations go to :class:`~pliant.server.sessions.Sessions`; a target
+from a session that does not hold control is refused (409) and feeds nothing; the holder's valid
+messages feed its deadman with their receive time; targets go into their latest-wins slot (the one
+replaced is answered ``superseded``) and discrete commands into the bounded queue (full: 503).
+
+The sender owns every write to the socket: outcomes first (each waits up to ``outcome_timeout_s``
+for room), then the latest snapshot (never waits; dropped when the front is not reading). The loop
+only queues.
+
+A silent channel is an operator-link loss (:meth:`lost_for`); when the front process dies the
+channel closes, its sessions end, and a restarted front attaches a new channel (:meth:`attach`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+import msgspec
+
+from pliant.server import messages as m
+from pliant.server.channel import Channel, ChannelClosed
+from pliant.server.controller import Controller
+from pliant.server.inbox import Inbox, superseded
+from pliant.server.journal import Journal
+from pliant.server.sessions import Sessions
+
+log = logging.getLogger("pliant.core")
+
+
+def _finite(msg: m.Target) -> bool:
+    """Every number of a target is finite (a NaN target does not prove the operator alive)."""
+    for name in msg.__struct_fields__:
+        v = getattr(msg, name)
+        vals = v if isinstance(v, tuple) else (v,)
+        for x in vals:
+            if isinstance(x, float) and not math.isfinite(x):
+                return False
+    return True
+
+
+BEAT_PERIOD_S = 0.1  # the front's heartbeat period (web/link.py sends it)
+
+
+class FrontLink:
+    def __init__(
+        self,
+        controller: Controller,
+        sessions: Sessions,
+        inbox: Inbox,
+        journal: Journal,
+        welcome: Callable[[], m.Welcome],
+        outcome_timeout_s: float = 0.5,
+        max_pending: int = 10000,
+    ) -> None:
+        self.controller = controller
+        self.sessions = sessions
+        self.inbox = inbox
+        self.journal = journal
+        self._welcome = welcome
+        self.outcome_timeout_s = outcome_timeout_s
+        self._chan: Channel | None = None
+        self._gen = 0
+        self._cond = threading.Condition()
+        self._pending: deque[m.Outcome] = deque(maxlen=max_pending)
+        self._snap: m.Snapshot | None = None
+        self._stop = False
+        self.last_beat: float | None = None
+        self.up = False
+        self.attaches = 0
+        self.hello = threading.Event()
+        self.ready = threading.Event()
+        self.front_pid = 0
+        self.dropped_outcomes = 0
+        self.dropped_snapshots = 0
+        self.malformed = 0
+        self._sender = threading.Thread(target=self._send_loop, name="pliant-core-sender", daemon=True)
+        self._sender.start()
+
+    # --- attaching fronts --------------------------------------------------------------------
+
+    def attach(self, chan: Channel) -> None:
+        """A (new) front's channel; the previous one, if any, is closed."""
+        with self._cond:
+            old, self._chan = self._chan, chan
+            self._gen += 1
+            gen = self._gen
+            self.attaches += 1
+            self.hello.clear()
+            self.ready.clear()
+        if old is not None:
+            old.close()
+        threading.Thread(
+            target=self._read_loop, args=(chan, gen), name=f"pliant-core-reader-{gen}", daemon=True
+        ).start()
+
+    def close(self) -> None:
+        with self._cond:
+            self._stop = True
+            chan, self._chan = self._chan, None
+            self._cond.notify_all()
+        if chan is not None:
+            chan.close()
+        self._sender.join(2.0)
+
+    @property
+    def restarts(self) -> int:
+        return max(0, self.attaches - 1)
+
+    def lost_for(self, now: float) -> float | None:
+        """Seconds the operator link has been silent (None: healthy, or no front ever attached)."""
+        if self.last_beat is None:
+            return None
+        age = now - self.last_beat
+        return age if (age > 3 * BEAT_PERIOD_S or not self.up) else None
+
+    def view(self, now: float) -> m.LinkView:
+        age = None if self.last_beat is None else now - self.last_beat
+        return m.LinkView(up=self.up, age_s=age, restarts=self.restarts)
+
+    # --- the loop's outputs (never block) -----------------------------------------------------
+
+    def publish(self, snap: m.Snapshot) -> None:
+        with self._cond:
+            self._snap = snap
+            self._cond.notify()
+
+    def answer(self, cmd: m.Command, o: m.Outcome) -> None:
+        """Record the command with its outcome (exactly once) and queue the outcome for the front."""
+        self.journal.record(
+            "/command",
+            {
+                "name": type(cmd).__name__,
+                "command": cmd,
+                "ok": o.ok,
+                "status": o.status,
+                "message": o.message,
+                "warnings": o.warnings,
+                "applied": o.applied,
+                "superseded": o.superseded,
+            },
+        )
+        with self._cond:
+            if len(self._pending) == self._pending.maxlen:
+                self.dropped_outcomes += 1
+            self._pending.append(o)
+            self._cond.notify()
+
+    # --- threads -----------------------------------------------------------------------------
+
+    def _send_loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._stop and not self._pending and self._snap is None:
+                    self._cond.wait()
+                if self._stop:
+                    return
+                outs = list(self._pending)
+                self._pending.clear()
+                snap, self._snap = self._snap, None
+                chan = self._chan
+            if chan is None or chan.closed:
+                continue  # nobody to tell: outcomes of a front that went away are moot
+            try:
+                # The snapshot first: when the front gets a command's outcome, it already has the
+                # state of the tick that applied it (read-your-writes for the API).
+                if snap is not None and not chan.send(m.encode(m.SnapshotMsg(snapshot=snap)), timeout_s=0.0):
+                    self.dropped_snapshots += 1
+                for o in outs:
+                    if not chan.send(m.encode(o), timeout_s=self.outcome_timeout_s):
+                        self.dropped_outcomes += 1
+            except ChannelClosed:
+                pass
+
+    def _read_loop(self, chan: Channel, gen: int) -> None:
+        try:
+            while True:
+                data = chan.recv()
+                if data is None:
+                    continue
+                try:
+                    msg = m.decode_front(data)
+                except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                    self.malformed += 1
+                    if self.malformed in (1, 10, 100) or self.malformed % 1000 == 0:
+                        log.warning("malformed channel message (%d so far): %s", self.malformed, exc)
+                    continue
+                self._handle(msg, gen)
+        except ChannelClosed:
+            pass
+        finally:
+            with self._cond:
+                current = gen == self._gen
+            if current:
+                self.up = False
+                self.sessions.close_all()
+                self.journal.warn("operator link: the web front went away")
+
+    def _handle(self, msg: m.Message, gen: int) -> None:
+        now = time.monotonic()
+        if isinstance(msg, m.Beat):
+            self.last_beat = now
+            return
+        if isinstance(msg, m.Hello):
+            self.front_pid = msg.pid
+            self.last_beat = now
+            self.up = True
+            chan = self._chan
+            if chan is not None:
+                chan.send(m.encode(self._welcome()), timeout_s=1.0)
+            self.hello.set()
+            return
+        if isinstance(msg, m.Notice):
+            self.last_beat = now
+            self.journal.warn(msg.text[:500])
+            return
+        if isinstance(msg, m.Ready):
+            self.last_beat = now
+            self.ready.set()
+            return
+        assert isinstance(msg, m.Command)
+        self.last_beat = now  # any message proves the front alive
+        if isinstance(msg, m.Kill):
+            self.controller.kill(msg.reason)
+            self.journal.warn(f"KILL: motors stopped ({msg.reason})")
+            self.answer(msg, m.Outcome(id=msg.id, ok=True, message="killed: motors stopped"))
+            return
+        if isinstance(msg, m.SESSION_OPS):
+            self.answer(msg, self._session_op(msg))
+            return
+        if msg.session and not self.sessions.holds(msg.session):
+            if not self.sessions.exists(msg.session):
+                why = f"session {msg.session} is not open"
+            else:
+                why = f"{self.sessions.describe()}: take control first"
+            self.answer(msg, m.Outcome(id=msg.id, ok=False, status=409, message=why))
+            return
+        if isinstance(msg, m.Target):
+            if msg.session and _finite(msg):
+                self.sessions.feed(msg.session, msg.received or now)
+            old = self.inbox.put_target(msg)
+            if old is not None:
+                self.answer(old, superseded(old))
+            return
+        if not self.inbox.put_command(msg):
+            self.answer(
+                msg, m.Outcome(id=msg.id, ok=False, status=503, message="command queue full: not applied")
+            )
+
+    def _session_op(self, msg: m.Command) -> m.Outcome:
+        s = self.sessions
+        if isinstance(msg, m.OpenSession):
+            sid = s.open(msg.label, msg.role)
+            return m.Outcome(id=msg.id, ok=True, applied={"session": sid, "holder": s.holder})
+        if isinstance(msg, m.CloseSession):
+            s.close(msg.session)
+            return m.Outcome(id=msg.id, ok=True, applied={"holder": s.holder})
+        try:
+            s.take(msg.session)
+        except (KeyError, PermissionError) as exc:
+            return m.Outcome(id=msg.id, ok=False, status=409, message=str(exc).strip("'"))
+        return m.Outcome(id=msg.id, ok=True, message=s.describe(), applied={"holder": s.holder})

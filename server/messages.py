@@ -1,0 +1,486 @@
+"""The messages between the flight core and the web front: small typed records, never closures.
+
+The two processes share nothing but these (STYLE.md, "Processes"). Every message is a frozen
+``msgspec.Struct``; on the channel it is MessagePack with a ``kind`` tag, so a reader (and a tool) can
+follow a stiffness value from the route that built a :class:`Stiffness` to the tick that applies it.
+
+Front to core:
+
+* **targets** (:class:`ArmTarget`, :class:`ArmHeight`, :class:`Stiffness`, :class:`EeTarget`,
+  :class:`BodyTarget`, :class:`Pitch`, :class:`Yaw`, :class:`TeleopBeat`) go into latest-wins slots:
+  a backlog can never replay stale targets; an overwritten one is answered ``superseded``;
+* **discrete commands** (:class:`ArmMotors`, :class:`Takeoff`, :class:`Land`, ...) go through a
+  bounded queue;
+* every command carries an ``id``, a ``deadline`` (CLOCK_MONOTONIC, s) after which it is never
+  applied, and gets exactly one :class:`Outcome`;
+* :class:`Kill` is handled the moment it is read, ahead of everything else;
+* :class:`Beat` is the front's heartbeat: a silent channel is an operator-link loss.
+
+Core to front: :class:`Welcome` (once), :class:`Outcome`, :class:`SnapshotMsg` (every tick).
+
+Times called ``received``/``deadline``/``mono`` are ``time.monotonic()`` values: CLOCK_MONOTONIC is
+one clock for every process on the machine.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import msgspec
+
+V3 = tuple[float, float, float]
+Q4 = tuple[float, float, float, float]
+
+
+class Message(msgspec.Struct, frozen=True, tag=True, tag_field="kind", kw_only=True):
+    """Base of every channel message (tagged with its class name)."""
+
+
+# --- front -> core ----------------------------------------------------------------------------
+
+
+class Hello(Message, kw_only=True):
+    """The front's first message: who it is."""
+
+    pid: int
+    version: str
+
+
+class Ready(Message, kw_only=True):
+    """The front serves: its HTTP server accepts connections."""
+
+    pid: int
+
+
+class Beat(Message, kw_only=True):
+    """The front's heartbeat, sent from its event loop: it proves the front is responsive."""
+
+    t: float
+
+
+class Notice(Message, kw_only=True):
+    """A line from the front for the operators' warnings and the flight record (missions)."""
+
+    text: str
+
+
+class Command(Message, kw_only=True):
+    """Base of every command. ``session`` 0: not an operator session (HTTP scripts, missions);
+    otherwise the interactive session that sent it (see :class:`OpenSession`). ``received``: when
+    the front received it from the operator (the deadman's clock). ``origin``: for the record."""
+
+    id: int
+    deadline: float
+    session: int = 0
+    received: float = 0.0
+    origin: str = ""
+
+
+class Target(Command, kw_only=True):
+    """A continuous target: latest wins in its slot (:attr:`slot`)."""
+
+    @property
+    def slot(self) -> str:
+        return "arm"
+
+
+class ArmTarget(Target, kw_only=True):
+    """Arm reference in D (m); clamped into the workspace with a warning when unreachable."""
+
+    p_DE: V3
+
+
+class ArmHeight(Target, kw_only=True):
+    """Arm height along z_D (mm); the lateral offset is kept."""
+
+    height_mm: float
+
+
+class Stiffness(Target, kw_only=True):
+    """Arm stiffness (N/m): the arm moves to the height with that stiffness; the lateral offset is kept."""
+
+    k_N_per_m: float
+
+
+class EeTarget(Target, kw_only=True):
+    """End-effector target in W (m); ``mode`` arm, body or auto (arm when it reaches, else body)."""
+
+    p_WE: V3
+    mode: Literal["auto", "arm", "body"] = "auto"
+
+    @property
+    def slot(self) -> str:
+        return "ee"
+
+
+class BodyTarget(Target, kw_only=True):
+    """Body position target, NED (m)."""
+
+    p_WB: V3
+
+    @property
+    def slot(self) -> str:
+        return "body"
+
+
+class Pitch(Target, kw_only=True):
+    pitch_deg: float
+
+    @property
+    def slot(self) -> str:
+        return "pitch"
+
+
+class Yaw(Target, kw_only=True):
+    yaw_deg: float
+
+    @property
+    def slot(self) -> str:
+        return "yaw"
+
+
+class TeleopBeat(Target, kw_only=True):
+    """A teleop heartbeat: no target, only the deadman (a session's latest wins)."""
+
+    @property
+    def slot(self) -> str:
+        return f"beat:{self.session}"
+
+
+class ArmMotors(Command, kw_only=True):
+    """Arm the motors (on the ground)."""
+
+
+class DisarmMotors(Command, kw_only=True):
+    """Disarm the motors (on the ground)."""
+
+
+class Takeoff(Command, kw_only=True):
+    altitude_m: float = 1.0
+
+
+class Land(Command, kw_only=True):
+    pass
+
+
+class ArmTorque(Command, kw_only=True):
+    """Arm servo torque on or off."""
+
+    enabled: bool
+
+
+class Compensation(Command, kw_only=True):
+    """Whether the arm compensates body motion."""
+
+    enabled: bool
+
+
+class ResetLoopStats(Command, kw_only=True):
+    """Start the loop's statistics (jitter, cost, rate) afresh: for benchmarks and diagnostics."""
+
+
+class ResetKill(Command, kw_only=True):
+    """After a kill, once landed and disarmed: allow arming again."""
+
+
+class OpenSession(Command, kw_only=True):
+    """An interactive operator connection (a browser, a teleop socket). The first one takes control."""
+
+    label: str
+    role: Literal["operator", "viewer"] = "operator"
+
+
+class CloseSession(Command, kw_only=True):
+    pass
+
+
+class TakeControl(Command, kw_only=True):
+    """The session takes control from whoever holds it."""
+
+
+class Kill(Command, kw_only=True):
+    """Motors off now. Handled the moment the core reads it; latched until :class:`ResetKill`."""
+
+    reason: str = "operator"
+
+
+FrontMessage = (
+    Hello
+    | Ready
+    | Beat
+    | Notice
+    | ArmTarget
+    | ArmHeight
+    | Stiffness
+    | EeTarget
+    | BodyTarget
+    | Pitch
+    | Yaw
+    | TeleopBeat
+    | ArmMotors
+    | DisarmMotors
+    | Takeoff
+    | Land
+    | ArmTorque
+    | Compensation
+    | ResetKill
+    | ResetLoopStats
+    | OpenSession
+    | CloseSession
+    | TakeControl
+    | Kill
+)
+
+DISCRETE = (ArmMotors, DisarmMotors, Takeoff, Land, ArmTorque, Compensation, ResetKill, ResetLoopStats)
+SESSION_OPS = (OpenSession, CloseSession, TakeControl)
+
+
+# --- core -> front ----------------------------------------------------------------------------
+
+
+class Welcome(Message, kw_only=True):
+    """The core's answer to :class:`Hello`: what the front needs to serve (settings as JSON, the
+    tokens, the parameter file) and the core's identity."""
+
+    settings_json: str
+    operator_token: str
+    viewer_token: str
+    core_pid: int
+    started_wall: float
+    priority: str
+
+
+class Outcome(Message, kw_only=True):
+    """What became of command ``id``. ``status``: 200 applied, 409 refused in this state, 422 invalid,
+    503 a device did not answer or the deadline passed (then it was *not* applied). ``superseded``: a
+    newer target took its slot before a tick applied it. ``t_applied``: CLOCK_MONOTONIC when the tick
+    that used it sent the commands (0 when not applied)."""
+
+    id: int
+    ok: bool
+    status: int = 200
+    message: str = ""
+    warnings: tuple[str, ...] = ()
+    applied: dict[str, Any] = {}
+    superseded: bool = False
+    t_applied: float = 0.0
+
+
+# --- the snapshot -----------------------------------------------------------------------------
+
+
+class View(msgspec.Struct, frozen=True, kw_only=True):
+    """Base of the snapshot's parts (untagged: nested in the snapshot)."""
+
+
+class FoldingView(View, kw_only=True):
+    level: str
+    knee_margin: float
+    ankle_margin: float
+    mode: str
+    load_N: float
+    knee_force_N: float
+    ankle_force_N: float
+    compression_to_fold_mm: float
+    reason: str
+
+
+class ActuatorsView(View, kw_only=True):
+    T12_N: float
+    T34_N: float
+    T5_N: float
+    alpha0_deg: float
+    alpha1_deg: float
+    omega_rad_s: tuple[float, ...]
+    saturated: bool
+    limited: tuple[str, ...]
+    sent: bool
+
+
+class BatteryView(View, kw_only=True):
+    voltage_V: float
+    remaining: float
+    flight_time_remaining_s: float
+
+
+class ServoView(View, kw_only=True):
+    ok: bool
+    fault: str
+    temperature_C: float
+
+
+class LoopStats(View, kw_only=True):
+    rate_hz: float
+    ticks: int
+    period_mean_ms: float
+    jitter_p50_ms: float
+    jitter_p99_ms: float
+    jitter_max_ms: float
+    overruns: int
+    tick_cost_p50_ms: float
+    priority: str = ""
+
+
+class TeleopView(View, kw_only=True):
+    """The deadman of the control holder's teleop session: ``active`` when it has sent a teleop
+    message; ``age_s`` since the last one was received; ``deadman_tripped`` while the hold is on."""
+
+    active: bool
+    deadman_tripped: bool
+    session: int = 0
+    age_s: float | None = None
+
+
+class SafetyView(View, kw_only=True):
+    state: str
+    reason: str
+
+
+class ControlView(View, kw_only=True):
+    """The operator lock: ``holder`` session id (0: nobody), its label, since (wall time)."""
+
+    holder: int
+    label: str
+    since: float | None
+    sessions: int
+
+
+class SurfaceView(View, kw_only=True):
+    point_W: V3
+    normal_W: V3
+
+
+class SimView(View, kw_only=True):
+    """The simulator's truth (only when the simulator flies the vehicle)."""
+
+    p_WB_true: V3
+    ee_W_true: V3
+    contact_force_N: float
+    ft_force_N: float
+    folded: str
+    surface: SurfaceView | None
+
+
+class DevicesView(View, kw_only=True):
+    flight: str
+    arm: str
+    flight_mode: str = ""
+    flight_events: tuple[str, ...] = ()
+    flight_counters: dict[str, int] = {}
+    arm_errors: tuple[str, ...] = ()
+    arm_bus_hz: float = 0.0
+    error: str = ""
+
+
+class RecorderView(View, kw_only=True):
+    """The flight record: file, messages written, messages dropped (bounded queue full)."""
+
+    path: str
+    written: int
+    dropped: int
+    rate_hz: float
+
+
+class LinkView(View, kw_only=True):
+    """The operator link (the web front) as the core sees it: ``up``, age of its last heartbeat."""
+
+    up: bool
+    age_s: float | None
+    restarts: int
+
+
+class Snapshot(View, kw_only=True):
+    """Everything the UI and the API show, at one tick. Immutable: readers never see a half update.
+
+    Body state in W (NED): ``p_WB`` m, ``v_WB`` m/s, ``q_WB`` wxyz, ``euler_deg`` (roll, pitch, yaw).
+    References: ``body_ref`` (the shaped reference the controller holds), ``pitch_ref_deg``,
+    ``yaw_ref_deg``; arm ``p_DE_ref`` (D, m), ``p_DE_cmd`` what was commanded this tick,
+    ``p_DE_meas`` the FK of the measured angles; ``ee_W``/``ee_ref_W`` the end effector and its
+    reference in W."""
+
+    seq: int
+    t_s: float
+    wall_time: float
+    mono_time: float
+    phase: str
+    armed: bool
+    landed: bool
+    link: str
+    p_WB: V3
+    v_WB: V3
+    q_WB: Q4
+    euler_deg: V3
+    body_ref: V3
+    pitch_ref_deg: float
+    yaw_ref_deg: float
+    compensate: bool
+    p_DE_ref: V3
+    p_DE_cmd: V3
+    p_DE_meas: V3 | None
+    theta_meas: V3
+    theta_cmd: V3 | None
+    arm_clamped: bool
+    arm_reason: str
+    ee_W: V3 | None
+    ee_ref_W: V3
+    stiffness_N_per_m: float | None
+    arm_height_mm: float | None
+    folding: FoldingView | None
+    contact_force_D: V3
+    actuators: ActuatorsView | None
+    battery: BatteryView
+    servos: tuple[ServoView, ...]
+    loop: LoopStats
+    teleop: TeleopView
+    warnings: tuple[str, ...]
+    safety: SafetyView
+    error: str
+    sim: SimView | None
+    devices: DevicesView | None
+    arm_torque_enabled: bool
+    killed: bool
+    control: ControlView
+    recorder: RecorderView | None
+    operator_link: LinkView
+
+
+class SnapshotMsg(Message, kw_only=True):
+    snapshot: Snapshot
+
+
+CoreMessage = Welcome | Outcome | SnapshotMsg
+
+
+# --- encoding ---------------------------------------------------------------------------------
+
+_enc = msgspec.msgpack.Encoder()
+_front_dec = msgspec.msgpack.Decoder(FrontMessage)
+_core_dec = msgspec.msgpack.Decoder(CoreMessage)
+_json_enc = msgspec.json.Encoder()
+_snap_json_dec = msgspec.json.Decoder(Snapshot)
+
+
+def encode(msg: Message) -> bytes:
+    return _enc.encode(msg)
+
+
+def decode_front(data: bytes) -> Any:
+    """A front-to-core message; raises ``msgspec.ValidationError``/``DecodeError`` if malformed."""
+    return _front_dec.decode(data)
+
+
+def decode_core(data: bytes) -> Any:
+    return _core_dec.decode(data)
+
+
+def snapshot_json(s: Snapshot) -> bytes:
+    return _json_enc.encode(s)
+
+
+def snapshot_from_json(data: bytes | str) -> Snapshot:
+    return _snap_json_dec.decode(data)
+
+
+def snapshot_dict(s: Snapshot) -> dict[str, Any]:
+    """The snapshot as plain JSON-able Python (nested dicts and lists)."""
+    return msgspec.to_builtins(s)

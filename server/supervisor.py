@@ -1,0 +1,127 @@
+"""The safety supervisor: gathers the failsafe inputs each tick, evaluates the state machine
+(:mod:`pliant.server.safety`) and applies the new state's actions once, on entry, through the
+controller. Every transition is recorded with its reason and shown to every client."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from pliant.server.controller import Controller, Phase, TickResult
+from pliant.server.messages import SafetyView
+from pliant.server.safety import SafetyActions, SafetyConfig, SafetyInputs, SafetyState, evaluate
+from pliant.server.sessions import Sessions
+
+V3 = tuple[float, float, float]
+FLYING = (Phase.FLYING, Phase.TAKEOFF, Phase.LANDING)
+
+
+class Supervisor:
+    def __init__(
+        self,
+        controller: Controller,
+        sessions: Sessions,
+        config: SafetyConfig,
+        home: V3,
+        record: Callable[[str, dict[str, Any]], None],
+        warn: Callable[[str], None],
+        operator_lost_for: Callable[[float], float | None],
+        back_off_m: float = 0.2,
+        retract_torque_fraction: float = 0.3,
+    ) -> None:
+        self.c = controller
+        self.sessions = sessions
+        self.config = config
+        self.home = home
+        self._record = record
+        self._warn = warn
+        self._operator_lost_for = operator_lost_for
+        self.back_off_m = back_off_m
+        self.retract_torque_fraction = retract_torque_fraction
+        self.state = SafetyState.NOMINAL
+        self.reason = ""
+        self.log: deque[tuple[float, str, str, str]] = deque(maxlen=200)
+        self.shutdown_requested = False
+        self._link_lost_since: float | None = None
+        self._fold_clear_since: float | None = None
+
+    def view(self) -> SafetyView:
+        return SafetyView(state=self.state.value, reason=self.reason)
+
+    def inputs(self, now: float, last: TickResult | None) -> SafetyInputs:
+        link_lost = None
+        servo_fault = ""
+        if last is not None:
+            if last.vehicle.link.value == "lost":
+                self._link_lost_since = self._link_lost_since or now
+                link_lost = now - self._link_lost_since
+            else:
+                self._link_lost_since = None
+            bad = [s.fault or "fault" for s in last.arm.servos if not s.ok]
+            servo_fault = ", ".join(sorted(set(bad)))
+        fold_level = "ok"
+        if last is not None and last.out is not None and last.out.folding is not None:
+            fold_level = last.out.folding.level
+        if fold_level == "critical":
+            self._fold_clear_since = None
+        elif self._fold_clear_since is None:
+            self._fold_clear_since = now
+        tripped, why = self.sessions.poll(now)
+        phase = self.c.phase
+        return SafetyInputs(
+            t_s=now,
+            link_lost_for_s=link_lost,
+            operator_lost_for_s=self._operator_lost_for(now),
+            servo_fault=servo_fault,
+            arm_can_move=not servo_fault
+            or all(f in ("overheating", "voltage") for f in servo_fault.split(", ")),
+            fold_level=fold_level,
+            fold_clear_for_s=(now - self._fold_clear_since) if self._fold_clear_since is not None else 0.0,
+            teleop_tripped=tripped,
+            teleop_reason=why,
+            kill_requested=phase == Phase.KILLED,
+            shutdown_requested=self.shutdown_requested,
+            flying=phase in FLYING,
+        )
+
+    def step(self, now: float, last: TickResult | None) -> None:
+        """Evaluate and, on a transition, record it and apply the new state's actions."""
+        new, act, why = evaluate(self.state, self.inputs(now, last), self.config)
+        if why is None:
+            return
+        old = self.state
+        self.state = new
+        self.reason = why
+        self.log.append((time.time(), old.value, new.value, why))
+        self._record("/safety", {"from": old.value, "to": new.value, "reason": why})
+        self._warn(f"safety {old.value} -> {new.value}: {why}")
+        if old == SafetyState.ARM_RETRACT and new != SafetyState.ARM_RETRACT:
+            limit = getattr(self.c.arm, "limit_torque", None)
+            if limit is not None:
+                limit(1.0)  # the retract's torque limit ends with it
+        self.apply(act)
+
+    def apply(self, act: SafetyActions) -> None:
+        c = self.c
+        if act.kill:
+            return  # the kill switch already cut the motors (it is why we are here)
+        vs = c.flight.read_state()
+        if act.land and c.phase in (Phase.FLYING, Phase.TAKEOFF):
+            c.land()
+        if act.hold_body and c.phase == Phase.FLYING:
+            c.set_targets(p_WB=vs.p_WB)
+        if act.back_off and c.phase == Phase.FLYING:
+            yaw = c.targets.yaw
+            p = vs.p_WB
+            d = self.back_off_m
+            c.set_targets(p_WB=(p[0] - d * math.cos(yaw), p[1] - d * math.sin(yaw), p[2]))
+        if act.retract_arm:
+            c.set_targets(p_DE=self.home)
+            limit = getattr(c.arm, "limit_torque", None)
+            if limit is not None and self.state == SafetyState.ARM_RETRACT:
+                limit(self.retract_torque_fraction)
+        if act.torque_off:
+            c.arm.set_torque(False)

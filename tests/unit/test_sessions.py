@@ -1,0 +1,86 @@
+"""Operator sessions, the lock and the holder's deadman (server/sessions.py)."""
+
+from pliant.server.sessions import Sessions
+
+
+def test_sessions_first_operator_holds_viewers_never():
+    s = Sessions(deadman_s=0.5)
+    v = s.open("viewer page", role="viewer")
+    assert s.holder == 0
+    a = s.open("browser")
+    b = s.open("teleop")
+    assert s.holds(a) and not s.holds(b) and not s.holds(v)
+    s.take(b)
+    assert s.holds(b) and not s.holds(a)
+    try:
+        s.take(v)
+    except PermissionError:
+        pass
+    else:
+        raise AssertionError("a viewer took control")
+    assert s.control_view().holder == b and s.control_view().sessions == 3
+
+
+def test_sessions_deadman_is_the_holders_and_measured_from_receive_time():
+    s = Sessions(deadman_s=0.5)
+    h = s.open("teleop")
+    other = s.open("teleop 2")
+    assert s.poll(100.0) == (False, "")  # not live before the holder's first message
+    assert s.feed(h, received=100.0)
+    # the other session's messages are refused and keep nothing alive
+    for t in (100.2, 100.4, 100.6):
+        assert not s.feed(other, received=t)
+    assert s.poll(100.49)[0] is False
+    tripped, why = s.poll(100.51)
+    assert tripped and "deadman" in why
+    # a message the front received before the trip does not resume it, a later one does
+    s.feed(h, received=100.45)
+    assert s.poll(100.52)[0]
+    s.feed(h, received=100.60)
+    assert s.poll(100.61) == (False, "")
+
+
+def test_sessions_age_uses_the_newest_receive_time_not_arrival_order():
+    s = Sessions(deadman_s=0.5)
+    h = s.open("teleop")
+    s.feed(h, received=10.0)
+    s.feed(h, received=10.4)
+    s.feed(h, received=10.2)  # processed late: it must not make the deadman older
+    assert not s.poll(10.85)[0]
+    assert s.poll(10.95)[0]
+
+
+def test_sessions_holder_disconnect_is_an_immediate_hold_others_change_nothing():
+    s = Sessions(deadman_s=0.5)
+    h = s.open("teleop")
+    other = s.open("teleop 2")
+    s.feed(h, received=5.0)
+    s.close(other)  # somebody else leaving changes nothing
+    assert not s.poll(5.1)[0]
+    s.close(h)
+    tripped, why = s.poll(5.1)
+    assert tripped and "disconnected" in why
+    assert s.holder == 0
+    # it stays tripped until acknowledged (or a new holder's message)
+    assert s.poll(60.0)[0]
+    assert s.acknowledge()
+    assert not s.poll(60.1)[0]
+
+
+def test_sessions_new_holder_resumes_by_sending():
+    s = Sessions(deadman_s=0.5)
+    h = s.open("teleop")
+    s.feed(h, received=1.0)
+    assert s.poll(2.0)[0]
+    h2 = s.open("teleop 2")
+    s.take(h2)
+    assert s.feed(h2, received=2.1)
+    assert not s.poll(2.2)[0]
+
+
+def test_sessions_browser_holder_without_teleop_has_no_deadman():
+    s = Sessions(deadman_s=0.5)
+    b = s.open("browser")
+    assert not s.poll(1e6)[0]
+    s.close(b)  # not live: closing is no hold
+    assert not s.poll(1e6)[0]

@@ -1,0 +1,55 @@
+"""The web front's process: ``python -m pliant.web.front --channel-fd N --listen-fd M``.
+
+Started by the flight core (``pliant serve``), never by hand: it inherits its end of the channel and
+the bound listening socket, says hello, takes the core's settings and tokens, and serves the API and
+the UI with uvicorn on the inherited socket. When the core's channel closes the front exits (there is
+nothing to serve without it); when the front dies the core restarts it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+import sys
+from collections.abc import Sequence
+
+import uvicorn
+
+from pliant.server.channel import Channel
+from pliant.server.realtime import normal_priority
+from pliant.server.settings import Settings
+from pliant.web.app import create_app, install_log_redaction
+from pliant.web.link import CoreLink
+
+log = logging.getLogger("pliant.front")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="pliant.web.front", description=__doc__)
+    ap.add_argument("--channel-fd", type=int, required=True)
+    ap.add_argument("--listen-fd", type=int, required=True)
+    args = ap.parse_args(argv)
+    normal_priority()  # whatever the core got, the front runs at ordinary priority
+    link = CoreLink(Channel.from_fd(args.channel_fd))
+    welcome = link.start()
+    settings = Settings.model_validate_json(welcome.settings_json)
+    sock = socket.socket(fileno=args.listen_fd)
+    app = create_app(settings, link=link)
+    install_log_redaction()
+    config = uvicorn.Config(
+        app,
+        log_level="warning",
+        access_log=False,
+        ws_max_size=settings.max_message_bytes,
+        ws_per_message_deflate=False,  # state JSON is small and viser frames are zstd already
+        lifespan="on",
+    )
+    server = uvicorn.Server(config)
+    link.on_close.append(lambda: setattr(server, "should_exit", True))
+    server.run(sockets=[sock])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
