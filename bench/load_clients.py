@@ -35,18 +35,20 @@ def main() -> None:
     bs.TOKEN = a.token
     threads = viser_viewers(_Srv(), a.viewers, stop)  # type: ignore[arg-type]
     received = [0]
+    per_viewer = [0] * a.viewers
 
-    def state_viewer() -> None:
+    def state_viewer(i: int) -> None:
         with connect(f"ws://127.0.0.1:{a.port}/ws/state?token={a.token}&rate_hz=30", max_size=None) as ws:
             while not stop.is_set():
                 try:
                     ws.recv(timeout=0.5)
                     received[0] += 1
+                    per_viewer[i] += 1
                 except TimeoutError:
                     pass
 
-    for _ in range(a.viewers):
-        t = threading.Thread(target=state_viewer, daemon=True)
+    for i in range(a.viewers):
+        t = threading.Thread(target=state_viewer, args=(i,), daemon=True)
         t.start()
         threads.append(t)
     lat: list[float] = []
@@ -95,6 +97,7 @@ def main() -> None:
                 "command_latency_p50_ms": statistics.median(lat),
                 "command_latency_p95_ms": lat[int(0.95 * len(lat))],
                 "state_messages": received[0],
+                "state_messages_min_per_viewer": min(per_viewer) if per_viewer else 0,
             }
         )
     )

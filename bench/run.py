@@ -289,6 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Python {platform.python_version()}, numpy {np.__version__}, "
         f"{__import__('os').cpu_count()} CPUs{' (quick)' if args.quick else ''}."
     )
+    from bench.core import bench_core
     from bench.drivers import bench_drivers
     from bench.load import bench_load
     from bench.server import bench_server
@@ -296,7 +297,14 @@ def main(argv: list[str] | None = None) -> int:
     sections = [
         ("Control core", bench_control(args.quick)),
         ("Simulator", bench_sim(args.quick)),
-        ("Server (real uvicorn on loopback, real websocket clients)", bench_server(args.quick)),
+        (
+            "Server: state stream and channel (`pliant serve`, two processes, real websocket clients)",
+            bench_server(args.quick),
+        ),
+        (
+            "Flight core under the web side's worst (one `pliant serve`, scenarios side by side)",
+            bench_core(args.quick),
+        ),
         (
             "Drivers (peers in their own processes: servo emulator on a pty, SITL autopilot on UDP)",
             bench_drivers(args.quick),

@@ -170,6 +170,8 @@ class FlightCore:
         self.link.close()
         self.backends.close()
         if self.recorder is not None:
+            with contextlib.suppress(AssertionError):
+                self.recorder.record("/state", self.loop.snapshot())  # the last state, whatever the rate
             self.recorder.close()
 
     # --- shutdown ------------------------------------------------------------------------------
@@ -185,7 +187,8 @@ class FlightCore:
         self.supervisor.shutdown_requested = True
         t_end = time.monotonic() + timeout_s
         while time.monotonic() < t_end and not interrupted.is_set():
-            if not self.flying:
+            if not self.flying and not self.controller.flight.read_state().armed:
+                self.loop.wait_snapshot(self.loop.snapshot().seq, 1.0)  # a snapshot shows it disarmed
                 return True
             interrupted.wait(0.05)
         if self.flying:
@@ -222,7 +225,8 @@ class FrontProcess:
         self.returncode: int | None = None
         self.starts = 0
         self._started_at = 0.0
-        self.backoff_s = 0.5
+        self.first_backoff_s = core.settings.front_restart_s
+        self.backoff_s = self.first_backoff_s
 
     def spawn(self) -> None:
         core_end, front_end = Channel.pair()
@@ -249,9 +253,9 @@ class FrontProcess:
     def next_delay(self) -> float:
         """Back-off before a restart: doubles up to 10 s, resets after a minute of uptime."""
         if time.monotonic() - self._started_at > 60.0:
-            self.backoff_s = 0.5
+            self.backoff_s = self.first_backoff_s
         d = self.backoff_s
-        self.backoff_s = min(10.0, self.backoff_s * 2)
+        self.backoff_s = max(d, min(10.0, self.backoff_s * 2))
         return d
 
     def stop(self, timeout_s: float = 5.0) -> None:

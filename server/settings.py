@@ -81,6 +81,9 @@ class Settings(BaseSettings):
     shutdown_timeout_s: float = Field(
         60.0, gt=0.0, le=600.0, description="SIGTERM in flight: land first, waiting at most this long"
     )
+    front_restart_s: float = Field(
+        0.5, gt=0.0, le=60.0, description="a crashed web front is restarted after this (doubling to 10 s)"
+    )
     rt_priority: int = Field(
         50, ge=0, le=99, description="flight core: SCHED_FIFO priority to ask for (0: normal scheduling)"
     )

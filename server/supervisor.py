@@ -96,7 +96,7 @@ class Supervisor:
         self.state = new
         self.reason = why
         self.log.append((time.time(), old.value, new.value, why))
-        self._record("/safety", {"from": old.value, "to": new.value, "reason": why})
+        self._record("/safety", {"from": old.value, "to": new.value, "reason": why, "t_mono": now})
         self._warn(f"safety {old.value} -> {new.value}: {why}")
         if old == SafetyState.ARM_RETRACT and new != SafetyState.ARM_RETRACT:
             limit = getattr(self.c.arm, "limit_torque", None)
