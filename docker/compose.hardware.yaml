@@ -4,6 +4,8 @@ services:
   pliant:
     build: {context: .., dockerfile: docker/Dockerfile}
     image: pliant
+    cap_add: [SYS_NICE]                # SCHED_FIFO for the flight core (it says at start what it got)
+    stop_grace_period: 60s            # SIGTERM in flight lands first, then exits
     network_mode: host                # MAVLink over UDP from the autopilot, and the UI on the Pi's address
     devices:
       - /dev/ttyACM0:/dev/ttyACM0     # Pixhawk Cube (MAVLink)

@@ -3,6 +3,8 @@ services:
   pliant:
     build: {context: .., dockerfile: docker/Dockerfile}
     image: pliant
+    cap_add: [SYS_NICE]                # SCHED_FIFO for the flight core (it says at start what it got)
+    stop_grace_period: 60s            # SIGTERM in flight lands first, then exits
     ports: ["127.0.0.1:8000:8000"]   # loopback only on the host; put a TLS proxy in front to expose it
     environment:
       PLIANT_BACKEND: sim

@@ -61,7 +61,10 @@ class FlightCore:
         operator_token: str,
         viewer_token: str,
         backends: Backends | None = None,
+        supervise_front: bool = True,
     ) -> None:
+        """``supervise_front`` False: the front runs in this process (tests, notebooks), so its
+        silence is not an operator-link loss."""
         s = settings
         self.settings = s
         self.params = params
@@ -75,7 +78,9 @@ class FlightCore:
         self.recorder = self._open_recorder()
         self.journal = Journal(self.recorder)
         self.processor = CommandProcessor(self.controller, params, s)
-        self.link = FrontLink(self.controller, self.sessions, self.inbox, self.journal, self.welcome)
+        self.link = FrontLink(
+            self.controller, self.sessions, self.inbox, self.journal, self.welcome, supervise=supervise_front
+        )
         from pliant.server.supervisor import Supervisor
 
         self.supervisor = Supervisor(

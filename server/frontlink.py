@@ -59,7 +59,9 @@ class FrontLink:
         welcome: Callable[[], m.Welcome],
         outcome_timeout_s: float = 0.5,
         max_pending: int = 10000,
+        supervise: bool = True,
     ) -> None:
+        self.supervise = supervise
         self.controller = controller
         self.sessions = sessions
         self.inbox = inbox
@@ -115,8 +117,9 @@ class FrontLink:
         return max(0, self.attaches - 1)
 
     def lost_for(self, now: float) -> float | None:
-        """Seconds the operator link has been silent (None: healthy, or no front ever attached)."""
-        if self.last_beat is None:
+        """Seconds the operator link has been silent (None: healthy, no front ever attached, or not
+        supervised: a front in the core's own process cannot die apart from it)."""
+        if self.last_beat is None or not self.supervise:
             return None
         age = now - self.last_beat
         return age if (age > 3 * BEAT_PERIOD_S or not self.up) else None

@@ -203,8 +203,6 @@ class ControlLoop:
                     )
                 continue
             answers.append((cmd, outcome_of(cmd, res)))
-            if cmd.origin != "teleop" and self.sessions.acknowledge():
-                self.journal.warn(f"teleop hold acknowledged by a {cmd.origin or 'script'} command")
         for cmd, d, result, err in self.worker.completed():
             self.processor.arming = False
             if err is not None:

@@ -23,7 +23,7 @@ nominal               otherwise
 ====================  =================================================  ===============================
 
 ``fold_retract`` ends by itself (level below critical for ``fold_clear_s``); ``teleop_hold`` when the
-deadman is no longer tripped (the holder resumed, or an operator command acknowledged the hold, see
+deadman is no longer tripped (the holder resumed, or another session took control, see
 :mod:`pliant.server.sessions`). Link states end when the link is back; a landing that started goes on
 to the ground. ``killed`` ends only with a reset on the ground (the loop clears the latch).
 """

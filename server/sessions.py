@@ -11,9 +11,9 @@ a heartbeat) and trips when
   front's receive time, carried in the message, not from when the core processed it), or
 * the holder's connection closes while live (an immediate hold).
 
-Nobody else's messages, connections or disconnects change it. Once tripped it stays tripped until the
-holder (or a new holder) sends a valid message again, or an explicit command that is not a teleop
-session's (a script, the UI's buttons) acknowledges the hold (:meth:`acknowledge`).
+Nobody else's messages, connections or disconnects change it (a script's HTTP commands included).
+Once tripped it stays tripped until the holder sends a valid message again, or another session takes
+control (or is granted it, the holder having left): the new holder starts with an idle deadman.
 
 Thread-safe: the core's channel reader feeds it, the control loop polls it.
 """
@@ -31,7 +31,7 @@ from pliant.server.messages import ControlView, TeleopView
 
 
 class DeadmanState(StrEnum):
-    IDLE = "idle"  # the holder has not teleoperated (or the hold was acknowledged)
+    IDLE = "idle"  # the holder has not teleoperated (or has just been granted control)
     LIVE = "live"
     TRIPPED = "tripped"
 
@@ -102,8 +102,9 @@ class Sessions:
 
     def _grant(self, sid: int, prev: int | None) -> None:
         self.holder, self.since = sid, time.time()
-        if self._dm == DeadmanState.LIVE:
-            self._dm = DeadmanState.IDLE  # the new holder's deadman starts with its first message
+        # The new holder's deadman starts with its first message; taking control ends a hold.
+        self._dm = DeadmanState.IDLE
+        self._dm_reason = ""
         self.events.append(LockEvent("taken_over" if prev else "granted", sid, prev, time.time()))
 
     def holds(self, sid: int) -> bool:
@@ -156,15 +157,6 @@ class Sessions:
                     f"teleop deadman: no message from the control holder for {self.deadman_s:.1f} s; holding"
                 )
             return self._dm == DeadmanState.TRIPPED, self._dm_reason
-
-    def acknowledge(self) -> bool:
-        """An explicit operator command resumes after a hold; True if a hold was cleared."""
-        with self._lock:
-            if self._dm != DeadmanState.TRIPPED:
-                return False
-            self._dm = DeadmanState.IDLE
-            self._dm_reason = ""
-            return True
 
     def teleop_view(self, now: float) -> TeleopView:
         with self._lock:

@@ -67,7 +67,7 @@ class TakeoffIn(_In):
 
 
 class KillIn(_In):
-    confirm: Literal[True] = Field(description="must be true: a kill is never a stray request")
+    confirm: Literal[True] = Field(description="must be true: never a stray request")
 
 
 class CommandOut(BaseModel):
@@ -193,6 +193,11 @@ def make_router(tokens: Tokens) -> APIRouter:
     @r.post("/vehicle/kill", dependencies=auth)
     async def kill(body: KillIn, request: Request) -> CommandOut:
         return await run(cmds(request).kill("operator (HTTP)"))
+
+    @r.post("/vehicle/reset", dependencies=auth)
+    async def reset_kill(body: KillIn, request: Request) -> CommandOut:
+        """After a kill, once landed with the motors disarmed: allow arming again (needs confirm)."""
+        return await run(cmds(request).reset_kill())
 
     @r.post("/diagnostics/loop/reset", dependencies=auth)
     async def reset_loop_stats(request: Request) -> CommandOut:

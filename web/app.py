@@ -101,7 +101,7 @@ def create_app(
             from pliant.server.channel import Channel
             from pliant.server.core import FlightCore
 
-            core = FlightCore(s, params, tokens.operator, tokens.viewer, backends)
+            core = FlightCore(s, params, tokens.operator, tokens.viewer, backends, supervise_front=False)
             core_end, front_end = Channel.pair()
             core.attach(core_end)
             core.start()

@@ -10,7 +10,7 @@ LAYERS = ("control", "hardware", "server", "web")
 ALLOWED = {
     "control": {"control"},
     "hardware": {"control", "hardware"},
-    "server": {"control", "hardware", "server", "web"},
+    "server": {"control", "hardware", "server"},
     "web": {"control", "server", "web"},
 }
 FORBIDDEN_IN_CONTROL = {"asyncio", "time", "socket", "threading", "os", "subprocess", "serial"}

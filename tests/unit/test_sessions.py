@@ -61,21 +61,23 @@ def test_sessions_holder_disconnect_is_an_immediate_hold_others_change_nothing()
     tripped, why = s.poll(5.1)
     assert tripped and "disconnected" in why
     assert s.holder == 0
-    # it stays tripped until acknowledged (or a new holder's message)
+    # it stays tripped until a session is granted control
     assert s.poll(60.0)[0]
-    assert s.acknowledge()
+    s.open("teleop 3")
     assert not s.poll(60.1)[0]
 
 
-def test_sessions_new_holder_resumes_by_sending():
+def test_sessions_taking_control_ends_a_hold_and_starts_a_fresh_deadman():
     s = Sessions(deadman_s=0.5)
     h = s.open("teleop")
     s.feed(h, received=1.0)
     assert s.poll(2.0)[0]
     h2 = s.open("teleop 2")
+    assert s.poll(2.1)[0]  # opening a session changes nothing while someone holds control
     s.take(h2)
-    assert s.feed(h2, received=2.1)
     assert not s.poll(2.2)[0]
+    assert s.feed(h2, received=2.3)
+    assert s.poll(2.9)[0]  # the new holder's own silence trips it
 
 
 def test_sessions_browser_holder_without_teleop_has_no_deadman():
