@@ -45,17 +45,19 @@ class ServeProcess:
         self.viewer_token = ""
         self._line_cond = threading.Condition()
         self.proc: subprocess.Popen[str] | None = None
+        self.scheme = "https" if "--tls-cert" in self.args else "http"
+        self.verify: Any = True  # for https: an ssl.SSLContext trusting the server's certificate
 
     @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
+        return f"{self.scheme}://127.0.0.1:{self.port}"
 
     @property
     def headers(self) -> dict[str, str]:
         return {"Authorization": f"Bearer {self.token}"}
 
     def client(self, **kw: Any) -> httpx.Client:
-        return httpx.Client(base_url=self.url, headers=self.headers, timeout=10.0, **kw)
+        return httpx.Client(base_url=self.url, headers=self.headers, timeout=10.0, verify=self.verify, **kw)
 
     def start(self) -> ServeProcess:
         self.proc = subprocess.Popen(
@@ -104,7 +106,9 @@ class ServeProcess:
         return False
 
     def state(self) -> dict[str, Any]:
-        return httpx.get(f"{self.url}/api/state", headers=self.headers, timeout=10.0).json()
+        return httpx.get(
+            f"{self.url}/api/state", headers=self.headers, timeout=10.0, verify=self.verify
+        ).json()
 
     def wait_state(self, pred: Any, timeout_s: float = 30.0) -> dict[str, Any]:
         t_end = time.monotonic() + timeout_s

@@ -80,6 +80,28 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         e = exc.errors()[0]
         print(f"error: {'.'.join(map(str, e['loc']))}: {e['msg']}", file=sys.stderr)
         return 2
+    from pliant.web.tls import TlsError, check, is_loopback, self_signed
+
+    tls_files = None
+    tls_how = ""
+    try:
+        if settings.tls_cert or settings.tls_key:
+            if not (settings.tls_cert and settings.tls_key):
+                print("error: --tls-cert and --tls-key go together", file=sys.stderr)
+                return 2
+            tls_files = check(settings.tls_cert, settings.tls_key)
+            tls_how = str(tls_files.cert)
+        elif not is_loopback(settings.host) and not settings.insecure_http:
+            tls_files = self_signed(settings.tls_dir, settings.host)
+            tls_how = (
+                "self-signed, created now in " if tls_files.generated else "self-signed, kept in "
+            ) + str(tls_files.cert.parent)
+            settings = settings.model_copy(
+                update={"tls_cert": str(tls_files.cert), "tls_key": str(tls_files.key)}
+            )
+    except (TlsError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     token, generated = settings.resolved_token()
     viewer = settings.viewer_token or secrets.token_urlsafe(24)
     if viewer == token:
@@ -119,10 +141,46 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         return 2
     if not generated:
         print("pliant: token from PLIANT_TOKEN", flush=True)
+    banner = []
+    if tls_files is not None:
+        banner.append(f"pliant: TLS certificate SHA-256 fingerprint {tls_files.fingerprint} ({tls_how})")
+        banner.append(
+            "pliant: check that your browser shows this fingerprint before you accept the certificate"
+        )
+    insecure = tls_files is None and not is_loopback(settings.host)
+    if insecure:
+        print(
+            f"pliant: WARNING: listening on {settings.host} over plain HTTP (--insecure-http): anyone on the "
+            "network can read the token and fly the robot; give a certificate (--tls-cert/--tls-key) or drop "
+            "--insecure-http for a self-signed one",
+            flush=True,
+        )
     # The composition root: the flight core runs here, the web front in its own process.
     return run(
-        settings, params, backends, token, viewer, listener, [sys.executable, "-m", "pliant.web.front"]
+        settings,
+        params,
+        backends,
+        token,
+        viewer,
+        listener,
+        [sys.executable, "-m", "pliant.web.front"],
+        scheme="https" if tls_files is not None else "http",
+        banner=banner,
+        token_in_url=not insecure,
+        addresses=_external_addresses(settings.host),
     )
+
+
+def _external_addresses(host: str) -> list[str]:
+    """This machine's non-loopback addresses, for the operator connecting from elsewhere."""
+    import ipaddress
+
+    from pliant.web.tls import local_names_and_addresses
+
+    if host not in ("0.0.0.0", "::"):
+        return []
+    _, addrs = local_names_and_addresses(host)
+    return [a for a in addrs if not ipaddress.ip_address(a).is_loopback][:4]
 
 
 def _cmd_sitl(args: argparse.Namespace) -> int:
@@ -325,8 +383,37 @@ def build_parser() -> argparse.ArgumentParser:
         "(e.g. PLIANT_PORT=9000); the token comes from PLIANT_TOKEN or is generated and printed.",
     )
     ss.add_argument("--backend", choices=["sim"], help="backend (default: sim, the built-in simulator)")
-    ss.add_argument("--host", help="bind address (default 127.0.0.1)")
-    ss.add_argument("--port", type=int, help="HTTP port (default 8000; 0 = any free port)")
+    ss.add_argument(
+        "--host",
+        help="bind address (default 127.0.0.1; beyond loopback the link is HTTPS unless --insecure-http)",
+    )
+    ss.add_argument("--port", type=int, help="HTTP(S) port (default 8000; 0 = any free port)")
+    ss.add_argument(
+        "--tls-cert", dest="tls_cert", metavar="FILE", help="TLS certificate (PEM): serve HTTPS and wss://"
+    )
+    ss.add_argument("--tls-key", dest="tls_key", metavar="FILE", help="the certificate's private key (PEM)")
+    ss.add_argument(
+        "--tls-dir",
+        dest="tls_dir",
+        metavar="DIR",
+        help="where the self-signed certificate is made and kept (default ~/.local/state/pliant/tls)",
+    )
+    ss.add_argument(
+        "--insecure-http",
+        dest="insecure_http",
+        action="store_const",
+        const=True,
+        help="beyond loopback, serve plain HTTP anyway (warned at every start)",
+    )
+    ss.add_argument(
+        "--rt-priority", dest="rt_priority", type=int, help="flight core SCHED_FIFO priority (0: off)"
+    )
+    ss.add_argument(
+        "--shutdown-timeout-s",
+        dest="shutdown_timeout_s",
+        type=float,
+        help="SIGTERM in flight: land first, waiting at most this long (default 60)",
+    )
     ss.add_argument("--params", metavar="FILE", help="robot parameter file (default: the shipped one)")
     ss.add_argument(
         "--control-rate-hz", dest="control_rate_hz", type=float, help="control loop rate (default 250)"

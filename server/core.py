@@ -287,6 +287,10 @@ def run(
     listener: socket.socket,
     front_argv: Sequence[str],
     say: Any = print,
+    scheme: str = "http",
+    banner: Sequence[str] = (),
+    token_in_url: bool = True,
+    addresses: Sequence[str] = (),
 ) -> int:
     """``pliant serve``: the core in this process, the web front in a child. Returns the exit code."""
     s = settings
@@ -322,10 +326,26 @@ def run(
                     f"pliant: {s.backend} backend ({what}), web front pid {front.pid}",
                     flush=True,
                 )
-                say(f"pliant: open http://{shown}:{port}/?token={operator_token}", flush=True)
-                say(
-                    f"pliant: viewers (watch only) use the same address with token={viewer_token}", flush=True
-                )
+                if token_in_url:
+                    say(f"pliant: open {scheme}://{shown}:{port}/?token={operator_token}", flush=True)
+                    say(
+                        f"pliant: viewers (watch only) use the same address with token={viewer_token}",
+                        flush=True,
+                    )
+                else:  # plain HTTP beyond loopback: the token is never put in a URL
+                    say(
+                        f"pliant: open {scheme}://{shown}:{port}/ and sign in with the token {operator_token}",
+                        flush=True,
+                    )
+                    say(
+                        f"pliant: viewers (watch only) sign in there with the token {viewer_token}",
+                        flush=True,
+                    )
+                if host in ("0.0.0.0", "::"):
+                    say(f"pliant: from another machine: {scheme}://<this machine's address>:{port}/ "
+                        f"({', '.join(addresses) or 'see ip addr'})", flush=True)  # fmt: skip
+                for line in banner:
+                    say(line, flush=True)
             rc = front.exited()
             if rc is not None:
                 delay = front.next_delay()

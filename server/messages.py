@@ -393,7 +393,8 @@ class Snapshot(View, kw_only=True):
     """Everything the UI and the API show, at one tick. Immutable: readers never see a half update.
 
     Body state in W (NED): ``p_WB`` m, ``v_WB`` m/s, ``q_WB`` wxyz, ``euler_deg`` (roll, pitch, yaw).
-    References: ``body_ref`` (the shaped reference the controller holds), ``pitch_ref_deg``,
+    References: ``p_WB_target`` (the body target the operator set), ``body_ref`` (the shaped
+    reference the controller holds: the target, ramped in take-off and landing), ``pitch_ref_deg``,
     ``yaw_ref_deg``; arm ``p_DE_ref`` (D, m), ``p_DE_cmd`` what was commanded this tick,
     ``p_DE_meas`` the FK of the measured angles; ``ee_W``/``ee_ref_W`` the end effector and its
     reference in W."""
@@ -411,6 +412,7 @@ class Snapshot(View, kw_only=True):
     q_WB: Q4
     euler_deg: V3
     body_ref: V3
+    p_WB_target: V3
     pitch_ref_deg: float
     yaw_ref_deg: float
     compensate: bool

@@ -48,6 +48,16 @@ class Settings(BaseSettings):
     )
     fc_tlog: bool = Field(True, description="write the raw MAVLink link to a .tlog next to the flight record")
     host: str = Field("127.0.0.1", description="address to bind (loopback by default)")
+    tls_cert: str | None = Field(None, description="TLS certificate (PEM) for HTTPS and wss://")
+    tls_key: str | None = Field(None, description="its private key (PEM)")
+    tls_dir: str = Field(
+        "~/.local/state/pliant/tls",
+        description="where the self-signed certificate is kept (created when listening beyond loopback)",
+    )
+    insecure_http: bool = Field(
+        False,
+        description="listen beyond loopback over plain HTTP (the token then crosses the network in clear)",
+    )
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
     params: str | None = Field(None, description="robot parameter file (TOML); default: the shipped one")
     token: str | None = Field(None, description="operator token; generated and printed at start when unset")
@@ -94,7 +104,34 @@ class Settings(BaseSettings):
         True, description="critical folding level -> back off and retract the arm"
     )
     max_message_bytes: int = Field(65536, ge=1024, description="largest accepted request / websocket message")
-    rate_limit_per_s: float = Field(500.0, gt=0.0, description="API requests per second per client address")
+    rate_limit_per_s: float = Field(
+        500.0, gt=0.0, description="API requests per second per credential (operator, viewer)"
+    )
+    anon_rate_limit_per_s: float = Field(
+        20.0, gt=0.0, description="requests per second without a valid credential, all such clients together"
+    )
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="extra Host names this server answers to (besides the address connected to, loopback "
+        "names and this machine's name); '*' for any",
+    )
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="browser Origins allowed besides the server's own, e.g. https://gcs.lab",
+    )
+    header_timeout_s: float = Field(
+        10.0, gt=0.0, le=300.0, description="a request's headers must arrive within this"
+    )
+    body_timeout_s: float = Field(
+        10.0, gt=0.0, le=300.0, description="a request's body must arrive within this"
+    )
+    idle_timeout_s: float = Field(
+        5.0, gt=0.0, le=300.0, description="idle keep-alive connections close after this"
+    )
+    max_connections: int = Field(256, ge=8, description="open HTTP connections at most (new ones are closed)")
+    max_connections_per_client: int = Field(
+        64, ge=2, description="open HTTP connections from one address at most"
+    )
     record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
     record_rate_hz: float = Field(
         50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second in flight"
@@ -111,6 +148,11 @@ class Settings(BaseSettings):
     announce_stop: bool = Field(
         False, description="print a line when the server has shut down (the CLI sets it)"
     )
+
+    @property
+    def tls(self) -> bool:
+        """Whether the web front serves HTTPS (a certificate given, or made for a non-loopback bind)."""
+        return bool(self.tls_cert and self.tls_key)
 
     @model_validator(mode="after")
     def _hardware(self) -> Settings:

@@ -134,6 +134,7 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         q_WB=vs.q_WB,
         euler_deg=eul,
         body_ref=r.body_ref,
+        p_WB_target=tg.p_WB,
         pitch_ref_deg=math.degrees(tg.pitch),
         yaw_ref_deg=math.degrees(tg.yaw),
         compensate=tg.compensate,

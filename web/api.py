@@ -12,15 +12,16 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError
 
 from pliant.server import messages as m
-from pliant.web.auth import Role, Tokens, bearer
+from pliant.web.auth import Role, Tokens
 from pliant.web.commands import CommandError, CommandResult, Commands
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner, MissionSpec
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Strict: numbers are numbers ("1" and true are refused), finite ones.
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
 
 
@@ -66,8 +67,16 @@ class TakeoffIn(_In):
     altitude_m: Finite = Field(1.0, description="take-off altitude above the ground, m")
 
 
+def _must_be_true(v: bool) -> bool:
+    if v is not True:
+        raise ValueError("must be true: never a stray request")
+    return v
+
+
 class KillIn(_In):
-    confirm: Literal[True] = Field(description="must be true: never a stray request")
+    confirm: Annotated[StrictBool, AfterValidator(_must_be_true)] = Field(
+        description="must be true (a JSON boolean): never a stray request"
+    )
 
 
 class CommandOut(BaseModel):
@@ -83,7 +92,8 @@ def _out(r: CommandResult) -> CommandOut:
 
 def make_router(tokens: Tokens) -> APIRouter:
     def role_of(request: Request) -> Role:
-        role = tokens.role(bearer(request.headers.get("authorization", "")))
+        """The role the edge (pliant.web.edge) found for this request's credential."""
+        role = request.scope.get("state", {}).get("pliant_role")
         if role is None:
             raise HTTPException(
                 401,
@@ -241,28 +251,32 @@ def make_router(tokens: Tokens) -> APIRouter:
 def make_ws_router(tokens: Tokens) -> APIRouter:
     r = APIRouter()
 
-    def ws_role(ws: WebSocket, query_token: str | None) -> Role | None:
-        return tokens.role(bearer(ws.headers.get("authorization", "")) or query_token)
-
-    def ok_token(ws: WebSocket, query_token: str | None) -> bool:
-        return ws_role(ws, query_token) is not None
+    def ws_role(ws: WebSocket) -> Role | None:
+        """The role the edge found at the handshake (it closed the socket when there was none)."""
+        return ws.scope.get("state", {}).get("pliant_role")
 
     @r.websocket("/ws/state")
-    async def ws_state(
-        ws: WebSocket, token_q: str | None = Query(None, alias="token"), rate_hz: float = Query(30.0)
-    ) -> None:
-        if not ok_token(ws, token_q):
+    async def ws_state(ws: WebSocket, rate_hz: str = Query("30")) -> None:
+        """Snapshots at ``rate_hz`` (0.1-250). The stream takes no messages: a binary or malformed
+        frame closes it (1003/1007)."""
+        if ws_role(ws) is None:
             await ws.close(code=4401, reason="missing or wrong token")
             return
-        if not (math.isfinite(rate_hz) and 0.1 <= rate_hz <= 250.0):
-            await ws.close(code=4422, reason="rate_hz must be within 0.1-250")
+        try:
+            rate = float(rate_hz)
+        except ValueError:
+            rate = math.nan
+        if not (math.isfinite(rate) and 0.1 <= rate <= 250.0):
+            await ws.accept()
+            await ws.close(code=4422, reason=f"rate_hz must be a number within 0.1-250, got {rate_hz[:20]!r}")
             return
         await ws.accept()
+        bad = asyncio.get_running_loop().create_task(_close_on_frames(ws))
         lk: CoreLink = ws.app.state.link
-        period = 1.0 / rate_hz
+        period = 1.0 / rate
         last = -1
         try:
-            while True:
+            while not bad.done():
                 t0 = time.perf_counter()
                 if lk.closed.is_set():
                     await ws.close(code=1012, reason="flight core link closed")
@@ -277,16 +291,18 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                 await asyncio.sleep(max(0.0, period - (time.perf_counter() - t0)))
         except (WebSocketDisconnect, RuntimeError):
             return
+        finally:
+            bad.cancel()
 
     @r.websocket("/ws/teleop")
-    async def ws_teleop(ws: WebSocket, token_q: str | None = Query(None, alias="token")) -> None:
+    async def ws_teleop(ws: WebSocket) -> None:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
         ``{"heartbeat": true}`` (``"id"`` is echoed). Each gets exactly one answer
         ``{"ok": .., "seq": .., "id": .., ...}`` with the flight core's outcome (``superseded`` when a
         newer target took its place first). The connection is an operator session: only the control
         holder's messages are applied and feed the deadman; no valid message from the holder for
         the deadman time, or the holder's socket closing, holds the robot. Operator only."""
-        role = ws_role(ws, token_q)
+        role = ws_role(ws)
         if role is None:
             await ws.close(code=4401, reason="missing or wrong token")
             return
@@ -335,8 +351,14 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         seq = 0
         try:
             while True:
-                text = await ws.receive_text()
+                frame = await ws.receive()
                 rx = time.monotonic()
+                if frame["type"] == "websocket.disconnect":
+                    break
+                text = frame.get("text")
+                if text is None:
+                    await ws.close(code=1003, reason="binary frames are not accepted: send JSON text")
+                    break
                 seq += 1
                 if len(text) > limit:
                     reply({"ok": False, "seq": seq, "status": 413, "error": f"message over {limit} bytes"})
@@ -344,6 +366,9 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                 try:
                     msg = TeleopIn.model_validate_json(text)
                 except ValidationError as exc:
+                    if any(e.get("type") == "json_invalid" for e in exc.errors()):
+                        await ws.close(code=1007, reason="malformed frame: not JSON")
+                        break
                     reply({"ok": False, "seq": seq, "status": 422, "error": _first_error(exc)})
                     continue
                 if msg.takeover:
@@ -373,13 +398,32 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
     return r
 
 
+async def _close_on_frames(ws: WebSocket) -> None:
+    """A server-to-client stream: a client frame that is binary or not JSON closes it cleanly."""
+    import json as _json
+
+    while True:
+        msg = await ws.receive()
+        if msg["type"] == "websocket.disconnect":
+            return
+        text = msg.get("text")
+        if text is None:
+            await ws.close(code=1003, reason="binary frames are not accepted on this stream")
+            return
+        try:
+            _json.loads(text)
+        except ValueError:
+            await ws.close(code=1007, reason="malformed frame: not JSON")
+            return
+
+
 class TeleopIn(_In):
     p_DE_m: Vec3 | None = None
     p_WE_m: Vec3 | None = None
     mode: Literal["auto", "arm", "body"] = "auto"
-    heartbeat: bool | None = None
-    takeover: bool | None = Field(None, description="take control from the operator who holds it")
-    id: int | None = Field(None, description="echoed back, for latency measurement")
+    heartbeat: StrictBool | None = None
+    takeover: StrictBool | None = Field(None, description="take control from the operator who holds it")
+    id: StrictInt | None = Field(None, description="echoed back, for latency measurement")
 
 
 def _first_error(exc: ValidationError) -> str:

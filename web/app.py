@@ -18,13 +18,12 @@ import contextlib
 import logging
 import re
 import time
-import urllib.parse
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
 import anyio
-from fastapi import FastAPI, Query, Request, WebSocket
+from fastapi import FastAPI, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
@@ -32,10 +31,12 @@ from pliant.control.params import default_params, load_params
 from pliant.server import messages as m
 from pliant.server.settings import Settings
 from pliant.web.api import make_router, make_ws_router, validation_error_handler
-from pliant.web.auth import Role, Tokens, bearer, is_gui_click, viewer_may_send
+from pliant.web.auth import COOKIE, Role, Tokens, is_gui_click, viewer_may_send
 from pliant.web.commands import Commands
+from pliant.web.edge import PUBLIC, Edge
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner
+from pliant.web.viser_guard import HEADER
 
 log = logging.getLogger("pliant")
 
@@ -77,6 +78,7 @@ def create_app(
     viewer_token: str | None = None,
     backends: Any = None,
     link: CoreLink | None = None,
+    tls: bool = False,
 ) -> FastAPI:
     """The web front's app.
 
@@ -154,97 +156,112 @@ def create_app(
     app.state.params = params
     app.state.token = tokens.operator
     app.add_exception_handler(RequestValidationError, validation_error_handler)
-
-    buckets: dict[str, list[float]] = {}
-
-    @app.middleware("http")
-    async def rate_limit(request: Request, call_next: Any) -> Response:
-        """Token bucket per client address on /api: ``rate_limit_per_s`` sustained, twice that in a burst."""
-        if request.url.path.startswith("/api/") and request.url.path != "/api/health":
-            key = request.client.host if request.client else "?"
-            now = time.monotonic()
-            cap = 2.0 * s.rate_limit_per_s
-            b = buckets.setdefault(key, [cap, now])
-            b[0] = min(cap, b[0] + (now - b[1]) * s.rate_limit_per_s)
-            b[1] = now
-            if b[0] < 1.0:
-                return JSONResponse(
-                    {"detail": f"rate limit: over {s.rate_limit_per_s:.0f} requests/s"}, status_code=429
-                )
-            b[0] -= 1.0
-        return await call_next(request)
-
-    @app.middleware("http")
-    async def limit_body(request: Request, call_next: Any) -> Response:
-        cl = request.headers.get("content-length")
-        if cl is not None and cl.isdigit() and int(cl) > s.max_message_bytes:
-            return JSONResponse({"detail": f"request body over {s.max_message_bytes} bytes"}, status_code=413)
-        return await call_next(request)
-
     app.state.tokens = tokens
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
+    # The edge (host, credential, Origin, rate and size checks) wraps everything, before any body.
+    app.add_middleware(
+        Edge,
+        tokens=tokens,
+        max_body_bytes=s.max_message_bytes,
+        rate_per_s=s.rate_limit_per_s,
+        anon_rate_per_s=s.anon_rate_limit_per_s,
+        allowed_hosts=s.allowed_hosts,
+        allowed_origins=s.allowed_origins,
+        body_timeout_s=s.body_timeout_s,
+        hsts=tls,
+    )
 
-    def _ok(t: str | None) -> bool:
-        return tokens.role(t) is not None
+    def role(request: Request) -> Role | None:
+        return request.scope.get("state", {}).get("pliant_role")
 
-    def _token_of(request: Request, token: str | None) -> str | None:
-        return bearer(request.headers.get("authorization", "")) or token
+    @app.get("/api/routes", tags=["diagnostics"])
+    def routes(request: Request) -> list[dict[str, Any]]:
+        """Every route this server answers, HTTP and websocket, with the role each needs."""
+        out: list[dict[str, Any]] = []
+
+        def walk(rts: Any, prefix: str) -> None:
+            for rt in rts:
+                sub = getattr(rt, "original_router", None)  # an included router (FastAPI >= 0.16x)
+                if sub is not None:
+                    ctx = getattr(rt, "include_context", None)
+                    walk(sub.routes, prefix + (getattr(ctx, "prefix", "") or ""))
+                    continue
+                path = prefix + getattr(rt, "path", "")
+                if "WebSocket" in type(rt).__name__:
+                    out.append({"kind": "websocket", "path": path, "methods": []})
+                else:
+                    out.append(
+                        {"kind": "http", "path": path, "methods": sorted(getattr(rt, "methods", None) or [])}
+                    )
+
+        walk(app.routes, "")
+        for o in out:
+            o["needs"] = "nothing" if o["path"] in PUBLIC else "a token"
+        return out
 
     @app.get("/openapi.json", include_in_schema=False)
-    def openapi(request: Request, token: str | None = Query(None)) -> Response:
-        if not _ok(_token_of(request, token)):
-            return JSONResponse({"detail": "missing or wrong token"}, status_code=401)
+    def openapi(request: Request) -> Response:
         return JSONResponse(app.openapi())
 
     @app.get("/docs", include_in_schema=False)
-    def docs(request: Request, token: str | None = Query(None)) -> Response:
+    def docs(request: Request) -> Response:
         from fastapi.openapi.docs import get_swagger_ui_html
 
-        t = _token_of(request, token)
-        if not _ok(t):
-            return HTMLResponse("missing or wrong token: open /docs?token=<token>", status_code=401)
-        return get_swagger_ui_html(
-            openapi_url=f"/openapi.json?token={urllib.parse.quote(t or '')}", title="pliant API"
-        )
+        return get_swagger_ui_html(openapi_url="/openapi.json", title="pliant API")
 
     @app.get("/", include_in_schema=False)
-    def root(request: Request, token: str | None = Query(None)) -> Response:
-        if not _ok(token):
-            return HTMLResponse(
-                "<h1>pliant</h1><p>Open the URL printed at start-up (it carries the token).</p>",
-                status_code=401,
+    def root(request: Request) -> Response:
+        """``/?token=…`` signs this browser in (a cookie) and sends it on without the token in the
+        address bar; with the cookie, the operator page."""
+        r = role(request)
+        how = request.scope.get("state", {}).get("pliant_auth")
+        if r is None:
+            return HTMLResponse(_SIGN_IN_PAGE, status_code=401, headers={"Cache-Control": "no-store"})
+        if how == "query":
+            resp = RedirectResponse("/", status_code=303)
+            resp.set_cookie(
+                COOKIE, tokens.cookie_for(r), httponly=True, samesite="strict", secure=tls, path="/"
             )
-        host = request.headers.get("host", f"{s.host}:{s.port}")
-        scheme = "wss" if request.url.scheme == "https" else "ws"
-        ws_url = f"{scheme}://{host}/viser?token={urllib.parse.quote(token or '')}"
-        q = urllib.parse.urlencode({"token": token, "websocket": ws_url})
-        return RedirectResponse(f"/ui?{q}", status_code=307)
+            resp.headers["Cache-Control"] = "no-store"
+            return resp
+        return HTMLResponse(_LAUNCH_PAGE, headers={"Cache-Control": "no-store"})
+
+    @app.post("/signin", include_in_schema=False)
+    async def signin(request: Request) -> Response:
+        """The sign-in form: the token in a request body, never in a URL; sets the cookie."""
+        import urllib.parse as up
+
+        form = up.parse_qs((await request.body()).decode("utf-8", "replace"))
+        given = (form.get("token") or [""])[0].strip()
+        r = tokens.role(given)
+        if r is None:
+            return HTMLResponse(
+                _SIGN_IN_PAGE.replace("<!--msg-->", "<p><b>Wrong token.</b></p>"), status_code=401
+            )
+        resp = RedirectResponse("/", status_code=303)
+        resp.set_cookie(COOKIE, tokens.cookie_for(r), httponly=True, samesite="strict", secure=tls, path="/")
+        return resp
 
     @app.get("/ui", include_in_schema=False)
-    def ui(token: str | None = Query(None)) -> Response:
-        if not _ok(token):
-            return HTMLResponse("missing or wrong token", status_code=401)
+    def ui(request: Request) -> Response:
         return HTMLResponse(_viser_index(), headers={"Cache-Control": "no-store"})
 
     @app.websocket("/viser")
-    async def viser_proxy(ws: WebSocket, token: str | None = Query(None)) -> None:
-        role = tokens.role(token)
-        if role is None:
-            await ws.close(code=4401, reason="missing or wrong token")
-            return
+    async def viser_proxy(ws: WebSocket) -> None:
+        r = ws.scope["state"]["pliant_role"]
         ui_ = ws.app.state.ui
         if ui_ is None:
             await ws.close(code=4404, reason="UI disabled")
             return
         lk: CoreLink = ws.app.state.link
         sid = 0
-        if role == Role.OPERATOR:
+        if r == Role.OPERATOR:
             o = await lk.call(m.OpenSession, label="browser", role="operator")
             sid = int(o.applied.get("session", 0)) if o.ok else 0
         try:
-            await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=role == Role.VIEWER, link=lk, sid=sid,
-                                  takeover_uuid=ui_.takeover_uuid)  # fmt: skip
+            await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=r == Role.VIEWER, link=lk, sid=sid,
+                                  takeover_uuid=ui_.takeover_uuid, secret=ui_.proxy_secret)  # fmt: skip
         finally:
             if sid:
                 lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
@@ -262,6 +279,21 @@ def _holds(link: CoreLink | None, sid: int) -> bool:
         return False
 
 
+_SIGN_IN_PAGE = """<!doctype html><meta charset="utf-8"><meta name="referrer" content="no-referrer">
+<title>pliant: sign in</title><h1>pliant</h1>
+<p>Open the address printed at start-up (it carries the token once; this browser then remembers it),
+or enter the token:</p><!--msg-->
+<form method="post" action="/signin"><input name="token" type="password" autocomplete="off" size="40">
+<button type="submit">Sign in</button></form>"""
+
+# The operator page: the websocket address comes from the browser's own location (never from a
+# request's Host header), and the page carries no token.
+_LAUNCH_PAGE = """<!doctype html><meta charset="utf-8"><meta name="referrer" content="no-referrer">
+<title>pliant</title><script>
+location.replace("/ui?websocket=" + encodeURIComponent(location.origin.replace(/^http/, "ws") + "/viser"));
+</script>"""
+
+
 def _viser_index() -> str:
     import viser
 
@@ -276,6 +308,7 @@ async def proxy_websocket(
     link: CoreLink | None = None,
     sid: int = 0,
     takeover_uuid: str = "",
+    secret: str = "",
 ) -> None:
     """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol.
     For a viewer, and for an operator who does not hold control, only camera messages go upstream
@@ -287,6 +320,7 @@ async def proxy_websocket(
         up = await websockets.connect(
             f"ws://127.0.0.1:{port}",
             subprotocols=protos or None,  # type: ignore[arg-type]
+            additional_headers={HEADER: secret} if secret else None,
             max_size=None,
             compression=None,
             open_timeout=5,

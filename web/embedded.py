@@ -35,8 +35,9 @@ class EmbeddedServer:
         self.token = token
         self.port = port
         self.app = create_app(self.settings, token)
-        cfg = uvicorn.Config(self.app, host=self.settings.host, port=port, log_level="error", access_log=False,
-                             ws_max_size=self.settings.max_message_bytes, ws_per_message_deflate=False)  # fmt: skip
+        from pliant.web.protocol import uvicorn_options
+
+        cfg = uvicorn.Config(self.app, host=self.settings.host, port=port, **uvicorn_options(self.settings))
         self.server = uvicorn.Server(cfg)
         self.thread = threading.Thread(target=self.server.run, name="pliant-embedded", daemon=True)
 

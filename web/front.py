@@ -21,6 +21,7 @@ from pliant.server.realtime import normal_priority
 from pliant.server.settings import Settings
 from pliant.web.app import create_app, install_log_redaction
 from pliant.web.link import CoreLink
+from pliant.web.protocol import uvicorn_options
 
 log = logging.getLogger("pliant.front")
 
@@ -35,16 +36,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     welcome = link.start()
     settings = Settings.model_validate_json(welcome.settings_json)
     sock = socket.socket(fileno=args.listen_fd)
-    app = create_app(settings, link=link)
+    app = create_app(settings, link=link, tls=settings.tls)
     install_log_redaction()
-    config = uvicorn.Config(
-        app,
-        log_level="warning",
-        access_log=False,
-        ws_max_size=settings.max_message_bytes,
-        ws_per_message_deflate=False,  # state JSON is small and viser frames are zstd already
-        lifespan="on",
-    )
+    config = uvicorn.Config(app, lifespan="on", **uvicorn_options(settings))
     server = uvicorn.Server(config)
     link.on_close.append(lambda: setattr(server, "should_exit", True))
     server.run(sockets=[sock])

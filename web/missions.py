@@ -22,7 +22,8 @@ from pliant.web.commands import CommandError, Commands
 
 log = logging.getLogger("pliant.missions")
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Strict: numbers are numbers ("1" and true are refused), finite ones.
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 
 
 class _Step(BaseModel):
@@ -238,15 +239,16 @@ class MissionRunner:
                 await self._step(spec, st, step)
             st.state, st.message = "done", "mission complete"
         except MissionAbort as exc:
-            st.state, st.message = "aborted", str(exc)
+            st.message = str(exc)
             st.log.append(f"aborted: {exc}")
             self._warn(f"mission {st.id} aborted: {exc}")
             if "server stopping" not in str(exc):
-                try:
+                try:  # the mission ends in its safe state before it says it has ended
                     await self._retract(RetractStep(type="retract"))
                     st.log.append("retracted")
                 except Exception as r_exc:  # noqa: BLE001 - report, never raise from the task
                     st.log.append(f"retract failed: {r_exc}")
+            st.state = "aborted"
         except CommandError as exc:
             st.state, st.message = "failed", str(exc)
             st.log.append(f"failed: {exc}")

@@ -68,7 +68,9 @@ class ReplayUI(OperatorUI):
         self.speed = 1.0
         self.t_play = self.t0
         self._seeking = False
-        super().__init__(_ReadOnly(settings), None, p, None, asyncio.new_event_loop(), port=port)  # type: ignore[arg-type]
+        super().__init__(
+            _ReadOnly(settings), None, p, None, asyncio.new_event_loop(), port=port, guarded=False
+        )  # type: ignore[arg-type]
 
     def _build_gui(self) -> None:
         gui = self.server.gui

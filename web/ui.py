@@ -85,19 +85,22 @@ class OperatorUI:
         missions: MissionRunner | None,
         app_loop: asyncio.AbstractEventLoop,
         port: int = 0,
+        guarded: bool = True,
     ) -> None:
-        import viser
-
+        """``guarded``: viser answers only this process's proxy (the live UI, always); False only for
+        ``pliant replay``, a read-only view on loopback with inert controls."""
         self.commands = commands
         self.link = link
         self.params = params
         self.missions = missions
         self.app_loop = app_loop
         self._last_holder: int | None = None
-        # viser prints its own banner with its loopback URL; the operator must only see the
-        # authenticated URL that `pliant serve` prints, so the banner is swallowed.
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        from pliant.web.viser_guard import start_guarded_viser, start_unguarded_viser
+
+        if guarded:
+            self.server, self.proxy_secret = start_guarded_viser(port)  # only our proxy gets through
+        else:
+            self.server, self.proxy_secret = start_unguarded_viser(port), ""
         self.port = self.server.get_port()
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self._lock = threading.Lock()

@@ -10,8 +10,7 @@ import time
 import httpx
 import pytest
 
-from pliant.server.settings import Settings
-from pliant.web.embedded import EmbeddedServer
+from bench.serve import ServeProcess
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 pytestmark = pytest.mark.skipif(
@@ -32,24 +31,42 @@ FLAGS = [
 TOKEN = "browser-test-token"
 
 
-@pytest.fixture(scope="module", params=["sim", "sitl"])
-def server(request):
-    """The UI on the simulator, and on the SITL through the real drivers (it must work the same)."""
+@pytest.fixture(scope="module", params=["sim", "https", "sitl"])
+def server(request, tmp_path_factory):
+    """`pliant serve` (flight core and web front in their own processes) on the simulator, over
+    HTTPS with a self-signed certificate (accepted by chromium for this test only, by its public
+    key), and on the SITL through the real drivers (it must work the same)."""
     if request.param == "sim":
-        with EmbeddedServer(Settings(port=0, sim_surface_x_m=1.2, record_dir=""), TOKEN) as srv:
+        with ServeProcess(token=TOKEN, args=["--sim-surface-x", "1.2"]) as srv:
+            yield srv
+        return
+    if request.param == "https":
+        import ssl
+
+        from pliant.web.tls import self_signed
+
+        cert = self_signed(tmp_path_factory.mktemp("tls"), "127.0.0.1")
+        with ServeProcess(
+            token=TOKEN, args=["--tls-cert", str(cert.cert), "--tls-key", str(cert.key)]
+        ) as srv:
+            ctx = ssl.create_default_context(cafile=str(cert.cert))
+            ctx.check_hostname = False
+            srv.verify = ctx
+            srv.browser_flags = [f"--ignore-certificate-errors-spki-list={cert.spki_sha256_b64}"]  # type: ignore[attr-defined]
             yield srv
         return
     from pliant.hardware.sitl.process import SitlProcess
 
     with SitlProcess() as rig:  # in its own process, as the real devices are
-        s = Settings(port=0, record_dir="", fc=rig.fc_uri, arm=rig.arm_uri)
-        with EmbeddedServer(s, TOKEN) as srv:
+        with ServeProcess(token=TOKEN, args=["--fc", rig.fc_uri, "--arm", rig.arm_uri]) as srv:
             srv.rig = rig  # type: ignore[attr-defined]
             yield srv
 
 
 def _state(srv):
-    return httpx.get(f"{srv.url}/api/state", headers={"Authorization": f"Bearer {TOKEN}"}).json()
+    return httpx.get(
+        f"{srv.url}/api/state", headers={"Authorization": f"Bearer {TOKEN}"}, verify=srv.verify
+    ).json()
 
 
 def _wait(pred, timeout=6.0):
@@ -66,9 +83,11 @@ def test_browser_shows_the_robot_and_the_operator_controls_it(server, tmp_path):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)  # a fresh profile each launch
+        flags = FLAGS + getattr(server, "browser_flags", [])
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=flags)  # a fresh profile each launch
         page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(f"{server.url}/?token={TOKEN}")
+        assert "token=" not in page.url  # the token left the address bar (a cookie now)
         page.wait_for_selector("canvas", timeout=30000)
         page.get_by_text("Stiffness (N/m)").first.wait_for(timeout=30000)
         time.sleep(3.0)  # the scene streams in

@@ -162,7 +162,7 @@ def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):
         assert r["ok"] and r["id"] == 7
         ws.send_text('{"p_DE_m": [0, NaN, 0.1]}')
         assert ws.receive_json()["status"] == 422
-        ws.send_text("not json")
+        ws.send_text('{"p_DE_m": ["0", 0, 0.1]}')  # strings are not numbers
         assert ws.receive_json()["status"] == 422
         ws.send_text('{"p_DE_m": [0, 0, 0.1], "x": ' + "1" * 70000 + "}")
         assert ws.receive_json()["status"] == 413
@@ -173,3 +173,12 @@ def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):
         ws.send_text('{"heartbeat": true}')
         assert ws.receive_json()["ok"]
         assert not client.get("/api/state").json()["teleop"]["deadman_tripped"]
+        ws.send_text("not json")  # a malformed frame closes the socket cleanly, with a reason
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == 1007
+    with client.websocket_connect("/ws/teleop", headers={"Authorization": f"Bearer {TOKEN}"}) as ws:
+        ws.send_bytes(b"\x00\x01binary")
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == 1003 and "binary" in e.value.reason

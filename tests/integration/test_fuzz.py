@@ -114,10 +114,16 @@ def test_fuzz_every_http_endpoint(fuzz_app, data):
 )
 def test_fuzz_teleop_websocket(fuzz_app, frames):
     c, app, _, bad = fuzz_app
+    from starlette.websockets import WebSocketDisconnect
+
     with c.websocket_connect(f"/ws/teleop?token={TOKEN}") as ws:
         for f in frames:
             ws.send_text(f)
-            r = ws.receive_json()
+            try:
+                r = ws.receive_json()
+            except WebSocketDisconnect as exc:  # not JSON: a clean close with its reason
+                assert exc.code == 1007 and exc.reason, exc
+                break
             assert "ok" in r
     assert not bad, bad
 

@@ -39,7 +39,8 @@ def test_serve_prints_one_url_reads_env_and_stops_on_sigterm(tmp_path):
         h = {"Authorization": f"Bearer {token}"}
         assert httpx.get(f"http://127.0.0.1:{port}/api/state", headers=h).status_code == 200
         assert httpx.get(f"http://127.0.0.1:{port}/api/state").status_code == 401
-        assert httpx.get(f"http://127.0.0.1:{port}/?token={token}", follow_redirects=False).status_code == 307
+        r = httpx.get(f"http://127.0.0.1:{port}/?token={token}", follow_redirects=False)
+        assert r.status_code == 303 and r.headers["location"] == "/"
     finally:
         p.send_signal(signal.SIGTERM)
         rc = p.wait(15)

@@ -66,15 +66,23 @@ def wait_state(client, pred, timeout=5.0):
 
 
 def test_viser_proxy_needs_the_token(ui_client):
+    anon = {"Authorization": ""}
     with pytest.raises(WebSocketDisconnect) as exc:
-        with ui_client.websocket_connect("/viser?token=wrong", subprotocols=[PROTO]) as ws:
+        with ui_client.websocket_connect("/viser?token=wrong", subprotocols=[PROTO], headers=anon) as ws:
             ws.receive_bytes()
     assert exc.value.code == 4401
-    assert ui_client.get("/ui?token=wrong").status_code == 401
-    r = ui_client.get(f"/?token={TOKEN}", follow_redirects=False)
-    assert r.status_code == 307 and "websocket=" in r.headers["location"]
-    page = ui_client.get(f"/ui?token={TOKEN}")
-    assert page.status_code == 200 and "<html" in page.text.lower()
+    assert ui_client.get("/ui?token=wrong", headers=anon).status_code == 401
+    # the token in the address once: a cookie, and the token leaves the address bar
+    r = ui_client.get(f"/?token={TOKEN}", follow_redirects=False, headers=anon)
+    assert r.status_code == 303 and r.headers["location"] == "/"
+    assert r.headers["referrer-policy"] == "no-referrer"
+    cookie = r.headers["set-cookie"]
+    assert "HttpOnly" in cookie and "SameSite=strict" in cookie and TOKEN not in cookie
+    page = ui_client.get("/", headers=anon)  # the TestClient keeps the cookie
+    assert page.status_code == 200 and "websocket" in page.text and TOKEN not in page.text
+    assert "location.origin" in page.text  # the websocket address comes from the browser, not from Host
+    ui_page = ui_client.get("/ui", headers=anon)
+    assert ui_page.status_code == 200 and "<html" in ui_page.text.lower()
 
 
 def test_viser_gui_exists_and_slider_and_gizmo_reach_the_loop(ui_client):

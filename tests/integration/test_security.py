@@ -1,0 +1,413 @@
+"""Every way in, tried as an attacker on the same machine would, against `pliant serve` (flight core +
+web front) on the simulator and on the SITL through the real drivers.
+
+The listening sockets are enumerated from /proc for the server's processes (not a hand-kept list),
+the routes and websockets from the running app (``/api/routes``). Each attack must be refused, and
+the robot's state must show that nothing changed; a record made during the attacks must not contain
+either token.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import msgspec
+import pytest
+import viser
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from bench.serve import ServeProcess
+
+OP = "sec-operator-token-0123456789"
+VIEW = "sec-viewer-token-9876543210"
+PROTO = f"viser-v{viser.__version__}"
+
+
+# --- what is listening --------------------------------------------------------------------------
+
+
+def _socket_inodes(pid: int) -> set[int]:
+    out = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            out.add(int(target[8:-1]))
+    return out
+
+
+def _addr(hexaddr: str) -> tuple[str, int]:
+    ip_hex, port_hex = hexaddr.split(":")
+    raw = bytes.fromhex(ip_hex)
+    if len(raw) == 4:
+        ip = socket.inet_ntop(socket.AF_INET, raw[::-1])
+    else:
+        ip = socket.inet_ntop(socket.AF_INET6, b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4)))
+    return ip, int(port_hex, 16)
+
+
+def listening(pids: list[int]) -> list[tuple[str, str, int, int]]:
+    """(protocol, ip, port, pid) of every listening TCP socket and every unconnected bound UDP socket
+    of these processes, and every listening Unix socket (path or abstract name, port 0)."""
+    inodes = {i: pid for pid in pids for i in _socket_inodes(pid)}
+    found = []
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        with open(f"/proc/net/{proto}") as f:
+            next(f)
+            for line in f:
+                parts = line.split()
+                local, remote, state, inode = parts[1], parts[2], parts[3], int(parts[9])
+                if inode not in inodes:
+                    continue
+                if proto.startswith("tcp") and state != "0A":  # LISTEN
+                    continue
+                if proto.startswith("udp") and _addr(remote)[1] != 0:  # connected: not listening
+                    continue
+                ip, port = _addr(local)
+                found.append((proto, ip, port, inodes[inode]))
+    with open("/proc/net/unix") as f:
+        next(f)
+        for line in f:
+            parts = line.split()
+            flags, inode = int(parts[3], 16), int(parts[6])
+            if inode in inodes and flags & 0x10000:  # __SO_ACCEPTCON: listening
+                found.append(("unix", parts[7] if len(parts) > 7 else "", 0, inodes[inode]))
+    return found
+
+
+# --- the server ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module", params=["sim", "sitl"])
+def srv(request, tmp_path_factory):
+    rec = tmp_path_factory.mktemp(f"records-{request.param}")
+    env = {"PLIANT_VIEWER_TOKEN": VIEW, "PLIANT_ANON_RATE_LIMIT_PER_S": "20"}
+    if request.param == "sim":
+        with ServeProcess(token=OP, env=env, record_dir=rec) as s:
+            s.record_dir = rec  # type: ignore[attr-defined]
+            yield s
+        return
+    from pliant.hardware.sitl.process import SitlProcess
+
+    with SitlProcess() as rig:
+        with ServeProcess(
+            token=OP, env=env, record_dir=rec, args=["--fc", rig.fc_uri, "--arm", rig.arm_uri]
+        ) as s:
+            s.record_dir = rec  # type: ignore[attr-defined]
+            yield s
+
+
+KEYS = ("phase", "armed", "p_DE_ref", "p_WB_target", "pitch_ref_deg", "yaw_ref_deg", "compensate",
+        "arm_torque_enabled", "killed")  # fmt: skip
+
+
+def _robot(s: ServeProcess) -> dict:
+    st = s.state()
+    d = {k: st[k] for k in KEYS}
+    d["holder"] = st["control"]["holder"]
+    d["safety"] = st["safety"]["state"]
+    return d
+
+
+def _routes(s: ServeProcess) -> list[dict]:
+    r = httpx.get(f"{s.url}/api/routes", headers=s.headers)
+    assert r.status_code == 200
+    return r.json()
+
+
+H_OP = {"Authorization": f"Bearer {OP}"}
+H_VIEW = {"Authorization": f"Bearer {VIEW}"}
+
+
+def _concrete(path: str) -> str:
+    return path.replace("{mid}", "m1")
+
+
+# --- the attacks ---------------------------------------------------------------------------------
+
+
+def test_security_every_listening_socket_is_known_and_guarded(srv):
+    socks = listening([srv.core_pid, srv.front_pid])
+    tcp = [(ip, port) for proto, ip, port, _ in socks if proto.startswith("tcp")]
+    assert ("127.0.0.1", srv.port) in tcp
+    others = [(ip, port) for ip, port in tcp if port != srv.port]
+    assert others, "viser's loopback port should be listed too"
+    for ip, port in others:
+        assert ip == "127.0.0.1", f"{ip}:{port} listens beyond loopback"
+        # No token, then even both tokens: viser's port answers nobody but the proxy.
+        for q in ("", f"?token={OP}"):
+            r = httpx.get(f"http://127.0.0.1:{port}/{q}")
+            assert r.status_code == 403, (port, r.status_code, r.text[:80])
+            with pytest.raises(InvalidStatus) as e:
+                connect(f"ws://127.0.0.1:{port}/{q}", subprotocols=[PROTO], origin="https://evil.example",
+                        additional_headers=H_OP, open_timeout=5)  # fmt: skip
+            assert e.value.response.status_code == 403
+    # no Unix socket listens; UDP only for a flight-controller link the operator configured
+    assert not [x for x in socks if x[0] == "unix"], socks
+    for proto, ip, port, pid in socks:
+        if proto.startswith("udp"):
+            assert pid == srv.core_pid, (proto, ip, port)
+
+
+def test_security_every_http_route_refuses_what_it_should(srv):
+    before = _robot(srv)
+    routes = [r for r in _routes(srv) if r["kind"] == "http"]
+    paths = {r["path"] for r in routes}
+    assert {"/api/state", "/api/vehicle/kill", "/api/arm/target", "/viser"} - paths == {"/viser"}
+    for r in routes:
+        path = _concrete(r["path"])
+        for method in r["methods"]:
+            if method == "HEAD":
+                continue
+            url = f"{srv.url}{path}"
+            public = r["needs"] == "nothing"
+            for headers in ({}, {"Authorization": "Bearer wrong"}, {"Cookie": "pliant_auth=forged"}):
+                resp = httpx.request(method, url, headers=headers, content=b"{}")
+                if public:
+                    assert resp.status_code in (200, 401), (method, path, resp.status_code)
+                else:
+                    assert resp.status_code == 401, (method, path, headers, resp.status_code)
+            if method == "POST" and not public:
+                resp = httpx.post(url, headers=H_VIEW, json={})
+                assert resp.status_code == 403, (path, resp.status_code, resp.text)
+            # a forged Host never gets an answer that would build a URL from it
+            resp = httpx.request(method, url, headers={**H_OP, "Host": "evil.example"}, content=b"{}")
+            assert resp.status_code == 400, (method, path, resp.status_code)
+            assert resp.headers["referrer-policy"] == "no-referrer"
+    assert _robot(srv) == before
+
+
+COERCED = [
+    ("/api/arm/target", {"p_DE_m": ["0", 0, 0.12]}),
+    ("/api/arm/target", {"p_DE_m": [True, 0, 0.12]}),
+    ("/api/arm/height", {"height_mm": "150"}),
+    ("/api/arm/stiffness", {"k_N_per_m": "200"}),
+    ("/api/arm/stiffness", {"k_N_per_m": True}),
+    ("/api/arm/compensation", {"enabled": 1}),
+    ("/api/arm/compensation", {"enabled": "false"}),
+    ("/api/arm/torque", {"enabled": "true"}),
+    ("/api/ee/target", {"p_WE_m": [0, 0, "-1"]}),
+    ("/api/body/target", {"p_WB_m": [0, 0, "-1"]}),
+    ("/api/body/attitude", {"pitch_deg": "1"}),
+    ("/api/body/attitude", {"yaw_deg": True}),
+    ("/api/vehicle/takeoff", {"altitude_m": "1"}),
+    ("/api/vehicle/kill", {"confirm": 1}),
+    ("/api/vehicle/kill", {"confirm": "true"}),
+    ("/api/vehicle/reset", {"confirm": "yes"}),
+]
+
+
+def test_security_numbers_are_numbers_and_booleans_are_booleans(srv):
+    before = _robot(srv)
+    for path, body in COERCED:
+        r = httpx.post(f"{srv.url}{path}", headers=H_OP, json=body)
+        assert r.status_code == 422, (path, body, r.status_code, r.text)
+    assert _robot(srv) == before
+
+
+def _chunked(port: int, path: str, headers: dict[str, str], mb: float) -> tuple[int, int]:
+    """POST a chunked body of ``mb`` MB; returns (status, bytes sent before the answer came)."""
+    s = socket.create_connection(("127.0.0.1", port), timeout=10)
+    head = "".join(f"{k}: {v}\r\n" for k, v in headers.items())
+    s.sendall(f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n{head}"
+              f"Transfer-Encoding: chunked\r\n\r\n".encode())  # fmt: skip
+    chunk = b'{"p_DE_m": [0, 0, 0.1], "pad": "' + b"x" * 65000
+    sent = 0
+    s.setblocking(False)
+    answer = b""
+    try:
+        while sent < mb * 1e6:
+            try:
+                answer += s.recv(4096)
+            except BlockingIOError:
+                pass
+            if b"\r\n\r\n" in answer:
+                break
+            try:
+                s.sendall(f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n")
+                sent += len(chunk)
+            except BlockingIOError:
+                time.sleep(0.001)
+            except (BrokenPipeError, ConnectionResetError):
+                break
+        s.setblocking(True)
+        s.settimeout(10)
+        while b"\r\n\r\n" not in answer:
+            more = s.recv(4096)
+            if not more:
+                break
+            answer += more
+    except (ConnectionResetError, BrokenPipeError):
+        pass
+    finally:
+        s.close()
+    status = int(answer.split(b" ", 2)[1]) if answer.startswith(b"HTTP/1.1") else 0
+    return status, sent
+
+
+def test_security_chunked_oversize_bodies_are_cut_and_unauthenticated_ones_never_read(srv):
+    before = _robot(srv)
+    status, sent = _chunked(srv.port, "/api/arm/target", {}, mb=300)
+    assert status == 401 and sent < 20e6, (status, sent)  # answered long before the 300 MB were sent
+    status, sent = _chunked(srv.port, "/api/arm/target", {"Authorization": f"Bearer {OP}"}, mb=10)
+    assert status == 413, status
+    assert _robot(srv) == before
+
+
+def _ws_refused(url: str, **kw) -> int | None:
+    """The close code (or HTTP status) with which the server refuses a websocket."""
+    try:
+        with connect(url, open_timeout=5, **kw) as ws:
+            ws.recv(timeout=5)
+    except InvalidStatus as e:
+        return e.response.status_code
+    except Exception as e:  # noqa: BLE001 - closed by the server
+        rcvd = getattr(e, "rcvd", None)
+        return rcvd.code if rcvd is not None else -1
+    return None
+
+
+def test_security_every_websocket_refuses_foreign_origins_forged_hosts_and_bad_tokens(srv):
+    before = _robot(srv)
+    ws_paths = [r["path"] for r in _routes(srv) if r["kind"] == "websocket"]
+    assert set(ws_paths) == {"/viser", "/ws/state", "/ws/teleop"}
+    base = f"ws://127.0.0.1:{srv.port}"
+    for path in ws_paths:
+        kw = {"subprotocols": [PROTO]} if path == "/viser" else {}
+        assert _ws_refused(f"{base}{path}", **kw) is not None
+        assert _ws_refused(f"{base}{path}?token=wrong", **kw) is not None
+        assert (
+            _ws_refused(f"{base}{path}", additional_headers={"Cookie": "pliant_auth=forged"}, **kw)
+            is not None
+        )
+        # a valid token from a foreign page: refused
+        assert _ws_refused(f"{base}{path}?token={OP}", origin="https://evil.example", **kw) is not None
+        assert (
+            _ws_refused(f"{base}{path}", additional_headers={**H_OP, "Host": "evil.example"}, **kw)
+            is not None
+        )
+    assert _ws_refused(f"{base}/ws/teleop?token={VIEW}") is not None  # viewers cannot teleoperate
+    # binary and malformed frames get a clean close with a code and a reason
+    for path in ("/ws/teleop", "/ws/state"):
+        for frame, code in ((b"\x00\x01\x02", 1003), ("not json {", 1007)):
+            with connect(
+                f"{base}{path}", additional_headers=H_OP, origin=f"http://127.0.0.1:{srv.port}"
+            ) as ws:
+                ws.send(frame)
+                t_end = time.monotonic() + 10
+                while time.monotonic() < t_end:
+                    try:
+                        ws.recv(timeout=1)
+                    except TimeoutError:
+                        continue
+                    except Exception:  # noqa: BLE001 - closed
+                        break
+                assert ws.close_code == code, (path, frame, ws.close_code, ws.close_reason)
+                assert ws.close_reason
+    # the same-origin browser path works
+    with connect(f"{base}/ws/state?token={VIEW}", origin=f"http://127.0.0.1:{srv.port}") as ws:
+        assert json.loads(ws.recv(timeout=5))["seq"] > 0
+    assert _robot(srv) == before
+
+
+def test_security_a_viewer_through_the_ui_cannot_command(srv):
+    before = _robot(srv)
+    with connect(f"ws://127.0.0.1:{srv.port}/viser?token={VIEW}", subprotocols=[PROTO], max_size=None) as ws:
+        ws.send(msgspec.msgpack.encode({"type": "ViewerCameraMessage", "wxyz": (1.0, 0, 0, 0), "position": (2.0, 2, 2),
+                                        "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 600,
+                                        "image_width": 800, "look_at": (0.0, 0, 0), "up_direction": (0.0, 0, 1)}))  # fmt: skip
+        for uuid in ("x",):  # crafted GUI and gizmo frames: dropped by the proxy
+            ws.send(
+                msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": 1}})
+            )
+        ws.send(msgspec.msgpack.encode({"type": "TransformControlsUpdateMessage", "name": "/ned/ee_target",
+                                        "wxyz": (1.0, 0, 0, 0), "position": (1.0, 1.0, -1.0)}))  # fmt: skip
+    assert _robot(srv) == before
+
+
+def test_security_idle_and_slowloris_connections_are_closed(srv):
+    socks = []
+    for _ in range(20):
+        s = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
+        socks.append(s)
+    slow = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
+    slow.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # never finishes its headers
+
+    def closed(s: socket.socket) -> bool:
+        s.settimeout(30)
+        try:
+            while s.recv(1024):
+                pass
+            return True
+        except (ConnectionResetError, TimeoutError):
+            return False
+
+    results = []
+    threads = [threading.Thread(target=lambda s=s: results.append(closed(s))) for s in [*socks, slow]]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert results.count(True) == len(socks) + 1, results  # every one closed by the server
+    # and the server still answers
+    assert httpx.get(f"{srv.url}/api/health").status_code == 200
+
+
+def test_security_a_flood_without_a_token_never_refuses_the_operators_kill_and_land(srv):
+    stop = threading.Event()
+    sent = [0]
+
+    def flood() -> None:
+        with httpx.Client(base_url=srv.url, timeout=10) as c:
+            while not stop.is_set():
+                try:
+                    c.post("/api/vehicle/kill", json={"confirm": True})
+                    sent[0] += 1
+                except httpx.HTTPError:
+                    pass
+
+    floods = [threading.Thread(target=flood, daemon=True) for _ in range(6)]
+    for t in floods:
+        t.start()
+    time.sleep(1.0)  # the flood is on
+    codes = []
+    try:
+        with httpx.Client(base_url=srv.url, headers=H_OP, timeout=10) as c:
+            for i in range(30):
+                r = (
+                    c.post("/api/vehicle/land")
+                    if i % 2
+                    else c.post("/api/vehicle/kill", json={"confirm": True})
+                )
+                codes.append(r.status_code)
+    finally:
+        stop.set()
+        for t in floods:
+            t.join(15)
+    assert 429 not in codes and all(c in (200, 409) for c in codes), codes
+    assert sent[0] > 100  # the flood really ran
+    with httpx.Client(base_url=srv.url, headers=H_OP) as c:  # put the robot back for the next tests
+        assert c.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
+
+
+def test_security_no_token_is_ever_written_to_a_record(srv):
+    # Make sure something was recorded (commands with the tokens in their requests included).
+    with httpx.Client(base_url=srv.url, headers=H_OP) as c:
+        c.post("/api/arm/stiffness", json={"k_N_per_m": 200})
+    srv.wait_state(lambda s: s["recorder"]["written"] > 10)
+    srv.stop()
+    files = [p for p in Path(srv.record_dir).iterdir() if p.is_file()]  # type: ignore[attr-defined]
+    assert any(p.suffix == ".mcap" for p in files)
+    for p in files:
+        data = p.read_bytes()
+        for token in (OP, VIEW):
+            assert token.encode() not in data, (p.name, "contains a token")

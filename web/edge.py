@@ -1,0 +1,267 @@
+"""The web front's edge: the first thing every HTTP request and websocket meets (pure ASGI).
+
+In order, before any route runs and before any body is read:
+
+1. **Host**: only names this server answers to (the address the connection arrived on, loopback
+   names, this machine's host name, ``allowed_hosts``): a DNS-rebinding page gets 400.
+2. **Who**: the credential (bearer, cookie, ``?token=`` on pages and websockets) is checked; a
+   protected route without a valid one gets 401 (a websocket: close 4401) at once: the body, however
+   long, is never read.
+3. **Origin**: a websocket from a foreign Origin is closed (4403), and so is a cookie-authenticated
+   state-changing request (403): same origin by default, ``allowed_origins`` for other cases.
+4. **Rate**: one bucket per credential (operator, viewer) and one small bucket for everything
+   unauthenticated, so a flood without a token cannot starve the operator; the operator's kill, land
+   and disarm are never refused by a rate limit.
+5. **Size**: the body is read here, counting the bytes actually received (chunked too), up to
+   ``max_message_bytes`` (413) and within ``body_timeout_s`` (408), then handed to the route.
+
+Every response carries ``Referrer-Policy: no-referrer``, ``X-Content-Type-Options: nosniff`` and a
+same-origin framing policy (and ``Strict-Transport-Security`` behind TLS).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import time
+from collections.abc import Awaitable, Callable, MutableMapping
+from typing import Any
+
+from pliant.web.auth import Role, Tokens, identify
+
+Scope = MutableMapping[str, Any]
+Message = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[Message]]
+Send = Callable[[Message], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+#: routes anybody may reach (the login page handles ``?token=`` itself)
+PUBLIC = frozenset({"/", "/signin", "/api/health", "/favicon.ico"})
+#: where ``?token=`` is accepted (pages a browser opens, websockets); the API wants a header or cookie
+QUERY_TOKEN_OK = ("/", "/ui", "/docs", "/openapi.json", "/viser", "/ws/")
+#: an operator's safety commands: never refused by a rate limit
+NEVER_LIMITED = frozenset({"/api/vehicle/kill", "/api/vehicle/land", "/api/vehicle/disarm"})
+UNSAFE = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+SECURITY_HEADERS = [
+    (b"referrer-policy", b"no-referrer"),
+    (b"x-content-type-options", b"nosniff"),
+    (b"x-frame-options", b"SAMEORIGIN"),
+]
+
+
+class Bucket:
+    """A token bucket: ``rate`` per second sustained, ``burst`` at once."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate, self.burst = rate, burst
+        self.level, self.t = burst, time.monotonic()
+        self.refused = 0
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.level = min(self.burst, self.level + (now - self.t) * self.rate)
+        self.t = now
+        if self.level < 1.0:
+            self.refused += 1
+            return False
+        self.level -= 1.0
+        return True
+
+
+def _headers(scope: Scope) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for k, v in scope.get("headers", []):
+        key = k.decode("latin-1").lower()
+        if key not in out:  # the first occurrence wins (no header smuggling by repetition)
+            out[key] = v.decode("latin-1")
+    return out
+
+
+def host_name(host_header: str) -> str:
+    h = host_header.strip().lower()
+    if h.startswith("["):  # [v6]:port
+        return h[1 : h.find("]")] if "]" in h else h
+    return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
+
+
+class Edge:
+    def __init__(
+        self,
+        app: ASGIApp,
+        tokens: Tokens,
+        max_body_bytes: int,
+        rate_per_s: float,
+        anon_rate_per_s: float,
+        allowed_hosts: list[str],
+        allowed_origins: list[str],
+        body_timeout_s: float = 10.0,
+        hsts: bool = False,
+    ) -> None:
+        self.app = app
+        self.tokens = tokens
+        self.max_body = max_body_bytes
+        self.body_timeout_s = body_timeout_s
+        self.hsts = hsts
+        self.buckets = {
+            Role.OPERATOR: Bucket(rate_per_s, 2 * rate_per_s),
+            Role.VIEWER: Bucket(rate_per_s, 2 * rate_per_s),
+            None: Bucket(anon_rate_per_s, 2 * anon_rate_per_s),
+        }
+        me = socket.gethostname().lower()
+        self.hosts = {"localhost", "127.0.0.1", "::1", me, f"{me}.local", socket.getfqdn().lower()}
+        self.hosts |= {h.lower() for h in allowed_hosts}
+        self.any_host = "*" in allowed_hosts
+        self.origins = {o.rstrip("/").lower() for o in allowed_origins}
+
+    # --- checks -------------------------------------------------------------------------------
+
+    def host_ok(self, scope: Scope, headers: dict[str, str]) -> bool:
+        if self.any_host:
+            return True
+        name = host_name(headers.get("host", ""))
+        if not name:
+            return False
+        server = scope.get("server")
+        return name in self.hosts or (server is not None and name == str(server[0]).lower())
+
+    def origin_ok(self, scope: Scope, headers: dict[str, str]) -> bool:
+        origin = headers.get("origin")
+        if origin is None:
+            return True  # not a browser (browsers always send Origin on websockets and unsafe requests)
+        o = origin.rstrip("/").lower()
+        if o in self.origins:
+            return True
+        scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme", "http"), scope.get("scheme", "http"))
+        return o == f"{scheme}://{headers.get('host', '').lower()}"
+
+    # --- ASGI ---------------------------------------------------------------------------------
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        kind = scope["type"]
+        if kind == "http":
+            await self._http(scope, receive, send)
+        elif kind == "websocket":
+            await self._websocket(scope, receive, send)
+        else:
+            await self.app(scope, receive, send)
+
+    async def _websocket(self, scope: Scope, receive: Receive, send: Send) -> None:
+        headers = _headers(scope)
+
+        async def close(code: int, reason: str) -> None:
+            await receive()  # websocket.connect
+            await send({"type": "websocket.close", "code": code, "reason": reason})
+
+        if not self.host_ok(scope, headers):
+            return await close(4400, "unknown Host")
+        if not self.origin_ok(scope, headers):
+            return await close(4403, "foreign Origin")
+        role, how = identify(self.tokens, headers, scope.get("query_string", b""), allow_query=True)
+        if role is None:
+            return await close(4401, "missing or wrong token")
+        scope.setdefault("state", {})["pliant_role"] = role
+        await self.app(scope, receive, send)
+
+    async def _http(self, scope: Scope, receive: Receive, send: Send) -> None:
+        headers = _headers(scope)
+        path: str = scope.get("path", "")
+        method: str = scope.get("method", "GET")
+        send = self._with_headers(send)
+        if not self.host_ok(scope, headers):
+            return await _reply(send, 400, {"detail": "unknown Host: use the address pliant printed"})
+        allow_query = path == "/" or any(path.startswith(p) for p in QUERY_TOKEN_OK[1:])
+        role, how = identify(self.tokens, headers, scope.get("query_string", b""), allow_query=allow_query)
+        if role is None and path not in PUBLIC:
+            return await _reply(send, 401, {"detail": "missing or wrong token (send 'Authorization: Bearer <token>')"},
+                                [(b"www-authenticate", b"Bearer")])  # fmt: skip
+        if how == "cookie" and method in UNSAFE and not self.origin_ok(scope, headers):
+            return await _reply(send, 403, {"detail": "foreign Origin"})
+        exempt = role == Role.OPERATOR and path in NEVER_LIMITED
+        if not exempt and (path.startswith("/api/") or role is None) and not self.buckets[role].take():
+            return await _reply(
+                send, 429, {"detail": "rate limit: too many requests"}, [(b"retry-after", b"1")]
+            )
+        scope.setdefault("state", {})["pliant_role"] = role
+        scope["state"]["pliant_auth"] = how
+        cl = headers.get("content-length")
+        if cl is not None and (not cl.isdigit() or int(cl) > self.max_body):
+            return await _reply(send, 413, {"detail": f"request body over {self.max_body} bytes"})
+        try:
+            body = await asyncio.wait_for(self._read_body(receive), self.body_timeout_s)
+        except _TooLarge:
+            return await _reply(send, 413, {"detail": f"request body over {self.max_body} bytes"})
+        except TimeoutError:
+            return await _reply(
+                send, 408, {"detail": f"request body not received within {self.body_timeout_s:.0f} s"}
+            )
+        except _Disconnected:
+            return
+        sent = False
+
+        async def replay() -> Message:
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+    async def _read_body(self, receive: Receive) -> bytes:
+        chunks: list[bytes] = []
+        n = 0
+        while True:
+            msg = await receive()
+            if msg["type"] == "http.disconnect":
+                raise _Disconnected
+            b = msg.get("body", b"")
+            n += len(b)
+            if n > self.max_body:
+                raise _TooLarge
+            chunks.append(b)
+            if not msg.get("more_body", False):
+                return b"".join(chunks)
+
+    def _with_headers(self, send: Send) -> Send:
+        extra = list(SECURITY_HEADERS)
+        if self.hsts:
+            extra.append((b"strict-transport-security", b"max-age=31536000"))
+
+        async def wrapped(msg: Message) -> None:
+            if msg["type"] == "http.response.start":
+                have = {k.lower() for k, _ in msg.get("headers", [])}
+                msg = dict(msg)
+                msg["headers"] = list(msg.get("headers", [])) + [(k, v) for k, v in extra if k not in have]
+            await send(msg)
+
+        return wrapped
+
+
+class _TooLarge(Exception):
+    pass
+
+
+class _Disconnected(Exception):
+    pass
+
+
+async def _reply(
+    send: Send, status: int, body: dict[str, Any], headers: list[tuple[bytes, bytes]] | None = None
+) -> None:
+    data = json.dumps(body).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(data)).encode()),
+                (b"cache-control", b"no-store"),
+                (b"connection", b"close"),
+                *(headers or []),
+            ],  # fmt: skip
+        }
+    )
+    await send({"type": "http.response.body", "body": data})
