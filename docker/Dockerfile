@@ -3,7 +3,7 @@
 FROM python:3.11-slim-bookworm
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
-    PLIANT_HOST=0.0.0.0 PLIANT_PORT=8000 PLIANT_RECORD_DIR=/data/records
+    PLIANT_HOST=0.0.0.0 PLIANT_PORT=8000 PLIANT_RECORD_DIR=/data/records PLIANT_TLS_DIR=/data/tls
 # numpy, matplotlib and msgspec ship arm64 wheels; gcc covers the rest.
 RUN apt-get update && apt-get install -y --no-install-recommends gcc && rm -rf /var/lib/apt/lists/*
 RUN useradd --create-home --uid 1000 pliant && mkdir -p /data/records && chown -R pliant /data
@@ -18,7 +18,8 @@ RUN pip install --no-cache-dir . && apt-get purge -y gcc && apt-get autoremove -
 USER pliant
 EXPOSE 8000
 VOLUME ["/data"]
-HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,os; urllib.request.urlopen('http://127.0.0.1:%s/api/health' % os.environ.get('PLIANT_PORT','8000'))"
+# The link is HTTPS (self-signed certificate kept in /data/tls, or PLIANT_TLS_CERT/KEY): the check skips verification.
+HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,os,ssl; urllib.request.urlopen('https://127.0.0.1:%s/api/health' % os.environ.get('PLIANT_PORT','8000'), context=ssl._create_unverified_context())"
 # The token comes from PLIANT_TOKEN, or from a file (a compose/docker secret) via the entrypoint.
 ENTRYPOINT ["python", "-m", "pliant.container"]
 CMD ["serve"]

@@ -12,7 +12,9 @@ services:
       - /dev/ttyUSB0:/dev/ttyUSB0     # Dynamixel bus (XL-330 x 3)
     group_add: [dialout]
     environment:
-      PLIANT_HOST: 0.0.0.0
+      PLIANT_HOST: 0.0.0.0               # beyond loopback: HTTPS (self-signed in /data/tls, fingerprint printed)
+      PLIANT_TLS_DIR: /data/tls
+      # PLIANT_TLS_CERT: /data/tls/my.crt  # or a certificate of your own, with PLIANT_TLS_KEY
       PLIANT_FC: serial:///dev/ttyACM0:921600
       PLIANT_ARM: dynamixel:///dev/ttyUSB0?baud=1000000&ids=1,2,3
       PLIANT_FC_MODE: setpoint          # the Pixhawk runs the pose loop; "actuator" for custom firmware
