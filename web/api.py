@@ -297,11 +297,17 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
     @r.websocket("/ws/teleop")
     async def ws_teleop(ws: WebSocket) -> None:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
-        ``{"heartbeat": true}`` (``"id"`` is echoed). Each gets exactly one answer
-        ``{"ok": .., "seq": .., "id": .., ...}`` with the flight core's outcome (``superseded`` when a
-        newer target took its place first). The connection is an operator session: only the control
-        holder's messages are applied and feed the deadman; no valid message from the holder for
-        the deadman time, or the holder's socket closing, holds the robot. Operator only."""
+        ``{"height_mm": h}`` or ``{"heartbeat": true}`` (``"id"`` is echoed). Each gets exactly one
+        answer ``{"ok": .., "seq": .., "id": .., ...}`` with the flight core's outcome
+        (``superseded`` when a newer target took its place first). The connection is an operator
+        session: only the control holder's messages are applied and feed the deadman; no valid
+        message from the holder for the deadman time, or the holder's socket closing, holds the
+        robot. Operator only.
+
+        ``?client=console`` (the operator console, web/operator_console.py): the session is labelled
+        ``console`` and the first message the socket sends is ``{"hello": {"session", "key", ...}}``,
+        the key by which the page's 3D view and clicks join this session; the socket also carries
+        ``{"notice": {...}}`` messages to the page (a refusal the UI proxy made)."""
         role = ws_role(ws)
         if role is None:
             await ws.close(code=4401, reason="missing or wrong token")
@@ -313,7 +319,8 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         lk: CoreLink = ws.app.state.link
         s = ws.app.state.settings
         limit = s.max_message_bytes
-        o = await lk.call(m.OpenSession, label="teleop", role="operator")
+        console = ws.query_params.get("client") == "console"
+        o = await lk.call(m.OpenSession, label="console" if console else "teleop", role="operator")
         if not o.ok:
             await ws.close(code=1011, reason=o.message[:120])
             return
@@ -326,6 +333,13 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                 out.put_nowait(d)
             except asyncio.QueueFull:
                 pass  # the client does not read its answers
+
+        key = ""
+        keys = getattr(ws.app.state, "console_sessions", None)
+        if console and keys is not None:
+            key = keys.issue(sid, reply)
+            reply({"hello": {"session": sid, "key": key, "label": "console", "holder": o.applied.get("holder", 0),
+                             "deadman_s": s.deadman_s}})  # fmt: skip
 
         async def writer() -> None:
             while True:
@@ -373,7 +387,12 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                     continue
                 if msg.takeover:
                     o = await lk.call(m.TakeControl, session=sid)
-                    if not o.ok or (msg.p_DE_m is None and msg.p_WE_m is None and not msg.heartbeat):
+                    if not o.ok or (
+                        msg.p_DE_m is None
+                        and msg.p_WE_m is None
+                        and msg.height_mm is None
+                        and not msg.heartbeat
+                    ):
                         reply(
                             {"ok": o.ok, "seq": seq, "id": msg.id, "status": o.status, "message": o.message}
                         )
@@ -384,6 +403,8 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                     cls, fields = m.ArmTarget, {"p_DE": tuple(msg.p_DE_m)}
                 elif msg.p_WE_m is not None:
                     cls, fields = m.EeTarget, {"p_WE": tuple(msg.p_WE_m), "mode": msg.mode}
+                elif msg.height_mm is not None:
+                    cls, fields = m.ArmHeight, {"height_mm": msg.height_mm}
                 else:
                     cls, fields = m.TeleopBeat, {}
                 # A teleop target older than the deadman time is stale: its deadline.
@@ -392,6 +413,8 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
+            if key and keys is not None:
+                keys.revoke(key)  # the page's 3D view and clicks end with its session
             lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
             wtask.cancel()
 
@@ -421,6 +444,9 @@ class TeleopIn(_In):
     p_DE_m: Vec3 | None = None
     p_WE_m: Vec3 | None = None
     mode: Literal["auto", "arm", "body"] = "auto"
+    height_mm: Finite | None = Field(
+        None, description="arm height along z_D, mm (the lateral offset is kept)"
+    )
     heartbeat: StrictBool | None = None
     takeover: StrictBool | None = Field(None, description="take control from the operator who holds it")
     id: StrictInt | None = Field(None, description="echoed back, for latency measurement")

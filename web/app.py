@@ -5,10 +5,13 @@ The front holds no robot state: it talks to the flight core through one channel
 notebooks and benchmarks (:func:`create_app` without a link) the lifespan starts a
 :class:`~pliant.server.core.FlightCore` in this process, on the same channel.
 
-The UI is viser, which runs its own HTTP/websocket server; it listens on loopback only and is reached
-through this app: ``/`` checks the token and redirects to ``/ui``, which serves viser's bundled client
-pointed (``?websocket=``) at ``/viser``, a websocket proxy that checks the token before it connects
-upstream. Nothing but ``/api/health`` answers without the token.
+The UI: ``/`` is the operator console (web/operator_console.py, files in web/console/), a page of
+our own that draws the status bar, alerts, controls, teleop and plots from ``/ws/state`` and the
+HTTP API, and embeds the 3D view: viser, which runs its own HTTP/websocket server on loopback only
+and is reached through this app. ``/ui`` serves viser's bundled client pointed (``?websocket=``) at
+``/viser``, a websocket proxy that checks the credential before it connects upstream, joins the
+console page's operator session (``?session_key=``) and holds the operator lock for the 3D view.
+Nothing but ``/api/health`` and the sign-in page answers without the token.
 """
 
 from __future__ import annotations
@@ -30,12 +33,20 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from pliant.control.params import default_params, load_params
 from pliant.server import messages as m
 from pliant.server.settings import Settings
+from pliant.web.alerts import AlertLog
 from pliant.web.api import make_router, make_ws_router, validation_error_handler
-from pliant.web.auth import COOKIE, Role, Tokens, is_gui_click, viewer_may_send
+from pliant.web.auth import COOKIE, VIEWER_ALLOWED_VISER_MESSAGES, Role, Tokens
 from pliant.web.commands import Commands
 from pliant.web.edge import PUBLIC, Edge
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner
+from pliant.web.operator_console import (
+    CSP,
+    ConsoleSessions,
+    console_config,
+    console_page,
+    make_console_router,
+)
 from pliant.web.viser_guard import HEADER
 
 log = logging.getLogger("pliant")
@@ -44,7 +55,7 @@ log = logging.getLogger("pliant")
 class _RedactToken(logging.Filter):
     """Tokens never reach a log line (uvicorn's access log prints query strings)."""
 
-    _re = re.compile(r"(token=)[^&\s\"']+", re.IGNORECASE)
+    _re = re.compile(r"((?:session_key|token)=)[^&\s\"']+", re.IGNORECASE)
     _bearer = re.compile(r"(bearer\s+)\S+", re.IGNORECASE)
 
     def filter(self, record: logging.LogRecord) -> bool:
@@ -116,6 +127,7 @@ def create_app(
         app.state.commands = commands
         app.state.missions = MissionRunner(commands.with_origin("mission"))
         beat = asyncio.get_running_loop().create_task(lk.beat_forever())
+        watch = asyncio.get_running_loop().create_task(_feed_alerts(lk, app.state.alerts))
         app.state.ui = None
         if s.ui:
             from pliant.web.ui import OperatorUI
@@ -127,12 +139,15 @@ def create_app(
                 app.state.missions,
                 asyncio.get_running_loop(),
                 port=s.viser_port,
+                panels=False,  # the console page draws the panels
+                alerts=app.state.alerts,
             )
         lk.ready()
         try:
             yield
         finally:
             beat.cancel()
+            watch.cancel()
             await app.state.missions.stop()
             if app.state.ui is not None:
                 app.state.ui.stop()
@@ -155,10 +170,14 @@ def create_app(
     app.state.settings = s
     app.state.params = params
     app.state.token = tokens.operator
+    app.state.console_sessions = ConsoleSessions()
+    app.state.alerts = AlertLog(params)
+    console_cfg = console_config(s, params)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.state.tokens = tokens
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
+    app.include_router(make_console_router())
     # The edge (host, credential, Origin, rate and size checks) wraps everything, before any body.
     app.add_middleware(
         Edge,
@@ -225,7 +244,10 @@ def create_app(
             )
             resp.headers["Cache-Control"] = "no-store"
             return resp
-        return HTMLResponse(_LAUNCH_PAGE, headers={"Cache-Control": "no-store"})
+        return HTMLResponse(
+            console_page(r, console_cfg),
+            headers={"Cache-Control": "no-store", "Content-Security-Policy": CSP},
+        )
 
     @app.post("/signin", include_in_schema=False)
     async def signin(request: Request) -> Response:
@@ -249,21 +271,34 @@ def create_app(
 
     @app.websocket("/viser")
     async def viser_proxy(ws: WebSocket) -> None:
+        """The 3D view. ``?session_key=`` (an operator's console page) joins that page's operator
+        session; an operator without one opens a session of its own (label ``browser``); a viewer
+        has none. The lock is held here: see :func:`proxy_websocket`."""
         r = ws.scope["state"]["pliant_role"]
         ui_ = ws.app.state.ui
         if ui_ is None:
             await ws.close(code=4404, reason="UI disabled")
             return
         lk: CoreLink = ws.app.state.link
-        sid = 0
-        if r == Role.OPERATOR:
+        keys: ConsoleSessions = ws.app.state.console_sessions
+        key = ws.query_params.get("session_key") or ""
+        sid, own, ended = 0, False, None
+        if r == Role.OPERATOR and key:
+            sid = keys.resolve(key)
+            if not sid:
+                await ws.close(code=4409, reason="this console's session has ended: reload the page")
+                return
+            ended = keys.attach(key)
+        elif r == Role.OPERATOR:
             o = await lk.call(m.OpenSession, label="browser", role="operator")
-            sid = int(o.applied.get("session", 0)) if o.ok else 0
+            sid, own = (int(o.applied.get("session", 0)) if o.ok else 0), True
         try:
             await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=r == Role.VIEWER, link=lk, sid=sid,
-                                  takeover_uuid=ui_.takeover_uuid, secret=ui_.proxy_secret)  # fmt: skip
+                                  secret=ui_.proxy_secret, ui=ui_, pages=keys, ended=ended)  # fmt: skip
         finally:
-            if sid:
+            if ended is not None:
+                keys.detach(key, ended)
+            if own and sid:
                 lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
 
     return app
@@ -286,13 +321,6 @@ or enter the token:</p><!--msg-->
 <form method="post" action="/signin"><input name="token" type="password" autocomplete="off" size="40">
 <button type="submit">Sign in</button></form>"""
 
-# The operator page: the websocket address comes from the browser's own location (never from a
-# request's Host header), and the page carries no token.
-_LAUNCH_PAGE = """<!doctype html><meta charset="utf-8"><meta name="referrer" content="no-referrer">
-<title>pliant</title><script>
-location.replace("/ui?websocket=" + encodeURIComponent(location.origin.replace(/^http/, "ws") + "/viser"));
-</script>"""
-
 
 def _viser_index() -> str:
     import viser
@@ -307,20 +335,33 @@ async def proxy_websocket(
     viewer: bool = False,
     link: CoreLink | None = None,
     sid: int = 0,
-    takeover_uuid: str = "",
     secret: str = "",
+    ui: Any = None,
+    pages: ConsoleSessions | None = None,
+    ended: asyncio.Event | None = None,
 ) -> None:
     """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol.
-    For a viewer, and for an operator who does not hold control, only camera messages go upstream
-    (GUI and gizmo frames are dropped); an operator's click on "Take control" takes it over."""
+
+    The upstream request names the connection's role and session (:data:`~pliant.web.ui.ROLE_HEADER`,
+    :data:`~pliant.web.ui.SESSION_HEADER`), so the 3D view knows which browser is an operator's.
+    From a viewer, and from an operator whose session does not hold control, only camera messages
+    and clicks on view settings (``ui.view_uuids``: camera follow, reset view) go upstream; their
+    GUI and gizmo frames are dropped, and an operator is told why, in its 3D view and on its
+    console page (at most once a second). ``ended`` set: the page's session closed, so does this."""
+    import msgspec
     import websockets
 
+    from pliant.web.ui import ROLE_HEADER, SESSION_HEADER
+
     protos = list(ws.scope.get("subprotocols") or [])
+    headers = {ROLE_HEADER: "viewer" if viewer else "operator", SESSION_HEADER: str(0 if viewer else sid)}
+    if secret:
+        headers[HEADER] = secret
     try:
         up = await websockets.connect(
             f"ws://127.0.0.1:{port}",
             subprotocols=protos or None,  # type: ignore[arg-type]
-            additional_headers={HEADER: secret} if secret else None,
+            additional_headers=headers,
             max_size=None,
             compression=None,
             open_timeout=5,
@@ -330,6 +371,23 @@ async def proxy_websocket(
         await ws.close(code=1011, reason=f"UI backend unavailable: {type(exc).__name__}")
         return
     await ws.accept(subprotocol=up.subprotocol)
+    last_notice = 0.0
+
+    def refuse(kind: str) -> None:
+        nonlocal last_notice
+        if viewer or not sid or kind not in _COMMAND_FRAMES:
+            return
+        now = time.monotonic()
+        if now - last_notice < 1.0:
+            return
+        last_notice = now
+        why = _refusal(link, sid)
+        if ui is not None:
+            ui.refused(sid, why)
+        if pages is not None:
+            pages.push(
+                sid, {"notice": {"severity": "warning", "source": "3D view", "text": f"Refused: {why}"}}
+            )
 
     async def client_to_viser() -> None:
         while True:
@@ -344,10 +402,10 @@ async def proxy_websocket(
             if len(data) > max_bytes:  # oversize: drop it (viser's client messages are small)
                 continue
             if viewer or not _holds(link, sid):
-                if not viewer and link is not None and sid and is_gui_click(data, takeover_uuid):
-                    await link.call(m.TakeControl, session=sid)
-                    continue
-                if not viewer_may_send(data):
+                kind, uuid = _frame_kind(data, msgspec)
+                view_only = kind == "GuiUpdateMessage" and ui is not None and uuid in ui.view_uuids
+                if kind not in VIEWER_ALLOWED_VISER_MESSAGES and not view_only:
+                    refuse(kind)
                     continue
             await up.send(data)
 
@@ -359,6 +417,8 @@ async def proxy_websocket(
                 await ws.send_text(frame)
 
     tasks = [asyncio.create_task(client_to_viser()), asyncio.create_task(viser_to_client())]
+    if ended is not None:
+        tasks.append(asyncio.create_task(ended.wait()))
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
@@ -371,4 +431,47 @@ async def proxy_websocket(
             with contextlib.suppress(Exception):
                 await up.close()
             with contextlib.suppress(Exception):
-                await ws.close()
+                if ended is not None and ended.is_set():
+                    await ws.close(code=4409, reason="this console's session has ended: reload the page")
+                else:
+                    await ws.close()
+
+
+#: viser frames that are a person commanding (a click, a gizmo drag): refused visibly when dropped
+_COMMAND_FRAMES = frozenset(
+    {"GuiUpdateMessage", "TransformControlsDragStartMessage", "TransformControlsUpdateMessage"}
+)
+
+
+def _frame_kind(data: bytes | str, msgspec: Any) -> tuple[str, str]:
+    """(type, uuid) of a viser client frame ("" when it is not one)."""
+    if isinstance(data, str):
+        return "", ""
+    try:
+        msg = msgspec.msgpack.decode(data)
+    except Exception:  # noqa: BLE001 - undecodable: dropped
+        return "", ""
+    if not isinstance(msg, dict):
+        return "", ""
+    kind, uuid = msg.get("type"), msg.get("uuid")
+    return (kind if isinstance(kind, str) else ""), (uuid if isinstance(uuid, str) else "")
+
+
+def _refusal(link: CoreLink | None, sid: int) -> str:
+    try:
+        c = link.snapshot().control if link is not None else None
+    except Exception:  # noqa: BLE001
+        c = None
+    if c is None or not c.holder:
+        return "nobody holds control: take control first (status bar)"
+    return f"control is held by {c.label} #{c.holder}, not by this console: take control first (status bar)"
+
+
+async def _feed_alerts(link: CoreLink, alerts: AlertLog, rate_hz: float = 20.0) -> None:
+    """Every snapshot the front reads goes through the alert log (at ``rate_hz``)."""
+    while not link.closed.is_set():
+        try:
+            alerts.update(link.snapshot())
+        except Exception:  # noqa: BLE001 - no state yet, or one bad snapshot: the next one
+            pass
+        await asyncio.sleep(1.0 / rate_hz)

@@ -65,17 +65,36 @@ class GuardedH11Protocol(H11Protocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._cancel_header_timer()
+        self._release()
+        super().connection_lost(exc)
+
+    def _release(self) -> None:
         if getattr(self, "_counted", False):
             self._counted = False
             self.per_client[self._peer] -= 1
             if self.per_client[self._peer] <= 0:
                 del self.per_client[self._peer]
-        super().connection_lost(exc)
 
     def data_received(self, data: bytes) -> None:
         super().data_received(data)
         if self.cycle is not None and not self.cycle.response_complete:
             self._cancel_header_timer()  # a request's headers are complete: it is being served
+
+    def handle_websocket_upgrade(self, event: Any) -> None:
+        # uvicorn upgrades before it starts a request cycle, so the header timer armed for this
+        # request would close the websocket header_timeout_s later: an upgraded connection is being
+        # served. It leaves this protocol (uvicorn's websocket protocol takes the transport), so its
+        # per-address count is released when the websocket closes, not never.
+        self._cancel_header_timer()
+        super().handle_websocket_upgrade(event)
+        ws = self.transport.get_protocol()
+        lost = ws.connection_lost
+
+        def connection_lost(exc: Exception | None) -> None:
+            self._release()
+            lost(exc)
+
+        ws.connection_lost = connection_lost  # type: ignore[method-assign]
 
     def on_response_complete(self) -> None:
         super().on_response_complete()

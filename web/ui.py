@@ -1,9 +1,31 @@
-"""The operator UI: a viser scene and GUI bound to the flight core's snapshots.
+"""The operator UI's 3D view: a viser scene bound to the flight core's snapshots.
 
-A thin binding: it reads :class:`pliant.server.messages.Snapshot` at 20 Hz and draws it; every GUI
-callback goes through :class:`pliant.web.commands.Commands`, the same API as HTTP (blocking twins:
-viser runs callbacks on its own threads). viser listens on loopback only and is reached through the
-FastAPI app's authenticating proxy.
+A thin binding: it reads :class:`pliant.server.messages.Snapshot` at 20 Hz and draws it. viser
+listens on loopback only and is reached through the FastAPI app's authenticating proxy
+(``web/app.py``), inside the operator console page (``web/console/``), which draws the status bar,
+alerts, controls, teleop and plots itself. This module draws what only a 3D view can show:
+
+* the body, both tilting rotor groups and the tail at their live tilt with their thrust arrows
+  (only while armed; the geometry is :func:`rotor_forces_B`, from the allocation's input vector),
+  the delta arm from the measured joint angles, coloured by the folding level every screen shows
+  (:class:`pliant.web.alerts.AlertLog`), a label while it is not ok, the wall, the contact force
+  (only when there is one), the body reference as a ghost, the end-effector trail, the achieved end
+  effector and its target;
+* for each operator's browser its own translation gizmo on the end-effector target. It sits on the
+  target whenever that browser is not dragging it (after a take-off, a mission, an API command,
+  another operator); a release commands the target the gizmo was dragged to, through the same
+  command API as HTTP; a move larger than :data:`GIZMO_MAX_STEP_M` asks first. Viewers get no gizmo.
+* a small per-browser panel of view settings (camera follow, reset view, what the gizmo moves).
+
+Which browser is which: the proxy connects to viser with headers naming the connection's role and
+operator session (:data:`ROLE_HEADER`, :data:`SESSION_HEADER`); viser answers nothing but the proxy
+(``web/viser_guard.py``), so a browser cannot set them. Reading them back reaches into viser's
+internals (the connection of a client id), like the guard, which pins viser 1.1.1; without them a
+client is a viewer (fail closed). The proxy also holds the lock: a browser whose page does not hold
+control has its gizmo and GUI frames dropped, and is told why (:meth:`OperatorUI.refused`).
+
+``panels=True`` (``pliant replay``) also builds the old viser side panel (status, sliders, folding,
+plots, missions) for a record's playback, where the console page is not served.
 
 The scene is drawn in NED under ``/ned`` (a frame turned 180 deg about x so that viser's z-up view
 shows "down" downwards): every child uses the project's frames directly.
@@ -19,13 +41,14 @@ import math
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pliant.control.delta import forward_kinematics
 from pliant.control.folding import level_rank
-from pliant.control.params import Params
+from pliant.control.params import Params, VehicleParams
 from pliant.server.messages import Snapshot
 from pliant.web.commands import CommandError, Commands
 from pliant.web.link import CoreLink
@@ -34,6 +57,20 @@ from pliant.web.missions import MissionRunner, MissionSpec
 log = logging.getLogger("pliant.ui")
 
 LEVEL_COLORS = {"ok": (40, 180, 80), "caution": (240, 170, 0), "critical": (220, 40, 40)}
+LEG_COLORS = {"ok": (230, 230, 60), "caution": (245, 150, 0), "critical": (230, 30, 30)}
+
+#: a gizmo drag that moves the end-effector target further than this asks for a confirmation, m
+GIZMO_MAX_STEP_M = 0.25
+#: the contact arrow is drawn only for a contact force at least this large, N (the estimate of a
+#: free arm moving fast is a few tenths of a newton of dynamics, not a contact)
+CONTACT_MIN_N = 0.3
+#: thrust arrows: length per newton, m
+THRUST_M_PER_N = 0.01
+#: headers the proxy (web/app.py) sets on its upstream connection to viser
+ROLE_HEADER = "X-Pliant-Role"
+SESSION_HEADER = "X-Pliant-Session"
+
+INITIAL_CAMERA = ((-0.95, -1.25, 1.55), (0.35, 0.0, 0.8))  # position, look-at (viser's z-up world)
 
 EXAMPLE_MISSIONS: dict[str, dict[str, Any]] = {
     "push with rising stiffness (paper)": {
@@ -70,8 +107,93 @@ EXAMPLE_MISSIONS: dict[str, dict[str, Any]] = {
 }
 
 
+# --- the rotor groups (pure geometry; tests/unit/test_scene.py) ----------------------------------
+
+
+def rotor_forces_B(T12: float, T34: float, T5: float, alpha0: float, alpha1: float) -> np.ndarray:
+    """Thrust force of each rotor group in B (N), rows: group 12, group 34, tail. Shape (3, 3).
+
+    From the allocation's input vector ``u = [T12 sin a1, T12 cos a1, T34 sin a0, T34 cos a0, T5]``
+    and ``w = A u`` (control/allocation.py, ERRATA 1): group 12 adds ``(+u0, 0, -u1)``, group 34
+    ``(-u2, 0, -u3)`` (mirrored tilts, ``f_x = u0 - u2``), the tail ``(0, 0, -u4)``. For a forward
+    force both groups lean forward: ``a1 > 0`` and ``a0 < 0``."""
+    return np.array(
+        [
+            [T12 * math.sin(alpha1), 0.0, -T12 * math.cos(alpha1)],
+            [-T34 * math.sin(alpha0), 0.0, -T34 * math.cos(alpha0)],
+            [0.0, 0.0, -T5],
+        ]
+    )
+
+
+def rotor_origins_B(v: VehicleParams) -> np.ndarray:
+    """Where each group acts in B (m): group 12 at y = -l1, group 34 at y = +l1, the tail at
+    x = -l2. Shape (3, 3)."""
+    return np.array([[0.0, -v.l1, 0.0], [0.0, v.l1, 0.0], [-v.l2, 0.0, 0.0]])
+
+
+def group_tilt_wxyz(alpha0: float, alpha1: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Orientation in B of the discs of group 12 and group 34 (wxyz): each disc's -z axis is its
+    group's thrust direction, ``R_y(b) (0, 0, -1) = (-sin b, 0, -cos b)``, so group 12 turns by
+    ``-a1`` and group 34 by ``+a0`` (both lean the same way for a forward force)."""
+    return _rot_y_wxyz(-alpha1), _rot_y_wxyz(alpha0)
+
+
+def thrust_segments(
+    forces_B: np.ndarray, origins_B: np.ndarray, m_per_N: float = THRUST_M_PER_N
+) -> np.ndarray:
+    """Arrows for the thrust forces, as line segments in B: for each group a shaft from its origin
+    along its force (``m_per_N`` m per N) and two head strokes in the x-z plane of B. Shape (9, 2, 3);
+    segment ``3 i`` is group ``i``'s shaft."""
+    segs = np.zeros((9, 2, 3))
+    for i in range(3):
+        o = origins_B[i]
+        tip = o + m_per_N * forces_B[i]
+        d = tip - o
+        n = float(np.linalg.norm(d))
+        segs[3 * i] = (o, tip)
+        if n < 1e-9:
+            segs[3 * i + 1] = segs[3 * i + 2] = (tip, tip)
+            continue
+        u = d / n
+        perp = np.array([u[2], 0.0, -u[0]])  # in the x-z plane, perpendicular to u
+        h = min(0.03, 0.35 * n)
+        for k, sgn in ((1, 1.0), (2, -1.0)):
+            segs[3 * i + k] = (tip, tip - h * (0.9 * u + sgn * 0.45 * perp))
+    return segs
+
+
+def ned_to_viser(p: Any) -> np.ndarray:
+    """A point in W (NED) in viser's world (the /ned frame is turned 180 deg about x)."""
+    x, y, z = (float(a) for a in p)
+    return np.array([x, -y, -z])
+
+
+# --- one browser's 3D view ---------------------------------------------------------------------
+
+
+@dataclass
+class ViewClient:
+    """One viser client (one browser's 3D view). ``session``: the operator session of its page (0
+    for viewers); the gizmo state is this client's alone."""
+
+    client: Any
+    role: str
+    session: int
+    gizmo: Any = None
+    dragging: bool = False
+    drag_from: tuple[float, float, float] | None = None
+    pending: tuple[float, float, float] | None = None
+    modal: Any = None
+    resend: bool = False
+    mode: str = "auto"
+    follow: bool = False
+    follow_last: np.ndarray | None = None
+    uuids: tuple[str, ...] = ()
+
+
 class OperatorUI:
-    """The viser server, its scene and GUI, and the thread that keeps them current."""
+    """The viser server, its scene and the thread that keeps it current."""
 
     RATE_HZ = 20.0  # 3D view refresh; each viewer costs viser a serialisation per frame (docs/benchmarks.md)
     PLOT_HZ = 5.0
@@ -86,14 +208,20 @@ class OperatorUI:
         app_loop: asyncio.AbstractEventLoop,
         port: int = 0,
         guarded: bool = True,
+        panels: bool = True,
+        alerts: Any = None,
     ) -> None:
         """``guarded``: viser answers only this process's proxy (the live UI, always); False only for
-        ``pliant replay``, a read-only view on loopback with inert controls."""
+        ``pliant replay``, a read-only view on loopback with inert controls. ``panels``: also build
+        the viser side panel (replay); the live console draws its own. ``alerts``: the front's
+        :class:`~pliant.web.alerts.AlertLog` (the folding level every screen shows)."""
         self.commands = commands
         self.link = link
         self.params = params
         self.missions = missions
         self.app_loop = app_loop
+        self.panels = panels
+        self.alerts = alerts
         self._last_holder: int | None = None
         from pliant.web.viser_guard import start_guarded_viser, start_unguarded_viser
 
@@ -102,7 +230,9 @@ class OperatorUI:
         else:
             self.server, self.proxy_secret = start_unguarded_viser(port), ""
         self.port = self.server.get_port()
-        self.server.gui.configure_theme(show_share_button=False, control_width="large")
+        self.server.gui.configure_theme(
+            show_share_button=False, show_logo=False, control_width="large" if panels else "small"
+        )
         self._lock = threading.Lock()
         self._syncing = False  # guards slider updates made by the UI itself
         self._last_level = "ok"
@@ -113,8 +243,15 @@ class OperatorUI:
         self._trail: deque[tuple[float, float, float]] = deque(maxlen=100)  # 5 s at 20 Hz
         self._mission_id: str | None = None
         self._viser_loop = self.server.get_event_loop()
+        self._clients: dict[int, ViewClient] = {}
+        self._view_uuids: frozenset[str] = frozenset()
+        self._snap: Snapshot | None = None
+        self._shown_key = ""
         self._build_scene()
-        self._build_gui()
+        if panels:
+            self._build_gui()
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="pliant-ui", daemon=True)
         self._thread.start()
@@ -125,7 +262,214 @@ class OperatorUI:
         with contextlib.redirect_stdout(io.StringIO()):
             self.server.stop()
 
-    # --- scene -------------------------------------------------------------------------------
+    # --- the proxy's side ----------------------------------------------------------------------
+
+    @property
+    def view_uuids(self) -> frozenset[str]:
+        """GUI elements that change only a browser's own view (camera follow, reset view, what its
+        gizmo moves): the proxy passes their clicks from anybody, viewers included."""
+        return self._view_uuids
+
+    def refused(self, session: int, why: str) -> None:
+        """The proxy dropped a gizmo or GUI frame from a browser of ``session`` (it does not hold
+        control): tell that browser why, and put its gizmo back on the target. Any thread."""
+
+        def run() -> None:
+            for c in list(self._clients.values()):
+                if c.session == session and session:
+                    c.dragging, c.drag_from, c.resend = False, None, True
+                    self._notify(c.client, "Refused", why, "red")
+
+        self._viser_loop.call_soon_threadsafe(run)
+
+    # --- clients -------------------------------------------------------------------------------
+
+    def _identify(self, client: Any) -> tuple[str, int]:
+        """(role, session) the proxy gave this client's connection; a viewer without them."""
+        try:
+            conn = self.server._websock_server._live_connections.get(client.client_id)
+            headers = conn.request.headers  # the upstream request made by web/app.py's proxy
+            role = headers.get(ROLE_HEADER, "viewer")
+            session = int(headers.get(SESSION_HEADER, "0") or 0)
+        except Exception:  # noqa: BLE001 - not through the proxy (replay) or viser changed: fail closed
+            return "viewer", 0
+        return ("operator", session) if role == "operator" and session > 0 else ("viewer", 0)
+
+    async def _on_connect(self, client: Any) -> None:
+        role, session = self._identify(client)
+        c = ViewClient(client, role, session)
+        uuids = []
+        with client.gui.add_folder("3D view", expand_by_default=False):
+            follow = client.gui.add_checkbox("Camera follows the robot", initial_value=False)
+            reset = client.gui.add_button("Reset view")
+            uuids += [follow._impl.uuid, reset._impl.uuid]
+            if role == "operator":
+                mode = client.gui.add_dropdown(
+                    "Gizmo moves", options=("auto", "arm", "body"), initial_value="auto"
+                )
+                uuids.append(mode._impl.uuid)
+
+                @mode.on_update
+                def _(_ev: Any) -> None:
+                    c.mode = str(mode.value)
+
+        @follow.on_update
+        def _(_ev: Any) -> None:
+            c.follow, c.follow_last = bool(follow.value), None
+
+        @reset.on_click
+        def _(_ev: Any) -> None:
+            self._viser_loop.call_soon_threadsafe(self._reset_view, c)
+
+        if role == "operator":
+            s = self._snap
+            target = s.ee_ref_W if s is not None else (0.0, 0.0, 0.0)
+            c.gizmo = client.scene.add_transform_controls(
+                "/ned/ee_target",
+                scale=0.3,
+                line_width=5.0,
+                disable_rotations=True,
+                depth_test=False,
+                position=target,
+            )
+            cid = client.client_id
+
+            async def on_gizmo(ev: Any) -> None:  # on viser's loop: the phases arrive in order
+                self._on_gizmo(cid, ev)
+
+            c.gizmo.on_update(on_gizmo)
+        c.uuids = tuple(str(u) for u in uuids)
+        with self._lock:
+            self._clients[client.client_id] = c
+            self._view_uuids = self._view_uuids | set(c.uuids)
+
+    async def _on_disconnect(self, client: Any) -> None:
+        with self._lock:
+            c = self._clients.pop(client.client_id, None)
+            if c is not None and c.modal is not None:
+                c.pending = None
+            self._view_uuids = frozenset(u for x in self._clients.values() for u in x.uuids)
+
+    def _reset_view(self, c: ViewClient) -> None:
+        pos, look = INITIAL_CAMERA
+        off = np.zeros(3)
+        s = self._snap
+        if c.follow and s is not None:
+            off = ned_to_viser(s.p_WB) - ned_to_viser((0.0, 0.0, -1.0))
+        with c.client.atomic():
+            c.client.camera.look_at = np.array(look) + off
+            c.client.camera.position = np.array(pos) + off
+        c.follow_last = None
+
+    def _notify(self, client: Any, title: str, body: str, color: str) -> None:
+        """A notification in one browser's 3D view (call on viser's loop)."""
+        try:
+            client.add_notification(title, body, color=color, auto_close_seconds=6.0)
+        except Exception:  # noqa: BLE001 - a closing client
+            pass
+
+    def _notify_soon(self, client: Any, title: str, body: str, color: str) -> None:
+        self._viser_loop.call_soon_threadsafe(self._notify, client, title, body, color)
+
+    # --- the gizmo -----------------------------------------------------------------------------
+
+    def _may_command(self, c: ViewClient) -> str | None:
+        """Why this browser may not command now (None: it may)."""
+        if c.role != "operator" or not c.session:
+            return "this console is view only"
+        s = self._fresh()
+        if s is None:
+            return "no state from the flight core yet"
+        if s.control.holder != c.session:
+            who = f"{s.control.label} #{s.control.holder}" if s.control.holder else "nobody"
+            return f"control is held by {who}, not by this console: take control first (status bar)"
+        return None
+
+    def _fresh(self) -> Snapshot | None:
+        """The latest snapshot (the link's, newer than the last frame drawn)."""
+        try:
+            return self.link.snapshot() if self.link is not None else self._snap
+        except Exception:  # noqa: BLE001 - no state yet
+            return self._snap
+
+    def _target(self) -> tuple[float, float, float]:
+        s = self._fresh()
+        return tuple(s.ee_ref_W) if s is not None else (0.0, 0.0, 0.0)  # type: ignore[return-value]
+
+    def _on_gizmo(self, cid: int, ev: Any) -> None:
+        """A drag's phase, on viser's loop (in order); the command itself goes to a thread."""
+        c = self._clients.get(cid)
+        if c is None:
+            return
+        phase = getattr(ev, "phase", "end")
+        if phase == "start":
+            c.dragging, c.drag_from = True, self._target()
+            return
+        if phase == "update":
+            c.dragging = True
+            return  # command on release (viser does not show clamps made mid-drag)
+        pos: tuple[float, float, float] = tuple(float(x) for x in ev.target.position)  # type: ignore[assignment]
+        frm = c.drag_from or self._target()
+        c.dragging, c.drag_from = False, None
+        why = self._may_command(c)
+        if why is not None:
+            c.resend = True
+            self._notify(c.client, "Refused", why, "red")
+            return
+        step = math.dist(pos, frm)
+        if step > GIZMO_MAX_STEP_M:
+            c.pending = pos
+            self._ask_move(c, pos, step)
+            return
+        c.pending = pos  # the gizmo stays where it was dropped until the core answers
+        threading.Thread(
+            target=self._send_target, args=(c, pos), name="pliant-ui-target", daemon=True
+        ).start()
+
+    def _send_target(self, c: ViewClient, pos: tuple[float, float, float]) -> None:
+        """Command the end-effector target (blocking: viser's thread pool)."""
+        try:
+            res = self.commands.sync.set_ee_target(pos, c.mode)
+        except CommandError as exc:
+            self._notify_soon(c.client, "Target refused", str(exc), "red")
+        else:
+            if res.warnings:
+                self._notify_soon(c.client, "Target clamped", res.warnings[0], "yellow")
+        finally:
+            c.pending = None
+            c.resend = True  # show the target the controller really holds (clamped on release)
+
+    def _ask_move(self, c: ViewClient, pos: tuple[float, float, float], step: float) -> None:
+        client = c.client
+        with client.gui.add_modal(f"Move the target {step:.2f} m?") as modal:
+            client.gui.add_markdown(
+                f"This drag moves the end-effector target **{step:.2f} m**, more than one step "
+                f"({GIZMO_MAX_STEP_M:.2f} m). In *{c.mode}* mode the "
+                f"{'body' if c.mode == 'body' else 'arm, or the body if the arm cannot reach,'} moves there."
+            )
+            yes = client.gui.add_button("Move there", color="orange")
+            no = client.gui.add_button("Cancel")
+        c.modal = modal
+
+        def answer(ok: bool) -> None:  # viser's thread pool
+            c.modal = None
+            with contextlib.suppress(Exception):
+                modal.close()
+            target = c.pending
+            if not ok or target is None:
+                c.pending, c.resend = None, True
+                return
+            why = self._may_command(c)
+            if why is not None:
+                c.pending, c.resend = None, True
+                self._notify_soon(c.client, "Refused", why, "red")
+                return
+            self._send_target(c, target)
+
+        yes.on_click(lambda _ev: answer(True))
+        no.on_click(lambda _ev: answer(False))
+
+    # --- scene ---------------------------------------------------------------------------------
 
     def _build_scene(self) -> None:
         sc = self.server.scene
@@ -133,8 +477,8 @@ class OperatorUI:
         v = P.vehicle
         sc.set_up_direction("+z")
         # Start looking at the robot from behind-left, above its hover height (viser's world is z-up).
-        self.server.initial_camera.position = (-1.4, -1.6, 1.7)
-        self.server.initial_camera.look_at = (0.4, 0.0, 0.9)
+        self.server.initial_camera.position = INITIAL_CAMERA[0]
+        self.server.initial_camera.look_at = INITIAL_CAMERA[1]
         sc.add_frame("/ned", wxyz=(0.0, 1.0, 0.0, 0.0), show_axes=False)
         sc.add_grid("/ned/ground", width=6.0, height=6.0, position=(0.0, 0.0, 0.0), plane="xy")
         self.body = sc.add_frame("/ned/body", axes_length=0.12, axes_radius=0.004)
@@ -146,21 +490,23 @@ class OperatorUI:
             position=(-v.l2 / 2, 0.0, 0.0),
             color=(40, 40, 40),
         )
-        # Rotor groups: frames that tilt about y_B (alpha1 for group 12 at y = -l1, alpha0 for 34).
-        self.g12 = sc.add_frame("/ned/body/g12", position=(0.0, -v.l1, 0.0), show_axes=False)
-        self.g34 = sc.add_frame("/ned/body/g34", position=(0.0, v.l1, 0.0), show_axes=False)
+        # Rotor groups: frames tilted so that each disc's -z is its thrust (group_tilt_wxyz).
+        o = rotor_origins_B(v)
+        self.g12 = sc.add_frame("/ned/body/g12", position=tuple(o[0]), show_axes=False)
+        self.g34 = sc.add_frame("/ned/body/g34", position=tuple(o[1]), show_axes=False)
         for g in ("g12", "g34"):
             sc.add_cylinder(
                 f"/ned/body/{g}/disc", radius=0.115, height=0.01, color=(90, 140, 220), opacity=0.55
             )
-        self.tail = sc.add_frame("/ned/body/tail", position=(-v.l2, 0.0, 0.0), show_axes=False)
+        self.tail = sc.add_frame("/ned/body/tail", position=tuple(o[2]), show_axes=False)
         sc.add_cylinder("/ned/body/tail/disc", radius=0.1, height=0.01, color=(220, 140, 90), opacity=0.55)
         self.thrust = sc.add_line_segments(
             "/ned/body/thrust",
-            points=np.zeros((3, 2, 3)),
+            points=np.zeros((9, 2, 3)),
             colors=(255, 80, 0),
             thickness=4.0,
             thickness_units="screen",
+            visible=False,
         )
         m = P.mount
         self.delta = sc.add_frame(
@@ -174,27 +520,31 @@ class OperatorUI:
         self.legs = sc.add_line_segments(
             "/ned/body/delta/legs",
             points=np.zeros((15, 2, 3)),
-            colors=(230, 230, 60),
+            colors=LEG_COLORS["ok"],
             thickness=3.0,
             thickness_units="screen",
         )
         self.plate = sc.add_cylinder(
             "/ned/body/delta/plate", radius=P.delta.r_E, height=0.006, color=(250, 250, 250)
         )
+        self.fold_label = sc.add_label(
+            "/ned/body/delta/plate/fold_label", "", position=(0.0, 0.0, 0.06), visible=False
+        )
         self.ghost = sc.add_box(
             "/ned/ghost", dimensions=(0.25, 0.12, 0.06), color=(120, 200, 255), opacity=0.25
         )
         self.ee_achieved = sc.add_icosphere("/ned/ee_achieved", radius=0.012, color=(40, 200, 120))
-        self.ee_target = sc.add_transform_controls(
-            "/ned/ee_target", scale=0.2, disable_rotations=True, depth_test=False
+        # The target, for every screen (operators' gizmos sit on it).
+        self.ee_marker = sc.add_icosphere(
+            "/ned/ee_target_marker", radius=0.016, color=(255, 120, 0), opacity=0.6
         )
-        self.ee_target.on_update(self._on_gizmo)
         self.force = sc.add_line_segments(
             "/ned/force",
             points=np.zeros((1, 2, 3)),
             colors=(40, 180, 80),
             thickness=6.0,
             thickness_units="screen",
+            visible=False,
         )
         self.trail = sc.add_line_segments(
             "/ned/trail",
@@ -204,29 +554,8 @@ class OperatorUI:
             thickness_units="screen",
         )
         self.surface = None
-        self._gizmo_dragging = False
-        self._gizmo_initialised = False
 
-    def _on_gizmo(self, ev: Any) -> None:
-        phase = getattr(ev, "phase", "end")
-        if phase in ("start", "update"):
-            self._gizmo_dragging = True
-            if phase == "start":
-                return
-        pos = tuple(float(x) for x in self.ee_target.position)
-        if phase == "update":
-            return  # clamp and command on release (viser does not show clamps made mid-drag)
-        self._gizmo_dragging = False
-        try:
-            res = self.commands.sync.set_ee_target(pos, self.gizmo_mode.value)
-        except CommandError as exc:
-            self._notify_client(ev, "Target rejected", str(exc), "red")
-            return
-        if res.warnings:
-            self._notify_client(ev, "Target clamped", res.warnings[0], "yellow")
-        self._snap_gizmo_to_target = True
-
-    # --- GUI ---------------------------------------------------------------------------------
+    # --- GUI (replay only) ---------------------------------------------------------------------
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -240,15 +569,12 @@ class OperatorUI:
             )
             self.b_takeoff = gui.add_button("Take off", color="blue")
             self.b_land = gui.add_button("Land")
-            self.b_kill = gui.add_button("KILL motors...", color="red")
             self.control_md = gui.add_markdown("")
-            self.b_takeover = gui.add_button("Take control")  # handled by the proxy (server/app.py)
         cs = self.commands.sync
         self.b_arm.on_click(lambda ev: self._cmd(ev, cs.arm))
         self.b_disarm.on_click(lambda ev: self._cmd(ev, cs.disarm))
         self.b_takeoff.on_click(lambda ev: self._cmd(ev, cs.takeoff, self.n_alt.value))
         self.b_land.on_click(lambda ev: self._cmd(ev, cs.land))
-        self.b_kill.on_click(self._kill_dialog)
         k_lo, k_hi = P.stiffness.k_range
         z_lo, z_hi = P.stiffness.z_min * 1e3, P.stiffness.z_max * 1e3
         with gui.add_folder("Arm"):
@@ -263,22 +589,12 @@ class OperatorUI:
                 initial_value=round(P.stiffness.stiffness(0.1375)),
             )
             self.c_comp = gui.add_checkbox("Compensate body motion", initial_value=True)
-            self.gizmo_mode = gui.add_dropdown(
-                "Target gizmo moves", options=("auto", "arm", "body"), initial_value="auto"
-            )
-            self.b_torque = gui.add_button("Arm torque on", color="yellow", visible=False)
-        self.b_torque.on_click(lambda ev: self._cmd(ev, cs.set_arm_torque, True))
-        self.s_height.on_update(self._on_height)
-        self.s_stiff.on_update(self._on_stiffness)
-        self.c_comp.on_update(lambda ev: self._cmd(ev, cs.set_compensation, self.c_comp.value))
+        self.s_height.on_update(lambda ev: self._guarded(ev, cs.set_arm_height, self.s_height.value))
+        self.s_stiff.on_update(lambda ev: self._guarded(ev, cs.set_stiffness, self.s_stiff.value))
+        self.c_comp.on_update(lambda ev: self._guarded(ev, cs.set_compensation, self.c_comp.value))
         with gui.add_folder("Attitude"):
-            self.s_pitch = gui.add_slider(
-                "Pitch (deg)",
-                min=-self.commands.settings.pitch_max_deg,
-                max=self.commands.settings.pitch_max_deg,
-                step=0.5,
-                initial_value=0.0,
-            )
+            pmax = self.commands.settings.pitch_max_deg
+            self.s_pitch = gui.add_slider("Pitch (deg)", min=-pmax, max=pmax, step=0.5, initial_value=0.0)
             self.s_yaw = gui.add_slider("Yaw (deg)", min=-180.0, max=180.0, step=1.0, initial_value=0.0)
         self.s_pitch.on_update(lambda ev: self._guarded(ev, cs.set_attitude, self.s_pitch.value, None))
         self.s_yaw.on_update(lambda ev: self._guarded(ev, cs.set_attitude, None, self.s_yaw.value))
@@ -290,22 +606,26 @@ class OperatorUI:
             self.p_ankle = gui.add_progress_bar(100.0, color="green")
         with gui.add_folder("Plots"):
             z = np.zeros(2)
+            x = {"x": {"time": False}}  # seconds, not dates
             self.plot_force = gui.add_uplot(
                 (np.array([0.0, 1.0]), z),
                 ({"label": "t (s)"}, {"label": "contact force (N)", "stroke": "blue"}),
                 title="Contact force (N)",
+                scales=x,  # type: ignore[arg-type]
                 aspect=2.0,
             )
             self.plot_stiff = gui.add_uplot(
                 (np.array([0.0, 1.0]), z),
                 ({"label": "t (s)"}, {"label": "stiffness (N/m)", "stroke": "red"}),
                 title="Arm stiffness (N/m)",
+                scales=x,  # type: ignore[arg-type]
                 aspect=2.0,
             )
             self.plot_err = gui.add_uplot(
                 (np.array([0.0, 1.0]), z),
                 ({"label": "t (s)"}, {"label": "EE error (mm)", "stroke": "green"}),
                 title="End-effector error (mm)",
+                scales=x,  # type: ignore[arg-type]
                 aspect=2.0,
             )
         with gui.add_folder("Missions"):
@@ -319,32 +639,11 @@ class OperatorUI:
         self.b_run.on_click(self._run_mission)
         self.b_abort.on_click(self._abort_mission)
 
-    @property
-    def takeover_uuid(self) -> str:
-        """The take-over button's id: the proxy lets an operator without control click it."""
-        return str(self.b_takeover._impl.uuid)
-
-    def _on_holder_change(self, prev: int, holder: int, label: str) -> None:
-        if holder and prev:
-            body = f"{label} #{holder} took control; #{prev} is now a viewer"
-        elif holder:
-            body = f"{label} #{holder} has control"
-        else:
-            body = f"#{prev} left; nobody holds control"
-        for c in self.server.get_clients().values():
-            try:
-                c.add_notification("Control", body, color="blue", auto_close_seconds=8.0)
-            except Exception:  # noqa: BLE001
-                pass
-
     def _notify_client(self, ev: Any, title: str, body: str, color: str) -> None:
         client = getattr(ev, "client", None)
         targets = [client] if client is not None else list(self.server.get_clients().values())
         for c in targets:
-            try:
-                c.add_notification(title, body, color=color, auto_close_seconds=6.0)  # type: ignore[arg-type]
-            except Exception:  # noqa: BLE001 - a closing client
-                pass
+            self._notify_soon(c, title, body, color)
 
     def _cmd(self, ev: Any, fn: Any, *args: Any) -> None:
         try:
@@ -360,30 +659,6 @@ class OperatorUI:
             return
         self._cmd(ev, fn, *args)
 
-    def _on_height(self, ev: Any) -> None:
-        if self._syncing or ev.client is None:
-            return
-        self._cmd(ev, self.commands.sync.set_arm_height, self.s_height.value)
-        self._sync(
-            lambda: setattr(
-                self.s_stiff,
-                "value",
-                round(self.params.stiffness.stiffness_clamped(self.s_height.value / 1e3)),
-            )
-        )
-
-    def _on_stiffness(self, ev: Any) -> None:
-        if self._syncing or ev.client is None:
-            return
-        self._cmd(ev, self.commands.sync.set_stiffness, self.s_stiff.value)
-        self._sync(
-            lambda: setattr(
-                self.s_height,
-                "value",
-                round(self.params.stiffness.height_for(self.s_stiff.value) * 1e3 * 2) / 2,
-            )
-        )
-
     def _sync(self, fn: Any) -> None:
         with self._lock:
             self._syncing = True
@@ -391,25 +666,6 @@ class OperatorUI:
                 fn()
             finally:
                 self._syncing = False
-
-    def _kill_dialog(self, ev: Any) -> None:
-        client = ev.client
-        if client is None:
-            return
-        with client.gui.add_modal("Kill the motors?") as modal:
-            client.gui.add_markdown("The motors stop **now** and the robot falls. Use only in an emergency.")
-            confirm = client.gui.add_button("Yes, KILL now", color="red")
-            cancel = client.gui.add_button("Cancel")
-
-            @confirm.on_click
-            def _(_ev: Any) -> None:
-                self.commands.sync.kill("operator (UI)")
-                modal.close()
-                self._notify_client(_ev, "KILLED", "motors stopped", "red")
-
-            @cancel.on_click
-            def _(_ev: Any) -> None:
-                modal.close()
 
     def _run_mission(self, ev: Any) -> None:
         spec = MissionSpec.model_validate(EXAMPLE_MISSIONS[self.d_mission.value])
@@ -422,13 +678,14 @@ class OperatorUI:
         self._mission_id = st.id
 
     async def _start(self, spec: MissionSpec) -> Any:
+        assert self.missions is not None
         return self.missions.start(spec)
 
     def _abort_mission(self, ev: Any) -> None:
         if self._mission_id is not None and self.missions is not None:
             self.missions.abort(self._mission_id)
 
-    # --- the update thread -------------------------------------------------------------------
+    # --- the update thread -----------------------------------------------------------------------
 
     def _run(self) -> None:
         period = 1.0 / self.RATE_HZ
@@ -456,9 +713,17 @@ class OperatorUI:
     async def _update_async(self, s: Snapshot, plots: bool) -> None:
         self._update(s, plots)
 
+    def _level(self, s: Snapshot) -> str:
+        """The folding level every screen shows (the alert log's debounced one when there is one)."""
+        if self.alerts is not None and self.alerts.folding is not None:
+            return str(self.alerts.folding.level)
+        return s.folding.level if s.folding is not None else "ok"
+
     def _update(self, s: Snapshot, plots: bool) -> None:
         P = self.params
         srv = self.server
+        self._snap = s
+        lvl = self._level(s)
         with srv.atomic():
             self.body.position = s.p_WB
             self.body.wxyz = s.q_WB
@@ -466,54 +731,36 @@ class OperatorUI:
             self.ghost.wxyz = _pitch_yaw_wxyz(math.radians(s.pitch_ref_deg), math.radians(s.yaw_ref_deg))
             a = s.actuators
             if a is not None:
-                self.g12.wxyz = _rot_y_wxyz(math.radians(a.alpha1_deg))
-                self.g34.wxyz = _rot_y_wxyz(math.radians(a.alpha0_deg))
-                v = P.vehicle
-                sc = 0.01  # m per N
-                self.thrust.points = np.array(
-                    [
-                        [
-                            [0.0, -v.l1, 0.0],
-                            [
-                                -sc * a.T12_N * math.sin(math.radians(a.alpha1_deg)),
-                                -v.l1,
-                                -sc * a.T12_N * math.cos(math.radians(a.alpha1_deg)),
-                            ],
-                        ],
-                        [
-                            [0.0, v.l1, 0.0],
-                            [
-                                sc * a.T34_N * math.sin(math.radians(a.alpha0_deg)),
-                                v.l1,
-                                -sc * a.T34_N * math.cos(math.radians(a.alpha0_deg)),
-                            ],
-                        ],
-                        [[-v.l2, 0.0, 0.0], [-v.l2, 0.0, -sc * a.T5_N]],
-                    ]
-                )
+                a0, a1 = math.radians(a.alpha0_deg), math.radians(a.alpha1_deg)
+                q12, q34 = group_tilt_wxyz(a0, a1)
+                self.g12.wxyz = q12
+                self.g34.wxyz = q34
+            show = bool(a is not None and s.armed and not s.killed)
+            if show and a is not None:
+                f = rotor_forces_B(a.T12_N, a.T34_N, a.T5_N, a0, a1)
+                self.thrust.points = thrust_segments(f, rotor_origins_B(P.vehicle)).astype(np.float32)
+            self.thrust.visible = show  # no thrust is drawn while disarmed or killed
             self.legs.points = _leg_segments(s.theta_meas, s.p_DE_meas, P)
             if s.p_DE_meas is not None:
                 self.plate.position = s.p_DE_meas
+            self._show_level(lvl, s)
             if s.ee_W is not None:
                 self.ee_achieved.position = s.ee_W
                 self._trail.append(s.ee_W)
                 if len(self._trail) > 2 and plots:  # the trail is redrawn at the plot rate
                     pts = np.array(self._trail)
                     self.trail.points = np.stack([pts[:-1], pts[1:]], axis=1)
-            if not self._gizmo_initialised or getattr(self, "_snap_gizmo_to_target", False):
-                # Show the target the controller really holds (clamped on release).
-                self.ee_target.position = s.ee_ref_W
-                self._gizmo_initialised = True
-                self._snap_gizmo_to_target = False
-            f = s.folding
-            lvl = f.level if f else "ok"
+            self.ee_marker.position = s.ee_ref_W
             col = LEVEL_COLORS.get(lvl, (200, 200, 200))
-            if s.ee_W is not None and s.contact_force_D is not None:
+            fd = np.asarray(s.contact_force_D, dtype=float)
+            contact = s.ee_W is not None and float(np.linalg.norm(fd)) >= CONTACT_MIN_N
+            if contact and s.ee_W is not None:
                 Rm = _wxyz_to_rot(s.q_WB) @ P.mount.R_BD
-                fw = Rm @ np.asarray(s.contact_force_D)
+                fw = Rm @ fd
                 e = np.asarray(s.ee_W)
                 self.force.points = np.array([[e, e + 0.05 * fw]])
                 self.force.colors = np.array([[col, col]], dtype=np.uint8)
+            self.force.visible = contact  # only a real contact force
             if s.sim is not None and s.sim.surface is not None and self.surface is None:
                 sp = s.sim.surface
                 self.surface = srv.scene.add_box(
@@ -523,39 +770,62 @@ class OperatorUI:
                     color=(180, 150, 120),
                     opacity=0.8,
                 )
-        self._update_gui(s, lvl, f)
-        ctl = s.control
-        self.control_md.content = (
-            f"**control** held by {ctl.label} #{ctl.holder}"
-            if ctl.holder
-            else "**control** nobody holds control"
+        self._update_clients(s)
+        if self.panels:
+            self._update_gui(s, lvl, s.folding)
+            if plots:
+                self._update_plots(s)
+
+    def _show_level(self, lvl: str, s: Snapshot) -> None:
+        """The folding level in the 3D view: the arm's colour and, unless ok, a label."""
+        text = ""
+        if lvl != "ok":
+            fd = self.alerts.folding if self.alerts is not None else None
+            f = s.folding
+            if fd is not None and fd.workspace and fd.margin_level == "ok":
+                text = f"{lvl.upper()} · near a joint limit"
+            elif f is not None:
+                text = f"{lvl.upper()} · {f.mode} margin {100 * min(f.knee_margin, f.ankle_margin):.0f} %"
+            else:
+                text = lvl.upper()
+        key = f"{lvl}|{text}"
+        if key == self._shown_key:
+            return
+        self._shown_key = key
+        self.legs.colors = np.tile(
+            np.array(LEG_COLORS.get(lvl, LEG_COLORS["ok"]), dtype=np.uint8), (15, 2, 1)
         )
-        if self._last_holder is not None and ctl.holder != self._last_holder:
-            self._on_holder_change(self._last_holder, ctl.holder, ctl.label)
-        self._last_holder = ctl.holder
-        if plots:
-            self._update_plots(s)
+        if text:
+            self.fold_label.text = text
+        self.fold_label.visible = bool(text)
+
+    def _update_clients(self, s: Snapshot) -> None:
+        """Each browser's gizmo on the target (unless it is dragging it or a move awaits its
+        answer) and its camera following the robot."""
+        target = np.asarray(s.ee_ref_W, dtype=float)
+        robot = ned_to_viser(s.p_WB)
+        for c in list(self._clients.values()):
+            g = c.gizmo
+            if g is not None and not c.dragging and c.pending is None:
+                if c.resend:  # its browser moved it where the server did not see: send it again
+                    g.position = target + 1e-3
+                    c.resend = False
+                g.position = target
+            if c.follow:
+                last = c.follow_last
+                if last is None:
+                    c.follow_last = robot
+                elif float(np.linalg.norm(robot - last)) > 0.002:
+                    d = robot - last
+                    cam = c.client.camera
+                    with contextlib.suppress(Exception), c.client.atomic():
+                        cam.look_at = np.asarray(cam.look_at) + d
+                        cam.position = np.asarray(cam.position) + d
+                    c.follow_last = robot
 
     def _update_gui(self, s: Snapshot, lvl: str, f: Any) -> None:
         b = s.battery
         lp = s.loop
-        servo_bad = [i + 1 for i, x in enumerate(s.servos) if not x.ok]
-        faults = ", ".join(f"{i}: {s.servos[i - 1].fault or 'fault'}" for i in servo_bad)
-        devices = ""
-        d = s.devices
-        if self.b_torque.visible == s.arm_torque_enabled:  # shown only while the arm's torque is off
-            self.b_torque.visible = not s.arm_torque_enabled
-        if d:
-            parts = []
-            if d.flight == "MavlinkFlight":
-                parts.append(f"flight controller MAVLink ({d.flight_mode})")
-            if d.arm == "DynamixelArm":
-                parts.append(f"arm bus {d.arm_bus_hz:.0f} Hz")
-            last = (d.flight_events or ("",))[-1]
-            if last:
-                parts.append(f"last FC event: {last}")
-            if parts:
-                devices = "\n\n**devices** " + " · ".join(parts)
         self.status_md.content = (
             f"**backend** {self.commands.settings.backend} · **link** {s.link} · **phase** {s.phase}"
             f" · {'armed' if s.armed else 'disarmed'}{' · landed' if s.landed else ''}\n\n"
@@ -563,10 +833,10 @@ class OperatorUI:
             f"{b.flight_time_remaining_s / 60:.1f} min left\n\n"
             f"**safety** {s.safety.state}{' — ' + s.safety.reason if s.safety.state != 'nominal' else ''}\n\n"
             f"**loop** {lp.rate_hz:.0f} Hz, jitter p99 {lp.jitter_p99_ms:.2f} ms"
-            f"{' · **servo fault** ' + faults if servo_bad else ''}"
-            f"{' · **arm torque off**' if not s.arm_torque_enabled else ''}"
-            f"{devices}"
-            f"{' · **teleop hold**' if s.teleop.deadman_tripped else ''}"
+        )
+        ctl = s.control
+        self.control_md.content = (
+            f"**control** held by {ctl.label} #{ctl.holder}" if ctl.holder else "**control** nobody"
         )
         if f:
             self.fold_md.content = f"**{lvl.upper()}** ({f.mode} nearer) — {f.reason}"
@@ -577,34 +847,24 @@ class OperatorUI:
                     if m >= self.params.folding.caution_margin
                     else ("orange" if m >= self.params.folding.critical_margin else "red")
                 )
+        else:
+            self.fold_md.content = "no folding estimate (motors killed or no arm state)"
         if level_rank(lvl) > level_rank(self._last_level):
             for c in self.server.get_clients().values():
-                try:
-                    c.add_notification(
-                        f"Folding {lvl}",
-                        f.reason if f else "",
-                        color="red" if lvl == "critical" else "yellow",
-                        auto_close_seconds=8.0,
-                    )
-                except Exception:  # noqa: BLE001
-                    pass
+                self._notify(
+                    c, f"Folding {lvl}", f.reason if f else "", "red" if lvl == "critical" else "yellow"
+                )
         self._last_level = lvl
         if s.safety.state != self._last_safety:
             if self._last_safety is not None:  # every transition is shown to every client
                 color = "green" if s.safety.state == "nominal" else "red"
                 for c in self.server.get_clients().values():
-                    try:
-                        c.add_notification(f"Safety: {s.safety.state}", s.safety.reason, color=color,
-                                           auto_close_seconds=10.0)  # fmt: skip
-                    except Exception:  # noqa: BLE001
-                        pass
+                    self._notify(c, f"Safety: {s.safety.state}", s.safety.reason, color)
             self._last_safety = s.safety.state
         if self._mission_id is not None and self.missions is not None:
             m = self.missions.missions.get(self._mission_id)
             if m is not None:
-                self.p_mission.value = 100.0 * (
-                    m.progress if m.state == "running" else (1.0 if m.state == "done" else m.progress)
-                )
+                self.p_mission.value = 100.0 * (1.0 if m.state == "done" else m.progress)
                 self.mission_md.content = (
                     f"**{m.name}** {m.state}: step {m.step_index + 1} {m.step_type} {m.message}"
                 )
@@ -620,6 +880,9 @@ class OperatorUI:
         self.plot_force.data = (t, h[:, 1])
         self.plot_stiff.data = (t, h[:, 2])
         self.plot_err.data = (t, h[:, 3])
+        self.plot_force.title = f"Contact force: {h[-1, 1]:.2f} N"
+        self.plot_stiff.title = f"Arm stiffness: {h[-1, 2]:.0f} N/m"
+        self.plot_err.title = f"End-effector error: {h[-1, 3]:.1f} mm"
 
 
 # --- geometry helpers -------------------------------------------------------------------------

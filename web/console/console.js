@@ -1,0 +1,981 @@
+/* pliant operator console: status bar, alerts, controls, teleop, missions and plots around the
+ * viser 3D view. Plain JavaScript, no libraries, nothing fetched from outside this server.
+ *
+ * Data in:  /ws/state (snapshots, ~20 Hz), /console/alerts (the front's alert log, polled),
+ *           /api/missions/{id} (a running mission), /ws/teleop (this page's operator session).
+ * Commands: POST /console/command with this page's session key (the page's clicks act as its
+ *           session: refused unless it holds control), POST /api/vehicle/kill and /reset (confirm).
+ * Teleop:   /ws/teleop?client=console: targets only while a key or the gamepad is active and the
+ *           window has focus; silence is the deadman (the flight core holds the robot).
+ */
+"use strict";
+(function () {
+  const CFG = JSON.parse(document.getElementById("pliant-config").textContent);
+  const OP = CFG.role === "operator";
+  const $ = (id) => document.getElementById(id);
+  const WS = location.origin.replace(/^http/, "ws"); // from the browser's own location, never a header
+  const num = (x) => typeof x === "number" && isFinite(x);
+  const fmt = (x, d = 2) => (num(x) ? Number(x).toFixed(d) : "–");
+  const clamp = (x, a, b) => Math.min(b, Math.max(a, x));
+  const hhmmss = (t) => new Date(t * 1000).toLocaleTimeString([], { hour12: false });
+  const LEVELS = ["ok", "caution", "critical"];
+
+  const st = {
+    snap: null,
+    rx: 0,
+    session: 0,
+    key: "",
+    teleop: null,
+    teleopUp: false,
+    view: "",
+    alertSeq: 0,
+    alerts: new Map(),
+    acked: new Set(JSON.parse(sessionStorage.getItem("pliant.acked") || "[]")),
+    localN: 0,
+    fold: null,
+    mission: null,
+    missionDoc: null,
+    hist: [],
+    prevHolder: null,
+  };
+
+  // --- small UI helpers ------------------------------------------------------------------------
+
+  function toast(kind, text, ms = 6000) {
+    const el = document.createElement("div");
+    el.className = `toast ${kind}`;
+    el.textContent = text;
+    $("toasts").appendChild(el);
+    setTimeout(() => el.remove(), ms);
+    while ($("toasts").children.length > 5) $("toasts").firstChild.remove();
+  }
+
+  function confirmDialog(title, body, yes, danger) {
+    return new Promise((resolve) => {
+      const d = $("confirm");
+      $("confirm-title").textContent = title;
+      $("confirm-body").textContent = body;
+      $("confirm-body").style.whiteSpace = "pre-line";
+      $("confirm-yes").textContent = yes || "OK";
+      d.classList.toggle("danger", !!danger);
+      d.returnValue = "";
+      d.onclose = () => resolve(d.returnValue === "ok");
+      d.showModal();
+      $("confirm-no").focus();
+    });
+  }
+
+  function localAlert(severity, source, text) {
+    const t = Date.now() / 1000;
+    st.localN += 1;
+    st.alerts.set(`local-${st.localN}`, { key: `local-${st.localN}`, t_wall: t, severity, source, text, count: 1 });
+    renderAlerts();
+  }
+
+  function refuse(what, why) {
+    toast("error", `${what} refused: ${why}`);
+    localAlert("warning", "console", `${what} refused: ${why}`);
+  }
+
+  async function post(path, body) {
+    const r = await fetch(path, {
+      method: "POST",
+      headers: { "Content-Type": "application/json" },
+      body: JSON.stringify(body),
+      credentials: "same-origin",
+    });
+    let d = null;
+    try {
+      d = await r.json();
+    } catch (e) {
+      d = null;
+    }
+    if (!r.ok) {
+      const det = d && d.detail !== undefined ? d.detail : `${r.status} ${r.statusText}`;
+      throw new Error(typeof det === "string" ? det : JSON.stringify(det));
+    }
+    return d;
+  }
+
+  async function getJSON(path) {
+    const r = await fetch(path, { credentials: "same-origin", cache: "no-store" });
+    if (!r.ok) throw new Error(`${r.status}`);
+    return r.json();
+  }
+
+  /** A click: sent with this page's session key; the server says why when it refuses. */
+  async function command(name, args, what) {
+    if (!st.key) {
+      refuse(what, "this console has no operator session yet (connecting)");
+      return null;
+    }
+    try {
+      const d = await post("/console/command", { key: st.key, name, args: args || {} });
+      for (const w of (d && d.warnings) || []) toast("warning", `${what}: ${w}`);
+      return d;
+    } catch (e) {
+      refuse(what, e.message);
+      return null;
+    }
+  }
+
+  // --- the state stream ------------------------------------------------------------------------
+
+  function connectState() {
+    const ws = new WebSocket(`${WS}/ws/state?rate_hz=20`);
+    ws.onmessage = (ev) => {
+      st.snap = JSON.parse(ev.data);
+      st.rx = performance.now();
+      onSnapshot(st.snap);
+    };
+    ws.onclose = () => setTimeout(connectState, 1000);
+  }
+
+  // --- the operator session: its socket and the teleop sender live in a worker -----------------
+
+  const tp = { keys: new Set(), live: false, active: false, src: "", lastErr: 0, worker: null };
+
+  function startSession() {
+    const w = new Worker("/console/teleop-worker.js");
+    tp.worker = w;
+    w.onmessage = (ev) => {
+      const m = ev.data;
+      if (m.type === "server" && m.d.hello) {
+        st.session = m.d.hello.session;
+        st.key = m.d.hello.key;
+        st.teleopUp = true;
+        loadView();
+        renderFooter();
+      } else if (m.type === "server" && m.d.notice) {
+        const n = m.d.notice;
+        toast(n.severity === "critical" ? "critical" : "warning", n.text);
+        localAlert(n.severity || "warning", n.source || "console", n.text);
+      } else if (m.type === "reply") {
+        onTeleopReply(m.kind, m.d);
+      } else if (m.type === "live") {
+        tp.live = m.live;
+        if (!m.live && m.why !== "released") localAlert("warning", "teleop", `teleop stopped: ${m.why}`);
+        renderTeleop();
+      } else if (m.type === "closed") {
+        const had = st.teleopUp;
+        st.teleopUp = false;
+        st.key = "";
+        st.session = 0;
+        tp.live = false;
+        if (had) localAlert("warning", "console", `operator session closed (${m.code}${m.reason ? ": " + m.reason : ""}); reconnecting`);
+      }
+    };
+    w.postMessage({ type: "connect", url: `${WS}/ws/teleop?client=console`, cfg: CFG });
+  }
+
+  function sendTeleop(msg, kind) {
+    if (!tp.worker || !st.teleopUp) return false;
+    tp.worker.postMessage({ type: "send", msg, kind });
+    return true;
+  }
+
+  function onTeleopReply(kind, d) {
+    if (kind === "takeover") {
+      if (d.ok) toast("info", d.message || "you hold control");
+      else refuse("Take control", d.message || d.error || "refused");
+      return;
+    }
+    const now = performance.now();
+    if (!d.ok) {
+      if (now - tp.lastErr > 2000) {
+        tp.lastErr = now;
+        refuse("Teleop", d.error || d.message || `status ${d.status}`);
+      }
+    } else if (d.warnings && d.warnings.length && now - tp.lastErr > 2000) {
+      tp.lastErr = now;
+      toast("warning", `Teleop: ${d.warnings[0]}`);
+    }
+  }
+
+  function loadView() {
+    let ws = `${WS}/viser`;
+    if (OP) {
+      if (!st.key) return;
+      ws += `?session_key=${encodeURIComponent(st.key)}`;
+    }
+    if (st.view === ws) return;
+    st.view = ws;
+    $("viser").src = `/ui?websocket=${encodeURIComponent(ws)}`;
+  }
+
+  // --- teleop: keyboard and gamepad ------------------------------------------------------------
+
+  const KEYMAP = {
+    KeyW: ["fwd", 1], KeyS: ["fwd", -1], KeyD: ["right", 1], KeyA: ["right", -1],
+    KeyE: ["up", 1], KeyQ: ["up", -1], KeyR: ["dh", 1], KeyF: ["dh", -1],
+  };
+
+  function typing(t) {
+    if (!t || !t.tagName) return false;
+    if (t.tagName === "TEXTAREA" || t.tagName === "SELECT" || t.isContentEditable) return true;
+    return t.tagName === "INPUT" && !["checkbox", "range", "button", "radio"].includes(t.type);
+  }
+
+  function onKey(ev, down) {
+    if (!OP || !KEYMAP[ev.code] || ev.ctrlKey || ev.metaKey || ev.altKey) return;
+    if (down && typing(ev.target)) return;
+    if (!$("tp-enable").checked) return;
+    ev.preventDefault();
+    ev.stopImmediatePropagation(); // the 3D view's camera keys do not also move the camera
+    if (down) tp.keys.add(ev.code);
+    else tp.keys.delete(ev.code);
+    postInput();
+  }
+
+  function attachKeys(win) {
+    win.addEventListener("keydown", (e) => onKey(e, true), true);
+    win.addEventListener("keyup", (e) => onKey(e, false), true);
+    win.addEventListener("blur", () => {
+      tp.keys.clear();
+      postInput();
+    });
+  }
+
+  function gamepad() {
+    const pads = navigator.getGamepads ? Array.from(navigator.getGamepads() || []) : [];
+    for (const p of pads) {
+      if (!p || p.connected === false) continue;
+      const dz = CFG.teleop.deadzone;
+      const ax = (i) => {
+        const x = Number((p.axes || [])[i] || 0);
+        return Math.abs(x) < dz ? 0 : (x - Math.sign(x) * dz) / (1 - dz);
+      };
+      const btn = (i) => {
+        const b = (p.buttons || [])[i];
+        const v = b === undefined ? 0 : typeof b === "object" ? Number(b.value || (b.pressed ? 1 : 0)) : Number(b);
+        return v < dz ? 0 : v;
+      };
+      const g = { fwd: -ax(1), right: ax(0), up: -ax(3), dh: btn(7) - btn(6), id: p.id || "gamepad" };
+      g.active = !!(g.fwd || g.right || g.up || g.dh);
+      return g;
+    }
+    return null;
+  }
+
+  function teleopInputs() {
+    const v = { fwd: 0, right: 0, up: 0, dh: 0 };
+    const src = [];
+    for (const k of tp.keys) {
+      const [a, s] = KEYMAP[k];
+      v[a] += s;
+    }
+    if (tp.keys.size) src.push("keyboard");
+    const g = OP && $("tp-enable").checked ? gamepad() : null;
+    if (g) {
+      $("gamepad").textContent = `gamepad: ${g.id.slice(0, 40)} (left stick: move, right stick: up/down, triggers: arm)`;
+      if (g.active) {
+        v.fwd += g.fwd; v.right += g.right; v.up += g.up; v.dh += g.dh;
+        src.push("gamepad");
+      }
+    }
+    for (const k of Object.keys(v)) v[k] = clamp(v[k], -1, 1);
+    return [v, src.join(" + ")];
+  }
+
+  /** The inputs, to the worker: whenever a key changes and every tick (a page that stops posting
+   * them stops the teleop: the worker treats its last input as stale). */
+  function postInput() {
+    if (!OP || !tp.worker) return;
+    const focused = document.hasFocus();
+    if (!focused) tp.keys.clear(); // the window lost focus: the keys are released
+    const [v, src] = teleopInputs();
+    const s = st.snap;
+    const moving = !!(v.fwd || v.right || v.up || v.dh);
+    tp.active = moving && focused && $("tp-enable").checked && st.teleopUp && !!s;
+    tp.src = src;
+    tp.worker.postMessage({
+      type: "input",
+      v,
+      active: tp.active,
+      scale: Number($("tp-speed").value) / 100,
+      mode: $("tp-mode").value,
+      base: s ? { p: s.ee_ref_W, h: s.p_DE_ref[2] * 1000, yaw_deg: s.yaw_ref_deg } : null,
+    });
+    renderTeleop();
+  }
+
+  function renderTeleop() {
+    const s = st.snap;
+    const mine = s && st.session && s.control.holder === st.session;
+    const hold = mine && s.teleop && s.teleop.deadman_tripped;
+    const cell = $("sb-teleop-cell");
+    let text = "idle", cls = "";
+    if (tp.live) {
+      text = `LIVE · ${tp.src || "…"}`;
+      cls = "s-live";
+    } else if (hold) {
+      text = "HOLD (released)";
+      cls = "s-hold";
+    } else if (OP && !$("tp-enable").checked) text = "off";
+    $("sb-teleop").textContent = OP ? text : s && s.teleop && s.teleop.active ? (s.teleop.deadman_tripped ? "hold" : "live") : "–";
+    cell.className = `sb-cell ${cls}`;
+    if ($("teleop-chip")) {
+      $("teleop-chip").textContent = tp.live ? "live" : hold ? "hold" : "idle";
+      $("teleop-chip").className = `chip ${tp.live ? "live" : hold ? "hold" : ""}`;
+    }
+  }
+
+  // --- rendering the snapshot ------------------------------------------------------------------
+
+  function setCell(id, text, level, title) {
+    const cell = $(`${id}-cell`);
+    $(id).textContent = text;
+    if (title !== undefined) cell.title = title;
+    cell.className = `sb-cell${level ? " s-" + level : ""}`;
+  }
+
+  function batteryLevel(b) {
+    const B = CFG.battery;
+    if (b.remaining < B.critical || b.flight_time_remaining_s < B.critical_time_s) return "critical";
+    if (b.remaining < B.warn || b.flight_time_remaining_s < B.warn_time_s) return "warning";
+    return "ok";
+  }
+
+  function safetyLevel(state) {
+    if (state === "nominal") return "ok";
+    if (["teleop_hold", "fold_retract", "operator_hold", "link_hold"].includes(state)) return "warning";
+    return "critical";
+  }
+
+  function renderLink() {
+    const s = st.snap;
+    if (!s) {
+      setCell("sb-link", "no state", "critical");
+      return;
+    }
+    const age = (performance.now() - st.rx) / 1000;
+    const rate = s.loop ? s.loop.rate_hz : NaN;
+    const lvl = age > 2 || s.link !== "ok" ? "critical" : age > 0.5 || (num(rate) && rate < 0.8 * CFG.control_rate_hz) ? "warning" : "ok";
+    const ageText = age < 10 ? `${Math.round(age * 1000)} ms` : `${Math.round(age)} s`;
+    setCell("sb-link", `${s.link} · ${ageText} · ${fmt(rate, 0)} Hz`, lvl,
+      `flight link ${s.link}; last state ${ageText} ago; control loop ${fmt(rate, 0)} Hz (jitter p99 ${fmt(s.loop.jitter_p99_ms)} ms)`);
+  }
+
+  function stiffnessOf(z_m) {
+    const [c0, c1, c2] = CFG.arm.c;
+    const [k0, k1] = CFG.arm.k_N_per_m;
+    const [z0, z1] = CFG.arm.z_mm;
+    const z = clamp(z_m, z0 / 1000, z1 / 1000);
+    return clamp(c0 + (c1 + c2 * z) * z, k0, k1);
+  }
+
+  function heightFor(k) {
+    const [c0, c1, c2] = CFG.arm.c;
+    const disc = c1 * c1 - 4 * c2 * (c0 - k);
+    return ((-c1 + Math.sqrt(Math.max(disc, 0))) / (2 * c2)) * 1000;
+  }
+
+  const touched = new Map();
+  function touch(el) {
+    touched.set(el.id, performance.now() + 1500);
+  }
+  function follow(el, value, digits) {
+    if (!el) return;
+    if (el.dataset.drag || document.activeElement === el && el.type !== "range" && el.type !== "checkbox") return;
+    if ((touched.get(el.id) || 0) > performance.now()) return;
+    if (el.type === "checkbox") el.checked = !!value;
+    else el.value = Number(value).toFixed(digits);
+  }
+
+  let lastPanels = 0;
+  function onSnapshot(s) {
+    // status bar: every snapshot
+    const b = $("sb-armed");
+    if (s.killed) {
+      b.textContent = "KILLED";
+      b.className = "armed-banner killed";
+    } else if (s.armed) {
+      b.textContent = "ARMED";
+      b.className = "armed-banner armed";
+    } else {
+      b.textContent = "DISARMED";
+      b.className = "armed-banner disarmed";
+    }
+    $("sb-phase").textContent = s.landed && s.phase !== "landed" ? `${s.phase} · landed` : s.phase;
+    const fm = (s.devices && s.devices.flight_mode) || (CFG.backend === "sim" ? "" : CFG.fc_mode);
+    $("sb-mode").textContent = fm ? `${CFG.backend} · ${fm}` : CFG.backend;
+    renderLink();
+    const bt = s.battery;
+    setCell("sb-batt", `${fmt(100 * bt.remaining, 0)} % · ${fmt(bt.voltage_V, 1)} V · ${fmt(bt.flight_time_remaining_s / 60, 1)} min`,
+      batteryLevel(bt), "battery: remaining, voltage, flight time left");
+    setCell("sb-safety", s.safety.state, safetyLevel(s.safety.state), s.safety.reason || "nominal");
+    renderControl(s);
+    renderTeleop();
+    // history for the plots
+    const f = s.folding;
+    const err = s.ee_W ? Math.hypot(s.ee_W[0] - s.ee_ref_W[0], s.ee_W[1] - s.ee_ref_W[1], s.ee_W[2] - s.ee_ref_W[2]) * 1000 : NaN;
+    st.hist.push([s.t_s, f ? f.load_N : NaN, stiffnessOf(s.p_DE_ref[2]), err]);
+    while (st.hist.length && st.hist[st.hist.length - 1][0] - st.hist[0][0] > 30) st.hist.shift();
+    const now = performance.now();
+    if (now - lastPanels > 100) {
+      lastPanels = now;
+      renderPanels(s);
+    }
+  }
+
+  function renderControl(s) {
+    const c = s.control;
+    const mine = st.session && c.holder === st.session;
+    let text = c.holder ? `${c.label} #${c.holder}` : "nobody";
+    if (mine) text = `YOU · ${c.label} #${c.holder}`;
+    else if (OP && c.holder) text = `${text} (not you)`;
+    const cell = $("sb-control-cell");
+    $("sb-control").textContent = text;
+    cell.className = `sb-cell${mine ? " me" : c.holder ? "" : " s-warning"}`;
+    cell.title = c.since ? `since ${hhmmss(c.since)}; ${c.sessions} session(s) open` : "";
+    if (OP) $("takeover").hidden = !!mine || !st.teleopUp;
+    if (st.prevHolder !== null && st.prevHolder === st.session && c.holder !== st.session && st.session) {
+      toast("warning", `${text}: this console no longer holds control`);
+    }
+    st.prevHolder = c.holder;
+  }
+
+  function renderPanels(s) {
+    const p = s.p_WB;
+    $("vehicle-summary").innerHTML = "";
+    addKV($("vehicle-summary"), [
+      ["body", `${fmt(p[0])}, ${fmt(p[1])}, ${fmt(p[2])} m (alt ${fmt(-p[2])} m)`],
+      ["attitude", `roll ${fmt(s.euler_deg[0], 1)}° pitch ${fmt(s.euler_deg[1], 1)}° yaw ${fmt(s.euler_deg[2], 1)}°`],
+      ["target", `${fmt(s.p_WB_target[0])}, ${fmt(s.p_WB_target[1])}, ${fmt(s.p_WB_target[2])} m`],
+      ...(s.safety.state !== "nominal" ? [["safety", `${s.safety.state}: ${s.safety.reason}`]] : []),
+    ]);
+    if (OP) {
+      $("row-reset").hidden = !s.killed;
+      const ok = s.landed && !s.armed;
+      $("reset-hint").textContent = ok ? "landed and disarmed: arming can be allowed again" : "once landed and disarmed";
+      $("row-torque").hidden = s.arm_torque_enabled;
+    }
+    const t = s.ee_ref_W, a = s.ee_W;
+    const e = a ? Math.hypot(a[0] - t[0], a[1] - t[1], a[2] - t[2]) * 1000 : NaN;
+    $("ee-summary").innerHTML = "";
+    addKV($("ee-summary"), [
+      ["target", `${fmt(t[0], 3)}, ${fmt(t[1], 3)}, ${fmt(t[2], 3)} m`],
+      ["achieved", a ? `${fmt(a[0], 3)}, ${fmt(a[1], 3)}, ${fmt(a[2], 3)} m (error ${fmt(e, 1)} mm)` : "–"],
+    ]);
+    const zr = s.p_DE_ref[2], zm = s.p_DE_meas ? s.p_DE_meas[2] : NaN;
+    $("arm-summary").innerHTML = "";
+    addKV($("arm-summary"), [
+      ["reference", `${fmt(zr * 1000, 1)} mm · ${fmt(stiffnessOf(zr), 0)} N/m${s.arm_clamped ? " (clamped)" : ""}`],
+      ["measured", `${fmt(zm * 1000, 1)} mm · ${fmt(s.stiffness_N_per_m, 0)} N/m · compensation ${s.compensate ? "on" : "off"}${s.arm_torque_enabled ? "" : " · TORQUE OFF"}`],
+    ]);
+    $("att-summary").innerHTML = "";
+    addKV($("att-summary"), [["reference", `pitch ${fmt(s.pitch_ref_deg, 1)}° · yaw ${fmt(s.yaw_ref_deg, 1)}°`]]);
+    if (OP) {
+      follow($("height"), zr * 1000, 1);
+      follow($("height-n"), zr * 1000, 1);
+      follow($("stiff"), stiffnessOf(zr), 0);
+      follow($("stiff-n"), stiffnessOf(zr), 0);
+      follow($("comp"), s.compensate);
+      follow($("pitch"), s.pitch_ref_deg, 1);
+      follow($("pitch-n"), s.pitch_ref_deg, 1);
+      follow($("yaw"), s.yaw_ref_deg, 0);
+      follow($("yaw-n"), s.yaw_ref_deg, 0);
+      for (const [i, id] of ["ee-x", "ee-y", "ee-z"].entries()) follow($(id), t[i], 3);
+    }
+    renderFolding(s);
+  }
+
+  function addKV(el, rows) {
+    for (const [k, v] of rows) {
+      const d = document.createElement("div");
+      const b = document.createElement("b");
+      b.textContent = `${k} `;
+      d.appendChild(b);
+      d.appendChild(document.createTextNode(v));
+      el.appendChild(d);
+    }
+  }
+
+  function marginLevel(m) {
+    if (m < CFG.folding.critical) return "critical";
+    if (m < CFG.folding.caution) return "caution";
+    return "ok";
+  }
+
+  function setBar(id, frac, level, text) {
+    const el = $(id);
+    el.style.width = `${clamp(frac, 0, 1) * 100}%`;
+    el.className = level;
+    $(`${id}-v`).textContent = text;
+  }
+
+  function renderFolding(s) {
+    const f = s.folding;
+    const d = st.fold || {};
+    if (!f) {
+      $("fold-chip").textContent = "no data";
+      $("fold-chip").className = "chip";
+      $("fold-reason").textContent = s.killed ? "motors killed: no folding estimate" : "no folding estimate";
+      for (const id of ["bar-knee", "bar-ankle", "bar-ws"]) setBar(id, 0, "", "–");
+      return;
+    }
+    const lk = marginLevel(f.knee_margin), la = marginLevel(f.ankle_margin);
+    const ws = !!d.workspace; // joint limit / workspace caution, debounced by the front (web/alerts.py)
+    // The level is the worst of the three bars: their colours always agree with it.
+    let lvl = LEVELS[Math.max(LEVELS.indexOf(lk), LEVELS.indexOf(la), ws ? 1 : 0)];
+    setBar("bar-knee", f.knee_margin, lk, `${fmt(100 * f.knee_margin, 0)} %`);
+    setBar("bar-ankle", f.ankle_margin, la, `${fmt(100 * f.ankle_margin, 0)} %`);
+    setBar("bar-ws", ws ? 0.5 : 1, ws ? "caution" : "ok", ws ? "near" : "clear");
+    $("fold-chip").textContent = lvl;
+    $("fold-chip").className = `chip ${lvl}`;
+    $("fold-reason").textContent = `${f.mode} nearer · ${fmt(f.load_N, 2)} N load · ${f.reason}`;
+    $("fold-last").textContent = d.last_critical ? `last CRITICAL at ${hhmmss(d.last_critical_t)}: ${d.last_critical}` : "";
+  }
+
+  // --- alerts ----------------------------------------------------------------------------------
+
+  async function pollAlerts() {
+    try {
+      const d = await getJSON(`/console/alerts?after=${st.alertSeq}`);
+      st.fold = d.folding;
+      for (const a of d.alerts) {
+        const key = `${a.t_wall}|${a.source}|${a.text}`;
+        st.alerts.set(key, { ...a, key });
+        st.alertSeq = Math.max(st.alertSeq, a.seq);
+      }
+      if (d.alerts.length) renderAlerts();
+    } catch (e) {
+      /* the state stream says when the server is away */
+    }
+  }
+
+  function ack(key) {
+    st.acked.add(key);
+    sessionStorage.setItem("pliant.acked", JSON.stringify(Array.from(st.acked).slice(-500)));
+    renderAlerts();
+  }
+
+  function renderAlerts() {
+    const all = Array.from(st.alerts.values()).sort((a, b) => b.t_wall - a.t_wall);
+    while (st.alerts.size > 400) st.alerts.delete(all.pop().key);
+    const ol = $("alerts");
+    ol.textContent = "";
+    let nc = 0, nw = 0;
+    const crit = [];
+    for (const a of all.slice(0, 200)) {
+      const li = document.createElement("li");
+      const acked = st.acked.has(a.key);
+      li.className = `sev-${a.severity}${acked ? " acked" : ""}`;
+      const cells = [
+        ["t", hhmmss(a.t_wall)],
+        [`sev ${a.severity}`, a.severity],
+        ["src", a.source],
+        ["txt", a.text + (a.count > 1 ? ` (×${a.count})` : "")],
+      ];
+      for (const [c, v] of cells) {
+        const sp = document.createElement("span");
+        sp.className = c;
+        sp.textContent = v;
+        li.appendChild(sp);
+      }
+      if (a.severity === "critical" && !acked) {
+        const btn = document.createElement("button");
+        btn.className = "btn small";
+        btn.textContent = "Acknowledge";
+        btn.onclick = () => ack(a.key);
+        li.appendChild(btn);
+        crit.push(a);
+      } else li.appendChild(document.createElement("span"));
+      ol.appendChild(li);
+    }
+    for (const a of all) {
+      if (a.severity === "critical") nc += 1;
+      if (a.severity === "warning") nw += 1;
+    }
+    $("alert-counts").textContent = `${nc} critical · ${nw} warning · ${all.length} in all`;
+    const banner = $("critical");
+    banner.textContent = "";
+    for (const a of crit.slice(0, 3)) {
+      const div = document.createElement("div");
+      div.className = "crit";
+      const t = document.createElement("span");
+      t.textContent = `CRITICAL ${hhmmss(a.t_wall)} · ${a.source} · ${a.text}`;
+      const g = document.createElement("span");
+      g.className = "grow";
+      const btn = document.createElement("button");
+      btn.className = "btn small";
+      btn.textContent = "Acknowledge";
+      btn.onclick = () => ack(a.key);
+      div.append(t, g, btn);
+      banner.appendChild(div);
+    }
+    if (crit.length > 3) {
+      const div = document.createElement("div");
+      div.className = "crit";
+      div.textContent = `+${crit.length - 3} more critical alerts (list below the 3D view)`;
+      banner.appendChild(div);
+    }
+  }
+
+  // --- plots (seconds since the flight core started, live values in the legend) ---------------
+
+  function niceStep(span, n) {
+    const raw = span / n;
+    const p = Math.pow(10, Math.floor(Math.log10(raw)));
+    for (const m of [1, 2, 5, 10]) if (raw <= m * p) return m * p;
+    return 10 * p;
+  }
+
+  function drawPlot(cv, col) {
+    const dpr = window.devicePixelRatio || 1;
+    const w = cv.clientWidth || 380, h = 120;
+    if (cv.width !== Math.round(w * dpr)) {
+      cv.width = Math.round(w * dpr);
+      cv.height = Math.round(h * dpr);
+    }
+    const g = cv.getContext("2d");
+    g.setTransform(dpr, 0, 0, dpr, 0, 0);
+    g.clearRect(0, 0, w, h);
+    const H = st.hist.filter((r) => num(r[col]));
+    const L = 46, R = 8, T = 20, B = 18;
+    g.font = "11px system-ui, sans-serif";
+    g.fillStyle = "#374151";
+    const last = H.length ? H[H.length - 1][col] : NaN;
+    const digits = cv.dataset.unit === "N" ? 2 : cv.dataset.unit === "mm" ? 1 : 0;
+    g.fillStyle = cv.dataset.color;
+    g.fillRect(L, 6, 14, 3);
+    g.fillStyle = "#111827";
+    g.fillText(`${cv.dataset.label}: ${fmt(last, digits)} ${cv.dataset.unit}`, L + 20, 12);
+    if (H.length < 2) return;
+    const t1 = H[H.length - 1][0], t0 = Math.max(H[0][0], t1 - 30);
+    let y0 = Infinity, y1 = -Infinity;
+    for (const r of H) {
+      y0 = Math.min(y0, r[col]);
+      y1 = Math.max(y1, r[col]);
+    }
+    if (y1 - y0 < 1e-6) {
+      y0 -= 1;
+      y1 += 1;
+    }
+    const pad = 0.08 * (y1 - y0);
+    y0 -= pad;
+    y1 += pad;
+    const X = (t) => L + ((t - t0) / Math.max(t1 - t0, 1e-6)) * (w - L - R);
+    const Y = (y) => T + (1 - (y - y0) / (y1 - y0)) * (h - T - B);
+    g.strokeStyle = "#e5e7eb";
+    g.fillStyle = "#6b7280";
+    g.lineWidth = 1;
+    const ys = niceStep(y1 - y0, 3);
+    for (let y = Math.ceil(y0 / ys) * ys; y <= y1; y += ys) {
+      g.beginPath();
+      g.moveTo(L, Y(y));
+      g.lineTo(w - R, Y(y));
+      g.stroke();
+      g.fillText(y.toFixed(ys < 1 ? 1 : 0), 4, Y(y) + 4);
+    }
+    const ts = niceStep(Math.max(t1 - t0, 1), 5);
+    for (let t = Math.ceil(t0 / ts) * ts; t <= t1; t += ts) {
+      g.beginPath();
+      g.moveTo(X(t), T);
+      g.lineTo(X(t), h - B);
+      g.stroke();
+      g.fillText(`${t.toFixed(ts < 1 ? 1 : 0)} s`, X(t) - 10, h - 4);
+    }
+    g.strokeStyle = cv.dataset.color;
+    g.lineWidth = 1.6;
+    g.beginPath();
+    H.forEach((r, i) => (i ? g.lineTo(X(r[0]), Y(r[col])) : g.moveTo(X(r[0]), Y(r[col]))));
+    g.stroke();
+  }
+
+  function drawPlots() {
+    drawPlot($("plot-force"), 1);
+    drawPlot($("plot-stiff"), 2);
+    drawPlot($("plot-err"), 3);
+  }
+
+  // --- missions --------------------------------------------------------------------------------
+
+  function missionText() {
+    let doc;
+    try {
+      doc = JSON.parse($("mission-doc").value);
+    } catch (e) {
+      throw new Error(`the mission is not valid JSON: ${e.message}`);
+    }
+    return doc;
+  }
+
+  async function checkMission(doc) {
+    const d = await post("/console/missions/check", doc);
+    const out = $("mission-check-out");
+    out.textContent = d.ok ? `valid: “${d.name}”, ${d.steps.length} steps: ${d.steps.join(", ")}` : `invalid: ${d.errors.join("; ")}`;
+    out.style.color = d.ok ? "#166534" : "#991b1b";
+    return d;
+  }
+
+  async function runMission() {
+    let doc;
+    try {
+      doc = missionText();
+    } catch (e) {
+      refuse("Mission", e.message);
+      return;
+    }
+    let chk;
+    try {
+      chk = await checkMission(doc);
+    } catch (e) {
+      refuse("Mission", e.message);
+      return;
+    }
+    if (!chk.ok) {
+      refuse("Mission", chk.errors.join("; "));
+      return;
+    }
+    const s = st.snap || {};
+    const to = (doc.steps || []).find((x) => x.type === "takeoff");
+    const onGround = !s.armed || s.landed;
+    let body = `Steps: ${chk.steps.join(" → ")}.`;
+    let title = `Run mission “${chk.name}”?`;
+    if (to && onGround) {
+      title = `Run “${chk.name}”: it ARMS the motors and TAKES OFF?`;
+      body = `The robot is on the ground. This mission arms the motors and takes off to ${to.altitude_m ?? 1} m, then: ${chk.steps.filter((x) => x !== "takeoff").join(" → ")}.\nStand clear of the robot.`;
+    } else if (to) {
+      body = `The robot is flying; the mission has a take-off step. Steps: ${chk.steps.join(" → ")}.`;
+    }
+    if (!(await confirmDialog(title, body, to && onGround ? "Arm, take off and run" : "Run", !!(to && onGround)))) return;
+    const d = await command("mission_start", { spec: doc }, "Mission");
+    if (d && d.mission) {
+      st.mission = d.mission.id;
+      st.missionDoc = doc;
+      renderMission(d.mission);
+    }
+  }
+
+  async function pollMission() {
+    if (!st.mission) return;
+    try {
+      renderMission(await getJSON(`/api/missions/${encodeURIComponent(st.mission)}`));
+    } catch (e) {
+      /* gone (server restarted) */
+    }
+  }
+
+  function renderResult(r) {
+    if (r === undefined || r === null) return "";
+    if (typeof r !== "object") return String(r);
+    const lines = [];
+    for (const k of ["summary", "text", "outcome", "message"]) if (typeof r[k] === "string") lines.push(r[k]);
+    for (const [k, v] of Object.entries(r)) {
+      if (["summary", "text", "outcome", "message"].includes(k) && typeof v === "string") continue;
+      lines.push(`${k}: ${typeof v === "number" ? (Number.isInteger(v) ? v : v.toFixed(3)) : typeof v === "object" ? JSON.stringify(v) : v}`);
+    }
+    return lines.join("\n");
+  }
+
+  function renderMission(m) {
+    if (!m || typeof m !== "object") return;
+    const state = String(m.state || "?");
+    $("mission-chip").textContent = state;
+    $("mission-chip").className = `chip ${state}`;
+    const n = st.missionDoc && st.missionDoc.steps ? st.missionDoc.steps.length : null;
+    const step = num(m.step_index) && m.step_index >= 0 ? `step ${m.step_index + 1}${n ? "/" + n : ""} ${m.step_type || ""}` : "";
+    $("mission-status").textContent = `${m.name || m.id} (${m.id}) · ${state}${step ? " · " + step : ""}${m.message ? " · " + m.message : ""}`;
+    const prog = state === "done" ? 1 : num(m.progress) ? m.progress : 0;
+    const pb = $("mission-progress");
+    pb.style.width = `${clamp(prog, 0, 1) * 100}%`;
+    pb.className = state === "failed" || state === "aborted" ? "critical" : "";
+    const res = $("mission-result");
+    const txt = renderResult(m.result);
+    res.hidden = !txt;
+    res.textContent = txt ? `result: ${txt}` : "";
+    const log = $("mission-log");
+    log.textContent = "";
+    for (const line of (Array.isArray(m.log) ? m.log : []).slice(-12)) {
+      const li = document.createElement("li");
+      li.textContent = String(line);
+      log.appendChild(li);
+    }
+    if (["done", "aborted", "failed"].includes(state) && st.missionEnded !== m.id) {
+      st.missionEnded = m.id;
+      const sev = state === "done" ? "info" : "warning";
+      localAlert(sev, "mission", `mission ${m.name || m.id} ${state}${m.message ? ": " + m.message : ""}${txt ? " · " + txt.split("\n")[0] : ""}`);
+    }
+  }
+
+  async function latestMission() {
+    try {
+      const all = await getJSON("/api/missions");
+      if (Array.isArray(all) && all.length) {
+        const m = all[all.length - 1];
+        st.mission = m.id;
+        renderMission(m);
+      }
+    } catch (e) {
+      /* none */
+    }
+  }
+
+  // --- wiring ----------------------------------------------------------------------------------
+
+  function wireSlider(rangeId, numId, lo, hi, onSet) {
+    const r = $(rangeId), n = $(numId);
+    r.min = n.min = lo;
+    r.max = n.max = hi;
+    r.addEventListener("pointerdown", () => (r.dataset.drag = "1"));
+    r.addEventListener("input", () => {
+      n.value = r.value;
+      touch(r);
+      touch(n);
+    });
+    r.addEventListener("change", () => {
+      delete r.dataset.drag;
+      touch(r);
+      touch(n);
+      onSet(Number(r.value));
+    });
+    n.addEventListener("change", () => {
+      const v = Number(n.value);
+      if (!num(v)) return refuse("Value", `${n.value} is not a number`);
+      r.value = v;
+      touch(r);
+      touch(n);
+      onSet(v);
+    });
+  }
+
+  function wireOperator() {
+    $("kill").onclick = async () => {
+      const yes = await confirmDialog("Kill the motors?", "The motors stop NOW and the robot falls.\nUse only in an emergency.", "KILL now", true);
+      if (!yes) return;
+      try {
+        await post("/api/vehicle/kill", { confirm: true });
+        toast("critical", "KILLED: the motors are off");
+      } catch (e) {
+        refuse("KILL", e.message);
+      }
+    };
+    $("reset").onclick = async () => {
+      const s = st.snap || {};
+      const body = s.landed && !s.armed
+        ? "The robot is on the ground with the motors disarmed. Reset the kill so that it can be armed again?"
+        : "The robot must be landed and disarmed first; the flight core will refuse otherwise.";
+      if (!(await confirmDialog("Reset after the kill?", body, "Reset", true))) return;
+      try {
+        await post("/api/vehicle/reset", { confirm: true });
+        toast("info", "kill reset: arming is allowed again");
+      } catch (e) {
+        refuse("Reset", e.message);
+      }
+    };
+    $("takeover").onclick = () => {
+      if (!sendTeleop({ takeover: true }, "takeover")) refuse("Take control", "this console's session is not connected");
+    };
+    $("arm").onclick = () => command("arm", {}, "Arm");
+    $("disarm").onclick = () => command("disarm", {}, "Disarm");
+    $("land").onclick = () => command("land", {}, "Land");
+    $("torque").onclick = () => command("set_arm_torque", { enabled: true }, "Arm torque");
+    $("takeoff").onclick = async () => {
+      const alt = Number($("alt").value);
+      if (!num(alt)) return refuse("Take off", "the altitude is not a number");
+      if (!(await confirmDialog(`Take off to ${alt} m?`, `The robot climbs to ${alt} m above the ground and holds there.`, "Take off"))) return;
+      command("takeoff", { altitude_m: alt }, "Take off");
+    };
+    const z = CFG.arm.z_mm, k = CFG.arm.k_N_per_m;
+    wireSlider("height", "height-n", z[0], z[1], (v) => command("set_arm_height", { height_mm: v }, "Arm height"));
+    wireSlider("stiff", "stiff-n", k[0], k[1], (v) => {
+      $("height").value = heightFor(v);
+      command("set_stiffness", { k_N_per_m: v }, "Stiffness");
+    });
+    wireSlider("pitch", "pitch-n", -CFG.pitch_max_deg, CFG.pitch_max_deg, (v) => command("set_attitude", { pitch_deg: v }, "Pitch"));
+    wireSlider("yaw", "yaw-n", -180, 180, (v) => command("set_attitude", { yaw_deg: v }, "Yaw"));
+    $("comp").addEventListener("change", () => {
+      touch($("comp"));
+      command("set_compensation", { enabled: $("comp").checked }, "Compensation");
+    });
+    for (const id of ["ee-x", "ee-y", "ee-z"]) $(id).addEventListener("input", () => touched.set(id, performance.now() + 60000));
+    $("ee-here").onclick = () => {
+      for (const id of ["ee-x", "ee-y", "ee-z"]) touched.delete(id);
+      if (st.snap) for (const [i, id] of ["ee-x", "ee-y", "ee-z"].entries()) $(id).value = st.snap.ee_ref_W[i].toFixed(3);
+    };
+    $("ee-go").onclick = async () => {
+      const p = ["ee-x", "ee-y", "ee-z"].map((id) => Number($(id).value));
+      if (!p.every(num)) return refuse("End-effector target", "x, y and z must be numbers (m)");
+      const t = st.snap ? st.snap.ee_ref_W : p;
+      const step = Math.hypot(p[0] - t[0], p[1] - t[1], p[2] - t[2]);
+      if (step > CFG.max_step_m) {
+        const ok = await confirmDialog(`Move the target ${step.toFixed(2)} m?`,
+          `That is more than one step (${CFG.max_step_m} m) from the current target.`, "Move there", true);
+        if (!ok) return;
+      }
+      const d = await command("set_ee_target", { p_WE_m: p, mode: $("ee-mode").value }, "End-effector target");
+      if (d) for (const id of ["ee-x", "ee-y", "ee-z"]) touched.delete(id);
+    };
+    $("tp-speed").addEventListener("input", () => ($("tp-speed-v").textContent = `${$("tp-speed").value} %`));
+    // missions
+    const sel = $("mission-preset");
+    for (const name of Object.keys(CFG.missions)) {
+      const o = document.createElement("option");
+      o.value = o.textContent = name;
+      sel.appendChild(o);
+    }
+    const loadPreset = () => ($("mission-doc").value = JSON.stringify(CFG.missions[sel.value], null, 2));
+    $("mission-load").onclick = loadPreset;
+    loadPreset();
+    $("mission-file").addEventListener("change", (ev) => {
+      const f = ev.target.files[0];
+      if (!f) return;
+      const rd = new FileReader();
+      rd.onload = () => {
+        $("mission-doc").value = String(rd.result);
+        $("mission-check").click();
+      };
+      rd.readAsText(f);
+    });
+    $("mission-check").onclick = async () => {
+      try {
+        await checkMission(missionText());
+      } catch (e) {
+        $("mission-check-out").textContent = e.message;
+        $("mission-check-out").style.color = "#991b1b";
+      }
+    };
+    $("mission-run").onclick = runMission;
+    $("mission-abort").onclick = () => {
+      if (!st.mission) return refuse("Abort", "no mission has been started from here");
+      command("mission_abort", { id: st.mission }, "Abort mission");
+    };
+  }
+
+  function renderFooter() {
+    $("footer").textContent = `pliant ${CFG.version} · ${OP ? `operator console, session #${st.session || "…"}` : "viewer"}`;
+  }
+
+  $("ack-all").onclick = () => {
+    for (const a of st.alerts.values()) if (a.severity === "critical") st.acked.add(a.key);
+    sessionStorage.setItem("pliant.acked", JSON.stringify(Array.from(st.acked).slice(-500)));
+    renderAlerts();
+  };
+  $("viser").addEventListener("load", () => {
+    try {
+      attachKeys($("viser").contentWindow); // same origin: keys pressed in the 3D view drive teleop too
+    } catch (e) {
+      /* not same-origin: keys work with the page focused */
+    }
+  });
+
+  $("viewonly").hidden = OP;
+  renderFooter();
+  connectState();
+  if (OP) {
+    wireOperator();
+    attachKeys(window);
+    startSession();
+    setInterval(postInput, 1000 / CFG.teleop.rate_hz);
+  } else {
+    loadView();
+  }
+  setInterval(renderLink, 250);
+  setInterval(drawPlots, 250);
+  setInterval(pollAlerts, 500);
+  setInterval(pollMission, 500);
+  pollAlerts();
+  latestMission();
+  window.pliantConsole = { state: st, teleop: tp }; // for tests and the curious
+})();

@@ -1,0 +1,360 @@
+"""The operator console: the page at ``/``, its files, and the routes only it uses.
+
+The page (``web/console/index.html``, ``console.js``, ``console.css``, shipped in the package and
+served from it: no CDN, nothing fetched from outside, a Content-Security-Policy that says so) draws
+the status bar, alerts, controls, teleop, missions and plots itself from ``/ws/state`` and the HTTP
+API, and embeds viser's client (``/ui``, an iframe) for the 3D view.
+
+**One page, one operator.** An operator's page opens ``/ws/teleop?client=console``: that socket is
+the page's operator session in the flight core (label ``console``; the first one to open takes
+control, the lock is the core's, server/sessions.py). Its first message is a hello with the session
+id and a *session key* (:class:`ConsoleSessions`: 256 random bits, known only to that socket's page,
+valid while the socket is open). The page passes the key to its 3D view (``/viser?session_key=``)
+and with every click (``POST /console/command``): the proxy and the routes map it back to the same
+session, so the iframe, the teleop socket and the clicks act as one operator, and the lock is not
+weakened: a key is honoured only with the operator credential (a viewer never gets a session, a
+key or control), a guessed key cannot be, and a closed socket ends the session and its key.
+
+How the clicks keep the lock: discrete commands (arm, take off, land, torque, compensation) go to the
+core *with* the session, which refuses them atomically unless it holds control. Continuous targets
+(arm height, stiffness, end-effector and body targets, pitch, yaw) would feed the teleop deadman if
+sent with the session (a slider move must not start a deadman), so the front checks the holder in the
+latest snapshot and sends them without one, as the viser proxy does for the gizmo. A refusal is an
+HTTP error whose detail the page shows: never a silent drop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi.responses import Response
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pliant.web.api import (
+    AttitudeIn,
+    BodyTargetIn,
+    CompensationIn,
+    EeTargetIn,
+    HeightIn,
+    StiffnessIn,
+    TakeoffIn,
+    TorqueIn,
+)
+from pliant.web.auth import Role
+from pliant.web.commands import CommandError, CommandResult, Commands
+
+FILES = {
+    "console.js": "text/javascript; charset=utf-8",
+    "teleop-worker.js": "text/javascript; charset=utf-8",
+    "console.css": "text/css; charset=utf-8",
+}
+
+#: the console page may load nothing but its own files and connect nowhere but here
+CSP = (
+    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+    "connect-src 'self'; frame-src 'self'; frame-ancestors 'self'; base-uri 'none'; form-action 'self'"
+)
+
+#: teleop at full scale (the page's speed slider scales it): end-effector speed, arm height speed,
+#: send rate, gamepad dead zone, and how old the page's last input may be before the sender stops
+#: (a page whose main thread hangs stops teleoperating; software WebGL stalls it up to ~0.8 s)
+TELEOP = {"speed_m_s": 0.15, "height_mm_s": 40.0, "rate_hz": 20.0, "deadzone": 0.15, "input_stale_ms": 1000}
+
+
+def read_file(name: str) -> bytes:
+    return (resources.files("pliant.web") / "console" / name).read_bytes()
+
+
+# --- session keys ------------------------------------------------------------------------------
+
+
+@dataclass
+class _Entry:
+    session: int
+    push: Callable[[dict[str, Any]], None]
+    ended: list[asyncio.Event] = field(default_factory=list)
+
+
+class ConsoleSessions:
+    """Session keys of the open console pages: key -> the operator session of that page's teleop
+    socket. Lives in the web front, on its event loop (no locking needed there)."""
+
+    def __init__(self) -> None:
+        self._by_key: dict[str, _Entry] = {}
+
+    def issue(self, session: int, push: Callable[[dict[str, Any]], None]) -> str:
+        """A new key for ``session``; ``push`` sends a message to that page (its teleop socket)."""
+        key = secrets.token_urlsafe(32)
+        self._by_key[key] = _Entry(session, push)
+        return key
+
+    def resolve(self, key: str | None) -> int:
+        """The session of ``key`` (0: none, or no longer open)."""
+        e = self._by_key.get(key or "")
+        return e.session if e is not None else 0
+
+    def attach(self, key: str) -> asyncio.Event:
+        """A connection joining ``key``'s session; the event is set when the session ends."""
+        ev = asyncio.Event()
+        e = self._by_key.get(key)
+        if e is None:
+            ev.set()
+        else:
+            e.ended.append(ev)
+        return ev
+
+    def detach(self, key: str, ev: asyncio.Event) -> None:
+        e = self._by_key.get(key)
+        if e is not None and ev in e.ended:
+            e.ended.remove(ev)
+
+    def revoke(self, key: str) -> None:
+        """The page's teleop socket closed: its key is gone and its joined connections end."""
+        e = self._by_key.pop(key, None)
+        if e is not None:
+            for ev in e.ended:
+                ev.set()
+
+    def push(self, session: int, msg: dict[str, Any]) -> None:
+        """Tell every page of ``session`` something (a refusal the proxy made, for instance)."""
+        for e in list(self._by_key.values()):
+            if e.session == session:
+                try:
+                    e.push(msg)
+                except Exception:  # noqa: BLE001 - a closing socket
+                    pass
+
+
+# --- the page ----------------------------------------------------------------------------------
+
+
+def console_page(role: Role, config: dict[str, Any]) -> str:
+    """``index.html`` for ``role``, with its configuration. A viewer's page is read-only: the
+    operator-only blocks (``<!--operator-->…<!--/operator-->``) are not in it at all."""
+    html = read_file("index.html").decode("utf-8")
+    if role != Role.OPERATOR:
+        out, rest = [], html
+        while "<!--operator-->" in rest:
+            a, _, b = rest.partition("<!--operator-->")
+            out.append(a)
+            _, _, rest = b.partition("<!--/operator-->")
+        html = "".join(out) + rest
+    cfg = json.dumps({**config, "role": role.value}).replace("</", "<\\/")
+    return html.replace("{{config}}", cfg).replace("{{role}}", role.value)
+
+
+def console_config(settings: Any, params: Any) -> dict[str, Any]:
+    """What the page needs to know (no secret: the page is served to viewers too)."""
+    from pliant import __version__
+    from pliant.web.alerts import BatteryThresholds
+    from pliant.web.ui import EXAMPLE_MISSIONS, GIZMO_MAX_STEP_M
+
+    st, fp = params.stiffness, params.folding
+    b = BatteryThresholds()
+    return {
+        "version": __version__,
+        "backend": settings.backend,
+        "fc_mode": settings.fc_mode,
+        "deadman_s": settings.deadman_s,
+        "control_rate_hz": settings.control_rate_hz,
+        "max_step_m": GIZMO_MAX_STEP_M,
+        "pitch_max_deg": settings.pitch_max_deg,
+        "altitude_m": [settings.altitude_min_m, settings.altitude_max_m],
+        "arm": {
+            "z_mm": [st.z_min * 1e3, st.z_max * 1e3],
+            "k_N_per_m": list(st.k_range),
+            "c": [st.c0, st.c1, st.c2],
+        },
+        "folding": {"caution": fp.caution_margin, "critical": fp.critical_margin},
+        "battery": {
+            "warn": b.warn_fraction,
+            "critical": b.critical_fraction,
+            "warn_time_s": b.warn_time_s,
+            "critical_time_s": b.critical_time_s,
+        },
+        "teleop": TELEOP,
+        "missions": EXAMPLE_MISSIONS,
+    }
+
+
+# --- the routes --------------------------------------------------------------------------------
+
+Name = Literal[
+    "arm",
+    "disarm",
+    "takeoff",
+    "land",
+    "set_compensation",
+    "set_arm_torque",
+    "set_arm_height",
+    "set_stiffness",
+    "set_ee_target",
+    "set_body_target",
+    "set_attitude",
+    "mission_start",
+    "mission_abort",
+]
+
+
+class ConsoleCommandIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    key: str = Field(max_length=100, description="this page's session key (from its teleop hello)")
+    name: Name
+    args: dict[str, Any] = Field(default_factory=dict)
+
+
+class _MissionAbortIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    id: str = Field(max_length=40)
+
+
+class _MissionStartIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    spec: dict[str, Any]
+
+
+#: discrete commands: sent with the page's session (the core refuses them unless it holds control)
+_DISCRETE: dict[str, Any] = {
+    "arm": (None, lambda c, a, s: c.arm(session=s)),
+    "disarm": (None, lambda c, a, s: c.disarm(session=s)),
+    "land": (None, lambda c, a, s: c.land(session=s)),
+    "takeoff": (TakeoffIn, lambda c, a, s: c.takeoff(a.altitude_m, session=s)),
+    "set_compensation": (CompensationIn, lambda c, a, s: c.set_compensation(a.enabled, session=s)),
+    "set_arm_torque": (TorqueIn, lambda c, a, s: c.set_arm_torque(a.enabled, session=s)),
+}
+#: continuous targets: the front checks the holder, then sends them without a session (a session's
+#: targets feed its teleop deadman)
+_TARGETS: dict[str, Any] = {
+    "set_arm_height": (HeightIn, lambda c, a: c.set_arm_height(a.height_mm)),
+    "set_stiffness": (StiffnessIn, lambda c, a: c.set_stiffness(a.k_N_per_m)),
+    "set_ee_target": (EeTargetIn, lambda c, a: c.set_ee_target(a.p_WE_m, a.mode)),
+    "set_body_target": (BodyTargetIn, lambda c, a: c.set_body_target(a.p_WB_m)),
+    "set_attitude": (AttitudeIn, lambda c, a: c.set_attitude(a.pitch_deg, a.yaw_deg)),
+}
+
+
+def _first_error(exc: ValidationError, prefix: str = "") -> str:
+    errs = []
+    for e in exc.errors()[:5]:
+        loc = ".".join(str(x) for x in e.get("loc", ()))
+        errs.append(f"{prefix}{loc}: {e.get('msg')}" if loc else f"{prefix}{e.get('msg')}")
+    return "; ".join(errs) or "invalid"
+
+
+def holder_refusal(snapshot: Any, session: int) -> str | None:
+    """Why ``session`` may not command now (None: it holds control)."""
+    if snapshot is None:
+        return "no state from the flight core yet"
+    c = snapshot.control
+    if c.holder == session and session:
+        return None
+    who = f"{c.label} #{c.holder}" if c.holder else "nobody"
+    return f"control is held by {who}, not by this console: take control first"
+
+
+def make_console_router() -> APIRouter:
+    r = APIRouter(include_in_schema=False)
+
+    def role_of(request: Request) -> Role | None:
+        return request.scope.get("state", {}).get("pliant_role")
+
+    def operator(request: Request) -> None:
+        if role_of(request) != Role.OPERATOR:
+            raise HTTPException(403, "viewers can watch but not command: use the operator token")
+
+    for name, media in FILES.items():
+
+        def serve(request: Request, _n: str = name, _m: str = media) -> Response:
+            return Response(read_file(_n), media_type=_m, headers={"Cache-Control": "no-cache"})
+
+        r.add_api_route(f"/console/{name}", serve, methods=["GET"])
+
+    @r.post("/console/command")
+    async def command(body: ConsoleCommandIn, request: Request) -> dict[str, Any]:
+        """A click on the console: ``{key, name, args}``; answered with the core's outcome."""
+        operator(request)
+        app = request.app
+        sid = app.state.console_sessions.resolve(body.key)
+        if not sid:
+            raise HTTPException(409, "this console's operator session has ended: reload the page")
+        cmds: Commands = app.state.commands.with_origin("console")
+        try:
+            snap = app.state.link.snapshot()
+        except Exception:  # noqa: BLE001 - no state yet
+            snap = None
+        try:
+            if body.name in _DISCRETE:
+                model, call = _DISCRETE[body.name]
+                a = model.model_validate(body.args) if model is not None else _no_args(body.args)
+                res: CommandResult = await call(cmds, a, sid)
+                return _result(res)
+            if body.name in _TARGETS:
+                model, call = _TARGETS[body.name]
+                a = model.model_validate(body.args)
+                why = holder_refusal(snap, sid)
+                if why is not None:
+                    raise HTTPException(409, why)
+                return _result(await call(cmds, a))
+            missions = app.state.missions
+            if body.name == "mission_abort":  # any operator may abort (it ends in a retract)
+                return {
+                    "ok": True,
+                    "mission": missions.abort(_MissionAbortIn.model_validate(body.args).id).as_dict(),
+                }
+            from pliant.web.missions import MissionSpec
+
+            spec = MissionSpec.model_validate(_MissionStartIn.model_validate(body.args).spec)
+            why = holder_refusal(snap, sid)
+            if why is not None:
+                raise HTTPException(409, why)
+            return {"ok": True, "mission": missions.start(spec).as_dict()}
+        except ValidationError as exc:
+            raise HTTPException(422, _first_error(exc)) from None
+        except CommandError as exc:
+            raise HTTPException(exc.status, str(exc)) from None
+
+    @r.post("/console/missions/check")
+    async def check_mission(request: Request) -> dict[str, Any]:
+        """Validate a mission document (the JSON of ``POST /api/missions``) without running it."""
+        operator(request)
+        from pliant.web.missions import MissionSpec
+
+        try:
+            doc = json.loads(await request.body() or b"null")
+        except ValueError as exc:
+            return {"ok": False, "errors": [f"not JSON: {exc}"]}
+        try:
+            spec = MissionSpec.model_validate(doc)
+        except ValidationError as exc:
+            return {"ok": False, "errors": [_first_error(exc)]}
+        steps = [s.type for s in spec.steps]
+        return {"ok": True, "name": spec.name, "steps": steps, "takes_off": "takeoff" in steps}
+
+    @r.get("/console/alerts")
+    def alerts(request: Request, after: int = Query(0, ge=0)) -> dict[str, Any]:
+        """Alerts after ``after`` (their ``seq``), and the folding level every screen shows."""
+        log = request.app.state.alerts
+        return {
+            "seq": log.seq,
+            "alerts": [a.as_dict() for a in log.since(after)],
+            "folding": log.folding.as_dict(),
+            "battery": log.battery_level,
+        }
+
+    return r
+
+
+def _no_args(args: dict[str, Any]) -> None:
+    if args:
+        raise HTTPException(422, f"takes no arguments, got {sorted(args)[:5]}")
+
+
+def _result(res: CommandResult) -> dict[str, Any]:
+    return {"ok": True, "message": res.message, "warnings": res.warnings, "applied": res.applied}
