@@ -6,7 +6,17 @@ from starlette.websockets import WebSocketDisconnect
 
 from pliant.server.settings import Settings
 from pliant.web.app import create_app
-from tests.integration.test_viser_ui import CAMERA, PROTO, collect, gui_uuid, send, wait_state
+from tests.integration.test_viser_ui import (
+    CAMERA,
+    PROTO,
+    collect,
+    console_view,
+    drag,
+    gizmo_of,
+    hello,
+    send,
+    wait_state,
+)
 
 OP, VIEW = "operator-token", "viewer-token"
 
@@ -43,28 +53,24 @@ def test_roles_viewer_viser_frames_are_dropped_by_the_proxy(app_client):
     o = {"Authorization": f"Bearer {OP}"}
     before = c.get("/api/state", headers=o).json()["p_DE_ref"]
     with c.websocket_connect(f"/viser?token={VIEW}", subprotocols=[PROTO]) as ws:
-        msgs = collect(ws, 1.0)
         send(ws, **CAMERA)
-        send(ws, type="GuiUpdateMessage", uuid=gui_uuid(msgs, "Stiffness (N/m)"), updates={"value": 280.0})
-        send(ws, type="GuiUpdateMessage", uuid=gui_uuid(msgs, "Take off"), updates={"value": True})
-        send(
-            ws,
-            type="TransformControlsUpdateMessage",
-            name="/ned/ee_target",
-            wxyz=(1.0, 0, 0, 0),
-            position=(0.0, 0.0, -0.5),
-            owner="",
-        )
+        msgs = collect(ws, 1.0)
+        assert gizmo_of(msgs) is None  # a viewer's 3D view has no gizmo at all
+        uuids = {m["uuid"] for m in msgs if "uuid" in m} | {"x"}
+        for uuid in uuids:  # crafted clicks on anything it was sent, and made-up ones
+            send(ws, type="GuiUpdateMessage", uuid=uuid, updates={"value": 280.0})
+        drag(ws, {"owner": ""}, (0.0, 0.0, -0.5))
         ws.send_bytes(b"\xff\x00garbage")
         collect(ws, 1.0)  # the viewer still receives the scene
     assert c.get("/api/state", headers=o).json()["p_DE_ref"] == before
-    # the same frames from the operator's connection do move the arm
-    with c.websocket_connect(f"/viser?token={OP}", subprotocols=[PROTO]) as ws:
-        msgs = collect(ws, 1.0)
-        send(ws, **CAMERA)
-        send(ws, type="GuiUpdateMessage", uuid=gui_uuid(msgs, "Stiffness (N/m)"), updates={"value": 280.0})
-        c.headers.update(o)
-        wait_state(c, lambda s: s["p_DE_ref"] != before)
+    # the same drag from an operator's console does move the arm
+    c.headers.update(o)
+    with c.websocket_connect("/ws/teleop?client=console") as t:
+        h = hello(t)
+        with console_view(c, h["key"]) as (ws, msgs):
+            s = c.get("/api/state").json()
+            drag(ws, gizmo_of(msgs), (s["ee_ref_W"][0] + 0.02, s["ee_ref_W"][1], s["ee_ref_W"][2]))
+            wait_state(c, lambda s: s["p_DE_ref"] != before)
 
 
 def test_roles_api_rate_limit(app_client):

@@ -397,8 +397,7 @@
       b.className = "armed-banner disarmed";
     }
     $("sb-phase").textContent = s.landed && s.phase !== "landed" ? `${s.phase} · landed` : s.phase;
-    const fm = (s.devices && s.devices.flight_mode) || (CFG.backend === "sim" ? "" : CFG.fc_mode);
-    $("sb-mode").textContent = fm ? `${CFG.backend} · ${fm}` : CFG.backend;
+    $("sb-mode").textContent = backendText(s);
     renderLink();
     const bt = s.battery;
     setCell("sb-batt", `${fmt(100 * bt.remaining, 0)} % · ${fmt(bt.voltage_V, 1)} V · ${fmt(bt.flight_time_remaining_s / 60, 1)} min`,
@@ -416,6 +415,16 @@
       lastPanels = now;
       renderPanels(s);
     }
+  }
+
+  /** What flies the robot: the simulator, or the drivers (MAVLink with its command mode, the arm bus). */
+  function backendText(s) {
+    const d = s.devices;
+    if (!d || (d.flight !== "MavlinkFlight" && d.arm !== "DynamixelArm")) return CFG.backend === "sim" ? "simulator" : CFG.backend;
+    const parts = [];
+    parts.push(d.flight === "MavlinkFlight" ? `MAVLink ${d.flight_mode || CFG.fc_mode}` : "sim flight");
+    if (d.arm === "DynamixelArm") parts.push(`arm bus ${fmt(d.arm_bus_hz, 0)} Hz`);
+    return parts.join(" · ");
   }
 
   function renderControl(s) {
