@@ -37,7 +37,15 @@ class ServeProcess:
         self.token = token
         self.port = free_port()
         self.args = args or []
-        self.env = dict(os.environ, PLIANT_TOKEN=token, PLIANT_RECORD_DIR=str(record_dir), **(env or {}))
+        import tempfile
+
+        self._state = tempfile.TemporaryDirectory(prefix="pliant-state-")
+        base = {
+            "PLIANT_TOKEN": token,
+            "PLIANT_RECORD_DIR": str(record_dir),
+            "PLIANT_STATE_DIR": self._state.name,
+        }
+        self.env = dict(os.environ, **base, **(env or {}))
         self.timeout_s = timeout_s
         self.lines: list[str] = []
         self.core_pid = 0

@@ -31,6 +31,13 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "Client": ("pliant.web.client", "Client"),
     "AsyncClient": ("pliant.web.client", "AsyncClient"),
     "PliantAPIError": ("pliant.web.client", "PliantAPIError"),
+    "Unauthorized": ("pliant.web.client", "Unauthorized"),
+    "NotFound": ("pliant.web.client", "NotFound"),
+    "Conflict": ("pliant.web.client", "Conflict"),
+    "InvalidRequest": ("pliant.web.client", "InvalidRequest"),
+    "RateLimited": ("pliant.web.client", "RateLimited"),
+    "Unavailable": ("pliant.web.client", "Unavailable"),
+    "ConnectionLost": ("pliant.web.client", "ConnectionLost"),
     # parameters
     "Params": ("pliant.control.params", "Params"),
     "load_params": ("pliant.control.params", "load_params"),
@@ -55,6 +62,13 @@ __all__ = [
     "Client",
     "AsyncClient",
     "PliantAPIError",
+    "Unauthorized",
+    "NotFound",
+    "Conflict",
+    "InvalidRequest",
+    "RateLimited",
+    "Unavailable",
+    "ConnectionLost",
     "Params",
     "load_params",
     "default_params",
@@ -85,7 +99,18 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from pliant.control.params import Params, default_params, load_params
     from pliant.server.experiments import EXPERIMENTS, experiment_options
     from pliant.server.experiments import run as run_experiment
-    from pliant.web.client import AsyncClient, Client, PliantAPIError
+    from pliant.web.client import (
+        AsyncClient,
+        Client,
+        Conflict,
+        ConnectionLost,
+        InvalidRequest,
+        NotFound,
+        PliantAPIError,
+        RateLimited,
+        Unauthorized,
+        Unavailable,
+    )
 
 
 def __getattr__(name: str) -> Any:

@@ -88,10 +88,20 @@ def _num(x: Any, name: str) -> float:
 class CommandProcessor:
     """Applies commands to the controller. Call only from the loop thread."""
 
-    def __init__(self, controller: Controller, params: Params, settings: Settings) -> None:
+    #: what a mission running does not stop other sources from doing (they end it: see web/missions.py)
+    MISSION_FREE = (m.Land, m.DisarmMotors, m.TeleopBeat, m.ResetLoopStats)
+
+    def __init__(
+        self,
+        controller: Controller,
+        params: Params,
+        settings: Settings,
+        mission: Callable[[], m.MissionView | None] = lambda: None,
+    ) -> None:
         self.c = controller
         self.params = params
         self.settings = settings
+        self.mission = mission
         self.home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
         self.arming = False
 
@@ -103,6 +113,14 @@ class CommandProcessor:
             handler = self._handlers[type(cmd)]
         except KeyError:
             raise CommandError(f"unknown command {type(cmd).__name__}") from None
+        mv = self.mission()
+        if mv is not None and cmd.origin != "mission" and not isinstance(cmd, self.MISSION_FREE):
+            if not (isinstance(cmd, m.ArmTorque) and not cmd.enabled):  # torque off is always allowed
+                raise CommandError(
+                    f"mission {mv.id} ({mv.name}) is running, step {mv.step_index + 1} {mv.step_type}: it owns the "
+                    f"vehicle; abort it first (POST /api/missions/{mv.id}/abort), or land, disarm or kill",
+                    409,
+                )
         try:
             return handler(self, cmd)
         except InvalidInputError as exc:
@@ -110,26 +128,32 @@ class CommandProcessor:
 
     # --- arm --------------------------------------------------------------------------------
 
-    def _clamp_arm(self, p: V3, res: Result) -> V3:
+    def _clamp_arm(self, p: V3, res: Result, clamp: bool = True) -> V3:
         g = self.params.delta
         if ik_tuple(g, *p)[0] == IK_OK:
             return p
         q, _ = clamp_tuple(g, p, self.home)
         d = math.dist(p, q)
+        if not clamp:
+            raise CommandError(
+                f"arm target ({', '.join(f'{v * 1e3:.1f}' for v in p)}) mm is outside the workspace by "
+                f"{d * 1e3:.1f} mm (not clamped: clamp is false); the nearest reachable is "
+                f"({', '.join(f'{v * 1e3:.1f}' for v in q)}) mm"
+            )
         res.warnings.append(
             f"arm target ({', '.join(f'{v * 1e3:.1f}' for v in p)}) mm is outside the workspace; "
             f"clamped by {d * 1e3:.1f} mm to ({', '.join(f'{v * 1e3:.1f}' for v in q)}) mm"
         )
         return q  # type: ignore[return-value]
 
-    def _arm_to(self, p: V3, res: Result) -> Result:
-        q = self._clamp_arm(p, res)
+    def _arm_to(self, p: V3, res: Result, clamp: bool = True) -> Result:
+        q = self._clamp_arm(p, res, clamp)
         self.c.set_targets(p_DE=q)
         res.applied.update({"p_DE": list(q), "clamped": q != p, "clamped_by_mm": math.dist(p, q) * 1e3})
         return res
 
     def arm_target(self, t: m.ArmTarget) -> Result:
-        return self._arm_to(_vec3(t.p_DE, "p_DE"), Result())
+        return self._arm_to(_vec3(t.p_DE, "p_DE"), Result(), t.clamp)
 
     def _keep_offset(self, z: float, res: Result) -> Result:
         cur = self.c.targets.p_DE
@@ -218,7 +242,7 @@ class CommandProcessor:
         p_t: V3 = tuple(p_DE.tolist())  # type: ignore[assignment]
         reach = ik_tuple(P.delta, *p_t)[0] == IK_OK
         if t.mode == "arm" or (t.mode == "auto" and reach):
-            res = self._arm_to(p_t, Result())
+            res = self._arm_to(p_t, Result(), t.clamp)
             res.applied["moved"] = "arm"
             return res
         body: V3 = tuple((e - R @ (P.mount.p_BD + P.mount.R_BD @ np.asarray(tg.p_DE))).tolist())  # type: ignore[assignment]

@@ -126,6 +126,10 @@ class Controller:
         self.mem = ControllerMemory()
         self._ref: V3 | None = None  # shaped body reference (ramps in take-off and landing)
         self.kill_switch = KillSwitch(flight)
+        from pliant.control.delta import home_position
+
+        self._home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
+        self.landings = 0  # completed landings (each resets the references, see tick)
 
     @property
     def phase(self) -> Phase:
@@ -196,6 +200,11 @@ class Controller:
         if self.phase == Phase.LANDING and vs.landed:
             self.flight.disarm()
             self._phase = Phase.IDLE
+            # Landed: the next flight starts from plain references, not the last mission's (no hidden
+            # state): level (pitch 0), the arm centred at mid-height, compensation on; the heading
+            # is kept.
+            self.targets = replace(self.targets, pitch=0.0, p_DE=self._home, compensate=True)
+            self.landings += 1
         ref = self._shaped_reference(vs, dt_s) if self.phase != Phase.IDLE else vs.p_WB
         tg = self.targets
         inp = StepInput(

@@ -77,10 +77,10 @@ class FlightCore:
         self.inbox = Inbox()
         self.recorder = self._open_recorder()
         self.journal = Journal(self.recorder)
-        self.processor = CommandProcessor(self.controller, params, s)
         self.link = FrontLink(
             self.controller, self.sessions, self.inbox, self.journal, self.welcome, supervise=supervise_front
         )
+        self.processor = CommandProcessor(self.controller, params, s, mission=lambda: self.link.mission)
         from pliant.server.supervisor import Supervisor
 
         self.supervisor = Supervisor(
@@ -106,7 +106,12 @@ class FlightCore:
             self.supervisor,
             self.sessions,
             self.journal,
-            LoopOutputs(publish=self.link.publish, answer=self.link.answer, operator_link=self.link.view),
+            LoopOutputs(
+                publish=self.link.publish,
+                answer=self.link.answer,
+                operator_link=self.link.view,
+                mission=lambda: self.link.mission,
+            ),
             sim=self.sim,
             sim_truth=be.sim_flies,
             devices=be.devices,

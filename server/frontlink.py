@@ -83,6 +83,7 @@ class FrontLink:
         self.dropped_outcomes = 0
         self.dropped_snapshots = 0
         self.malformed = 0
+        self.mission: m.MissionView | None = None
         self._sender = threading.Thread(target=self._send_loop, name="pliant-core-sender", daemon=True)
         self._sender.start()
 
@@ -203,6 +204,7 @@ class FrontLink:
                 current = gen == self._gen
             if current:
                 self.up = False
+                self.mission = None  # missions run in the front: gone with it
                 self.sessions.close_all()
                 self.journal.warn("operator link: the web front went away")
 
@@ -219,6 +221,12 @@ class FrontLink:
             if chan is not None:
                 chan.send(m.encode(self._welcome()), timeout_s=1.0)
             self.hello.set()
+            return
+        if isinstance(msg, m.MissionUpdate):
+            self.last_beat = now
+            if msg.mission != self.mission:
+                self.mission = msg.mission
+                self.journal.record("/mission", {"mission": msg.mission})
             return
         if isinstance(msg, m.Notice):
             self.last_beat = now

@@ -50,6 +50,7 @@ class LoopOutputs:
     publish: Callable[[m.Snapshot], None]
     answer: Callable[[m.Command, m.Outcome], None]
     operator_link: Callable[[float], m.LinkView]
+    mission: Callable[[], m.MissionView | None] = lambda: None
 
 
 class ControlLoop:
@@ -172,8 +173,11 @@ class ControlLoop:
         if self.sim is not None:
             self.sim.advance_to(sim_t0 + (start - self.ticker.t_start))
         self.supervisor.step(now, self._last)
+        landings = self.controller.landings
         r = self.controller.tick(self.ticker.period_s)
         self._last = r
+        if self.controller.landings != landings:
+            self.journal.warn("landed: references reset (pitch 0, arm centred, compensation on)")
         self._publish(r)
         t_sent = time.monotonic()
         for cmd, o in answers:
@@ -255,6 +259,7 @@ class ControlLoop:
             sim_surface=surface,
             energy_used_Wh=energy,
             killed=self.controller.phase == Phase.KILLED,
+            mission=self.out.mission(),
         )
         snap = build_snapshot(r, self.controller.targets, self.params, parts)
         self._snapshot = snap

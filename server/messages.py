@@ -64,6 +64,12 @@ class Notice(Message, kw_only=True):
     text: str
 
 
+class MissionUpdate(Message, kw_only=True):
+    """The running mission as the front's mission runner sees it (latest wins; recorded on change)."""
+
+    mission: MissionView | None
+
+
 class Command(Message, kw_only=True):
     """Base of every command. ``session`` 0: not an operator session (HTTP scripts, missions);
     otherwise the interactive session that sent it (see :class:`OpenSession`). ``received``: when
@@ -85,9 +91,11 @@ class Target(Command, kw_only=True):
 
 
 class ArmTarget(Target, kw_only=True):
-    """Arm reference in D (m); clamped into the workspace with a warning when unreachable."""
+    """Arm reference in D (m); clamped into the workspace with a warning when unreachable, or
+    refused (422) with ``clamp`` false."""
 
     p_DE: V3
+    clamp: bool = True
 
 
 class ArmHeight(Target, kw_only=True):
@@ -107,6 +115,7 @@ class EeTarget(Target, kw_only=True):
 
     p_WE: V3
     mode: Literal["auto", "arm", "body"] = "auto"
+    clamp: bool = True
 
     @property
     def slot(self) -> str:
@@ -209,6 +218,7 @@ FrontMessage = (
     | Ready
     | Beat
     | Notice
+    | MissionUpdate
     | ArmTarget
     | ArmHeight
     | Stiffness
@@ -345,18 +355,43 @@ class ControlView(View, kw_only=True):
     sessions: int
 
 
+class ContactView(View, kw_only=True):
+    """The contact force on the end effector as the robot knows it: estimated from the arm servos'
+    currents through the arm's statics (``source``). ``estimate_N`` is the push along the arm's axis
+    (-f_z in D, >= 0): the force a mission regulates; ``estimate_D`` the whole vector (N, D). The
+    folding monitor's ``load_N`` adds a weighted lateral part (see pliant.control.folding)."""
+
+    estimate_N: float
+    estimate_D: V3
+    source: str = "servo currents"
+
+
+class MissionView(View, kw_only=True):
+    """The mission the web front runs (None when none runs)."""
+
+    id: str
+    name: str
+    state: str
+    step_index: int
+    step_type: str
+    progress: float
+    message: str
+
+
 class SurfaceView(View, kw_only=True):
     point_W: V3
     normal_W: V3
 
 
 class SimView(View, kw_only=True):
-    """The simulator's truth (only when the simulator flies the vehicle)."""
+    """The simulator's truth (only when the simulator flies the vehicle): what no real robot knows.
+    ``contact_true_N`` the true normal contact force; ``ft_sensor_N`` what a force/torque sensor on
+    the wall would read (the paper's way of measuring, with its noise)."""
 
     p_WB_true: V3
     ee_W_true: V3
-    contact_force_N: float
-    ft_force_N: float
+    contact_true_N: float
+    ft_sensor_N: float
     folded: str
     surface: SurfaceView | None
 
@@ -397,7 +432,10 @@ class Snapshot(View, kw_only=True):
     reference the controller holds: the target, ramped in take-off and landing), ``pitch_ref_deg``,
     ``yaw_ref_deg``; arm ``p_DE_ref`` (D, m), ``p_DE_cmd`` what was commanded this tick,
     ``p_DE_meas`` the FK of the measured angles; ``ee_W``/``ee_ref_W`` the end effector and its
-    reference in W."""
+    reference in W, ``ee_error_m`` the distance between them. ``stiffness_N_per_m`` is the arm's
+    physical stiffness at its measured configuration (it moves as contact compresses the arm);
+    ``stiffness_target_N_per_m`` the stiffness of the commanded height. ``contact`` is the robot's
+    own estimate of the contact force; ``sim`` holds the simulator's truth when it flies."""
 
     seq: int
     t_s: float
@@ -426,9 +464,11 @@ class Snapshot(View, kw_only=True):
     ee_W: V3 | None
     ee_ref_W: V3
     stiffness_N_per_m: float | None
+    stiffness_target_N_per_m: float
     arm_height_mm: float | None
+    ee_error_m: float | None
     folding: FoldingView | None
-    contact_force_D: V3
+    contact: ContactView
     actuators: ActuatorsView | None
     battery: BatteryView
     servos: tuple[ServoView, ...]
@@ -444,6 +484,7 @@ class Snapshot(View, kw_only=True):
     control: ControlView
     recorder: RecorderView | None
     operator_link: LinkView
+    mission: MissionView | None
 
 
 class SnapshotMsg(Message, kw_only=True):

@@ -39,6 +39,7 @@ TOPICS = {
     "/warning": "a warning shown to the operator",
     "/safety": "a failsafe state transition",
     "/params": "the robot parameters and settings of this run (no secrets)",
+    "/mission": "the running mission's progress and each step's outcome (from the web front)",
 }
 
 

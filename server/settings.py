@@ -133,6 +133,9 @@ class Settings(BaseSettings):
         64, ge=2, description="open HTTP connections from one address at most"
     )
     record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
+    state_dir: str = Field(
+        "~/.local/state/pliant", description="missions kept across restarts go here; empty: in memory only"
+    )
     record_rate_hz: float = Field(
         50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second in flight"
     )

@@ -19,11 +19,13 @@ from pliant.server.controller import Targets, TickResult
 from pliant.server.messages import (
     ActuatorsView,
     BatteryView,
+    ContactView,
     ControlView,
     DevicesView,
     FoldingView,
     LinkView,
     LoopStats,
+    MissionView,
     RecorderView,
     SafetyView,
     ServoView,
@@ -60,6 +62,7 @@ class Parts:
     sim_surface: Surface | None = None
     energy_used_Wh: float | None = None  # the simulator's, when it flies the vehicle
     killed: bool = False
+    mission: MissionView | None = None
 
 
 def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts) -> Snapshot:
@@ -74,6 +77,7 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
     Rr = reference_rotation(tg.pitch, tg.yaw)
     ee_ref = end_effector_W(r.body_ref, Rr, p_BD, R_BD, tg.p_DE)
     z = p_meas[2] if p_meas is not None else tg.p_DE[2]
+    f_D: V3 = out.f_contact_D if out is not None else (0.0, 0.0, 0.0)
     fold = None
     if out is not None and out.folding is not None:
         f = out.folding
@@ -115,8 +119,8 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         sim = SimView(
             p_WB_true=tr.p_WB,
             ee_W_true=tr.p_WE,
-            contact_force_N=tr.contact_normal_N,
-            ft_force_N=tr.ft_normal_N,
+            contact_true_N=tr.contact_normal_N,
+            ft_sensor_N=tr.ft_normal_N,
             folded=tr.folded,
             surface=None if surf is None else SurfaceView(point_W=surf.point_W, normal_W=surf.normal_W),
         )
@@ -148,9 +152,11 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         ee_W=ee_W,
         ee_ref_W=ee_ref,
         stiffness_N_per_m=P.stiffness.stiffness_clamped(z),
+        stiffness_target_N_per_m=P.stiffness.stiffness_clamped(tg.p_DE[2]),
         arm_height_mm=z * 1e3,
+        ee_error_m=math.dist(ee_W, ee_ref) if ee_W is not None else None,
         folding=fold,
-        contact_force_D=out.f_contact_D if out else (0.0, 0.0, 0.0),
+        contact=ContactView(estimate_N=max(0.0, -f_D[2]), estimate_D=f_D),
         actuators=act,
         battery=BatteryView(
             voltage_V=vs.battery_V, remaining=vs.battery_remaining, flight_time_remaining_s=rem_s
@@ -168,4 +174,5 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         control=parts.control,
         recorder=parts.recorder,
         operator_link=parts.operator_link,
+        mission=parts.mission,
     )

@@ -1,7 +1,11 @@
 import os
+import tempfile
 
 import pytest
 from hypothesis import HealthCheck, settings
+
+# Servers started by the tests keep their state (missions) in a scratch directory, never the user's.
+os.environ.setdefault("PLIANT_STATE_DIR", tempfile.mkdtemp(prefix="pliant-test-state-"))
 
 settings.register_profile(
     "default", max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow]

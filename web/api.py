@@ -5,6 +5,7 @@ and answers. Every route but ``/api/health`` needs the token."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import time
@@ -31,11 +32,13 @@ class _In(BaseModel):
 
 class ArmTargetIn(_In):
     p_DE_m: Vec3 = Field(description="arm (end-effector) target in the delta frame D, m")
+    clamp: StrictBool = Field(True, description="unreachable: clamp into the workspace (true) or refuse, 422")
 
 
 class EeTargetIn(_In):
     p_WE_m: Vec3 = Field(description="end-effector target in the world frame (NED), m")
     mode: Literal["auto", "arm", "body"] = Field("auto", description="what moves to reach it")
+    clamp: StrictBool = Field(True, description="unreachable by the arm: clamp (true) or refuse, 422")
 
 
 class StiffnessIn(_In):
@@ -79,6 +82,28 @@ class KillIn(_In):
     )
 
 
+class ErrorOut(BaseModel):
+    """Every refusal: ``detail`` says why (a person can act on it); 422 adds ``errors``, one per field."""
+
+    detail: str
+    errors: list[dict[str, Any]] | None = None
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorOut, "description": "no credential, or a wrong one"},
+    403: {"model": ErrorOut, "description": "the viewer token cannot command"},
+    404: {"model": ErrorOut, "description": "no such mission"},
+    409: {
+        "model": ErrorOut,
+        "description": "not in this state (phase, control held by another, a mission running)",
+    },
+    413: {"model": ErrorOut, "description": "body over the size limit"},
+    422: {"model": ErrorOut, "description": "invalid: not numbers, not finite, out of range, unknown fields"},
+    429: {"model": ErrorOut, "description": "rate limit"},
+    503: {"model": ErrorOut, "description": "a device or the flight core did not answer; not applied"},
+}
+
+
 class CommandOut(BaseModel):
     ok: bool
     message: str = ""
@@ -106,7 +131,7 @@ def make_router(tokens: Tokens) -> APIRouter:
         if role_of(request) != Role.OPERATOR:
             raise HTTPException(403, "viewers can watch but not command: use the operator token")
 
-    r = APIRouter(prefix="/api")
+    r = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
     view = [Depends(role_of)]
     auth = [Depends(require_operator)]
 
@@ -130,9 +155,15 @@ def make_router(tokens: Tokens) -> APIRouter:
         ok = lk.up and age is not None and age < 1.0
         return {"ok": ok, "backend": request.app.state.settings.backend, "state_age_s": age}
 
-    @r.get("/state", dependencies=view)
+    @r.get(
+        "/state",
+        dependencies=view,
+        responses={200: {"description": "the latest snapshot",
+                         "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Snapshot"}}}}},
+    )  # fmt: skip
     def state(request: Request) -> Response:
-        """The latest snapshot (pliant.server.messages.Snapshot)."""
+        """The latest snapshot of the flight core (pliant.server.messages.Snapshot: every field, its
+        unit and frame, in the schema)."""
         try:
             data = request.app.state.link.snapshot_json()
         except Exception:  # noqa: BLE001
@@ -154,7 +185,7 @@ def make_router(tokens: Tokens) -> APIRouter:
 
     @r.post("/arm/target", dependencies=auth)
     async def arm_target(body: ArmTargetIn, request: Request) -> CommandOut:
-        return await run(cmds(request).set_arm_target(body.p_DE_m))
+        return await run(cmds(request).set_arm_target(body.p_DE_m, body.clamp))
 
     @r.post("/arm/height", dependencies=auth)
     async def arm_height(body: HeightIn, request: Request) -> CommandOut:
@@ -174,7 +205,7 @@ def make_router(tokens: Tokens) -> APIRouter:
 
     @r.post("/ee/target", dependencies=auth)
     async def ee_target(body: EeTargetIn, request: Request) -> CommandOut:
-        return await run(cmds(request).set_ee_target(body.p_WE_m, body.mode))
+        return await run(cmds(request).set_ee_target(body.p_WE_m, body.mode, body.clamp))
 
     @r.post("/body/target", dependencies=auth)
     async def body_target(body: BodyTargetIn, request: Request) -> CommandOut:
@@ -229,21 +260,48 @@ def make_router(tokens: Tokens) -> APIRouter:
 
     @r.get("/missions", dependencies=view)
     def list_missions(request: Request) -> list[dict[str, Any]]:
-        return [m.as_dict() for m in missions(request).missions.values()]
+        """Every mission kept (the last 200), newest last; they survive restarts."""
+        return [st.as_dict() for st in missions(request).missions.values()]
 
     @r.get("/missions/{mid}", dependencies=view)
     def get_mission(mid: str, request: Request) -> dict[str, Any]:
-        m = missions(request).missions.get(mid)
-        if m is None:
+        st = missions(request).missions.get(mid)
+        if st is None:
             raise HTTPException(404, f"no mission {mid}")
-        return m.as_dict()
+        return st.as_dict()
+
+    @r.get("/missions/{mid}/log", dependencies=view)
+    def mission_log(mid: str, request: Request, format: Literal["json", "csv"] = "json") -> Response:
+        """The samples a mission with ``log_rate_hz`` took (force, end-effector error, stiffness, ...)."""
+        runner = missions(request)
+        if mid not in runner.missions:
+            raise HTTPException(404, f"no mission {mid}")
+        rows = runner.store.load_log(mid)
+        if format == "json":
+            return JSONResponse(rows)
+        import csv
+        import io
+
+        buf = io.StringIO()
+        if rows:
+            w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+            w.writeheader()
+            for row in rows:
+                w.writerow({k: json.dumps(v) if isinstance(v, list) else v for k, v in row.items()})
+        return Response(buf.getvalue(), media_type="text/csv")
 
     @r.post("/missions/{mid}/abort", dependencies=auth)
-    def abort_mission(mid: str, request: Request) -> dict[str, Any]:
+    async def abort_mission(mid: str, request: Request) -> dict[str, Any]:
+        """Abort a mission; answers once it has ended in its safe state (at most 15 s later)."""
+        runner = missions(request)
         try:
-            return missions(request).abort(mid).as_dict()
+            st = runner.abort(mid)
         except CommandError as exc:
             raise HTTPException(exc.status, str(exc)) from None
+        if st.state not in st.ENDED:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(runner.wait_ended(mid), 15.0)
+        return runner.missions[mid].as_dict()
 
     return r
 

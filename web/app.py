@@ -114,7 +114,7 @@ def create_app(
         app.state.link = lk
         commands = Commands(lk, s, params)
         app.state.commands = commands
-        app.state.missions = MissionRunner(commands.with_origin("mission"))
+        app.state.missions = MissionRunner(commands.with_origin("mission"), s.state_dir or None)
         beat = asyncio.get_running_loop().create_task(lk.beat_forever())
         app.state.ui = None
         if s.ui:
@@ -202,7 +202,7 @@ def create_app(
 
     @app.get("/openapi.json", include_in_schema=False)
     def openapi(request: Request) -> Response:
-        return JSONResponse(app.openapi())
+        return JSONResponse(openapi_with_snapshot(app))
 
     @app.get("/docs", include_in_schema=False)
     def docs(request: Request) -> Response:
@@ -267,6 +267,20 @@ def create_app(
                 lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
 
     return app
+
+
+def openapi_with_snapshot(app: FastAPI) -> dict[str, Any]:
+    """FastAPI's OpenAPI document plus the snapshot's schema (msgspec structs, not pydantic)."""
+    if app.openapi_schema is None:
+        import msgspec
+
+        doc = app.openapi()
+        _, components = msgspec.json.schema_components(
+            [m.Snapshot], ref_template="#/components/schemas/{name}"
+        )
+        doc.setdefault("components", {}).setdefault("schemas", {}).update(components)
+        app.openapi_schema = doc
+    return app.openapi_schema
 
 
 def _holds(link: CoreLink | None, sid: int) -> bool:

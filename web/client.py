@@ -1,77 +1,180 @@
-"""Python client of the pliant API, for scripts: :class:`Client` (sync) and :class:`AsyncClient`.
+"""The Python client of pliant's API, for scripts and missions: :class:`Client` (blocking) and
+:class:`AsyncClient` (asyncio), the same methods.
 
-    from pliant.web.client import Client
+    from pliant import Client
+
     with Client("http://127.0.0.1:8000", token) as c:
-        c.arm(); c.takeoff(1.0); c.wait_for(lambda s: s["phase"] == "flying")
-        c.set_stiffness(200)
-        m = c.start_mission({"steps": [...]}); c.wait_mission(m["id"])
+        with c.flight(altitude_m=1.2):            # arms, takes off, waits; lands on exit or error
+            c.set_stiffness(200)
+            for s in c.stream_state(rate_hz=20):  # reconnects across server restarts
+                print(s["contact"]["estimate_N"])
+                break
+        m = c.start_mission(doc)
+        c.wait_mission(m["id"])
 
-Errors from the server raise :class:`PliantAPIError` with its status and message.
+Errors are typed (every one a :class:`PliantAPIError` with ``status`` and ``message``):
+:class:`Unauthorized` (401/403), :class:`NotFound` (404), :class:`Conflict` (409: not now),
+:class:`InvalidRequest` (422, with ``fields``), :class:`RateLimited` (429), :class:`Unavailable`
+(503: a device or the flight core did not answer; not applied), :class:`ConnectionLost` (the
+server cannot be reached). Commands are never retried by the client (a retry could apply one
+twice); reads and waits ride out a server restart for ``reconnect_s``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import json
+import ssl
+import threading
 import time
-from collections.abc import Callable
+import urllib.parse
+from collections.abc import AsyncIterator, Callable, Iterator
 from typing import Any
 
 import httpx
 
+V3 = tuple[float, float, float] | list[float]
+State = dict[str, Any]
+
 
 class PliantAPIError(Exception):
-    def __init__(self, status: int, message: str) -> None:
+    """A request the server refused (``status``, ``message``) or could not be made."""
+
+    def __init__(self, status: int, message: str, body: Any = None) -> None:
         super().__init__(f"{status}: {message}")
         self.status = status
         self.message = message
+        self.body = body
 
 
-def _check(r: httpx.Response) -> Any:
-    if r.status_code >= 400:
-        try:
-            msg = r.json().get("detail", r.text)
-        except ValueError:
-            msg = r.text
-        raise PliantAPIError(r.status_code, str(msg))
-    return r.json()
+class Unauthorized(PliantAPIError):
+    """401 (no or a wrong token) or 403 (the viewer token cannot command)."""
 
 
-_ROUTES: dict[str, tuple[str, str, Callable[..., dict[str, Any] | None]]] = {
-    "state": ("GET", "/api/state", lambda: None),
-    "params": ("GET", "/api/params", lambda: None),
-    "set_arm_target": ("POST", "/api/arm/target", lambda p_DE_m: {"p_DE_m": list(p_DE_m)}),
-    "set_arm_height": ("POST", "/api/arm/height", lambda height_mm: {"height_mm": height_mm}),
-    "set_stiffness": ("POST", "/api/arm/stiffness", lambda k_N_per_m: {"k_N_per_m": k_N_per_m}),
-    "set_compensation": ("POST", "/api/arm/compensation", lambda enabled: {"enabled": bool(enabled)}),
-    "set_ee_target": (
-        "POST",
-        "/api/ee/target",
-        lambda p_WE_m, mode="auto": {"p_WE_m": list(p_WE_m), "mode": mode},
-    ),
-    "set_body_target": ("POST", "/api/body/target", lambda p_WB_m: {"p_WB_m": list(p_WB_m)}),
-    "set_attitude": (
-        "POST",
-        "/api/body/attitude",
-        lambda pitch_deg=None, yaw_deg=None: {"pitch_deg": pitch_deg, "yaw_deg": yaw_deg},
-    ),
-    "arm": ("POST", "/api/vehicle/arm", lambda: None),
-    "disarm": ("POST", "/api/vehicle/disarm", lambda: None),
-    "takeoff": ("POST", "/api/vehicle/takeoff", lambda altitude_m=1.0: {"altitude_m": altitude_m}),
-    "land": ("POST", "/api/vehicle/land", lambda: None),
-    "kill": ("POST", "/api/vehicle/kill", lambda: {"confirm": True}),
-    "start_mission": ("POST", "/api/missions", lambda spec: spec),
-    "missions": ("GET", "/api/missions", lambda: None),
+class NotFound(PliantAPIError):
+    """404: no such mission."""
+
+
+class Conflict(PliantAPIError):
+    """409: not in this state (the phase, control held by another, a mission running)."""
+
+
+class InvalidRequest(PliantAPIError):
+    """422: invalid values; ``fields`` lists each field and what is wrong with it."""
+
+    def __init__(self, status: int, message: str, body: Any = None) -> None:
+        super().__init__(status, message, body)
+        errs = (body or {}).get("errors") if isinstance(body, dict) else None
+        self.fields: list[dict[str, Any]] = list(errs or [])
+
+
+class RateLimited(PliantAPIError):
+    """429: too many requests with this credential."""
+
+
+class Unavailable(PliantAPIError):
+    """503: a device or the flight core did not answer in time; the command was not applied."""
+
+
+class ConnectionLost(PliantAPIError):
+    """The server could not be reached (status 0)."""
+
+
+_BY_STATUS: dict[int, type[PliantAPIError]] = {
+    401: Unauthorized,
+    403: Unauthorized,
+    404: NotFound,
+    409: Conflict,
+    422: InvalidRequest,
+    429: RateLimited,
+    503: Unavailable,
 }
 
 
-class Client:
-    """Synchronous client."""
+def _error(r: httpx.Response) -> PliantAPIError:
+    try:
+        body = r.json()
+        msg = body.get("detail", r.text) if isinstance(body, dict) else r.text
+    except ValueError:
+        body, msg = None, r.text
+    return _BY_STATUS.get(r.status_code, PliantAPIError)(r.status_code, str(msg), body)
+
+
+def _checked(r: httpx.Response) -> Any:
+    if r.status_code >= 400:
+        raise _error(r)
+    return r.json()
+
+
+def _vec(p: V3, name: str) -> list[float]:
+    v = [float(x) for x in p]
+    if len(v) != 3:
+        raise ValueError(f"{name} needs 3 numbers, got {len(v)}")
+    return v
+
+
+def _ws_url(base_url: str, path: str, **query: Any) -> str:
+    u = urllib.parse.urlsplit(base_url)
+    scheme = "wss" if u.scheme == "https" else "ws"
+    q = urllib.parse.urlencode({k: v for k, v in query.items() if v is not None})
+    return urllib.parse.urlunsplit((scheme, u.netloc, path, q, ""))
+
+
+def _ssl_for(verify: Any) -> ssl.SSLContext | None:
+    if isinstance(verify, ssl.SSLContext):
+        return verify
+    if verify is False:
+        ctx = ssl.create_default_context()
+        ctx.check_hostname = False
+        ctx.verify_mode = ssl.CERT_NONE
+        return ctx
+    if isinstance(verify, str):
+        return ssl.create_default_context(cafile=verify)
+    return None
+
+
+class _Common:
+    """What both clients share: the requests each method makes."""
+
+    base_url: str
+    token: str
+    reconnect_s: float
+
+    def _arm_target(self, p_DE_m: V3, allow_clamp: bool) -> tuple[str, str, dict[str, Any]]:
+        return "POST", "/api/arm/target", {"p_DE_m": _vec(p_DE_m, "p_DE_m"), "clamp": allow_clamp}
+
+    def _ee_target(self, p_WE_m: V3, mode: str, allow_clamp: bool) -> tuple[str, str, dict[str, Any]]:
+        return (
+            "POST",
+            "/api/ee/target",
+            {"p_WE_m": _vec(p_WE_m, "p_WE_m"), "mode": mode, "clamp": allow_clamp},
+        )
+
+    @staticmethod
+    def _confirm(confirm: bool, what: str) -> None:
+        if confirm is not True:
+            raise ValueError(f"{what} needs confirm=True from the caller (it is never a stray call)")
+
+
+class Client(_Common):
+    """Blocking client. ``verify``: True, a CA file, an ``ssl.SSLContext`` or False (TLS)."""
 
     def __init__(
-        self, base_url: str, token: str, timeout_s: float = 5.0, http: httpx.Client | None = None
+        self,
+        base_url: str,
+        token: str,
+        timeout_s: float = 10.0,
+        reconnect_s: float = 10.0,
+        verify: Any = True,
+        http: httpx.Client | None = None,
     ) -> None:
         """``http``: an existing httpx client to use instead (e.g. FastAPI's TestClient)."""
-        self._http = http or httpx.Client(base_url=base_url, timeout=timeout_s)
+        self.base_url = base_url.rstrip("/")
+        self.token = token
+        self.reconnect_s = reconnect_s
+        self.verify = verify
+        self._http = http or httpx.Client(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
 
     def __enter__(self) -> Client:
@@ -81,55 +184,316 @@ class Client:
         self.close()
 
     def close(self) -> None:
+        """Close the connections."""
         self._http.close()
 
-    def _call(self, name: str, *args: Any, **kw: Any) -> Any:
-        method, path, body = _ROUTES[name]
-        payload = body(*args, **kw)
-        return _check(self._http.request(method, path, json=payload))
+    # --- transport ---------------------------------------------------------------------------
 
-    def __getattr__(self, name: str) -> Any:
-        if name in _ROUTES:
-            return lambda *a, **k: self._call(name, *a, **k)
-        raise AttributeError(name)
-
-    def mission(self, mid: str) -> dict[str, Any]:
-        return _check(self._http.get(f"/api/missions/{mid}"))
-
-    def abort_mission(self, mid: str) -> dict[str, Any]:
-        return _check(self._http.post(f"/api/missions/{mid}/abort"))
-
-    def wait_for(
-        self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0, poll_s: float = 0.05
-    ) -> dict[str, Any]:
-        """Poll the state until ``pred(state)``; raises TimeoutError with the last state's phase."""
-        t0 = time.monotonic()
+    def _request(self, method: str, path: str, body: Any = None, retry: bool = False) -> Any:
+        t_end = time.monotonic() + (self.reconnect_s if retry else 0.0)
         while True:
-            s = self.state()
-            if pred(s):
-                return s
-            if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"condition not met in {timeout_s} s (phase {s['phase']})")
+            try:
+                return _checked(self._http.request(method, path, json=body))
+            except httpx.TransportError as exc:
+                if time.monotonic() >= t_end:
+                    raise ConnectionLost(
+                        0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}"
+                    ) from None
+                time.sleep(0.2)
+
+    def _command(self, method: str, path: str, body: Any = None) -> dict[str, Any]:
+        return self._request(method, path, body)
+
+    # --- reading ------------------------------------------------------------------------------
+
+    def health(self) -> dict[str, Any]:
+        """``{"ok": ..., "backend": ..., "state_age_s": ...}`` (no token needed)."""
+        return self._request("GET", "/api/health", retry=True)
+
+    def state(self) -> State:
+        """The latest snapshot (see ``GET /openapi.json``, schema ``Snapshot``)."""
+        return self._request("GET", "/api/state", retry=True)
+
+    def params(self) -> dict[str, Any]:
+        """The robot parameters the server runs with."""
+        return self._request("GET", "/api/params", retry=True)
+
+    def wait_for(self, pred: Callable[[State], bool], timeout_s: float = 30.0, poll_s: float = 0.05) -> State:
+        """Poll the state until ``pred(state)``; TimeoutError with the last phase. Rides out restarts."""
+        t_end = time.monotonic() + timeout_s
+        s: State = {}
+        while True:
+            with contextlib.suppress(ConnectionLost):
+                s = self.state()
+                if pred(s):
+                    return s
+            if time.monotonic() > t_end:
+                raise TimeoutError(f"condition not met in {timeout_s} s (phase {s.get('phase')})")
             time.sleep(poll_s)
 
-    def wait_mission(self, mid: str, timeout_s: float = 120.0) -> dict[str, Any]:
-        t0 = time.monotonic()
+    def stream_state(
+        self, rate_hz: float = 10.0, typed: bool = False, reconnect: bool = True
+    ) -> Iterator[Any]:
+        """Snapshots at ``rate_hz`` from ``/ws/state``, forever; reconnects (with a back-off) when the
+        server restarts, unless ``reconnect`` is False. ``typed``: pliant.server.messages.Snapshot."""
+        from websockets.exceptions import ConnectionClosed, InvalidStatus
+        from websockets.sync.client import connect
+
+        url = _ws_url(self.base_url, "/ws/state", rate_hz=rate_hz)
+        delay = 0.2
         while True:
-            m = self.mission(mid)
-            if m["state"] not in ("pending", "running"):
-                return m
-            if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"mission {mid} still {m['state']} after {timeout_s} s")
+            try:
+                with connect(url, additional_headers={"Authorization": f"Bearer {self.token}"},
+                             ssl=_ssl_for(self.verify), max_size=None, open_timeout=5) as ws:  # fmt: skip
+                    delay = 0.2
+                    while True:
+                        d = json.loads(ws.recv())
+                        yield _typed(d) if typed else d
+            except InvalidStatus as exc:
+                if exc.response.status_code in (401, 403):
+                    raise Unauthorized(
+                        exc.response.status_code, "the state stream refused the token"
+                    ) from None
+                if not reconnect:
+                    raise ConnectionLost(0, f"state stream refused: {exc}") from None
+            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                if not reconnect:
+                    raise ConnectionLost(0, f"state stream lost: {exc}") from None
+            time.sleep(delay)
+            delay = min(2.0, delay * 2)
+
+    # --- the arm ------------------------------------------------------------------------------
+
+    def set_arm_target(self, p_DE_m: V3, allow_clamp: bool = True) -> dict[str, Any]:
+        """Arm target in the delta frame D (m). Out of reach it is clamped into the workspace (the
+        answer's ``warnings`` say by how much); with ``allow_clamp=False`` the server refuses it
+        instead (:class:`InvalidRequest`)."""
+        return self._command(*self._arm_target(p_DE_m, allow_clamp))
+
+    def set_arm_height(self, height_mm: float) -> dict[str, Any]:
+        """Arm height along z_D (mm); a lateral offset is kept."""
+        return self._command("POST", "/api/arm/height", {"height_mm": float(height_mm)})
+
+    def set_stiffness(self, k_N_per_m: float) -> dict[str, Any]:
+        """Arm stiffness (N/m, within the characterised range): the arm moves to the height with that
+        stiffness; a lateral offset is kept."""
+        return self._command("POST", "/api/arm/stiffness", {"k_N_per_m": float(k_N_per_m)})
+
+    def set_compensation(self, enabled: bool) -> dict[str, Any]:
+        """Whether the arm compensates the body's motion (keeps the end effector still)."""
+        return self._command("POST", "/api/arm/compensation", {"enabled": bool(enabled)})
+
+    def set_arm_torque(self, enabled: bool) -> dict[str, Any]:
+        """Arm servo torque on or off (on is refused while a servo reports a fault)."""
+        return self._command("POST", "/api/arm/torque", {"enabled": bool(enabled)})
+
+    def set_ee_target(self, p_WE_m: V3, mode: str = "auto", allow_clamp: bool = True, wait: bool = False,
+                      tolerance_m: float = 0.005, timeout_s: float = 10.0) -> dict[str, Any]:  # fmt: skip
+        """End-effector target in the world (NED, m); ``mode`` "arm", "body" or "auto" (the arm when
+        it reaches, else the body). ``wait``: until the end effector is within ``tolerance_m``."""
+        r = self._command(*self._ee_target(p_WE_m, mode, allow_clamp))
+        if wait:
+            self.wait_for(lambda s: s["ee_error_m"] is not None and s["ee_error_m"] < tolerance_m, timeout_s)
+        return r
+
+    # --- the body -----------------------------------------------------------------------------
+
+    def set_body_target(self, p_WB_m: V3, wait: bool = False, tolerance_m: float = 0.05,
+                        timeout_s: float = 30.0) -> dict[str, Any]:  # fmt: skip
+        """Body position target (NED, m; z = -altitude), in flight. ``wait``: until within ``tolerance_m``."""
+        p = _vec(p_WB_m, "p_WB_m")
+        r = self._command("POST", "/api/body/target", {"p_WB_m": p})
+        if wait:
+            self.wait_for(lambda s: sum((a - b) ** 2 for a, b in zip(s["p_WB"], p, strict=True)) ** 0.5 < tolerance_m,
+                          timeout_s)  # fmt: skip
+        return r
+
+    def set_attitude(self, pitch_deg: float | None = None, yaw_deg: float | None = None) -> dict[str, Any]:
+        """Pitch and/or yaw references (deg)."""
+        return self._command("POST", "/api/body/attitude", {"pitch_deg": pitch_deg, "yaw_deg": yaw_deg})
+
+    # --- the vehicle --------------------------------------------------------------------------
+
+    def arm(self) -> dict[str, Any]:
+        """Arm the motors (on the ground)."""
+        return self._command("POST", "/api/vehicle/arm")
+
+    def disarm(self) -> dict[str, Any]:
+        """Disarm the motors (on the ground)."""
+        return self._command("POST", "/api/vehicle/disarm")
+
+    def takeoff(self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0) -> dict[str, Any]:
+        """Take off to ``altitude_m`` (armed, on the ground). ``wait``: until flying there (5 cm)."""
+        r = self._command("POST", "/api/vehicle/takeoff", {"altitude_m": float(altitude_m)})
+        if wait:
+            self.wait_for(
+                lambda s: s["phase"] == "flying" and abs(-s["p_WB"][2] - altitude_m) < 0.05, timeout_s
+            )
+        return r
+
+    def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
+        """Land (the motors disarm on the ground). ``wait``: until landed and disarmed."""
+        r = self._command("POST", "/api/vehicle/land")
+        if wait:
+            self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
+        return r
+
+    def kill(self, confirm: bool = False) -> dict[str, Any]:
+        """Motors off now: the robot falls. Needs ``confirm=True`` from the caller."""
+        self._confirm(confirm, "kill")
+        return self._command("POST", "/api/vehicle/kill", {"confirm": True})
+
+    def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
+        """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""
+        self._confirm(confirm, "reset_kill")
+        return self._command("POST", "/api/vehicle/reset", {"confirm": True})
+
+    @contextlib.contextmanager
+    def flight(self, altitude_m: float = 1.0, timeout_s: float = 60.0) -> Iterator[Client]:
+        """Arm, take off and wait; on leaving the block (normally or by an exception) land and wait."""
+        s = self.state()
+        if s["phase"] != "flying":
+            if not s["armed"]:
+                self.arm()
+            self.takeoff(altitude_m, wait=True, timeout_s=timeout_s)
+        try:
+            yield self
+        finally:
+            if self.state()["phase"] in ("flying", "takeoff"):
+                self.land(wait=True, timeout_s=timeout_s)
+
+    def teleop(self, rate_hz: float = 20.0, takeover: bool = True) -> Teleop:
+        """A teleop session (``with c.teleop() as t: t.arm_target(...)``): heartbeats at ``rate_hz``
+        keep the deadman fed while the block runs; leaving it closes the session (the robot holds)."""
+        return Teleop(self, rate_hz, takeover)
+
+    # --- missions -----------------------------------------------------------------------------
+
+    def start_mission(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """Start a mission document (see web/missions.py); returns its status (``id``)."""
+        return self._request("POST", "/api/missions", spec)
+
+    def mission(self, mid: str) -> dict[str, Any]:
+        """A mission's status: state, step, progress, message, result, log, steps."""
+        return self._request("GET", f"/api/missions/{mid}", retry=True)
+
+    def missions(self) -> list[dict[str, Any]]:
+        """Every mission kept (they survive restarts)."""
+        return self._request("GET", "/api/missions", retry=True)
+
+    def mission_log(self, mid: str) -> list[dict[str, Any]]:
+        """The samples a mission with ``log_rate_hz`` took."""
+        return self._request("GET", f"/api/missions/{mid}/log", retry=True)
+
+    def abort_mission(self, mid: str) -> dict[str, Any]:
+        """Abort a mission; returns its status once it ended in its safe state."""
+        return self._request("POST", f"/api/missions/{mid}/abort")
+
+    def wait_mission(self, mid: str, timeout_s: float = 300.0) -> dict[str, Any]:
+        """Wait until a mission has ended (done, aborted, failed, interrupted); rides out restarts."""
+        t_end = time.monotonic() + timeout_s
+        m: dict[str, Any] = {}
+        while True:
+            with contextlib.suppress(ConnectionLost):
+                m = self.mission(mid)
+                if m["state"] in ("done", "aborted", "failed", "interrupted"):
+                    return m
+            if time.monotonic() > t_end:
+                raise TimeoutError(f"mission {mid} still {m.get('state')} after {timeout_s} s")
             time.sleep(0.1)
 
 
-class AsyncClient:
-    """Asynchronous client (same methods, awaitable)."""
+class Teleop:
+    """A blocking teleop session over ``/ws/teleop`` (from :meth:`Client.teleop`)."""
 
-    def __init__(self, base_url: str, token: str, timeout_s: float = 5.0) -> None:
-        self._http = httpx.AsyncClient(
-            base_url=base_url, headers={"Authorization": f"Bearer {token}"}, timeout=timeout_s
-        )
+    def __init__(self, client: Client, rate_hz: float, takeover: bool) -> None:
+        self.client = client
+        self.period_s = 1.0 / rate_hz
+        self.takeover = takeover
+        self.replies: list[dict[str, Any]] = []
+        self._ws: Any = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._last = 0.0
+        self._id = 0
+
+    def __enter__(self) -> Teleop:
+        from websockets.sync.client import connect
+
+        c = self.client
+        self._ws = connect(_ws_url(c.base_url, "/ws/teleop"), additional_headers={"Authorization": f"Bearer {c.token}"},
+                           ssl=_ssl_for(c.verify), open_timeout=5)  # fmt: skip
+        if self.takeover:
+            self._send({"takeover": True})
+        self._threads = [
+            threading.Thread(target=self._beat, daemon=True),
+            threading.Thread(target=self._read, daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """End the session: the flight core holds the robot (the holder disconnected)."""
+        self._stop.set()
+        with contextlib.suppress(Exception):
+            self._ws.close()
+
+    def _send(self, msg: dict[str, Any]) -> int:
+        with self._lock:
+            self._id += 1
+            msg = {**msg, "id": self._id}
+            self._ws.send(json.dumps(msg))
+            self._last = time.monotonic()
+            return self._id
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.period_s / 2):
+            if time.monotonic() - self._last >= self.period_s:
+                with contextlib.suppress(Exception):
+                    self._send({"heartbeat": True})
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.replies.append(json.loads(self._ws.recv(timeout=0.5)))
+                del self.replies[:-1000]
+            except TimeoutError:
+                continue
+            except Exception:  # noqa: BLE001 - closed
+                return
+
+    def arm_target(self, p_DE_m: V3) -> int:
+        """Send an arm target (D, m); returns its id (its answer arrives in ``replies``)."""
+        return self._send({"p_DE_m": _vec(p_DE_m, "p_DE_m")})
+
+    def ee_target(self, p_WE_m: V3, mode: str = "auto") -> int:
+        """Send an end-effector target (W, m)."""
+        return self._send({"p_WE_m": _vec(p_WE_m, "p_WE_m"), "mode": mode})
+
+
+def _typed(d: dict[str, Any]) -> Any:
+    import msgspec
+
+    from pliant.server.messages import Snapshot
+
+    return msgspec.convert(d, Snapshot)
+
+
+class AsyncClient(_Common):
+    """Asynchronous client: the same methods as :class:`Client`, awaitable."""
+
+    def __init__(self, base_url: str, token: str, timeout_s: float = 10.0, reconnect_s: float = 10.0,
+                 verify: Any = True, http: httpx.AsyncClient | None = None) -> None:  # fmt: skip
+        self.base_url = base_url.rstrip("/")
+        self.token = token
+        self.reconnect_s = reconnect_s
+        self.verify = verify
+        self._http = http or httpx.AsyncClient(base_url=self.base_url, timeout=timeout_s, verify=verify)
+        self._http.headers["Authorization"] = f"Bearer {token}"
 
     async def __aenter__(self) -> AsyncClient:
         return self
@@ -138,41 +502,206 @@ class AsyncClient:
         await self.aclose()
 
     async def aclose(self) -> None:
+        """Close the connections."""
         await self._http.aclose()
 
-    async def _call(self, name: str, *args: Any, **kw: Any) -> Any:
-        method, path, body = _ROUTES[name]
-        return _check(await self._http.request(method, path, json=body(*args, **kw)))
+    async def _request(self, method: str, path: str, body: Any = None, retry: bool = False) -> Any:
+        t_end = time.monotonic() + (self.reconnect_s if retry else 0.0)
+        while True:
+            try:
+                return _checked(await self._http.request(method, path, json=body))
+            except httpx.TransportError as exc:
+                if time.monotonic() >= t_end:
+                    raise ConnectionLost(
+                        0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}"
+                    ) from None
+                await asyncio.sleep(0.2)
 
-    def __getattr__(self, name: str) -> Any:
-        if name in _ROUTES:
-            return lambda *a, **k: self._call(name, *a, **k)
-        raise AttributeError(name)
+    async def _command(self, method: str, path: str, body: Any = None) -> dict[str, Any]:
+        return await self._request(method, path, body)
 
-    async def mission(self, mid: str) -> dict[str, Any]:
-        return _check(await self._http.get(f"/api/missions/{mid}"))
+    async def health(self) -> dict[str, Any]:
+        """``{"ok": ..., "backend": ..., "state_age_s": ...}``."""
+        return await self._request("GET", "/api/health", retry=True)
 
-    async def abort_mission(self, mid: str) -> dict[str, Any]:
-        return _check(await self._http.post(f"/api/missions/{mid}/abort"))
+    async def state(self) -> State:
+        """The latest snapshot."""
+        return await self._request("GET", "/api/state", retry=True)
+
+    async def params(self) -> dict[str, Any]:
+        """The robot parameters the server runs with."""
+        return await self._request("GET", "/api/params", retry=True)
 
     async def wait_for(
-        self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0
-    ) -> dict[str, Any]:
-        t0 = time.monotonic()
+        self, pred: Callable[[State], bool], timeout_s: float = 30.0, poll_s: float = 0.05
+    ) -> State:
+        """Poll the state until ``pred(state)``; TimeoutError with the last phase."""
+        t_end = time.monotonic() + timeout_s
+        s: State = {}
         while True:
-            s = await self.state()
-            if pred(s):
-                return s
-            if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"condition not met in {timeout_s} s (phase {s['phase']})")
-            await asyncio.sleep(0.05)
+            with contextlib.suppress(ConnectionLost):
+                s = await self.state()
+                if pred(s):
+                    return s
+            if time.monotonic() > t_end:
+                raise TimeoutError(f"condition not met in {timeout_s} s (phase {s.get('phase')})")
+            await asyncio.sleep(poll_s)
 
-    async def wait_mission(self, mid: str, timeout_s: float = 120.0) -> dict[str, Any]:
-        t0 = time.monotonic()
+    async def stream_state(
+        self, rate_hz: float = 10.0, typed: bool = False, reconnect: bool = True
+    ) -> AsyncIterator[Any]:
+        """Snapshots at ``rate_hz``, forever; reconnects across server restarts."""
+        from websockets.asyncio.client import connect
+        from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+        url = _ws_url(self.base_url, "/ws/state", rate_hz=rate_hz)
+        delay = 0.2
         while True:
-            m = await self.mission(mid)
-            if m["state"] not in ("pending", "running"):
-                return m
-            if time.monotonic() - t0 > timeout_s:
-                raise TimeoutError(f"mission {mid} still {m['state']} after {timeout_s} s")
+            try:
+                async with connect(url, additional_headers={"Authorization": f"Bearer {self.token}"},
+                                   ssl=_ssl_for(self.verify), max_size=None, open_timeout=5) as ws:  # fmt: skip
+                    delay = 0.2
+                    async for raw in ws:
+                        d = json.loads(raw)
+                        yield _typed(d) if typed else d
+            except InvalidStatus as exc:
+                if exc.response.status_code in (401, 403):
+                    raise Unauthorized(
+                        exc.response.status_code, "the state stream refused the token"
+                    ) from None
+                if not reconnect:
+                    raise ConnectionLost(0, f"state stream refused: {exc}") from None
+            except (ConnectionClosed, OSError, TimeoutError) as exc:
+                if not reconnect:
+                    raise ConnectionLost(0, f"state stream lost: {exc}") from None
+            await asyncio.sleep(delay)
+            delay = min(2.0, delay * 2)
+
+    async def set_arm_target(self, p_DE_m: V3, allow_clamp: bool = True) -> dict[str, Any]:
+        """Arm target in D (m); clamped when out of reach, or refused with ``allow_clamp=False``."""
+        return await self._command(*self._arm_target(p_DE_m, allow_clamp))
+
+    async def set_arm_height(self, height_mm: float) -> dict[str, Any]:
+        """Arm height along z_D (mm); a lateral offset is kept."""
+        return await self._command("POST", "/api/arm/height", {"height_mm": float(height_mm)})
+
+    async def set_stiffness(self, k_N_per_m: float) -> dict[str, Any]:
+        """Arm stiffness (N/m); a lateral offset is kept."""
+        return await self._command("POST", "/api/arm/stiffness", {"k_N_per_m": float(k_N_per_m)})
+
+    async def set_compensation(self, enabled: bool) -> dict[str, Any]:
+        """Whether the arm compensates the body's motion."""
+        return await self._command("POST", "/api/arm/compensation", {"enabled": bool(enabled)})
+
+    async def set_arm_torque(self, enabled: bool) -> dict[str, Any]:
+        """Arm servo torque on or off."""
+        return await self._command("POST", "/api/arm/torque", {"enabled": bool(enabled)})
+
+    async def set_ee_target(self, p_WE_m: V3, mode: str = "auto", allow_clamp: bool = True, wait: bool = False,
+                            tolerance_m: float = 0.005, timeout_s: float = 10.0) -> dict[str, Any]:  # fmt: skip
+        """End-effector target in the world (m); ``wait``: until within ``tolerance_m``."""
+        r = await self._command(*self._ee_target(p_WE_m, mode, allow_clamp))
+        if wait:
+            await self.wait_for(
+                lambda s: s["ee_error_m"] is not None and s["ee_error_m"] < tolerance_m, timeout_s
+            )
+        return r
+
+    async def set_body_target(self, p_WB_m: V3, wait: bool = False, tolerance_m: float = 0.05,
+                              timeout_s: float = 30.0) -> dict[str, Any]:  # fmt: skip
+        """Body position target (NED, m), in flight; ``wait``: until within ``tolerance_m``."""
+        p = _vec(p_WB_m, "p_WB_m")
+        r = await self._command("POST", "/api/body/target", {"p_WB_m": p})
+        if wait:
+            await self.wait_for(lambda s: sum((a - b) ** 2 for a, b in zip(s["p_WB"], p, strict=True)) ** 0.5
+                                < tolerance_m, timeout_s)  # fmt: skip
+        return r
+
+    async def set_attitude(
+        self, pitch_deg: float | None = None, yaw_deg: float | None = None
+    ) -> dict[str, Any]:
+        """Pitch and/or yaw references (deg)."""
+        return await self._command("POST", "/api/body/attitude", {"pitch_deg": pitch_deg, "yaw_deg": yaw_deg})
+
+    async def arm(self) -> dict[str, Any]:
+        """Arm the motors (on the ground)."""
+        return await self._command("POST", "/api/vehicle/arm")
+
+    async def disarm(self) -> dict[str, Any]:
+        """Disarm the motors (on the ground)."""
+        return await self._command("POST", "/api/vehicle/disarm")
+
+    async def takeoff(
+        self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0
+    ) -> dict[str, Any]:
+        """Take off to ``altitude_m``; ``wait``: until flying there."""
+        r = await self._command("POST", "/api/vehicle/takeoff", {"altitude_m": float(altitude_m)})
+        if wait:
+            await self.wait_for(
+                lambda s: s["phase"] == "flying" and abs(-s["p_WB"][2] - altitude_m) < 0.05, timeout_s
+            )
+        return r
+
+    async def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
+        """Land; ``wait``: until landed and disarmed."""
+        r = await self._command("POST", "/api/vehicle/land")
+        if wait:
+            await self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
+        return r
+
+    async def kill(self, confirm: bool = False) -> dict[str, Any]:
+        """Motors off now. Needs ``confirm=True`` from the caller."""
+        self._confirm(confirm, "kill")
+        return await self._command("POST", "/api/vehicle/kill", {"confirm": True})
+
+    async def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
+        """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""
+        self._confirm(confirm, "reset_kill")
+        return await self._command("POST", "/api/vehicle/reset", {"confirm": True})
+
+    @contextlib.asynccontextmanager
+    async def flight(self, altitude_m: float = 1.0, timeout_s: float = 60.0) -> AsyncIterator[AsyncClient]:
+        """Arm, take off and wait; on leaving the block (normally or by an exception) land and wait."""
+        s = await self.state()
+        if s["phase"] != "flying":
+            if not s["armed"]:
+                await self.arm()
+            await self.takeoff(altitude_m, wait=True, timeout_s=timeout_s)
+        try:
+            yield self
+        finally:
+            if (await self.state())["phase"] in ("flying", "takeoff"):
+                await self.land(wait=True, timeout_s=timeout_s)
+
+    async def start_mission(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """Start a mission document; returns its status."""
+        return await self._request("POST", "/api/missions", spec)
+
+    async def mission(self, mid: str) -> dict[str, Any]:
+        """A mission's status."""
+        return await self._request("GET", f"/api/missions/{mid}", retry=True)
+
+    async def missions(self) -> list[dict[str, Any]]:
+        """Every mission kept."""
+        return await self._request("GET", "/api/missions", retry=True)
+
+    async def mission_log(self, mid: str) -> list[dict[str, Any]]:
+        """The samples a mission with ``log_rate_hz`` took."""
+        return await self._request("GET", f"/api/missions/{mid}/log", retry=True)
+
+    async def abort_mission(self, mid: str) -> dict[str, Any]:
+        """Abort a mission; returns its status once it ended."""
+        return await self._request("POST", f"/api/missions/{mid}/abort")
+
+    async def wait_mission(self, mid: str, timeout_s: float = 300.0) -> dict[str, Any]:
+        """Wait until a mission has ended; rides out restarts."""
+        t_end = time.monotonic() + timeout_s
+        m: dict[str, Any] = {}
+        while True:
+            with contextlib.suppress(ConnectionLost):
+                m = await self.mission(mid)
+                if m["state"] in ("done", "aborted", "failed", "interrupted"):
+                    return m
+            if time.monotonic() > t_end:
+                raise TimeoutError(f"mission {mid} still {m.get('state')} after {timeout_s} s")
             await asyncio.sleep(0.1)

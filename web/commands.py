@@ -133,9 +133,10 @@ class Commands:
             res.applied.update(r.applied)
         return res
 
-    async def set_arm_target(self, p_DE: Any, **kw: Any) -> CommandResult:
-        """Arm reference in D (m). Clamped into the workspace with a warning when unreachable."""
-        return await self.run("set_arm_target", p_DE, **kw)
+    async def set_arm_target(self, p_DE: Any, clamp: bool = True, **kw: Any) -> CommandResult:
+        """Arm reference in D (m). Clamped into the workspace with a warning when unreachable (or
+        refused with ``clamp`` false)."""
+        return await self.run("set_arm_target", p_DE, clamp, **kw)
 
     async def set_arm_height(self, height_mm: Any, **kw: Any) -> CommandResult:
         """Arm height along z_D (mm); the lateral offset is kept."""
@@ -157,8 +158,10 @@ class Commands:
     async def set_attitude(self, pitch_deg: Any = None, yaw_deg: Any = None, **kw: Any) -> CommandResult:
         return await self.run("set_attitude", pitch_deg, yaw_deg, **kw)
 
-    async def set_ee_target(self, p_WE: Any, mode: str = "auto", **kw: Any) -> CommandResult:
-        return await self.run("set_ee_target", p_WE, mode, **kw)
+    async def set_ee_target(
+        self, p_WE: Any, mode: str = "auto", clamp: bool = True, **kw: Any
+    ) -> CommandResult:
+        return await self.run("set_ee_target", p_WE, mode, clamp, **kw)
 
     async def arm(self, **kw: Any) -> CommandResult:
         return await self.run("arm", **kw)
@@ -208,14 +211,18 @@ def _bool(x: Any, name: str) -> bool:
 
 
 _BUILD: dict[str, Any] = {
-    "set_arm_target": lambda p: _one(m.ArmTarget, p_DE=_vec3(p, "p_DE")),
+    "set_arm_target": lambda p, clamp=True: _one(
+        m.ArmTarget, p_DE=_vec3(p, "p_DE"), clamp=_bool(clamp, "clamp")
+    ),
     "set_arm_height": lambda h: _one(m.ArmHeight, height_mm=_num(h, "height_mm")),
     "set_stiffness": lambda k: _one(m.Stiffness, k_N_per_m=_num(k, "k_N_per_m")),
     "set_arm_torque": lambda on: _one(m.ArmTorque, enabled=_bool(on, "enabled")),
     "set_compensation": lambda on: _one(m.Compensation, enabled=_bool(on, "enabled")),
     "set_body_target": lambda p: _one(m.BodyTarget, p_WB=_vec3(p, "p_WB")),
     "set_attitude": _attitude,
-    "set_ee_target": lambda p, mode="auto": _one(m.EeTarget, p_WE=_vec3(p, "p_WE"), mode=_mode(mode)),
+    "set_ee_target": lambda p, mode="auto", clamp=True: _one(
+        m.EeTarget, p_WE=_vec3(p, "p_WE"), mode=_mode(mode), clamp=_bool(clamp, "clamp")
+    ),
     "teleop_beat": lambda: _one(m.TeleopBeat),
     "arm": lambda: _one(m.ArmMotors),
     "disarm": lambda: _one(m.DisarmMotors),

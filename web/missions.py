@@ -1,21 +1,36 @@
-"""Scripted missions: a JSON document of steps, executed by the server with progress and abort.
+"""Scripted missions: a JSON document of steps, run by the web front, with progress, a log and abort.
 
-Every step has limits (a timeout, and a force limit where it touches something). While a mission runs
-the folding monitor is watched: a ``critical`` level (configurable: ``abort_on``) aborts the mission
-into a retract (arm back to the middle of its range, body backed off the surface) before the arm folds.
+A mission is the one owner of the vehicle while it runs: the flight core refuses other sources'
+targets and take-offs (409, naming the mission) and lets through only the commands that end it —
+land, disarm, kill — after which the mission ends ("landed by the operator"). Any failsafe (the
+safety state leaving nominal) ends it too. An abort ends in the mission's safe state (``on_abort``):
+``retract`` (arm to mid-range, body backed off the surface, hold) or ``land``.
+
+Steps express an inspection task: ``takeoff`` (skipped when already flying), ``goto`` (body),
+``ee_move`` (the end effector, in the world, as an offset in the world, or in the arm's frame),
+``set_pitch``, ``set_arm`` (height or stiffness; a lateral offset is kept), ``approach`` (forward
+until the contact force, ending within ``margin_N`` of it), ``push`` (to a force and hold it, or the
+paper's pushes: raise the stiffness or push with the base, stopping at a folding level), ``hold``,
+``retract``, ``land``. Every step's outcome is recorded (``steps``), and with ``log_rate_hz`` the
+mission samples force, end-effector error and stiffness into a log (``GET /api/missions/{id}/log``).
+
+Missions are kept in the state directory (``missions.json``): after a restart they are still there
+(one that was running is ``interrupted``) and ids are never reused.
 """
 
 from __future__ import annotations
 
 import asyncio
-import itertools
+import json
 import logging
 import math
+import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
 from pliant.server import messages as msgs
 from pliant.web.commands import CommandError, Commands
@@ -24,10 +39,12 @@ log = logging.getLogger("pliant.missions")
 
 # Strict: numbers are numbers ("1" and true are refused), finite ones.
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+FLYING = ("takeoff", "flying", "landing")
 
 
 class _Step(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
     timeout_s: Finite = Field(60.0, gt=0, le=3600, description="the step fails after this long")
 
 
@@ -38,8 +55,20 @@ class TakeoffStep(_Step):
 
 class GotoStep(_Step):
     type: Literal["goto"]
-    p_WB: tuple[Finite, Finite, Finite] = Field(description="body position, NED, m")
+    p_WB_m: Vec3 = Field(validation_alias=AliasChoices("p_WB_m", "p_WB"), description="body position, NED, m")
     tolerance_m: Finite = Field(0.05, gt=0, le=5)
+
+
+class EeMoveStep(_Step):
+    type: Literal["ee_move"]
+    p_m: Vec3 = Field(description="the end-effector target (m) in ``frame``")
+    frame: Literal["world", "world_offset", "arm"] = Field(
+        "world",
+        description="world: p_WE; world_offset: added to the current end-effector reference; arm: p_DE",
+    )
+    mode: Literal["auto", "arm", "body"] = Field("arm", description="world frames: what moves to reach it")
+    tolerance_m: Finite = Field(0.005, gt=0, le=1, description="reached when the end effector is this close")
+    settle_s: Finite = Field(0.5, ge=0, le=60, description="and has stayed there this long")
 
 
 class SetPitchStep(_Step):
@@ -54,23 +83,49 @@ class SetArmStep(_Step):
     k_N_per_m: Finite | None = Field(None, description="or a stiffness, N/m")
     settle_s: Finite = Field(1.0, ge=0, le=60)
 
+    @model_validator(mode="after")
+    def _one(self) -> SetArmStep:
+        if (self.height_mm is None) == (self.k_N_per_m is None):
+            raise ValueError("set_arm takes height_mm or k_N_per_m (one of them)")
+        return self
+
 
 class ApproachStep(_Step):
     type: Literal["approach"]
-    speed_m_s: Finite = Field(0.05, gt=0, le=0.5, description="forward speed of the body reference")
-    contact_N: Finite = Field(0.3, gt=0, le=10, description="contact when the arm load reaches this")
+    speed_m_s: Finite = Field(
+        0.05, gt=0, le=0.3, description="forward speed of the body reference until contact"
+    )
+    contact_N: Finite = Field(0.3, gt=0, le=10, description="the contact force to end at")
+    margin_N: Finite = Field(0.15, gt=0, le=5, description="end within this of contact_N")
     max_distance_m: Finite = Field(1.0, gt=0, le=5)
 
 
 class PushStep(_Step):
     type: Literal["push"]
+    force_N: Finite | None = Field(None, gt=0, le=20, description="push to this contact force and hold it")
+    hold_s: Finite = Field(3.0, ge=0, le=600, description="hold force_N (within tolerance_N) this long")
+    tolerance_N: Finite = Field(0.2, gt=0, le=5)
     stiffness_to_N_per_m: Finite | None = Field(
-        None, description="raise the stiffness to this (paper's push)"
+        None, description="or raise the stiffness to this (paper's push)"
     )
     ramp_s: Finite = Field(20.0, gt=0, le=600)
     base_speed_m_s: Finite = Field(0.0, ge=0, le=0.2, description="or push further with the base")
-    duration_s: Finite = Field(20.0, gt=0, le=600)
-    max_force_N: Finite = Field(6.0, gt=0, le=50, description="fail the step above this arm load")
+    duration_s: Finite = Field(20.0, gt=0, le=600, description="the paper's pushes: at most this long")
+    stop_at: Literal["caution", "critical"] | None = Field(
+        None, description="end the push (a result, not a failure) when the folding monitor reaches this level"
+    )
+    max_force_N: Finite = Field(6.0, gt=0, le=50, description="a limit: above it the mission aborts")
+
+    @model_validator(mode="after")
+    def _mode(self) -> PushStep:
+        modes = (self.force_N is not None) + (
+            self.stiffness_to_N_per_m is not None or self.base_speed_m_s > 0
+        )
+        if modes != 1:
+            raise ValueError("push takes force_N, or stiffness_to_N_per_m and/or base_speed_m_s")
+        if self.force_N is not None and self.force_N >= self.max_force_N:
+            raise ValueError(f"force_N {self.force_N} must be below max_force_N {self.max_force_N}")
+        return self
 
 
 class HoldStep(_Step):
@@ -90,6 +145,7 @@ class LandStep(_Step):
 Step = Annotated[
     TakeoffStep
     | GotoStep
+    | EeMoveStep
     | SetPitchStep
     | SetArmStep
     | ApproachStep
@@ -108,7 +164,11 @@ class MissionSpec(BaseModel):
     name: str = Field("mission", max_length=100)
     steps: list[Step] = Field(min_length=1, max_length=200)
     abort_on: Literal["critical", "caution", "never"] = Field(
-        "critical", description="folding level that aborts the mission into a retract"
+        "critical", description="the folding level that aborts the mission (failsafes always do)"
+    )
+    on_abort: Literal["retract", "land"] = Field("retract", description="the safe state an abort ends in")
+    log_rate_hz: Finite = Field(
+        0.0, ge=0, le=50, description="sample force, end-effector error, stiffness (0: off)"
     )
 
 
@@ -116,63 +176,148 @@ class MissionSpec(BaseModel):
 class MissionStatus:
     id: str
     name: str
-    state: str = "pending"  # pending, running, done, aborted, failed
+    state: str = "pending"  # pending, running, aborting, done, aborted, failed, interrupted
     step_index: int = -1
     step_type: str = ""
-    progress: float = 0.0
+    step_progress: float = 0.0
+    progress: float = 0.0  # of the whole mission: 1.0 when done
     message: str = ""
+    result: str = ""
     started_at: float | None = None
     ended_at: float | None = None
     log: list[str] = field(default_factory=list)
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    n_steps: int = 0
+    spec: dict[str, Any] = field(default_factory=dict)
+    samples: list[dict[str, Any]] = field(default_factory=list, repr=False)
+
+    ENDED = ("done", "aborted", "failed", "interrupted")
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            k: getattr(self, k)
-            for k in (
-                "id",
-                "name",
-                "state",
-                "step_index",
-                "step_type",
-                "progress",
-                "message",
-                "started_at",
-                "ended_at",
-                "log",
-            )
-        }
+        d = asdict(self)
+        d.pop("samples")
+        d["samples"] = len(self.samples)
+        return d
+
+    def view(self) -> msgs.MissionView:
+        return msgs.MissionView(
+            id=self.id, name=self.name, state=self.state, step_index=self.step_index,
+            step_type=self.step_type, progress=self.progress, message=self.message,
+        )  # fmt: skip
 
 
 class MissionAbort(Exception):
-    pass
+    """The mission ends now, in its safe state (``safe``: False when a failsafe already acts)."""
+
+    def __init__(self, reason: str, safe_action: bool = True) -> None:
+        super().__init__(reason)
+        self.safe_action = safe_action
+
+
+class StepFailed(Exception):
+    """A step could not do what it says (a timeout, no contact): the mission fails, safely."""
+
+
+class MissionStore:
+    """Missions on disk (``missions.json`` in the state directory); None: in memory only."""
+
+    KEEP = 200
+
+    def __init__(self, directory: str | Path | None) -> None:
+        self.dir = Path(directory).expanduser() if directory else None
+        self.next_id = 1
+        self.missions: dict[str, MissionStatus] = {}
+        if self.dir is not None:
+            self._load()
+
+    def _load(self) -> None:
+        assert self.dir is not None
+        p = self.dir / "missions.json"
+        if not p.is_file():
+            return
+        try:
+            doc = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            log.warning("missions: cannot read %s (%s); starting a new list", p, exc)
+            bak = p.with_suffix(".json.bad")
+            os.replace(p, bak)
+            return
+        self.next_id = int(doc.get("next_id", 1))
+        for d in doc.get("missions", []):
+            d = {k: v for k, v in d.items() if k in MissionStatus.__dataclass_fields__ and k != "samples"}
+            st = MissionStatus(**d)
+            if st.state not in MissionStatus.ENDED:
+                st.state = "interrupted"
+                st.message = "the web front restarted while this mission ran (the flight core held or landed)"
+                st.ended_at = st.ended_at or time.time()
+            self.missions[st.id] = st
+
+    def new_id(self) -> str:
+        mid = f"m{self.next_id}"
+        self.next_id += 1
+        self.save()
+        return mid
+
+    def save(self) -> None:
+        if self.dir is None:
+            return
+        self.dir.mkdir(parents=True, exist_ok=True)
+        kept = list(self.missions.values())[-self.KEEP :]
+        doc = {"next_id": self.next_id, "missions": [st.as_dict() | {"samples": []} for st in kept]}
+        tmp = self.dir / "missions.json.tmp"
+        tmp.write_text(json.dumps(doc, default=str))
+        os.replace(tmp, self.dir / "missions.json")
+
+    def save_log(self, st: MissionStatus) -> None:
+        if self.dir is None or not st.samples:
+            return
+        d = self.dir / "missions"
+        d.mkdir(parents=True, exist_ok=True)
+        (d / f"{st.id}.json").write_text(json.dumps(st.samples))
+
+    def load_log(self, mid: str) -> list[dict[str, Any]]:
+        st = self.missions.get(mid)
+        if st is not None and st.samples:
+            return st.samples
+        if self.dir is None:
+            return []
+        p = self.dir / "missions" / f"{mid}.json"
+        return json.loads(p.read_text()) if p.is_file() else []
 
 
 class MissionRunner:
-    """Runs at most one mission at a time, as an asyncio task on the server's event loop."""
+    """Runs at most one mission at a time, as an asyncio task on the front's event loop."""
 
-    POLL_S = 0.02
+    POLL_S = 0.02  # 50 Hz: the contact steps regulate the force at this rate
+    GAIN_M_S_PER_N = 0.02  # push/approach: reference speed per newton of force error
+    MAX_PUSH_SPEED_M_S = 0.03
 
-    def __init__(self, commands: Commands) -> None:
+    def __init__(self, commands: Commands, state_dir: str | Path | None = None) -> None:
         self.commands = commands
-        self.missions: dict[str, MissionStatus] = {}
+        self.store = MissionStore(state_dir)
+        self.missions = self.store.missions
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._abort: dict[str, str] = {}
-        self._ids = itertools.count(1)
+        self._own_land = False
+        self._flown = False
+        self._allow_level: str | None = None
+        self._last_pub = 0.0
+        self._bias = 0.0  # the contact estimate's free-air level (from the last approach)
 
     @property
     def active(self) -> MissionStatus | None:
         for m in self.missions.values():
-            if m.state in ("pending", "running"):
+            if m.state in ("pending", "running", "aborting"):
                 return m
         return None
 
     def start(self, spec: MissionSpec) -> MissionStatus:
         if self.active is not None:
             raise CommandError(f"mission {self.active.id} is running: abort it first", 409)
-        mid = f"m{next(self._ids)}"
-        st = MissionStatus(mid, spec.name)
-        self.missions[mid] = st
-        self._tasks[mid] = asyncio.get_running_loop().create_task(self._run(spec, st))
+        st = MissionStatus(self.store.new_id(), spec.name, n_steps=len(spec.steps), spec=spec.model_dump())
+        self.missions[st.id] = st
+        self._publish(st)
+        self._tasks[st.id] = asyncio.get_running_loop().create_task(self._run(spec, st))
         return st
 
     def abort(self, mid: str, reason: str = "aborted by the operator") -> MissionStatus:
@@ -183,17 +328,21 @@ class MissionRunner:
             self._abort[mid] = reason
         return st
 
+    async def wait_ended(self, mid: str) -> MissionStatus:
+        t = self._tasks.get(mid)
+        if t is not None:
+            await asyncio.shield(t)
+        return self.missions[mid]
+
     async def stop(self) -> None:
         for mid in list(self._tasks):
             self._abort[mid] = "server stopping"
         for t in self._tasks.values():
             t.cancel()
         await asyncio.gather(*self._tasks.values(), return_exceptions=True)
+        self.store.save()
 
-    # --- execution ---------------------------------------------------------------------------
-
-    async def _cmd(self, fn: Any, *args: Any) -> Any:
-        return await fn(*args)
+    # --- plumbing ----------------------------------------------------------------------------
 
     def _snap(self) -> Any:
         return self.commands.link.snapshot()
@@ -201,164 +350,464 @@ class MissionRunner:
     def _warn(self, text: str) -> None:
         self.commands.link.send(msgs.Notice(text=text))
 
-    def _check(self, spec: MissionSpec, st: MissionStatus) -> None:
+    def _publish(self, st: MissionStatus | None) -> None:
+        """The core shows the running mission in every snapshot, records it, and lets no other source
+        move the vehicle meanwhile (pliant.server.commands)."""
+        view = st.view() if st is not None and st.state not in MissionStatus.ENDED else None
+        self.commands.link.send(msgs.MissionUpdate(mission=view))
+
+    def _say(self, st: MissionStatus, text: str) -> None:
+        st.log.append(text)
+
+    def _check(self, spec: MissionSpec, st: MissionStatus) -> Any:
+        """Abort conditions; returns the latest snapshot."""
         reason = self._abort.get(st.id)
         if reason:
             raise MissionAbort(reason)
         snap = self._snap()
-        safety = snap.safety.state
-        if safety not in ("nominal", "teleop_hold") and spec.abort_on != "never":
-            raise MissionAbort(f"safety {safety}: {snap.safety.reason}")
+        if snap.killed or snap.phase == "killed":
+            raise MissionAbort("the motors were killed", safe_action=False)
+        if snap.safety.state != "nominal":
+            raise MissionAbort(f"failsafe {snap.safety.state}: {snap.safety.reason}", safe_action=False)
+        if snap.phase == "flying":
+            self._flown = True
+        if snap.phase == "landing" and not self._own_land:
+            raise MissionAbort("landed by the operator", safe_action=False)
+        if self._flown and snap.phase == "idle" and not self._own_land:
+            raise MissionAbort("on the ground: landed or disarmed by the operator", safe_action=False)
         f = snap.folding
         if f is not None and spec.abort_on != "never":
-            lv = f.level
-            if lv == "critical" or (spec.abort_on == "caution" and lv == "caution"):
-                if "folding risk" in f.reason or f.level == "critical":
-                    raise MissionAbort(f"folding {lv}: {f.reason}")
+            if f.level == "critical" or (spec.abort_on == "caution" and f.level == "caution"):
+                if f.level != self._allow_level:
+                    raise MissionAbort(f"folding {f.level}: {f.reason}")
+        return snap
 
-    async def _wait(
-        self, spec: MissionSpec, st: MissionStatus, seconds: float, t0: float, total: float, until: Any = None
-    ) -> bool:
-        """Wait ``seconds`` (or until ``until()`` is true), checking aborts; True if ``until`` fired."""
-        end = time.monotonic() + seconds
+    async def _wait(self, spec: MissionSpec, st: MissionStatus, seconds: float, until: Any = None) -> bool:
+        """Wait ``seconds`` (or until ``until(snap)``), checking aborts; True if ``until`` fired."""
+        t0 = time.monotonic()
+        end = t0 + seconds
         while time.monotonic() < end:
-            self._check(spec, st)
-            if until is not None and until():
+            snap = self._check(spec, st)
+            if until is not None and until(snap):
                 return True
-            st.progress = min(1.0, (time.monotonic() - t0) / total) if total > 0 else 1.0
+            self._progress(st, (time.monotonic() - t0) / seconds if seconds > 0 else 1.0)
             await asyncio.sleep(self.POLL_S)
         return False
+
+    def _progress(self, st: MissionStatus, step_fraction: float) -> None:
+        st.step_progress = max(0.0, min(1.0, step_fraction))
+        st.progress = (max(st.step_index, 0) + st.step_progress) / max(1, st.n_steps)
+        now = time.monotonic()
+        if now - self._last_pub > 0.25:  # the snapshot's mission field follows at 4 Hz
+            self._last_pub = now
+            self._publish(st)
+
+    async def _sampler(self, spec: MissionSpec, st: MissionStatus) -> None:
+        if spec.log_rate_hz <= 0:
+            return
+        period = 1.0 / spec.log_rate_hz
+        t0 = time.monotonic()
+        while True:
+            try:
+                s = self._snap()
+            except Exception:  # noqa: BLE001 - no state this instant
+                await asyncio.sleep(period)
+                continue
+            if len(st.samples) < 200_000:
+                st.samples.append(
+                    {
+                        "t_s": round(time.monotonic() - t0, 4),
+                        "step": st.step_index,
+                        "step_type": st.step_type,
+                        "contact_estimate_N": s.contact.estimate_N,
+                        "contact_true_N": s.sim.contact_true_N if s.sim is not None else None,
+                        "ee_error_m": s.ee_error_m,
+                        "stiffness_N_per_m": s.stiffness_N_per_m,
+                        "stiffness_target_N_per_m": s.stiffness_target_N_per_m,
+                        "folding_level": s.folding.level if s.folding else None,
+                        "p_WB": list(s.p_WB),
+                        "ee_W": list(s.ee_W) if s.ee_W is not None else None,
+                    }
+                )
+            await asyncio.sleep(period)
+
+    # --- the mission -------------------------------------------------------------------------
 
     async def _run(self, spec: MissionSpec, st: MissionStatus) -> None:
         st.state = "running"
         st.started_at = time.time()
+        self._publish(st)
+        sampler = asyncio.get_running_loop().create_task(self._sampler(spec, st))
         try:
             for i, step in enumerate(spec.steps):
-                st.step_index, st.step_type, st.progress = i, step.type, 0.0
-                st.log.append(f"step {i + 1}/{len(spec.steps)}: {step.type}")
-                await self._step(spec, st, step)
+                st.step_index, st.step_type = i, step.type
+                self._progress(st, 0.0)
+                self._publish(st)
+                self._say(st, f"step {i + 1}/{len(spec.steps)}: {step.type}")
+                t_start = time.time()
+                outcome, result = await self._step(spec, st, step)
+                st.steps.append({"index": i, "type": step.type, "outcome": outcome, "result": result,
+                                 "t_start": t_start, "t_end": time.time()})  # fmt: skip
+                self._say(st, f"  {outcome}: {result}" if result else f"  {outcome}")
+                self._warn(
+                    f"mission {st.id} step {i + 1} {step.type}: {outcome}{': ' + result if result else ''}"
+                )
             st.state, st.message = "done", "mission complete"
+            st.progress = 1.0
+            st.result = (
+                "; ".join(s["result"] for s in st.steps if s["result"] and s["type"] == "push") or st.message
+            )
         except MissionAbort as exc:
-            st.message = str(exc)
-            st.log.append(f"aborted: {exc}")
+            st.state, st.message = "aborting", str(exc)
+            self._publish(st)
+            self._say(st, f"aborted: {exc}")
             self._warn(f"mission {st.id} aborted: {exc}")
             if "server stopping" not in str(exc):
-                try:  # the mission ends in its safe state before it says it has ended
-                    await self._retract(RetractStep(type="retract"))
-                    st.log.append("retracted")
-                except Exception as r_exc:  # noqa: BLE001 - report, never raise from the task
-                    st.log.append(f"retract failed: {r_exc}")
+                await self._safe_state(spec, st, exc.safe_action)
             st.state = "aborted"
-        except CommandError as exc:
-            st.state, st.message = "failed", str(exc)
-            st.log.append(f"failed: {exc}")
-            self._warn(f"mission {st.id} failed: {exc}")
+            st.result = f"aborted at step {st.step_index + 1} ({st.step_type}): {exc}"
+        except (CommandError, StepFailed) as exc:
+            st.message = str(exc)
+            self._say(st, f"failed: {exc}")
+            self._warn(f"mission {st.id} failed at step {st.step_index + 1} ({st.step_type}): {exc}")
+            await self._safe_state(spec, st, True)
+            st.state = "failed"
+            st.result = f"failed at step {st.step_index + 1} ({st.step_type}): {exc}"
         except asyncio.CancelledError:
-            st.state, st.message = "aborted", "cancelled"
+            st.state, st.message = "aborted", "cancelled (the web front is stopping)"
         except Exception as exc:  # a bug must end the mission visibly, never leave it "running"
             log.exception("mission %s failed", st.id)
             st.state, st.message = "failed", f"internal error: {type(exc).__name__}: {exc}"
-            st.log.append(f"failed: {st.message}")
+            self._say(st, f"failed: {st.message}")
             self._warn(f"mission {st.id} failed: {st.message}")
         finally:
+            sampler.cancel()
+            self._own_land = False
+            self._flown = False
+            self._allow_level = None
+            self._bias = 0.0
             st.ended_at = time.time()
             self._abort.pop(st.id, None)
+            self._publish(None)
+            self.store.save()
+            self.store.save_log(st)
+
+    async def _safe_state(self, spec: MissionSpec, st: MissionStatus, act: bool) -> None:
+        """End in the mission's safe state (unless a failsafe or the operator already acts)."""
+        if not act:
+            self._say(st, "no safe action of its own: the failsafe (or the operator) acts")
+            return
+        try:
+            snap = self._snap()
+            if snap.phase != "flying":
+                await self.commands.set_arm_target(self.commands.home)
+                return
+            if spec.on_abort == "land":
+                self._own_land = True
+                await self.commands.land()
+                self._say(st, "landing (on_abort: land)")
+            else:
+                await self._retract(RetractStep(type="retract"))
+                self._say(st, "retracted")
+        except Exception as r_exc:  # noqa: BLE001 - report, never raise from the task
+            self._say(st, f"safe state not reached: {r_exc}")
 
     async def _retract(self, step: RetractStep) -> None:
         c = self.commands
         snap = self._snap()
-        await self._cmd(c.set_arm_target, c.home)
+        await c.set_arm_target(c.home)
         if snap.phase == "flying":
             yaw = math.radians(snap.yaw_ref_deg)
-            b = snap.body_ref
-            back = (b[0] - step.back_off_m * math.cos(yaw), b[1] - step.back_off_m * math.sin(yaw), b[2])
-            await self._cmd(c.set_body_target, back)
+            b = snap.p_WB_target
+            d = step.back_off_m
+            await c.set_body_target((b[0] - d * math.cos(yaw), b[1] - d * math.sin(yaw), b[2]))
 
-    async def _step(self, spec: MissionSpec, st: MissionStatus, step: Any) -> None:
+    def _heading(self, snap: Any) -> tuple[float, float, float]:
+        yaw = math.radians(snap.yaw_ref_deg)
+        return (math.cos(yaw), math.sin(yaw), 0.0)
+
+    async def _step(self, spec: MissionSpec, st: MissionStatus, step: Any) -> tuple[str, str]:
+        """Run one step; returns (outcome, result): ok, skipped or stopped, and a sentence."""
         c = self.commands
-        t0 = time.monotonic()
         if isinstance(step, TakeoffStep):
-            if not self._snap().armed:
-                await self._cmd(c.arm)
-            await self._cmd(c.takeoff, step.altitude_m)
+            snap = self._snap()
+            if snap.phase == "flying":
+                return "skipped", f"already flying at {-snap.p_WB[2]:.2f} m"
+            if not snap.armed:
+                await c.arm()
+            await c.takeoff(step.altitude_m)
+            ok = await self._wait(spec, st, step.timeout_s, lambda s: s.phase == "flying"
+                                  and abs(-s.p_WB[2] - step.altitude_m) < 0.05)  # fmt: skip
+            if not ok:
+                raise StepFailed(f"take-off did not reach {step.altitude_m:.2f} m in {step.timeout_s:.0f} s")
+            return "ok", f"flying at {-self._snap().p_WB[2]:.2f} m"
+        if isinstance(step, GotoStep):
+            await c.set_body_target(step.p_WB_m)
             ok = await self._wait(
-                spec, st, step.timeout_s, t0, step.timeout_s, lambda: self._snap().phase == "flying"
+                spec, st, step.timeout_s, lambda s: math.dist(s.p_WB, step.p_WB_m) < step.tolerance_m
             )
             if not ok:
-                raise CommandError(f"take-off did not complete in {step.timeout_s:.0f} s")
-        elif isinstance(step, GotoStep):
-            await self._cmd(c.set_body_target, step.p_WB)
-            ok = await self._wait(
-                spec,
-                st,
-                step.timeout_s,
-                t0,
-                step.timeout_s,
-                lambda: math.dist(self._snap().p_WB, step.p_WB) < step.tolerance_m,
+                raise StepFailed(f"goto did not reach {list(step.p_WB_m)} within {step.tolerance_m} m")
+            return "ok", f"at {[round(x, 3) for x in self._snap().p_WB]}"
+        if isinstance(step, EeMoveStep):
+            return await self._ee_move(spec, st, step)
+        if isinstance(step, SetPitchStep):
+            await c.set_attitude(step.pitch_deg, None)
+            await self._wait(spec, st, step.settle_s)
+            return "ok", f"pitch {self._snap().euler_deg[1]:.1f} deg"
+        if isinstance(step, SetArmStep):
+            r = await (
+                c.set_stiffness(step.k_N_per_m)
+                if step.k_N_per_m is not None
+                else c.set_arm_height(step.height_mm)
             )
-            if not ok:
-                raise CommandError(f"goto did not reach {list(step.p_WB)} within {step.tolerance_m} m")
-        elif isinstance(step, SetPitchStep):
-            await self._cmd(c.set_attitude, step.pitch_deg, None)
-            await self._wait(spec, st, step.settle_s, t0, step.settle_s)
-        elif isinstance(step, SetArmStep):
-            if step.k_N_per_m is not None:
-                await self._cmd(c.set_stiffness, step.k_N_per_m)
-            elif step.height_mm is not None:
-                await self._cmd(c.set_arm_height, step.height_mm)
-            else:
-                raise CommandError("set_arm needs height_mm or k_N_per_m")
-            await self._wait(spec, st, step.settle_s, t0, step.settle_s)
-        elif isinstance(step, ApproachStep):
-            s0 = self._snap()
-            yaw = math.radians(s0.yaw_ref_deg)
-            start = s0.body_ref
-            dist = 0.0
-            while True:
-                self._check(spec, st)
-                f = self._snap().folding
-                if f is not None and f.load_N >= step.contact_N:
-                    st.log.append(f"contact at {f.load_N:.2f} N after {dist:.2f} m")
-                    return
-                if dist >= step.max_distance_m:
-                    raise CommandError(f"no contact within {step.max_distance_m} m")
-                if time.monotonic() - t0 > step.timeout_s:
-                    raise CommandError("approach timed out")
-                dist = min(step.max_distance_m, dist + step.speed_m_s * 0.1)
-                p = (start[0] + dist * math.cos(yaw), start[1] + dist * math.sin(yaw), start[2])
-                await self._cmd(c.set_body_target, p)
-                st.progress = dist / step.max_distance_m
-                await asyncio.sleep(0.1)
-        elif isinstance(step, PushStep):
-            s0 = self._snap()
-            k0 = s0.stiffness_N_per_m or c.params.stiffness.k_range[0]
-            yaw = math.radians(s0.yaw_ref_deg)
-            start = s0.body_ref
-            while (el := time.monotonic() - t0) < step.duration_s:
-                self._check(spec, st)
-                f = self._snap().folding
-                if f is not None and f.load_N > step.max_force_N:
-                    raise MissionAbort(
-                        f"push force {f.load_N:.2f} N above the step's limit {step.max_force_N} N"
-                    )
-                if step.stiffness_to_N_per_m is not None:
-                    frac = min(el / step.ramp_s, 1.0)
-                    await self._cmd(c.set_stiffness, k0 + (step.stiffness_to_N_per_m - k0) * frac)
-                if step.base_speed_m_s > 0:
-                    d = step.base_speed_m_s * el
-                    await self._cmd(
-                        c.set_body_target,
-                        (start[0] + d * math.cos(yaw), start[1] + d * math.sin(yaw), start[2]),
-                    )
-                st.progress = el / step.duration_s
-                await asyncio.sleep(0.05)
-        elif isinstance(step, HoldStep):
-            await self._wait(spec, st, step.duration_s, t0, step.duration_s)
-        elif isinstance(step, RetractStep):
+            for w in r.warnings:
+                self._say(st, f"  note: {w}")
+            await self._wait(spec, st, step.settle_s)
+            s = self._snap()
+            return "ok", f"arm at {s.arm_height_mm:.1f} mm, {s.stiffness_target_N_per_m:.0f} N/m"
+        if isinstance(step, ApproachStep):
+            return await self._approach(spec, st, step)
+        if isinstance(step, PushStep):
+            if step.force_N is not None:
+                return await self._push_force(spec, st, step)
+            return await self._push_paper(spec, st, step)
+        if isinstance(step, HoldStep):
+            await self._wait(spec, st, step.duration_s)
+            return "ok", ""
+        if isinstance(step, RetractStep):
             await self._retract(step)
-            await self._wait(spec, st, 1.0, t0, 1.0)
-        elif isinstance(step, LandStep):
-            await self._cmd(c.land)
-            ok = await self._wait(spec, st, step.timeout_s, t0, step.timeout_s, lambda: self._snap().landed)
+            await self._wait(spec, st, 1.0)
+            return "ok", f"backed off {step.back_off_m:.2f} m, arm centred"
+        if isinstance(step, LandStep):
+            self._own_land = True
+            await c.land()
+            ok = await self._wait(spec, st, step.timeout_s, lambda s: s.landed and s.phase == "idle")
             if not ok:
-                raise CommandError("landing did not complete")
+                raise StepFailed("landing did not complete")
+            return "ok", "landed and disarmed"
+        raise StepFailed(f"unknown step {step!r}")
+
+    async def _ee_move(self, spec: MissionSpec, st: MissionStatus, step: EeMoveStep) -> tuple[str, str]:
+        c = self.commands
+        snap = self._snap()
+        if step.frame == "arm":
+            r = await c.set_arm_target(step.p_m)
+        else:
+            base = snap.ee_ref_W if step.frame == "world_offset" else (0.0, 0.0, 0.0)
+            target = tuple(b + p for b, p in zip(base, step.p_m, strict=True))
+            r = await c.set_ee_target(target, step.mode)
+        if r.applied.get("clamped"):
+            raise StepFailed(f"the end-effector target is out of reach: {'; '.join(r.warnings)}")
+        for w in r.warnings:
+            self._say(st, f"  note: {w}")
+        t_in = [0.0, time.monotonic()]
+
+        def reached(s: Any) -> bool:
+            now = time.monotonic()
+            ok = s.ee_error_m is not None and s.ee_error_m < step.tolerance_m
+            t_in[0] = t_in[0] + (now - t_in[1]) if ok else 0.0
+            t_in[1] = now
+            return t_in[0] >= step.settle_s
+
+        if not await self._wait(spec, st, step.timeout_s, reached):
+            e = self._snap().ee_error_m
+            raise StepFailed(f"the end effector did not settle within {step.tolerance_m * 1e3:.0f} mm "
+                             f"(error {e * 1e3 if e is not None else float('nan'):.1f} mm)")  # fmt: skip
+        return "ok", f"end-effector error {self._snap().ee_error_m * 1e3:.1f} mm"
+
+    async def _regulate(self, spec: MissionSpec, st: MissionStatus, target_N: float, start: tuple[float, ...],
+                        offset: float, max_speed: float, max_offset: float) -> tuple[float, float]:  # fmt: skip
+        """One regulation period: move the body reference along the heading by a speed
+        proportional to the force error; returns (new offset, force)."""
+        snap = self._check(spec, st)
+        f = snap.contact.estimate_N - self._bias  # the free-air level measured before the contact
+        v = max(-max_speed, min(max_speed, self.GAIN_M_S_PER_N * (target_N - f)))
+        offset = max(-max_offset, min(max_offset, offset + v * self.POLL_S))
+        d = self._heading(snap)
+        await self.commands.set_body_target(tuple(start[i] + offset * d[i] for i in range(3)))
+        await asyncio.sleep(self.POLL_S)
+        return offset, f
+
+    async def _tare(self, spec: MissionSpec, st: MissionStatus, seconds: float = 0.6) -> tuple[float, float]:
+        """The contact estimate's level and spread in free air (mean, peak above it), standing still."""
+        vals = []
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            vals.append(self._check(spec, st).contact.estimate_N)
+            await asyncio.sleep(self.POLL_S)
+        mean = sum(vals) / len(vals)
+        return mean, max(vals) - mean
+
+    async def _approach(self, spec: MissionSpec, st: MissionStatus, step: ApproachStep) -> tuple[str, str]:
+        """Forward at ``speed_m_s`` until contact is certain (the estimate above its free-air noise
+        for 60 ms), then regulate to ``contact_N``: the step ends when the force has stayed within
+        ``margin_N`` of it for 0.5 s. Losing contact resumes the approach."""
+        bias, spread = await self._tare(spec, st)
+        self._bias = bias
+        touch = max(0.5 * step.contact_N, 1.5 * spread)
+        if touch >= step.contact_N - 0.5 * step.margin_N:
+            raise StepFailed(f"the force estimate's noise ({spread:.2f} N) is too large to find a {step.contact_N} N "
+                             "contact: raise contact_N")  # fmt: skip
+        s0 = self._snap()
+        start = tuple(s0.p_WB_target)
+        t0 = time.monotonic()
+        offset, peak, above = 0.0, 0.0, 0
+        while True:
+            while above < 3:  # phase 1: move until the force is above the noise for 3 polls in a row
+                snap = self._check(spec, st)
+                f = snap.contact.estimate_N - bias
+                above = above + 1 if f >= touch else 0
+                if offset >= step.max_distance_m:
+                    raise StepFailed(f"no contact within {step.max_distance_m} m (force {f:.2f} N)")
+                if time.monotonic() - t0 > step.timeout_s:
+                    raise StepFailed(f"approach timed out after {offset:.2f} m")
+                if above == 0:
+                    offset += step.speed_m_s * self.POLL_S
+                d = self._heading(snap)
+                await self.commands.set_body_target(tuple(start[i] + offset * d[i] for i in range(3)))
+                self._progress(st, offset / step.max_distance_m)
+                await asyncio.sleep(self.POLL_S)
+            touched_at = offset
+            settled, lost, last = 0.0, 0.0, time.monotonic()
+            while settled < 0.5 and lost < 0.5:  # phase 2: regulate to the contact force
+                if time.monotonic() - t0 > step.timeout_s:
+                    raise StepFailed(
+                        f"the contact force did not settle at {step.contact_N} +- {step.margin_N} N"
+                    )
+                offset, f = await self._regulate(spec, st, step.contact_N, start, offset, self.MAX_PUSH_SPEED_M_S,
+                                                 touched_at + 0.2)  # fmt: skip
+                peak = max(peak, f)
+                now = time.monotonic()
+                settled = settled + (now - last) if abs(f - step.contact_N) <= step.margin_N else 0.0
+                lost = lost + (now - last) if f < 0.5 * touch else 0.0
+                last = now
+            if settled >= 0.5:
+                break
+            self._say(st, f"  contact lost after {offset:.3f} m: approaching again")
+            above = 0
+        f = self._snap().contact.estimate_N - bias
+        return "ok", (f"contact at {f:.2f} N (asked {step.contact_N} +- {step.margin_N} N; peak {peak:.2f} N) "
+                      f"after {offset:.3f} m")  # fmt: skip
+
+    async def _push_force(self, spec: MissionSpec, st: MissionStatus, step: PushStep) -> tuple[str, str]:
+        """Push with the base until the contact force is ``force_N``, then hold it within
+        ``tolerance_N`` for ``hold_s`` (continuously); the step ends there, with the statistics."""
+        assert step.force_N is not None
+        s0 = self._snap()
+        start = tuple(s0.p_WB_target)
+        t0 = time.monotonic()
+        offset, held, last = 0.0, 0.0, time.monotonic()
+        during: list[float] = []
+        while held < step.hold_s:
+            if time.monotonic() - t0 > step.timeout_s:
+                raise StepFailed(f"could not hold {step.force_N} +- {step.tolerance_N} N for {step.hold_s:.1f} s "
+                                 f"within {step.timeout_s:.0f} s")  # fmt: skip
+            offset, f = await self._regulate(
+                spec, st, step.force_N, start, offset, self.MAX_PUSH_SPEED_M_S, 0.3
+            )
+            if f > step.max_force_N:
+                raise MissionAbort(f"push force {f:.2f} N above the step's limit {step.max_force_N} N")
+            now = time.monotonic()
+            if abs(f - step.force_N) <= step.tolerance_N:
+                held += now - last
+                during.append(f)
+            else:
+                held, during = 0.0, []
+            last = now
+            self._progress(st, held / step.hold_s if step.hold_s > 0 else 1.0)
+        if not during:
+            during = [self._snap().contact.estimate_N]
+        mean = sum(during) / len(during)
+        return "ok", (f"held {mean:.2f} N (min {min(during):.2f}, max {max(during):.2f}) for {held:.1f} s, "
+                      f"asked {step.force_N} +- {step.tolerance_N} N")  # fmt: skip
+
+    async def _push_paper(self, spec: MissionSpec, st: MissionStatus, step: PushStep) -> tuple[str, str]:
+        """The paper's pushes: raise the stiffness (ramp) and/or push further with the base, for
+        ``duration_s``, or until the folding monitor reaches ``stop_at`` (a result: the arm stopped
+        before it folded)."""
+        c = self.commands
+        s0 = self._snap()
+        k0 = s0.stiffness_target_N_per_m
+        start = tuple(s0.p_WB_target)
+        t0 = time.monotonic()
+        self._allow_level = "caution" if step.stop_at == "critical" else None  # the push may pass caution
+        peak = 0.0
+        while (el := time.monotonic() - t0) < step.duration_s:
+            snap = self._check(spec, st)
+            f = snap.contact.estimate_N
+            peak = max(peak, f)
+            if f > step.max_force_N:
+                raise MissionAbort(f"push force {f:.2f} N above the step's limit {step.max_force_N} N")
+            lvl = snap.folding.level if snap.folding else "ok"
+            if step.stop_at is not None and (
+                lvl == step.stop_at or (step.stop_at == "caution" and lvl == "critical")
+            ):
+                self._allow_level = None
+                return "stopped", (f"stopped before fold at {f:.2f} N, {snap.stiffness_N_per_m:.0f} N/m "
+                                   f"({lvl}: {snap.folding.reason if snap.folding else ''})")  # fmt: skip
+            if step.stiffness_to_N_per_m is not None:
+                frac = min(el / step.ramp_s, 1.0)
+                await c.set_stiffness(k0 + (step.stiffness_to_N_per_m - k0) * frac)
+            if step.base_speed_m_s > 0:
+                dd = step.base_speed_m_s * el
+                d = self._heading(snap)
+                await c.set_body_target(tuple(start[i] + dd * d[i] for i in range(3)))
+            self._progress(st, el / step.duration_s)
+            await asyncio.sleep(0.05)
+        self._allow_level = None
+        return "ok", f"pushed for {step.duration_s:.0f} s, peak {peak:.2f} N"
+
+
+#: Missions a UI, the examples and the tests share (one definition each).
+PRESETS: dict[str, dict[str, Any]] = {
+    "push with rising stiffness (paper)": {
+        "name": "push-stiff",
+        "steps": [
+            {"type": "takeoff", "altitude_m": 1.0},
+            {"type": "set_arm", "k_N_per_m": 200, "settle_s": 1.0},
+            {"type": "approach", "speed_m_s": 0.05, "contact_N": 0.3, "margin_N": 0.15, "max_distance_m": 1.5,
+             "timeout_s": 60},
+            {"type": "push", "stiffness_to_N_per_m": 290, "ramp_s": 20, "base_speed_m_s": 0.01, "duration_s": 30,
+             "stop_at": "caution"},
+            {"type": "retract"},
+            {"type": "land"},
+        ],
+    },
+    "push with the base, softest arm (paper)": {
+        "name": "push-soft",
+        "steps": [
+            {"type": "takeoff", "altitude_m": 1.0},
+            {"type": "set_arm", "k_N_per_m": 80, "settle_s": 1.0},
+            {"type": "approach", "speed_m_s": 0.05, "contact_N": 0.2, "margin_N": 0.1, "max_distance_m": 1.5,
+             "timeout_s": 60},
+            {"type": "push", "base_speed_m_s": 0.01, "duration_s": 40, "stop_at": "caution"},
+            {"type": "retract"},
+            {"type": "land"},
+        ],
+    },
+    "inspection: push 1.5 N for 3 s": {
+        "name": "inspection",
+        "log_rate_hz": 20,
+        "steps": [
+            {"type": "takeoff", "altitude_m": 1.2},
+            {"type": "set_pitch", "pitch_deg": 10, "settle_s": 3},
+            {"type": "ee_move", "p_m": [0.0, 0.05, 0.0], "frame": "world_offset", "mode": "arm", "tolerance_m": 0.005},
+            {"type": "set_arm", "k_N_per_m": 200, "settle_s": 1},
+            {"type": "approach", "speed_m_s": 0.05, "contact_N": 0.3, "margin_N": 0.15, "max_distance_m": 1.5,
+             "timeout_s": 60},
+            {"type": "push", "force_N": 1.5, "hold_s": 3, "tolerance_N": 0.2, "timeout_s": 60},
+            {"type": "retract"},
+            {"type": "land"},
+        ],
+    },
+    "hover at 15 deg pitch": {
+        "name": "pitch",
+        "steps": [
+            {"type": "takeoff", "altitude_m": 1.0},
+            {"type": "set_pitch", "pitch_deg": 15, "settle_s": 5},
+            {"type": "set_pitch", "pitch_deg": 0, "settle_s": 3},
+            {"type": "land"},
+        ],
+    },
+}  # fmt: skip

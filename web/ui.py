@@ -508,9 +508,9 @@ class OperatorUI:
             f = s.folding
             lvl = f.level if f else "ok"
             col = LEVEL_COLORS.get(lvl, (200, 200, 200))
-            if s.ee_W is not None and s.contact_force_D is not None:
+            if s.ee_W is not None and s.contact is not None:
                 Rm = _wxyz_to_rot(s.q_WB) @ P.mount.R_BD
-                fw = Rm @ np.asarray(s.contact_force_D)
+                fw = Rm @ np.asarray(s.contact.estimate_D)
                 e = np.asarray(s.ee_W)
                 self.force.points = np.array([[e, e + 0.05 * fw]])
                 self.force.colors = np.array([[col, col]], dtype=np.uint8)

@@ -9,7 +9,7 @@ TOKEN = "test-token-123"
 
 @pytest.fixture
 def settings():
-    return Settings(port=0, token=TOKEN, ui=False, sim_surface_x_m=0.5, record_dir="")
+    return Settings(port=0, token=TOKEN, ui=False, sim_surface_x_m=0.5, record_dir="", state_dir="")
 
 
 @pytest.fixture
@@ -22,7 +22,9 @@ def client(settings):
 
 @pytest.fixture
 def ui_client():
-    app = create_app(Settings(port=0, token=TOKEN, ui=True, sim_surface_x_m=0.5, record_dir=""), TOKEN)
+    app = create_app(
+        Settings(port=0, token=TOKEN, ui=True, sim_surface_x_m=0.5, record_dir="", state_dir=""), TOKEN
+    )
     with TestClient(app) as c:
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         yield c

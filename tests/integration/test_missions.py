@@ -1,70 +1,221 @@
-"""Missions through the API on the simulator, and the Python client."""
+"""Missions through the API on the simulator: steps that express the task, one owner of the vehicle,
+no hidden state, kept across restarts; and the Python client."""
+
+import inspect
+import json
+import threading
 
 import pytest
+from fastapi.testclient import TestClient
 
-from pliant.web.client import Client, PliantAPIError
+from bench.serve import ServeProcess
+from pliant.server.settings import Settings
+from pliant.web import client as client_mod
+from pliant.web.app import create_app
+from pliant.web.client import (
+    AsyncClient,
+    Client,
+    Conflict,
+    ConnectionLost,
+    InvalidRequest,
+    NotFound,
+    RateLimited,
+    Unauthorized,
+    Unavailable,
+)
+from pliant.web.missions import PRESETS
+from tests.integration.conftest import TOKEN, core_of
 
 
 @pytest.fixture
 def api(client):
-    return Client("http://testserver", "test-token-123", http=client)
+    return Client("http://testserver", TOKEN, http=client)
 
 
-def push_mission(abort_on="critical", ramp_s=8.0):
-    return {
-        "name": "push",
-        "abort_on": abort_on,
-        "steps": [
-            {"type": "takeoff", "altitude_m": 1.0},
-            {"type": "set_arm", "k_N_per_m": 240, "settle_s": 1.0},
-            {"type": "approach", "speed_m_s": 0.15, "contact_N": 0.3, "max_distance_m": 1.0},
-            # raise the stiffness and keep pressing with the base: the load must reach the critical level
-            {
-                "type": "push",
-                "stiffness_to_N_per_m": 290,
-                "ramp_s": ramp_s,
-                "base_speed_m_s": 0.02,
-                "duration_s": ramp_s + 10,
-            },
-            {"type": "retract"},
-            {"type": "land", "timeout_s": 20},
-        ],
-    }
+def test_mission_inspection_pushes_to_1_5_N_and_holds_3_s():
+    """The whole inspection as one document, against `pliant serve` (the flight core in its own
+    process at its own priority, as in flight)."""
+    with ServeProcess(token=TOKEN) as srv, Client(srv.url, TOKEN) as api:
+        m = api.start_mission(PRESETS["inspection: push 1.5 N for 3 s"])
+        with pytest.raises(Conflict):  # one mission at a time
+            api.start_mission(PRESETS["hover at 15 deg pitch"])
+        done = api.wait_mission(m["id"], timeout_s=240)
+        assert done["state"] == "done", (done["message"], done["log"])
+        steps = {s["type"]: s for s in done["steps"]}
+        assert [s["outcome"] for s in done["steps"]] == ["ok"] * 8
+        assert "contact at" in steps["approach"]["result"]
+        push = [r for r in api.mission_log(m["id"]) if r["step_type"] == "push"]
+        held = [r for r in push if r["t_s"] >= push[-1]["t_s"] - 2.9]  # the hold: its last 3 s, at 20 Hz
+        assert len(held) >= 50
+        # The runner checked 1.5 +- 0.2 N at 50 Hz; the 20 Hz log may catch a sample between two of
+        # its checks: 0.05 N more for the estimate's noise. The simulator's truth agrees as closely.
+        est = [r["contact_estimate_N"] for r in held]
+        assert all(abs(f - 1.5) <= 0.25 for f in est), est
+        assert abs(sum(est) / len(est) - 1.5) < 0.05
+        assert all(abs(r["contact_true_N"] - 1.5) <= 0.25 for r in held)
+        s = api.state()
+        assert s["landed"] and s["phase"] == "idle"
+        assert s["pitch_ref_deg"] == 0.0 and s["p_DE_ref"][:2] == [0.0, 0.0]  # references reset on landing
 
 
-def test_mission_push_aborts_on_the_folding_warning_before_the_fold(api):
-    m = api.start_mission(push_mission())
-    assert m["state"] in ("pending", "running")
-    with pytest.raises(PliantAPIError) as exc:  # one mission at a time
-        api.start_mission(push_mission())
-    assert exc.value.status == 409
-    done = api.wait_mission(m["id"], timeout_s=90)
-    assert done["state"] == "aborted", (done["message"], done["log"])
-    assert "folding critical" in done["message"] or "fold_retract" in done["message"]
-    assert "retracted" in done["log"]
-    s = api.state()
-    assert s["sim"]["folded"] == "", done  # the monitor acted before the arm folded
-    assert s["folding"]["level"] != "critical"
-
-
-def test_mission_abort_by_the_operator(api):
+def test_mission_a_land_from_the_operator_ends_the_mission(api, client):
     m = api.start_mission(
-        {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 30}]}
+        {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60}]}
     )
-    api.wait_for(lambda s: s["phase"] == "flying", timeout_s=20)
-    api.abort_mission(m["id"])
-    done = api.wait_mission(m["id"], timeout_s=10)
-    assert done["state"] == "aborted" and "operator" in done["message"]
-    assert api.mission(m["id"])["id"] == m["id"]
-    with pytest.raises(PliantAPIError) as exc:
-        api.mission("m999")
-    assert exc.value.status == 404
+    api.wait_for(lambda s: s["mission"] is not None and s["mission"]["step_type"] == "hold", timeout_s=30)
+    # while it runs, a target from elsewhere is refused, naming the mission
+    with pytest.raises(Conflict) as e:
+        api.set_body_target([0.0, 0.0, -1.5])
+    assert m["id"] in e.value.message and "abort it first" in e.value.message
+    with pytest.raises(Conflict):
+        api.set_stiffness(150)
+    api.land()  # allowed: it ends the mission
+    done = api.wait_mission(m["id"], timeout_s=30)
+    assert done["state"] == "aborted" and "landed by the operator" in done["message"]
+    s = api.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s=30)
+    assert s["mission"] is None
+    api.set_stiffness(150)  # no mission: commands are accepted again
 
 
-def test_mission_step_failure_is_reported(api):
+def test_mission_a_deadman_trip_aborts_the_mission(api, client):
+    m = api.start_mission(
+        {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60}]}
+    )
+    api.wait_for(lambda s: s["mission"] is not None and s["mission"]["step_type"] == "hold", timeout_s=30)
+    with client.websocket_connect(f"/ws/teleop?token={TOKEN}") as ws:
+        ws.send_text(json.dumps({"takeover": True, "heartbeat": True}))
+        ws.receive_json()
+        ws.send_text(json.dumps({"heartbeat": True}))
+        ws.receive_json()
+        # silence: the holder's deadman trips (a failsafe), which always ends a mission
+        done = api.wait_mission(m["id"], timeout_s=30)
+    assert done["state"] == "aborted" and "teleop_hold" in done["message"]
+
+
+def test_mission_step_failure_is_reported_and_ends_safe(api):
     m = api.start_mission({"steps": [{"type": "land"}]})  # cannot land on the ground
     done = api.wait_mission(m["id"], timeout_s=10)
     assert done["state"] == "failed" and "cannot land" in done["message"]
+    assert done["result"].startswith("failed at step 1 (land)")
+
+
+def test_mission_takeoff_is_skipped_in_the_air(api):
+    api.arm()
+    api.takeoff(1.0, wait=True)
+    m = api.start_mission(
+        {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 0.2}]}
+    )
+    done = api.wait_mission(m["id"], timeout_s=30)
+    assert done["state"] == "done" and done["steps"][0]["outcome"] == "skipped"
+    assert "already flying" in done["steps"][0]["result"] and done["progress"] == 1.0
+
+
+def test_mission_abort_answers_once_it_has_ended(api):
+    m = api.start_mission(
+        {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60}]}
+    )
+    api.wait_for(lambda s: s["phase"] == "flying", timeout_s=30)
+    r = api.abort_mission(m["id"])
+    assert r["state"] == "aborted" and "operator" in r["message"] and "retracted" in r["log"]
+    with pytest.raises(NotFound):
+        api.mission("m999")
+
+
+def test_mission_stiffness_and_height_keep_a_lateral_offset(api):
+    api.set_arm_target([0.02, -0.01, 0.14])
+    r = api.set_stiffness(200)
+    assert r["applied"]["p_DE"][:2] == pytest.approx([0.02, -0.01])
+    assert any("kept the arm's lateral offset" in w for w in r["warnings"])
+    r = api.set_arm_height(150)
+    assert r["applied"]["p_DE"] == pytest.approx([0.02, -0.01, 0.150])
+
+
+def test_mission_ids_survive_a_restart_and_are_never_reused(tmp_path):
+    s = Settings(port=0, token=TOKEN, ui=False, record_dir="", state_dir=str(tmp_path))
+
+    def run_one() -> str:
+        with TestClient(create_app(s, TOKEN)) as c:
+            c.headers["Authorization"] = f"Bearer {TOKEN}"
+            api = Client("http://testserver", TOKEN, http=c)
+            m = api.start_mission({"steps": [{"type": "hold", "duration_s": 0.1}]})
+            assert api.wait_mission(m["id"], 10)["state"] == "done"
+            return m["id"]
+
+    first = run_one()
+    second = run_one()
+    assert first != second
+    with TestClient(create_app(s, TOKEN)) as c:
+        c.headers["Authorization"] = f"Bearer {TOKEN}"
+        api = Client("http://testserver", TOKEN, http=c)
+        assert api.mission(first)["state"] == "done" and api.mission(second)["state"] == "done"
+
+
+def test_client_every_public_method_has_a_signature_and_a_docstring():
+    for cls in (Client, AsyncClient, client_mod.Teleop):
+        for name, fn in inspect.getmembers(cls, callable):
+            if name.startswith("_"):
+                continue
+            assert inspect.getdoc(fn), f"{cls.__name__}.{name} has no docstring"
+            sig = inspect.signature(fn)
+            assert "args" not in sig.parameters and "kw" not in sig.parameters, (cls.__name__, name, sig)
+    assert set(n for n, _ in inspect.getmembers(Client, callable) if not n.startswith("_")) <= set(
+        n for n, _ in inspect.getmembers(AsyncClient, callable) if not n.startswith("_")
+    ) | {"teleop", "close"}  # AsyncClient closes with aclose()
+
+
+def test_client_errors_are_typed(api, client):
+    with pytest.raises(Unauthorized):
+        Client("http://testserver", "wrong-token", http=client).state()
+    client.headers["Authorization"] = f"Bearer {TOKEN}"
+    with pytest.raises(NotFound):
+        api.mission("m424242")
+    with pytest.raises(Conflict):
+        api.takeoff(1.0)  # not armed
+    with pytest.raises(InvalidRequest) as e:
+        api.set_attitude(pitch_deg="ten")  # not a number: the field says so
+    assert e.value.fields and e.value.fields[0]["loc"][-1] == "pitch_deg"
+    with pytest.raises(InvalidRequest):  # out of reach, and the caller refuses a clamp
+        api.set_arm_target([0.0, 0.0, 0.5], allow_clamp=False)
+    with pytest.raises(ValueError):
+        api.kill()  # the caller must confirm
+    with pytest.raises(ConnectionLost):
+        Client("http://127.0.0.1:9", TOKEN, reconnect_s=0.0).state()
+    # 503: the flight core stalls past the command's deadline
+    core = core_of(client)
+    stuck, release = threading.Event(), threading.Event()
+    tick = core.controller.tick
+
+    def stuck_tick(dt):
+        stuck.set()
+        release.wait(30)
+        return tick(dt)
+
+    core.controller.tick = stuck_tick
+    try:
+        assert stuck.wait(10)
+        with pytest.raises(Unavailable):
+            api.set_stiffness(150)
+    finally:
+        release.set()
+        core.controller.tick = tick
+
+
+def test_client_rate_limit_is_typed():
+    s = Settings(port=0, token=TOKEN, ui=False, record_dir="", state_dir="", rate_limit_per_s=2.0)
+    with TestClient(create_app(s, TOKEN)) as c:
+        api = Client("http://testserver", TOKEN, http=c)
+        with pytest.raises(RateLimited):
+            for _ in range(50):
+                api.state()
+
+
+def test_client_flight_context_lands_on_error(api):
+    with pytest.raises(RuntimeError, match="boom"):
+        with api.flight(altitude_m=1.0):
+            assert api.state()["phase"] == "flying"
+            raise RuntimeError("boom")
+    s = api.state()
+    assert s["landed"] and s["phase"] == "idle"
 
 
 def test_client_async_variant(client):
@@ -72,19 +223,14 @@ def test_client_async_variant(client):
 
     import httpx
 
-    from pliant.web.app import create_app  # noqa: F401 - the app is already running in `client`
-    from pliant.web.client import AsyncClient
-
     async def go():
         transport = httpx.ASGITransport(app=client.app)
-        async with AsyncClient("http://testserver", "test-token-123") as ac:
-            ac._http = httpx.AsyncClient(
-                transport=transport,
-                base_url="http://testserver",
-                headers={"Authorization": "Bearer test-token-123"},
-            )
+        http = httpx.AsyncClient(transport=transport, base_url="http://testserver")
+        async with AsyncClient("http://testserver", TOKEN, http=http) as ac:
             s = await ac.state()
             r = await ac.set_stiffness(150)
+            with pytest.raises(Conflict):
+                await ac.takeoff(1.0)
             return s, r
 
     s, r = asyncio.run(go())
