@@ -4,90 +4,85 @@
     .venv/bin/python examples/push_experiment.py --url http://127.0.0.1:8000 --token TOKEN
 
 The robot takes off, sets the arm to 200 N/m, approaches the wall the simulator places ahead, and
-raises the stiffness to 290 N/m as the paper does. With the default ``--abort-on critical`` the
-folding monitor aborts the mission into a retract *before* the arm folds; ``--abort-on never``
-lets it fold, as the paper's arm did (knee folding near 4 N), if the server runs with
-PLIANT_FOLD_AUTO_RETRACT=false (otherwise its failsafe retracts first). It prints the force summary.
+raises the stiffness to 290 N/m as the paper does (the mission document is the shared preset
+``PRESETS["push with rising stiffness (paper)"]``). It stops the push when the folding monitor says
+*caution*: the result says the force and stiffness it stopped at, before the arm folded. With
+``--stop-at critical`` it pushes on to the critical level (where the flight core's fold failsafe
+retracts the arm, unless the server runs with PLIANT_FOLD_AUTO_RETRACT=false). It prints the
+mission's steps and the peak force a wall sensor (the simulator's F/T) saw.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import sys
 import threading
-import time
 
 from pliant import Client, PliantAPIError
+from pliant.web.missions import PRESETS
 
 
-def mission(abort_on: str, ramp_s: float) -> dict:
-    return {
-        "name": "push-stiff (paper)",
-        "abort_on": abort_on,
-        "steps": [
-            {"type": "takeoff", "altitude_m": 1.0},
-            {"type": "set_arm", "k_N_per_m": 200, "settle_s": 1.0},
-            {"type": "approach", "speed_m_s": 0.1, "contact_N": 0.3, "max_distance_m": 1.5, "timeout_s": 40},
-            {"type": "push", "stiffness_to_N_per_m": 290, "ramp_s": ramp_s, "duration_s": ramp_s + 3},
-            {"type": "retract"},
-            {"type": "land", "timeout_s": 30},
-        ],
-    }
+def mission(stop_at: str, ramp_s: float) -> dict:
+    doc = copy.deepcopy(PRESETS["push with rising stiffness (paper)"])
+    for step in doc["steps"]:
+        if step["type"] == "push":
+            step.update(stop_at=stop_at, ramp_s=ramp_s, duration_s=ramp_s + 10)
+    if stop_at == "critical":
+        doc["abort_on"] = "never"  # pushing to the critical level is the point
+    return doc
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--url", default=os.environ.get("PLIANT_URL", "http://127.0.0.1:8000"))
     ap.add_argument("--token", default=os.environ.get("PLIANT_TOKEN"), help="API token (or PLIANT_TOKEN)")
-    ap.add_argument("--abort-on", choices=["critical", "caution", "never"], default="critical")
+    ap.add_argument("--stop-at", choices=["caution", "critical"], default="caution")
     ap.add_argument("--ramp", type=float, default=20.0, help="stiffness ramp duration, s")
     a = ap.parse_args(argv)
     if not a.token:
         print("error: give --token or set PLIANT_TOKEN (printed by `pliant serve`)", file=sys.stderr)
         return 2
-    peak = {"force_N": 0.0, "level": "ok", "folded": ""}
+    peak = {"ft_N": 0.0, "level": "ok", "folded": ""}
     stop = threading.Event()
     with Client(a.url, a.token) as c:
         s = c.state()
         if s["sim"] is None or s["sim"]["surface"] is None:
-            print(
-                "error: this example needs the simulator with a wall ahead (pliant serve --sim-surface-x 1.2)",
-                file=sys.stderr,
-            )
+            print("error: this example needs the simulator with a wall ahead (pliant serve --sim-surface-x 1.2)",
+                  file=sys.stderr)  # fmt: skip
             return 2
 
         def watch() -> None:
             with Client(a.url, a.token) as w:
-                while not stop.is_set():
-                    st = w.state()
-                    f = st["folding"] or {}
-                    peak["force_N"] = max(peak["force_N"], st["sim"]["ft_force_N"])
-                    if f.get("level") in ("caution", "critical") and peak["level"] != "critical":
-                        peak["level"] = f["level"]
-                    if st["sim"]["folded"]:
-                        peak["folded"] = st["sim"]["folded"]
-                    time.sleep(0.05)
+                for st in w.stream_state(rate_hz=20):
+                    if stop.is_set():
+                        return
+                    peak["ft_N"] = max(peak["ft_N"], st["sim"]["ft_sensor_N"])
+                    lvl = (st["folding"] or {}).get("level", "ok")
+                    if lvl == "critical" or (lvl == "caution" and peak["level"] == "ok"):
+                        peak["level"] = lvl
+                    peak["folded"] = peak["folded"] or st["sim"]["folded"]
 
         t = threading.Thread(target=watch, daemon=True)
         t.start()
         try:
-            m = c.start_mission(mission(a.abort_on, a.ramp))
+            m = c.start_mission(mission(a.stop_at, a.ramp))
         except PliantAPIError as exc:
             print(f"mission refused: {exc}", file=sys.stderr)
             return 1
         print(f"mission {m['id']} started")
-        done = c.wait_mission(m["id"], timeout_s=180)
+        done = c.wait_mission(m["id"], timeout_s=300)
         stop.set()
-        t.join()
-    print(f"mission {done['state']}: {done['message']}")
-    for line in done["log"]:
-        print(f"  {line}")
-    print(
-        f"peak F/T force {peak['force_N']:.2f} N; highest folding level {peak['level']}; "
-        f"arm {'folded (' + peak['folded'] + ')' if peak['folded'] else 'not folded'}"
-    )
-    return 0
+    print(f"mission {done['state']}: {done['result'] or done['message']}")
+    for step in done["steps"]:
+        print(
+            f"  {step['index'] + 1}. {step['type']}: {step['outcome']}"
+            + (f" — {step['result']}" if step["result"] else "")
+        )
+    print(f"peak wall F/T force {peak['ft_N']:.2f} N; highest folding level {peak['level']}; "
+          f"arm {'folded (' + peak['folded'] + ')' if peak['folded'] else 'not folded'}")  # fmt: skip
+    return 0 if done["state"] == "done" else 1
 
 
 if __name__ == "__main__":

@@ -69,10 +69,21 @@ class CoreLink:
         self.send(m.Ready(pid=os.getpid()))
 
     async def beat_forever(self) -> None:
-        """The heartbeat, from the event loop it proves alive."""
+        """The heartbeat, from the event loop it proves alive. A stalled event loop is logged (the
+        core holds the robot after ``operator_hold_s`` of silence)."""
+        last = time.monotonic()
+        self.worst_loop_lag_s = 0.0
         while not self.closed.is_set():
-            self.send(m.Beat(t=time.monotonic()))
+            if not self.send(m.Beat(t=time.monotonic())):
+                log.warning("heartbeat not sent: the channel to the flight core is full")
             await asyncio.sleep(BEAT_S)
+            now = time.monotonic()
+            lag = now - last - BEAT_S
+            last = now
+            if lag > self.worst_loop_lag_s:
+                self.worst_loop_lag_s = lag
+            if lag > 0.3:
+                log.warning("the web front's event loop stalled for %.2f s", lag)
 
     def close(self) -> None:
         self.chan.close()
