@@ -130,6 +130,10 @@ class ControlGains:
     velocity_error_max: float  # m/s
     accel_ref_max: float  # m/s^2
     rate_max: float  # rad/s
+    # Attitude integral (optional in a parameter file; 0 = off): gains N m/(rad s), bound N m, clip rad.
+    kiR: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    integral_limit_Nm: float = 0.0
+    integral_zone_rad: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -164,6 +168,9 @@ class Params:
 
 
 # --- schema ---------------------------------------------------------------------------------------
+#: Keys a parameter file may leave out (added after files were written): their dataclass defaults.
+OPTIONAL_KEYS = {"control.kiR", "control.integral_limit_Nm", "control.integral_zone_rad"}
+
 # (key, kind, lo, hi): kind is "f" scalar, "i" integer, "v3" three scalars, "m3" 3x3; the range is
 # inclusive and applies to every element. Ranges are physical plausibility bounds, not tuning advice.
 _INF = math.inf
@@ -236,6 +243,9 @@ SCHEMA: dict[str, list[tuple[str, str, float, float]]] = {
         ("velocity_error_max", "f", 0.01, 100.0),
         ("accel_ref_max", "f", 0.1, 1000.0),
         ("rate_max", "f", 1.0, 1000.0),
+        ("kiR", "v3", 0.0, 1e4),
+        ("integral_limit_Nm", "f", 0.0, 100.0),
+        ("integral_zone_rad", "f", 0.0, 3.2),
     ],
     "arm_servo": [
         ("rate_max", "f", 0.01, 100.0),
@@ -309,6 +319,9 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
         for key, kind, lo, hi in fields:
             where = f"{section}.{key}"
             if key not in sec:
+                if where in OPTIONAL_KEYS:
+                    sources[where] = "default: not in the file"
+                    continue
                 raise ParamsError(f"{path}: missing key {where}")
             try:
                 raw, src = _value_and_source(sec[key])

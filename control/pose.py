@@ -5,7 +5,10 @@ Position loop (body frame)::
     e_p = R_BW (p_ref - p),   e_v = R_BW v_ref - v_B
     f_c = K_p e_p + D_p e_v - f_g,B + m R_BW a_ref  [+ R_BW R_WH sat(K_i * integral of R_HW (p_ref - p) dt)]
 
-The integral runs only on axes whose error is inside ``integral_zone_m`` (conditional integration).
+The integral integrates the error clipped to ``integral_zone_m`` per axis, so any steady offset
+engages it (an error of 15 cm integrates as one of 10 cm: large transients cannot wind it up faster
+than that), each axis is bounded by ``integral_limit_N`` (anti-windup), and it holds still while the
+allocation saturates (``freeze``: conditional integration on saturation, not on the error's size).
 The position and velocity errors, the acceleration reference and the body rates are bounded by the
 ``*_max`` gains: a far target is flown at bounded force, and no finite input can overflow.
 
@@ -24,7 +27,12 @@ command, ``fbar = [0, f_c,y, f_c,z]``; the body must roll so that thrust covers 
 Attitude loop (ERRATA 3, Lee-Leok-McClamroch 2010)::
 
     e_R = 1/2 (R_d^T R - R^T R_d)^vee,   e_w = w - R^T R_d w_d
-    tau = -K_R e_R - D_w e_w + w x J w - J (hat(w) R^T R_d w_d - R^T R_d dw_d)
+    tau = -K_R e_R - D_w e_w + w x J w - J (hat(w) R^T R_d w_d - R^T R_d dw_d)  [- K_I,R integral of e_R dt]
+
+The attitude integral (:func:`pose_tuple_i`; gains ``kiR``, bound ``integral_limit_Nm``, clip
+``integral_zone_rad``) removes the steady attitude error of a constant torque the model does not
+know: a CoM offset (m g times the offset), a payload, unequal rotor drags. With ``J s^3 + D_w s^2 +
+K_R s + K_I,R`` its slowest pole sits near -K_I,R / K_R (about -1.5 1/s with the default gains).
 
 Output: the allocation wrench ``[f_c,x, f_c,z, tau_x, tau_y, tau_z]``.
 """
@@ -111,12 +119,17 @@ def _clip_norm(v: V3, m: float) -> V3:
     return (v[0] * s, v[1] * s, v[2] * s)
 
 
-def _integrate(i: float, e: float, ki: float, lim: float, zone: float, dt: float) -> tuple[float, float]:
-    """One axis of the bounded, conditional integral: (new state, force)."""
+def _integrate(
+    i: float, e: float, ki: float, lim: float, zone: float, dt: float, freeze: bool = False
+) -> tuple[float, float]:
+    """One axis of the bounded integral of the clipped error: (new state, output ``ki * state``).
+
+    Any steady error integrates (at most at the rate of ``zone``); the state is bounded so that
+    ``|ki * state| <= lim`` (anti-windup) and holds still while ``freeze`` (saturated actuators)."""
     if ki <= 0.0:
         return 0.0, 0.0
-    if -zone < e < zone:  # conditional integration: no windup during large transients
-        i += e * dt
+    if not freeze:
+        i += (zone if e > zone else (-zone if e < -zone else e)) * dt
     bound = lim / ki
     if i > bound:
         i = bound
@@ -141,8 +154,59 @@ def pose_tuple(
     veh: VehicleParams,
     w_ref_W: V3 = (0.0, 0.0, 0.0),
     dw_ref_W: V3 = (0.0, 0.0, 0.0),
+    freeze: bool = False,
 ) -> tuple[tuple[float, float, float, float, float], V3, _fast.Mat3, V3, V3, V3]:
-    """Plain-float controller for the hot path: (wrench, f_c_B, R_d, e_p_B, e_R, integral_W)."""  # noqa: D401
+    """Plain-float controller for the hot path: (wrench, f_c_B, R_d, e_p_B, e_R, integral_W), with the
+    position integral only (see :func:`pose_tuple_i` for the attitude integral too)."""
+    out = pose_tuple_i(
+        p,
+        v,
+        R,
+        w,
+        p_ref,
+        v_ref,
+        a_ref,
+        pitch,
+        yaw,
+        integral,
+        _ZERO,
+        dt,
+        gains,
+        veh,
+        w_ref_W,
+        dw_ref_W,
+        freeze,
+        False,
+    )
+    return out[0], out[1], out[2], out[3], out[4], out[5]
+
+
+_ZERO: V3 = (0.0, 0.0, 0.0)
+
+
+def pose_tuple_i(
+    p: V3,
+    v: V3,
+    R: _fast.Mat3,
+    w: V3,
+    p_ref: V3,
+    v_ref: V3,
+    a_ref: V3,
+    pitch: float,
+    yaw: float,
+    integral: V3,
+    integral_R: V3,
+    dt: float,
+    gains: ControlGains,
+    veh: VehicleParams,
+    w_ref_W: V3 = (0.0, 0.0, 0.0),
+    dw_ref_W: V3 = (0.0, 0.0, 0.0),
+    freeze: bool = False,
+    attitude_integral: bool = True,
+) -> tuple[tuple[float, float, float, float, float], V3, _fast.Mat3, V3, V3, V3, V3]:
+    """Plain-float controller with both integrals: (wrench, f_c_B, R_d, e_p_B, e_R, integral_W,
+    integral_R). ``integral_R`` (3,) rad s is the attitude integral's state; ``freeze`` holds both
+    integrals (the allocation saturated on the previous step)."""
     m = veh.mass
     g = veh.gravity
     lim_c = gains
@@ -165,9 +229,9 @@ def pose_tuple(
         cy, sy = math.cos(yaw), math.sin(yaw)
         eh0 = cy * ex_W[0] + sy * ex_W[1]
         eh1 = -sy * ex_W[0] + cy * ex_W[1]
-        iw0, fh0 = _integrate(iw0, eh0, ki[0], lim, zone, dt)
-        iw1, fh1 = _integrate(iw1, eh1, ki[1], lim, zone, dt)
-        iw2, fi2 = _integrate(iw2, ex_W[2], ki[2], lim, zone, dt)
+        iw0, fh0 = _integrate(iw0, eh0, ki[0], lim, zone, dt, freeze)
+        iw1, fh1 = _integrate(iw1, eh1, ki[1], lim, zone, dt, freeze)
+        iw2, fi2 = _integrate(iw2, ex_W[2], ki[2], lim, zone, dt, freeze)
         fi0 = cy * fh0 - sy * fh1
         fi1 = sy * fh0 + cy * fh1
     else:
@@ -218,13 +282,24 @@ def pose_tuple(
     gyro = _fast.cross(w, Jw)
     wxwd = _fast.cross(w, wd)
     kR, kw = gains.kR, gains.kw
+    # Attitude integral (body frame): a constant unknown torque leaves no steady attitude error.
+    kiR = gains.kiR
+    ir0, ir1, ir2 = integral_R
+    ti0 = ti1 = ti2 = 0.0
+    if attitude_integral and (kiR[0] > 0.0 or kiR[1] > 0.0 or kiR[2] > 0.0):
+        limR, zoneR = gains.integral_limit_Nm, gains.integral_zone_rad
+        ir0, ti0 = _integrate(ir0, e_R[0], kiR[0], limR, zoneR, dt, freeze)
+        ir1, ti1 = _integrate(ir1, e_R[1], kiR[1], limR, zoneR, dt, freeze)
+        ir2, ti2 = _integrate(ir2, e_R[2], kiR[2], limR, zoneR, dt, freeze)
+    else:
+        ir0 = ir1 = ir2 = 0.0
     tau = (
-        -kR[0] * e_R[0] - kw[0] * e_w[0] + gyro[0] - J[0] * (wxwd[0] - dwd[0]),
-        -kR[1] * e_R[1] - kw[1] * e_w[1] + gyro[1] - J[1] * (wxwd[1] - dwd[1]),
-        -kR[2] * e_R[2] - kw[2] * e_w[2] + gyro[2] - J[2] * (wxwd[2] - dwd[2]),
+        -kR[0] * e_R[0] - kw[0] * e_w[0] + gyro[0] - J[0] * (wxwd[0] - dwd[0]) - ti0,
+        -kR[1] * e_R[1] - kw[1] * e_w[1] + gyro[1] - J[1] * (wxwd[1] - dwd[1]) - ti1,
+        -kR[2] * e_R[2] - kw[2] * e_w[2] + gyro[2] - J[2] * (wxwd[2] - dwd[2]) - ti2,
     )
     wrench = (f_c[0], f_c[2], tau[0], tau[1], tau[2])
-    return wrench, f_c, Rd, e_p, e_R, (iw0, iw1, iw2)
+    return wrench, f_c, Rd, e_p, e_R, (iw0, iw1, iw2), (ir0, ir1, ir2)
 
 
 def pose_control(

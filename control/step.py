@@ -29,7 +29,7 @@ from pliant.control.delta import (
 from pliant.control.errors import InvalidInputError
 from pliant.control.folding import FoldingStatus, assess_tuple
 from pliant.control.params import Params
-from pliant.control.pose import pose_tuple, reference_rotation
+from pliant.control.pose import pose_tuple_i, reference_rotation
 
 V3 = tuple[float, float, float]
 
@@ -71,6 +71,10 @@ class ControllerMemory(NamedTuple):
     # workspace margins are kept for the last reading and reused while it does not change.
     theta_meas_last: V3 | None = None
     margins_last: WorkspaceMargins | None = None
+    # The attitude integral's state (rad s, body frame) and whether the allocation saturated on the
+    # previous step (both integrals then hold still: anti-windup).
+    integral_R: V3 = (0.0, 0.0, 0.0)
+    saturated: bool = False
 
 
 class StepOutput(NamedTuple):
@@ -167,7 +171,7 @@ def control_step(
         raise InvalidInputError(f"dt_s must be finite and >= 0, got {dt_s}")
     veh = params.vehicle
     R = _fast.quat_to_mat(inp.q_WB)
-    wrench, _f_c, Rd, e_p, e_R, integ = pose_tuple(
+    wrench, _f_c, Rd, e_p, e_R, integ, integ_R = pose_tuple_i(
         inp.p_WB,
         inp.v_WB,
         R,
@@ -178,9 +182,11 @@ def control_step(
         inp.pitch_ref,
         inp.yaw_ref,
         mem.integral_W,
+        mem.integral_R,
         dt_s,
         params.control,
         veh,
+        freeze=mem.saturated,
     )
     u, limited = allocate_tuple(wrench, veh)
     T12, T34, T5, a0, a1 = setpoint_of_u(u, veh)
@@ -263,6 +269,8 @@ def control_step(
         p_meas if ok else None,
         inp.theta_meas if ok else None,
         folding.workspace if folding else None,
+        integ_R,
+        bool(limited),
     )
 
 

@@ -1,27 +1,38 @@
 """The built-in simulator: the default backend, the test bed for every closed-loop claim.
 
-Physics at 1 kHz from :mod:`pliant.control.dynamics`, deterministic for a seed. What it models, and the
-assumptions behind each part (all in :class:`SimConfig`, with their reasons):
+The simulator flies a :class:`pliant.hardware.sim.plant.Plant`, the robot's own description, kept
+apart from the controller's parameters (``Simulator(params, config, plant)``; without a plant it is
+the controller's own model, :func:`~pliant.hardware.sim.plant.nominal_plant`). Only the commands
+cross over: thrusts become rotor-speed commands through the *controller's* ``k_f`` (what an ESC is
+told), and the plant turns speeds into thrust with its own per-rotor coefficients.
 
-* Rotors: first-order speed lag (``motor_tau_s``) and speed limits; the tail is bidirectional.
-  Thrust ``k_f w^2``. Tilt servos: first-order lag, rate and range limits.
-* Arm servos: goals take effect after ``delay_s``, then the position follows a first-order lag with a
-  rate limit; readings are quantised to the servo resolution (0.088 deg).
-* Wind: per world axis an Ornstein-Uhlenbeck (first-order filtered white noise) gust velocity, the
-  Dryden model's low-order form, acting through linear drag; plus filtered gust torques (the airframe
-  is not symmetric), so the body oscillates in position and attitude around its reference.
-* State estimate: motion-capture-like, with white noise and a latency (``mocap_*``).
-* Arm compliance: the arm is a massless spring in D, stiffness ``k_s(z)`` of the stiffness model along
-  z_D and ``lateral_stiffness_ratio * k_s`` across it (assumption: the parallelograms are stiffer
-  sideways; the paper characterises only the axial stiffness). On a frictionless plane the contact
-  force is ``F = d / (n^T C n)`` along the surface normal, ``d`` the kinematic penetration, ``C`` the
-  compliance in W.
-* Critical folding is an event: when the folding model's load reaches its fold force the arm folds
-  (knee or ankle), ignores its targets, loses most of its stiffness and collapses towards the base,
-  and stays so until :meth:`Simulator.reset_fold`.
-* A surface with an F/T sensor (noise, first-order filter) measures the contact force; the servos
-  report the torques that hold it (statics through the arm).
-* Ground contact for take-off and landing; battery drain from the thrust-dependent hover power.
+Physics at 1 kHz, deterministic for a seed:
+
+* Rigid body about the true CoM (mass, inertia and CoM offset of the plant; the arm's moving mass and
+  a payload move the CoM). The motion capture and the controller's frame B are the body's reference
+  point, ``p_WB = p_WC - R_WB c``: a CoM offset is a model error, not a frame change.
+* Actuator forward map from the geometry, not from the allocation: each coaxial group's thrust
+  direction is its zero-tilt direction rotated about its own tilt axis (Rodrigues), acting at the
+  group's pivot; each rotor's drag torque is ``-spin * k_m * T * n``; the tail pushes along its own
+  axis at its own position. Rotors: first-order speed lag and limits, the tail bidirectional, thrust
+  scaled by battery sag and ground effect. Tilt servos: lag, rate and range limits, then the
+  horn's offset, the gear backlash and the mounting sign.
+* Arm servos: goals take effect after the plant's arm-chain delay, then a first-order lag with a
+  rate limit; readings are the true angle plus the servo's zero offset, quantised to 0.088 deg. The
+  arm's geometry and mount are the plant's (link-length and mount errors).
+* Wind: per world axis an Ornstein-Uhlenbeck gust velocity (the Dryden model's low-order form,
+  updated every 4 ms with the exact discretisation) acting through linear drag, plus gust torques.
+* Motion capture: the pose ``latency`` ago with a position and attitude bias, white noise, and
+  dropouts during which the last pose is held.
+* Arm compliance: a massless spring in D (the plant's stiffness, lateral ``lateral_stiffness_ratio``
+  times stiffer), deflected quasi-statically by contact, the moving mass's weight and a payload.
+* Folding from mechanics (:mod:`pliant.hardware.sim.creases`): the plant's creases give way under the
+  true link forces; a folded arm ignores its targets, loses most of its stiffness and collapses until
+  :meth:`Simulator.reset_fold`.
+* Servo load sensing: the hip torques that hold the true plate load, read as XL-330 current (the
+  plant's torque constant, noise, 1 mA steps) and reported through the parameter file's constant,
+  as the Dynamixel driver does.
+* A surface with an F/T sensor; ground contact; battery drain with voltage sag.
 """
 
 from __future__ import annotations
@@ -31,15 +42,19 @@ import math
 from dataclasses import dataclass, field, replace
 
 from pliant.control import _fast
-from pliant.control.allocation import wrench_of_actuators
 from pliant.control.battery import power_W, state_of_charge, usable_energy_Wh
 from pliant.control.delta import fk_tuple, torques_for_force_tuple
-from pliant.control.dynamics import StateTuple, step_tuple
-from pliant.control.folding import FoldingStatus, assess_tuple
+from pliant.control.dynamics import StateTuple
+from pliant.control.folding import FoldingStatus
 from pliant.control.params import Params
+from pliant.hardware.sim.creases import crease_loads
+from pliant.hardware.sim.plant import Plant, nominal_plant
 
 V3 = tuple[float, float, float]
 _FK_FULL_EVERY = 50
+#: Slowly varying parts (gusts, battery sag, ground effect, the arm's CoM shift) are updated every
+#: this many physics steps (4 ms at 1 kHz, the control period).
+SLOW_EVERY = 4
 
 
 @dataclass(frozen=True)
@@ -59,8 +74,10 @@ class Surface:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Simulator settings. Every value is an assumption of this simulator (the paper gives none of
-    them) chosen to behave like the paper's indoor flights; replace them to match your setup."""
+    """Simulator settings: the world and the run (the robot itself is the :class:`Plant`). Every value
+    is an assumption of this simulator (the paper gives none of them) chosen to behave like the
+    paper's indoor flights; replace them to match your setup. Drag, motion-capture noise and latency
+    and the lateral stiffness ratio here are the *nominal* values a plant is built around."""
 
     dt_s: float = 0.001
     seed: int = 0
@@ -84,11 +101,12 @@ class SimConfig:
     #: F/T sensor: noise (N RMS) and first-order filter time constant (s).
     ft_noise_N: float = 0.08
     ft_tau_s: float = 0.02
-    #: Servo torque measurement noise, N m (XL-330 current resolution, ~1 mA at 0.6 N m/A).
+    #: Servo torque noise, N m, when the plant's current sensing is switched off (0 A noise and lsb).
     servo_torque_noise_Nm: float = 0.002
     #: Arm compliance across z_D relative to along it.
     lateral_stiffness_ratio: float = 3.0
-    #: Folded arm: stiffness left (fraction) and collapse towards the base (m).
+    #: Folded arm: stiffness left (fraction) and collapse towards the base (m) (the plant's own
+    #: values are used; these remain for compatibility).
     fold_residual_stiffness: float = 0.05
     fold_collapse_m: float = 0.04
     #: Height of the CoM above the ground when landed (landing gear), m.
@@ -103,7 +121,8 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class SimTruth:
-    """Ground truth at ``t_s``: body state, end effector (W, kinematic and deflected), contact."""
+    """Ground truth at ``t_s``: body state (of B, the controller's reference point), end effector
+    (W, kinematic and deflected), contact, and the plant's own quantities."""
 
     t_s: float
     p_WB: V3
@@ -123,6 +142,10 @@ class SimTruth:
     armed: bool
     battery_used_Wh: float
     wind_W: V3
+    com_B: V3 = (0.0, 0.0, 0.0)
+    payload_kg: float = 0.0
+    fold_ratio: float = 0.0
+    mocap_dropout: bool = False
 
 
 class _Normals:
@@ -145,31 +168,46 @@ class _Normals:
         self._i += 1
         return mu + sigma * x
 
+    def uniform(self) -> float:
+        return float(self._rng.random())
+
 
 @dataclass
 class _Actuators:
     omega: list[float] = field(default_factory=lambda: [0.0] * 5)
     omega_cmd: list[float] = field(default_factory=lambda: [0.0] * 5)
-    tilt: list[float] = field(default_factory=lambda: [0.0, 0.0])  # alpha0, alpha1
+    tilt: list[float] = field(default_factory=lambda: [0.0, 0.0])  # servo outputs alpha0, alpha1
     tilt_cmd: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    tilt_true: list[float] = field(default_factory=lambda: [0.0, 0.0])  # the groups' real tilts
+
+
+def _rodrigues_parts(axis: V3, v: V3) -> tuple[V3, V3, V3]:
+    """Rot(axis, a) v = A + B cos a + C sin a: (A, B, C) for a unit ``axis``."""
+    d = _fast.dot(axis, v)
+    A = (axis[0] * d, axis[1] * d, axis[2] * d)
+    return A, _fast.sub(v, A), _fast.cross(axis, v)
 
 
 class Simulator:
-    """Stepped rigid-body + actuator + arm + contact simulation. ``step()`` advances ``dt_s``."""
+    """Stepped rigid-body + actuator + arm + contact simulation of a plant. ``step()`` advances
+    ``dt_s``. ``plant`` defaults to the controller's own model (:func:`nominal_plant`)."""
 
-    def __init__(self, params: Params, config: SimConfig | None = None) -> None:
+    def __init__(self, params: Params, config: SimConfig | None = None, plant: Plant | None = None) -> None:
         self.params = params
         self.config = config or SimConfig()
+        self._plant_given = plant
         self.reset()
 
     # --- lifecycle -----------------------------------------------------------------------------
 
-    def reset(self, config: SimConfig | None = None) -> None:
+    def reset(self, config: SimConfig | None = None, plant: Plant | None = None) -> None:
         if config is not None:
             self.config = config
+        if plant is not None:
+            self._plant_given = plant
         c = self.config
         P = self.params
-        v = P.vehicle
+        self.plant = pl = self._plant_given or nominal_plant(P, c)
         self.gauss = _Normals(c.seed)
         self.t = 0.0
         self.k = 0
@@ -183,18 +221,20 @@ class Simulator:
             p = (c.start_p_WB[0], c.start_p_WB[1], -c.gear_height_m)
             self.landed = True
             self.armed = False
-        self.state: StateTuple = (p, (0.0, 0.0, 0.0), q, (0.0, 0.0, 0.0))
         self.act = _Actuators()
         if c.start_hovering:
+            # Spinning at the controller's hover speed (what it would command); the plant may differ.
+            v = P.vehicle
             w = math.sqrt(v.mass * v.gravity / (4.0 * v.k_f))
             self.act.omega = [w, w, w, w, 0.0]
             self.act.omega_cmd = list(self.act.omega)
-        # Arm: start at the middle of the characterised range, on axis.
+        # Arm: start at the middle of the characterised range, on axis (as the servos read).
         from pliant.control.delta import home_position, inverse_kinematics
 
         th0 = tuple(inverse_kinematics(home_position(P.delta), P.delta).theta.tolist())
-        self.theta: list[float] = list(th0)
-        self.theta_goal: list[float] = list(th0)
+        z0 = pl.servo_zero
+        self.theta: list[float] = [th0[0] - z0[0], th0[1] - z0[1], th0[2] - z0[2]]  # true angles
+        self.theta_goal: list[float] = list(self.theta)
         self._goal_queue: collections.deque[tuple[float, V3]] = collections.deque()
         self.torque_enabled = True
         self.servo_speed_fraction = 1.0  # a torque-limited servo moves slower
@@ -203,12 +243,35 @@ class Simulator:
         self._fk_dirty = True
         self._p_DE_kin: V3 = (0.0, 0.0, 0.0)
         self._update_fk()
+        self._p_DE_home = self._p_DE_kin
+        # Mass properties (a payload changes them).
+        self.payload_kg = 0.0
+        self._mass = pl.mass
+        self._J = pl.inertia_diag
+        self._com = pl.com_B
+        self._com_static = pl.com_B
+        self._accel_W: V3 = (0.0, 0.0, 0.0)
+        self._sag = 1.0
+        self._ge = 1.0
+        self._v_start: float | None = None
+        self._thrust_sum = 0.0
+        self._com_kin_key = None
+        self._precompute_geometry()
+        self._update_mass_properties()
+        # Integrated state: the CoM (W), attitude, body rates.
+        R = _fast.quat_to_mat(q)
+        cW = _fast.mv(R, self._com)
+        self._pc = [p[0] + cW[0], p[1] + cW[1], p[2] + cW[2]]
+        self._vc = [0.0, 0.0, 0.0]
+        self._q = q
+        self._w = (0.0, 0.0, 0.0)
         # Disturbances.
         self.wind = [0.0, 0.0, 0.0]
         self.gust_torque = [0.0, 0.0, 0.0]
         # Contact, F/T, folding.
         self.folded = ""
         self.fold_time: float | None = None
+        self.fold_ratio = 0.0
         self.contact_W: V3 = (0.0, 0.0, 0.0)
         self.contact_D: V3 = (0.0, 0.0, 0.0)
         self.contact_N = 0.0
@@ -216,18 +279,75 @@ class Simulator:
         self.ft = [0.0, 0.0, 0.0]
         self.last_folding: FoldingStatus | None = None
         self.servo_faults: list[str] = ["", "", ""]
-        g = P.delta
-        self._reach_bound = (
-            math.sqrt(sum(x * x for x in P.mount.p_BD_t)) + g.r_D + g.l_p + g.l_d_classical + 0.05
-        )
+        g = pl.delta
+        self._reach_bound = math.sqrt(sum(x * x for x in pl.p_BD)) + g.r_D + g.l_p + g.l_d_classical + 0.05
         # Battery.
         self.energy_Wh = 0.0
-        self._weight = v.mass * v.gravity
-        self._p_hover = power_W(v.mass, self._weight, v.gravity, P.battery)
-        # Estimate latency buffer: (t, state).
-        n = max(1, int(round(c.mocap_latency_s / c.dt_s)) + 1)
-        self._history: collections.deque[tuple[float, StateTuple]] = collections.deque(maxlen=n)
-        self._history.append((self.t, self.state))
+        self._p_hover = power_W(pl.mass, pl.mass * pl.gravity, pl.gravity, P.battery)
+        # Motion capture: latency buffer of (t, CoM state, CoM offset), dropouts.
+        n = max(1, int(round(pl.mocap_latency_s / c.dt_s)) + 1)
+        self._history: collections.deque[tuple[float, StateTuple, V3]] = collections.deque(maxlen=n)
+        self._history.append((self.t, self._com_state(), self._com))
+        self._dropout = False
+        self._est_last: StateTuple | None = None
+        self._est_t: float | None = None
+        self._slow_update()
+
+    def _precompute_geometry(self) -> None:
+        pl = self.plant
+        # Group 12 tilts with alpha1 (command index 1), group 34 with alpha0 (index 0).
+        self._grp = []
+        for gi, ti in ((0, 1), (1, 0)):
+            A, B, C = _rodrigues_parts(pl.tilt_axis_B[gi], pl.thrust_dir0_B[gi])
+            self._grp.append((ti, pl.group_pivot_B[gi], A, B, C))
+        self._a_mot = self.config.dt_s / (pl.motor_tau_s + self.config.dt_s)
+        self._a_tilt = self.config.dt_s / (pl.tilt_tau_s + self.config.dt_s)
+
+    def _update_mass_properties(self) -> None:
+        """Mass, CoM and inertia with the arm's present configuration and any payload."""
+        pl = self.plant
+        mp = self.payload_kg
+        ma = pl.arm_moving_mass_kg
+        e = self._end_effector_B(self._p_DE_kin)
+        h = self._end_effector_B(self._p_DE_home)
+        m0 = pl.mass
+        cs = self._com_static
+        # The CoM was measured with the arm at home; the moving mass shifts it as the arm moves.
+        c = tuple(cs[i] + ma / m0 * (e[i] - h[i]) for i in range(3))
+        if mp > 0.0:
+            m = m0 + mp
+            c2 = tuple((m0 * c[i] + mp * e[i]) / m for i in range(3))
+            r = (e[0] - c2[0], e[1] - c2[1], e[2] - c2[2])
+            d = (c[0] - c2[0], c[1] - c2[1], c[2] - c2[2])
+            J0 = pl.inertia_diag
+            J = (
+                J0[0] + mp * (r[1] ** 2 + r[2] ** 2) + m0 * (d[1] ** 2 + d[2] ** 2),
+                J0[1] + mp * (r[0] ** 2 + r[2] ** 2) + m0 * (d[0] ** 2 + d[2] ** 2),
+                J0[2] + mp * (r[0] ** 2 + r[1] ** 2) + m0 * (d[0] ** 2 + d[1] ** 2),
+            )
+            self._mass, self._J, new_c = m, J, c2
+        else:
+            self._mass, self._J, new_c = m0, pl.inertia_diag, c
+        self._set_com((new_c[0], new_c[1], new_c[2]))
+
+    def _set_com(self, c: V3) -> None:
+        pl = self.plant
+        self._com = c
+        # Moment-arm terms relative to the CoM (constant between slow updates).
+        grp = []
+        for ti, piv, A, B, C in self._grp:
+            r = _fast.sub(piv, c)
+            grp.append((ti, A, B, C, _fast.cross(r, A), _fast.cross(r, B), _fast.cross(r, C)))
+        self._grp_m = grp
+        n5 = pl.thrust_dir0_B[2]
+        r5 = _fast.sub(pl.tail_B, c)
+        m5 = _fast.cross(r5, n5)
+        s5 = pl.spin[4] * pl.k_m[4]
+        self._tail = (n5, (m5[0] - s5 * n5[0], m5[1] - s5 * n5[1], m5[2] - s5 * n5[2]))
+
+    def _end_effector_B(self, p_DE: V3) -> V3:
+        pl = self.plant
+        return _fast.add(pl.p_BD, _fast.mv(pl.R_BD, p_DE))
 
     def reset_fold(self) -> None:
         """Unfold the arm (done by hand on the real robot, after landing)."""
@@ -237,6 +357,7 @@ class Simulator:
     # --- commands (already validated by the backend adapter) ------------------------------------
 
     def command_actuators(self, T12: float, T34: float, T5: float, alpha0: float, alpha1: float) -> None:
+        """Thrusts become rotor-speed commands through the controller's k_f (what the ESCs are told)."""
         v = self.params.vehicle
         if not self.armed:
             T12 = T34 = T5 = 0.0
@@ -247,7 +368,7 @@ class Simulator:
         self.act.tilt_cmd = [alpha0, alpha1]
 
     def command_arm(self, theta: V3) -> None:
-        self._goal_queue.append((self.t + self.params.arm_servo.delay_s, theta))
+        self._goal_queue.append((self.t + self.plant.arm_delay_s, theta))
 
     def set_armed(self, armed: bool) -> None:
         self.armed = armed
@@ -259,128 +380,257 @@ class Simulator:
         self.act.omega_cmd = [0.0] * 5
         self.act.omega = [0.0] * 5  # ESCs cut: the rotors stop producing thrust at once
 
+    def attach_payload(self, mass_kg: float) -> None:
+        """A payload of ``mass_kg`` grasped at the end effector (its weight loads the arm, the CoM and
+        the inertia change; the body's reference point does not jump)."""
+        if not (math.isfinite(mass_kg) and mass_kg >= 0.0):
+            raise ValueError(f"payload mass must be finite and >= 0, got {mass_kg}")
+        p = self._com_state()
+        pB = self.state[0]
+        self.payload_kg = float(mass_kg)
+        self._update_mass_properties()
+        R = _fast.quat_to_mat(p[2])
+        cW = _fast.mv(R, self._com)
+        self._pc = [pB[0] + cW[0], pB[1] + cW[1], pB[2] + cW[2]]
+
     # --- the step ---------------------------------------------------------------------------------
+
+    def _com_state(self) -> StateTuple:
+        pc, vc = self._pc, self._vc
+        return ((pc[0], pc[1], pc[2]), (vc[0], vc[1], vc[2]), self._q, self._w)
+
+    @property
+    def state(self) -> StateTuple:
+        """State of the body's reference point B (what the motion capture tracks): (p_WB, v_WB, q_WB,
+        w_B)."""
+        return _b_state(self._com_state(), self._com)
+
+    def _slow_update(self) -> None:
+        c = self.config
+        pl = self.plant
+        dts = SLOW_EVERY * c.dt_s
+        # Gusts: exact OU discretisation over the slow period.
+        if c.gust_m_s > 0.0:
+            a = math.exp(-dts / c.gust_tau_s)
+            sq = math.sqrt(1.0 - a * a)
+            gt = c.gust_torque_Nm if c.gust_torque_Nm is not None else c.gust_torque_per_m_s * c.gust_m_s
+            gauss = self.gauss
+            for i in range(3):
+                self.wind[i] = a * self.wind[i] + c.gust_m_s * sq * gauss()
+                self.gust_torque[i] = a * self.gust_torque[i] + gt * sq * gauss()
+        # Battery sag on thrust: V = V_oc(soc) - R I, thrust scaled by 1 - k (V_start - V).
+        if pl.thrust_sag_per_V > 0.0 or pl.internal_resistance_ohm > 0.0:
+            V = self._pack_voltage()
+            if self._v_start is None:
+                self._v_start = V
+            self._sag = max(0.5, 1.0 - pl.thrust_sag_per_V * (self._v_start - V))
+        # Ground effect (Cheeseman-Bennett) with the rotors near the CoM plane.
+        R_ = pl.ground_effect_radius_m
+        h = -self._pc[2]
+        if R_ > 0.0 and h < 5.0 * R_:
+            x = R_ / (4.0 * max(h, 0.5 * R_))
+            self._ge = 1.0 / (1.0 - x * x)
+        else:
+            self._ge = 1.0
+        # The arm's moving mass shifts the CoM as the arm moves.
+        if (pl.arm_moving_mass_kg > 0.0 or self.payload_kg > 0.0) and not self.config.hold_body:
+            kin = self.p_DE_kin
+            if kin != self._com_kin_key:
+                # The CoM (integrated) stays where it is and the body's reference point moves: the
+                # free-floating system keeps its momentum when the arm moves.
+                self._com_kin_key = kin
+                self._update_mass_properties()
+
+    _com_kin_key: V3 | None = None
+
+    def _pack_voltage(self) -> float:
+        b = self.params.battery
+        soc = self.battery_remaining()
+        v_oc = b.cells * (3.5 + 0.7 * soc)
+        thrust = self._thrust_sum
+        if thrust <= 0.0:
+            return v_oc
+        pl = self.plant
+        P_el = self._p_hover * (thrust / (pl.mass * pl.gravity)) ** 1.5
+        return v_oc - pl.internal_resistance_ohm * P_el / v_oc
 
     def step(self) -> None:
         c = self.config
-        P = self.params
-        v = P.vehicle
+        pl = self.plant
         dt = c.dt_s
-        gauss = self.gauss
-        self._step_actuators(dt)
-        self._step_arm(dt)
-        om = self.act.omega
-        kf = v.k_f
-        T12 = kf * (om[0] * om[0] + om[1] * om[1])
-        T34 = kf * (om[2] * om[2] + om[3] * om[3])
-        T5 = v.k_f_rear * om[4] * abs(om[4])
-        fx, fz, tx, ty, tz = wrench_of_actuators(T12, T34, T5, self.act.tilt[0], self.act.tilt[1], v)
-        p, vel, q, w = self.state
-        R = _fast.quat_to_mat(q)
-        # Wind: OU gust velocity per axis (Dryden low-order form), linear drag on the airspeed.
-        fe = [0.0, 0.0, 0.0]
-        te = [0.0, 0.0, 0.0]
-        if c.gust_m_s > 0.0:
-            a = dt / c.gust_tau_s
-            sq = math.sqrt(2.0 * a)
-            gt = c.gust_torque_Nm if c.gust_torque_Nm is not None else c.gust_torque_per_m_s * c.gust_m_s
-            for i in range(3):
-                self.wind[i] += -a * self.wind[i] + c.gust_m_s * sq * gauss()
-                self.gust_torque[i] += -a * self.gust_torque[i] + gt * sq * gauss()
-                te[i] = self.gust_torque[i]
-        d = c.drag_N_per_m_s
-        for i in range(3):
-            fe[i] = d * (self.wind[i] - vel[i])
-        # Contact through the compliant arm.
-        self._contact(p, R, fe, te)
-        if c.hold_body:
-            self._finish_step(dt, 0.0)
-            return
-        # Ground.
-        ground_z = -c.gear_height_m
-        fB = (fx, 0.0, fz)
-        tB = (tx, ty, tz)
-        if self.landed:
-            # Resting on the gear: lift off only when the thrust (plus any push) exceeds the weight.
-            up = -(R[6] * fx + R[8] * fz) - fe[2]
-            if up > v.mass * v.gravity * 1.001 and self.armed:
-                self.landed = False
-            else:
-                self.state = ((p[0], p[1], ground_z), (0.0, 0.0, 0.0), _level(q), (0.0, 0.0, 0.0))
-                self._finish_step(dt, T12 + T34 + abs(T5))
-                return
-        s = step_tuple(self.state, fB, tB, v, dt, (fe[0], fe[1], fe[2]), (te[0], te[1], te[2]))
-        if s[0][2] >= ground_z and s[1][2] >= 0.0:
-            # Touch-down: the gear stops the descent; soft enough landings come to rest.
-            if s[1][2] < 1.0:
-                self.landed = True
-                s = ((s[0][0], s[0][1], ground_z), (0.0, 0.0, 0.0), _level(s[2]), (0.0, 0.0, 0.0))
-            else:  # a crash: bounce with losses (still stops below the ground)
-                s = ((s[0][0], s[0][1], ground_z), (0.2 * s[1][0], 0.2 * s[1][1], -0.2 * s[1][2]), s[2], s[3])
-        self.state = s
-        self._finish_step(dt, T12 + T34 + abs(T5))
-
-    def _finish_step(self, dt: float, thrust: float) -> None:
-        c = self.config
-        if self.armed and thrust > 0.0:
-            # power_W inlined: hover power scaled by (T / m g)^1.5 (control.battery.power_W)
-            self.energy_Wh += self._p_hover * (thrust / self._weight) ** 1.5 * dt / 3600.0
-        # F/T sensor (on the surface): first-order filter of the force on it plus noise.
-        a = dt / (c.ft_tau_s + dt)
-        for i in range(3 if c.surface is not None else 0):
-            meas = -self.contact_W[i] + (self.gauss(0.0, c.ft_noise_N) if c.ft_noise_N > 0 else 0.0)
-            self.ft[i] += a * (meas - self.ft[i])
-        self.t += dt
-        self.k += 1
-        self._history.append((self.t, self.state))
-
-    def _step_actuators(self, dt: float) -> None:
-        v = self.params.vehicle
-        a = dt / (v.motor_tau_s + dt)
+        if self.k % SLOW_EVERY == 0 and self.k > 0:
+            self._slow_update()
+        # Rotors: first-order speed lag and limits.
         om, cmd = self.act.omega, self.act.omega_cmd
-        wmax = v.omega_max
+        a = self._a_mot
+        wmax = pl.omega_max
         for i in range(5):
             o = om[i] + a * (cmd[i] - om[i])
             lo = -wmax if i == 4 else 0.0
             om[i] = lo if o < lo else (wmax if o > wmax else o)
-        at = dt / (v.tilt_tau_s + dt)
-        rmax = v.tilt_rate_max * dt
-        tmax = v.tilt_max
+        # Tilt servos: lag, rate and range limits; then horn offset, backlash and mounting sign.
+        act = self.act
+        at = self._a_tilt
+        rmax = pl.tilt_rate_max * dt
+        tmax = pl.tilt_max
         for i in range(2):
-            tcmd = self.act.tilt_cmd[i]
+            tcmd = act.tilt_cmd[i]
             tcmd = tmax if tcmd > tmax else (-tmax if tcmd < -tmax else tcmd)
-            dtilt = at * (tcmd - self.act.tilt[i])
-            dtilt = rmax if dtilt > rmax else (-rmax if dtilt < -rmax else dtilt)
-            self.act.tilt[i] += dtilt
+            d = at * (tcmd - act.tilt[i])
+            d = rmax if d > rmax else (-rmax if d < -rmax else d)
+            act.tilt[i] += d
+            out = act.tilt[i] + pl.tilt_offset[i]
+            half = 0.5 * pl.tilt_backlash[i]
+            tt = act.tilt_true[i] * pl.tilt_sign[i]  # back to the servo side
+            if out - tt > half:
+                tt = out - half
+            elif tt - out > half:
+                tt = out + half
+            act.tilt_true[i] = tt * pl.tilt_sign[i]
+        # Thrusts of the plant's rotors (its own k_f), battery sag and ground effect.
+        gain = self._sag * self._ge
+        kf = pl.k_f
+        T = [kf[i] * om[i] * abs(om[i]) * gain for i in range(5)]
+        self._thrust_sum = T[0] + T[1] + T[2] + T[3] + abs(T[4])
+        # Body force and torque about the CoM from the geometry.
+        spin, km = pl.spin, pl.k_m
+        fx = fy = fz = tx = ty = tz = 0.0
+        for gi, (ti, A, B, C, mA, mB, mC) in enumerate(self._grp_m):
+            al = act.tilt_true[ti]
+            ca, sa = math.cos(al), math.sin(al)
+            n0 = A[0] + B[0] * ca + C[0] * sa
+            n1 = A[1] + B[1] * ca + C[1] * sa
+            n2 = A[2] + B[2] * ca + C[2] * sa
+            Ta, Tb = T[2 * gi], T[2 * gi + 1]
+            Tg = Ta + Tb
+            D = spin[2 * gi] * km[2 * gi] * Ta + spin[2 * gi + 1] * km[2 * gi + 1] * Tb
+            fx += Tg * n0
+            fy += Tg * n1
+            fz += Tg * n2
+            tx += Tg * (mA[0] + mB[0] * ca + mC[0] * sa) - D * n0
+            ty += Tg * (mA[1] + mB[1] * ca + mC[1] * sa) - D * n1
+            tz += Tg * (mA[2] + mB[2] * ca + mC[2] * sa) - D * n2
+        n5, m5 = self._tail
+        T5 = T[4]
+        fx += T5 * n5[0]
+        fy += T5 * n5[1]
+        fz += T5 * n5[2]
+        tx += T5 * m5[0]
+        ty += T5 * m5[1]
+        tz += T5 * m5[2]
+        q = self._q
+        R = _fast.quat_to_mat(q)
+        vc = self._vc
+        # Wind: linear drag on the airspeed, gust torques.
+        d = pl.drag_N_per_m_s
+        w_ = self.wind
+        fe = [d * (w_[0] - vc[0]), d * (w_[1] - vc[1]), d * (w_[2] - vc[2])]
+        gt = self.gust_torque
+        te = [gt[0], gt[1], gt[2]]
+        if c.surface is not None:
+            self._contact(R, fe, te)
+        if c.hold_body:
+            self._finish_step(dt)
+            return
+        m = self._mass
+        if self.landed:
+            # Resting on the gear: lift off only when the thrust (plus any push) exceeds the weight.
+            up = -(R[6] * fx + R[7] * fy + R[8] * fz) - fe[2]
+            if up > m * pl.gravity * 1.001 and self.armed:
+                self.landed = False
+            else:
+                self._rest_on_ground(_level(q))
+                self._finish_step(dt)
+                return
+        # Semi-implicit Euler about the CoM, exponential-map attitude update.
+        ax = (R[0] * fx + R[1] * fy + R[2] * fz + fe[0]) / m
+        ay = (R[3] * fx + R[4] * fy + R[5] * fz + fe[1]) / m
+        az = (R[6] * fx + R[7] * fy + R[8] * fz + fe[2]) / m + pl.gravity
+        self._accel_W = (ax, ay, az)  # kinematic acceleration of the CoM
+        vx, vy, vz = vc[0] + ax * dt, vc[1] + ay * dt, vc[2] + az * dt
+        Jx, Jy, Jz = self._J
+        wx, wy, wz = self._w
+        wx2 = wx + dt * (tx + te[0] - (Jz - Jy) * wy * wz) / Jx
+        wy2 = wy + dt * (ty + te[1] - (Jx - Jz) * wz * wx) / Jy
+        wz2 = wz + dt * (tz + te[2] - (Jy - Jx) * wx * wy) / Jz
+        pc = self._pc
+        self._vc = [vx, vy, vz]
+        self._pc = [pc[0] + vx * dt, pc[1] + vy * dt, pc[2] + vz * dt]
+        self._w = (wx2, wy2, wz2)
+        self._q = _fast.quat_exp_step(q, self._w, dt)
+        # Ground: the gear (below B) stops the descent.
+        com = self._com
+        R2 = _fast.quat_to_mat(self._q)
+        zB = self._pc[2] - (R2[6] * com[0] + R2[7] * com[1] + R2[8] * com[2])
+        if zB >= -c.gear_height_m and vz >= 0.0:
+            if vz < 1.0:  # touch-down: soft enough landings come to rest
+                self.landed = True
+                self._rest_on_ground(_level(self._q))
+            else:  # a crash: bounce with losses
+                self._pc[2] -= zB + c.gear_height_m
+                self._vc = [0.2 * vx, 0.2 * vy, -0.2 * vz]
+        self._finish_step(dt)
+
+    def _rest_on_ground(self, q: tuple[float, float, float, float]) -> None:
+        c = self.config
+        pB = _b_state(self._com_state(), self._com)[0]
+        R = _fast.quat_to_mat(q)
+        cW = _fast.mv(R, self._com)
+        self._q = q
+        self._w = (0.0, 0.0, 0.0)
+        self._vc = [0.0, 0.0, 0.0]
+        self._pc = [pB[0] + cW[0], pB[1] + cW[1], -c.gear_height_m + cW[2]]
+
+    def _finish_step(self, dt: float) -> None:
+        c = self.config
+        thrust = self._thrust_sum
+        if self.armed and thrust > 0.0:
+            # power_W inlined: hover power scaled by (T / m g)^1.5 (control.battery.power_W)
+            pl = self.plant
+            self.energy_Wh += self._p_hover * (thrust / (pl.mass * pl.gravity)) ** 1.5 * dt / 3600.0
+        if c.surface is not None:
+            # F/T sensor (on the surface): first-order filter of the force on it plus noise.
+            a = dt / (c.ft_tau_s + dt)
+            for i in range(3):
+                meas = -self.contact_W[i] + (self.gauss(0.0, c.ft_noise_N) if c.ft_noise_N > 0 else 0.0)
+                self.ft[i] += a * (meas - self.ft[i])
+        self._step_arm(dt)
+        self.t += dt
+        self.k += 1
+        self._history.append((self.t, self._com_state(), self._com))
 
     def _step_arm(self, dt: float) -> None:
-        s = self.params.arm_servo
-        g = self.params.delta
+        pl = self.plant
+        g = pl.delta
         q = self._goal_queue
-        while q and q[0][0] <= self.t:
-            goal = q.popleft()[1]
-            if not self.folded:  # a folded arm no longer follows its targets
-                self.theta_goal = list(goal)
+        if q:
+            z0 = pl.servo_zero
+            while q and q[0][0] <= self.t + 1e-12:
+                goal = q.popleft()[1]
+                if not self.folded:  # a folded arm no longer follows its targets
+                    # The servo drives its reading (true angle + zero offset) to the goal.
+                    self.theta_goal = [goal[0] - z0[0], goal[1] - z0[1], goal[2] - z0[2]]
         if self.torque_enabled and not self.folded:
-            a = dt / (s.tau_s + dt)
-            rmax = s.rate_max * dt * self.servo_speed_fraction
+            a = dt / (pl.arm_tau_s + dt)
+            rmax = pl.arm_rate_max * dt * self.servo_speed_fraction
+            th, gl = self.theta, self.theta_goal
             moved = False
             for i in range(3):
-                d = a * (self.theta_goal[i] - self.theta[i])
+                d = a * (gl[i] - th[i])
                 if d > rmax:
                     d = rmax
                 elif d < -rmax:
                     d = -rmax
                 if d != 0.0:
-                    t = self.theta[i] + d
-                    self.theta[i] = min(max(t, g.theta_min), g.theta_max)
+                    t = th[i] + d
+                    th[i] = g.theta_min if t < g.theta_min else (g.theta_max if t > g.theta_max else t)
                     moved = True
             if moved:
                 self._fk_dirty = True
 
     @property
     def p_DE_kin(self) -> V3:
-        """Kinematic end effector (FK of the present angles), computed when needed."""
+        """Kinematic end effector (FK of the present true angles, the plant's geometry)."""
         if self._fk_dirty:
             self._update_fk()
         return self._p_DE_kin
@@ -391,8 +641,9 @@ class Simulator:
         a full solve every ``_FK_FULL_EVERY`` steps and on large moves keeps it exact."""
         th = (self.theta[0], self.theta[1], self.theta[2])
         if th == self._fk_key:
+            self._fk_dirty = False
             return
-        g = self.params.delta
+        g = self.plant.delta
         key = self._fk_key
         self._fk_count += 1
         if (
@@ -408,17 +659,31 @@ class Simulator:
             self._fk_key = th
         self._fk_dirty = False
 
-    def _contact(self, p: V3, R: _fast.Mat3, fe: list[float], te: list[float]) -> None:
+    def _stiffness(self, z: float) -> tuple[float, float]:
+        pl = self.plant
+        k_ax = pl.stiffness.stiffness_clamped(z) * pl.stiffness_scale
+        if self.folded:
+            k_ax *= pl.fold_residual_stiffness
+        return k_ax, pl.lateral_stiffness_ratio * k_ax
+
+    def _free_load_D(self, R: _fast.Mat3) -> V3:
+        """Load on the plate in D without contact: weight of the moving mass and any payload, and
+        their inertia against the body's acceleration (quasi-static)."""
+        pl = self.plant
+        m = pl.arm_moving_mass_kg + self.payload_kg
+        if m <= 0.0:
+            return (0.0, 0.0, 0.0)
+        a = self._accel_W
+        gW = (-m * a[0], -m * a[1], m * (pl.gravity - a[2]))
+        return _fast.mtv(pl.R_BD, _fast.mtv(R, gW))  # type: ignore[arg-type]
+
+    def _contact(self, R: _fast.Mat3, fe: list[float], te: list[float]) -> None:
         c = self.config
-        P = self.params
+        pl = self.plant
         surf = c.surface
-        if surf is None:
-            if self.contact_N:
-                self.contact_W = self.contact_D = (0.0, 0.0, 0.0)
-                self.contact_N = 0.0
-            self.last_folding = None
-            return
+        assert surf is not None
         n = surf.normal_W
+        p = _b_state(self._com_state(), self._com)[0]
         # Far from the surface (farther than the mount plus the arm's longest reach): no contact, and
         # no need for the arm's forward kinematics this step.
         gap = (
@@ -430,16 +695,17 @@ class Simulator:
             if self.contact_N:
                 self.contact_W = self.contact_D = (0.0, 0.0, 0.0)
                 self.contact_N = 0.0
-            self.last_folding = None
             return
-        p_DE = self.p_DE_kin
+        kin = self.p_DE_kin
         folded = bool(self.folded)
-        if folded:
-            p_DE = (p_DE[0], p_DE[1], p_DE[2] - c.fold_collapse_m)
+        p_DE = (kin[0], kin[1], kin[2] - pl.fold_collapse_m) if folded else kin
+        k_ax, k_lat = self._stiffness(kin[2])
+        # Sag under the free load, then the contact on top (the spring is linear).
+        fl = self._free_load_D(R)
+        p_DE = (p_DE[0] + fl[0] / k_lat, p_DE[1] + fl[1] / k_lat, p_DE[2] + fl[2] / k_ax)
         self.p_DE = p_DE
-        mount = P.mount
-        R_BD = mount.R_BD_t
-        r_B = _fast.add(mount.p_BD_t, _fast.mv(R_BD, p_DE))  # type: ignore[arg-type]
+        R_BD = pl.R_BD
+        r_B = _fast.add(pl.p_BD, _fast.mv(R_BD, p_DE))
         e_W = _fast.add(p, _fast.mv(R, r_B))
         self.contact_W = (0.0, 0.0, 0.0)
         self.contact_D = (0.0, 0.0, 0.0)
@@ -450,15 +716,11 @@ class Simulator:
             + (e_W[2] - surf.point_W[2]) * n[2]
         )
         if depth <= 0.0:
-            self.last_folding = None
+            self.fold_ratio = 0.0
             return
         # Compliance along the surface normal, in D: n_D = R_DB R_BW n.
         n_B = _fast.mtv(R, n)
-        n_D = _fast.mtv(R_BD, n_B)  # type: ignore[arg-type]
-        k_ax = P.stiffness.stiffness_clamped(self._p_DE_kin[2])
-        if folded:
-            k_ax *= c.fold_residual_stiffness
-        k_lat = c.lateral_stiffness_ratio * k_ax
+        n_D = _fast.mtv(R_BD, n_B)
         cn = (n_D[0] * n_D[0] + n_D[1] * n_D[1]) / k_lat + n_D[2] * n_D[2] / k_ax
         F = depth / cn
         fW = (F * n[0], F * n[1], F * n[2])
@@ -473,19 +735,29 @@ class Simulator:
         fe[1] += fW[1]
         fe[2] += fW[2]
         fB = _fast.mtv(R, fW)
-        tq = _fast.cross(r_B, fB)
+        tq = _fast.cross(_fast.sub(r_B, self._com), fB)
         te[0] += tq[0]
         te[1] += tq[1]
         te[2] += tq[2]
         if not folded:
             th = (self.theta[0], self.theta[1], self.theta[2])
-            st = assess_tuple(self._p_DE_kin, f_D, None, P.delta, P.stiffness, P.folding, False, th)
-            self.last_folding = st
-            if st.folded:
-                self.folded = st.mode
-                self.fold_time = self.t
-        else:
-            self.last_folding = None
+            load = (f_D[0] + fl[0], f_D[1] + fl[1], f_D[2] + fl[2])
+            cl = crease_loads(
+                pl.delta,
+                th,
+                kin,
+                load,
+                pl.knee_bending_stiffness,
+                pl.knee_capacity,
+                pl.knee_eccentricity,
+                pl.ankle_capacity,
+                pl.ankle_exponent,
+            )
+            if cl is not None:
+                self.fold_ratio = cl.ratio
+                if cl.ratio >= 1.0:
+                    self.folded = cl.mode
+                    self.fold_time = self.t
 
     # --- running ------------------------------------------------------------------------------------
 
@@ -504,15 +776,35 @@ class Simulator:
     # --- measurements -----------------------------------------------------------------------------
 
     def estimate(self) -> StateTuple:
-        """Motion-capture-like estimate: the state ``mocap_latency_s`` ago, plus noise."""
-        c = self.config
-        _, (p, vel, q, w) = self._history[0]
+        """Motion-capture-like estimate: the pose ``latency`` ago with the plant's bias and noise;
+        during a dropout the last estimate is held."""
+        pl = self.plant
         g = self.gauss
+        t = self.t
+        if pl.mocap_dropout_rate_hz > 0.0 and self._est_last is not None and self._est_t is not None:
+            dt = t - self._est_t
+            if self._dropout:
+                if g.uniform() < dt / max(pl.mocap_dropout_mean_s, 1e-6):
+                    self._dropout = False
+            elif g.uniform() < pl.mocap_dropout_rate_hz * dt:
+                self._dropout = True
+            if self._dropout:
+                self._est_t = t
+                return self._est_last
+        _, s, com = self._history[0]
+        p, vel, q, w = _b_state(s, com)
+        b = pl.mocap_position_bias_m
+        if b != (0.0, 0.0, 0.0):
+            bW = _fast.mv(_fast.quat_to_mat(q), b)
+            p = (p[0] + bW[0], p[1] + bW[1], p[2] + bW[2])
+        ab = pl.mocap_attitude_bias_rad
+        if ab != (0.0, 0.0, 0.0):
+            q = _fast.quat_exp_step(q, ab, 1.0)
         pn, an, vn, wn = (
-            c.mocap_pos_noise_m,
-            c.mocap_att_noise_rad,
-            c.mocap_vel_noise_m_s,
-            c.mocap_rate_noise_rad_s,
+            pl.mocap_pos_noise_m,
+            pl.mocap_att_noise_rad,
+            pl.mocap_vel_noise_m_s,
+            pl.mocap_rate_noise_rad_s,
         )
         if pn > 0.0:
             p = (p[0] + g(0.0, pn), p[1] + g(0.0, pn), p[2] + g(0.0, pn))
@@ -522,28 +814,65 @@ class Simulator:
             q = _fast.quat_exp_step(q, (g(0.0, an), g(0.0, an), g(0.0, an)), 1.0)
         if wn > 0.0:
             w = (w[0] + g(0.0, wn), w[1] + g(0.0, wn), w[2] + g(0.0, wn))
-        return (p, vel, q, w)
+        est = (p, vel, q, w)
+        self._est_last = est
+        self._est_t = t
+        return est
 
     def measured_theta(self) -> V3:
-        """Servo readings: the present angles quantised to the servo resolution."""
-        r = self.params.arm_servo.resolution
+        """Servo readings: the true angles plus the servos' zero offsets, quantised to the resolution."""
+        pl = self.plant
+        r = pl.arm_resolution
+        z = pl.servo_zero
+        th = (self.theta[0] + z[0], self.theta[1] + z[1], self.theta[2] + z[2])
         if r <= 0.0:
-            return (self.theta[0], self.theta[1], self.theta[2])
-        return (round(self.theta[0] / r) * r, round(self.theta[1] / r) * r, round(self.theta[2] / r) * r)
+            return th
+        return (round(th[0] / r) * r, round(th[1] / r) * r, round(th[2] / r) * r)
+
+    def true_joint_torques(self) -> V3:
+        """Hip torques (N m) holding the plate's true load: contact, the moving mass and a payload."""
+        if self.folded:
+            return (0.0, 0.0, 0.0)
+        R = _fast.quat_to_mat(self._q)
+        fl = self._free_load_D(R)
+        f = self.contact_D
+        load = (f[0] + fl[0], f[1] + fl[1], f[2] + fl[2])
+        if load == (0.0, 0.0, 0.0):
+            return load
+        th = (self.theta[0], self.theta[1], self.theta[2])
+        tau = torques_for_force_tuple(self.plant.delta, th, self.p_DE_kin, load)
+        return tau if tau is not None else (0.0, 0.0, 0.0)
 
     def servo_torques(self) -> V3:
-        """Torques the servos hold against the contact force, plus measurement noise (N m)."""
-        n = self.config.servo_torque_noise_Nm
+        """What the servos report as their load (N m): the true hip torques read as current by the
+        plant's servos (its torque constant, noise, the current register's 1 mA steps), converted back
+        with the parameter file's constant, as the Dynamixel driver does."""
+        pl = self.plant
         g = self.gauss
-        tau: V3 | None = (0.0, 0.0, 0.0)
-        if self.contact_N > 0.0 and not self.folded:
-            th = (self.theta[0], self.theta[1], self.theta[2])
-            tau = torques_for_force_tuple(self.params.delta, th, self._p_DE_kin, self.contact_D)
-        if tau is None:
-            tau = (0.0, 0.0, 0.0)
-        if n > 0.0:
-            tau = (tau[0] + g(0.0, n), tau[1] + g(0.0, n), tau[2] + g(0.0, n))
-        return tau
+        tau = self.true_joint_torques()
+        if pl.current_lsb_A <= 0.0 and pl.current_noise_A <= 0.0:
+            n = self.config.servo_torque_noise_Nm
+            if n > 0.0:
+                tau = (tau[0] + g(0.0, n), tau[1] + g(0.0, n), tau[2] + g(0.0, n))
+            return tau
+        kt = pl.torque_per_amp
+        kn = self.params.arm_servo.torque_per_amp
+        lsb = pl.current_lsb_A
+        sd = pl.current_noise_A
+        out = []
+        for x in tau:
+            i_a = x / kt + (g(0.0, sd) if sd > 0.0 else 0.0)
+            if lsb > 0.0:
+                i_a = round(i_a / lsb) * lsb
+            out.append(i_a * kn)
+        return (out[0], out[1], out[2])
+
+    def rotor_thrusts_N(self) -> tuple[float, ...]:
+        """Present thrust of each plant rotor (N; the tail signed)."""
+        pl = self.plant
+        om = self.act.omega
+        gain = self._sag * self._ge
+        return tuple(pl.k_f[i] * om[i] * abs(om[i]) * gain for i in range(5))
 
     def ft_force_W(self) -> V3:
         """F/T sensor reading: the (filtered, noisy) force on the surface, in W, N."""
@@ -561,22 +890,24 @@ class Simulator:
         return state_of_charge(self.energy_Wh, self.params.battery)
 
     def battery_voltage(self) -> float:
-        """Pack voltage: linear 4.2 V -> 3.5 V per cell over the usable energy (simple LiPo curve)."""
-        soc = self.battery_remaining()
-        return self.params.battery.cells * (3.5 + 0.7 * soc)
+        """Pack voltage: linear 4.2 V -> 3.5 V per cell over the usable energy, less the sag under
+        load through the plant's internal resistance."""
+        return self._pack_voltage()
 
     def truth(self) -> SimTruth:
         p, vel, q, w = self.state
         R = _fast.quat_to_mat(q)
         kin = self.p_DE_kin
+        pl = self.plant
         if self.contact_N > 0.0:
             p_DE = self.p_DE  # deflected by the contact
-        elif self.folded:
-            p_DE = (kin[0], kin[1], kin[2] - self.config.fold_collapse_m)
         else:
-            p_DE = kin
-        r_B = _fast.add(self.params.mount.p_BD_t, _fast.mv(self.params.mount.R_BD_t, p_DE))  # type: ignore[arg-type]
-        p_WE = _fast.add(p, _fast.mv(R, r_B))
+            p_DE = (kin[0], kin[1], kin[2] - pl.fold_collapse_m) if self.folded else kin
+            fl = self._free_load_D(R)
+            if fl != (0.0, 0.0, 0.0):
+                k_ax, k_lat = self._stiffness(kin[2])
+                p_DE = (p_DE[0] + fl[0] / k_lat, p_DE[1] + fl[1] / k_lat, p_DE[2] + fl[2] / k_ax)
+        p_WE = _fast.add(p, _fast.mv(R, self._end_effector_B(p_DE)))
         return SimTruth(
             self.t,
             p,
@@ -596,12 +927,19 @@ class Simulator:
             self.armed,
             self.energy_Wh,
             (self.wind[0], self.wind[1], self.wind[2]),
+            self._com,
+            self.payload_kg,
+            self.fold_ratio,
+            self._dropout,
         )
 
     # --- fault injection and world changes (simulator-only extras) ------------------------------
 
     def set_surface(self, surface: Surface | None) -> None:
         self.config = replace(self.config, surface=surface)
+        if surface is None and self.contact_N:
+            self.contact_W = self.contact_D = (0.0, 0.0, 0.0)
+            self.contact_N = 0.0
 
     def set_gust(self, gust_m_s: float) -> None:
         self.config = replace(self.config, gust_m_s=max(0.0, float(gust_m_s)))
@@ -612,6 +950,17 @@ class Simulator:
 
     def usable_energy_Wh(self) -> float:
         return usable_energy_Wh(self.params.battery)
+
+
+def _b_state(s: StateTuple, com: V3) -> StateTuple:
+    """State of the reference point B from the CoM state: p_B = p_C - R c, v_B = v_C - R (w x c)."""
+    p, v, q, w = s
+    if com == (0.0, 0.0, 0.0):
+        return s
+    R = _fast.quat_to_mat(q)
+    cW = _fast.mv(R, com)
+    wc = _fast.mv(R, _fast.cross(w, com))
+    return ((p[0] - cW[0], p[1] - cW[1], p[2] - cW[2]), (v[0] - wc[0], v[1] - wc[1], v[2] - wc[2]), q, w)
 
 
 def _level(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:

@@ -140,11 +140,14 @@ def test_sim_contact_force_follows_the_arm_stiffness():
     k = P.stiffness.stiffness(sim.truth().p_DE_kin[2])
     assert sim.truth().contact_normal_N == pytest.approx(k * 0.004, rel=1e-6)
     assert sim.ft_normal_N() == pytest.approx(k * 0.004, rel=1e-3)
-    # the servos hold it: statics through the arm gives the force back
+    # the servos hold it and the moving parts' weight (along -x_D at level hover): statics through
+    # the arm gives the plate load back, to the current register's 1 mA steps (0.35 mN m per servo,
+    # about 0.01 N at the plate)
     from pliant.control.delta import force_from_joint_torques
 
-    f_D = force_from_joint_torques(sim.theta, sim.servo_torques(), P.delta)
-    assert f_D == pytest.approx([0, 0, -k * 0.004], abs=1e-6)
+    f_D = force_from_joint_torques(sim.measured_theta(), sim.servo_torques(), P.delta)
+    weight = sim.plant.arm_moving_mass_kg * P.vehicle.gravity
+    assert f_D == pytest.approx([-weight, 0, -k * 0.004], abs=0.02)
 
 
 def test_sim_folding_is_an_event_that_stays():
