@@ -7,21 +7,65 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from pliant.control.params import Params
-from pliant.server.experiments.common import write_outputs
+from pliant.server.experiments.common import plant_for, write_outputs
 
 
 @dataclass(frozen=True)
 class Experiment:
+    """One experiment: its options, its single run, a one-screen summary, and the scalars a
+    distribution over many runs reports (``metrics``: name -> (function of a run's result, which end
+    is worse: "max" or "min"))."""
+
     name: str
     help: str
     add_options: Callable[[argparse.ArgumentParser], None]
     run: Callable[[Params, argparse.Namespace], tuple[dict[str, Any], Any]]
     summary: Callable[[dict[str, Any]], str]
+    metrics: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = field(default_factory=dict)
+
+
+def _plant(p: Params, a: argparse.Namespace) -> Any:
+    """The plant of this run (``--nominal``: the controller's model; else drawn with ``--seed``)."""
+    return plant_for(p, a.seed, getattr(a, "nominal", False), getattr(a, "plant", None))
+
+
+def common_options(ap: argparse.ArgumentParser) -> None:
+    """Options every experiment takes: the plant and the number of runs."""
+    ap.add_argument(
+        "--runs",
+        type=int,
+        default=1,
+        metavar="N",
+        help="N runs, seeds SEED..SEED+N-1, each on its own plant drawn over the plant file's "
+        "uncertainties; reports median, IQR and the worst run (default 1)",
+    )
+    ap.add_argument(
+        "--jobs", type=int, default=0, metavar="J", help="worker processes for --runs (default: one per core)"
+    )
+    ap.add_argument(
+        "--nominal",
+        action="store_true",
+        help="fly the controller's own model (no plant uncertainty; only the noise changes with the seed)",
+    )
+    ap.add_argument(
+        "--plant",
+        metavar="FILE",
+        default=None,
+        help="plant description (default: the shipped default_plant.toml)",
+    )
+
+
+def _with_common(add: Callable[[argparse.ArgumentParser], None]) -> Callable[[argparse.ArgumentParser], None]:
+    def both(ap: argparse.ArgumentParser) -> None:
+        add(ap)
+        common_options(ap)
+
+    return both
 
 
 def _f(x: Any, fmt: str = ".3f") -> str:
@@ -35,7 +79,7 @@ def _none(ap: argparse.ArgumentParser) -> None:
 def _thrust(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.flight import thrust
 
-    return thrust(p, a.seed)
+    return thrust(p, a.seed, plant=_plant(p, a))
 
 
 def _hover_opts(ap: argparse.ArgumentParser) -> None:
@@ -53,7 +97,7 @@ def _hover_opts(ap: argparse.ArgumentParser) -> None:
 def _hover(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.flight import hover_pitch
 
-    return hover_pitch(p, a.seed, tuple(a.pitches), measure_s=a.measure)
+    return hover_pitch(p, a.seed, tuple(a.pitches), measure_s=a.measure, plant=_plant(p, a))
 
 
 def _hover_summary(r: dict[str, Any]) -> str:
@@ -72,12 +116,21 @@ def _comp_opts(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--duration", type=float, default=60.0, metavar="S", help="seconds in each phase (default 60)"
     )
+    ap.add_argument(
+        "--gust-levels",
+        type=float,
+        nargs="*",
+        default=[0.25, 0.5, 2.0],
+        metavar="M_S",
+        help="also run these gust levels (20 s phases, first seed only; default 0.25 0.5 2)",
+    )
 
 
 def _comp(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.compensation import compensation
 
-    return compensation(p, a.seed, a.gust, a.duration)
+    levels = tuple(getattr(a, "gust_levels", ()) or ()) if not getattr(a, "_in_batch", False) else ()
+    return compensation(p, a.seed, a.gust, a.duration, plant=_plant(p, a), gust_levels=levels)
 
 
 def _comp_summary(r: dict[str, Any]) -> str:
@@ -87,7 +140,14 @@ def _comp_summary(r: dict[str, Any]) -> str:
         f"  arm fixed        {100 * r['median_error_fixed_m']:6.2f} cm  {100 * r['iqr_fixed_m']:6.2f} cm\n"
         f"  compensated      {100 * r['median_error_compensated_m']:6.2f} cm  {100 * r['iqr_compensated_m']:6.2f} cm\n"
         f"  ratio            {r['ratio_median']:9.2f}  {r['ratio_iqr']:9.2f}   (paper: 0.05 m vs 0.02 m)\n"
-        f"arm target clamped to the workspace {100 * r['arm_clamped_fraction']:.1f} % of the time; "
+        f"as measured (estimate + FK): {100 * r['paper_way']['median_error_fixed_m']:.2f} cm fixed, "
+        f"{100 * r['paper_way']['median_error_compensated_m']:.2f} cm compensated\n"
+        + "".join(
+            f"  gust {g['gust_m_s']:.2f} m/s: {100 * g['median_error_fixed_m']:.2f} cm fixed, "
+            f"{100 * g['median_error_compensated_m']:.2f} cm compensated\n"
+            for g in r.get("by_gust", [])
+        )
+        + f"arm target clamped to the workspace {100 * r['arm_clamped_fraction']:.1f} % of the time; "
         f"real-time factor {r['real_time_factor']:.1f}x"
     )
 
@@ -101,7 +161,7 @@ def _stiff_opts(ap: argparse.ArgumentParser) -> None:
 def _stiff(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.contact import stiffness
 
-    return stiffness(p, a.seed, a.step_mm)
+    return stiffness(p, a.seed, a.step_mm, plant=_plant(p, a))
 
 
 def _stiff_summary(r: dict[str, Any]) -> str:
@@ -123,31 +183,61 @@ def _push_opts(ap: argparse.ArgumentParser) -> None:
 def _push_stiff(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.contact import push_stiff
 
-    return push_stiff(p, a.seed, a.duration)
+    return push_stiff(p, a.seed, a.duration, plant=_plant(p, a))
 
 
 def _push_soft(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.contact import push_soft
 
-    return push_soft(p, a.seed, a.duration)
+    return push_soft(p, a.seed, a.duration, plant=_plant(p, a))
 
 
 def _push_summary(r: dict[str, Any]) -> str:
     return (
         f"fold: {r['fold_mode'] or 'none'} at t = {_f(r['fold_time_s'], '.2f')} s, peak force {r['peak_force_N']:.2f} N\n"
         f"caution at {_f(r['first_caution_time_s'], '.2f')} s, critical at {_f(r['first_critical_time_s'], '.2f')} s: "
-        f"warning lead {_f(r['warning_lead_s'], '.2f')} s (critical {_f(r['critical_lead_s'], '.2f')} s)"
+        f"warning lead {_f(r['warning_lead_s'], '.2f')} s (critical {_f(r['critical_lead_s'], '.2f')} s)\n"
+        f"monitor's fold force there {_f(r['monitor_fold_force_N'], '.2f')} N vs the plant's "
+        f"{_f(r['actual_fold_force_N'], '.2f')} N (error {_f(r['monitor_prediction_error_N'], '+.2f')} N)"
     )
+
+
+_PUSH_METRICS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
+    "peak_force_N": (lambda r: r["peak_force_N"], "min"),
+    "actual_fold_force_N": (lambda r: r["actual_fold_force_N"], "min"),
+    "monitor_prediction_error_N": (lambda r: r["monitor_prediction_error_N"], "max"),
+    "warning_lead_s": (lambda r: r["warning_lead_s"], "min"),
+}
 
 
 def _ft(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.flight import flight_time
 
-    return flight_time(p, a.seed)
+    return flight_time(p, a.seed, plant=_plant(p, a))
+
+
+def _payload_opts(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--payload", type=float, default=0.2, metavar="KG", help="payload mass, kg (default 0.2)")
+    ap.add_argument("--attach", type=float, default=5.0, metavar="S", help="attach after S s of hover")
+
+
+def _payload(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
+    from pliant.server.experiments.flight import hover_payload
+
+    return hover_payload(p, a.seed, a.payload, a.attach, plant=_plant(p, a))
+
+
+def _payload_summary(r: dict[str, Any]) -> str:
+    return (
+        f"{1000 * r['payload_kg']:.0f} g grasped at the end effector at {r['attach_s']:.0f} s: peak "
+        f"{100 * r['peak_error_m']:.1f} cm, {100 * r['error_after_10s_m']:.2f} cm 10 s later "
+        f"(acceptance < 2 cm), attitude {r['attitude_error_after_10s_deg']:.2f} deg, end effector "
+        f"{100 * r['ee_error_after_10s_m']:.2f} cm; back within 2 cm after {r['back_within_2cm_s']:.1f} s"
+    )
 
 
 EXPERIMENTS: dict[str, Experiment] = {
-    e.name: e
+    e.name: replace(e, add_options=_with_common(e.add_options))
     for e in (
         Experiment(
             "thrust",
@@ -159,6 +249,10 @@ EXPERIMENTS: dict[str, Experiment] = {
                 f"thrust-to-weight {r['thrust_to_weight']:.3f} at {r['mass_kg']:.2f} kg "
                 f"(paper: 4.85 kgf, 2.43)"
             ),
+            {
+                "max_thrust_kgf": (lambda r: r["max_thrust_kgf"], "min"),
+                "thrust_to_weight": (lambda r: r["thrust_to_weight"], "min"),
+            },
         ),
         Experiment(
             "hover-pitch",
@@ -166,6 +260,13 @@ EXPERIMENTS: dict[str, Experiment] = {
             _hover_opts,
             _hover,
             _hover_summary,
+            {
+                "worst_position_rms_m": (
+                    lambda r: max(x["position_error_rms_m"] for x in r["results"]),
+                    "max",
+                ),
+                "worst_pitch_rms_deg": (lambda r: max(x["pitch_error_rms_deg"] for x in r["results"]), "max"),
+            },
         ),
         Experiment(
             "compensation",
@@ -173,6 +274,16 @@ EXPERIMENTS: dict[str, Experiment] = {
             _comp_opts,
             _comp,
             _comp_summary,
+            {
+                "median_error_fixed_m": (lambda r: r["median_error_fixed_m"], "max"),
+                "median_error_compensated_m": (lambda r: r["median_error_compensated_m"], "max"),
+                "ratio_median": (lambda r: r["ratio_median"], "max"),
+                "ratio_iqr": (lambda r: r["ratio_iqr"], "max"),
+                "paper_way_compensated_median_m": (
+                    lambda r: r["paper_way"]["median_error_compensated_m"],
+                    "max",
+                ),
+            },
         ),
         Experiment(
             "stiffness",
@@ -180,6 +291,11 @@ EXPERIMENTS: dict[str, Experiment] = {
             _stiff_opts,
             _stiff,
             _stiff_summary,
+            {
+                "stiffness_80mm_fit_N_per_m": (lambda r: r["stiffness_80mm_fit_N_per_m"], "max"),
+                "stiffness_195mm_fit_N_per_m": (lambda r: r["stiffness_195mm_fit_N_per_m"], "max"),
+                "model_relative_error_195mm": (lambda r: r["model_relative_error_195mm"], "max"),
+            },
         ),
         Experiment(
             "push-stiff",
@@ -187,6 +303,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             _push_opts,
             _push_stiff,
             _push_summary,
+            _PUSH_METRICS,
         ),
         Experiment(
             "push-soft",
@@ -194,6 +311,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             _push_opts,
             _push_soft,
             _push_summary,
+            _PUSH_METRICS,
         ),
         Experiment(
             "flight-time",
@@ -206,6 +324,19 @@ EXPERIMENTS: dict[str, Experiment] = {
                 f"points: {r['model_at_paper_points_min'][0]:.1f} min @ 1.7 kg, "
                 f"{r['model_at_paper_points_min'][1]:.1f} min @ 2.5 kg (paper: 18, 7)"
             ),
+            {"simulated_hover_at_mass_min": (lambda r: r["simulated_hover_at_mass_min"], "min")},
+        ),
+        Experiment(
+            "hover-payload",
+            "a payload grasped at the end effector in hover (the controller is not told)",
+            _payload_opts,
+            _payload,
+            _payload_summary,
+            {
+                "error_after_10s_m": (lambda r: r["error_after_10s_m"], "max"),
+                "attitude_error_after_10s_deg": (lambda r: r["attitude_error_after_10s_deg"], "max"),
+                "peak_error_m": (lambda r: r["peak_error_m"], "max"),
+            },
         ),
     )
 }
@@ -214,13 +345,55 @@ EXPERIMENTS: dict[str, Experiment] = {
 def run_experiment(
     name: str, params: Params, args: argparse.Namespace, out_dir: Path
 ) -> tuple[dict[str, Any], str]:
-    """Run one experiment, write its files, return (result, summary text)."""
+    """Run one experiment (or ``args.runs`` of them), write its files, return (result, summary)."""
     e = EXPERIMENTS[name]
-    res, fig = e.run(params, args)
+    res, fig, text = _run(name, params, args)
     res = {"experiment": name, "seed": args.seed, **res}
     jpath, ppath = write_outputs(out_dir, name, res, fig)
-    text = f"{name}: {e.help}\n{e.summary(res)}\nwrote {jpath} and {ppath}"
-    return res, text
+    return res, f"{name}: {e.help}\n{text}\nwrote {jpath} and {ppath}"
+
+
+def _run(name: str, params: Params, args: argparse.Namespace) -> tuple[dict[str, Any], Any, str]:
+    e = EXPERIMENTS[name]
+    if getattr(args, "runs", 1) > 1:
+        from pliant.server.experiments.runs import run_batch
+
+        res, fig = run_batch(name, params, args)
+        return res, fig, batch_summary(res)
+    res, fig = e.run(params, args)
+    text = e.summary({"experiment": name, "seed": args.seed, **res})
+    res.pop("samples", None)  # the raw samples serve --runs pooling; the JSON keeps the statistics
+    plant = "nominal (the controller's model)" if getattr(args, "nominal", False) else "drawn with the seed"
+    return {"plant": plant, **res}, fig, text
+
+
+def batch_summary(r: dict[str, Any]) -> str:
+    lines = [f"{r['runs']} runs ({r['plant']}), {r['jobs']} processes"]
+    if "fixed_median_m" in r:
+        lines.append(
+            f"pooled end-effector error: median {100 * r['fixed_median_m']:.2f} cm fixed (IQR "
+            f"{100 * r['fixed_iqr_m']:.2f}), {100 * r['compensated_median_m']:.2f} cm compensated (IQR "
+            f"{100 * r['compensated_iqr_m']:.2f}); ratios {r['ratio_median']:.2f} / {r['ratio_iqr']:.2f} "
+            f"(paper: 0.05 m vs 0.02 m)"
+        )
+        lines.append(
+            f"as measured (estimate + FK): {100 * r['paper_way_fixed_median_m']:.2f} cm fixed, "
+            f"{100 * r['paper_way_compensated_median_m']:.2f} cm compensated"
+        )
+        for g in r.get("by_gust", []):
+            lines.append(
+                f"  gust {g['gust_m_s']:.2f} m/s: {100 * g['median_error_fixed_m']:.2f} cm fixed, "
+                f"{100 * g['median_error_compensated_m']:.2f} cm compensated"
+            )
+    lines.append("metric                               median        IQR      worst (seed)")
+    for k, m in r["metrics"].items():
+        if m["n"]:
+            lines.append(
+                f"  {k:<33} {m['median']:>9.4g}  {m['iqr']:>9.3g}  {m['worst']:>9.4g} ({m['worst_seed']})"
+            )
+        else:
+            lines.append(f"  {k:<33}       n/a")
+    return "\n".join(lines)
 
 
 def experiment_options(name: str) -> dict[str, Any]:
@@ -258,8 +431,7 @@ def run(
     if out_dir is not None:
         res, _ = run_experiment(name, p, ns, Path(out_dir))
         return res
-    e = EXPERIMENTS[name]
-    res, fig = e.run(p, ns)
+    res, fig, _ = _run(name, p, ns)
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -15,7 +15,8 @@ import numpy as np
 from pliant.control import _fast
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
-from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator
+from pliant.hardware.sim import Plant, SimArm, SimConfig, SimFlight, Simulator, build_plant
+from pliant.hardware.sim.plant import PlantSpec, load_plant_spec
 from pliant.server.controller import Controller, Targets, TickResult
 from pliant.server.jsonsafe import json_safe
 
@@ -39,10 +40,21 @@ class Rig:
         return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
 
 
-def make_rig(params: Params, config: SimConfig, targets: Targets) -> Rig:
-    sim = Simulator(params, config)
+def make_rig(params: Params, config: SimConfig, targets: Targets, plant: Plant | None = None) -> Rig:
+    """The simulator flying ``plant`` (default: the controller's own model) and the controller."""
+    sim = Simulator(params, config, plant)
     ctl = Controller(params, SimFlight(sim), SimArm(sim), targets)
     return Rig(params, sim, ctl)
+
+
+def plant_for(
+    params: Params, seed: int, nominal: bool = False, spec: PlantSpec | str | Path | None = None
+) -> Plant:
+    """The plant of one run: drawn over the plant file's uncertainties with ``seed`` (the default), or
+    the controller's own model with ``nominal``."""
+    if isinstance(spec, str | Path):
+        spec = load_plant_spec(spec)
+    return build_plant(params, None, spec, seed=seed, nominal=nominal)
 
 
 def run(rig: Rig, seconds: float, on_tick: Callable[[Rig, TickResult], None] | None = None) -> None:

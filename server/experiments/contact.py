@@ -10,7 +10,7 @@ import numpy as np
 from pliant.control.folding import level_rank
 from pliant.control.params import Params
 from pliant.control.stiffness import fit_stiffness
-from pliant.hardware.sim import SimConfig, Surface
+from pliant.hardware.sim import Plant, SimConfig, Surface
 from pliant.server.controller import Targets
 from pliant.server.experiments.common import figure, make_rig, rot_of, run
 
@@ -19,7 +19,12 @@ from pliant.server.experiments.common import figure, make_rig, rot_of, run
 
 
 def stiffness(
-    params: Params, seed: int = 0, step_mm: float = 5.0, max_push_mm: int = 10, samples_per_push: int = 20
+    params: Params,
+    seed: int = 0,
+    step_mm: float = 5.0,
+    max_push_mm: int = 10,
+    samples_per_push: int = 20,
+    plant: Plant | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """The paper's load-cell characterisation on the simulated arm: the body clamped on a stand, the
     centred end effector pushed along z_D in 1 mm increments at heights 80-195 mm, the F/T force
@@ -30,7 +35,7 @@ def stiffness(
 
     model = params.stiffness
     heights = np.arange(model.z_min, model.z_max + 1e-9, step_mm / 1000.0)
-    rig = make_rig(params, SimConfig(seed=seed, hold_body=True), Targets())
+    rig = make_rig(params, SimConfig(seed=seed, hold_body=True), Targets(), plant)
     sim = rig.sim
     H, Dd, F = [], [], []
     R = rot_of(sim.state[2])
@@ -55,8 +60,11 @@ def stiffness(
                 Dd.append(d)
                 F.append(sim.ft_normal_N())
     fit = fit_stiffness(H, Dd, F)
-    k80 = model.stiffness(model.z_min)
-    k195 = model.stiffness(model.z_max)
+    # The plant's arm is the truth the fit is compared with (the parameter file's model is the
+    # controller's belief); the heights are the commanded (nominal-model) ones, as on the bench.
+    scale = sim.plant.stiffness_scale
+    k80 = model.stiffness(model.z_min) * scale
+    k195 = model.stiffness(model.z_max) * scale
     f80 = fit.model.stiffness_clamped(model.z_min)
     f195 = fit.model.stiffness_clamped(model.z_max)
     res = {
@@ -72,6 +80,8 @@ def stiffness(
         "stiffness_195mm_model_N_per_m": k195,
         "relative_error_80mm": abs(f80 - k80) / k80,
         "relative_error_195mm": abs(f195 - k195) / k195,
+        "model_relative_error_80mm": abs(f80 - model.stiffness(model.z_min)) / model.stiffness(model.z_min),
+        "model_relative_error_195mm": abs(f195 - model.stiffness(model.z_max)) / model.stiffness(model.z_max),
         "samples": len(F),
     }
     fig, (a1, a2) = figure(1, 2, figsize=(11, 4.2))
@@ -91,7 +101,8 @@ def stiffness(
     zz = np.linspace(model.z_min, model.z_max, 100)
     a2.plot(fit.heights_m * 1000, fit.stiffness_N_per_m, "o", label="spring fits")
     a2.plot(zz * 1000, [fit.model.stiffness_clamped(z) for z in zz], "-", label="quadratic fit")
-    a2.plot(zz * 1000, [model.stiffness(z) for z in zz], "k--", lw=1, label="model in the simulator")
+    a2.plot(zz * 1000, [model.stiffness(z) * scale for z in zz], "k--", lw=1, label="the plant's arm")
+    a2.plot(zz * 1000, [model.stiffness(z) for z in zz], ":", color="gray", lw=1, label="parameter file")
     a2.set_xlabel("end-effector height along z_D (mm)")
     a2.set_ylabel("stiffness k_s (N/m)")
     a2.set_title(f"k_s: {f80:.0f} N/m at 80 mm, {f195:.0f} N/m at 195 mm")
@@ -116,6 +127,7 @@ def _push(
     preload_mm: float,
     base_push_m_s: float,
     ramp_s: float,
+    plant: Plant | None = None,
 ) -> tuple[dict[str, Any], Any]:
     model = params.stiffness
     z0 = model.height_for(k_start)
@@ -124,13 +136,13 @@ def _push(
     wall_x = ee_x - preload_mm / 1000.0
     surface = Surface((wall_x, 0.0, -1.0), (-1.0, 0.0, 0.0))
     targets = Targets(p_WB=BODY_P, p_DE=(0.0, 0.0, z0), compensate=False)
-    rig = make_rig(params, SimConfig(seed=seed, surface=None), targets)
+    rig = make_rig(params, SimConfig(seed=seed, surface=None), targets, plant)
     ctl = rig.controller
     run(rig, 3.0)  # settle in free flight
     rig.sim.set_surface(surface)
     run(rig, 2.0)  # settle in contact
     log: dict[str, list[float]] = {
-        k: [] for k in ("t", "ft", "k", "level", "fold_level", "knee", "ankle", "est", "x")
+        k: [] for k in ("t", "ft", "k", "level", "fold_level", "knee", "ankle", "est", "x", "true", "pred")
     }
     t0 = rig.sim.t
 
@@ -156,6 +168,9 @@ def _push(
         log["ankle"].append(f.ankle_margin if f else 1.0)
         log["est"].append(f.load_N if f else 0.0)
         log["x"].append(sim.state[0][0])
+        log["true"].append(sim.contact_N)
+        # The monitor's prediction of the fold force at this configuration (its nominal law).
+        log["pred"].append(min(f.knee_force_N, f.ankle_force_N) if f else float("nan"))
 
     # Run until the fold (plus 2 s to see the force drop) or the duration.
     t_end = duration
@@ -176,6 +191,14 @@ def _push(
     critical = ts[(lv >= 2) & before]
     first_caution = float(caution[0]) if caution.size else None
     first_critical = float(critical[0]) if critical.size else None
+    # How far the monitor's prediction is from the plant's actual fold: both at the last tick before
+    # the fold (the true contact force then is the fold force).
+    tru = np.array(log["true"])
+    pred = np.array(log["pred"])
+    est = np.array(log["est"])
+    i_f = int(np.nonzero(before)[0][-1]) if before.any() else len(ts) - 1
+    actual = float(tru[i_f]) if fold_t is not None else None
+    predicted = float(pred[i_f]) if fold_t is not None else None
     res = {
         "mode": mode,
         "fold_mode": sim.folded or None,
@@ -192,6 +215,12 @@ def _push(
         "stiffness_start_N_per_m": k_start,
         "stiffness_end_N_per_m": k_end,
         "base_push_m_s": base_push_m_s,
+        "actual_fold_force_N": actual,
+        "monitor_fold_force_N": predicted,
+        "monitor_prediction_error_N": (predicted - actual)
+        if (actual is not None and predicted is not None)
+        else None,
+        "monitor_load_at_fold_N": float(est[i_f]) if fold_t is not None else None,
         "real_time_factor": rig.real_time_factor,
         "series": {
             "t_s": ts.tolist()[::5],
@@ -236,7 +265,7 @@ def _push(
 
 
 def push_stiff(
-    params: Params, seed: int = 0, duration: float = 40.0, ramp_s: float = 24.0
+    params: Params, seed: int = 0, duration: float = 40.0, ramp_s: float = 24.0, plant: Plant | None = None
 ) -> tuple[dict[str, Any], Any]:
     """In light contact, raise the stiffness to 290 N/m by extending the arm until it folds."""
     return _push(
@@ -249,11 +278,12 @@ def push_stiff(
         preload_mm=3.0,
         base_push_m_s=0.0,
         ramp_s=ramp_s,
+        plant=plant,
     )
 
 
 def push_soft(
-    params: Params, seed: int = 0, duration: float = 40.0, push_m_s: float = 0.01
+    params: Params, seed: int = 0, duration: float = 40.0, push_m_s: float = 0.01, plant: Plant | None = None
 ) -> tuple[dict[str, Any], Any]:
     """Keep the softest configuration and push further with the base until the arm folds."""
     k0 = params.stiffness.k_range[0]
@@ -267,6 +297,7 @@ def push_soft(
         preload_mm=1.0,
         base_push_m_s=push_m_s,
         ramp_s=1.0,
+        plant=plant,
     )
 
 

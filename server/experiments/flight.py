@@ -10,7 +10,7 @@ import numpy as np
 from pliant.control.allocation import max_thrust_N
 from pliant.control.battery import flight_time_min, usable_energy_Wh
 from pliant.control.params import Params
-from pliant.hardware.sim import SimConfig
+from pliant.hardware.sim import Plant, SimConfig
 from pliant.server.controller import Targets
 from pliant.server.experiments.common import figure, make_rig, rot_of, run
 
@@ -18,11 +18,12 @@ PAPER_THRUST_KGF = 4.85
 PAPER_TW = 2.43
 
 
-def thrust(params: Params, seed: int = 0) -> tuple[dict[str, Any], Any]:
+def thrust(params: Params, seed: int = 0, plant: Plant | None = None) -> tuple[dict[str, Any], Any]:
     """Virtual thrust stand: the vehicle on the ground, every rotor commanded to full speed; thrust
-    read from the simulated rotors once their speeds have settled, against the model's maximum."""
+    read from the plant's rotors (their own k_f) once their speeds have settled, against the model's
+    maximum."""
     v = params.vehicle
-    rig = make_rig(params, SimConfig(seed=seed, start_hovering=False, hold_body=True), Targets())
+    rig = make_rig(params, SimConfig(seed=seed, start_hovering=False, hold_body=True), Targets(), plant)
     sim = rig.sim
     sim.set_armed(True)
     speeds, thrusts = [], []
@@ -31,7 +32,7 @@ def thrust(params: Params, seed: int = 0) -> tuple[dict[str, Any], Any]:
         sim.command_actuators(Tg, Tg, frac * v.tail_thrust_max, 0.0, 0.0)
         sim.run(0.3)  # 10 motor time constants
         om = sim.act.omega
-        T = v.k_f * (om[0] ** 2 + om[1] ** 2 + om[2] ** 2 + om[3] ** 2) + v.k_f_rear * om[4] ** 2
+        T = sum(abs(x) for x in sim.rotor_thrusts_N())
         speeds.append(om[0])
         thrusts.append(T)
     t_max = thrusts[-1]
@@ -39,19 +40,19 @@ def thrust(params: Params, seed: int = 0) -> tuple[dict[str, Any], Any]:
         "max_thrust_N": t_max,
         "max_thrust_kgf": t_max / v.gravity,
         "model_max_thrust_N": max_thrust_N(v),
-        "thrust_to_weight": t_max / v.weight_N,
-        "mass_kg": v.mass,
+        "thrust_to_weight": t_max / (sim.plant.mass * v.gravity),
+        "mass_kg": sim.plant.mass,
         "omega_max_rad_s": v.omega_max,
         "paper": {"max_thrust_kgf": PAPER_THRUST_KGF, "thrust_to_weight": PAPER_TW},
         "curve": {"omega_rad_s": speeds, "thrust_N": thrusts},
     }
     fig, ax = figure(figsize=(6.4, 4.2))
     ax.plot(speeds, np.array(thrusts) / v.gravity, "-o", ms=3, label="simulated rotors (all five)")
-    ax.axhline(v.mass, color="gray", ls="--", label=f"take-off mass {v.mass:.1f} kg")
+    ax.axhline(sim.plant.mass, color="gray", ls="--", label=f"take-off mass {sim.plant.mass:.2f} kg")
     ax.axhline(PAPER_THRUST_KGF, color="C3", ls=":", label=f"paper: {PAPER_THRUST_KGF} kgf")
     ax.set_xlabel("main rotor speed ω (rad/s)")
     ax.set_ylabel("total thrust (kgf)")
-    ax.set_title(f"Thrust: {t_max / v.gravity:.2f} kgf max, thrust-to-weight {t_max / v.weight_N:.2f}")
+    ax.set_title(f"Thrust: {t_max / v.gravity:.2f} kgf max, thrust-to-weight {res['thrust_to_weight']:.2f}")
     ax.grid(alpha=0.3)
     ax.legend()
     return res, fig
@@ -63,6 +64,7 @@ def hover_pitch(
     pitches_deg: tuple[float, ...] = (-20, -15, -10, -5, 0, 5, 10, 15, 20),
     settle_s: float = 4.0,
     measure_s: float = 6.0,
+    plant: Plant | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Hover at fixed pitch references in still air (the overactuated platform's point): the pitch is
     ramped over 2 s, held while settling, then position and pitch errors are measured."""
@@ -70,7 +72,7 @@ def hover_pitch(
     traces = []
     for k, pd in enumerate(pitches_deg):
         target = (0.0, 0.0, -1.0)
-        rig = make_rig(params, SimConfig(seed=seed + k), Targets(p_WB=target, compensate=False))
+        rig = make_rig(params, SimConfig(seed=seed + k), Targets(p_WB=target, compensate=False), plant)
         ctl = rig.controller
         ramp = 2.0
         t = 0.0
@@ -139,13 +141,15 @@ def hover_pitch(
     return res, fig
 
 
-def flight_time(params: Params, seed: int = 0, sim_check_s: float = 20.0) -> tuple[dict[str, Any], Any]:
+def flight_time(
+    params: Params, seed: int = 0, sim_check_s: float = 20.0, plant: Plant | None = None
+) -> tuple[dict[str, Any], Any]:
     """Hover time against take-off mass from the battery model through the paper's two points, and a
     check at the configured mass: the simulator's drain over ``sim_check_s`` of hover, extrapolated."""
     b = params.battery
     masses = np.linspace(1.5, 2.8, 27)
     times = [flight_time_min(float(m), b) for m in masses]
-    rig = make_rig(params, SimConfig(seed=seed), Targets(compensate=False))
+    rig = make_rig(params, SimConfig(seed=seed), Targets(compensate=False), plant)
     run(rig, sim_check_s)
     used = rig.sim.energy_Wh
     sim_minutes = usable_energy_Wh(b) / used * sim_check_s / 60.0 if used > 0 else math.inf
@@ -178,4 +182,87 @@ def flight_time(params: Params, seed: int = 0, sim_check_s: float = 20.0) -> tup
     ax.set_title("Flight time, 4S 5000 mAh")
     ax.grid(alpha=0.3)
     ax.legend()
+    return res, fig
+
+
+def attitude_error_deg(q_WB: tuple[float, float, float, float], pitch: float, yaw: float) -> float:
+    """Angle (deg) of the rotation between the attitude and the reference ``Rz(yaw) Ry(pitch)``."""
+    from pliant.control.pose import reference_rotation
+
+    R = rot_of(q_WB)
+    Rr = np.array(reference_rotation(pitch, yaw)).reshape(3, 3)
+    c = (np.trace(Rr.T @ R) - 1.0) / 2.0
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(c)))))
+
+
+def hover_payload(
+    params: Params,
+    seed: int = 0,
+    payload_kg: float = 0.2,
+    attach_s: float = 5.0,
+    after_s: float = 15.0,
+    plant: Plant | None = None,
+) -> tuple[dict[str, Any], Any]:
+    """Hover holding the end effector still (compensation on); ``payload_kg`` is grasped at the end
+    effector ``attach_s`` in. The controller is not told: the integrals have to find the extra
+    weight (thrust) and its moment (tail and attitude integral). The errors are the truth's."""
+    target = (0.0, 0.0, -1.0)
+    rig = make_rig(params, SimConfig(seed=seed), Targets(p_WB=target, compensate=True), plant)
+    log: dict[str, list[float]] = {"t": [], "pos": [], "att": [], "ee": []}
+    from pliant.server.experiments.common import ee_reference_W
+
+    ee_ref = ee_reference_W(params, rig.controller.targets)
+    n = [0]
+
+    def rec(rig_, r) -> None:  # noqa: ANN001
+        n[0] += 1
+        if n[0] % 5:
+            return
+        tr = rig_.sim.truth()
+        log["t"].append(tr.t_s)
+        log["pos"].append(float(np.linalg.norm(np.asarray(tr.p_WB) - target)))
+        log["att"].append(attitude_error_deg(tr.q_WB, 0.0, 0.0))
+        log["ee"].append(float(np.linalg.norm(np.asarray(tr.p_WE) - ee_ref)))
+
+    run(rig, attach_s, rec)
+    t0 = rig.sim.t
+    rig.sim.attach_payload(payload_kg)
+    run(rig, after_s, rec)
+    t = np.array(log["t"]) - t0
+    pos, att, ee = np.array(log["pos"]), np.array(log["att"]), np.array(log["ee"])
+    after = t >= 10.0
+    win = (t >= 10.0) & (t <= 11.0)
+    out_of_2cm = t[(t > 0) & (pos >= 0.02)]
+    res = {
+        "payload_kg": payload_kg,
+        "attach_s": attach_s,
+        # The largest body position error in the second after 10 s (truth, m).
+        "error_after_10s_m": float(pos[win].max()) if win.any() else math.nan,
+        "error_max_after_10s_m": float(pos[after].max()) if after.any() else math.nan,
+        "attitude_error_after_10s_deg": float(att[win].max()) if win.any() else math.nan,
+        "ee_error_after_10s_m": float(ee[win].max()) if win.any() else math.nan,
+        "peak_error_m": float(pos[t > 0].max()),
+        "peak_attitude_error_deg": float(att[t > 0].max()),
+        "back_within_2cm_s": float(out_of_2cm[-1]) if out_of_2cm.size else 0.0,
+        "real_time_factor": rig.real_time_factor,
+        "series": {"t_s": t.tolist()[::2], "position_error_m": pos.tolist()[::2]},
+    }
+    fig, (a1, a2) = figure(1, 2, figsize=(11, 4.2))
+    a1.plot(t, 100 * pos, label="body position error")
+    a1.plot(t, 100 * ee, lw=0.8, label="end-effector error")
+    a1.axhline(2.0, color="k", ls=":", label="2 cm")
+    a1.axvline(0.0, color="gray", ls="--", label=f"{1000 * payload_kg:.0f} g attached")
+    a1.axvline(10.0, color="C3", ls=":", label="10 s later")
+    a1.set_xlabel("time since the payload was attached (s)")
+    a1.set_ylabel("error (cm)")
+    a1.set_title(f"Payload {1000 * payload_kg:.0f} g: {100 * res['error_after_10s_m']:.2f} cm after 10 s")
+    a1.legend(fontsize=8)
+    a1.grid(alpha=0.3)
+    a2.plot(t, att, color="C2")
+    a2.axhline(0.5, color="k", ls=":", label="0.5 deg")
+    a2.set_xlabel("time since the payload was attached (s)")
+    a2.set_ylabel("attitude error (deg)")
+    a2.set_title("attitude error (truth)")
+    a2.legend()
+    a2.grid(alpha=0.3)
     return res, fig
