@@ -134,6 +134,7 @@ class ControlGains:
     kiR: tuple[float, float, float] = (0.0, 0.0, 0.0)
     integral_limit_Nm: float = 0.0
     integral_zone_rad: float = 0.1
+    integral_speed_zone_m_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -169,7 +170,12 @@ class Params:
 
 # --- schema ---------------------------------------------------------------------------------------
 #: Keys a parameter file may leave out (added after files were written): their dataclass defaults.
-OPTIONAL_KEYS = {"control.kiR", "control.integral_limit_Nm", "control.integral_zone_rad"}
+OPTIONAL_KEYS = {
+    "control.kiR",
+    "control.integral_limit_Nm",
+    "control.integral_zone_rad",
+    "control.integral_speed_zone_m_s",
+}
 
 # (key, kind, lo, hi): kind is "f" scalar, "i" integer, "v3" three scalars, "m3" 3x3; the range is
 # inclusive and applies to every element. Ranges are physical plausibility bounds, not tuning advice.
@@ -246,6 +252,7 @@ SCHEMA: dict[str, list[tuple[str, str, float, float]]] = {
         ("kiR", "v3", 0.0, 1e4),
         ("integral_limit_Nm", "f", 0.0, 100.0),
         ("integral_zone_rad", "f", 0.0, 3.2),
+        ("integral_speed_zone_m_s", "f", 0.0, 100.0),
     ],
     "arm_servo": [
         ("rate_max", "f", 0.01, 100.0),

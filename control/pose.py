@@ -229,9 +229,16 @@ def pose_tuple_i(
         cy, sy = math.cos(yaw), math.sin(yaw)
         eh0 = cy * ex_W[0] + sy * ex_W[1]
         eh1 = -sy * ex_W[0] + cy * ex_W[1]
-        iw0, fh0 = _integrate(iw0, eh0, ki[0], lim, zone, dt, freeze)
-        iw1, fh1 = _integrate(iw1, eh1, ki[1], lim, zone, dt, freeze)
-        iw2, fi2 = _integrate(iw2, ex_W[2], ki[2], lim, zone, dt, freeze)
+        # Only axes that are not moving towards their reference integrate (|velocity error| below
+        # integral_speed_zone_m_s): a ramped reference (take-off, landing) or a fast transient
+        # is not a steady offset and must not wind the integral up.
+        vz_ = gains.integral_speed_zone_m_s
+        dv0, dv1, dv2 = v_ref[0] - v[0], v_ref[1] - v[1], v_ref[2] - v[2]
+        dvh0 = cy * dv0 + sy * dv1
+        dvh1 = -sy * dv0 + cy * dv1
+        iw0, fh0 = _integrate(iw0, eh0, ki[0], lim, zone, dt, freeze or not -vz_ < dvh0 < vz_)
+        iw1, fh1 = _integrate(iw1, eh1, ki[1], lim, zone, dt, freeze or not -vz_ < dvh1 < vz_)
+        iw2, fi2 = _integrate(iw2, ex_W[2], ki[2], lim, zone, dt, freeze or not -vz_ < dv2 < vz_)
         fi0 = cy * fh0 - sy * fh1
         fi1 = sy * fh0 + cy * fh1
     else:

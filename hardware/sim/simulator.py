@@ -43,7 +43,7 @@ from dataclasses import dataclass, field, replace
 
 from pliant.control import _fast
 from pliant.control.battery import power_W, state_of_charge, usable_energy_Wh
-from pliant.control.delta import fk_tuple, torques_for_force_tuple
+from pliant.control.delta import _closure_parts, _solve3, fk_tuple
 from pliant.control.dynamics import StateTuple
 from pliant.control.folding import FoldingStatus
 from pliant.control.params import Params
@@ -256,6 +256,12 @@ class Simulator:
         self._v_start: float | None = None
         self._thrust_sum = 0.0
         self._com_kin_key = None
+        self._statics_key = None
+        self._tilt_moving = True
+        self._tilt_trig = (1.0, 0.0, 1.0, 0.0)
+        self._arm_moving = True
+        self._spin_km = tuple(pl.spin[i] * pl.k_m[i] for i in range(5))
+        self._inv_weight = 1.0 / (pl.mass * pl.gravity)
         self._precompute_geometry()
         self._update_mass_properties()
         # Integrated state: the CoM (W), attitude, body rates.
@@ -284,6 +290,7 @@ class Simulator:
         # Battery.
         self.energy_Wh = 0.0
         self._p_hover = power_W(pl.mass, pl.mass * pl.gravity, pl.gravity, P.battery)
+        self._e_per_step = self._p_hover * c.dt_s / 3600.0
         # Motion capture: latency buffer of (t, CoM state, CoM offset), dropouts.
         n = max(1, int(round(pl.mocap_latency_s / c.dt_s)) + 1)
         self._history: collections.deque[tuple[float, StateTuple, V3]] = collections.deque(maxlen=n)
@@ -460,58 +467,89 @@ class Simulator:
         dt = c.dt_s
         if self.k % SLOW_EVERY == 0 and self.k > 0:
             self._slow_update()
-        # Rotors: first-order speed lag and limits.
-        om, cmd = self.act.omega, self.act.omega_cmd
+        act = self.act
+        # Rotors: first-order speed lag and limits (unrolled: this runs at 1 kHz).
+        om, cmd = act.omega, act.omega_cmd
         a = self._a_mot
         wmax = pl.omega_max
-        for i in range(5):
-            o = om[i] + a * (cmd[i] - om[i])
-            lo = -wmax if i == 4 else 0.0
-            om[i] = lo if o < lo else (wmax if o > wmax else o)
+        o0 = om[0] + a * (cmd[0] - om[0])
+        o1 = om[1] + a * (cmd[1] - om[1])
+        o2 = om[2] + a * (cmd[2] - om[2])
+        o3 = om[3] + a * (cmd[3] - om[3])
+        o4 = om[4] + a * (cmd[4] - om[4])
+        o0 = 0.0 if o0 < 0.0 else (wmax if o0 > wmax else o0)
+        o1 = 0.0 if o1 < 0.0 else (wmax if o1 > wmax else o1)
+        o2 = 0.0 if o2 < 0.0 else (wmax if o2 > wmax else o2)
+        o3 = 0.0 if o3 < 0.0 else (wmax if o3 > wmax else o3)
+        o4 = -wmax if o4 < -wmax else (wmax if o4 > wmax else o4)
+        act.omega = [o0, o1, o2, o3, o4]
         # Tilt servos: lag, rate and range limits; then horn offset, backlash and mounting sign.
-        act = self.act
-        at = self._a_tilt
-        rmax = pl.tilt_rate_max * dt
-        tmax = pl.tilt_max
-        for i in range(2):
-            tcmd = act.tilt_cmd[i]
-            tcmd = tmax if tcmd > tmax else (-tmax if tcmd < -tmax else tcmd)
-            d = at * (tcmd - act.tilt[i])
-            d = rmax if d > rmax else (-rmax if d < -rmax else d)
-            act.tilt[i] += d
-            out = act.tilt[i] + pl.tilt_offset[i]
-            half = 0.5 * pl.tilt_backlash[i]
-            tt = act.tilt_true[i] * pl.tilt_sign[i]  # back to the servo side
-            if out - tt > half:
-                tt = out - half
-            elif tt - out > half:
-                tt = out + half
-            act.tilt_true[i] = tt * pl.tilt_sign[i]
+        tilt, tcmds, ttrue = act.tilt, act.tilt_cmd, act.tilt_true
+        if tilt[0] != tcmds[0] or tilt[1] != tcmds[1] or self._tilt_moving:
+            at = self._a_tilt
+            rmax = pl.tilt_rate_max * dt
+            tmax = pl.tilt_max
+            for i in (0, 1):
+                tcmd = tcmds[i]
+                tcmd = tmax if tcmd > tmax else (-tmax if tcmd < -tmax else tcmd)
+                d = at * (tcmd - tilt[i])
+                d = rmax if d > rmax else (-rmax if d < -rmax else d)
+                tilt[i] += d
+                out = tilt[i] + pl.tilt_offset[i]
+                half = 0.5 * pl.tilt_backlash[i]
+                sg = pl.tilt_sign[i]
+                tt = ttrue[i] * sg  # back to the servo side
+                if out - tt > half:
+                    tt = out - half
+                elif tt - out > half:
+                    tt = out + half
+                ttrue[i] = tt * sg
+            self._tilt_moving = tilt[0] != tcmds[0] or tilt[1] != tcmds[1]
+            self._tilt_trig = (
+                math.cos(ttrue[0]),
+                math.sin(ttrue[0]),
+                math.cos(ttrue[1]),
+                math.sin(ttrue[1]),
+            )
+        trig = self._tilt_trig
         # Thrusts of the plant's rotors (its own k_f), battery sag and ground effect.
         gain = self._sag * self._ge
         kf = pl.k_f
-        T = [kf[i] * om[i] * abs(om[i]) * gain for i in range(5)]
-        self._thrust_sum = T[0] + T[1] + T[2] + T[3] + abs(T[4])
-        # Body force and torque about the CoM from the geometry.
-        spin, km = pl.spin, pl.k_m
-        fx = fy = fz = tx = ty = tz = 0.0
-        for gi, (ti, A, B, C, mA, mB, mC) in enumerate(self._grp_m):
-            al = act.tilt_true[ti]
-            ca, sa = math.cos(al), math.sin(al)
-            n0 = A[0] + B[0] * ca + C[0] * sa
-            n1 = A[1] + B[1] * ca + C[1] * sa
-            n2 = A[2] + B[2] * ca + C[2] * sa
-            Ta, Tb = T[2 * gi], T[2 * gi + 1]
-            Tg = Ta + Tb
-            D = spin[2 * gi] * km[2 * gi] * Ta + spin[2 * gi + 1] * km[2 * gi + 1] * Tb
-            fx += Tg * n0
-            fy += Tg * n1
-            fz += Tg * n2
-            tx += Tg * (mA[0] + mB[0] * ca + mC[0] * sa) - D * n0
-            ty += Tg * (mA[1] + mB[1] * ca + mC[1] * sa) - D * n1
-            tz += Tg * (mA[2] + mB[2] * ca + mC[2] * sa) - D * n2
+        T0 = kf[0] * o0 * o0 * gain
+        T1 = kf[1] * o1 * o1 * gain
+        T2 = kf[2] * o2 * o2 * gain
+        T3 = kf[3] * o3 * o3 * gain
+        T5 = kf[4] * o4 * abs(o4) * gain
+        self._thrust_sum = T0 + T1 + T2 + T3 + abs(T5)
+        # Body force and torque about the CoM from the geometry: group 12 (rotors 1, 2; alpha1),
+        # group 34 (rotors 3, 4; alpha0), then the tail.
+        sk = self._spin_km
+        (_, A, B, C, mA, mB, mC), (_, A2, B2, C2, mA2, mB2, mC2) = self._grp_m
+        ca, sa = trig[2], trig[3]
+        n0 = A[0] + B[0] * ca + C[0] * sa
+        n1 = A[1] + B[1] * ca + C[1] * sa
+        n2 = A[2] + B[2] * ca + C[2] * sa
+        Tg = T0 + T1
+        D = sk[0] * T0 + sk[1] * T1
+        fx = Tg * n0
+        fy = Tg * n1
+        fz = Tg * n2
+        tx = Tg * (mA[0] + mB[0] * ca + mC[0] * sa) - D * n0
+        ty = Tg * (mA[1] + mB[1] * ca + mC[1] * sa) - D * n1
+        tz = Tg * (mA[2] + mB[2] * ca + mC[2] * sa) - D * n2
+        ca, sa = trig[0], trig[1]
+        n0 = A2[0] + B2[0] * ca + C2[0] * sa
+        n1 = A2[1] + B2[1] * ca + C2[1] * sa
+        n2 = A2[2] + B2[2] * ca + C2[2] * sa
+        Tg = T2 + T3
+        D = sk[2] * T2 + sk[3] * T3
+        fx += Tg * n0
+        fy += Tg * n1
+        fz += Tg * n2
+        tx += Tg * (mA2[0] + mB2[0] * ca + mC2[0] * sa) - D * n0
+        ty += Tg * (mA2[1] + mB2[1] * ca + mC2[1] * sa) - D * n1
+        tz += Tg * (mA2[2] + mB2[2] * ca + mC2[2] * sa) - D * n2
         n5, m5 = self._tail
-        T5 = T[4]
         fx += T5 * n5[0]
         fy += T5 * n5[1]
         fz += T5 * n5[2]
@@ -524,18 +562,23 @@ class Simulator:
         # Wind: linear drag on the airspeed, gust torques.
         d = pl.drag_N_per_m_s
         w_ = self.wind
-        fe = [d * (w_[0] - vc[0]), d * (w_[1] - vc[1]), d * (w_[2] - vc[2])]
         gt = self.gust_torque
-        te = [gt[0], gt[1], gt[2]]
         if c.surface is not None:
+            fe = [d * (w_[0] - vc[0]), d * (w_[1] - vc[1]), d * (w_[2] - vc[2])]
+            te = [gt[0], gt[1], gt[2]]
             self._contact(R, fe, te)
+            fex, fey, fez = fe
+            tex, tey, tez = te
+        else:
+            fex, fey, fez = d * (w_[0] - vc[0]), d * (w_[1] - vc[1]), d * (w_[2] - vc[2])
+            tex, tey, tez = gt
         if c.hold_body:
             self._finish_step(dt)
             return
         m = self._mass
         if self.landed:
             # Resting on the gear: lift off only when the thrust (plus any push) exceeds the weight.
-            up = -(R[6] * fx + R[7] * fy + R[8] * fz) - fe[2]
+            up = -(R[6] * fx + R[7] * fy + R[8] * fz) - fez
             if up > m * pl.gravity * 1.001 and self.armed:
                 self.landed = False
             else:
@@ -543,33 +586,49 @@ class Simulator:
                 self._finish_step(dt)
                 return
         # Semi-implicit Euler about the CoM, exponential-map attitude update.
-        ax = (R[0] * fx + R[1] * fy + R[2] * fz + fe[0]) / m
-        ay = (R[3] * fx + R[4] * fy + R[5] * fz + fe[1]) / m
-        az = (R[6] * fx + R[7] * fy + R[8] * fz + fe[2]) / m + pl.gravity
+        ax = (R[0] * fx + R[1] * fy + R[2] * fz + fex) / m
+        ay = (R[3] * fx + R[4] * fy + R[5] * fz + fey) / m
+        az = (R[6] * fx + R[7] * fy + R[8] * fz + fez) / m + pl.gravity
         self._accel_W = (ax, ay, az)  # kinematic acceleration of the CoM
         vx, vy, vz = vc[0] + ax * dt, vc[1] + ay * dt, vc[2] + az * dt
         Jx, Jy, Jz = self._J
         wx, wy, wz = self._w
-        wx2 = wx + dt * (tx + te[0] - (Jz - Jy) * wy * wz) / Jx
-        wy2 = wy + dt * (ty + te[1] - (Jx - Jz) * wz * wx) / Jy
-        wz2 = wz + dt * (tz + te[2] - (Jy - Jx) * wx * wy) / Jz
+        wx2 = wx + dt * (tx + tex - (Jz - Jy) * wy * wz) / Jx
+        wy2 = wy + dt * (ty + tey - (Jx - Jz) * wz * wx) / Jy
+        wz2 = wz + dt * (tz + tez - (Jy - Jx) * wx * wy) / Jz
         pc = self._pc
+        pcz = pc[2] + vz * dt
         self._vc = [vx, vy, vz]
-        self._pc = [pc[0] + vx * dt, pc[1] + vy * dt, pc[2] + vz * dt]
-        self._w = (wx2, wy2, wz2)
-        self._q = _fast.quat_exp_step(q, self._w, dt)
-        # Ground: the gear (below B) stops the descent.
-        com = self._com
-        R2 = _fast.quat_to_mat(self._q)
-        zB = self._pc[2] - (R2[6] * com[0] + R2[7] * com[1] + R2[8] * com[2])
-        if zB >= -c.gear_height_m and vz >= 0.0:
-            if vz < 1.0:  # touch-down: soft enough landings come to rest
-                self.landed = True
-                self._rest_on_ground(_level(self._q))
-            else:  # a crash: bounce with losses
-                self._pc[2] -= zB + c.gear_height_m
-                self._vc = [0.2 * vx, 0.2 * vy, -0.2 * vz]
-        self._finish_step(dt)
+        self._pc = [pc[0] + vx * dt, pc[1] + vy * dt, pcz]
+        w2 = (wx2, wy2, wz2)
+        self._w = w2
+        q2 = _fast.quat_exp_step(q, w2, dt)
+        self._q = q2
+        # Ground: the gear (below B) stops the descent (checked near the floor only).
+        if pcz > -c.gear_height_m - 0.3 and vz >= 0.0:
+            com = self._com
+            qw, qx, qy, qz = q2
+            zB = pcz - (
+                2.0 * (qx * qz - qw * qy) * com[0] + 2.0 * (qy * qz + qw * qx) * com[1] + (1.0 - 2.0 * (qx * qx + qy * qy)) * com[2]
+            )
+            if zB >= -c.gear_height_m:
+                if vz < 1.0:  # touch-down: soft enough landings come to rest
+                    self.landed = True
+                    self._rest_on_ground(_level(q2))
+                else:  # a crash: bounce with losses
+                    self._pc[2] -= zB + c.gear_height_m
+                    self._vc = [0.2 * vx, 0.2 * vy, -0.2 * vz]
+        # _finish_step, inlined for the common case (no surface, armed).
+        thrust = self._thrust_sum
+        if self.armed and thrust > 0.0:
+            self.energy_Wh += self._e_per_step * (thrust * self._inv_weight) ** 1.5
+        if c.surface is not None:
+            self._ft_step(dt)
+        if self._goal_queue or self._arm_moving:
+            self._step_arm(dt)
+        self.t += dt
+        self.k += 1
+        self._history.append((self.t, (tuple(self._pc), tuple(self._vc), q2, w2), self._com))
 
     def _rest_on_ground(self, q: tuple[float, float, float, float]) -> None:
         c = self.config
@@ -582,22 +641,24 @@ class Simulator:
         self._pc = [pB[0] + cW[0], pB[1] + cW[1], -c.gear_height_m + cW[2]]
 
     def _finish_step(self, dt: float) -> None:
-        c = self.config
         thrust = self._thrust_sum
         if self.armed and thrust > 0.0:
             # power_W inlined: hover power scaled by (T / m g)^1.5 (control.battery.power_W)
-            pl = self.plant
-            self.energy_Wh += self._p_hover * (thrust / (pl.mass * pl.gravity)) ** 1.5 * dt / 3600.0
-        if c.surface is not None:
-            # F/T sensor (on the surface): first-order filter of the force on it plus noise.
-            a = dt / (c.ft_tau_s + dt)
-            for i in range(3):
-                meas = -self.contact_W[i] + (self.gauss(0.0, c.ft_noise_N) if c.ft_noise_N > 0 else 0.0)
-                self.ft[i] += a * (meas - self.ft[i])
+            self.energy_Wh += self._e_per_step * (thrust * self._inv_weight) ** 1.5
+        if self.config.surface is not None:
+            self._ft_step(dt)
         self._step_arm(dt)
         self.t += dt
         self.k += 1
         self._history.append((self.t, self._com_state(), self._com))
+
+    def _ft_step(self, dt: float) -> None:
+        c = self.config
+        # F/T sensor (on the surface): first-order filter of the force on it plus noise.
+        a = dt / (c.ft_tau_s + dt)
+        for i in range(3):
+            meas = -self.contact_W[i] + (self.gauss(0.0, c.ft_noise_N) if c.ft_noise_N > 0 else 0.0)
+            self.ft[i] += a * (meas - self.ft[i])
 
     def _step_arm(self, dt: float) -> None:
         pl = self.plant
@@ -627,6 +688,9 @@ class Simulator:
                     moved = True
             if moved:
                 self._fk_dirty = True
+            self._arm_moving = moved
+        else:
+            self._arm_moving = False
 
     @property
     def p_DE_kin(self) -> V3:
@@ -839,9 +903,34 @@ class Simulator:
         load = (f[0] + fl[0], f[1] + fl[1], f[2] + fl[2])
         if load == (0.0, 0.0, 0.0):
             return load
+        parts = self._statics_parts()
+        if parts is None:
+            return (0.0, 0.0, 0.0)
+        At, B = parts
+        y = _solve3(At, load)
+        if y is None:
+            return (0.0, 0.0, 0.0)
+        return (B[0] * y[0], B[1] * y[1], B[2] * y[2])
+
+    def _statics_parts(self) -> tuple[tuple[float, ...], V3] | None:
+        """The arm's statics (tau = B A^-T f) at the present configuration, reused while the angles
+        move less than 1 mrad (the Jacobian changes by ~0.1 % over that: far below the 1 mA current
+        steps the servos report)."""
         th = (self.theta[0], self.theta[1], self.theta[2])
-        tau = torques_for_force_tuple(self.plant.delta, th, self.p_DE_kin, load)
-        return tau if tau is not None else (0.0, 0.0, 0.0)
+        key = self._statics_key
+        if key is not None and abs(th[0] - key[0]) + abs(th[1] - key[1]) + abs(th[2] - key[2]) < 1e-3:
+            return self._statics
+        parts = _closure_parts(self.plant.delta, th, self.p_DE_kin)
+        if parts is None:
+            self._statics_key, self._statics = None, None
+            return None
+        A, B = parts
+        At = (A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8])
+        self._statics_key, self._statics = th, (At, B)
+        return self._statics
+
+    _statics_key: V3 | None = None
+    _statics: tuple[tuple[float, ...], V3] | None = None
 
     def servo_torques(self) -> V3:
         """What the servos report as their load (N m): the true hip torques read as current by the
