@@ -213,11 +213,13 @@ def pose_tuple_i(
     # Bounded errors and references (parameters [control].*_max): a far target is flown at bounded
     # force, and no finite input can overflow into inf/NaN on its way to the actuators.
     ex_W = _clip_norm((p_ref[0] - p[0], p_ref[1] - p[1], p_ref[2] - p[2]), lim_c.position_error_max_m)
-    a_ref = _clip_norm(a_ref, lim_c.accel_ref_max)
+    if a_ref != _ZERO:
+        a_ref = _clip_norm(a_ref, lim_c.accel_ref_max)
     rmax = lim_c.rate_max
     w = (_clip(w[0], rmax), _clip(w[1], rmax), _clip(w[2], rmax))
-    w_ref_W = _clip_norm(w_ref_W, rmax)
-    dw_ref_W = _clip_norm(dw_ref_W, 100.0 * rmax)
+    if w_ref_W != _ZERO or dw_ref_W != _ZERO:
+        w_ref_W = _clip_norm(w_ref_W, rmax)
+        dw_ref_W = _clip_norm(dw_ref_W, 100.0 * rmax)
     # Integral of the error in the heading frame H (world rotated by the reference yaw: forward,
     # right, down), each axis bounded so that |K_i * I| <= limit; applied back in W.
     ki = gains.ki
@@ -244,9 +246,9 @@ def pose_tuple_i(
     else:
         iw0 = iw1 = iw2 = 0.0
     e_p = _fast.mtv(R, ex_W)
-    v_B = _fast.mtv(R, v)
-    vr_B = _fast.mtv(R, v_ref)
-    e_v = _clip_norm((vr_B[0] - v_B[0], vr_B[1] - v_B[1], vr_B[2] - v_B[2]), lim_c.velocity_error_max)
+    e_v = _clip_norm(
+        _fast.mtv(R, (v_ref[0] - v[0], v_ref[1] - v[1], v_ref[2] - v[2])), lim_c.velocity_error_max
+    )
     # - f_g,B + m R_BW a_ref + R_BW f_i  =  R_BW (m a_ref - m g e3 + f_i)
     ff = _fast.mtv(R, (m * a_ref[0] + fi0, m * a_ref[1] + fi1, m * (a_ref[2] - g) + fi2))
     kp, kd = gains.kp, gains.kd
@@ -278,16 +280,20 @@ def pose_tuple_i(
         0.5 * (RdtR[2] - RdtR[6]),
         0.5 * (RdtR[3] - RdtR[1]),
     )
-    # R^T R_d w_d with w_d in the body frame of R_d: w_d,B = R_d^T w_ref_W.
-    wd_Bd = _fast.mtv(Rd, w_ref_W)
-    dwd_Bd = _fast.mtv(Rd, dw_ref_W)
-    wd = _fast.mtv(RdtR, wd_Bd)  # (R_d^T R)^T = R^T R_d
-    dwd = _fast.mtv(RdtR, dwd_Bd)
-    e_w = (w[0] - wd[0], w[1] - wd[1], w[2] - wd[2])
     J = veh.inertia_diag
     Jw = (J[0] * w[0], J[1] * w[1], J[2] * w[2])
     gyro = _fast.cross(w, Jw)
-    wxwd = _fast.cross(w, wd)
+    if w_ref_W == _ZERO and dw_ref_W == _ZERO:  # the common case: no angular reference (hot path)
+        e_w = w
+        wxwd = dwd = _ZERO
+    else:
+        # R^T R_d w_d with w_d in the body frame of R_d: w_d,B = R_d^T w_ref_W.
+        wd_Bd = _fast.mtv(Rd, w_ref_W)
+        dwd_Bd = _fast.mtv(Rd, dw_ref_W)
+        wd = _fast.mtv(RdtR, wd_Bd)  # (R_d^T R)^T = R^T R_d
+        dwd = _fast.mtv(RdtR, dwd_Bd)
+        e_w = (w[0] - wd[0], w[1] - wd[1], w[2] - wd[2])
+        wxwd = _fast.cross(w, wd)
     kR, kw = gains.kR, gains.kw
     # Attitude integral (body frame): a constant unknown torque leaves no steady attitude error.
     kiR = gains.kiR

@@ -20,9 +20,9 @@ from pliant.control.delta import (
     IK_REASONS,
     DeltaGeometry,
     WorkspaceMargins,
+    _closure_parts,
     clamp_tuple,
     fk_tuple,
-    force_from_torques_tuple,
     home_position,
     ik_tuple,
 )
@@ -75,6 +75,8 @@ class ControllerMemory(NamedTuple):
     # previous step (both integrals then hold still: anti-windup).
     integral_R: V3 = (0.0, 0.0, 0.0)
     saturated: bool = False
+    margins_theta: V3 | None = None  # the angles the cached workspace margins were computed at
+    statics: tuple[V3, tuple[tuple[float, ...], V3]] | None = None  # (angles, arm statics A, B)
 
 
 class StepOutput(NamedTuple):
@@ -214,21 +216,54 @@ def control_step(
             th = mem.theta_last if mem.theta_last is not None else ik_tuple(g, *home)[2]
             p_cmd = home
     margins = None
-    if mem.theta_meas_last == inp.theta_meas and mem.p_DE_meas_last is not None:
+    th_m = inp.theta_meas
+    last = mem.theta_meas_last
+    if last == th_m and mem.p_DE_meas_last is not None:
         ok, p_meas, margins = True, mem.p_DE_meas_last, mem.margins_last
     else:
-        ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas, start=mem.p_DE_meas_last)
-        if not ok and mem.p_DE_meas_last is not None:  # a bad warm start must not hide a solution
-            ok, p_meas, _r, _it, _res = fk_tuple(g, inp.theta_meas)
+        ok = False
+        if last is not None and mem.p_DE_meas_last is not None:
+            d = max(abs(th_m[0] - last[0]), abs(th_m[1] - last[1]), abs(th_m[2] - last[2]))
+            if d < 5e-3:
+                # Tracking: one Newton step from the last solution; after a step s the error left is
+                # ~ s^2 / l (l ~ 0.1 m), so a step below 10 um leaves ~1 nm. Otherwise a full solve.
+                ok, p_meas, _r, _it, st = fk_tuple(
+                    g, th_m, tol_m=1e-10, max_iter=1, start=mem.p_DE_meas_last, accept=True
+                )
+                ok = ok and st < 1e-5
+            if ok and mem.margins_theta is not None:
+                # The workspace margins move by less than the angle change: reuse them within 2 mrad
+                # (the caution thresholds are 35 mrad and 3 mm).
+                mt = mem.margins_theta
+                if max(abs(th_m[0] - mt[0]), abs(th_m[1] - mt[1]), abs(th_m[2] - mt[2])) < 2e-3:
+                    margins = mem.margins_last
+        if not ok:
+            ok, p_meas, _r, _it, _res = fk_tuple(g, th_m, start=mem.p_DE_meas_last)
+            if not ok and mem.p_DE_meas_last is not None:  # a bad warm start must not hide a solution
+                ok, p_meas, _r, _it, _res = fk_tuple(g, th_m)
     folding = None
+    statics = mem.statics
     f_used = inp.f_contact_D
     if ok and inp.joint_torque_Nm is not None:
         tau = inp.joint_torque_Nm
         if not all(map(math.isfinite, tau)):
             raise InvalidInputError(f"joint_torque_Nm is not finite: {tau}")
-        f_est = force_from_torques_tuple(g, inp.theta_meas, p_meas, tau)
-        if f_est is not None:
-            f_used = f_est
+        # The statics' Jacobian parts are reused while the angles move less than 5 mrad in all (they
+        # change by ~0.5 % over that, far below the servo current's resolution and noise).
+        st = mem.statics
+        if st is None or sum(abs(a - b) for a, b in zip(inp.theta_meas, st[0], strict=True)) >= 5e-3:
+            parts = _closure_parts(g, inp.theta_meas, p_meas)
+            st = (inp.theta_meas, parts) if parts is not None else None
+        statics = st
+        if st is not None:
+            A, B = st[1]
+            if min(abs(B[0]), abs(B[1]), abs(B[2])) >= 1e-12:
+                s0, s1, s2 = tau[0] / B[0], tau[1] / B[1], tau[2] / B[2]
+                f_used = (
+                    A[0] * s0 + A[3] * s1 + A[6] * s2,
+                    A[1] * s0 + A[4] * s1 + A[7] * s2,
+                    A[2] * s0 + A[5] * s1 + A[8] * s2,
+                )
     if ok:
         folding = assess_tuple(
             p_meas,
@@ -271,6 +306,10 @@ def control_step(
         folding.workspace if folding else None,
         integ_R,
         bool(limited),
+        (mem.margins_theta if (margins is not None and folding is not None) else inp.theta_meas)
+        if ok
+        else None,
+        statics,
     )
 
 

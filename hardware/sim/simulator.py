@@ -257,6 +257,8 @@ class Simulator:
         self._thrust_sum = 0.0
         self._com_kin_key = None
         self._statics_key = None
+        self._slow_count = 0
+        self._voltage = 0.0
         self._tilt_moving = True
         self._tilt_trig = (1.0, 0.0, 1.0, 0.0)
         self._arm_moving = True
@@ -426,8 +428,9 @@ class Simulator:
                 self.wind[i] = a * self.wind[i] + c.gust_m_s * sq * gauss()
                 self.gust_torque[i] = a * self.gust_torque[i] + gt * sq * gauss()
         # Battery sag on thrust: V = V_oc(soc) - R I, thrust scaled by 1 - k (V_start - V).
+        V = self._pack_voltage()
+        self._voltage = V
         if pl.thrust_sag_per_V > 0.0 or pl.internal_resistance_ohm > 0.0:
-            V = self._pack_voltage()
             if self._v_start is None:
                 self._v_start = V
             self._sag = max(0.5, 1.0 - pl.thrust_sag_per_V * (self._v_start - V))
@@ -439,8 +442,14 @@ class Simulator:
             self._ge = 1.0 / (1.0 - x * x)
         else:
             self._ge = 1.0
-        # The arm's moving mass shifts the CoM as the arm moves.
-        if (pl.arm_moving_mass_kg > 0.0 or self.payload_kg > 0.0) and not self.config.hold_body:
+        # The arm's moving mass shifts the CoM as the arm moves (every 10th slow update, 40 ms: the
+        # shift is 2.5 % of the end effector's motion, a fraction of a millimetre).
+        self._slow_count += 1
+        if (
+            (pl.arm_moving_mass_kg > 0.0 or self.payload_kg > 0.0)
+            and not self.config.hold_body
+            and self._slow_count % 10 == 1
+        ):
             kin = self.p_DE_kin
             if kin != self._com_kin_key:
                 # The CoM (integrated) stays where it is and the body's reference point moves: the
@@ -609,7 +618,9 @@ class Simulator:
             com = self._com
             qw, qx, qy, qz = q2
             zB = pcz - (
-                2.0 * (qx * qz - qw * qy) * com[0] + 2.0 * (qy * qz + qw * qx) * com[1] + (1.0 - 2.0 * (qx * qx + qy * qy)) * com[2]
+                2.0 * (qx * qz - qw * qy) * com[0]
+                + 2.0 * (qy * qz + qw * qx) * com[1]
+                + (1.0 - 2.0 * (qx * qx + qy * qy)) * com[2]
             )
             if zB >= -c.gear_height_m:
                 if vz < 1.0:  # touch-down: soft enough landings come to rest
@@ -914,11 +925,11 @@ class Simulator:
 
     def _statics_parts(self) -> tuple[tuple[float, ...], V3] | None:
         """The arm's statics (tau = B A^-T f) at the present configuration, reused while the angles
-        move less than 1 mrad (the Jacobian changes by ~0.1 % over that: far below the 1 mA current
-        steps the servos report)."""
+        move less than 10 mrad in all (the Jacobian changes by ~1 % over that: with the moving
+        parts' 0.5 N weight, below the 1 mA current steps the servos report)."""
         th = (self.theta[0], self.theta[1], self.theta[2])
         key = self._statics_key
-        if key is not None and abs(th[0] - key[0]) + abs(th[1] - key[1]) + abs(th[2] - key[2]) < 1e-3:
+        if key is not None and abs(th[0] - key[0]) + abs(th[1] - key[1]) + abs(th[2] - key[2]) < 1e-2:
             return self._statics
         parts = _closure_parts(self.plant.delta, th, self.p_DE_kin)
         if parts is None:
@@ -981,7 +992,7 @@ class Simulator:
     def battery_voltage(self) -> float:
         """Pack voltage: linear 4.2 V -> 3.5 V per cell over the usable energy, less the sag under
         load through the plant's internal resistance."""
-        return self._pack_voltage()
+        return self._voltage
 
     def truth(self) -> SimTruth:
         p, vel, q, w = self.state

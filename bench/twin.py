@@ -1,0 +1,142 @@
+"""Issue 13 figures: the compensation experiment's real-time factor, this tree against the tree
+before the plant of its own (side by side, alternating, in one run), and ``--runs`` throughput
+against single runs on this machine's cores."""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The last commit before issue 13 ("today" in the issue): the baseline of the side-by-side figure.
+BASELINE_COMMIT = "035c8e9"
+
+_SNIPPET = """
+import sys, time
+from pliant.control.params import default_params
+P = default_params()
+dur = float(sys.argv[1])
+try:
+    from pliant.server.experiments.compensation import compensation_samples
+    from pliant.server.experiments.common import plant_for
+    s = compensation_samples(P, 0, 1.0, dur, plant=plant_for(P, 0))
+    print(s["real_time_factor"])
+except ImportError:  # the baseline tree
+    from pliant.server.experiments.compensation import compensation
+    res, fig = compensation(P, 0, 1.0, dur)
+    print(res["real_time_factor"])
+"""
+
+
+def _tree_of(commit: str, dest: Path) -> Path:
+    """The repository at ``commit`` laid out as the installed package (as `make typecheck-tree`)."""
+    src = dest / "src"
+    src.mkdir(parents=True)
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", commit], check=True, capture_output=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+    pkg = dest / "tree" / "pliant"
+    pkg.mkdir(parents=True)
+    for f in ("__init__.py", "py.typed"):
+        (pkg / f).write_bytes((src / "pliant" / f).read_bytes())
+    for d in ("control", "hardware", "server", "web"):
+        (pkg / d).symlink_to(src / d)
+    return dest / "tree"
+
+
+def _rtf(pythonpath: str | None, duration: float) -> float:
+    env = dict(os.environ)
+    flags = []
+    if pythonpath is not None:
+        # Without site (-S) the editable install's finder is not installed: the baseline tree is
+        # found first, the venv's packages after it.
+        env["PYTHONPATH"] = f"{pythonpath}{os.pathsep}{_site()}"
+        flags = ["-S"]
+    snippet = _SNIPPET
+    if pythonpath is not None:
+        snippet += f"\nimport pliant\nassert pliant.__file__.startswith({pythonpath!r})\n"
+    out = subprocess.run(
+        [sys.executable, *flags, "-c", snippet, str(duration)],
+        check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tempfile.gettempdir(),  # not the repository: its pliant/ folder would shadow the tree
+    ).stdout
+    return float(out.strip().splitlines()[-1])
+
+
+def bench_twin(quick: bool) -> list[tuple[str, str, str, str]]:
+    rows = []
+    dur = 8.0 if quick else 30.0
+    reps = 2 if quick else 3
+    with tempfile.TemporaryDirectory() as tmp:
+        base = _tree_of(BASELINE_COMMIT, Path(tmp))
+        new_r, base_r = [], []
+        for _ in range(reps):  # alternate, so both see the same machine
+            new_r.append(_rtf(None, dur))
+            base_r.append(_rtf(str(base), dur))
+    mn, mb = statistics.median(new_r), statistics.median(base_r)
+    rows.append(
+        (
+            f"compensation experiment, one run, real-time factor (this tree; sampled plant, {dur:.0f} s phases)",
+            f"{mn:.1f}×",
+            f"{min(new_r):.1f}× (worst of {reps})",
+            "target ≥ 40×",
+        )
+    )
+    rows.append(
+        (
+            f"compensation experiment, one run, real-time factor (before issue 13, {BASELINE_COMMIT}, same run)",
+            f"{mb:.1f}×",
+            f"{min(base_r):.1f}× (worst of {reps})",
+            f"ratio new/old {mn / mb:.2f}×",
+        )
+    )
+    rows.extend(bench_runs(quick))
+    return rows
+
+
+def bench_runs(quick: bool) -> list[tuple[str, str, str, str]]:
+    """--runs throughput (runs per second with one worker per core) against single runs in a row."""
+    import argparse
+
+    from pliant.control.params import default_params
+    from pliant.server.experiments import experiment_options
+    from pliant.server.experiments.runs import run_batch
+
+    P = default_params()
+    n = 4 if quick else 6
+    opts = experiment_options("hover-payload")
+    opts.update(attach=1.0)
+    ratios, singles, batches = [], [], []
+    for _ in range(1 if quick else 3):
+        t0 = time.perf_counter()
+        run_batch("hover-payload", P, argparse.Namespace(**{**opts, "runs": n, "jobs": 1}))
+        t_single = (time.perf_counter() - t0) / n
+        t0 = time.perf_counter()
+        run_batch("hover-payload", P, argparse.Namespace(**{**opts, "runs": n, "jobs": os.cpu_count() or 1}))
+        t_batch = (time.perf_counter() - t0) / n
+        singles.append(t_single)
+        batches.append(t_batch)
+        ratios.append(t_single / t_batch)
+    return [
+        (
+            f"`--runs {n}` throughput, {os.cpu_count()} worker processes vs 1 (hover-payload, 16 s runs)",
+            f"{statistics.median(ratios):.2f}×",
+            f"{min(ratios):.2f}× (worst of {len(ratios)})",
+            f"target ≥ 1.8×; {statistics.median(singles):.2f} s vs {statistics.median(batches):.2f} s per run",
+        )
+    ]
+
+
+def _site() -> str:
+    import sysconfig
+
+    return sysconfig.get_paths()["purelib"]
