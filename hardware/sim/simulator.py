@@ -530,41 +530,7 @@ class Simulator:
         T3 = kf[3] * o3 * o3 * gain
         T5 = kf[4] * o4 * abs(o4) * gain
         self._thrust_sum = T0 + T1 + T2 + T3 + abs(T5)
-        # Body force and torque about the CoM from the geometry: group 12 (rotors 1, 2; alpha1),
-        # group 34 (rotors 3, 4; alpha0), then the tail.
-        sk = self._spin_km
-        (_, A, B, C, mA, mB, mC), (_, A2, B2, C2, mA2, mB2, mC2) = self._grp_m
-        ca, sa = trig[2], trig[3]
-        n0 = A[0] + B[0] * ca + C[0] * sa
-        n1 = A[1] + B[1] * ca + C[1] * sa
-        n2 = A[2] + B[2] * ca + C[2] * sa
-        Tg = T0 + T1
-        D = sk[0] * T0 + sk[1] * T1
-        fx = Tg * n0
-        fy = Tg * n1
-        fz = Tg * n2
-        tx = Tg * (mA[0] + mB[0] * ca + mC[0] * sa) - D * n0
-        ty = Tg * (mA[1] + mB[1] * ca + mC[1] * sa) - D * n1
-        tz = Tg * (mA[2] + mB[2] * ca + mC[2] * sa) - D * n2
-        ca, sa = trig[0], trig[1]
-        n0 = A2[0] + B2[0] * ca + C2[0] * sa
-        n1 = A2[1] + B2[1] * ca + C2[1] * sa
-        n2 = A2[2] + B2[2] * ca + C2[2] * sa
-        Tg = T2 + T3
-        D = sk[2] * T2 + sk[3] * T3
-        fx += Tg * n0
-        fy += Tg * n1
-        fz += Tg * n2
-        tx += Tg * (mA2[0] + mB2[0] * ca + mC2[0] * sa) - D * n0
-        ty += Tg * (mA2[1] + mB2[1] * ca + mC2[1] * sa) - D * n1
-        tz += Tg * (mA2[2] + mB2[2] * ca + mC2[2] * sa) - D * n2
-        n5, m5 = self._tail
-        fx += T5 * n5[0]
-        fy += T5 * n5[1]
-        fz += T5 * n5[2]
-        tx += T5 * m5[0]
-        ty += T5 * m5[1]
-        tz += T5 * m5[2]
+        fx, fy, fz, tx, ty, tz = self._wrench(T0, T1, T2, T3, T5, trig)
         q = self._q
         R = _fast.quat_to_mat(q)
         vc = self._vc
@@ -639,7 +605,61 @@ class Simulator:
             self._step_arm(dt)
         self.t += dt
         self.k += 1
-        self._history.append((self.t, (tuple(self._pc), tuple(self._vc), q2, w2), self._com))
+        # The lists are replaced (not mutated) every step, so the history may keep them as they are.
+        self._history.append((self.t, (self._pc, self._vc, q2, w2), self._com))  # type: ignore[arg-type]
+
+    def _wrench(
+        self, T0: float, T1: float, T2: float, T3: float, T5: float, trig: tuple[float, float, float, float]
+    ) -> tuple[float, float, float, float, float, float]:
+        """Body force and torque about the CoM (B axes) of the rotor thrusts ``T0..T3, T5`` at the
+        groups' true tilts (``trig``: cos, sin of alpha0 then alpha1), from the plant's geometry:
+        group 12 (rotors 1, 2) turns with alpha1 about its own axis, group 34 (rotors 3, 4) with
+        alpha0, the tail pushes along its axis; each rotor adds its drag torque ``-spin k_m T n``."""
+        sk = self._spin_km
+        (_, A, B, C, mA, mB, mC), (_, A2, B2, C2, mA2, mB2, mC2) = self._grp_m
+        ca, sa = trig[2], trig[3]
+        n0 = A[0] + B[0] * ca + C[0] * sa
+        n1 = A[1] + B[1] * ca + C[1] * sa
+        n2 = A[2] + B[2] * ca + C[2] * sa
+        Tg = T0 + T1
+        D = sk[0] * T0 + sk[1] * T1
+        fx = Tg * n0
+        fy = Tg * n1
+        fz = Tg * n2
+        tx = Tg * (mA[0] + mB[0] * ca + mC[0] * sa) - D * n0
+        ty = Tg * (mA[1] + mB[1] * ca + mC[1] * sa) - D * n1
+        tz = Tg * (mA[2] + mB[2] * ca + mC[2] * sa) - D * n2
+        ca, sa = trig[0], trig[1]
+        n0 = A2[0] + B2[0] * ca + C2[0] * sa
+        n1 = A2[1] + B2[1] * ca + C2[1] * sa
+        n2 = A2[2] + B2[2] * ca + C2[2] * sa
+        Tg = T2 + T3
+        D = sk[2] * T2 + sk[3] * T3
+        fx += Tg * n0
+        fy += Tg * n1
+        fz += Tg * n2
+        tx += Tg * (mA2[0] + mB2[0] * ca + mC2[0] * sa) - D * n0
+        ty += Tg * (mA2[1] + mB2[1] * ca + mC2[1] * sa) - D * n1
+        tz += Tg * (mA2[2] + mB2[2] * ca + mC2[2] * sa) - D * n2
+        n5, m5 = self._tail
+        return (
+            fx + T5 * n5[0],
+            fy + T5 * n5[1],
+            fz + T5 * n5[2],
+            tx + T5 * m5[0],
+            ty + T5 * m5[1],
+            tz + T5 * m5[2],
+        )
+
+    def body_wrench(self, thrusts_N: tuple[float, ...], alpha_true: tuple[float, float]) -> tuple[V3, V3]:
+        """(force, torque about the CoM) in B for rotor thrusts (5,) N and the groups' true tilts
+        (alpha0, alpha1) rad: the plant's forward map, for tests and diagnostics."""
+        a0, a1 = alpha_true
+        T = thrusts_N
+        w = self._wrench(
+            T[0], T[1], T[2], T[3], T[4], (math.cos(a0), math.sin(a0), math.cos(a1), math.sin(a1))
+        )
+        return (w[0], w[1], w[2]), (w[3], w[4], w[5])
 
     def _rest_on_ground(self, q: tuple[float, float, float, float]) -> None:
         c = self.config
