@@ -120,9 +120,9 @@ def _comp_opts(ap: argparse.ArgumentParser) -> None:
         "--gust-levels",
         type=float,
         nargs="*",
-        default=[0.25, 0.5, 2.0],
+        default=[0.25, 0.5, 1.0, 2.0],
         metavar="M_S",
-        help="also run these gust levels (20 s phases, first seed only; default 0.25 0.5 2)",
+        help="also run these gust levels (20 s phases, first seed only; default 0.25 0.5 1 2)",
     )
 
 

@@ -108,3 +108,39 @@ def test_experiment_cli_rejects_a_bad_parameter_file(tmp_path):
         text=True,
     )
     assert out.returncode == 2 and "missing" in out.stderr
+
+
+def test_experiment_compensation_runs_report_the_distribution():
+    from pliant.server.experiments import run
+
+    res = run("compensation", runs=2, duration=4.0, gust_levels=[], seed=0)
+    assert res["runs"] == 2 and res["seeds"] == [0, 1]
+    for k in ("fixed_median_m", "compensated_median_m", "fixed_iqr_m", "compensated_iqr_m"):
+        assert 0.0 < res[k] < 0.2, k
+    assert res["compensated_median_m"] < res["fixed_median_m"]
+    m = res["metrics"]["median_error_compensated_m"]
+    assert m["n"] == 2 and m["worst"] == max(m["values"])
+    assert res["paper_way_compensated_median_m"] > 0.0  # the estimate + FK view beside the truth
+
+
+def test_experiment_hover_payload_cli_writes_the_acceptance_number(tmp_path):
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pliant.server.cli",
+            "experiment",
+            "hover-payload",
+            "--seed",
+            "2",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    res = json.loads((tmp_path / "hover-payload.json").read_text())
+    assert res["experiment"] == "hover-payload" and res["seed"] == 2
+    assert res["error_after_10s_m"] < 0.02  # issue 13's acceptance (a plant drawn with seed 2)
+    assert (tmp_path / "hover-payload.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
