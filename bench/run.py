@@ -283,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     ap.add_argument("--write", action="store_true", help="record the table in docs/benchmarks.md")
+    ap.add_argument("--only", choices=["twin"], help="run one section only (no --write)")
     args = ap.parse_args(argv)
     header = (
         f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {platform.machine()}, "
@@ -292,10 +293,20 @@ def main(argv: list[str] | None = None) -> int:
     from bench.drivers import bench_drivers
     from bench.load import bench_load
     from bench.server import bench_server
+    from bench.twin import bench_twin
 
+    if args.only == "twin":
+        from bench.twin import bench_twin as _bt
+
+        print(header + "\n\n### Digital twin\n\n" + table(_bt(args.quick)))
+        return 0
     sections = [
         ("Control core", bench_control(args.quick)),
         ("Simulator", bench_sim(args.quick)),
+        (
+            "Digital twin (issue 13: the plant of its own, side by side with the tree before it)",
+            bench_twin(args.quick),
+        ),
         ("Server (real uvicorn on loopback, real websocket clients)", bench_server(args.quick)),
         (
             "Drivers (peers in their own processes: servo emulator on a pty, SITL autopilot on UDP)",

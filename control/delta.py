@@ -462,7 +462,7 @@ def fk_tuple(
         # so a step below sqrt(tol * l) already leaves less than tol.
         if step < tol_m or step * step < tol_m * 0.01:
             return True, (x, y, z), "", it, step
-    if step < 1e-9:
+    if step < 1e-9 or accept:  # ``accept``: the caller tracks a moving solution one step at a time
         return True, (x, y, z), "", max_iter, step
     return (
         False,

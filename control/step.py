@@ -224,18 +224,19 @@ def control_step(
         ok = False
         if last is not None and mem.p_DE_meas_last is not None:
             d = max(abs(th_m[0] - last[0]), abs(th_m[1] - last[1]), abs(th_m[2] - last[2]))
-            if d < 5e-3:
+            if d < 2e-2:
                 # Tracking: one Newton step from the last solution; after a step s the error left is
-                # ~ s^2 / l (l ~ 0.1 m), so a step below 10 um leaves ~1 nm. Otherwise a full solve.
+                # ~ s^2 / (2 l) (l ~ 0.1 m), so a step below 1 mm leaves < 5 um (the servo's tick is
+                # 0.1 mm at the end effector). Otherwise a full solve.
                 ok, p_meas, _r, _it, st = fk_tuple(
                     g, th_m, tol_m=1e-10, max_iter=1, start=mem.p_DE_meas_last, accept=True
                 )
-                ok = ok and st < 1e-5
+                ok = ok and st < 1e-3
             if ok and mem.margins_theta is not None:
-                # The workspace margins move by less than the angle change: reuse them within 2 mrad
-                # (the caution thresholds are 35 mrad and 3 mm).
+                # The workspace margins move by less than the angle change: reuse them within 5 mrad
+                # (0.35 mm at the knee; the caution thresholds are 35 mrad and 3 mm).
                 mt = mem.margins_theta
-                if max(abs(th_m[0] - mt[0]), abs(th_m[1] - mt[1]), abs(th_m[2] - mt[2])) < 2e-3:
+                if max(abs(th_m[0] - mt[0]), abs(th_m[1] - mt[1]), abs(th_m[2] - mt[2])) < 5e-3:
                     margins = mem.margins_last
         if not ok:
             ok, p_meas, _r, _it, _res = fk_tuple(g, th_m, start=mem.p_DE_meas_last)

@@ -23,7 +23,13 @@ def thrust(params: Params, seed: int = 0, plant: Plant | None = None) -> tuple[d
     read from the plant's rotors (their own k_f) once their speeds have settled, against the model's
     maximum."""
     v = params.vehicle
-    rig = make_rig(params, SimConfig(seed=seed, start_hovering=False, hold_body=True), Targets(), plant)
+    # On a stand 1 m above the floor: out of ground effect, as a thrust stand measures.
+    rig = make_rig(
+        params,
+        SimConfig(seed=seed, start_p_WB=(0.0, 0.0, -1.0), start_hovering=True, hold_body=True),
+        Targets(),
+        plant,
+    )
     sim = rig.sim
     sim.set_armed(True)
     speeds, thrusts = [], []

@@ -86,6 +86,7 @@ def test_experiment_cli_writes_json_and_png(tmp_path):
             str(tmp_path),
             "--seed",
             "3",
+            "--nominal",  # the controller's own model: the paper's numbers exactly
         ],
         capture_output=True,
         text=True,
