@@ -28,7 +28,6 @@ The result says which stages were limited and carries the wrench actually produc
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
@@ -89,9 +88,20 @@ class _Limits:
         self.ca = 0.0 if abs(ca) < 1e-12 else ca  # cos(pi/2) is 6e-17 in floats, not 0
 
 
-@functools.lru_cache(maxsize=32)
+_LIMITS: dict[int, tuple[VehicleParams, _Limits]] = {}
+
+
 def _limits(v: VehicleParams) -> _Limits:
-    return _Limits(v)
+    """The limits of ``v``, cached by identity (hashing the frozen dataclass costs more than the
+    allocation's arithmetic); the entry keeps ``v`` alive, so its id cannot be reused."""
+    c = _LIMITS.get(id(v))
+    if c is not None and c[0] is v:
+        return c[1]
+    if len(_LIMITS) > 64:
+        _LIMITS.clear()
+    lim = _Limits(v)
+    _LIMITS[id(v)] = (v, lim)
+    return lim
 
 
 def _feasible(u: Wrench5, lim: _Limits, eps: float = 1e-9) -> bool:

@@ -249,10 +249,14 @@ def control_step(
         tau = inp.joint_torque_Nm
         if not all(map(math.isfinite, tau)):
             raise InvalidInputError(f"joint_torque_Nm is not finite: {tau}")
-        # The statics' Jacobian parts are reused while the angles move less than 5 mrad in all (they
-        # change by ~0.5 % over that, far below the servo current's resolution and noise).
+        # The statics' Jacobian parts are reused while the angles move less than 15 mrad in all
+        # (they change by ~1.5 % over that: below the servo current's 1 mA steps and noise).
         st = mem.statics
-        if st is None or sum(abs(a - b) for a, b in zip(inp.theta_meas, st[0], strict=True)) >= 5e-3:
+        th_s = inp.theta_meas
+        if (
+            st is None
+            or abs(th_s[0] - st[0][0]) + abs(th_s[1] - st[0][1]) + abs(th_s[2] - st[0][2]) >= 1.5e-2
+        ):
             parts = _closure_parts(g, inp.theta_meas, p_meas)
             st = (inp.theta_meas, parts) if parts is not None else None
         statics = st

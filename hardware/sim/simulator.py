@@ -257,6 +257,7 @@ class Simulator:
         self._thrust_sum = 0.0
         self._com_kin_key = None
         self._statics_key = None
+        self._tau_free = None
         self._slow_count = 0
         self._voltage = 0.0
         self._tilt_moving = True
@@ -887,14 +888,18 @@ class Simulator:
                 self._est_t = t
                 return self._est_last
         _, s, com = self._history[0]
-        p, vel, q, w = _b_state(s, com)
+        p, vel, q, w = s
+        R = None
+        if com != (0.0, 0.0, 0.0):  # the reference point B, not the CoM (see _b_state)
+            R = _fast.quat_to_mat(q)
+            cW = _fast.mv(R, com)
+            wc = _fast.mv(R, _fast.cross(w, com))
+            p = (p[0] - cW[0], p[1] - cW[1], p[2] - cW[2])
+            vel = (vel[0] - wc[0], vel[1] - wc[1], vel[2] - wc[2])
         b = pl.mocap_position_bias_m
         if b != (0.0, 0.0, 0.0):
-            bW = _fast.mv(_fast.quat_to_mat(q), b)
+            bW = _fast.mv(R or _fast.quat_to_mat(q), b)
             p = (p[0] + bW[0], p[1] + bW[1], p[2] + bW[2])
-        ab = pl.mocap_attitude_bias_rad
-        if ab != (0.0, 0.0, 0.0):
-            q = _fast.quat_exp_step(q, ab, 1.0)
         pn, an, vn, wn = (
             pl.mocap_pos_noise_m,
             pl.mocap_att_noise_rad,
@@ -905,8 +910,13 @@ class Simulator:
             p = (p[0] + g(0.0, pn), p[1] + g(0.0, pn), p[2] + g(0.0, pn))
         if vn > 0.0:
             vel = (vel[0] + g(0.0, vn), vel[1] + g(0.0, vn), vel[2] + g(0.0, vn))
+        # Attitude bias and noise as one small body-frame rotation (they commute to second order:
+        # the error is |bias| |noise| ~ 1e-5 rad).
+        ab = pl.mocap_attitude_bias_rad
         if an > 0.0:
-            q = _fast.quat_exp_step(q, (g(0.0, an), g(0.0, an), g(0.0, an)), 1.0)
+            ab = (ab[0] + g(0.0, an), ab[1] + g(0.0, an), ab[2] + g(0.0, an))
+        if ab != (0.0, 0.0, 0.0):
+            q = _fast.quat_exp_step(q, ab, 1.0)
         if wn > 0.0:
             w = (w[0] + g(0.0, wn), w[1] + g(0.0, wn), w[2] + g(0.0, wn))
         est = (p, vel, q, w)
@@ -928,6 +938,11 @@ class Simulator:
         """Hip torques (N m) holding the plate's true load: contact, the moving mass and a payload."""
         if self.folded:
             return (0.0, 0.0, 0.0)
+        free = self.contact_N == 0.0 and self.payload_kg == 0.0
+        if free and self._tau_free is not None and self.t - self._tau_free[0] < 0.02:
+            # In free flight the arm carries only its moving parts' weight: its torques change by
+            # well under the 1 mA current step over 20 ms, so they are refreshed at 50 Hz.
+            return self._tau_free[1]
         R = _fast.quat_to_mat(self._q)
         fl = self._free_load_D(R)
         f = self.contact_D
@@ -941,7 +956,11 @@ class Simulator:
         y = _solve3(At, load)
         if y is None:
             return (0.0, 0.0, 0.0)
-        return (B[0] * y[0], B[1] * y[1], B[2] * y[2])
+        tau = (B[0] * y[0], B[1] * y[1], B[2] * y[2])
+        self._tau_free = (self.t, tau) if free else None
+        return tau
+
+    _tau_free: tuple[float, V3] | None = None
 
     def _statics_parts(self) -> tuple[tuple[float, ...], V3] | None:
         """The arm's statics (tau = B A^-T f) at the present configuration, reused while the angles
