@@ -251,17 +251,17 @@ def control_step(
             raise InvalidInputError(f"joint_torque_Nm is not finite: {tau}")
         # The statics' Jacobian parts are reused while the angles move less than 15 mrad in all
         # (they change by ~1.5 % over that: below the servo current's 1 mA steps and noise).
-        st = mem.statics
+        sp = mem.statics
         th_s = inp.theta_meas
         if (
-            st is None
-            or abs(th_s[0] - st[0][0]) + abs(th_s[1] - st[0][1]) + abs(th_s[2] - st[0][2]) >= 1.5e-2
+            sp is None
+            or abs(th_s[0] - sp[0][0]) + abs(th_s[1] - sp[0][1]) + abs(th_s[2] - sp[0][2]) >= 1.5e-2
         ):
             parts = _closure_parts(g, inp.theta_meas, p_meas)
-            st = (inp.theta_meas, parts) if parts is not None else None
-        statics = st
-        if st is not None:
-            A, B = st[1]
+            sp = (inp.theta_meas, parts) if parts is not None else None
+        statics = sp
+        if sp is not None:
+            A, B = sp[1]
             if min(abs(B[0]), abs(B[1]), abs(B[2])) >= 1e-12:
                 s0, s1, s2 = tau[0] / B[0], tau[1] / B[1], tau[2] / B[2]
                 f_used = (

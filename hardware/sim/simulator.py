@@ -771,7 +771,7 @@ class Simulator:
             return (0.0, 0.0, 0.0)
         a = self._accel_W
         gW = (-m * a[0], -m * a[1], m * (pl.gravity - a[2]))
-        return _fast.mtv(pl.R_BD, _fast.mtv(R, gW))  # type: ignore[arg-type]
+        return _fast.mtv(pl.R_BD, _fast.mtv(R, gW))
 
     def _contact(self, R: _fast.Mat3, fe: list[float], te: list[float]) -> None:
         c = self.config

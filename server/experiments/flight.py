@@ -239,7 +239,7 @@ def hover_payload(
     after = t >= 10.0
     win = (t >= 10.0) & (t <= 11.0)
     out_of_2cm = t[(t > 0) & (pos >= 0.02)]
-    res = {
+    res: dict[str, Any] = {
         "payload_kg": payload_kg,
         "attach_s": attach_s,
         # The largest body position error in the second after 10 s (truth, m).
