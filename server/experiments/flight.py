@@ -244,6 +244,7 @@ def hover_payload(
         "attach_s": attach_s,
         # The largest body position error in the second after 10 s (truth, m).
         "error_after_10s_m": float(pos[win].max()) if win.any() else math.nan,
+        "error_after_10s_definition": "max of the true body position error over 10-11 s after attaching",
         "error_max_after_10s_m": float(pos[after].max()) if after.any() else math.nan,
         "attitude_error_after_10s_deg": float(att[win].max()) if win.any() else math.nan,
         "ee_error_after_10s_m": float(ee[win].max()) if win.any() else math.nan,

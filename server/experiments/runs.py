@@ -46,8 +46,14 @@ def _gust_job(job: tuple[Params, int, float, float, bool, Any]) -> dict[str, Any
 
 
 def _context() -> Any:
-    # fork: the workers start at once with everything imported (no re-import per worker).
-    return mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    # fork: the workers start at once with everything imported (no re-import per worker). A process
+    # that runs other threads (a server, a test session's leftovers) may hold a lock at the fork and
+    # deadlock the child: then the workers are spawned afresh.
+    import threading
+
+    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
 
 
 def stats(values: list[Any], worse: str, seeds: list[int]) -> dict[str, Any]:
