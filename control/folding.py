@@ -70,8 +70,11 @@ class FoldingStatus(NamedTuple):
 
 
 def fold_forces(h: float, p: FoldingParams) -> tuple[float, float]:
-    """(F_knee, F_ankle) in N at normalised height ``h`` (clamped to [0, 1])."""
-    h = min(max(h, 0.0), 1.0)
+    """(F_knee, F_ankle) in N at normalised height ``h`` (below 0 taken as 0). Beyond full extension
+    (h > 1, past the characterised range) the knee law is extrapolated, not clamped: the legs only
+    straighten further there and the simulated creases (hardware/sim/creases.py) fold earlier, 3.6 N
+    at 197.5 mm against 4 N at 195 mm; a clamp let the monitor believe 4 N."""
+    h = max(h, 0.0)
     fk = p.knee_force_extended_N * max(h, p.h_floor) ** (-p.knee_exponent)
     fa = p.ankle_force_retracted_N * max(1.0 - h, p.h_floor) ** (-p.ankle_exponent)
     return fk, fa
