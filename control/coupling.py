@@ -109,4 +109,17 @@ def end_effector_W(
 ) -> NDArray[np.float64]:
     """World position of the end effector, ``p_WB + R_WB (p_BD + R_BD p_DE)``, shape (3,)."""
     R = rotation(R_WB, "R_WB")
-    return vec(p_WB, 3, "p_WB") + R @ (vec(p_BD, 3, "p_BD") + rotation(R_BD, "R_BD") @ vec(p_DE, 3, "p_DE"))
+    p = end_effector_tuple(
+        tuple(vec(p_WB, 3, "p_WB").tolist()),
+        tuple(R.reshape(9).tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_BD, 3, "p_BD").tolist()),
+        tuple(rotation(R_BD, "R_BD").reshape(9).tolist()),  # type: ignore[arg-type]
+        tuple(vec(p_DE, 3, "p_DE").tolist()),
+    )
+    return np.array(p)
+
+
+def end_effector_tuple(p_WB: V3, R_WB: _fast.Mat3, p_BD: V3, R_BD: _fast.Mat3, p_DE: V3) -> V3:
+    """Plain-float :func:`end_effector_W` (rotations row-major, 9 floats): the one place the
+    formula is written (the server's snapshots, the experiments, the simulator's plant)."""
+    return _fast.add(p_WB, _fast.mv(R_WB, _fast.add(p_BD, _fast.mv(R_BD, p_DE))))

@@ -12,7 +12,12 @@ class InvalidInputError(PliantError, ValueError):
 
 
 class ParamsError(PliantError, ValueError):
-    """A parameter file is missing a key, has a non-finite or an out-of-range value."""
+    """A parameter file is missing a key, has a non-finite or an out-of-range value. ``errors``
+    lists every problem found (the message joins them)."""
+
+    def __init__(self, message: str, errors: list[str] | None = None) -> None:
+        super().__init__(message)
+        self.errors = errors or [message]
 
 
 class OutOfRangeError(PliantError, ValueError):

@@ -314,14 +314,14 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
     """Validate a parsed parameter document and build :class:`Params`."""
     sources: dict[str, str] = {}
     vals: dict[str, dict[str, Any]] = {}
+    errors: list[str] = []  # every key's problem, not only the first
     for section, fields in SCHEMA.items():
         sec = doc.get(section)
         if not isinstance(sec, dict):
-            raise ParamsError(f"{path}: missing section [{section}]")
+            errors.append(f"missing section [{section}]")
+            continue
         known = {f[0] for f in fields}
-        unknown = sorted(set(sec) - known)
-        if unknown:
-            raise ParamsError(f"{path}: unknown key {section}.{unknown[0]}")
+        errors += [f"unknown key {section}.{k}" for k in sorted(set(sec) - known)]
         vals[section] = {}
         for key, kind, lo, hi in fields:
             where = f"{section}.{key}"
@@ -329,16 +329,22 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
                 if where in OPTIONAL_KEYS:
                     sources[where] = "default: not in the file"
                     continue
-                raise ParamsError(f"{path}: missing key {where}")
+                errors.append(f"missing key {where}")
+                continue
             try:
                 raw, src = _value_and_source(sec[key])
             except KeyError:
-                raise ParamsError(f"{path}: {where} is a table without 'value'") from None
-            vals[section][key] = _check(where, kind, lo, hi, raw)
+                errors.append(f"{where} is a table without 'value'")
+                continue
+            try:
+                vals[section][key] = _check(where, kind, lo, hi, raw)
+            except ParamsError as exc:
+                errors.append(str(exc))
+                continue
             sources[where] = src
-    unknown_sections = sorted(set(doc) - set(SCHEMA))
-    if unknown_sections:
-        raise ParamsError(f"{path}: unknown section [{unknown_sections[0]}]")
+    errors += [f"unknown section [{s}]" for s in sorted(set(doc) - set(SCHEMA))]
+    if errors:
+        raise ParamsError(f"{path}: " + "; ".join(errors), errors=[f"{path}: {e}" for e in errors])
 
     v = vals["vehicle"]
     vehicle = VehicleParams(

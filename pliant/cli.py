@@ -18,10 +18,15 @@ def _cmd_params(args: argparse.Namespace) -> int:
     if args.action == "default":
         sys.stdout.write(default_params_text())
         return 0
+    if args.action == "check" and not args.file:
+        print("error: give the file to check: pliant params check FILE (`pliant params show` summarises the "
+              "shipped defaults)", file=sys.stderr)  # fmt: skip
+        return 2
     try:
         p = load_params(args.file) if args.file else default_params()
     except ParamsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        for e in exc.errors:  # every problem, one per line
+            print(f"error: {e}", file=sys.stderr)
         return 2
     v = p.vehicle
     lo, hi = on_axis_height_range(p.delta)

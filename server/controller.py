@@ -128,7 +128,7 @@ class Controller:
         self.kill_switch = KillSwitch(flight)
         from pliant.control.delta import home_position
 
-        self._home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
+        self._home: V3 = tuple(home_position(params.delta).tolist())
         self.landings = 0  # completed landings (each resets the references, see tick)
 
     @property

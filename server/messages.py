@@ -39,38 +39,38 @@ class Message(msgspec.Struct, frozen=True, tag=True, tag_field="kind", kw_only=T
 # --- front -> core ----------------------------------------------------------------------------
 
 
-class Hello(Message, kw_only=True):
+class Hello(Message, frozen=True, kw_only=True):
     """The front's first message: who it is."""
 
     pid: int
     version: str
 
 
-class Ready(Message, kw_only=True):
+class Ready(Message, frozen=True, kw_only=True):
     """The front serves: its HTTP server accepts connections."""
 
     pid: int
 
 
-class Beat(Message, kw_only=True):
+class Beat(Message, frozen=True, kw_only=True):
     """The front's heartbeat, sent from its event loop: it proves the front is responsive."""
 
     t: float
 
 
-class Notice(Message, kw_only=True):
+class Notice(Message, frozen=True, kw_only=True):
     """A line from the front for the operators' warnings and the flight record (missions)."""
 
     text: str
 
 
-class MissionUpdate(Message, kw_only=True):
+class MissionUpdate(Message, frozen=True, kw_only=True):
     """The running mission as the front's mission runner sees it (latest wins; recorded on change)."""
 
     mission: MissionView | None
 
 
-class Command(Message, kw_only=True):
+class Command(Message, frozen=True, kw_only=True):
     """Base of every command. ``session`` 0: not an operator session (HTTP scripts, missions);
     otherwise the interactive session that sent it (see :class:`OpenSession`). ``received``: when
     the front received it from the operator (the deadman's clock). ``origin``: for the record."""
@@ -82,7 +82,7 @@ class Command(Message, kw_only=True):
     origin: str = ""
 
 
-class Target(Command, kw_only=True):
+class Target(Command, frozen=True, kw_only=True):
     """A continuous target: latest wins in its slot (:attr:`slot`)."""
 
     @property
@@ -90,7 +90,7 @@ class Target(Command, kw_only=True):
         return "arm"
 
 
-class ArmTarget(Target, kw_only=True):
+class ArmTarget(Target, frozen=True, kw_only=True):
     """Arm reference in D (m); clamped into the workspace with a warning when unreachable, or
     refused (422) with ``clamp`` false."""
 
@@ -98,19 +98,19 @@ class ArmTarget(Target, kw_only=True):
     clamp: bool = True
 
 
-class ArmHeight(Target, kw_only=True):
+class ArmHeight(Target, frozen=True, kw_only=True):
     """Arm height along z_D (mm); the lateral offset is kept."""
 
     height_mm: float
 
 
-class Stiffness(Target, kw_only=True):
+class Stiffness(Target, frozen=True, kw_only=True):
     """Arm stiffness (N/m): the arm moves to the height with that stiffness; the lateral offset is kept."""
 
     k_N_per_m: float
 
 
-class EeTarget(Target, kw_only=True):
+class EeTarget(Target, frozen=True, kw_only=True):
     """End-effector target in W (m); ``mode`` arm, body or auto (arm when it reaches, else body)."""
 
     p_WE: V3
@@ -122,7 +122,7 @@ class EeTarget(Target, kw_only=True):
         return "ee"
 
 
-class BodyTarget(Target, kw_only=True):
+class BodyTarget(Target, frozen=True, kw_only=True):
     """Body position target, NED (m)."""
 
     p_WB: V3
@@ -132,7 +132,7 @@ class BodyTarget(Target, kw_only=True):
         return "body"
 
 
-class Pitch(Target, kw_only=True):
+class Pitch(Target, frozen=True, kw_only=True):
     pitch_deg: float
 
     @property
@@ -140,7 +140,7 @@ class Pitch(Target, kw_only=True):
         return "pitch"
 
 
-class Yaw(Target, kw_only=True):
+class Yaw(Target, frozen=True, kw_only=True):
     yaw_deg: float
 
     @property
@@ -148,7 +148,7 @@ class Yaw(Target, kw_only=True):
         return "yaw"
 
 
-class TeleopBeat(Target, kw_only=True):
+class TeleopBeat(Target, frozen=True, kw_only=True):
     """A teleop heartbeat: no target, only the deadman (a session's latest wins)."""
 
     @property
@@ -156,58 +156,58 @@ class TeleopBeat(Target, kw_only=True):
         return f"beat:{self.session}"
 
 
-class ArmMotors(Command, kw_only=True):
+class ArmMotors(Command, frozen=True, kw_only=True):
     """Arm the motors (on the ground)."""
 
 
-class DisarmMotors(Command, kw_only=True):
+class DisarmMotors(Command, frozen=True, kw_only=True):
     """Disarm the motors (on the ground)."""
 
 
-class Takeoff(Command, kw_only=True):
+class Takeoff(Command, frozen=True, kw_only=True):
     altitude_m: float = 1.0
 
 
-class Land(Command, kw_only=True):
+class Land(Command, frozen=True, kw_only=True):
     pass
 
 
-class ArmTorque(Command, kw_only=True):
+class ArmTorque(Command, frozen=True, kw_only=True):
     """Arm servo torque on or off."""
 
     enabled: bool
 
 
-class Compensation(Command, kw_only=True):
+class Compensation(Command, frozen=True, kw_only=True):
     """Whether the arm compensates body motion."""
 
     enabled: bool
 
 
-class ResetLoopStats(Command, kw_only=True):
+class ResetLoopStats(Command, frozen=True, kw_only=True):
     """Start the loop's statistics (jitter, cost, rate) afresh: for benchmarks and diagnostics."""
 
 
-class ResetKill(Command, kw_only=True):
+class ResetKill(Command, frozen=True, kw_only=True):
     """After a kill, once landed and disarmed: allow arming again."""
 
 
-class OpenSession(Command, kw_only=True):
+class OpenSession(Command, frozen=True, kw_only=True):
     """An interactive operator connection (a browser, a teleop socket). The first one takes control."""
 
     label: str
     role: Literal["operator", "viewer"] = "operator"
 
 
-class CloseSession(Command, kw_only=True):
+class CloseSession(Command, frozen=True, kw_only=True):
     pass
 
 
-class TakeControl(Command, kw_only=True):
+class TakeControl(Command, frozen=True, kw_only=True):
     """The session takes control from whoever holds it."""
 
 
-class Kill(Command, kw_only=True):
+class Kill(Command, frozen=True, kw_only=True):
     """Motors off now. Handled the moment the core reads it; latched until :class:`ResetKill`."""
 
     reason: str = "operator"
@@ -248,7 +248,7 @@ SESSION_OPS = (OpenSession, CloseSession, TakeControl)
 # --- core -> front ----------------------------------------------------------------------------
 
 
-class Welcome(Message, kw_only=True):
+class Welcome(Message, frozen=True, kw_only=True):
     """The core's answer to :class:`Hello`: what the front needs to serve (settings as JSON, the
     tokens, the parameter file) and the core's identity."""
 
@@ -260,7 +260,7 @@ class Welcome(Message, kw_only=True):
     priority: str
 
 
-class Outcome(Message, kw_only=True):
+class Outcome(Message, frozen=True, kw_only=True):
     """What became of command ``id``. ``status``: 200 applied, 409 refused in this state, 422 invalid,
     503 a device did not answer or the deadline passed (then it was *not* applied). ``superseded``: a
     newer target took its slot before a tick applied it. ``t_applied``: CLOCK_MONOTONIC when the tick
@@ -283,7 +283,7 @@ class View(msgspec.Struct, frozen=True, kw_only=True):
     """Base of the snapshot's parts (untagged: nested in the snapshot)."""
 
 
-class FoldingView(View, kw_only=True):
+class FoldingView(View, frozen=True, kw_only=True):
     level: str
     knee_margin: float
     ankle_margin: float
@@ -295,7 +295,7 @@ class FoldingView(View, kw_only=True):
     reason: str
 
 
-class ActuatorsView(View, kw_only=True):
+class ActuatorsView(View, frozen=True, kw_only=True):
     T12_N: float
     T34_N: float
     T5_N: float
@@ -307,19 +307,19 @@ class ActuatorsView(View, kw_only=True):
     sent: bool
 
 
-class BatteryView(View, kw_only=True):
+class BatteryView(View, frozen=True, kw_only=True):
     voltage_V: float
     remaining: float
     flight_time_remaining_s: float
 
 
-class ServoView(View, kw_only=True):
+class ServoView(View, frozen=True, kw_only=True):
     ok: bool
     fault: str
     temperature_C: float
 
 
-class LoopStats(View, kw_only=True):
+class LoopStats(View, frozen=True, kw_only=True):
     rate_hz: float
     ticks: int
     period_mean_ms: float
@@ -331,7 +331,7 @@ class LoopStats(View, kw_only=True):
     priority: str = ""
 
 
-class TeleopView(View, kw_only=True):
+class TeleopView(View, frozen=True, kw_only=True):
     """The deadman of the control holder's teleop session: ``active`` when it has sent a teleop
     message; ``age_s`` since the last one was received; ``deadman_tripped`` while the hold is on."""
 
@@ -341,12 +341,12 @@ class TeleopView(View, kw_only=True):
     age_s: float | None = None
 
 
-class SafetyView(View, kw_only=True):
+class SafetyView(View, frozen=True, kw_only=True):
     state: str
     reason: str
 
 
-class ControlView(View, kw_only=True):
+class ControlView(View, frozen=True, kw_only=True):
     """The operator lock: ``holder`` session id (0: nobody), its label, since (wall time)."""
 
     holder: int
@@ -355,7 +355,7 @@ class ControlView(View, kw_only=True):
     sessions: int
 
 
-class ContactView(View, kw_only=True):
+class ContactView(View, frozen=True, kw_only=True):
     """The contact force on the end effector as the robot knows it: estimated from the arm servos'
     currents through the arm's statics (``source``). ``estimate_N`` is the push along the arm's axis
     (-f_z in D, >= 0): the force a mission regulates; ``estimate_D`` the whole vector (N, D). The
@@ -366,7 +366,7 @@ class ContactView(View, kw_only=True):
     source: str = "servo currents"
 
 
-class MissionView(View, kw_only=True):
+class MissionView(View, frozen=True, kw_only=True):
     """The mission the web front runs (None when none runs)."""
 
     id: str
@@ -378,12 +378,12 @@ class MissionView(View, kw_only=True):
     message: str
 
 
-class SurfaceView(View, kw_only=True):
+class SurfaceView(View, frozen=True, kw_only=True):
     point_W: V3
     normal_W: V3
 
 
-class SimView(View, kw_only=True):
+class SimView(View, frozen=True, kw_only=True):
     """The simulator's truth (only when the simulator flies the vehicle): what no real robot knows.
     ``contact_true_N`` the true normal contact force; ``ft_sensor_N`` what a force/torque sensor on
     the wall would read (the paper's way of measuring, with its noise)."""
@@ -396,7 +396,7 @@ class SimView(View, kw_only=True):
     surface: SurfaceView | None
 
 
-class DevicesView(View, kw_only=True):
+class DevicesView(View, frozen=True, kw_only=True):
     flight: str
     arm: str
     flight_mode: str = ""
@@ -407,7 +407,7 @@ class DevicesView(View, kw_only=True):
     error: str = ""
 
 
-class RecorderView(View, kw_only=True):
+class RecorderView(View, frozen=True, kw_only=True):
     """The flight record: file, messages written, messages dropped (bounded queue full)."""
 
     path: str
@@ -416,7 +416,7 @@ class RecorderView(View, kw_only=True):
     rate_hz: float
 
 
-class LinkView(View, kw_only=True):
+class LinkView(View, frozen=True, kw_only=True):
     """The operator link (the web front) as the core sees it: ``up``, age of its last heartbeat."""
 
     up: bool
@@ -424,7 +424,7 @@ class LinkView(View, kw_only=True):
     restarts: int
 
 
-class Snapshot(View, kw_only=True):
+class Snapshot(View, frozen=True, kw_only=True):
     """Everything the UI and the API show, at one tick. Immutable: readers never see a half update.
 
     Body state in W (NED): ``p_WB`` m, ``v_WB`` m/s, ``q_WB`` wxyz, ``euler_deg`` (roll, pitch, yaw).
@@ -487,7 +487,7 @@ class Snapshot(View, kw_only=True):
     mission: MissionView | None
 
 
-class SnapshotMsg(Message, kw_only=True):
+class SnapshotMsg(Message, frozen=True, kw_only=True):
     snapshot: Snapshot
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from pliant.control import _fast
 from pliant.control.battery import flight_time_min, remaining_time_s
+from pliant.control.coupling import end_effector_tuple
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
 from pliant.hardware.sim.simulator import SimTruth, Surface
@@ -36,11 +37,6 @@ from pliant.server.messages import (
 )
 
 V3 = tuple[float, float, float]
-
-
-def end_effector_W(p_WB: V3, R_WB: _fast.Mat3, p_BD: V3, R_BD: _fast.Mat3, p_DE: V3) -> V3:
-    """The end effector in W: ``p_WB + R_WB (p_BD + R_BD p_DE)``."""
-    return _fast.add(p_WB, _fast.mv(R_WB, _fast.add(p_BD, _fast.mv(R_BD, p_DE))))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -73,9 +69,9 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
     eul: V3 = tuple(math.degrees(a) for a in _fast.euler_of(R))  # type: ignore[assignment]
     p_meas = out.p_DE_meas if out is not None else None
     p_BD, R_BD = P.mount.p_BD_t, P.mount.R_BD_t
-    ee_W = end_effector_W(vs.p_WB, R, p_BD, R_BD, p_meas) if p_meas is not None else None
+    ee_W = end_effector_tuple(vs.p_WB, R, p_BD, R_BD, p_meas) if p_meas is not None else None
     Rr = reference_rotation(tg.pitch, tg.yaw)
-    ee_ref = end_effector_W(r.body_ref, Rr, p_BD, R_BD, tg.p_DE)
+    ee_ref = end_effector_tuple(r.body_ref, Rr, p_BD, R_BD, tg.p_DE)
     z = p_meas[2] if p_meas is not None else tg.p_DE[2]
     f_D: V3 = out.f_contact_D if out is not None else (0.0, 0.0, 0.0)
     fold = None

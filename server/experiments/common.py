@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from pliant.control import _fast
+from pliant.control.coupling import end_effector_W
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
 from pliant.hardware.sim import Plant, SimArm, SimConfig, SimFlight, Simulator, build_plant
@@ -76,7 +77,7 @@ def run(rig: Rig, seconds: float, on_tick: Callable[[Rig, TickResult], None] | N
 def ee_reference_W(params: Params, targets: Targets) -> np.ndarray:
     """Where the end effector should be: the body reference pose plus the arm reference."""
     R = np.array(reference_rotation(targets.pitch, targets.yaw)).reshape(3, 3)
-    return np.asarray(targets.p_WB) + R @ (params.mount.p_BD + params.mount.R_BD @ np.asarray(targets.p_DE))
+    return end_effector_W(targets.p_WB, R, params.mount.p_BD, params.mount.R_BD, targets.p_DE)
 
 
 def body_axis_W(params: Params, targets: Targets, axis_D: tuple[float, float, float]) -> np.ndarray:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from pliant.control.coupling import end_effector_W
 from pliant.control.params import Params
 from pliant.hardware.sim import Plant, SimConfig
 from pliant.server.controller import Targets
@@ -61,9 +62,7 @@ def compensation_samples(
             # The paper's measurement: the estimate plus the FK of the measured angles (nominal model).
             if r.out is not None and r.out.p_DE_meas is not None:
                 vs = r.vehicle
-                e_est = np.asarray(vs.p_WB) + rot_of(vs.q_WB) @ (
-                    mount.p_BD + mount.R_BD @ np.asarray(r.out.p_DE_meas)
-                )
+                e_est = end_effector_W(vs.p_WB, rot_of(vs.q_WB), mount.p_BD, mount.R_BD, r.out.p_DE_meas)
                 out[mode + "_paper"].append(float(np.linalg.norm(e_est - ee_ref)))
 
         return rec

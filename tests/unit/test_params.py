@@ -107,3 +107,28 @@ def test_params_mount_is_a_rotation():
     assert np.linalg.det(R) == pytest.approx(1.0)
     # z_D points forward along x_B (ERRATA table)
     assert np.allclose(R @ [0, 0, 1], [1, 0, 0])
+
+
+def test_params_every_error_is_listed_not_only_the_first(tmp_path):
+    import subprocess
+    import sys
+
+    from pliant.control.params import default_params_text
+
+    text = default_params_text()
+    text = text.replace("mass = { value = 2.0", "mass = { value = -3.0", 1)
+    text = text.replace("l1 = { value = 0.165", 'l1 = { value = "x"', 1)
+    text += "\n[extra]\nkey = 1\n"
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ParamsError) as e:
+        load_params(f)
+    assert len(e.value.errors) == 3
+    joined = " | ".join(e.value.errors)
+    assert "vehicle.mass" in joined and "vehicle.l1" in joined and "[extra]" in joined
+    r = subprocess.run(
+        [sys.executable, "-m", "pliant", "params", "check", str(f)], capture_output=True, text=True
+    )
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 3
+    r = subprocess.run([sys.executable, "-m", "pliant", "params", "check"], capture_output=True, text=True)
+    assert r.returncode == 2 and "give the file to check" in r.stderr
