@@ -33,3 +33,15 @@ def ui_client():
 def core_of(client):
     """The in-process flight core behind a TestClient's app (tests may look inside it)."""
     return client.app.state.core
+
+
+ROBOT_KEYS = ("phase", "armed", "p_DE_ref", "p_WB_target", "pitch_ref_deg", "yaw_ref_deg", "compensate",
+              "arm_torque_enabled", "killed")  # fmt: skip
+
+
+def robot(state):
+    """What a command can change: the targets, the phase and the modes (not the measured state)."""
+    d = {k: state[k] for k in ROBOT_KEYS}
+    d["holder"] = state["control"]["holder"]
+    d["safety"] = state["safety"]["state"]
+    return d

@@ -8,7 +8,7 @@ import pytest
 from starlette.websockets import WebSocketDisconnect
 
 from pliant.control.params import default_params
-from tests.integration.conftest import TOKEN
+from tests.integration.conftest import TOKEN, robot
 
 
 def wait_for(client, pred, timeout=15.0, poll=0.05):
@@ -111,11 +111,11 @@ def test_api_unreachable_arm_target_is_clamped_with_a_warning(client):
     ],
 )
 def test_api_bad_input_gets_422_with_a_message(client, path, body):
-    before = client.get("/api/state").json()["p_DE_ref"]
+    before = robot(client.get("/api/state").json())
     r = client.post(path, content=body, headers={"content-type": "application/json"})
     assert r.status_code == 422, (path, body, r.text)
     assert r.json()["detail"]
-    assert client.get("/api/state").json()["p_DE_ref"] == before  # nothing changed
+    assert robot(client.get("/api/state").json()) == before  # nothing a command can change changed
 
 
 def test_api_oversize_body_is_rejected(client):
@@ -141,13 +141,13 @@ def test_api_kill_needs_confirmation_and_stops_the_motors(client):
     assert client.post("/api/vehicle/arm").status_code == 409
 
 
-def test_api_ws_state_streams_at_the_requested_rate(client):
+def test_api_ws_state_streams_new_snapshots_at_most_at_the_requested_rate(client):
     with client.websocket_connect(f"/ws/state?token={TOKEN}&rate_hz=20") as ws:
-        t0 = time.monotonic()
         seqs = [json.loads(ws.receive_text())["seq"] for _ in range(10)]
-        dt = time.monotonic() - t0
+    # every message a newer snapshot; at 20 Hz of a 250 Hz loop, never two consecutive ticks
+    # (the rate itself is measured by `make bench`, not asserted here)
     assert seqs == sorted(seqs) and len(set(seqs)) == 10
-    assert 0.3 < dt < 1.5  # ~0.5 s for 10 messages at 20 Hz
+    assert min(b - a for a, b in zip(seqs, seqs[1:], strict=False)) >= 2
     with pytest.raises(WebSocketDisconnect) as exc:
         with client.websocket_connect(f"/ws/state?token={TOKEN}&rate_hz=1e9") as ws:
             ws.receive_text()

@@ -30,8 +30,10 @@ def test_experiment_flight_time_matches_paper_points():
 def test_experiment_hover_pitch_holds_position_at_the_extremes():
     res, _ = flight.hover_pitch(P, pitches_deg=(-20.0, 0.0, 20.0), settle_s=3.0, measure_s=3.0)
     for r in res["results"]:
-        assert r["position_error_rms_m"] <= 0.03
-        assert r["pitch_error_rms_deg"] < 0.5
+        # with mocap noise and gust-free air: measured 0.5 mm and 0.02-0.03 deg RMS; 4x margins
+        # for the plant drawn by the seed
+        assert r["position_error_rms_m"] <= 0.002
+        assert r["pitch_error_rms_deg"] < 0.1
     # the rotors tilt against the body pitch, mirrored between the groups (ERRATA 1)
     r20 = res["results"][-1]
     assert r20["tilt_alpha1_deg"] == pytest.approx(20.0, abs=1.0)
@@ -61,8 +63,10 @@ def test_experiment_push_soft_folds_at_the_ankle_near_2N_with_warning():
 
 def test_experiment_compensation_short_run_halves_the_error():
     res, _ = comp_mod.compensation(P, seed=0, duration=15.0)
-    assert res["ratio_median"] <= 0.5 and res["ratio_iqr"] <= 0.5
-    assert 0.02 < res["median_error_fixed_m"] < 0.10
+    # measured: ratio 0.07 (median), 0.22 (IQR); the fixed arm 5.9 cm. Bounds ~3x and 2x for the
+    # plant the seed draws (over 20 plants the pooled median ratio is 0.14)
+    assert res["ratio_median"] <= 0.2 and res["ratio_iqr"] <= 0.45
+    assert 0.03 < res["median_error_fixed_m"] < 0.09
 
 
 @pytest.mark.slow
@@ -129,7 +133,7 @@ def test_experiment_hover_payload_cli_writes_the_acceptance_number(tmp_path):
         [
             sys.executable,
             "-m",
-            "pliant.server.cli",
+            "pliant",
             "experiment",
             "hover-payload",
             "--seed",

@@ -47,12 +47,17 @@ def test_mission_inspection_pushes_to_1_5_N_and_holds_3_s():
         push = [r for r in api.mission_log(m["id"]) if r["step_type"] == "push"]
         held = [r for r in push if r["t_s"] >= push[-1]["t_s"] - 2.9]  # the hold: its last 3 s, at 20 Hz
         assert len(held) >= 50
-        # The runner checked 1.5 +- 0.2 N at 50 Hz; the 20 Hz log may catch a sample between two of
-        # its checks: 0.05 N more for the estimate's noise. The simulator's truth agrees as closely.
+        # The runner held the estimate within 1.5 +- 0.2 N for 3 s, checked at 50 Hz. The simulator's
+        # truth (no sensor noise) stayed within it too, with 0.05 N for the arm's lag between two
+        # checks; the 20 Hz log of the estimate, sampled at other instants, adds its noise (0.1 N).
         est = [r["contact_estimate_N"] for r in held]
-        assert all(abs(f - 1.5) <= 0.25 for f in est), est
-        assert abs(sum(est) / len(est) - 1.5) < 0.05
-        assert all(abs(r["contact_true_N"] - 1.5) <= 0.25 for r in held)
+        true = [r["contact_true_N"] for r in held]
+        assert all(abs(f - 1.5) <= 0.25 for f in true), true
+        assert all(abs(f - 1.5) <= 0.3 for f in est), est
+        # The runner regulates the estimate less its free-air level (tared before the contact, a few
+        # hundredths of a newton); the log has the raw estimate, so its mean carries that level.
+        mean_est, mean_true = sum(est) / len(est), sum(true) / len(true)
+        assert abs(mean_true - 1.5) < 0.05 and abs(mean_est - 1.5) < 0.1, (mean_true, mean_est)
         s = api.state()
         assert s["landed"] and s["phase"] == "idle"
         assert s["pitch_ref_deg"] == 0.0 and s["p_DE_ref"][:2] == [0.0, 0.0]  # references reset on landing

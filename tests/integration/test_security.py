@@ -24,6 +24,7 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from bench.serve import ServeProcess
+from tests.integration.conftest import robot
 
 OP = "sec-operator-token-0123456789"
 VIEW = "sec-viewer-token-9876543210"
@@ -106,16 +107,8 @@ def srv(request, tmp_path_factory):
             yield s
 
 
-KEYS = ("phase", "armed", "p_DE_ref", "p_WB_target", "pitch_ref_deg", "yaw_ref_deg", "compensate",
-        "arm_torque_enabled", "killed")  # fmt: skip
-
-
 def _robot(s: ServeProcess) -> dict:
-    st = s.state()
-    d = {k: st[k] for k in KEYS}
-    d["holder"] = st["control"]["holder"]
-    d["safety"] = st["safety"]["state"]
-    return d
+    return robot(s.state())
 
 
 def _routes(s: ServeProcess) -> list[dict]:

@@ -43,8 +43,10 @@ def test_pose_recovers_hover_from_half_metre_offset():
     err = np.linalg.norm(p - target, axis=1)
     assert err[0] == pytest.approx(math.sqrt(0.75), abs=1e-3)
     after = t > 5.0
-    assert math.sqrt(np.mean(err[after] ** 2)) < 0.02
-    assert err[-1] < 0.01
+    # A noise-free model: measured 1.7 mm RMS after 5 s and 0.14 mm at 10 s; 3x and 7x margins
+    # for gain tuning, tight enough that a 10x regression fails.
+    assert math.sqrt(np.mean(err[after] ** 2)) < 0.005
+    assert err[-1] < 0.001
 
 
 def test_pose_recovers_from_20_degree_attitude_offsets():
@@ -68,10 +70,12 @@ def test_pose_holds_position_while_tracking_pitch(pitch_deg):
 
     t, p, e, sat = fly(s0, ref, 8.0)
     err = np.linalg.norm(p - target, axis=1)
-    assert math.sqrt(np.mean(err**2)) < 0.02  # position held throughout the manoeuvre
+    # Noise-free: measured 0.074 mm RMS and 6e-5 deg; bounds ~10x and ~150x (integrator tuning),
+    # so a slip that lets the body drift or the pitch lag fails.
+    assert math.sqrt(np.mean(err**2)) < 0.001  # position held throughout the manoeuvre
     settled = t > 3.0
-    assert np.abs(e[settled, 1] - pitch_deg).max() < 0.2
-    assert np.abs(e[settled, 0]).max() < 0.2  # no roll needed: the tilt rotors take the x-force
+    assert np.abs(e[settled, 1] - pitch_deg).max() < 0.01
+    assert np.abs(e[settled, 0]).max() < 0.01  # no roll needed: the tilt rotors take the x-force
     assert sat == 0
 
 
