@@ -21,12 +21,13 @@ Missions are kept in the state directory (``missions.json``): after a restart th
 from __future__ import annotations
 
 import asyncio
+import copy
 import json
 import logging
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -190,13 +191,14 @@ class MissionStatus:
     n_steps: int = 0
     spec: dict[str, Any] = field(default_factory=dict)
     samples: list[dict[str, Any]] = field(default_factory=list, repr=False)
+    n_samples: int = 0  # the log's length once its rows live only on disk
 
     ENDED = ("done", "aborted", "failed", "interrupted")
 
     def as_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d.pop("samples")
-        d["samples"] = len(self.samples)
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("samples", "n_samples")}
+        d = copy.deepcopy(d)  # the log rows are not copied (they can be many)
+        d["samples"] = len(self.samples) or self.n_samples
         return d
 
     def view(self) -> msgs.MissionView:
@@ -221,7 +223,8 @@ class StepFailed(Exception):
 class MissionStore:
     """Missions on disk (``missions.json`` in the state directory); None: in memory only."""
 
-    KEEP = 200
+    KEEP = 200  # missions listed (in memory and on disk); older ones are forgotten
+    KEEP_LOGS = 5  # ended missions whose log rows stay in memory (the rest: on disk, or dropped)
 
     def __init__(self, directory: str | Path | None) -> None:
         self.dir = Path(directory).expanduser() if directory else None
@@ -244,8 +247,10 @@ class MissionStore:
             return
         self.next_id = int(doc.get("next_id", 1))
         for d in doc.get("missions", []):
+            n = d.get("samples", 0)
             d = {k: v for k, v in d.items() if k in MissionStatus.__dataclass_fields__ and k != "samples"}
             st = MissionStatus(**d)
+            st.n_samples = n if isinstance(n, int) else 0
             if st.state not in MissionStatus.ENDED:
                 st.state = "interrupted"
                 st.message = "the web front restarted while this mission ran (the flight core held or landed)"
@@ -263,7 +268,7 @@ class MissionStore:
             return
         self.dir.mkdir(parents=True, exist_ok=True)
         kept = list(self.missions.values())[-self.KEEP :]
-        doc = {"next_id": self.next_id, "missions": [st.as_dict() | {"samples": []} for st in kept]}
+        doc = {"next_id": self.next_id, "missions": [st.as_dict() for st in kept]}
         tmp = self.dir / "missions.json.tmp"
         tmp.write_text(json.dumps(doc, default=str))
         os.replace(tmp, self.dir / "missions.json")
@@ -274,6 +279,18 @@ class MissionStore:
         d = self.dir / "missions"
         d.mkdir(parents=True, exist_ok=True)
         (d / f"{st.id}.json").write_text(json.dumps(st.samples))
+
+    def prune(self) -> None:
+        """Bound what the front holds: ended missions beyond ``KEEP`` are forgotten, and the log
+        rows of all but the last ``KEEP_LOGS`` ended missions leave memory (they were written to
+        the state directory when the mission ended; without one, they are dropped)."""
+        ended = [m for m in self.missions.values() if m.state in MissionStatus.ENDED]
+        for m in ended[: -self.KEEP_LOGS]:
+            if m.samples:
+                m.n_samples = len(m.samples) if self.dir is not None else 0
+                m.samples = []
+        for m in ended[: max(0, len(self.missions) - self.KEEP)]:
+            del self.missions[m.id]
 
     def load_log(self, mid: str) -> list[dict[str, Any]]:
         st = self.missions.get(mid)
@@ -317,7 +334,9 @@ class MissionRunner:
         st = MissionStatus(self.store.new_id(), spec.name, n_steps=len(spec.steps), spec=spec.model_dump())
         self.missions[st.id] = st
         self._publish(st)
-        self._tasks[st.id] = asyncio.get_running_loop().create_task(self._run(spec, st))
+        task = asyncio.get_running_loop().create_task(self._run(spec, st))
+        self._tasks[st.id] = task
+        task.add_done_callback(lambda _t, mid=st.id: self._tasks.pop(mid, None))
         return st
 
     def abort(self, mid: str, reason: str = "aborted by the operator") -> MissionStatus:
@@ -489,8 +508,9 @@ class MissionRunner:
             st.ended_at = time.time()
             self._abort.pop(st.id, None)
             self._publish(None)
-            self.store.save()
             self.store.save_log(st)
+            self.store.prune()
+            self.store.save()
 
     async def _safe_state(self, spec: MissionSpec, st: MissionStatus, act: bool) -> None:
         """End in the mission's safe state (unless a failsafe or the operator already acts)."""
