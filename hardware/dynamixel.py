@@ -43,7 +43,6 @@ log = logging.getLogger("pliant.dynamixel")
 ADDR_BAUD = 8
 ADDR_RETURN_DELAY = 9
 ADDR_OPERATING_MODE = 11
-ADDR_PWM_LIMIT = 36
 ADDR_TORQUE_ENABLE = 64
 ADDR_HW_ERROR = 70
 ADDR_GOAL_PWM = 100
@@ -52,7 +51,7 @@ ADDR_PROFILE_VEL = 112
 ADDR_GOAL_POSITION = 116
 ADDR_PRESENT_CURRENT = 126  # 2 B signed mA, then velocity 128 (4 B), position 132 (4 B)
 READ_BLOCK = 10
-ADDR_PRESENT_VOLTAGE = 144  # 2 B, 0.1 V; temperature at 146 (1 B, deg C)
+ADDR_PRESENT_TEMPERATURE = 146  # 1 B, deg C
 POSITION_MODE = 3
 MODELS = {1200: "XL330-M288-T", 1190: "XL330-M077-T"}
 BAUD_REGISTER = {9600: 0, 57600: 1, 115200: 2, 1_000_000: 3, 2_000_000: 4, 3_000_000: 5, 4_000_000: 6}
@@ -256,9 +255,7 @@ class DynamixelArm(ArmBackend):
         self._faults: dict[int, str] = {}
         self._hw: dict[int, str] = {}
         self._temps = [25.0, 25.0, 25.0]
-        self._volts = [0.0, 0.0, 0.0]
         self._torque = False
-        self._fail_streak = 0
         self._fail_since: float | None = None
         self._next_locate = 0.0
         self.fault_after_s = self.uri.fault_ms * 1e-3  # reads failing this long make a timeout fault
@@ -491,7 +488,6 @@ class DynamixelArm(ArmBackend):
             bus.wait_readable()
             data, res, err = bus.ph.readRx(bus.port, i, READ_BLOCK)
             if res != bus.sdk.COMM_SUCCESS or len(data) < READ_BLOCK:
-                self._fail_streak += 1
                 bus.flush_stale()
                 self._note(f"servo {i}: {bus.ph.getTxRxResult(res)}")
                 return None
@@ -532,14 +528,12 @@ class DynamixelArm(ArmBackend):
             self._publish(None, now)
             return
         self._fail_since = None
-        self._fail_streak = 0
         self._faults.clear()
-        if self._cycles % 50 == 0:  # 2 Hz at 100 Hz: temperature and voltage of one servo
+        if self._cycles % 50 == 0:  # 2 Hz at 100 Hz: the temperature of one servo
             k = (self._cycles // 50) % 3
             try:
-                v, _ = b.read(self.ids[k], ADDR_PRESENT_VOLTAGE, 2)
-                t, _ = b.read(self.ids[k], ADDR_PRESENT_VOLTAGE + 2, 1)
-                self._volts[k], self._temps[k] = v * 0.1, float(t)
+                t, _ = b.read(self.ids[k], ADDR_PRESENT_TEMPERATURE, 1)
+                self._temps[k] = float(t)
             except ServoFault:
                 pass
         self._publish(block, now)
@@ -581,15 +575,18 @@ def arm_setup(
     return_delay: int = 0,
     scan: tuple[int, ...] = (57600, 1_000_000, 115200, 9600, 2_000_000, 3_000_000, 4_000_000),
     out: Callable[[str], None] = print,
+    latency_ms: float = 1.0,
 ) -> dict[int, dict[str, int]]:
     """One-time servo setup (torque off): find each ID at any baud rate in ``scan``, write Return
-    Delay Time and Baud Rate, then verify at the new rate. Returns what each servo reports."""
+    Delay Time and Baud Rate, then verify at the new rate. Returns what each servo reports.
+    ``latency_ms`` is the SDK's timeout allowance, as the URI option of the same name; each ping is
+    tried three times, so one lost reply does not make a servo missing."""
     if baud not in BAUD_REGISTER:
         raise InvalidInputError(f"baud {baud} is not an XL-330 rate")
     if not 0 <= return_delay <= 254:
         raise InvalidInputError("return delay must be 0..254 (2 us units)")
     found: dict[int, int] = {}
-    bus = Bus(device, scan[0])
+    bus = Bus(device, scan[0], latency_ms)
     try:
         for b in scan:
             if len(found) == len(ids):
@@ -599,7 +596,7 @@ def arm_setup(
             for i in ids:
                 if i in found:
                     continue
-                model = bus.ping(i)
+                model = bus.ping(i, tries=3)
                 if model is not None:
                     found[i] = b
                     out(f"servo {i}: {MODELS.get(model, f'model {model}')} at {b} baud")
@@ -614,7 +611,7 @@ def arm_setup(
         bus.port.setBaudRate(baud)
         report: dict[int, dict[str, int]] = {}
         for i in ids:
-            model = bus.ping(i)
+            model = bus.ping(i, tries=3)
             if model is None:
                 raise ServoFault(i, "setup", f"no answer at {baud} baud after setup")
             rdt, _ = bus.read(i, ADDR_RETURN_DELAY, 1)

@@ -42,7 +42,7 @@ import select
 import struct
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,7 +90,6 @@ TYPEMASK_ATTITUDE_ONLY = (
     | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
     | mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
 )
-RESULT_NAMES = {v.name.removeprefix("MAV_RESULT_"): k for k, v in mav.enums["MAV_RESULT"].items()}
 
 
 def result_name(code: int) -> str:
@@ -202,21 +201,20 @@ class _Pending:
     tries_left: int
     next_send: float = 0.0
     confirmation: int = 0
-    blocking: bool = True
+
+
+_V3 = tuple[float, float, float]
+# (t_s, p, v, q, w): replaced as one tuple per message, so a reader never mixes two messages' fields.
+_Kinematics = tuple[float, _V3, _V3, tuple[float, float, float, float], _V3]
 
 
 @dataclass
 class _Telemetry:
-    t_s: float = 0.0
-    p: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    v: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-    w: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    kin: _Kinematics = (0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     armed: bool = False
     landed: bool = True
     battery_V: float = 0.0
     battery_remaining: float = 0.0
-    prearm_ok: bool = False
     last_heartbeat: float | None = None
     last_state: float | None = None
     seen: set[str] = field(default_factory=set)
@@ -273,7 +271,6 @@ class MavlinkFlight(FlightBackend):
         self._tlog: Any = None
         self._tel = _Telemetry()
         self._conn: Any = None
-        self._lock = threading.Lock()
         self._pending: dict[int, _Pending] = {}
         self._outbox: deque[_Pending] = deque()
         self._act: ActuatorCommand | None = None
@@ -288,11 +285,16 @@ class MavlinkFlight(FlightBackend):
         self._t_boot = time.monotonic()
         self.events: deque[str] = deque(maxlen=100)  # STATUSTEXT and link changes, for the UI
         self.counters = {"rx": 0, "tx": 0, "bad": 0, "reconnects": 0}
+        self.received: Counter[str] = Counter()  # every valid message on the link, by type
         self.state_rx: deque[tuple[int, float]] = deque(maxlen=2000)  # (ODOMETRY/ATT time_usec, perf rx)
         self._cpu: deque[float] = deque(maxlen=2000)
         self._link = LinkStatus.LOST
         if start:
-            self.start()
+            try:
+                self.start()
+            except BaseException:
+                self.close()  # the caller never gets the object: release the wake pipe here
+                raise
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -316,11 +318,11 @@ class MavlinkFlight(FlightBackend):
         if self._tlog is not None:
             self._tlog.close()
             self._tlog = None
-        for fd in (self._wake_r, self._wake_w):
-            try:
+        # Once only: a second close() must not close whatever file has reused these numbers since.
+        fds, self._wake_r, self._wake_w = (self._wake_r, self._wake_w), -1, -1
+        for fd in fds:
+            if fd >= 0:
                 os.close(fd)
-            except OSError:
-                pass
 
     def _connect(self) -> None:
         u = self.uri
@@ -334,13 +336,17 @@ class MavlinkFlight(FlightBackend):
             )
         except Exception as exc:
             raise BackendError(f"cannot open the flight controller link {u.device}: {exc}") from None
-        conn.mav.robust_parsing = True
-        if self.signing_key is not None:
-            conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
+        try:
+            conn.mav.robust_parsing = True
+            if self.signing_key is not None:
+                conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
+            if self.tlog_path is not None and self._tlog is None:
+                self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
+                self._tlog = open(self.tlog_path, "ab")  # noqa: SIM115 - closed in close()
+        except BaseException:
+            conn.close()
+            raise
         self._conn = conn
-        if self.tlog_path is not None and self._tlog is None:
-            self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
-            self._tlog = open(self.tlog_path, "ab")  # noqa: SIM115 - closed in close()
 
     def _poke(self) -> None:
         try:
@@ -351,9 +357,8 @@ class MavlinkFlight(FlightBackend):
     # --- backend interface (any thread) --------------------------------------------------------
     def read_state(self) -> VehicleState:
         t = self._tel
-        return VehicleState(
-            t.t_s, t.p, t.v, t.q, t.w, t.armed, t.landed, t.battery_V, t.battery_remaining, self._link
-        )
+        t_s, p, v, q, w = t.kin
+        return VehicleState(t_s, p, v, q, w, t.armed, t.landed, t.battery_V, t.battery_remaining, self._link)
 
     @property
     def link(self) -> LinkStatus:
@@ -398,12 +403,6 @@ class MavlinkFlight(FlightBackend):
             self._poke()
         except Exception:  # must not raise
             log.exception("kill")
-
-    def set_mode(self, custom_mode: int, custom_sub_mode: int = 0) -> int:
-        """MAV_CMD_DO_SET_MODE with a custom mode (PX4 offboard: 6; ArduCopter guided: 4)."""
-        return self.command(
-            mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, custom_sub_mode
-        )
 
     def stats(self) -> dict[str, float]:
         cpu = sorted(self._cpu)
@@ -528,6 +527,7 @@ class MavlinkFlight(FlightBackend):
                 self.counters["bad"] += 1
                 continue
             self.counters["rx"] += 1
+            self.received[t] += 1
             if self._tlog is not None:
                 self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + m.get_msgbuf())
             self._handle(m, t)
@@ -556,13 +556,13 @@ class MavlinkFlight(FlightBackend):
             q = (m.q1, m.q2, m.q3, m.q4)
             n = math.sqrt(sum(x * x for x in q))
             if math.isfinite(n) and n > 0.5:
-                tel.q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-                tel.w = (m.rollspeed, m.pitchspeed, m.yawspeed)
-                tel.t_s = m.time_boot_ms * 1e-3
+                _, p_W, v_W, _, _ = tel.kin
+                qn = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+                tel.kin = (m.time_boot_ms * 1e-3, p_W, v_W, qn, (m.rollspeed, m.pitchspeed, m.yawspeed))
                 tel.last_state = now
         elif t == "LOCAL_POSITION_NED":
-            tel.p = (m.x, m.y, m.z)
-            tel.v = (m.vx, m.vy, m.vz)
+            t_s, _, _, q_WB, w_B = tel.kin
+            tel.kin = (t_s, (m.x, m.y, m.z), (m.vx, m.vy, m.vz), q_WB, w_B)
             tel.last_state = now
         elif t == "ODOMETRY":
             self._odometry(m, now)
@@ -571,10 +571,6 @@ class MavlinkFlight(FlightBackend):
                 tel.battery_V = m.voltage_battery * 1e-3
             if m.battery_remaining >= 0 and "BATTERY_STATUS" not in tel.seen:
                 tel.battery_remaining = m.battery_remaining / 100.0
-            bit = mav.MAV_SYS_STATUS_PREARM_CHECK
-            tel.prearm_ok = bool(m.onboard_control_sensors_health & bit) or not (
-                m.onboard_control_sensors_present & bit
-            )
         elif t == "BATTERY_STATUS":
             cells = [c for c in m.voltages if c != 0xFFFF]
             if cells:
@@ -609,14 +605,10 @@ class MavlinkFlight(FlightBackend):
         if not (math.isfinite(n) and n > 0.5):
             return
         qn = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-        tel.p = (m.x, m.y, m.z)
-        tel.q = qn
         v = (m.vx, m.vy, m.vz)
         if m.child_frame_id in (mav.MAV_FRAME_BODY_FRD, mav.MAV_FRAME_BODY_NED):
             v = _fast.mv(_fast.quat_to_mat(qn), v)  # body velocity -> W
-        tel.v = v
-        tel.w = (m.rollspeed, m.pitchspeed, m.yawspeed)
-        tel.t_s = m.time_usec * 1e-6
+        tel.kin = (m.time_usec * 1e-6, (m.x, m.y, m.z), v, qn, (m.rollspeed, m.pitchspeed, m.yawspeed))
         tel.last_state = now
         self.state_rx.append((m.time_usec, time.perf_counter()))
 

@@ -83,7 +83,6 @@ DATA_STREAMS = {
     M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS,),
 }
 PARAMS = {"SYSID_THISMAV": 1.0, "SITL_STREAM_TMO": 0.5, "SITL_FS_LAND": 5.0, "SITL_DISARM": 10.0}
-CUSTOM_MODES = {0: "manual", 4: "guided", 6: "offboard"}
 
 
 class _Sink:
@@ -136,7 +135,11 @@ class SitlAutopilot:
         self.control_dt = 1.0 / control_rate_hz
         self.boot = time.perf_counter() if boot_perf is None else boot_perf
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(bind)
+        try:
+            self.sock.bind(bind)
+        except OSError:
+            self.sock.close()  # the port is taken: no half-made autopilot keeps the socket
+            raise
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.outs = list(outs)

@@ -33,6 +33,7 @@ import termios
 import threading
 import time
 import tty
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -125,8 +126,6 @@ ADDR = {i.name: i.addr for i in XL330_TABLE.values()}
 # Hardware Error Status bits (e-manual).
 HW_VOLTAGE = 0x01
 HW_OVERHEATING = 0x04
-HW_ENCODER = 0x08
-HW_SHOCK = 0x10
 HW_OVERLOAD = 0x20
 ALARM_BITS = {"voltage": HW_VOLTAGE, "overheating": HW_OVERHEATING, "overload": HW_OVERLOAD}
 
@@ -408,7 +407,7 @@ class DxlBus:
         self._thread: threading.Thread | None = None
         self._bus_free = 0.0
         self.packets = 0
-        self.crc_errors = 0
+        self.instructions: Counter[int] = Counter()  # packets received, by instruction (-1: bad CRC)
 
     @classmethod
     def xl330s(
@@ -446,6 +445,8 @@ class DxlBus:
         return self
 
     def stop(self) -> None:
+        if self._master < 0:
+            return  # stopped already: these numbers may belong to other files by now
         self._stop.set()
         try:
             os.write(self._slave, b"\x00")  # wake the reader
@@ -453,11 +454,9 @@ class DxlBus:
             pass
         if self._thread is not None:
             self._thread.join(1.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        fds, self._master, self._slave = (self._master, self._slave), -1, -1
+        for fd in fds:
+            os.close(fd)
 
     def __enter__(self) -> DxlBus:
         return self.start()
@@ -529,10 +528,10 @@ class DxlBus:
 
     def _handle(self, pkt: p2.Packet, t_rx: float) -> None:
         self.packets += 1
+        self.instructions[pkt.instruction] += 1
         host_baud = self._host_baud()
         n = len(pkt.raw)
         if pkt.instruction == -1:
-            self.crc_errors += 1
             s = self.servos.get(pkt.dxl_id)
             if self._answering(s, host_baud) and s is not None:
                 self._send([(s, p2.status(s.dxl_id, p2.ERR_CRC | s.error_flag))], t_rx, n)

@@ -1,31 +1,47 @@
 """The MAVLink driver against the SITL autopilot, and real third-party peers against the SITL:
-MAVSDK (a ground station library with its own C++ MAVLink stack) and pymavlink's mavlogdump."""
+MAVSDK (a ground station library with its own C++ MAVLink stack) and pymavlink's mavlogdump.
+
+No test here measures time: each waits (with a deadline far above what a quiet machine needs) for
+an event that proves the peer has acted (a counter, an ACK, a later message, simulated time), then
+asserts what happened. Rates and latencies are in ``make bench`` (bench/drivers.py)."""
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pliant.control import _fast
+from pliant.control.frames import quat_to_rot
 from pliant.control.params import default_params
 from pliant.hardware.backend import BackendError, DeviceTimeout, LinkLost, LinkStatus, PoseSetpoint
 from pliant.hardware.mavlink import MavlinkFlight, mav
 from pliant.hardware.sitl.rig import SitlConfig, SitlRig
 from pliant.server.embedded import free_port
 from tests.polling import wait_for as _wait_for
+from tests.polling import wait_value
 
 P = default_params()
+ATT, LPN = mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 
-def wait_for(pred, timeout=5.0, dt=0.01):  # noqa: ANN001, ANN201
+def wait_for(pred, timeout=20.0, dt=0.01):  # noqa: ANN001, ANN201
     return _wait_for(pred, timeout, dt)
+
+
+def sim_seconds_pass(sim, seconds: float) -> bool:  # noqa: ANN001
+    """Wait until the simulator (advanced to the wall clock by the autopilot) has run ``seconds``."""
+    t0 = sim.t
+    return wait_for(lambda: sim.t >= t0 + seconds, 30.0 + 10.0 * seconds)
 
 
 @pytest.fixture
@@ -42,20 +58,27 @@ def fc(rig, tmp_path):
 
 
 def test_state_matches_the_simulator(rig, fc):
-    assert wait_for(lambda: rig.autopilot.streams[mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION].interval_s == 0.004)
-    time.sleep(0.3)
+    # SET_MESSAGE_INTERVAL took: the autopilot streams both state messages at the 250 Hz asked for
+    # (the rate they arrive at is measured by make bench).
+    assert wait_for(lambda: all(rig.autopilot.streams[i].interval_s == 0.004 for i in (ATT, LPN)))
+    # Every message the state is made of has arrived (the driver's defaults would pass the checks).
+    kinds = ("HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "BATTERY_STATUS", "EXTENDED_SYS_STATE")
+    assert wait_for(lambda: all(fc.received[k] for k in kinds)), fc.received
     s = fc.read_state()
-    tr = rig.sim.truth()
-    assert math.dist(s.p_WB, tr.p_WB) < 0.01  # mocap-like estimate: mm noise, 5 ms latency
+    tr = rig.sim.truth()  # at rest on the ground: the estimate does not move
+    assert math.dist(s.p_WB, tr.p_WB) < 0.01  # mocap-like estimate: mm noise
     assert abs(sum(a * b for a, b in zip(s.q_WB, tr.q_WB, strict=True))) > 0.9999
     assert s.landed and not s.armed
     assert s.battery_V == pytest.approx(rig.sim.battery_voltage(), abs=0.01)
     assert s.battery_remaining == pytest.approx(rig.sim.battery_remaining(), abs=0.01)
-    # SET_MESSAGE_INTERVAL took: about 250 + 250 state messages per second arrive.
-    n0, t0 = fc.counters["rx"], time.monotonic()
-    time.sleep(1.0)
-    rate = (fc.counters["rx"] - n0) / (time.monotonic() - t0)
-    assert 400 < rate < 600, rate
+    # The streams keep coming (not one message per request).
+    n_att, n_lpn = fc.received["ATTITUDE_QUATERNION"], fc.received["LOCAL_POSITION_NED"]
+    assert wait_for(
+        lambda: (
+            fc.received["ATTITUDE_QUATERNION"] > n_att + 100
+            and fc.received["LOCAL_POSITION_NED"] > n_lpn + 100
+        )
+    )
 
 
 def test_arm_is_acknowledged_and_a_refusal_is_named(rig, fc):
@@ -76,40 +99,44 @@ def test_arm_is_acknowledged_and_a_refusal_is_named(rig, fc):
 def test_kill_force_disarms_in_the_air(rig, fc):
     fc.arm()
     fc.command_mode = "setpoint"
-    for _ in range(150):
-        fc.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, 0.0))
-        time.sleep(0.02)
+    fc.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, 0.0))  # streamed by the driver from now on
+    assert wait_for(lambda: rig.sim.truth().p_WB[2] < -0.5)
     assert not rig.sim.landed
-    fc.disarm()  # a plain disarm in the air is refused
-    time.sleep(0.3)
+    fc.disarm()  # a plain disarm in the air is refused: the refusal (its COMMAND_ACK) says it was heard
+    assert wait_for(lambda: any("disarm" in e and "DENIED" in e for e in fc.events)), list(fc.events)
     assert rig.sim.armed
-    t0 = time.monotonic()
-    fc.kill()
-    assert wait_for(lambda: not rig.sim.armed, 1.0)
-    assert time.monotonic() - t0 < 0.2
+    fc.kill()  # force-disarm, sent without waiting for an answer (its latency is in make bench)
+    assert wait_for(lambda: not rig.sim.armed)
+    assert rig.autopilot.events[-1] == "disarmed"
 
 
 def test_link_loss_is_detected_and_streams_come_back(rig, fc):
-    acks0 = rig.autopilot.counters["rx"]
+    """When the timeout fires is tested with a fake clock (tests/unit/test_mavlink_conv.py); here,
+    that a silent autopilot is noticed and that the driver asks for its streams again."""
+    # All five stream requests acknowledged (none left to retry while the autopilot is silent).
+    assert wait_for(
+        lambda: fc.received["COMMAND_ACK"] >= 5 and rig.autopilot.streams[ATT].interval_s == 0.004
+    )
     rig.autopilot.silent = True
-    t0 = time.monotonic()
-    assert wait_for(lambda: fc.link == LinkStatus.LOST, 4.0)
-    lost_after = time.monotonic() - t0
-    assert 1.0 < lost_after < fc.heartbeat_timeout_s + 1.2
+    assert wait_for(lambda: fc.link == LinkStatus.LOST)
     assert fc.read_state().link == LinkStatus.LOST
     with pytest.raises(LinkLost):
         fc.arm()
+    # The autopilot forgets the driver's request (as after a reboot); only a new request restores it.
+    rig.autopilot.streams[ATT] = dataclasses.replace(rig.autopilot.streams[ATT], interval_s=0.02)
     rig.autopilot.silent = False
-    assert wait_for(lambda: fc.link == LinkStatus.OK, 4.0)
+    assert wait_for(lambda: fc.link == LinkStatus.OK)
     assert any("link lost" in e for e in fc.events) and any("link up" in e for e in fc.events)
-    # The driver asked for its streams again after the link came back.
-    assert wait_for(lambda: rig.autopilot.counters["rx"] > acks0 + 5)
+    assert wait_for(lambda: rig.autopilot.streams[ATT].interval_s == 0.004)
 
 
 def test_no_flight_controller_means_link_lost():
     d = MavlinkFlight(f"udpout://127.0.0.1:{free_port()}", P, heartbeat_timeout_s=0.5)
     try:
-        time.sleep(0.7)
+        # Two heartbeats sent, 1 s apart: the owner thread has supervised the link past its 0.5 s
+        # timeout (it supervises before each heartbeat), with nothing heard.
+        assert wait_for(lambda: d.counters["tx"] >= 2)
+        assert sum(d.received.values()) == 0
         assert d.read_state().link == LinkStatus.LOST
         with pytest.raises(LinkLost):
             d.arm()
@@ -122,26 +149,38 @@ def test_signing(tmp_path):
     key = os.urandom(32)
     r = SitlRig(P, SitlConfig(mavlink_bind=("127.0.0.1", 0), signing_key=key)).start()
     try:
-        good = MavlinkFlight(r.fc_uri, P, signing_key=key)
+        good = MavlinkFlight(r.fc_uri, P, signing_key=key)  # stays connected: the witness below
         assert wait_for(lambda: good.link == LinkStatus.OK)
         good.arm()
         assert r.sim.armed
         good.disarm()
         assert wait_for(lambda: not r.sim.armed)
-        good.close()
-        bad0 = r.autopilot.counters["bad"]
         # Unsigned: the autopilot drops every packet, so the arm command is never acknowledged.
+        bad0 = r.autopilot.counters["bad"]
         unsigned = MavlinkFlight(r.fc_uri, P, retries=1)
-        assert wait_for(lambda: unsigned.link == LinkStatus.OK)  # it can still listen
-        with pytest.raises(DeviceTimeout, match="no COMMAND_ACK"):
-            unsigned.arm()
-        assert r.autopilot.counters["bad"] > bad0 and not r.sim.armed
-        unsigned.close()
+        try:
+            assert wait_for(lambda: unsigned.link == LinkStatus.OK)  # it can still listen
+            with pytest.raises(DeviceTimeout, match="no COMMAND_ACK"):
+                unsigned.arm()
+            # Every packet it sent so far (the arm commands among them) reached the autopilot and was
+            # dropped there; only then is "not armed" news.
+            sent = unsigned.counters["tx"]
+            assert wait_for(lambda: r.autopilot.counters["bad"] - bad0 >= sent)
+            assert not r.sim.armed
+        finally:
+            unsigned.close()
         # A wrong key: the driver rejects the autopilot's packets too; the link never comes up.
         wrong = MavlinkFlight(r.fc_uri, P, signing_key=os.urandom(32))
-        time.sleep(2.0)
-        assert wrong.link == LinkStatus.LOST and wrong.counters["bad"] > 0
-        wrong.close()
+        try:
+            assert wait_for(lambda: wrong.counters["bad"] > 0)  # the autopilot sends to it
+            # Two more autopilot heartbeats, seen by the witness: they went to every peer, this one too.
+            hb = good.received["HEARTBEAT"]
+            assert wait_for(lambda: good.received["HEARTBEAT"] >= hb + 2)
+            assert wrong.link == LinkStatus.LOST and wrong.target is None
+            assert sum(wrong.received.values()) == 0
+        finally:
+            wrong.close()
+            good.close()
     finally:
         r.stop()
 
@@ -151,35 +190,37 @@ def test_setpoint_mode_flies_to_the_pitch_and_yaw_asked(rig):
     try:
         assert wait_for(lambda: d.link == LinkStatus.OK)
         d.arm()
-        pitch, yaw = math.radians(10.0), math.radians(30.0)
-        t_end = time.monotonic() + 6.0
-        while time.monotonic() < t_end:
-            d.send_setpoint(PoseSetpoint((0.3, -0.2, -1.0), pitch, yaw))
-            time.sleep(0.02)
-        tr = rig.sim.truth()
-        roll_t, pitch_t, yaw_t = _fast.euler_of(_fast.quat_to_mat(tr.q_WB))
-        assert math.dist(tr.p_WB, (0.3, -0.2, -1.0)) < 0.03
-        assert math.degrees(pitch_t) == pytest.approx(10.0, abs=1.0)
-        assert math.degrees(yaw_t) == pytest.approx(30.0, abs=1.0)
-        assert abs(math.degrees(roll_t)) < 1.0
-        # The driver keeps streaming the last setpoint at its steady rate while the caller is quiet.
-        n0 = rig.autopilot.counters["setpoints"]
-        time.sleep(0.5)
-        assert rig.autopilot.counters["setpoints"] - n0 >= 20
+        # One call: the driver streams the last setpoint by itself while the caller is quiet.
+        d.send_setpoint(PoseSetpoint((0.3, -0.2, -1.0), math.radians(10.0), math.radians(30.0)))
+
+        def there() -> bool:
+            tr = rig.sim.truth()
+            roll, pitch, yaw = (math.degrees(a) for a in _fast.euler_of(_fast.quat_to_mat(tr.q_WB)))
+            return math.dist(tr.p_WB, (0.3, -0.2, -1.0)) < 0.03 and (
+                abs(pitch - 10.0) < 1.0 and abs(yaw - 30.0) < 1.0 and abs(roll) < 1.0
+            )
+
+        assert wait_for(there)
+        assert sim_seconds_pass(rig.sim, 1.0)
+        assert there()  # and it stays there: settled, not passing through
+        # The stream stayed fresh without the caller (stale, the autopilot would hold instead).
         assert rig.autopilot.mode == "setpoint"
+        n0 = rig.autopilot.counters["setpoints"]
+        assert wait_for(lambda: rig.autopilot.counters["setpoints"] >= n0 + 20)
         # The companion goes away: the autopilot holds where it is (its own failsafe), it does not fall.
         d.close()
-        p_stop = rig.sim.truth().p_WB
-        time.sleep(1.5)
+        assert wait_for(lambda: rig.autopilot.mode == "hold")
+        p_hold = rig.sim.truth().p_WB
+        assert sim_seconds_pass(rig.sim, 1.0)
         assert rig.autopilot.mode == "hold"
-        assert math.dist(rig.sim.truth().p_WB, p_stop) < 0.05
+        assert math.dist(rig.sim.truth().p_WB, p_hold) < 0.05
     finally:
         d.close()
 
 
 def test_mavlogdump_reads_the_tlog(rig, fc, tmp_path):
-    fc.arm()
-    time.sleep(1.2)
+    fc.arm()  # returns once the COMMAND_ACK is in (and in the tlog)
+    assert wait_for(lambda: fc.received["ATTITUDE_QUATERNION"] > 100)
     fc.close()
     tlog = tmp_path / "link.tlog"
     dump = Path(sys.executable).parent / "mavlogdump.py"
@@ -245,28 +286,36 @@ def test_mavproxy_forwards_between_the_sitl_and_the_driver(rig, tmp_path):
          "--default-modules=link,log,cmdlong,mode,arm,param"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
+    lines: list[str] = []
+
+    def read() -> None:
+        for line in mp.stdout:  # type: ignore[union-attr]
+            lines.append(line)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     try:
-        assert wait_for(lambda: rig.autopilot.counters["rx"] > 0, 20), "MAVProxy never reached the autopilot"
+        assert wait_for(lambda: rig.autopilot.counters["rx"] > 0, 60), "MAVProxy never reached the autopilot"
         d = MavlinkFlight(f"udpout://127.0.0.1:{port}", P)
         try:
-            assert wait_for(lambda: d.link == LinkStatus.OK, 10), list(d.events)
+            assert wait_for(lambda: d.link == LinkStatus.OK), list(d.events)
             # The driver found the autopilot (1, 1), not MAVProxy's own heartbeat (255, 230).
             assert d.target == (1, 1)
             assert math.dist(d.read_state().p_WB, rig.sim.truth().p_WB) < 0.01
             d.arm()
             assert rig.sim.armed
-            time.sleep(1.5)  # the next heartbeat tells MAVProxy
+            # The next heartbeat tells MAVProxy.
+            assert wait_for(lambda: any("ARMED" in s for s in lines)), lines
         finally:
             d.close()
     finally:
         mp.terminate()
-        out = mp.communicate(timeout=15)[0]
-    assert "ARMED" in out  # MAVProxy saw it too
+        mp.wait(15)
+        reader.join(15)
 
 
 def test_serial_link_on_a_pty():
     """The serial:// path (the Pixhawk's USB port) against a minimal pymavlink vehicle on a pty."""
-    import threading
     import tty
 
     from pymavlink.dialects.v20 import ardupilotmega as m2
@@ -297,13 +346,14 @@ def test_serial_link_on_a_pty():
             except BlockingIOError:
                 pass
             k += 1
-            time.sleep(0.02)
+            time.sleep(0.02)  # the vehicle's own 50 Hz, not a wait in the test
 
     t = threading.Thread(target=vehicle, daemon=True)
     t.start()
     d = MavlinkFlight(f"serial://{os.ttyname(slave)}:921600", P)
     try:
-        assert wait_for(lambda: d.link == LinkStatus.OK, 5), list(d.events)
+        assert wait_for(lambda: d.link == LinkStatus.OK), list(d.events)
+        assert wait_for(lambda: d.received["ATTITUDE_QUATERNION"] and d.received["LOCAL_POSITION_NED"])
         s = d.read_state()
         assert s.p_WB == pytest.approx((1.0, 2.0, -3.0)) and s.v_WB == pytest.approx((0.1, 0.2, 0.3))
         _, pitch, _ = _fast.euler_of(_fast.quat_to_mat(s.q_WB))
@@ -311,9 +361,10 @@ def test_serial_link_on_a_pty():
         assert s.w_B == pytest.approx((0.1, -0.2, 0.3))
         assert wait_for(lambda: "HEARTBEAT" in seen and "COMMAND_LONG" in seen)  # ours, and interval requests
         stop.set()
-        assert wait_for(lambda: d.link == LinkStatus.LOST, 4)
+        assert wait_for(lambda: d.link == LinkStatus.LOST)
     finally:
         stop.set()
+        t.join(10)
         d.close()
         os.close(master)
         os.close(slave)
@@ -331,16 +382,20 @@ def test_setpoint_mode_switches_the_autopilot_into_its_offboard_mode():
             try:
                 assert wait_for(lambda: d.link == LinkStatus.OK)  # noqa: B023
                 d.arm()
-                t_end = time.monotonic() + 3.0
-                while time.monotonic() < t_end:
-                    d.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, 0.0))
-                    time.sleep(0.02)
-                assert (r.sim.truth().p_WB[2] < -0.5) == flies, (custom, r.autopilot.events)
-                assert (r.autopilot.custom_mode == 6) == flies
+                n0 = r.autopilot.counters["setpoints"]
+                d.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, 0.0))  # streamed by the driver
                 if flies:
+                    assert wait_for(lambda: r.autopilot.custom_mode == 6), list(d.events)
+                    assert wait_for(lambda: r.sim.truth().p_WB[2] < -0.5), r.autopilot.events
                     assert any("custom mode 6 set" in e for e in d.events)
+                else:
+                    # The autopilot hears the stream (it counts it) but does not follow it outside its
+                    # offboard mode, and nobody asked for that mode.
+                    assert wait_for(lambda: r.autopilot.counters["setpoints"] >= n0 + 50)  # noqa: B023
+                    assert r.autopilot.mode == "idle" and r.autopilot.custom_mode == 0
+                    assert r.sim.landed and not any("mode" in e for e in r.autopilot.events)
                 d.kill()
-                assert wait_for(lambda: not r.sim.armed, 1.0)
+                assert wait_for(lambda: not r.sim.armed)
             finally:
                 d.close()
             with r.lock:
@@ -365,15 +420,15 @@ def test_udpin_listens_for_an_autopilot_that_sends_first():
 
 def test_serial_link_reopens_when_the_device_comes_back(tmp_path):
     """Unplugged and plugged back (a udev symlink such as /dev/serial/by-id/... pointing at a new
-    device): the driver goes LOST, retries once a second without spinning, and reconnects."""
-    import threading
+    device): the driver goes LOST and reconnects (that it waits a second between tries instead of
+    spinning is tested with a stand-in stop event in tests/unit/test_mavlink_conv.py)."""
     import tty
 
     from pymavlink.dialects.v20 import ardupilotmega as m2
 
     link = tmp_path / "fc"
 
-    def plug() -> tuple[int, int, threading.Event]:
+    def plug() -> tuple[int, int, threading.Event, threading.Thread]:
         master, slave = os.openpty()
         tty.setraw(slave)
         tty.setraw(master)
@@ -397,29 +452,29 @@ def test_serial_link_reopens_when_the_device_comes_back(tmp_path):
                     os.read(master, 4096)
                 except BlockingIOError:
                     pass
-                time.sleep(0.05)
+                time.sleep(0.05)  # the vehicle's own 20 Hz, not a wait in the test
 
-        threading.Thread(target=run, daemon=True).start()
-        return master, slave, stop
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        return master, slave, stop, t
 
-    master, slave, stop = plug()
+    master, slave, stop, t = plug()
     d = MavlinkFlight(f"serial://{link}:921600", P)
     try:
         assert wait_for(lambda: d.link == LinkStatus.OK)
         stop.set()
-        time.sleep(0.1)
+        t.join(10)  # the vehicle is gone before its pty is
         os.close(master)
         os.close(slave)
         link.unlink()
-        assert wait_for(lambda: d.link == LinkStatus.LOST, 4)
-        c0 = time.process_time()
-        time.sleep(2.0)
-        assert time.process_time() - c0 < 0.5  # waiting, not spinning
-        master, slave, stop = plug()
-        assert wait_for(lambda: d.link == LinkStatus.OK, 5), list(d.events)
+        assert wait_for(lambda: d.link == LinkStatus.LOST)
+        assert wait_for(lambda: any("cannot open" in e for e in d.events)), list(d.events)  # it tried
+        master, slave, stop, t = plug()
+        assert wait_for(lambda: d.link == LinkStatus.OK), list(d.events)
         assert d.counters["reconnects"] >= 1
     finally:
         stop.set()
+        t.join(10)
         d.close()
         for fd in (master, slave):
             try:
@@ -428,25 +483,55 @@ def test_serial_link_reopens_when_the_device_comes_back(tmp_path):
                 pass
 
 
-def test_odometry_stream_matches_the_simulator(rig):
+def test_odometry_state_is_what_the_autopilot_sent_rotated_to_ned(rig):
+    """Each published state is one ODOMETRY message (matched by its microsecond stamp, so no timing
+    enters), with the body-frame velocity rotated to NED; flown yawed 90 deg and moving so that the
+    rotation matters."""
+    sent: dict[int, tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = {}
+    send = rig.autopilot.mav.odometry_send
+
+    def record(time_usec, frame_id, child_frame_id, x, y, z, q, vx, vy, vz, *rest):  # noqa: ANN001, ANN202
+        assert child_frame_id == mav.MAV_FRAME_BODY_FRD
+        sent[time_usec] = ((x, y, z), tuple(q), (vx, vy, vz))
+        return send(time_usec, frame_id, child_frame_id, x, y, z, q, vx, vy, vz, *rest)
+
+    rig.autopilot.mav.odometry_send = record
     d = MavlinkFlight(rig.fc_uri, P, odometry=True)
     try:
         assert wait_for(lambda: rig.autopilot.streams.get(mav.MAVLINK_MSG_ID_ODOMETRY) is not None)
         assert wait_for(lambda: rig.autopilot.streams[mav.MAVLINK_MSG_ID_ODOMETRY].interval_s == 0.004)
         d.arm()
         d.command_mode = "setpoint"
-        t_end = time.monotonic() + 2.0
-        while time.monotonic() < t_end:  # climb and turn, then head north: yawed 90 deg, moving
-            d.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, math.radians(90.0)))
-            time.sleep(0.02)
-        for _ in range(30):
-            d.send_setpoint(PoseSetpoint((1.5, 0.0, -1.0), 0.0, math.radians(90.0)))
-            time.sleep(0.02)
-        s, tr = d.read_state(), rig.sim.truth()
-        assert math.hypot(*tr.v_WB) > 0.2, tr.v_WB  # a velocity worth rotating
-        assert math.dist(s.p_WB, tr.p_WB) < 0.02
-        assert math.dist(s.v_WB, tr.v_WB) < 0.05  # NED, rotated back from the body frame
-        assert abs(sum(a * b for a, b in zip(s.q_WB, tr.q_WB, strict=True))) > 0.9999
+        d.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, math.radians(90.0)))  # climb and turn east
+
+        def yawed() -> bool:
+            tr = rig.sim.truth()
+            return (
+                tr.p_WB[2] < -0.8
+                and abs(math.degrees(_fast.euler_of(_fast.quat_to_mat(tr.q_WB))[2]) - 90) < 3
+            )
+
+        assert wait_for(yawed)
+        d.send_setpoint(PoseSetpoint((1.5, 0.0, -1.0), 0.0, math.radians(90.0)))  # then fly north, sideways
+
+        def moving_sample():  # noqa: ANN202
+            s = d.read_state()
+            m = sent.get(round(s.t_s * 1e6))
+            if m is None:
+                return None
+            v_W = quat_to_rot(np.array(m[1])) @ np.array(m[2])
+            return (s, m, v_W) if np.linalg.norm(v_W - np.array(m[2])) > 0.2 else None
+
+        got = wait_value(moving_sample, 30.0)
+        assert got is not None, "never saw a moving, yawed ODOMETRY state"
+        s, (p, q, v_body), v_W = got
+        f32 = lambda xs: np.array(xs, dtype=np.float32).astype(float)  # noqa: E731  as on the wire
+        q_unit = f32(q) / np.linalg.norm(f32(q))
+        assert s.p_WB == pytest.approx(tuple(f32(p)), rel=0, abs=1e-12)
+        assert s.q_WB == pytest.approx(tuple(q_unit), rel=0, abs=1e-12)
+        v_expect = quat_to_rot(q_unit) @ f32(v_body)  # NED, rotated back from the body frame
+        assert s.v_WB == pytest.approx(tuple(v_expect), rel=0, abs=1e-12)
+        assert math.dist(s.v_WB, v_body) > 0.2  # unrotated, it would be this far off
         assert len(d.state_rx) > 100
     finally:
         d.close()

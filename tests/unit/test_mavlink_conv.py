@@ -1,6 +1,9 @@
-"""Pure parts of the MAVLink driver: URIs, keys, actuator normalisation, attitude quaternions."""
+"""Pure parts of the MAVLink driver: URIs, keys, actuator normalisation, attitude quaternions; and
+its link supervision and lifecycle without a peer (a fake clock, a stand-in stop event, counted
+file descriptors)."""
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -10,9 +13,10 @@ from hypothesis import strategies as st
 from pliant.control.errors import InvalidInputError
 from pliant.control.frames import euler_to_rot, quat_to_rot
 from pliant.control.params import default_params
-from pliant.hardware.backend import ActuatorCommand
+from pliant.hardware.backend import ActuatorCommand, BackendError, LinkStatus
 from pliant.hardware.mavlink import (
     TYPEMASK_POSITION_YAW,
+    MavlinkFlight,
     actuator_controls,
     actuators_of_controls,
     load_signing_key,
@@ -21,7 +25,8 @@ from pliant.hardware.mavlink import (
     quat_pitch_yaw,
 )
 
-V = default_params().vehicle
+P = default_params()
+V = P.vehicle
 
 
 def test_uris():
@@ -110,3 +115,105 @@ def test_bad_controls_are_rejected(bad):
 def test_pitch_yaw_quaternion_is_rz_ry(pitch, yaw):
     R = quat_to_rot(np.array(quat_pitch_yaw(pitch, yaw)))
     assert np.allclose(R, euler_to_rot(0.0, pitch, yaw), atol=1e-12)
+
+
+# --- supervision and lifecycle ---------------------------------------------------------------------
+
+
+def _idle_driver(uri: str = "udpout://127.0.0.1:9", **kw) -> MavlinkFlight:  # noqa: ANN003
+    return MavlinkFlight(uri, P, start=False, **kw)
+
+
+def test_link_is_lost_only_after_the_heartbeat_timeout():
+    """The owner thread's supervision with a fake clock: OK up to ``heartbeat_timeout_s`` without
+    a heartbeat, LOST after it, OK again with the next heartbeat; stale state is DEGRADED."""
+    d = _idle_driver(heartbeat_timeout_s=1.5)
+    try:
+        tel = d._tel
+        tel.last_heartbeat = tel.last_state = 100.0
+        d._supervise(100.0)
+        assert d.link == LinkStatus.OK and any("link up" in e for e in d.events)
+        for now in (100.5, 101.0, 101.5):  # the state keeps coming, the heartbeat does not
+            tel.last_state = now
+            d._supervise(now)
+            assert d.link == LinkStatus.OK, now
+        tel.last_state = 101.51
+        d._supervise(101.51)
+        assert d.link == LinkStatus.LOST and "link lost: no heartbeat" in d.events[-1]
+        tel.last_heartbeat = tel.last_state = 102.0
+        d._supervise(102.0)
+        assert d.link == LinkStatus.OK and "link up" in d.events[-1]
+        d._supervise(102.0 + 0.11)  # heartbeats fine, no state message for 0.11 s at 250 Hz
+        assert d.link == LinkStatus.DEGRADED
+    finally:
+        d.close()
+
+
+class _StopAfter:
+    """Stands in for the driver's stop event: records each wait, is set after ``n`` of them."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.waits: list[float] = []
+
+    def is_set(self) -> bool:
+        return len(self.waits) >= self.n
+
+    def wait(self, timeout: float) -> bool:
+        self.waits.append(timeout)
+        return self.is_set()
+
+    def set(self) -> None:
+        self.n = 0
+
+
+def test_reconnect_waits_a_second_between_tries_instead_of_spinning():
+    d = _idle_driver("serial:///dev/pliant-no-such-device:921600")
+    stop = _StopAfter(3)
+    d._stop = stop  # type: ignore[assignment]
+    try:
+        d._reconnect()  # returns when stopped: the device never came back
+        assert stop.waits == [1.0, 1.0, 1.0]
+        assert d.link == LinkStatus.LOST and d.counters["reconnects"] == 0
+        assert sum("cannot open" in e for e in d.events) == 1  # said once, not once a second
+    finally:
+        d.close()
+
+
+def _fds(kind: str) -> set[int]:
+    out = set()
+    for name in os.listdir("/proc/self/fd"):
+        try:
+            if os.readlink(f"/proc/self/fd/{name}").startswith(kind):
+                out.add(int(name))
+        except OSError:
+            pass  # closed meanwhile (the listing's own descriptor)
+    return out
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="counts descriptors in /proc")
+def test_a_driver_that_cannot_start_leaves_no_file_open(tmp_path):
+    """A link that cannot be opened, or a tlog that cannot be: the wake pipe (and the half-open
+    socket) are closed, not leaked once per attempt (a server retrying would run out of files)."""
+    pipes0, socks0 = _fds("pipe:"), _fds("socket:")
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+    for _ in range(5):
+        with pytest.raises(BackendError, match="cannot open"):
+            MavlinkFlight("serial:///dev/pliant-no-such-device:921600", P)
+        with pytest.raises(OSError):
+            MavlinkFlight("udpout://127.0.0.1:9", P, tlog=blocker / "link.tlog")
+    assert _fds("pipe:") <= pipes0 and _fds("socket:") <= socks0
+
+
+def test_close_twice_closes_nothing_that_reused_the_numbers():
+    d = _idle_driver()
+    d.close()
+    r, w = os.pipe()  # likely the numbers the driver's wake pipe had
+    try:
+        d.close()
+        os.write(w, b"x")
+        assert os.read(r, 1) == b"x"
+    finally:
+        os.close(r)
+        os.close(w)
