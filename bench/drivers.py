@@ -1,6 +1,11 @@
 """Driver benchmarks: the arm bus through the servo emulator, the MAVLink link through the SITL
 autopilot. Each peer runs in its own process (as the real devices are other processors), so the
-figures include the pty / UDP hop and no GIL sharing with the driver."""
+figures include the pty / UDP hop and no GIL sharing with the driver.
+
+These are the speed figures the interop and SITL tests do not assert (tests check behaviour only):
+bus cycle rates, the wire model's sync-read time, message rates, the kill round trip, how long a
+silent autopilot takes to be noticed, and the driver's CPU while a serial device is missing.
+``python -m bench.drivers [--quick]`` runs this section alone."""
 
 from __future__ import annotations
 
@@ -57,6 +62,37 @@ def arm_bus(wire_timing: bool, return_delay: int, seconds: float) -> dict[str, f
             "cpu_us": st["cpu_us_median"],
             "errors": errors,
         }
+    finally:
+        emu.stdin.close()  # type: ignore[union-attr]
+        emu.wait(5)
+
+
+def sdk_sync_read(return_delay: int, n: int) -> dict[str, float]:
+    """The unmodified SDK's GroupSyncRead of three present positions through the emulator's 1 Mbps
+    wire model (another process): what the wire model makes a real bus cost, SDK overhead included."""
+    import dynamixel_sdk as sdk
+
+    args = [sys.executable, "-m", "pliant.hardware.sitl.dxl_emulator", "--wire-timing"]
+    emu = subprocess.Popen(
+        [*args, "--return-delay", str(return_delay)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        uri = emu.stdout.readline().strip()  # type: ignore[union-attr]
+        device = uri.removeprefix("dynamixel://").split("?", 1)[0]
+        port = sdk.PortHandler(device)
+        port.openPort()
+        port.setBaudRate(1_000_000)
+        read = sdk.GroupSyncRead(port, sdk.PacketHandler(2.0), 132, 4)
+        for i in (1, 2, 3):
+            read.addParam(i)
+        times, errors = [], 0
+        for _ in range(n):
+            t0 = time.perf_counter()
+            ok = read.txRxPacket() == 0
+            times.append(time.perf_counter() - t0)
+            errors += not ok
+        port.closePort()
+        return {"med_ms": _q(times, 0.5) * 1e3, "p99_ms": _q(times, 0.99) * 1e3, "errors": errors}
     finally:
         emu.stdin.close()  # type: ignore[union-attr]
         emu.wait(5)
@@ -119,6 +155,89 @@ def mavlink_latency(seconds: float, loop_hz: float = 250.0) -> dict[str, float]:
         proc.join(10)
 
 
+def mavlink_link(seconds: float, trials: int) -> dict[str, float]:
+    """Against the SITL autopilot in its own process (:class:`SitlProcess`): state messages received
+    per second (ATTITUDE_QUATERNION + LOCAL_POSITION_NED, 250 Hz asked for each), the setpoint stream
+    the driver keeps up while its caller is quiet, kill -> first COMMAND_ACK of the force-disarm, and
+    how long after the autopilot falls silent the driver reports the link lost."""
+    from pliant.hardware.backend import LinkStatus, PoseSetpoint
+    from pliant.hardware.mavlink import MavlinkFlight
+    from pliant.hardware.sitl.process import SitlProcess
+
+    def until(pred, timeout: float = 30.0) -> None:  # noqa: ANN001
+        t_end = time.monotonic() + timeout
+        while not pred():
+            if time.monotonic() > t_end:
+                raise RuntimeError("bench: the SITL did not answer")
+            time.sleep(0.0005)
+
+    with SitlProcess() as rig:
+        fc = MavlinkFlight(rig.fc_uri, P, mode="setpoint")
+        try:
+            until(lambda: fc.link == LinkStatus.OK and fc.received["COMMAND_ACK"] >= 5)
+            time.sleep(0.5)  # the streams run at the rates asked for
+            n0, t0 = (
+                fc.received["ATTITUDE_QUATERNION"] + fc.received["LOCAL_POSITION_NED"],
+                time.perf_counter(),
+            )
+            sp0 = rig.call("autopilot")["counters"]["setpoints"]
+            fc.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, 0.0))  # once: the driver streams it
+            time.sleep(seconds)
+            dt = time.perf_counter() - t0
+            state_hz = (fc.received["ATTITUDE_QUATERNION"] + fc.received["LOCAL_POSITION_NED"] - n0) / dt
+            setpoint_hz = (rig.call("autopilot")["counters"]["setpoints"] - sp0) / dt
+            kill = []
+            for _ in range(trials):
+                acks = fc.received["COMMAND_ACK"]
+                t0 = time.perf_counter()
+                fc.kill()  # three force-disarms, sent by the owner thread without waiting
+                until(lambda: fc.received["COMMAND_ACK"] > acks)  # noqa: B023
+                kill.append(time.perf_counter() - t0)
+                until(lambda: fc.received["COMMAND_ACK"] >= acks + 3)  # noqa: B023
+            lost = []
+            for _ in range(trials):
+                rig.call("silent", True)
+                t0 = time.perf_counter()
+                until(lambda: fc.link == LinkStatus.LOST)
+                lost.append(time.perf_counter() - t0)
+                rig.call("silent", False)
+                until(lambda: fc.link == LinkStatus.OK)
+            timeout_s = fc.heartbeat_timeout_s
+        finally:
+            fc.close()
+    return {
+        "state_hz": state_hz,
+        "setpoint_hz": setpoint_hz,
+        "kill_med_ms": _q(kill, 0.5) * 1e3,
+        "kill_p99_ms": _q(kill, 0.99) * 1e3,
+        "lost_med_s": _q(lost, 0.5),
+        "lost_max_s": max(lost),
+        "timeout_s": timeout_s,
+        "trials": trials,
+    }
+
+
+def reconnect_cpu(seconds: float) -> float:
+    """CPU of the owner thread's reconnect loop while the serial device is missing, ms per s."""
+    from pliant.hardware.mavlink import MavlinkFlight
+
+    fc = MavlinkFlight("serial:///dev/pliant-bench-missing:921600", P, start=False)
+    cpu: list[float] = []
+
+    def loop() -> None:
+        c0 = time.thread_time()
+        fc._reconnect()  # what the owner thread runs until the device comes back (or close())
+        cpu.append(time.thread_time() - c0)
+
+    t = threading.Thread(target=loop)
+    t0 = time.perf_counter()
+    t.start()
+    time.sleep(seconds)
+    fc.close()
+    t.join()
+    return cpu[0] / (time.perf_counter() - t0) * 1e3
+
+
 def bench_drivers(quick: bool) -> list[tuple[str, str, str, str]]:
     s = 1.5 if quick else 5.0
     rows = []
@@ -146,6 +265,17 @@ def bench_drivers(quick: bool) -> list[tuple[str, str, str, str]]:
                     "sleeps in select() until a reply starts; busy only within a packet",
                 )
             )
+    for rdt, model in ((0, "0.62 ms"), (250, "2.12 ms")):
+        r = sdk_sync_read(rdt, 200 if quick else 1000)
+        rows.append(
+            (
+                f"dynamixel-sdk GroupSyncRead ×3 through the 1 Mbps wire model, Return Delay {2 * rdt} µs",
+                f"{r['med_ms']:.2f} ms",
+                f"{r['p99_ms']:.2f} ms",
+                f"wire model {model} (17 B request + 3 × 15 B status, 10 µs/B, + 3 × Return Delay)"
+                + (f"; {r['errors']} failed reads" if r["errors"] else ""),
+            )
+        )
     m = mavlink_latency(s)
     rows.append(
         (
@@ -171,4 +301,48 @@ def bench_drivers(quick: bool) -> list[tuple[str, str, str, str]]:
             f"{m['rx_per_s']:.0f} messages/s received",
         )
     )
+    k = mavlink_link(s, 3 if quick else 10)
+    rows += [
+        (
+            "MAVLink state messages received (ATTITUDE_QUATERNION + LOCAL_POSITION_NED at 250 Hz each)",
+            f"{k['state_hz']:.0f} /s",
+            "",
+            "500 /s asked for with SET_MESSAGE_INTERVAL",
+        ),
+        (
+            "setpoint stream while the caller is quiet (SET_POSITION_TARGET_LOCAL_NED at the autopilot)",
+            f"{k['setpoint_hz']:.1f} Hz",
+            "",
+            "50 Hz asked for; PX4 offboard needs > 2 Hz",
+        ),
+        (
+            "kill → first force-disarm COMMAND_ACK back at the driver",
+            f"{k['kill_med_ms']:.2f} ms",
+            f"{k['kill_p99_ms']:.2f} ms",
+            f"round trip through the autopilot process, {k['trials']} kills",
+        ),
+        (
+            "autopilot falls silent → driver reports the link lost",
+            f"{k['lost_med_s']:.2f} s",
+            f"{k['lost_max_s']:.2f} s (max)",
+            f"silenced just after a heartbeat (the link had just come back): the worst case, the"
+            f" {k['timeout_s']:g} s heartbeat timeout in full; {k['trials']} trials",
+        ),
+        (
+            "MAVLink driver CPU while its serial device is missing (reconnect loop)",
+            f"{reconnect_cpu(s):.2f} ms/s",
+            "",
+            "one open attempt per second, waiting in between",
+        ),
+    ]
     return rows
+
+
+if __name__ == "__main__":
+    import argparse
+
+    from bench.run import table
+
+    ap = argparse.ArgumentParser(description="the driver section of make bench")
+    ap.add_argument("--quick", action="store_true")
+    print(table(bench_drivers(ap.parse_args().quick)))

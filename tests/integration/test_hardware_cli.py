@@ -13,7 +13,8 @@ from pliant.server.cli import main
 
 def test_arm_setup_then_read(capsys):
     with DxlBus.xl330s(IdealPlant(start_ticks=[1100, 1200, 1300]), baud_register=1, return_delay=250) as b:
-        uri = f"dynamixel://{b.path}?baud=1000000&ids=1,2,3"
+        # The emulator's wide timing margins (DxlBus.uri): it is a thread of this busy process.
+        uri = b.uri()
         assert main(["arm-setup", uri]) == 0
         out = capsys.readouterr().out
         assert "servo 1: XL330-M288-T at 57600 baud" in out

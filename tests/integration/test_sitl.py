@@ -1,6 +1,9 @@
 """The server flying the SITL through the real drivers: the server in this process and the SITL in its
 own (with the simulator's truth and fault injection through :class:`SitlProcess`), and end to end,
-`pliant sitl` + `pliant serve` as two processes, as a user runs them."""
+`pliant sitl` + `pliant serve` as two processes, as a user runs them.
+
+No test here measures time: each waits (with a deadline far above what a quiet machine needs) for a
+state that proves the system acted, then asserts values. Rates are in ``make bench``."""
 
 from __future__ import annotations
 
@@ -11,7 +14,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,8 +31,18 @@ from tests.polling import wait_for as _wait_for
 P = default_params()
 
 
-def wait_for(pred, timeout=10.0, dt=0.05):  # noqa: ANN001, ANN201
+def wait_for(pred, timeout=30.0, dt=0.05):  # noqa: ANN001, ANN201
     return _wait_for(pred, timeout, dt)
+
+
+def near(p, q, tol: float) -> bool:  # noqa: ANN001
+    return math.dist(p, q) < tol
+
+
+def settled(truth, seconds: float = 1.0) -> bool:  # noqa: ANN001
+    """Wait until the simulator's clock (``truth()["t_s"]``) has run ``seconds`` more."""
+    t0 = truth()["t_s"]
+    return wait_for(lambda: truth()["t_s"] >= t0 + seconds)
 
 
 TOKEN = "sitl-token"
@@ -51,79 +63,92 @@ def serve(rig: SitlProcess, tmp_path: Path, **kw) -> TestClient:
     return c
 
 
-def fly(c: TestClient, altitude=1.0) -> None:
+def fly(c: TestClient, rig: SitlProcess, altitude=1.0) -> None:
+    """Arm, take off and wait until the body hovers at ``altitude`` above the origin (3 cm)."""
     assert wait_for(lambda: c.get("/api/state").json()["link"] == "ok")
     r = c.post("/api/vehicle/arm")
     assert r.status_code == 200, r.text
     r = c.post("/api/vehicle/takeoff", json={"altitude_m": altitude})
     assert r.status_code == 200, r.text
-    assert wait_for(lambda: c.get("/api/state").json()["phase"] == "flying", 15)
-    time.sleep(2.0)  # the reference ramp is done; let the body settle on it
+    assert wait_for(lambda: c.get("/api/state").json()["phase"] == "flying")
+    assert wait_for(lambda: near(rig.truth()["p_WB"], (0.0, 0.0, -altitude), 0.03)), rig.truth()["p_WB"]
 
 
 @pytest.mark.parametrize("mode", ["actuator", "setpoint"])
 def test_server_flies_the_sitl_through_the_drivers(rig, tmp_path, mode):
+    ap0 = rig.call("autopilot")["counters"]  # the rig is shared by this module's tests
     with serve(rig, tmp_path, fc_mode=mode) as c:
         st = c.get("/api/state").json()
         assert st["devices"]["flight"] == "MavlinkFlight" and st["devices"]["arm"] == "DynamixelArm"
         assert st["sim"] is None  # no simulator truth in the state: the flight is the drivers'
-        fly(c)
-        tr = rig.truth()
-        assert abs(tr["p_WB"][2] + 1.0) < 0.03 and math.hypot(tr["p_WB"][0], tr["p_WB"][1]) < 0.03
+        fly(c, rig)
+        assert settled(rig.truth)
+        assert near(rig.truth()["p_WB"], (0.0, 0.0, -1.0), 0.03)  # and it stays there
         # Arm target through the API: the emulated servos (the simulator's arm) follow. Compensation
         # off, so the commanded angles hold still and can be compared with the servos' own.
         assert c.post("/api/arm/compensation", json={"enabled": False}).status_code == 200
-        r = c.post("/api/arm/target", json={"p_DE_m": [0.02, -0.01, 0.15]})
+        target = (0.02, -0.01, 0.15)
+        r = c.post("/api/arm/target", json={"p_DE_m": list(target)})
         assert r.status_code == 200
-        time.sleep(1.0)
-        st = c.get("/api/state").json()
-        tr = rig.truth()
-        assert max(abs(a - b) for a, b in zip(tr["theta"], st["theta_cmd"], strict=True)) < 0.01
-        assert math.dist(tr["p_DE_kin"], (0.02, -0.01, 0.15)) < 0.002
-        assert math.dist(st["p_DE_meas"], (0.02, -0.01, 0.15)) < 0.002
-        assert st["devices"]["arm_bus_hz"] > 100
+
+        def arm_there() -> bool:
+            st, tr = c.get("/api/state").json(), rig.truth()
+            return (
+                max(abs(a - b) for a, b in zip(tr["theta"], st["theta_cmd"], strict=True)) < 0.01
+                and near(tr["p_DE_kin"], target, 0.002)
+                and near(st["p_DE_meas"], target, 0.002)
+            )
+
+        assert wait_for(arm_there), (c.get("/api/state").json()["p_DE_meas"], rig.truth()["p_DE_kin"])
+        assert c.get("/api/state").json()["devices"]["arm_bus_hz"] > 0  # published (its value: make bench)
+        # The autopilot follows the mode's own stream, and only that one.
         ap = rig.call("autopilot")
+        sent = {k: ap["counters"][k] - ap0[k] for k in ("actuators", "setpoints")}
         if mode == "actuator":
-            assert ap["mode"] == "actuator" and ap["counters"]["actuators"] > 500
+            assert ap["mode"] == "actuator" and sent["actuators"] > 0 and sent["setpoints"] == 0, sent
         else:
-            assert ap["mode"] == "setpoint" and ap["counters"]["setpoints"] > 100
+            assert ap["mode"] == "setpoint" and sent["setpoints"] > 0 and sent["actuators"] == 0, sent
         assert c.post("/api/vehicle/land").status_code == 200
-        assert wait_for(lambda: not rig.truth()["armed"], 15)
-        assert c.get("/api/state").json()["phase"] == "idle"
+        assert wait_for(lambda: not rig.truth()["armed"])
+        assert wait_for(lambda: c.get("/api/state").json()["phase"] == "idle")
     assert list(tmp_path.glob("*.tlog")) and list(tmp_path.glob("*.mcap"))
 
 
 def test_servo_overload_reaches_the_safety_logic_and_the_ui_state(rig, tmp_path):
     with serve(rig, tmp_path) as c:
-        fly(c)
+        fly(c, rig)
         rig.call("servo_alarm", 2, "overload")
-        assert wait_for(lambda: c.get("/api/state").json()["servos"][1]["fault"] == "overload", 5)
+        assert wait_for(lambda: c.get("/api/state").json()["servos"][1]["fault"] == "overload")
         st = c.get("/api/state").json()
         # An overloaded servo cannot move the arm: the safety logic turns the arm's torque off,
         # through the driver, on every servo.
         assert st["safety"]["state"] == "arm_torque_off", st["safety"]
         assert "overload" in st["safety"]["reason"]
-        assert wait_for(lambda: all(rig.call("servo_get", i, "torque_enable") == 0 for i in (1, 2, 3)), 3)
+        assert wait_for(lambda: all(rig.call("servo_get", i, "torque_enable") == 0 for i in (1, 2, 3)))
         # The vehicle keeps flying (the arm fault does not drop it).
+        assert settled(rig.truth)
         assert abs(rig.truth()["p_WB"][2] + 1.0) < 0.05
         # Clear the alarm (a servo reboot) and land for the next test.
         rig.call("servo_reboot", 2)
-        assert wait_for(lambda: c.get("/api/state").json()["safety"]["state"] == "nominal", 5)
+        assert wait_for(lambda: c.get("/api/state").json()["safety"]["state"] == "nominal")
         assert c.post("/api/arm/torque", json={"enabled": True}).status_code == 200
         assert c.post("/api/vehicle/land").status_code == 200
-        assert wait_for(lambda: not rig.truth()["armed"], 15)
+        assert wait_for(lambda: not rig.truth()["armed"])
 
 
 def test_link_loss_reaches_the_safety_logic(rig, tmp_path):
-    with serve(rig, tmp_path, fc_heartbeat_timeout_s=0.5) as c:
-        fly(c)
+    # The default heartbeat timeout (1.5 s): above the autopilot's 1 s heartbeat period, so the link
+    # stays up until the autopilot goes silent (0.5 s made it flap between heartbeats, silent or not).
+    with serve(rig, tmp_path) as c:
+        fly(c, rig)
+        assert c.get("/api/state").json()["safety"]["state"] == "nominal"
         rig.call("silent", True)
-        assert wait_for(lambda: c.get("/api/state").json()["link"] == "lost", 5)
-        assert c.get("/api/state").json()["safety"]["state"] == "link_hold"
+        assert wait_for(lambda: c.get("/api/state").json()["link"] == "lost")
+        assert wait_for(lambda: c.get("/api/state").json()["safety"]["state"] == "link_hold")
         rig.call("silent", False)
-        assert wait_for(lambda: c.get("/api/state").json()["link"] == "ok", 5)
+        assert wait_for(lambda: c.get("/api/state").json()["link"] == "ok")
         assert c.post("/api/vehicle/land").status_code == 200
-        assert wait_for(lambda: not rig.truth()["armed"], 15)
+        assert wait_for(lambda: not rig.truth()["armed"])
 
 
 def test_serve_refuses_a_missing_device_with_one_line(tmp_path):
@@ -160,24 +185,28 @@ def test_end_to_end_sitl_and_serve_processes(tmp_path):
         assert any("link up" in s for s in out), out
         h = {"Authorization": f"Bearer {TOKEN}"}
         base = f"http://127.0.0.1:{port}/api"
-        with httpx.Client(headers=h, timeout=10) as c:
+        with httpx.Client(headers=h, timeout=30) as c:
+            state = lambda: c.get(f"{base}/state").json()  # noqa: E731
             assert c.post(f"{base}/vehicle/arm").status_code == 200
             assert c.post(f"{base}/vehicle/takeoff", json={"altitude_m": 0.8}).status_code == 200
-            assert wait_for(lambda: c.get(f"{base}/state").json()["phase"] == "flying", 15)
-            time.sleep(1.5)
-            st = c.get(f"{base}/state").json()
-            assert abs(st["p_WB"][2] + 0.8) < 0.03
+            assert wait_for(lambda: state()["phase"] == "flying")
+            # The driver's estimate reaches the hover point (what the server knows of the flight).
+            assert wait_for(lambda: abs(state()["p_WB"][2] + 0.8) < 0.03), state()["p_WB"]
             assert c.post(f"{base}/arm/compensation", json={"enabled": False}).status_code == 200
             assert c.post(f"{base}/arm/target", json={"p_DE_m": [0.0, 0.02, 0.12]}).status_code == 200
-            time.sleep(1.0)
-            st = c.get(f"{base}/state").json()
-            assert math.dist(st["p_DE_meas"], (0.0, 0.02, 0.12)) < 0.002
-            assert max(abs(a - b) for a, b in zip(st["theta_meas"], st["theta_cmd"], strict=True)) < 0.01
+
+            def arm_there() -> bool:
+                st = state()
+                return near(st["p_DE_meas"], (0.0, 0.02, 0.12), 0.002) and (
+                    max(abs(a - b) for a, b in zip(st["theta_meas"], st["theta_cmd"], strict=True)) < 0.01
+                )
+
+            assert wait_for(arm_there), state()["p_DE_meas"]
             assert c.post(f"{base}/vehicle/land").status_code == 200
-            assert wait_for(lambda: not c.get(f"{base}/state").json()["armed"], 15)
+            assert wait_for(lambda: not state()["armed"])
         srv.send_signal(signal.SIGTERM)
         # uvicorn shuts down gracefully, then re-raises the signal so the exit status reports it
-        assert srv.wait(15) in (0, -signal.SIGTERM)
+        assert srv.wait(60) in (0, -signal.SIGTERM)
         assert "stopped cleanly" in srv.stdout.read()  # type: ignore[union-attr]
     finally:
         for p in (srv, sitl):

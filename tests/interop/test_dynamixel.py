@@ -1,5 +1,11 @@
 """The arm driver and the unmodified dynamixel-sdk against the Protocol 2.0 servo emulator on a pty,
-and the emulator against the e-manual's example packets."""
+and the emulator against the e-manual's example packets.
+
+No test here measures time: each waits (with a deadline far above what a quiet machine needs) for an
+event that proves the bus has acted (a bus cycle, a packet counted by the emulator, a reply) and then
+asserts values. The emulator is a thread of this process that stalls when the machine is busy, so
+the driver gets the wide timing margins of ``DxlBus.uri()``. Bus rates and the wire model's cycle
+times are in ``make bench`` (bench/drivers.py)."""
 
 from __future__ import annotations
 
@@ -19,14 +25,16 @@ from pliant.hardware.dynamixel import (
     decode_hardware_error,
     parse_arm_uri,
 )
+from pliant.hardware.sitl import protocol2 as p2
 from pliant.hardware.sitl.dxl_emulator import DxlBus, EmulatedServo, IdealPlant
 from tests.polling import wait_for as _wait_for
 from tests.unit.test_dxl_protocol import EMANUAL
 
 P = default_params()
+CAL = Calibration.from_params(P.arm_servo)
 
 
-def wait_for(pred, timeout=2.0, dt=0.005):  # noqa: ANN001, ANN201
+def wait_for(pred, timeout=20.0, dt=0.005):  # noqa: ANN001, ANN201
     return _wait_for(pred, timeout, dt)
 
 
@@ -40,10 +48,22 @@ def bus():
 
 @pytest.fixture
 def arm(bus):
-    # Real-bus timing margins (the emulator runs in this quiet process): a 10 ms timeout, faults after 50 ms.
-    a = DynamixelArm(bus.uri(latency_ms=4, fault_ms=50), P)
+    a = DynamixelArm(bus.uri(), P)  # a 34 ms timeout, faults after 500 ms (see DxlBus.uri)
     yield a
     a.close()
+
+
+def cycles_pass(arm: DynamixelArm, n: int) -> bool:
+    """Wait until the bus thread has run ``n`` more cycles (each: goal write, state read)."""
+    c0 = arm.stats()["cycles"]
+    return wait_for(lambda: arm.stats()["cycles"] >= c0 + n)
+
+
+def on_bus(arm: DynamixelArm, fn):  # noqa: ANN001, ANN201
+    """``fn()`` run on the bus thread between two cycles (nothing in flight), and its value."""
+    out = []
+    arm.run_on_bus(lambda: out.append(fn()), timeout=30.0)
+    return out[0]
 
 
 # --- the emulator against the e-manual -------------------------------------------------------------
@@ -66,10 +86,11 @@ def test_emulator_answers_the_emanual_examples_byte_for_byte():
         # Goal Position is RAM, but the example writes 512 with torque off: accepted.
         assert ask("write_goal_512", 11) == EMANUAL["write_status"]
         assert servos[0].get("goal_position") == 512
+        host.timeout = 10.0  # a deadline only: every read below expects bytes
         host.write(bytes.fromhex(EMANUAL["sync_write_150_170"]))
-        assert wait_for(lambda: servos[1].get("goal_position") == 170)
-        assert servos[0].get("goal_position") == 150
-        assert host.read(1) == b""  # sync write: no status packet
+        # Sync write has no status packet: the next bytes on the wire answer the ping sent after it.
+        assert ask("ping", 14) == EMANUAL["ping_status"]
+        assert servos[0].get("goal_position") == 150 and servos[1].get("goal_position") == 170
 
 
 def test_emulator_errors_follow_the_emanual(bus):
@@ -100,27 +121,34 @@ def test_emulator_errors_follow_the_emanual(bus):
         port.closePort()
 
 
-def test_wire_timing_models_one_megabit_and_return_delay():
-    import dynamixel_sdk as sdk
-
-    plant = IdealPlant()
-    for rdt, lo_ms in ((0, 0.6), (250, 0.6 + 1.5)):
-        with DxlBus.xl330s(plant, return_delay=rdt, wire_timing=True) as b:
-            port = sdk.PortHandler(b.path)
-            port.openPort()
-            port.setBaudRate(1_000_000)
-            read = sdk.GroupSyncRead(port, sdk.PacketHandler(2.0), 132, 4)
-            for i in (1, 2, 3):
-                read.addParam(i)
-            times = []
-            for _ in range(30):
-                t0 = time.perf_counter()
-                assert read.txRxPacket() == 0
-                times.append(time.perf_counter() - t0)
-            port.closePort()
-            med = sorted(times)[len(times) // 2] * 1e3
-            # 17 B request + 3 x 15 B status at 10 us/B = 0.62 ms, plus 3 x 0.5 ms at the default delay.
-            assert lo_ms <= med < lo_ms + 3.0, (rdt, med)
+@pytest.mark.parametrize("rdt", [0, 250])
+def test_wire_model_schedules_each_status_packet_after_wire_time_and_return_delay(rdt):
+    """The wire model's schedule, not the wall clock: a sync read of three servos at 1 Mbps (10 us
+    per byte) occupies the bus for the 17 B request, then each servo's Return Delay Time (2 us per
+    unit) and its 15 B status packet, in ID order; half duplex, the next request waits for the
+    last status packet. (How long a cycle really takes through the emulator: make bench.)"""
+    plant = IdealPlant(start_ticks=[1100, 1200, 1300])
+    b = DxlBus.xl330s(plant, return_delay=rdt, wire_timing=True)  # not started: fed by hand
+    try:
+        with serial.Serial(
+            b.path, 1_000_000, timeout=10.0
+        ) as host:  # the host's baud rate, as the SDK sets it
+            leave: list[float] = []
+            b._wait_until = leave.append  # type: ignore[method-assign]  record each departure time
+            request = p2.build(p2.BROADCAST_ID, p2.SYNC_READ, bytes([132, 0, 4, 0, 1, 2, 3]))
+            (pkt,) = p2.StreamParser().feed(request)
+            t_rx = time.perf_counter() + 1e3  # ahead of the clock: the bus is free until then
+            b._handle(pkt, t_rx)
+            b._handle(pkt, t_rx)  # a second request arriving while the first's replies are on the wire
+            byte, delay = 10e-6, rdt * 2e-6
+            first = [t_rx + 17 * byte + k * (delay + 15 * byte) for k in (1, 2, 3)]
+            second = [first[-1] + 17 * byte + k * (delay + 15 * byte) for k in (1, 2, 3)]
+            assert len(request) == 17 and leave == pytest.approx(first + second, rel=0, abs=1e-9)
+            replies = p2.StreamParser().feed(host.read(6 * 15))
+            assert [(r.dxl_id, r.params[0]) for r in replies] == [(1, 0), (2, 0), (3, 0)] * 2
+            assert [int.from_bytes(r.params[1:], "little") for r in replies[:3]] == [1100, 1200, 1300]
+    finally:
+        b.stop()
 
 
 # --- the driver ---------------------------------------------------------------------------------
@@ -166,28 +194,41 @@ def test_startup_sets_position_mode_profiles_and_torque(bus, arm):
 
 def test_servos_follow_targets_one_sync_write_and_read_per_cycle(bus, arm):
     target = (0.4, 0.9, 1.2)
-    n0 = bus.packets
-    c0 = arm.stats()["cycles"]
-    for _ in range(150):
+    arm.send_joint_targets(target)
+    assert cycles_pass(arm, 1)  # from here every cycle has a goal to write
+
+    def counts() -> tuple[int, int, int, int]:
+        n = bus.instructions
+        return arm.stats()["cycles"], n[p2.SYNC_WRITE], n[p2.SYNC_READ], n[p2.WRITE]
+
+    c0, sw0, sr0, w0 = on_bus(arm, counts)
+    for _ in range(20):  # a goal each cycle, as the control loop sends them
         arm.send_joint_targets(target)
-        time.sleep(0.004)
+        assert cycles_pass(arm, 1)
     assert wait_for(
         lambda: max(abs(a - b) for a, b in zip(arm.read_state().theta, target, strict=True)) < 0.002
     )
-    cycles = arm.stats()["cycles"] - c0
-    packets = bus.packets - n0
-    # Two packets per cycle (sync write + sync read) plus the 2 Hz temperature reads.
-    assert 2 * cycles <= packets <= 2 * cycles + cycles / 10 + 10
-    assert arm.read_state().cycle_hz > 100
+    c1, sw1, sr1, w1 = on_bus(arm, counts)
+    # Exactly one sync write and one sync read per cycle (lost replies are not retried within a
+    # cycle), and never a per-servo write of a goal.
+    assert c1 - c0 >= 20
+    assert (sw1 - sw0, sr1 - sr0, w1 - w0) == (c1 - c0, c1 - c0, 0)
+    assert arm.read_state().cycle_hz > 0  # measured and published (its value: make bench)
 
 
 def test_targets_outside_the_joint_range_never_reach_the_bus(bus, arm):
-    before = [bus.servo(i).get("goal_position") for i in (1, 2, 3)]
+    good = (0.3, 0.4, 0.5)
+    arm.send_joint_targets(good)
+    goals = list(CAL.ticks_of(good))
+    assert wait_for(lambda: [bus.servo(i).get("goal_position") for i in (1, 2, 3)] == goals)
     for bad in ((math.nan, 0.1, 0.1), (0.1, math.inf, 0.1), (0.1, 0.1, 3.0), (-0.5, 0.1, 0.1)):
         with pytest.raises(InvalidInputError):
             arm.send_joint_targets(bad)
-    time.sleep(0.05)
-    assert [bus.servo(i).get("goal_position") for i in (1, 2, 3)] == before
+    # Three more cycles, each writing the goal the driver holds: a bad one would be on the bus now.
+    sw0 = bus.instructions[p2.SYNC_WRITE]
+    assert cycles_pass(arm, 3)
+    assert bus.instructions[p2.SYNC_WRITE] >= sw0 + 3
+    assert [bus.servo(i).get("goal_position") for i in (1, 2, 3)] == goals
 
 
 def test_signed_present_values_convert(bus):
@@ -210,31 +251,50 @@ def test_signed_present_values_convert(bus):
         arm.close()
 
 
-def test_late_reply_is_a_timeout_then_flushed_not_read_as_the_next_answer(bus, arm):
-    target = (0.3, 0.3, 0.3)
-    for _ in range(60):
-        arm.send_joint_targets(target)
-        time.sleep(0.004)
-    bus.servo(1).late_s, bus.servo(1).late_count = 0.02, 1  # one reply 20 ms late
-    target2 = (0.8, 0.8, 0.8)
-    for _ in range(200):
-        arm.send_joint_targets(target2)
-        time.sleep(0.004)
-    st = arm.read_state()
-    assert any("servo 1" in e for e in arm.errors)
-    assert st.ok
-    # Readings are current, not one cycle behind: they match the plant's present position.
-    plant = bus.servo(1).plant
-    assert st.theta[0] == pytest.approx(
-        Calibration.from_params(P.arm_servo).theta_of([round(plant.pos[0])] * 3)[0], abs=0.01
-    )  # type: ignore[attr-defined]
+class CountingPlant(IdealPlant):
+    """Servos whose present position counts the reads of it (1000, 1001, ...): each reading says
+    which request it answers, so a reply one cycle behind is told from a current one exactly."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reads = [0, 0, 0]
+
+    def present(self, i: int) -> tuple[int, int, int]:
+        self.reads[i] += 1
+        return 1000 + self.reads[i] % 1000, 0, 0
+
+
+def test_late_reply_is_a_timeout_not_a_fault_and_readings_are_current_again():
+    """A reply later than the driver's timeout: an error, not a servo fault, and afterwards each
+    reading the driver publishes is the servo's latest (exactly, by the counting plant), not one
+    cycle behind. (Protocol 2.0 has no sequence numbers: a reply that arrives after the next request
+    went out is read once as its answer; the SDK clears the port before each request.)"""
+    plant = CountingPlant()
+    with DxlBus.xl330s(plant) as b:
+        arm = DynamixelArm(b.uri(), P)
+        try:
+
+            def current() -> bool:  # the driver shows the latest reading, not the one before it
+                ticks, reads = on_bus(arm, lambda: (CAL.ticks_of(arm.read_state().theta)[0], plant.reads[0]))
+                return ticks == 1000 + reads % 1000
+
+            assert wait_for(current)
+            late = b.servo(1)
+            late.late_s, late.late_count = 0.1, 1  # one reply after the driver's 34 ms timeout
+            assert wait_for(lambda: late.late_count == 0)  # it went out, late
+            assert wait_for(lambda: any("servo 1" in e for e in arm.errors)), list(arm.errors)
+            assert cycles_pass(arm, 5)
+            assert wait_for(current)  # current again
+            assert arm.read_state().ok  # one late reply is noise, not a fault
+        finally:
+            arm.close()
 
 
 def test_missing_servo_is_reported_as_missing_and_recovers(bus, arm):
     bus.servo(2).missing = True
-    assert wait_for(lambda: [s.fault for s in arm.read_state().servos] == ["", "missing", ""], 3.0)
+    assert wait_for(lambda: [s.fault for s in arm.read_state().servos] == ["", "missing", ""])
     bus.servo(2).missing = False
-    assert wait_for(lambda: arm.read_state().ok, 3.0)
+    assert wait_for(lambda: arm.read_state().ok)
 
 
 @pytest.mark.parametrize("kind", ["overload", "overheating", "voltage"])
@@ -276,7 +336,7 @@ def test_arm_setup_brings_factory_servos_to_1mbps_and_zero_return_delay():
         with pytest.raises(ServoFault, match="missing"):  # at 1 Mbps the factory servos are silent
             DynamixelArm(b.uri(), P)
         lines: list[str] = []
-        report = arm_setup(b.path, (1, 2, 3), out=lines.append)
+        report = arm_setup(b.path, (1, 2, 3), out=lines.append, latency_ms=16)  # the emulator's margin
         assert all(r["baud"] == 1_000_000 and r["return_delay"] == 0 for r in report.values())
         assert all(
             b.servo(i).get("baud_rate") == 3 and b.servo(i).get("return_delay_time") == 0 for i in (1, 2, 3)

@@ -535,3 +535,20 @@ def test_odometry_state_is_what_the_autopilot_sent_rotated_to_ned(rig):
         assert len(d.state_rx) > 100
     finally:
         d.close()
+
+
+def test_sitl_on_a_taken_port_fails_and_closes_its_socket(rig):
+    """Closed when bind fails, not left to the garbage collector (which warns about it)."""
+    import gc
+    import warnings
+
+    taken = SitlConfig(mavlink_bind=("127.0.0.1", rig.autopilot.port))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        for _ in range(3):
+            with pytest.raises(OSError):
+                SitlRig(P, taken)
+        gc.collect()
+    assert not [w for w in caught if issubclass(w.category, ResourceWarning)], [
+        str(w.message) for w in caught
+    ]
