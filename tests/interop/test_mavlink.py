@@ -14,7 +14,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -346,7 +345,7 @@ def test_serial_link_on_a_pty():
             except BlockingIOError:
                 pass
             k += 1
-            time.sleep(0.02)  # the vehicle's own 50 Hz, not a wait in the test
+            stop.wait(0.02)  # the vehicle's own 50 Hz
 
     t = threading.Thread(target=vehicle, daemon=True)
     t.start()
@@ -452,7 +451,7 @@ def test_serial_link_reopens_when_the_device_comes_back(tmp_path):
                     os.read(master, 4096)
                 except BlockingIOError:
                     pass
-                time.sleep(0.05)  # the vehicle's own 20 Hz, not a wait in the test
+                stop.wait(0.05)  # the vehicle's own 20 Hz
 
         t = threading.Thread(target=run, daemon=True)
         t.start()
