@@ -604,7 +604,14 @@ def arm_setup(
                     bus.write(i, ADDR_RETURN_DELAY, 1, return_delay)
                     if b != baud:
                         # The status packet comes back at the old rate; the servo switches after it.
-                        bus.write(i, ADDR_BAUD, 1, BAUD_REGISTER[baud])
+                        # Not retried: if the status is lost the servo may have switched already,
+                        # so a retry at the old rate goes unheard. The check at the new rate decides.
+                        try:
+                            bus.write(i, ADDR_BAUD, 1, BAUD_REGISTER[baud], tries=1)
+                        except ServoFault as exc:
+                            if exc.kind != "timeout":
+                                raise
+                            out(f"servo {i}: no status after the baud rate write; checking at {baud} baud")
         missing = [i for i in ids if i not in found]
         if missing:
             raise ServoFault(missing[0], "missing", f"no answer at any of {list(scan)} baud")

@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import sys
 import termios
 import threading
 import time
@@ -440,6 +441,10 @@ class DxlBus:
 
     # --- thread -------------------------------------------------------------------------------
     def start(self) -> DxlBus:
+        # Servos answer within a millisecond; with Python's default 5 ms thread switch interval the
+        # emulator could wait that long for a busy thread of its process (an SDK read busy-waits) to
+        # let go of the interpreter, longer than a host's timeout.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0002))
         self._thread = threading.Thread(target=self._run, name="pliant-dxl-emulator", daemon=True)
         self._thread.start()
         return self
@@ -669,7 +674,6 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m hardware.sitl.dxl_emulator``: three idle XL-330s on a pty (benchmarks, bench tests
     without the simulator). Prints the driver URI, serves until stdin closes."""
     import argparse
-    import sys
 
     ap = argparse.ArgumentParser(description=main.__doc__)
     ap.add_argument("--wire-timing", action="store_true", help="model 1 Mbps and Return Delay Time")

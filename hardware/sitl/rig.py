@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -58,10 +57,7 @@ class SitlRig:
         self.bus = DxlBus(servos, wire_timing=c.wire_timing)
 
     def start(self) -> SitlRig:
-        # Servos answer within a millisecond; with Python's default 5 ms thread switch interval the
-        # emulator could wait that long for the autopilot thread to let go of the interpreter.
-        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0002))
-        self.bus.start()
+        self.bus.start()  # it shortens the thread switch interval: the autopilot thread lets go sooner
         self.autopilot.start()
         return self
 

@@ -46,6 +46,19 @@ def settled(truth, seconds: float = 1.0) -> bool:  # noqa: ANN001
 
 
 TOKEN = "sitl-token"
+# Margins for a busy machine: the SITL is a process competing for the CPUs with everything else,
+# and stalls far longer than a flight controller or a servo would answer late. A heartbeat timeout
+# well above the autopilot's 1 s period, a 102 ms servo timeout and 3 s of failing reads before a
+# servo fault (the defaults, 1.5 s and 34 ms / 500 ms, suit a machine with a core to spare). No test
+# here is about how fast a fault is noticed: tests/interop and make bench are.
+HEARTBEAT_TIMEOUT_S = 5.0
+
+
+def patient(arm_uri: str) -> str:
+    """The SITL's arm URI with the margins above."""
+    return re.sub(
+        r"fault_ms=[0-9.]+", "fault_ms=3000", re.sub(r"latency_ms=[0-9.]+", "latency_ms=50", arm_uri)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +68,9 @@ def rig():
 
 
 def serve(rig: SitlProcess, tmp_path: Path, **kw) -> TestClient:
+    kw.setdefault("fc_heartbeat_timeout_s", HEARTBEAT_TIMEOUT_S)
     s = Settings(
-        port=0, token=TOKEN, ui=False, record_dir=str(tmp_path), fc=rig.fc_uri, arm=rig.arm_uri, **kw
+        port=0, token=TOKEN, ui=False, record_dir=str(tmp_path), fc=rig.fc_uri, arm=patient(rig.arm_uri), **kw
     )
     c = TestClient(create_app(s, TOKEN))
     c.headers["Authorization"] = f"Bearer {TOKEN}"
@@ -137,8 +151,8 @@ def test_servo_overload_reaches_the_safety_logic_and_the_ui_state(rig, tmp_path)
 
 
 def test_link_loss_reaches_the_safety_logic(rig, tmp_path):
-    # The default heartbeat timeout (1.5 s): above the autopilot's 1 s heartbeat period, so the link
-    # stays up until the autopilot goes silent (0.5 s made it flap between heartbeats, silent or not).
+    # A heartbeat timeout above the autopilot's 1 s heartbeat period, so the link stays up until the
+    # autopilot goes silent (0.5 s, as this test had, made it flap between heartbeats, silent or not).
     with serve(rig, tmp_path) as c:
         fly(c, rig)
         assert c.get("/api/state").json()["safety"]["state"] == "nominal"
@@ -174,7 +188,8 @@ def test_end_to_end_sitl_and_serve_processes(tmp_path):
         cmd = re.search(r"pliant serve --fc (\S+) --arm '(\S+)'", lines[2])
         assert cmd, lines
         srv = subprocess.Popen(
-            [sys.executable, "-m", "pliant.server.cli", "serve", "--port", str(port), "--fc", cmd[1], "--arm", cmd[2]],
+            [sys.executable, "-m", "pliant.server.cli", "serve", "--port", str(port), "--fc", cmd[1],
+             "--arm", patient(cmd[2]), "--fc-heartbeat-timeout", str(HEARTBEAT_TIMEOUT_S)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
         )  # fmt: skip
         out = []
@@ -222,7 +237,9 @@ def test_end_to_end_sitl_and_serve_processes(tmp_path):
 @contextlib.contextmanager
 def flight_only_client(p: SitlProcess) -> Iterator[TestClient]:
     """The server on the SITL's flight controller only (the arm simulated), once the link is up."""
-    s = Settings(port=0, token=TOKEN, ui=False, record_dir="", fc=p.fc_uri)
+    s = Settings(
+        port=0, token=TOKEN, ui=False, record_dir="", fc=p.fc_uri, fc_heartbeat_timeout_s=HEARTBEAT_TIMEOUT_S
+    )
     with TestClient(create_app(s, TOKEN)) as c:
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         assert wait_for(lambda: c.get("/api/state").json()["link"] == "ok")

@@ -345,3 +345,38 @@ def test_arm_setup_brings_factory_servos_to_1mbps_and_zero_return_delay():
         arm = DynamixelArm(b.uri(), P)
         assert arm.read_state().ok
         arm.close()
+
+
+class LosesItsBaudStatus(EmulatedServo):
+    """A servo whose status packet for the Baud Rate write is lost on the wire (it has switched to
+    the new rate, as a real one does right after that status)."""
+
+    lose_next = False
+
+    def write(self, addr: int, data: bytes) -> int:
+        self.lose_next = addr == 8
+        return super().write(addr, data)
+
+
+class LossyBus(DxlBus):
+    def _send(self, replies, t_rx, instr_len):  # noqa: ANN001, ANN202
+        kept = [(s, pkt) for s, pkt in replies if not getattr(s, "lose_next", False)]
+        for s, _ in replies:
+            s.lose_next = False
+        if kept:
+            super()._send(kept, t_rx, instr_len)
+        else:
+            self._occupy(t_rx, instr_len)
+
+
+def test_arm_setup_survives_a_lost_status_of_the_baud_rate_write():
+    """Retried at the old rate, the write would go unheard (the servo switched): the check at the
+    new rate decides instead."""
+    plant = IdealPlant()
+    servos = [LosesItsBaudStatus(1, 0, plant, baud_register=1, return_delay=250)]
+    servos += [EmulatedServo(i, k, plant, baud_register=1, return_delay=250) for k, i in ((1, 2), (2, 3))]
+    with LossyBus(servos) as b:
+        lines: list[str] = []
+        report = arm_setup(b.path, (1, 2, 3), out=lines.append, latency_ms=16)
+        assert all(r["baud"] == 1_000_000 and r["return_delay"] == 0 for r in report.values())
+        assert any("servo 1: no status after the baud rate write" in s for s in lines), lines
