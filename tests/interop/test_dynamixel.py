@@ -225,8 +225,8 @@ def test_targets_outside_the_joint_range_never_reach_the_bus(bus, arm):
         with pytest.raises(InvalidInputError):
             arm.send_joint_targets(bad)
     # Three more cycles, each writing the goal the driver holds: a bad one would be on the bus now.
-    sw0 = bus.instructions[p2.SYNC_WRITE]
-    assert cycles_pass(arm, 3)
+    c0, sw0 = on_bus(arm, lambda: (arm.stats()["cycles"], bus.instructions[p2.SYNC_WRITE]))
+    assert wait_for(lambda: arm.stats()["cycles"] >= c0 + 3)
     assert bus.instructions[p2.SYNC_WRITE] >= sw0 + 3
     assert [bus.servo(i).get("goal_position") for i in (1, 2, 3)] == goals
 
