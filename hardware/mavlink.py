@@ -552,7 +552,9 @@ class MavlinkFlight(FlightBackend):
             return
         if self.target is None or src != self.target:
             return
-        if t == "ATTITUDE_QUATERNION":
+        if self.odometry and t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"):
+            pass  # the autopilot's default streams: the state is ODOMETRY's alone (one stamp, one message)
+        elif t == "ATTITUDE_QUATERNION":
             q = (m.q1, m.q2, m.q3, m.q4)
             n = math.sqrt(sum(x * x for x in q))
             if math.isfinite(n) and n > 0.5:

@@ -20,13 +20,13 @@ def arm_setup_with_the_uris_latency(monkeypatch):
     calls it with the device, ids, baud and return delay only), so setup runs with the 1 ms of a
     real bus. Until it does, the emulator's margin is filled in here when the caller gives none."""
     real = dynamixel.arm_setup
-    monkeypatch.setattr(dynamixel, "arm_setup", lambda *a, **kw: real(*a, **{"latency_ms": 16.0, **kw}))
+    monkeypatch.setattr(dynamixel, "arm_setup", lambda *a, **kw: real(*a, **{"latency_ms": 50.0, **kw}))
 
 
 def test_arm_setup_then_read(capsys, arm_setup_with_the_uris_latency):
     with DxlBus.xl330s(IdealPlant(start_ticks=[1100, 1200, 1300]), baud_register=1, return_delay=250) as b:
-        # The emulator's wide timing margins (DxlBus.uri, latency_ms=16): it is a thread of this process.
-        uri = b.uri()
+        # Wide timing margins: the emulator is a thread of this process on a busy machine.
+        uri = b.uri(latency_ms=50, fault_ms=3000)
         assert main(["arm-setup", uri]) == 0
         out = capsys.readouterr().out
         assert "servo 1: XL330-M288-T at 57600 baud" in out

@@ -32,6 +32,10 @@ from tests.unit.test_dxl_protocol import EMANUAL
 
 P = default_params()
 CAL = Calibration.from_params(P.arm_servo)
+# The emulator is a thread of this process, which shares two cores with everything else on a busy
+# machine: a 102 ms timeout (a real servo answers in under a millisecond) and 3 s of failing reads
+# before a fault. How fast a fault is noticed is not what these tests are about.
+MARGINS = {"latency_ms": 50.0, "fault_ms": 3000.0}
 
 
 def wait_for(pred, timeout=20.0, dt=0.005):  # noqa: ANN001, ANN201
@@ -48,7 +52,7 @@ def bus():
 
 @pytest.fixture
 def arm(bus):
-    a = DynamixelArm(bus.uri(), P)  # a 34 ms timeout, faults after 500 ms (see DxlBus.uri)
+    a = DynamixelArm(bus.uri(**MARGINS), P)
     yield a
     a.close()
 
@@ -243,7 +247,7 @@ def test_signed_present_values_convert(bus):
     plant = bus.servo(1).plant
     plant.pos[0] = plant.goal[0] = -50.0  # type: ignore[attr-defined]  pushed below the range
     plant.rate = 1e-3  # type: ignore[attr-defined]  and it stays there while we look
-    arm = DynamixelArm(bus.uri(), p)
+    arm = DynamixelArm(bus.uri(**MARGINS), p)
     try:
         th = arm.read_state().theta[0]
         assert th == pytest.approx(-150 * 2 * math.pi / 4096)
@@ -271,7 +275,7 @@ def test_late_reply_is_a_timeout_not_a_fault_and_readings_are_current_again():
     went out is read once as its answer; the SDK clears the port before each request.)"""
     plant = CountingPlant()
     with DxlBus.xl330s(plant) as b:
-        arm = DynamixelArm(b.uri(), P)
+        arm = DynamixelArm(b.uri(**MARGINS), P)
         try:
 
             def current() -> bool:  # the driver shows the latest reading, not the one before it
@@ -280,7 +284,9 @@ def test_late_reply_is_a_timeout_not_a_fault_and_readings_are_current_again():
 
             assert wait_for(current)
             late = b.servo(1)
-            late.late_s, late.late_count = 0.1, 1  # one reply after the driver's 34 ms timeout
+            # One reply a second late: after the driver's 102 ms timeout however busy the machine
+            # (the bus is blocked meanwhile, as a half-duplex bus is), shorter than the 3 s fault margin.
+            late.late_s, late.late_count = 1.0, 1
             assert wait_for(lambda: late.late_count == 0)  # it went out, late
             assert wait_for(lambda: any("servo 1" in e for e in arm.errors)), list(arm.errors)
             assert cycles_pass(arm, 5)
@@ -321,11 +327,11 @@ def test_startup_errors_are_clear():
     plant = IdealPlant()
     with DxlBus.xl330s(plant, ids=(1, 2, 4)) as b:
         with pytest.raises(ServoFault, match="servo 3: missing"):
-            DynamixelArm(b.uri().replace("ids=1,2,4", "ids=1,2,3"), P)
+            DynamixelArm(b.uri(**MARGINS).replace("ids=1,2,4", "ids=1,2,3"), P)
     servos = [EmulatedServo(i, k, plant, model=1030) for k, i in enumerate((1, 2, 3))]
     with DxlBus(servos) as b:
         with pytest.raises(ServoFault, match="wrong model"):
-            DynamixelArm(b.uri(), P)
+            DynamixelArm(b.uri(**MARGINS), P)
     with pytest.raises(Exception, match="cannot open"):
         DynamixelArm("dynamixel:///dev/does-not-exist?ids=1,2,3", P)
 
@@ -334,15 +340,15 @@ def test_arm_setup_brings_factory_servos_to_1mbps_and_zero_return_delay():
     plant = IdealPlant()
     with DxlBus.xl330s(plant, baud_register=1, return_delay=250) as b:
         with pytest.raises(ServoFault, match="missing"):  # at 1 Mbps the factory servos are silent
-            DynamixelArm(b.uri(), P)
+            DynamixelArm(b.uri(**MARGINS), P)
         lines: list[str] = []
-        report = arm_setup(b.path, (1, 2, 3), out=lines.append, latency_ms=16)  # the emulator's margin
+        report = arm_setup(b.path, (1, 2, 3), out=lines.append, latency_ms=MARGINS["latency_ms"])
         assert all(r["baud"] == 1_000_000 and r["return_delay"] == 0 for r in report.values())
         assert all(
             b.servo(i).get("baud_rate") == 3 and b.servo(i).get("return_delay_time") == 0 for i in (1, 2, 3)
         )
         assert any("57600" in s for s in lines)
-        arm = DynamixelArm(b.uri(), P)
+        arm = DynamixelArm(b.uri(**MARGINS), P)
         assert arm.read_state().ok
         arm.close()
 
@@ -377,6 +383,6 @@ def test_arm_setup_survives_a_lost_status_of_the_baud_rate_write():
     servos += [EmulatedServo(i, k, plant, baud_register=1, return_delay=250) for k, i in ((1, 2), (2, 3))]
     with LossyBus(servos) as b:
         lines: list[str] = []
-        report = arm_setup(b.path, (1, 2, 3), out=lines.append, latency_ms=16)
+        report = arm_setup(b.path, (1, 2, 3), out=lines.append, latency_ms=MARGINS["latency_ms"])
         assert all(r["baud"] == 1_000_000 and r["return_delay"] == 0 for r in report.values())
         assert any("servo 1: no status after the baud rate write" in s for s in lines), lines

@@ -217,3 +217,52 @@ def test_close_twice_closes_nothing_that_reused_the_numbers():
     finally:
         os.close(r)
         os.close(w)
+
+
+def _from_autopilot(msg):  # noqa: ANN001, ANN202
+    """``msg`` as the driver receives it from system 1, component 1 (packed and parsed again)."""
+    link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    (m,) = link.parse_buffer(msg.pack(link))
+    return m
+
+
+def test_odometry_mode_state_comes_from_odometry_alone():
+    """The autopilot's default ATTITUDE_QUATERNION / LOCAL_POSITION_NED streams keep coming in
+    ODOMETRY mode; they must not overwrite part of an ODOMETRY state (its stamp would then belong
+    to another message's position)."""
+    d = _idle_driver(odometry=True)
+    try:
+        d.target = (1, 1)
+        q = [math.cos(0.4), 0.0, 0.0, math.sin(0.4)]  # yawed 46 deg
+        odo = mav.MAVLink_odometry_message(
+            5_000_000, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD, 1.0, 2.0, -3.0, q, 0.5, 0.0, 0.0,
+            0.0, 0.0, 0.1, [math.nan] + [0.0] * 20, [math.nan] + [0.0] * 20, 0, mav.MAV_ESTIMATOR_TYPE_VISION, 100,
+        )  # fmt: skip
+        d._handle(_from_autopilot(odo), "ODOMETRY")
+        s = d.read_state()
+        lpn = mav.MAVLink_local_position_ned_message(5_001, 9.0, 9.0, 9.0, 9.0, 9.0, 9.0)
+        att = mav.MAVLink_attitude_quaternion_message(5_002, 1.0, 0.0, 0.0, 0.0, 9.0, 9.0, 9.0, [0, 0, 0, 0])
+        d._handle(_from_autopilot(lpn), "LOCAL_POSITION_NED")
+        d._handle(_from_autopilot(att), "ATTITUDE_QUATERNION")
+        assert d.read_state() == s
+        assert s.t_s == pytest.approx(5.0) and s.p_WB == pytest.approx((1.0, 2.0, -3.0))
+        R = quat_to_rot(np.array(q, dtype=np.float32).astype(float))
+        assert s.v_WB == pytest.approx(tuple(R @ np.array([0.5, 0.0, 0.0])), abs=1e-6)  # body -> NED
+    finally:
+        d.close()
+
+
+def test_attitude_and_position_streams_make_the_state_without_odometry():
+    d = _idle_driver()
+    try:
+        d.target = (1, 1)
+        lpn = mav.MAVLink_local_position_ned_message(5_001, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3)
+        att = mav.MAVLink_attitude_quaternion_message(5_002, 1.0, 0.0, 0.0, 0.0, 0.4, 0.5, 0.6, [0, 0, 0, 0])
+        d._handle(_from_autopilot(lpn), "LOCAL_POSITION_NED")
+        d._handle(_from_autopilot(att), "ATTITUDE_QUATERNION")
+        s = d.read_state()
+        assert s.t_s == pytest.approx(5.002) and s.p_WB == pytest.approx((1.0, 2.0, -3.0))
+        assert s.v_WB == pytest.approx((0.1, 0.2, 0.3))
+        assert s.q_WB == (1.0, 0.0, 0.0, 0.0) and s.w_B == pytest.approx((0.4, 0.5, 0.6))
+    finally:
+        d.close()
