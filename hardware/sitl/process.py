@@ -38,7 +38,6 @@ def _serve(conn: Any, params_path: str | None, config: SitlConfig) -> None:
         "servo_get": lambda i, name: bus.servo(i).get(name),
         "servo_alarm": lambda i, kind: bus.servo(i).alarm(kind),
         "servo_reboot": lambda i: bus.servo(i).reboot(),
-        "servo_missing": lambda i, on: setattr(bus.servo(i), "missing", bool(on)),
         "silent": lambda on: setattr(ap, "silent", bool(on)),
         "prearm": lambda ok: setattr(ap, "prearm_ok", bool(ok)),
         "autopilot": lambda: {"mode": ap.mode, "counters": dict(ap.counters), "events": list(ap.events)},

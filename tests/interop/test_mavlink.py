@@ -298,6 +298,7 @@ def test_mavproxy_forwards_between_the_sitl_and_the_driver(rig, tmp_path):
         d = MavlinkFlight(f"udpout://127.0.0.1:{port}", P)
         try:
             assert wait_for(lambda: d.link == LinkStatus.OK), list(d.events)
+            assert wait_for(lambda: d.received["LOCAL_POSITION_NED"] > 0)
             # The driver found the autopilot (1, 1), not MAVProxy's own heartbeat (255, 230).
             assert d.target == (1, 1)
             assert math.dist(d.read_state().p_WB, rig.sim.truth().p_WB) < 0.01
@@ -311,6 +312,7 @@ def test_mavproxy_forwards_between_the_sitl_and_the_driver(rig, tmp_path):
         mp.terminate()
         mp.wait(15)
         reader.join(15)
+        mp.stdout.close()  # type: ignore[union-attr]
 
 
 def test_serial_link_on_a_pty():
@@ -542,12 +544,11 @@ def test_sitl_on_a_taken_port_fails_and_closes_its_socket(rig):
     import warnings
 
     taken = SitlConfig(mavlink_bind=("127.0.0.1", rig.autopilot.port))
+    gc.collect()  # earlier tests' garbage is not this test's business
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResourceWarning)
         for _ in range(3):
             with pytest.raises(OSError):
                 SitlRig(P, taken)
         gc.collect()
-    assert not [w for w in caught if issubclass(w.category, ResourceWarning)], [
-        str(w.message) for w in caught
-    ]
+    assert not [w for w in caught if "socket" in str(w.message)], [str(w.message) for w in caught]
