@@ -285,7 +285,7 @@ class MavlinkFlight(FlightBackend):
         self._t_boot = time.monotonic()
         self.events: deque[str] = deque(maxlen=100)  # STATUSTEXT and link changes, for the UI
         self.counters = {"rx": 0, "tx": 0, "bad": 0, "reconnects": 0}
-        self.received: Counter[str] = Counter()  # every valid message on the link, by type
+        self.received: Counter[str] = Counter()  # messages taken from the flight controller, by type
         self.state_rx: deque[tuple[int, float]] = deque(maxlen=2000)  # (ODOMETRY/ATT time_usec, perf rx)
         self._cpu: deque[float] = deque(maxlen=2000)
         self._link = LinkStatus.LOST
@@ -527,7 +527,6 @@ class MavlinkFlight(FlightBackend):
                 self.counters["bad"] += 1
                 continue
             self.counters["rx"] += 1
-            self.received[t] += 1
             if self._tlog is not None:
                 self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + m.get_msgbuf())
             self._handle(m, t)
@@ -547,11 +546,13 @@ class MavlinkFlight(FlightBackend):
                 self._event(f"flight controller found: system {src[0]} component {src[1]}")
             if src != self.target:
                 return
+            self.received[t] += 1
             tel.last_heartbeat = now
             tel.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             return
         if self.target is None or src != self.target:
             return
+        self.received[t] += 1
         if self.odometry and t in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"):
             pass  # the autopilot's default streams: the state is ODOMETRY's alone (one stamp, one message)
         elif t == "ATTITUDE_QUATERNION":
