@@ -288,7 +288,7 @@ def test_late_reply_is_a_timeout_not_a_fault_and_readings_are_current_again():
             # (the bus is blocked meanwhile, as a half-duplex bus is), shorter than the 3 s fault margin.
             late.late_s, late.late_count = 1.0, 1
             assert wait_for(lambda: late.late_count == 0)  # it went out, late
-            assert wait_for(lambda: any("servo 1" in e for e in arm.errors)), list(arm.errors)
+            assert wait_for(lambda: any("servo 1" in e for e in list(arm.errors))), list(arm.errors)
             assert cycles_pass(arm, 5)
             assert wait_for(current)  # current again
             assert arm.read_state().ok  # one late reply is noise, not a fault

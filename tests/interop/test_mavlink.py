@@ -37,6 +37,12 @@ def wait_for(pred, timeout=20.0, dt=0.01):  # noqa: ANN001, ANN201
     return _wait_for(pred, timeout, dt)
 
 
+def events(d: MavlinkFlight) -> list[str]:
+    """The driver's events: a deque its thread appends to, copied in one C call (atomic under the
+    GIL); a generator over the deque itself can meet an append and raise."""
+    return list(d.events)
+
+
 def sim_seconds_pass(sim, seconds: float) -> bool:  # noqa: ANN001
     """Wait until the simulator (advanced to the wall clock by the autopilot) has run ``seconds``."""
     t0 = sim.t
@@ -102,7 +108,7 @@ def test_kill_force_disarms_in_the_air(rig, fc):
     assert wait_for(lambda: rig.sim.truth().p_WB[2] < -0.5)
     assert not rig.sim.landed
     fc.disarm()  # a plain disarm in the air is refused: the refusal (its COMMAND_ACK) says it was heard
-    assert wait_for(lambda: any("disarm" in e and "DENIED" in e for e in fc.events)), list(fc.events)
+    assert wait_for(lambda: any("disarm" in e and "DENIED" in e for e in events(fc))), events(fc)
     assert rig.sim.armed
     fc.kill()  # force-disarm, sent without waiting for an answer (its latency is in make bench)
     assert wait_for(lambda: not rig.sim.armed)
@@ -125,7 +131,7 @@ def test_link_loss_is_detected_and_streams_come_back(rig, fc):
     rig.autopilot.streams[ATT] = dataclasses.replace(rig.autopilot.streams[ATT], interval_s=0.02)
     rig.autopilot.silent = False
     assert wait_for(lambda: fc.link == LinkStatus.OK)
-    assert any("link lost" in e for e in fc.events) and any("link up" in e for e in fc.events)
+    assert any("link lost" in e for e in events(fc)) and any("link up" in e for e in events(fc))
     assert wait_for(lambda: rig.autopilot.streams[ATT].interval_s == 0.004)
 
 
@@ -297,7 +303,7 @@ def test_mavproxy_forwards_between_the_sitl_and_the_driver(rig, tmp_path):
         assert wait_for(lambda: rig.autopilot.counters["rx"] > 0, 60), "MAVProxy never reached the autopilot"
         d = MavlinkFlight(f"udpout://127.0.0.1:{port}", P)
         try:
-            assert wait_for(lambda: d.link == LinkStatus.OK), list(d.events)
+            assert wait_for(lambda: d.link == LinkStatus.OK), events(d)
             assert wait_for(lambda: d.received["LOCAL_POSITION_NED"] > 0)
             # The driver found the autopilot (1, 1), not MAVProxy's own heartbeat (255, 230).
             assert d.target == (1, 1)
@@ -353,7 +359,7 @@ def test_serial_link_on_a_pty():
     t.start()
     d = MavlinkFlight(f"serial://{os.ttyname(slave)}:921600", P)
     try:
-        assert wait_for(lambda: d.link == LinkStatus.OK), list(d.events)
+        assert wait_for(lambda: d.link == LinkStatus.OK), events(d)
         assert wait_for(lambda: d.received["ATTITUDE_QUATERNION"] and d.received["LOCAL_POSITION_NED"])
         s = d.read_state()
         assert s.p_WB == pytest.approx((1.0, 2.0, -3.0)) and s.v_WB == pytest.approx((0.1, 0.2, 0.3))
@@ -386,9 +392,9 @@ def test_setpoint_mode_switches_the_autopilot_into_its_offboard_mode():
                 n0 = r.autopilot.counters["setpoints"]
                 d.send_setpoint(PoseSetpoint((0.0, 0.0, -1.0), 0.0, 0.0))  # streamed by the driver
                 if flies:
-                    assert wait_for(lambda: r.autopilot.custom_mode == 6), list(d.events)
+                    assert wait_for(lambda: r.autopilot.custom_mode == 6), events(d)
                     assert wait_for(lambda: r.sim.truth().p_WB[2] < -0.5), r.autopilot.events
-                    assert any("custom mode 6 set" in e for e in d.events)
+                    assert any("custom mode 6 set" in e for e in events(d))
                 else:
                     # The autopilot hears the stream (it counts it) but does not follow it outside its
                     # offboard mode, and nobody asked for that mode.
@@ -469,9 +475,9 @@ def test_serial_link_reopens_when_the_device_comes_back(tmp_path):
         os.close(slave)
         link.unlink()
         assert wait_for(lambda: d.link == LinkStatus.LOST)
-        assert wait_for(lambda: any("cannot open" in e for e in d.events)), list(d.events)  # it tried
+        assert wait_for(lambda: any("cannot open" in e for e in events(d))), events(d)  # it tried
         master, slave, stop, t = plug()
-        assert wait_for(lambda: d.link == LinkStatus.OK), list(d.events)
+        assert wait_for(lambda: d.link == LinkStatus.OK), events(d)
         assert d.counters["reconnects"] >= 1
     finally:
         stop.set()
