@@ -97,9 +97,11 @@ def test_emulator_answers_the_emanual_examples_byte_for_byte():
         assert servos[0].get("goal_position") == 150 and servos[1].get("goal_position") == 170
 
 
-def test_emulator_errors_follow_the_emanual(bus):
+def test_emulator_errors_follow_the_emanual(bus, monkeypatch):
     import dynamixel_sdk as sdk
 
+    # The SDK's timeout allowance (a module global): the MARGINS above, not its 16 ms default.
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", MARGINS["latency_ms"])
     port = sdk.PortHandler(bus.path)
     port.openPort()
     port.setBaudRate(1_000_000)
@@ -108,12 +110,9 @@ def test_emulator_errors_follow_the_emanual(bus):
         assert ph.write1ByteTxRx(port, 1, 64, 1) == (0, 0)  # torque on
         res, err = ph.write1ByteTxRx(port, 1, 11, 1)  # EEPROM with torque on
         assert res == 0 and err == 7  # access error
-        res, err = ph.write4ByteTxRx(port, 1, 132, 5)  # read-only
-        assert err == 7
-        res, err = ph.write4ByteTxRx(port, 1, 116, 5000)  # beyond the position limit
-        assert err == 6  # data limit error
-        res, err = ph.write2ByteTxRx(port, 1, 116, 5)  # half an item
-        assert err == 5  # data length error
+        assert ph.write4ByteTxRx(port, 1, 132, 5) == (0, 7)  # read-only: access error
+        assert ph.write4ByteTxRx(port, 1, 116, 5000) == (0, 6)  # beyond the position limit: data limit
+        assert ph.write2ByteTxRx(port, 1, 116, 5) == (0, 5)  # half an item: data length error
         model, res, err = ph.ping(port, 2)
         assert (model, res, err) == (1200, 0, 0)
         bus.servo(2).alarm("overload")
