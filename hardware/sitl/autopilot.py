@@ -17,6 +17,11 @@ Its own failsafe, like a real autopilot's: armed and no command stream for ``str
 hold position on the onboard controller; ``failsafe_land_s`` later -> land; landed and idle for
 ``auto_disarm_s`` -> disarm.
 
+The simulator follows the wall clock, but never more than ``max_lag_s`` behind it: when the process
+is starved (a busy machine), simulated time runs slower than the wall clock (``slipped_s`` says by
+how much) instead of stepping the physics open loop through the whole stall, which no onboard
+controller would survive (the commands stay what they were until the next control tick).
+
 The socket binds ``bind`` (peers are learned when they send: pliant's ``udpout://``) and also sends to
 every address in ``outs`` (a ground station listening, e.g. MAVSDK's ``udpin://``).
 """
@@ -120,6 +125,7 @@ class SitlAutopilot:
         control_rate_hz: float = 250.0,
         boot_perf: float | None = None,
         setpoint_mode: int | None = None,
+        max_lag_s: float = 0.02,
     ) -> None:
         self.sim = sim
         self.lock = lock
@@ -133,6 +139,8 @@ class SitlAutopilot:
         self.failsafe_land_s = failsafe_land_s
         self.auto_disarm_s = auto_disarm_s
         self.control_dt = 1.0 / control_rate_hz
+        self.max_lag_s = max_lag_s
+        self.slipped_s = 0.0  # simulated time given up because the process was starved
         self.boot = time.perf_counter() if boot_perf is None else boot_perf
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -257,7 +265,14 @@ class SitlAutopilot:
     # --- simulation and onboard control ----------------------------------------------------------
     def _tick(self, now: float) -> None:
         with self.lock:
-            self.sim.advance_to(self._t0_sim + (time.perf_counter() - self._t0_wall))
+            target = self._t0_sim + (time.perf_counter() - self._t0_wall)
+            behind = target - self.sim.t
+            if behind > self.max_lag_s:  # starved: give the excess up (see the module docstring)
+                slip = behind - self.max_lag_s
+                self._t0_sim -= slip
+                self.slipped_s += slip
+                target -= slip
+            self.sim.advance_to(target)
         if now >= self._next_ctl:
             self._next_ctl = now + self.control_dt
             self._control(now)

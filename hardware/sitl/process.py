@@ -40,7 +40,12 @@ def _serve(conn: Any, params_path: str | None, config: SitlConfig) -> None:
         "servo_reboot": lambda i: bus.servo(i).reboot(),
         "silent": lambda on: setattr(ap, "silent", bool(on)),
         "prearm": lambda ok: setattr(ap, "prearm_ok", bool(ok)),
-        "autopilot": lambda: {"mode": ap.mode, "counters": dict(ap.counters), "events": list(ap.events)},
+        "autopilot": lambda: {
+            "mode": ap.mode,
+            "counters": dict(ap.counters),
+            "events": list(ap.events),
+            "slipped_s": ap.slipped_s,
+        },
     }
     conn.send({"fc": rig.fc_uri, "arm": rig.arm_uri})
     try:

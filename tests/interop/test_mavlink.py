@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -558,3 +559,21 @@ def test_sitl_on_a_taken_port_fails_and_closes_its_socket(rig):
                 SitlRig(P, taken)
         gc.collect()
     assert not [w for w in caught if "socket" in str(w.message)], [str(w.message) for w in caught]
+
+
+def test_a_starved_sitl_slows_its_clock_instead_of_flying_open_loop():
+    """A stall of the autopilot's thread (here: a second, faked by moving its wall-clock origin):
+    the physics catches up by at most ``max_lag_s``, the rest of the second is given up."""
+    r = SitlRig(P, SitlConfig(mavlink_bind=("127.0.0.1", 0)))  # not started: ticked by hand
+    try:
+        ap = r.autopilot
+        ap._t0_wall, ap._t0_sim = time.perf_counter(), r.sim.t
+        ap._tick(time.monotonic())
+        t0 = r.sim.t
+        ap._t0_wall -= 1.0  # the thread "wakes up" a second late
+        ap._tick(time.monotonic())
+        dt = r.sim.config.dt_s
+        assert r.sim.t - t0 == pytest.approx(ap.max_lag_s, abs=dt)  # not the second
+        assert ap.slipped_s >= 1.0 - ap.max_lag_s - dt  # given up (and however long the tick took)
+    finally:
+        r.stop()
