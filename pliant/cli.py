@@ -307,7 +307,7 @@ def _cmd_arm_setup(args: argparse.Namespace) -> int:
                     f"servo {i}: {tk} ticks = {th * 57.29577951308232:.2f} deg with the parameter file's calibration"
                 )
             return 0
-        arm_setup(u.device, u.ids, baud=u.baud, return_delay=args.return_delay)
+        arm_setup(u.device, u.ids, baud=u.baud, return_delay=args.return_delay, latency_ms=u.latency_ms)
     except (PliantError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

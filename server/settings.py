@@ -37,7 +37,11 @@ class Settings(BaseSettings):
         None, description="MAVLink 2 signing key file (32 bytes, hex, or passphrase)"
     )
     fc_heartbeat_timeout_s: float = Field(
-        1.5, gt=0.1, le=30.0, description="no heartbeat this long -> link lost"
+        1.5,
+        ge=1.2,
+        le=30.0,
+        description="no heartbeat this long -> link lost (above the autopilot's 1 s heartbeat period, "
+        "or the link flaps between heartbeats)",
     )
     fc_state_rate_hz: float = Field(
         250.0, ge=1.0, le=1000.0, description="attitude/position rate asked of the FC"
