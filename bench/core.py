@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import socket
 import subprocess
 import sys
@@ -72,6 +73,8 @@ def teleop_client(srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str
 
     def run() -> None:
         lat: list[float] = []
+        front: list[float] = []  # client send -> the front read it
+        core: list[float] = []  # the front read it -> the tick sent the servo goal
         sent = answered = superseded = 0
         sends: dict[int, float] = {}
         with connect(
@@ -93,11 +96,14 @@ def teleop_client(srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str
                         superseded += 1
                     elif r.get("ok") and r.get("t_applied") and r.get("id") in sends:
                         lat.append((r["t_applied"] - sends[r["id"]]) * 1e3)
+                        front.append((r["t_received"] - sends[r["id"]]) * 1e3)
+                        core.append((r["t_applied"] - r["t_received"]) * 1e3)
 
             ws.send(json.dumps({"takeover": True}))  # viewers' browsers may hold control: take it
             rt = threading.Thread(target=reader, daemon=True)
             rt.start()
             period = 1.0 / rate_hz
+            rng = random.Random(1)  # a period that is not a multiple of the loop's: every tick phase
             nxt = time.monotonic()
             i = 0
             while time.monotonic() < t_end:
@@ -106,7 +112,7 @@ def teleop_client(srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str
                 ws.send(json.dumps({"p_DE_m": [0.0, 0.0, z], "id": i}))
                 sent += 1
                 i += 1
-                nxt += period
+                nxt += period * rng.uniform(0.75, 1.25)
                 d = nxt - time.monotonic()
                 if d > 0:
                     time.sleep(d)
@@ -114,7 +120,9 @@ def teleop_client(srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str
             stop.set()
             rt.join(2)
         out.update(sent=sent, answered=answered, superseded=superseded,
-                   latency_p50_ms=_q(lat, 0.5), latency_p95_ms=_q(lat, 0.95), latency_n=len(lat))  # fmt: skip
+                   latency_p50_ms=_q(lat, 0.5), latency_p95_ms=_q(lat, 0.95), latency_n=len(lat),
+                   front_p50_ms=_q(front, 0.5), front_p95_ms=_q(front, 0.95),
+                   core_p50_ms=_q(core, 0.5), core_p95_ms=_q(core, 0.95))  # fmt: skip
 
     t = threading.Thread(target=run, daemon=True)
     t.start()
@@ -221,6 +229,13 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
     t = r["1 teleop 50 Hz"]
     rows.append(("command → servo goal via /ws/teleop under load (1)", f"{t['latency_p50_ms']:.2f} ms",
                  f"p95 {t['latency_p95_ms']:.2f} ms", f"{t['latency_n']} samples; goal < 4 ms period + 2 ms"))  # fmt: skip
+    rows.append(("  of which: client → the front read it (its event loop)", f"{t['front_p50_ms']:.2f} ms",
+                 f"p95 {t['front_p95_ms']:.2f} ms", "the front's event loop shared with 40 viewers"))  # fmt: skip
+    rows.append(("  of which: the front → the tick that sent the goal", f"{t['core_p50_ms']:.2f} ms",
+                 f"p95 {t['core_p95_ms']:.2f} ms", "channel + waiting for the next 4 ms tick"))  # fmt: skip
+    f3 = r["3 teleop client"]
+    rows.append(("command → servo goal via /ws/teleop at 1000 msg/s, no other load", f"{f3['latency_p50_ms']:.2f} ms",
+                 f"p95 {f3['latency_p95_ms']:.2f} ms", f"{f3['latency_n']} applied, {f3['superseded']} superseded"))  # fmt: skip
     c = r["1 clients"]
     rows.append(("API POST /api/arm/target under load (1)", f"{c['command_latency_p50_ms']:.2f} ms",
                  f"p95 {c['command_latency_p95_ms']:.2f} ms", f"{c['requests']} requests, status {c['codes']}"))  # fmt: skip

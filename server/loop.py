@@ -175,11 +175,11 @@ class ControlLoop:
         self.supervisor.step(now, self._last)
         landings = self.controller.landings
         r = self.controller.tick(self.ticker.period_s)
+        t_sent = time.monotonic()  # the actuator commands have gone to the devices
         self._last = r
         if self.controller.landings != landings:
             self.journal.warn("landed: references reset (pitch 0, arm centred, compensation on)")
         self._publish(r)
-        t_sent = time.monotonic()
         for cmd, o in answers:
             self.out.answer(cmd, msgspec.structs.replace(o, t_applied=t_sent) if o.ok else o)
 

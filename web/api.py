@@ -357,7 +357,8 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
         ``{"heartbeat": true}`` (``"id"`` is echoed). Each gets exactly one answer
         ``{"ok": .., "seq": .., "id": .., ...}`` with the flight core's outcome (``superseded`` when a
-        newer target took its place first). The connection is an operator session: only the control
+        newer target took its place first; ``t_received``/``t_applied``: CLOCK_MONOTONIC when the
+        front read the message and when the tick that used it sent the actuator commands). The connection is an operator session: only the control
         holder's messages are applied and feed the deadman; no valid message from the holder for
         the deadman time, or the holder's socket closing, holds the robot. Operator only."""
         role = ws_role(ws)
@@ -389,13 +390,13 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
             while True:
                 await ws.send_json(await out.get())
 
-        def answer_later(fut: Any, seq: int, mid: int | None) -> None:
+        def answer_later(fut: Any, seq: int, mid: int | None, rx: float) -> None:
             def done(f: Any) -> None:
                 res: m.Outcome = f.result()
                 d: dict[str, Any] = {"ok": res.ok, "seq": seq, "id": mid}
                 if res.ok:
                     d.update(warnings=list(res.warnings), applied=res.applied, superseded=res.superseded,
-                             t_applied=res.t_applied)  # fmt: skip
+                             t_received=rx, t_applied=res.t_applied)  # fmt: skip
                 else:
                     err = res.message
                     if res.status == 409 and "take control first" in err:
@@ -446,7 +447,7 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                     cls, fields = m.TeleopBeat, {}
                 # A teleop target older than the deadman time is stale: its deadline.
                 _, fut = lk.submit(cls, s.deadman_s, session=sid, received=rx, origin="teleop", **fields)
-                answer_later(fut, seq, msg.id)
+                answer_later(fut, seq, msg.id, rx)
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:

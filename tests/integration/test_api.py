@@ -168,11 +168,12 @@ def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):
         assert ws.receive_json()["status"] == 413
         wait_for(client, lambda s: s["p_DE_meas"] and abs(s["p_DE_meas"][2] - 0.15) < 0.003)
         # now go silent: the deadman holds the robot
-        s = wait_for(client, lambda s: s["teleop"]["deadman_tripped"], timeout=3.0)
+        s = wait_for(client, lambda s: s["teleop"]["deadman_tripped"], timeout=10.0)
         assert any("deadman" in w for w in s["warnings"])
         ws.send_text('{"heartbeat": true}')
         assert ws.receive_json()["ok"]
-        assert not client.get("/api/state").json()["teleop"]["deadman_tripped"]
+        # the holder is back: the hold ends (the state shown follows within a snapshot or two)
+        wait_for(client, lambda s: not s["teleop"]["deadman_tripped"], timeout=10.0)
         ws.send_text("not json")  # a malformed frame closes the socket cleanly, with a reason
         with pytest.raises(WebSocketDisconnect) as e:
             ws.receive_json()

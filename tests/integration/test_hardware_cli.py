@@ -70,6 +70,8 @@ def test_serve_offers_every_hardware_option():
 
 def test_serve_refuses_a_heartbeat_timeout_below_the_heartbeat_period(capsys):
     """The autopilot beats once a second: a shorter timeout would flap the link between beats."""
-    assert main(["serve", "--fc", "udpout://127.0.0.1:1", "--fc-heartbeat-timeout", "0.5", "--port", "0"]) == 2
+    assert (
+        main(["serve", "--fc", "udpout://127.0.0.1:1", "--fc-heartbeat-timeout", "0.5", "--port", "0"]) == 2
+    )
     err = capsys.readouterr().err
     assert "fc_heartbeat_timeout_s" in err and "1.2" in err
