@@ -130,6 +130,11 @@ class ControlGains:
     velocity_error_max: float  # m/s
     accel_ref_max: float  # m/s^2
     rate_max: float  # rad/s
+    # Attitude integral (optional in a parameter file; 0 = off): gains N m/(rad s), bound N m, clip rad.
+    kiR: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    integral_limit_Nm: float = 0.0
+    integral_zone_rad: float = 0.1
+    integral_speed_zone_m_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -164,6 +169,14 @@ class Params:
 
 
 # --- schema ---------------------------------------------------------------------------------------
+#: Keys a parameter file may leave out (added after files were written): their dataclass defaults.
+OPTIONAL_KEYS = {
+    "control.kiR",
+    "control.integral_limit_Nm",
+    "control.integral_zone_rad",
+    "control.integral_speed_zone_m_s",
+}
+
 # (key, kind, lo, hi): kind is "f" scalar, "i" integer, "v3" three scalars, "m3" 3x3; the range is
 # inclusive and applies to every element. Ranges are physical plausibility bounds, not tuning advice.
 _INF = math.inf
@@ -236,6 +249,10 @@ SCHEMA: dict[str, list[tuple[str, str, float, float]]] = {
         ("velocity_error_max", "f", 0.01, 100.0),
         ("accel_ref_max", "f", 0.1, 1000.0),
         ("rate_max", "f", 1.0, 1000.0),
+        ("kiR", "v3", 0.0, 1e4),
+        ("integral_limit_Nm", "f", 0.0, 100.0),
+        ("integral_zone_rad", "f", 0.0, 3.2),
+        ("integral_speed_zone_m_s", "f", 0.0, 100.0),
     ],
     "arm_servo": [
         ("rate_max", "f", 0.01, 100.0),
@@ -297,28 +314,37 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
     """Validate a parsed parameter document and build :class:`Params`."""
     sources: dict[str, str] = {}
     vals: dict[str, dict[str, Any]] = {}
+    errors: list[str] = []  # every key's problem, not only the first
     for section, fields in SCHEMA.items():
         sec = doc.get(section)
         if not isinstance(sec, dict):
-            raise ParamsError(f"{path}: missing section [{section}]")
+            errors.append(f"missing section [{section}]")
+            continue
         known = {f[0] for f in fields}
-        unknown = sorted(set(sec) - known)
-        if unknown:
-            raise ParamsError(f"{path}: unknown key {section}.{unknown[0]}")
+        errors += [f"unknown key {section}.{k}" for k in sorted(set(sec) - known)]
         vals[section] = {}
         for key, kind, lo, hi in fields:
             where = f"{section}.{key}"
             if key not in sec:
-                raise ParamsError(f"{path}: missing key {where}")
+                if where in OPTIONAL_KEYS:
+                    sources[where] = "default: not in the file"
+                    continue
+                errors.append(f"missing key {where}")
+                continue
             try:
                 raw, src = _value_and_source(sec[key])
             except KeyError:
-                raise ParamsError(f"{path}: {where} is a table without 'value'") from None
-            vals[section][key] = _check(where, kind, lo, hi, raw)
+                errors.append(f"{where} is a table without 'value'")
+                continue
+            try:
+                vals[section][key] = _check(where, kind, lo, hi, raw)
+            except ParamsError as exc:
+                errors.append(str(exc))
+                continue
             sources[where] = src
-    unknown_sections = sorted(set(doc) - set(SCHEMA))
-    if unknown_sections:
-        raise ParamsError(f"{path}: unknown section [{unknown_sections[0]}]")
+    errors += [f"unknown section [{s}]" for s in sorted(set(doc) - set(SCHEMA))]
+    if errors:
+        raise ParamsError(f"{path}: " + "; ".join(errors), errors=[f"{path}: {e}" for e in errors])
 
     v = vals["vehicle"]
     vehicle = VehicleParams(

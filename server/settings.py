@@ -37,7 +37,11 @@ class Settings(BaseSettings):
         None, description="MAVLink 2 signing key file (32 bytes, hex, or passphrase)"
     )
     fc_heartbeat_timeout_s: float = Field(
-        1.5, gt=0.1, le=30.0, description="no heartbeat this long -> link lost"
+        1.5,
+        ge=1.2,
+        le=30.0,
+        description="no heartbeat this long -> link lost (above the autopilot's 1 s heartbeat period, "
+        "or the link flaps between heartbeats)",
     )
     fc_state_rate_hz: float = Field(
         250.0, ge=1.0, le=1000.0, description="attitude/position rate asked of the FC"
@@ -133,6 +137,9 @@ class Settings(BaseSettings):
         64, ge=2, description="open HTTP connections from one address at most"
     )
     record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
+    state_dir: str = Field(
+        "~/.local/state/pliant", description="missions kept across restarts go here; empty: in memory only"
+    )
     record_rate_hz: float = Field(
         50.0, gt=0.0, le=1000.0, description="state snapshots recorded per second in flight"
     )

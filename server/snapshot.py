@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from pliant.control import _fast
 from pliant.control.battery import flight_time_min, remaining_time_s
+from pliant.control.coupling import end_effector_tuple
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
 from pliant.hardware.sim.simulator import SimTruth, Surface
@@ -19,11 +20,13 @@ from pliant.server.controller import Targets, TickResult
 from pliant.server.messages import (
     ActuatorsView,
     BatteryView,
+    ContactView,
     ControlView,
     DevicesView,
     FoldingView,
     LinkView,
     LoopStats,
+    MissionView,
     RecorderView,
     SafetyView,
     ServoView,
@@ -34,11 +37,6 @@ from pliant.server.messages import (
 )
 
 V3 = tuple[float, float, float]
-
-
-def end_effector_W(p_WB: V3, R_WB: _fast.Mat3, p_BD: V3, R_BD: _fast.Mat3, p_DE: V3) -> V3:
-    """The end effector in W: ``p_WB + R_WB (p_BD + R_BD p_DE)``."""
-    return _fast.add(p_WB, _fast.mv(R_WB, _fast.add(p_BD, _fast.mv(R_BD, p_DE))))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -60,6 +58,7 @@ class Parts:
     sim_surface: Surface | None = None
     energy_used_Wh: float | None = None  # the simulator's, when it flies the vehicle
     killed: bool = False
+    mission: MissionView | None = None
 
 
 def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts) -> Snapshot:
@@ -70,10 +69,11 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
     eul: V3 = tuple(math.degrees(a) for a in _fast.euler_of(R))  # type: ignore[assignment]
     p_meas = out.p_DE_meas if out is not None else None
     p_BD, R_BD = P.mount.p_BD_t, P.mount.R_BD_t
-    ee_W = end_effector_W(vs.p_WB, R, p_BD, R_BD, p_meas) if p_meas is not None else None
+    ee_W = end_effector_tuple(vs.p_WB, R, p_BD, R_BD, p_meas) if p_meas is not None else None
     Rr = reference_rotation(tg.pitch, tg.yaw)
-    ee_ref = end_effector_W(r.body_ref, Rr, p_BD, R_BD, tg.p_DE)
+    ee_ref = end_effector_tuple(r.body_ref, Rr, p_BD, R_BD, tg.p_DE)
     z = p_meas[2] if p_meas is not None else tg.p_DE[2]
+    f_D: V3 = out.f_contact_D if out is not None else (0.0, 0.0, 0.0)
     fold = None
     if out is not None and out.folding is not None:
         f = out.folding
@@ -115,8 +115,8 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         sim = SimView(
             p_WB_true=tr.p_WB,
             ee_W_true=tr.p_WE,
-            contact_force_N=tr.contact_normal_N,
-            ft_force_N=tr.ft_normal_N,
+            contact_true_N=tr.contact_normal_N,
+            ft_sensor_N=tr.ft_normal_N,
             folded=tr.folded,
             surface=None if surf is None else SurfaceView(point_W=surf.point_W, normal_W=surf.normal_W),
         )
@@ -148,9 +148,11 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         ee_W=ee_W,
         ee_ref_W=ee_ref,
         stiffness_N_per_m=P.stiffness.stiffness_clamped(z),
+        stiffness_target_N_per_m=P.stiffness.stiffness_clamped(tg.p_DE[2]),
         arm_height_mm=z * 1e3,
+        ee_error_m=math.dist(ee_W, ee_ref) if ee_W is not None else None,
         folding=fold,
-        contact_force_D=out.f_contact_D if out else (0.0, 0.0, 0.0),
+        contact=ContactView(estimate_N=max(0.0, -f_D[2]), estimate_D=f_D),
         actuators=act,
         battery=BatteryView(
             voltage_V=vs.battery_V, remaining=vs.battery_remaining, flight_time_remaining_s=rem_s
@@ -168,4 +170,5 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         control=parts.control,
         recorder=parts.recorder,
         operator_link=parts.operator_link,
+        mission=parts.mission,
     )

@@ -52,7 +52,7 @@ from pliant.control.params import Params, VehicleParams
 from pliant.server.messages import Snapshot
 from pliant.web.commands import CommandError, Commands
 from pliant.web.link import CoreLink
-from pliant.web.missions import MissionRunner, MissionSpec
+from pliant.web.missions import PRESETS, MissionRunner, MissionSpec
 
 log = logging.getLogger("pliant.ui")
 
@@ -72,39 +72,8 @@ SESSION_HEADER = "X-Pliant-Session"
 
 INITIAL_CAMERA = ((-0.95, -1.25, 1.55), (0.35, 0.0, 0.8))  # position, look-at (viser's z-up world)
 
-EXAMPLE_MISSIONS: dict[str, dict[str, Any]] = {
-    "push with rising stiffness (paper)": {
-        "name": "push-stiff",
-        "steps": [
-            {"type": "takeoff", "altitude_m": 1.0},
-            {"type": "set_arm", "k_N_per_m": 200, "settle_s": 1.0},
-            {"type": "approach", "speed_m_s": 0.1, "contact_N": 0.3, "max_distance_m": 1.5, "timeout_s": 30},
-            {"type": "push", "stiffness_to_N_per_m": 290, "ramp_s": 20, "duration_s": 25},
-            {"type": "retract"},
-            {"type": "land"},
-        ],
-    },
-    "push with the base, softest arm (paper)": {
-        "name": "push-soft",
-        "steps": [
-            {"type": "takeoff", "altitude_m": 1.0},
-            {"type": "set_arm", "k_N_per_m": 80, "settle_s": 1.0},
-            {"type": "approach", "speed_m_s": 0.1, "contact_N": 0.2, "max_distance_m": 1.5, "timeout_s": 30},
-            {"type": "push", "base_speed_m_s": 0.01, "duration_s": 30},
-            {"type": "retract"},
-            {"type": "land"},
-        ],
-    },
-    "hover at 15 deg pitch": {
-        "name": "pitch",
-        "steps": [
-            {"type": "takeoff", "altitude_m": 1.0},
-            {"type": "set_pitch", "pitch_deg": 15, "settle_s": 5},
-            {"type": "set_pitch", "pitch_deg": 0, "settle_s": 3},
-            {"type": "land"},
-        ],
-    },
-}
+#: the missions offered in the UI: the shared presets (web/missions.py)
+EXAMPLE_MISSIONS = PRESETS
 
 
 # --- the rotor groups (pure geometry; tests/unit/test_scene.py) ----------------------------------
@@ -752,7 +721,7 @@ class OperatorUI:
                     self.trail.points = np.stack([pts[:-1], pts[1:]], axis=1)
             self.ee_marker.position = s.ee_ref_W
             col = LEVEL_COLORS.get(lvl, (200, 200, 200))
-            fd = np.asarray(s.contact_force_D, dtype=float)
+            fd = np.asarray(s.contact.estimate_D, dtype=float) if s.contact is not None else np.zeros(3)
             contact = s.ee_W is not None and float(np.linalg.norm(fd)) >= CONTACT_MIN_N
             if contact and s.ee_W is not None:
                 Rm = _wxyz_to_rot(s.q_WB) @ P.mount.R_BD

@@ -13,9 +13,11 @@ from typing import Any
 import numpy as np
 
 from pliant.control import _fast
+from pliant.control.coupling import end_effector_W
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
-from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator
+from pliant.hardware.sim import Plant, SimArm, SimConfig, SimFlight, Simulator, build_plant
+from pliant.hardware.sim.plant import PlantSpec, load_plant_spec
 from pliant.server.controller import Controller, Targets, TickResult
 from pliant.server.jsonsafe import json_safe
 
@@ -39,10 +41,21 @@ class Rig:
         return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
 
 
-def make_rig(params: Params, config: SimConfig, targets: Targets) -> Rig:
-    sim = Simulator(params, config)
+def make_rig(params: Params, config: SimConfig, targets: Targets, plant: Plant | None = None) -> Rig:
+    """The simulator flying ``plant`` (default: the controller's own model) and the controller."""
+    sim = Simulator(params, config, plant)
     ctl = Controller(params, SimFlight(sim), SimArm(sim), targets)
     return Rig(params, sim, ctl)
+
+
+def plant_for(
+    params: Params, seed: int, nominal: bool = False, spec: PlantSpec | str | Path | None = None
+) -> Plant:
+    """The plant of one run: drawn over the plant file's uncertainties with ``seed`` (the default), or
+    the controller's own model with ``nominal``."""
+    if isinstance(spec, str | Path):
+        spec = load_plant_spec(spec)
+    return build_plant(params, None, spec, seed=seed, nominal=nominal)
 
 
 def run(rig: Rig, seconds: float, on_tick: Callable[[Rig, TickResult], None] | None = None) -> None:
@@ -64,7 +77,7 @@ def run(rig: Rig, seconds: float, on_tick: Callable[[Rig, TickResult], None] | N
 def ee_reference_W(params: Params, targets: Targets) -> np.ndarray:
     """Where the end effector should be: the body reference pose plus the arm reference."""
     R = np.array(reference_rotation(targets.pitch, targets.yaw)).reshape(3, 3)
-    return np.asarray(targets.p_WB) + R @ (params.mount.p_BD + params.mount.R_BD @ np.asarray(targets.p_DE))
+    return end_effector_W(targets.p_WB, R, params.mount.p_BD, params.mount.R_BD, targets.p_DE)
 
 
 def body_axis_W(params: Params, targets: Targets, axis_D: tuple[float, float, float]) -> np.ndarray:

@@ -321,9 +321,10 @@ def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
     page.wait_for_function(
         "() => document.getElementById('sb-teleop').textContent.startsWith('HOLD')", timeout=20000
     )
-    held = s["ee_ref_W"]
-    time.sleep(1.0)  # pacing: nothing is pressed; the target must not move on
-    assert _state(sim)["ee_ref_W"][0] == pytest.approx(held[0], abs=1e-6)
+    held, t_held = s["ee_ref_W"], s["t_s"]
+    # a second of the robot's time later, with nothing pressed, the target has not moved on
+    s = _until(sim, lambda s: s["t_s"] > t_held + 1.0, 30, "a second of flight")
+    assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)
 
 
 def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
@@ -385,13 +386,17 @@ def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
     # a critical alert, until acknowledged
     crit = page.locator("#critical .crit").first
     crit.wait_for(timeout=20000)
-    assert "KILL" in crit.inner_text()
+    assert "kill" in crit.inner_text().lower()
     _until(sim, lambda s: s["landed"], 60, "landed")
     page.locator("#reset").click()
     dlg.wait_for(state="visible", timeout=10000)
     page.locator("#confirm-yes").click()
     _until(sim, lambda s: not s["killed"], 30, "the kill reset")
-    crit.locator("button").click()
+    for _ in range(10):  # each critical alert stays until it is acknowledged, one by one
+        buttons = page.locator("#critical .crit button")
+        if buttons.count() == 0:
+            break
+        buttons.first.click()
     page.wait_for_function("() => !document.querySelector('#critical .crit')", timeout=20000)
 
 

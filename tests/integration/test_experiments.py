@@ -30,8 +30,10 @@ def test_experiment_flight_time_matches_paper_points():
 def test_experiment_hover_pitch_holds_position_at_the_extremes():
     res, _ = flight.hover_pitch(P, pitches_deg=(-20.0, 0.0, 20.0), settle_s=3.0, measure_s=3.0)
     for r in res["results"]:
-        assert r["position_error_rms_m"] <= 0.03
-        assert r["pitch_error_rms_deg"] < 0.5
+        # with mocap noise and gust-free air: measured 0.5 mm and 0.02-0.03 deg RMS; 4x margins
+        # for the plant drawn by the seed
+        assert r["position_error_rms_m"] <= 0.002
+        assert r["pitch_error_rms_deg"] < 0.1
     # the rotors tilt against the body pitch, mirrored between the groups (ERRATA 1)
     r20 = res["results"][-1]
     assert r20["tilt_alpha1_deg"] == pytest.approx(20.0, abs=1.0)
@@ -61,8 +63,10 @@ def test_experiment_push_soft_folds_at_the_ankle_near_2N_with_warning():
 
 def test_experiment_compensation_short_run_halves_the_error():
     res, _ = comp_mod.compensation(P, seed=0, duration=15.0)
-    assert res["ratio_median"] <= 0.5 and res["ratio_iqr"] <= 0.5
-    assert 0.02 < res["median_error_fixed_m"] < 0.10
+    # measured: ratio 0.07 (median), 0.22 (IQR); the fixed arm 5.9 cm. Bounds ~3x and 2x for the
+    # plant the seed draws (over 20 plants the pooled median ratio is 0.14)
+    assert res["ratio_median"] <= 0.2 and res["ratio_iqr"] <= 0.45
+    assert 0.03 < res["median_error_fixed_m"] < 0.09
 
 
 @pytest.mark.slow
@@ -86,6 +90,7 @@ def test_experiment_cli_writes_json_and_png(tmp_path):
             str(tmp_path),
             "--seed",
             "3",
+            "--nominal",  # the controller's own model: the paper's numbers exactly
         ],
         capture_output=True,
         text=True,
@@ -108,3 +113,39 @@ def test_experiment_cli_rejects_a_bad_parameter_file(tmp_path):
         text=True,
     )
     assert out.returncode == 2 and "missing" in out.stderr
+
+
+def test_experiment_compensation_runs_report_the_distribution():
+    from pliant.server.experiments import run
+
+    res = run("compensation", runs=2, duration=4.0, gust_levels=[], seed=0)
+    assert res["runs"] == 2 and res["seeds"] == [0, 1]
+    for k in ("fixed_median_m", "compensated_median_m", "fixed_iqr_m", "compensated_iqr_m"):
+        assert 0.0 < res[k] < 0.2, k
+    assert res["compensated_median_m"] < res["fixed_median_m"]
+    m = res["metrics"]["median_error_compensated_m"]
+    assert m["n"] == 2 and m["worst"] == max(m["values"])
+    assert res["paper_way_compensated_median_m"] > 0.0  # the estimate + FK view beside the truth
+
+
+def test_experiment_hover_payload_cli_writes_the_acceptance_number(tmp_path):
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pliant",
+            "experiment",
+            "hover-payload",
+            "--seed",
+            "2",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    res = json.loads((tmp_path / "hover-payload.json").read_text())
+    assert res["experiment"] == "hover-payload" and res["seed"] == 2
+    assert res["error_after_10s_m"] < 0.02  # issue 13's acceptance (a plant drawn with seed 2)
+    assert (tmp_path / "hover-payload.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -13,7 +13,8 @@ from pliant.hardware.sitl.dxl_emulator import DxlBus, IdealPlant
 
 def test_arm_setup_then_read(capsys):
     with DxlBus.xl330s(IdealPlant(start_ticks=[1100, 1200, 1300]), baud_register=1, return_delay=250) as b:
-        uri = f"dynamixel://{b.path}?baud=1000000&ids=1,2,3"
+        # Wide timing margins: the emulator is a thread of this process on a busy machine.
+        uri = b.uri(latency_ms=50, fault_ms=3000)
         assert main(["arm-setup", uri]) == 0
         out = capsys.readouterr().out
         assert "servo 1: XL330-M288-T at 57600 baud" in out
@@ -65,3 +66,12 @@ def test_serve_offers_every_hardware_option():
          "--fc-setpoint-mode", "6", "--fc-signing-key", "k", "--fc-heartbeat-timeout", "2"]
     )  # fmt: skip
     assert (args.fc_setpoint_mode, args.fc_mode, args.fc_heartbeat_timeout_s) == (6, "setpoint", 2.0)
+
+
+def test_serve_refuses_a_heartbeat_timeout_below_the_heartbeat_period(capsys):
+    """The autopilot beats once a second: a shorter timeout would flap the link between beats."""
+    assert (
+        main(["serve", "--fc", "udpout://127.0.0.1:1", "--fc-heartbeat-timeout", "0.5", "--port", "0"]) == 2
+    )
+    err = capsys.readouterr().err
+    assert "fc_heartbeat_timeout_s" in err and "1.2" in err

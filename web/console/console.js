@@ -406,9 +406,8 @@
     renderControl(s);
     renderTeleop();
     // history for the plots
-    const f = s.folding;
     const err = s.ee_W ? Math.hypot(s.ee_W[0] - s.ee_ref_W[0], s.ee_W[1] - s.ee_ref_W[1], s.ee_W[2] - s.ee_ref_W[2]) * 1000 : NaN;
-    st.hist.push([s.t_s, f ? f.load_N : NaN, stiffnessOf(s.p_DE_ref[2]), err]);
+    st.hist.push([s.t_s, s.contact ? s.contact.estimate_N : NaN, stiffnessOf(s.p_DE_ref[2]), err]);
     while (st.hist.length && st.hist[st.hist.length - 1][0] - st.hist[0][0] > 30) st.hist.shift();
     const now = performance.now();
     if (now - lastPanels > 100) {
