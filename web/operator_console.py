@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -276,10 +276,11 @@ def make_console_router() -> APIRouter:
 
         r.add_api_route(f"/console/{name}", serve, methods=["GET"])
 
-    @r.post("/console/command")
+    # the role is a dependency so that it is checked before the body is validated: a viewer gets
+    # 403 whatever it sends, never a 422 that would tell it about the command's shape
+    @r.post("/console/command", dependencies=[Depends(operator)])
     async def command(body: ConsoleCommandIn, request: Request) -> dict[str, Any]:
         """A click on the console: ``{key, name, args}``; answered with the core's outcome."""
-        operator(request)
         app = request.app
         sid = app.state.console_sessions.resolve(body.key)
         if not sid:

@@ -88,7 +88,9 @@ class Holder:
 def _holds_after_silence(srv: ServeProcess, holder: Holder, stream_s: float = 2.0) -> None:
     holder.sending.set()
     srv.wait_state(lambda s: s["teleop"]["active"] and not s["teleop"]["deadman_tripped"], 30)
-    time.sleep(stream_s)  # the load and the stream run together for a while
+    time.sleep(
+        stream_s
+    )  # pacing: the load and the stream run together for a while (nothing is asserted on it)
     holder.sending.clear()
     srv.wait_state(lambda s: s["safety"]["state"] == "teleop_hold", 30)
 
@@ -130,7 +132,9 @@ def test_core_deadman_holds_within_bound_under_each_load(tmp_path):
                                  srv.token, "--seconds", "12", "--viewers", "20", "--rps", "200"],
                                 stdout=subprocess.DEVNULL, env=env)  # fmt: skip
         try:
-            time.sleep(3.0)  # the viewers connect (their browsers may take control: the holder takes it back)
+            time.sleep(
+                3.0
+            )  # pacing, not a wait for a result: the viewers connect (their browsers may take control: the holder takes it back)
             slow.ws.send(json.dumps({"takeover": True}))
             _holds_after_silence(srv, slow)
             cases.append("viewers + API load")

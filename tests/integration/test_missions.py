@@ -155,6 +155,45 @@ def test_mission_ids_survive_a_restart_and_are_never_reused(tmp_path):
         assert api.mission(first)["state"] == "done" and api.mission(second)["state"] == "done"
 
 
+def test_client_state_stream_reconnects_across_a_server_restart():
+    """The stream is an iterator that outlives the server: `pliant serve` stopped and started again on
+    the same port, the same iterator goes on with the new server's snapshots."""
+    a = ServeProcess(token=TOKEN).start()
+    port = a.port
+    c = Client(a.url, TOKEN)
+    it = c.stream_state(rate_hz=20)
+    try:
+        first = next(it)
+        while first["t_s"] < 8.0:  # up a while: the new server's clock will be behind this one
+            first = next(it)
+    except BaseException:
+        a.stop()
+        raise
+    a.stop()
+    b = ServeProcess(token=TOKEN)
+    b.port = port
+    b.start()
+    seen: list[dict] = []
+
+    def read_on() -> None:  # the same iterator: the old stream's end, then the new server's
+        prev = first
+        for s in it:
+            seen.append(s)
+            if s["t_s"] < prev["t_s"]:  # the simulated clock went back: another server's snapshot
+                return
+            prev = s
+
+    reader = threading.Thread(target=read_on, daemon=True)
+    try:
+        reader.start()
+        reader.join(120)
+        assert seen and seen[-1]["t_s"] < first["t_s"], "the stream did not come back with the new server"
+        assert c.state()["seq"] >= seen[-1]["seq"]
+    finally:
+        c.close()
+        b.stop()
+
+
 def test_client_every_public_method_has_a_signature_and_a_docstring():
     for cls in (Client, AsyncClient, client_mod.Teleop):
         for name, fn in inspect.getmembers(cls, callable):

@@ -96,7 +96,7 @@ def test_lock_console_session_outlives_the_header_timeout_and_sockets_are_not_le
                 n += 1
                 ws.send(json.dumps({"heartbeat": True, "id": n}))
                 assert json.loads(ws.recv(timeout=10))["id"] == n  # still answered
-                time.sleep(0.2)
+                time.sleep(0.2)  # pacing: a heartbeat every 0.2 s across three header timeouts of wall time
             assert srv.state()["control"]["holder"] == h["session"]
         for _ in range(12):  # more than the cap, one after another
             with connect(f"{base}/ws/state?rate_hz=1", additional_headers=hdr, open_timeout=10) as ws:

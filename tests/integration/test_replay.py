@@ -10,6 +10,7 @@ from websockets.sync.client import connect
 from pliant.server.settings import Settings
 from pliant.web.embedded import EmbeddedServer
 from tests.integration.test_viser_ui import CAMERA, decode
+from tests.polling import wait_for
 
 TOKEN = "replay-token"
 
@@ -21,7 +22,12 @@ def record(tmp_path_factory):
         h = {"Authorization": f"Bearer {TOKEN}"}
         httpx.post(f"{srv.url}/api/vehicle/arm", headers=h)
         httpx.post(f"{srv.url}/api/vehicle/takeoff", headers=h, json={"altitude_m": 1.0})
-        time.sleep(3.0)
+
+        def flown() -> bool:  # a take-off and some flight in the record
+            s = httpx.get(f"{srv.url}/api/state", headers=h).json()
+            return s["phase"] == "flying" and s["recorder"]["written"] > 100
+
+        assert wait_for(flown, 60, 0.05), "no flight recorded"
     (path,) = d.glob("pliant-*.mcap")
     return path
 
@@ -37,25 +43,27 @@ def test_replay_plays_the_record_and_seeks(record):
         with connect(
             f"ws://127.0.0.1:{ui.port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
         ) as ws:
-            msgs = []
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < 1.5:
-                msgs += decode(ws.recv())
-            labels = {(m.get("props") or {}).get("label") for m in msgs}
-            assert {"Time (s)", "Speed", "Pause", "Stiffness (N/m)"} <= labels
+            msgs: list = []
+            want = {"Time (s)", "Speed", "Pause", "Stiffness (N/m)"}
+            t_end = time.monotonic() + 30
+            labels: set = set()
+            while not want <= labels and time.monotonic() < t_end:  # the timeline's controls arrive
+                msgs += decode(ws.recv(timeout=30))
+                labels = {(m.get("props") or {}).get("label") for m in msgs}
+            assert want <= labels, labels
             ws.send(msgspec.msgpack.encode(CAMERA))
             uuid = next(m["uuid"] for m in msgs if (m.get("props") or {}).get("label") == "Time (s)")
             ui.playing = False
             ws.send(
                 msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": 1.0}})
             )
-            t_end = time.monotonic() + 3
-            while time.monotonic() < t_end and abs(ui.t_play - (ui.t0 + 1.0)) > 1e-6:
-                time.sleep(0.05)
-            assert ui.t_play == pytest.approx(ui.t0 + 1.0)
+            assert wait_for(lambda: abs(ui.t_play - (ui.t0 + 1.0)) <= 1e-6, 30, 0.05), ui.t_play
             # the body drawn is the recorded one at that time
-            time.sleep(0.3)
-            assert tuple(ui.body.position) == pytest.approx(ui.state_at(ui.t_play)["p_WB"], abs=1e-6)
+            want_p = ui.state_at(ui.t_play)["p_WB"]
+            assert wait_for(lambda: tuple(ui.body.position) == pytest.approx(want_p, abs=1e-6), 30, 0.05), (
+                tuple(ui.body.position),
+                want_p,
+            )
         with pytest.raises(Exception, match="replay"):
             ui.commands.takeoff(1.0)
     finally:

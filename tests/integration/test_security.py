@@ -25,6 +25,7 @@ from websockets.sync.client import connect
 
 from bench.serve import ServeProcess
 from tests.integration.conftest import robot
+from tests.polling import wait_for
 
 OP = "sec-operator-token-0123456789"
 VIEW = "sec-viewer-token-9876543210"
@@ -371,7 +372,7 @@ def test_security_a_flood_without_a_token_never_refuses_the_operators_kill_and_l
     floods = [threading.Thread(target=flood, daemon=True) for _ in range(6)]
     for t in floods:
         t.start()
-    time.sleep(1.0)  # the flood is on
+    assert wait_for(lambda: sent[0] > 100, 60, 0.05), "the flood did not start"
     codes = []
     try:
         with httpx.Client(base_url=srv.url, headers=H_OP, timeout=10) as c:
@@ -387,7 +388,6 @@ def test_security_a_flood_without_a_token_never_refuses_the_operators_kill_and_l
         for t in floods:
             t.join(15)
     assert 429 not in codes and all(c in (200, 409) for c in codes), codes
-    assert sent[0] > 100  # the flood really ran
     with httpx.Client(base_url=srv.url, headers=H_OP) as c:  # put the robot back for the next tests
         assert c.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
 
