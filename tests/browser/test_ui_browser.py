@@ -77,9 +77,21 @@ def server(request, tmp_path_factory):
             yield srv
         return
     from pliant.hardware.sitl.process import SitlProcess
+    from tests.integration.test_sitl import HEARTBEAT_TIMEOUT_S, patient
 
+    # The emulated devices share two cores with chromium's software WebGL: the SITL tests' margins
+    # (a servo fault after 5 s of failing reads, not 0.5 s) keep a starved emulator from looking like
+    # a servo fault that retracts the arm mid-test. Fault detection is tested in tests/interop.
     with SitlProcess() as rig:  # in its own process, as the real devices are
-        with ServeProcess(token=TOKEN, args=["--fc", rig.fc_uri, "--arm", rig.arm_uri]) as srv:
+        args = [
+            "--fc",
+            rig.fc_uri,
+            "--arm",
+            patient(rig.arm_uri),
+            "--fc-heartbeat-timeout",
+            str(HEARTBEAT_TIMEOUT_S),
+        ]
+        with ServeProcess(token=TOKEN, args=args) as srv:
             srv.rig = rig  # type: ignore[attr-defined]
             yield srv
 
@@ -132,7 +144,8 @@ def _until(srv, pred, timeout=60.0, what="the robot's state"):
         return pred(s)
 
     assert wait_for(ok, timeout, 0.1), (
-        f"{what} not reached; last: phase {s.get('phase')}, safety {s.get('safety')}"
+        f"{what} not reached; last: phase {s.get('phase')}, safety {s.get('safety')}, "
+        f"p_DE_ref {s.get('p_DE_ref')}, p_DE_meas {s.get('p_DE_meas')}, warnings {s.get('warnings', [])[-3:]}"
     )
     return s
 
@@ -140,15 +153,17 @@ def _until(srv, pred, timeout=60.0, what="the robot's state"):
 def open_console(browser, srv, token=TOKEN, init_script=None):
     """The console page, signed in; for an operator, once its session is open and held."""
     page = browser.new_page(viewport=VIEWPORT)
+    # software WebGL on a busy machine: a screenshot or a click can wait for a frame for a long time
+    page.set_default_timeout(120_000)
     if init_script:
         page.add_init_script(init_script)
     page.goto(f"{srv.url}/?token={token}")
     assert "token=" not in page.url  # the token left the address bar (a cookie now)
-    page.wait_for_function("() => window.pliantConsole && window.pliantConsole.state.snap", timeout=60000)
+    page.wait_for_function("() => window.pliantConsole && window.pliantConsole.state.snap", timeout=120000)
     if token == TOKEN:
         page.wait_for_function(
             "() => { const s = window.pliantConsole.state; return s.session > 0 && s.snap.control.holder === s.session; }",
-            timeout=60000,
+            timeout=120000,
         )
     return page
 
@@ -201,7 +216,7 @@ def drag_gizmo(page, srv, dx):
     grab = e + [0.55 * GIZMO_SCALE, 0.0, 0.0]
     xy0 = project(page, grab)
     # The gizmo is drawn on the target: its x arrow shows where the target's projection says.
-    assert wait_for(lambda: _reddish_near(page, xy0) > 6, 60, 0.5), "the gizmo is not drawn on the target"
+    assert wait_for(lambda: _reddish_near(page, xy0) > 6, 120, 0.5), "the gizmo is not drawn on the target"
     xy1 = project(page, grab + [dx, 0.0, 0.0])
     page.mouse.move(*xy0)
     time.sleep(0.3)  # pacing for the pointer, as a hand would
@@ -246,7 +261,7 @@ def test_browser_console_shows_the_robot_and_the_operator_controls_it(server, br
     page = open_console(browser, server)
     assert page.locator("#sb-armed").inner_text() == "DISARMED"
     assert "YOU" in page.locator("#sb-control").inner_text()
-    page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=60000)
+    page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=120000)
     shot = tmp_path / "console.png"
 
     def scene_drawn():
@@ -261,7 +276,7 @@ def test_browser_console_shows_the_robot_and_the_operator_controls_it(server, br
             len(img.resize((200, 150)).getcolors(200 * 150) or []) > 50
         )  # a scene, not a blank clear colour
 
-    assert wait_for(scene_drawn, 60, 1.0), "the 3D view looks blank"
+    assert wait_for(scene_drawn, 180, 1.0), "the 3D view looks blank"
     if hasattr(server, "rig"):
         page.wait_for_function(
             "() => document.getElementById('sb-mode').textContent.includes('MAVLink')", timeout=30000
