@@ -5,7 +5,9 @@
 
 The robot takes off, sets the arm to 200 N/m, approaches the wall the simulator places ahead, and
 raises the stiffness to 290 N/m as the paper does (the mission document is the shared preset
-``PRESETS["push with rising stiffness (paper)"]``). It stops the push when the folding monitor says
+``PRESETS["push with rising stiffness (paper)"]``). ``--experiment soft`` runs the paper's other push
+instead: the softest arm (80 N/m), pushed further by the base (``PRESETS["push with the base,
+softest arm (paper)"]``), where the ankle is the fold that threatens. It stops the push when the folding monitor says
 *caution*: the result says the force and stiffness it stopped at, before the arm folded. With
 ``--stop-at critical`` it pushes on to the critical level (where the flight core's fold failsafe
 retracts the arm, unless the server runs with PLIANT_FOLD_AUTO_RETRACT=false). It prints the
@@ -23,12 +25,19 @@ import threading
 from pliant import Client, PliantAPIError
 from pliant.web.missions import PRESETS
 
+EXPERIMENTS = {
+    "stiffness": "push with rising stiffness (paper)",
+    "soft": "push with the base, softest arm (paper)",
+}
 
-def mission(stop_at: str, ramp_s: float) -> dict:
-    doc = copy.deepcopy(PRESETS["push with rising stiffness (paper)"])
+
+def mission(stop_at: str, ramp_s: float, experiment: str = "stiffness") -> dict:
+    doc = copy.deepcopy(PRESETS[EXPERIMENTS[experiment]])
     for step in doc["steps"]:
         if step["type"] == "push":
-            step.update(stop_at=stop_at, ramp_s=ramp_s, duration_s=ramp_s + 10)
+            step["stop_at"] = stop_at
+            if "stiffness_to_N_per_m" in step:
+                step.update(ramp_s=ramp_s, duration_s=ramp_s + 10)
     if stop_at == "critical":
         doc["abort_on"] = "never"  # pushing to the critical level is the point
     return doc
@@ -38,6 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--url", default=os.environ.get("PLIANT_URL", "http://127.0.0.1:8000"))
     ap.add_argument("--token", default=os.environ.get("PLIANT_TOKEN"), help="API token (or PLIANT_TOKEN)")
+    ap.add_argument(
+        "--experiment",
+        choices=list(EXPERIMENTS),
+        default="stiffness",
+        help="stiffness: 200 -> 290 N/m ramp (default); soft: 80 N/m, pushed by the base",
+    )
     ap.add_argument("--stop-at", choices=["caution", "critical"], default="caution")
     ap.add_argument("--ramp", type=float, default=20.0, help="stiffness ramp duration, s")
     a = ap.parse_args(argv)
@@ -67,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         t = threading.Thread(target=watch, daemon=True)
         t.start()
         try:
-            m = c.start_mission(mission(a.stop_at, a.ramp))
+            m = c.start_mission(mission(a.stop_at, a.ramp, a.experiment))
         except PliantAPIError as exc:
             print(f"mission refused: {exc}", file=sys.stderr)
             return 1

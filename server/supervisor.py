@@ -104,6 +104,15 @@ class Supervisor:
                 limit(1.0)  # the retract's torque limit ends with it
         self.apply(act)
 
+    def retract_target(self, p_DE: tuple[float, ...], in_contact: bool) -> tuple[float, float, float]:
+        """Where a retract sends the arm: centred laterally, at mid-range height (``home``). Backing
+        off a surface (``in_contact``) it never extends the arm: below mid-range, centring would push
+        the plate 5 cm further into the wall while the body has only begun to back off, the very
+        compression that folds the ankle (tests/integration/test_missions.py, the soft push)."""
+        h = self.home
+        z = min(h[2], p_DE[2]) if in_contact else h[2]
+        return (h[0], h[1], z)
+
     def apply(self, act: SafetyActions) -> None:
         c = self.c
         if act.kill:
@@ -119,7 +128,7 @@ class Supervisor:
             d = self.back_off_m
             c.set_targets(p_WB=(p[0] - d * math.cos(yaw), p[1] - d * math.sin(yaw), p[2]))
         if act.retract_arm:
-            c.set_targets(p_DE=self.home)
+            c.set_targets(p_DE=self.retract_target(c.targets.p_DE, act.back_off))
             limit = getattr(c.arm, "limit_torque", None)
             if limit is not None and self.state == SafetyState.ARM_RETRACT:
                 limit(self.retract_torque_fraction)

@@ -113,7 +113,9 @@ class PushStep(_Step):
     base_speed_m_s: Finite = Field(0.0, ge=0, le=0.2, description="or push further with the base")
     duration_s: Finite = Field(20.0, gt=0, le=600, description="the paper's pushes: at most this long")
     stop_at: Literal["caution", "critical"] | None = Field(
-        None, description="end the push (a result, not a failure) when the folding monitor reaches this level"
+        None,
+        description="end the push (a result, not a failure) when the fold margins (knee, ankle) reach this"
+        " level; a caution near a joint limit or the workspace boundary does not end it",
     )
     max_force_N: Finite = Field(6.0, gt=0, le=50, description="a limit: above it the mission aborts")
 
@@ -533,14 +535,29 @@ class MissionRunner:
             self._say(st, f"safe state not reached: {r_exc}")
 
     async def _retract(self, step: RetractStep) -> None:
+        """Back off and centre the arm. The arm never extends while the body backs off (below
+        mid-range, centring first would push the plate further into the surface, the compression
+        that folds the ankle): it goes no higher than it is, then to mid-range once the body is back."""
         c = self.commands
         snap = self._snap()
-        await c.set_arm_target(c.home)
-        if snap.phase == "flying":
-            yaw = math.radians(snap.yaw_ref_deg)
-            b = snap.p_WB_target
-            d = step.back_off_m
-            await c.set_body_target((b[0] - d * math.cos(yaw), b[1] - d * math.sin(yaw), b[2]))
+        h = c.home
+        if snap.phase != "flying":
+            await c.set_arm_target(h)
+            return
+        await c.set_arm_target((h[0], h[1], min(h[2], snap.p_DE_ref[2])))
+        yaw = math.radians(snap.yaw_ref_deg)
+        b = snap.p_WB_target
+        d = step.back_off_m
+        goal = (b[0] - d * math.cos(yaw), b[1] - d * math.sin(yaw), b[2])
+        await c.set_body_target(goal)
+        t_end = time.monotonic() + 10.0
+        while time.monotonic() < t_end:  # backed off most of the way (or 10 s): clear of the surface
+            s = self._snap()
+            if s.phase != "flying" or math.dist(s.p_WB, goal) < 0.25 * d + 0.02:
+                break
+            await asyncio.sleep(0.05)
+        if self._snap().phase == "flying":
+            await c.set_arm_target(h)
 
     def _heading(self, snap: Any) -> tuple[float, float, float]:
         yaw = math.radians(snap.yaw_ref_deg)
@@ -742,6 +759,18 @@ class MissionRunner:
         return "ok", (f"held {mean:.2f} N (min {min(during):.2f}, max {max(during):.2f}) for {held:.1f} s, "
                       f"asked {step.force_N} +- {step.tolerance_N} N")  # fmt: skip
 
+    def _fold_level(self, snap: Any) -> str:
+        """The folding level from the fold margins alone (knee and ankle). The monitor's ``level`` also
+        rises to caution near a joint limit or the workspace boundary: a reason to be careful, not a
+        sign that the arm is about to fold, so it does not end the paper's push (at 80 N/m the arm sits
+        near its lowest height, a hip within a degree of its limit, before the push even starts)."""
+        f = snap.folding
+        if f is None:
+            return "ok"
+        fp = self.commands.params.folding
+        m = min(f.knee_margin, f.ankle_margin)
+        return "critical" if m < fp.critical_margin else "caution" if m < fp.caution_margin else "ok"
+
     async def _push_paper(self, spec: MissionSpec, st: MissionStatus, step: PushStep) -> tuple[str, str]:
         """The paper's pushes: raise the stiffness (ramp) and/or push further with the base, for
         ``duration_s``, or until the folding monitor reaches ``stop_at`` (a result: the arm stopped
@@ -759,7 +788,7 @@ class MissionRunner:
             peak = max(peak, f)
             if f > step.max_force_N:
                 raise MissionAbort(f"push force {f:.2f} N above the step's limit {step.max_force_N} N")
-            lvl = snap.folding.level if snap.folding else "ok"
+            lvl = self._fold_level(snap)
             if step.stop_at is not None and (
                 lvl == step.stop_at or (step.stop_at == "caution" and lvl == "critical")
             ):

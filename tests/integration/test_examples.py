@@ -29,9 +29,16 @@ def test_example_inspection_runs_in_both_forms(form, tmp_path):
     assert (tmp_path / f"inspection-{form}.png").stat().st_size > 10_000
 
 
-def test_example_push_experiment_stops_before_the_fold(tmp_path):
+@pytest.mark.parametrize("experiment,fold", [("stiffness", "knee"), ("soft", "ankle")])
+def test_example_push_experiment_stops_before_the_fold(experiment, fold, tmp_path):
+    """Both paper pushes stop at the fold margin's caution (the soft one is not stopped by its
+    hip sitting near a joint limit), then retract and land without the arm folding (the retract
+    does not extend a low arm into the wall)."""
     with ServeProcess(token=TOKEN) as srv:
         r = subprocess.run([sys.executable, str(ROOT / "examples" / "push_experiment.py"), "--url", srv.url,
-                            "--token", TOKEN], capture_output=True, text=True, timeout=400)  # fmt: skip
+                            "--token", TOKEN, "--experiment", experiment],
+                           capture_output=True, text=True, timeout=400)  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "stopped before fold at" in r.stdout and "not folded" in r.stdout, r.stdout
+    assert "mission done: stopped before fold at" in r.stdout and "not folded" in r.stdout, r.stdout
+    assert f"caution: {fold} folding risk" in r.stdout, r.stdout
+    assert "retract: ok" in r.stdout and "land: ok" in r.stdout, r.stdout

@@ -116,3 +116,19 @@ def test_safety_actions_match_the_documented_policy():
         a = actions_of(state)
         got = {k for k, v in vars(a).items() if v}
         assert got == on, state
+
+
+def test_safety_a_retract_off_a_surface_never_extends_the_arm():
+    """Backing off a surface (fold retract) the arm may shorten, never lengthen: centring a low arm
+    (the soft push sits at 86-92 mm, mid-range is 137.5 mm) would push the plate into the wall while
+    the body has only begun to back off. Without contact (a servo fault) it goes to mid-range."""
+    from pliant.server.supervisor import Supervisor
+
+    home = (0.0, 0.0, 0.1375)
+    sup = Supervisor.__new__(Supervisor)  # only the geometry of the decision
+    sup.home = home
+    assert sup.retract_target((0.01, -0.02, 0.09), in_contact=True) == (0.0, 0.0, 0.09)
+    assert sup.retract_target((0.01, -0.02, 0.18), in_contact=True) == home
+    assert sup.retract_target((0.01, -0.02, 0.09), in_contact=False) == home
+    acts = actions_of(SafetyState.FOLD_RETRACT)
+    assert acts.retract_arm and acts.back_off  # the fold retract is the in-contact case
