@@ -17,7 +17,7 @@ link_hold             flight link lost                                   hold th
 arm_torque_off        a servo fault and the arm cannot move              torque off
 arm_retract           a servo fault, the arm can still move              arm to its safest configuration
 operator_hold         operator link silent for operator_hold_s, flying   hold the body where it is
-fold_retract          folding critical and auto-retract configured       back off; arm centred, shorter
+fold_retract          folding critical and auto-retract configured       back off; centre arm, no longer
 teleop_hold           the control holder's deadman tripped               hold the body where it is
 nominal               otherwise
 ====================  =================================================  ===============================
