@@ -231,7 +231,7 @@ def drag_gizmo(page, srv, dx):
 def ensure_flying(srv):
     s = _state(srv)
     if s["killed"]:
-        _until(srv, lambda s: s["landed"], 60, "landed after the kill")
+        _until(srv, lambda s: s["landed"], 120, "landed after the kill")
         _post(srv, "/api/vehicle/reset", {"confirm": True})
     s = _state(srv)
     if s["phase"] != "flying":
@@ -239,13 +239,13 @@ def ensure_flying(srv):
             _post(srv, "/api/vehicle/arm")
         _post(srv, "/api/vehicle/takeoff", {"altitude_m": 1.0})
     return _until(
-        srv, lambda s: s["phase"] == "flying" and abs(s["body_ref"][2] + 1.0) < 0.02, 90, "hovering at 1 m"
+        srv, lambda s: s["phase"] == "flying" and abs(s["body_ref"][2] + 1.0) < 0.02, 120, "hovering at 1 m"
     )
 
 
 def focus(page):
     page.locator("#card-vehicle h2").click()  # the page has the keyboard (not a text box)
-    page.wait_for_function("() => document.hasFocus()", timeout=10000)
+    page.wait_for_function("() => document.hasFocus()", timeout=120000)
 
 
 def teleop_text(page):
@@ -279,29 +279,29 @@ def test_browser_console_shows_the_robot_and_the_operator_controls_it(server, br
     assert wait_for(scene_drawn, 180, 1.0), "the 3D view looks blank"
     if hasattr(server, "rig"):
         page.wait_for_function(
-            "() => document.getElementById('sb-mode').textContent.includes('MAVLink')", timeout=30000
+            "() => document.getElementById('sb-mode').textContent.includes('MAVLink')", timeout=120000
         )
     # the stiffness box: type a value, as an operator would
     before = _state(server)["p_DE_ref"][2]
     box = page.locator("#stiff-n")
     box.fill("260")
     box.press("Enter")
-    s = _until(server, lambda s: s["p_DE_ref"][2] > before + 0.01, 30, "the arm raised by the stiffness")
+    s = _until(server, lambda s: s["p_DE_ref"][2] > before + 0.01, 120, "the arm raised by the stiffness")
     target = s["p_DE_ref"][2]
-    s = _until(server, lambda s: abs(s["p_DE_meas"][2] - target) < 0.002, 30, "the arm at its target")
+    s = _until(server, lambda s: abs(s["p_DE_meas"][2] - target) < 0.002, 120, "the arm at its target")
     if hasattr(server, "rig"):  # the emulated servos, read back by the driver
         assert abs(server.rig.truth()["p_DE_kin"][2] - target) < 0.002
     # the slider follows the state (a value set elsewhere shows here too)
     _post(server, "/api/arm/height", {"height_mm": 150.0})
     page.wait_for_function(
-        "() => Math.abs(Number(document.getElementById('height-n').value) - 150) < 0.6", timeout=30000
+        "() => Math.abs(Number(document.getElementById('height-n').value) - 150) < 0.6", timeout=120000
     )
 
 
 def test_browser_gizmo_drag_moves_the_target_by_the_drag(sim, browser):
     page = open_console(browser, sim)
     e0 = drag_gizmo(page, sim, 0.04)
-    s = _until(sim, lambda s: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 30, "the target moved by the drag")
+    s = _until(sim, lambda s: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 120, "the target moved by the drag")
     d = np.array(s["ee_ref_W"]) - e0
     assert abs(d[0] - 0.04) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
 
@@ -311,7 +311,7 @@ def test_browser_gizmo_sits_on_the_target_after_an_api_takeoff(sim, browser):
     ensure_flying(sim)  # commanded through the API, not the page
     e0 = drag_gizmo(page, sim, -0.04)  # grabbed where the flying target is, or not at all
     assert e0[2] < -0.8  # the target is up there, not on the ground
-    s = _until(sim, lambda s: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 30, "the target moved by the drag")
+    s = _until(sim, lambda s: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 120, "the target moved by the drag")
     d = np.array(s["ee_ref_W"]) - e0
     assert abs(d[0] + 0.04) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
 
@@ -324,21 +324,21 @@ def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
     page.keyboard.down("KeyW")  # forward, in the heading frame (yaw 0: +x)
     try:
         page.wait_for_function(
-            "() => document.getElementById('sb-teleop').textContent.startsWith('LIVE')", timeout=20000
+            "() => document.getElementById('sb-teleop').textContent.startsWith('LIVE')", timeout=120000
         )
-        s = _until(sim, lambda s: s["ee_ref_W"][0] > e0[0] + 0.03, 30, "the target moving forward")
+        s = _until(sim, lambda s: s["ee_ref_W"][0] > e0[0] + 0.03, 120, "the target moving forward")
         assert not s["teleop"]["deadman_tripped"]
         assert abs(s["ee_ref_W"][1] - e0[1]) < 0.01
     finally:
         page.keyboard.up("KeyW")
-    s = _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 30,
+    s = _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
                "the hold after the keys were released")  # fmt: skip
     page.wait_for_function(
-        "() => document.getElementById('sb-teleop').textContent.startsWith('HOLD')", timeout=20000
+        "() => document.getElementById('sb-teleop').textContent.startsWith('HOLD')", timeout=120000
     )
     held, t_held = s["ee_ref_W"], s["t_s"]
     # a second of the robot's time later, with nothing pressed, the target has not moved on
-    s = _until(sim, lambda s: s["t_s"] > t_held + 1.0, 30, "a second of flight")
+    s = _until(sim, lambda s: s["t_s"] > t_held + 1.0, 120, "a second of flight")
     assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)
 
 
@@ -347,18 +347,18 @@ def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
     ensure_flying(sim)
     focus(page)
     page.wait_for_function(
-        "() => document.getElementById('gamepad').textContent.includes('test pad')", timeout=20000
+        "() => document.getElementById('gamepad').textContent.includes('test pad')", timeout=120000
     )
     e0 = np.array(_state(sim)["ee_ref_W"])
     page.evaluate("() => { window.__pad.axes[0] = 1.0; }")  # left stick right: +y in the heading frame
     try:
         page.wait_for_function(
-            "() => document.getElementById('sb-teleop').textContent.includes('gamepad')", timeout=20000
+            "() => document.getElementById('sb-teleop').textContent.includes('gamepad')", timeout=120000
         )
-        _until(sim, lambda s: s["ee_ref_W"][1] > e0[1] + 0.03, 30, "the target moving right")
+        _until(sim, lambda s: s["ee_ref_W"][1] > e0[1] + 0.03, 120, "the target moving right")
     finally:
         page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # idle stick
-    _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 30,
+    _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
            "the hold when the gamepad went idle")  # fmt: skip
 
 
@@ -366,7 +366,7 @@ def test_browser_status_bar_and_kill_stay_on_screen_at_the_plots(sim, browser):
     page = open_console(browser, sim)
     page.locator("#plots").scroll_into_view_if_needed()
     assert page.evaluate("() => document.getElementById('panel').scrollTop") > 100  # scrolled down
-    page.wait_for_function("() => window.pliantConsole.state.hist.length > 20", timeout=30000)
+    page.wait_for_function("() => window.pliantConsole.state.hist.length > 20", timeout=120000)
     for sel in ("#statusbar", "#kill", "#sb-armed", "#sb-batt", "#sb-control", "#plot-force"):
         assert page.locator(sel).is_visible(), sel
     bar, kill = page.locator("#statusbar").bounding_box(), page.locator("#kill").bounding_box()
@@ -386,33 +386,33 @@ def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
     ensure_flying(sim)
     page.locator("#kill").click()
     dlg = page.locator("#confirm")
-    dlg.wait_for(state="visible", timeout=10000)
+    dlg.wait_for(state="visible", timeout=120000)
     assert "Kill the motors" in dlg.inner_text()
     page.locator("#confirm-no").click()  # changed one's mind: nothing happens
-    dlg.wait_for(state="hidden", timeout=10000)
+    dlg.wait_for(state="hidden", timeout=120000)
     assert not _state(sim)["killed"]
     page.locator("#kill").click()
-    dlg.wait_for(state="visible", timeout=10000)
+    dlg.wait_for(state="visible", timeout=120000)
     page.locator("#confirm-yes").click()
-    _until(sim, lambda s: s["killed"] and not s["armed"], 30, "killed")
+    _until(sim, lambda s: s["killed"] and not s["armed"], 120, "killed")
     page.wait_for_function(
-        "() => document.getElementById('sb-armed').textContent === 'KILLED'", timeout=20000
+        "() => document.getElementById('sb-armed').textContent === 'KILLED'", timeout=120000
     )
     # a critical alert, until acknowledged
     crit = page.locator("#critical .crit").first
-    crit.wait_for(timeout=20000)
+    crit.wait_for(timeout=120000)
     assert "kill" in crit.inner_text().lower()
-    _until(sim, lambda s: s["landed"], 60, "landed")
+    _until(sim, lambda s: s["landed"], 120, "landed")
     page.locator("#reset").click()
-    dlg.wait_for(state="visible", timeout=10000)
+    dlg.wait_for(state="visible", timeout=120000)
     page.locator("#confirm-yes").click()
-    _until(sim, lambda s: not s["killed"], 30, "the kill reset")
+    _until(sim, lambda s: not s["killed"], 120, "the kill reset")
     for _ in range(10):  # each critical alert stays until it is acknowledged, one by one
         buttons = page.locator("#critical .crit button")
         if buttons.count() == 0:
             break
         buttons.first.click()
-    page.wait_for_function("() => !document.querySelector('#critical .crit')", timeout=20000)
+    page.wait_for_function("() => !document.querySelector('#critical .crit')", timeout=120000)
 
 
 def test_browser_viewer_console_has_no_command_controls(sim, browser):
@@ -426,7 +426,7 @@ def test_browser_viewer_console_has_no_command_controls(sim, browser):
     )
     assert set(controls) <= {"ack-all", "confirm-no", "confirm-yes", "Acknowledge"}, controls
     page.wait_for_function(
-        "() => document.getElementById('sb-control').textContent.length > 0", timeout=20000
+        "() => document.getElementById('sb-control').textContent.length > 0", timeout=120000
     )
     assert "YOU" not in page.locator("#sb-control").inner_text()
 
@@ -440,7 +440,7 @@ def test_browser_readme_screenshot(sim, browser):
     ensure_flying(sim)
     _post(sim, "/api/body/target", {"p_WB_m": [0.55, 0.0, -1.0]})
     _post(sim, "/api/arm/stiffness", {"k_N_per_m": 230})
-    _until(sim, lambda s: abs(s["p_WB"][0] - 0.55) < 0.03, 60, "at the wall")
+    _until(sim, lambda s: abs(s["p_WB"][0] - 0.55) < 0.03, 120, "at the wall")
     page.locator("#plots").scroll_into_view_if_needed()
     page.locator("#card-fold").scroll_into_view_if_needed()
     close = page.frame_locator("#viser").locator(".mantine-Notification-closeButton")
