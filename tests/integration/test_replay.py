@@ -23,11 +23,13 @@ def record(tmp_path_factory):
         httpx.post(f"{srv.url}/api/vehicle/arm", headers=h)
         httpx.post(f"{srv.url}/api/vehicle/takeoff", headers=h, json={"altitude_m": 1.0})
 
-        def flown() -> bool:  # a take-off and some flight in the record
-            s = httpx.get(f"{srv.url}/api/state", headers=h).json()
-            return s["phase"] == "flying" and s["recorder"]["written"] > 100
+        def state() -> dict:
+            return httpx.get(f"{srv.url}/api/state", headers=h).json()
 
-        assert wait_for(flown, 60, 0.05), "no flight recorded"
+        # a take-off and 3 s of the robot's time in flight (at 50 Hz: 150 snapshots) in the record
+        assert wait_for(lambda: state()["phase"] == "flying", 60, 0.05), "no take-off"
+        t_fly = state()["t_s"]
+        assert wait_for(lambda: state()["t_s"] > t_fly + 3.0, 60, 0.05), "no flight"
     (path,) = d.glob("pliant-*.mcap")
     return path
 
