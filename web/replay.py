@@ -67,6 +67,7 @@ class ReplayUI(OperatorUI):
         self.playing = True
         self.speed = 1.0
         self.t_play = self.t0
+        self._seek_at = 0.0  # perf_counter of the operator's last seek
         self._seeking = False
         super().__init__(
             _ReadOnly(settings), None, p, None, asyncio.new_event_loop(), port=port, guarded=False
@@ -95,6 +96,7 @@ class ReplayUI(OperatorUI):
     def _seek(self, ev: Any) -> None:
         if self._seeking or ev.client is None:
             return
+        self._seek_at = time.perf_counter()
         self.t_play = self.t0 + float(self.s_time.value)
         self._hist.clear()
         self._trail.clear()
@@ -119,7 +121,8 @@ class ReplayUI(OperatorUI):
         last = time.perf_counter()
         while not self._stop.is_set():
             now = time.perf_counter()
-            if self.playing:
+            advanced = self.playing
+            if advanced:
                 self.t_play = min(self.t1, self.t_play + (now - last) * self.speed)
                 if self.t_play >= self.t1:
                     self.playing = False
@@ -134,11 +137,14 @@ class ReplayUI(OperatorUI):
                     self._update_async(s, k % plot_every == 0), self._viser_loop
                 )
                 fut.result(timeout=2.0)
-                self._seeking = True
-                try:
-                    self.s_time.value = round(self.t_play - self.t0, 2)
-                finally:
-                    self._seeking = False
+                # The slider follows playback only while playing, and not just after an operator's
+                # seek: writing it then could overwrite the value the seek is about to read (a lost seek).
+                if advanced and now - self._seek_at > 0.5:
+                    self._seeking = True
+                    try:
+                        self.s_time.value = round(self.t_play - self.t0, 2)
+                    finally:
+                        self._seeking = False
                 recent = [e for e in self.events if e[0] <= self.t_play][-4:]
                 lines = [f"- {e[0] - self.t0:7.2f} s {e[1]}: {_brief(e[2])}" for e in recent]
                 self.replay_md.content = (f"**t = {self.t_play - self.t0:.2f} s** of {self.t1 - self.t0:.1f} s"
