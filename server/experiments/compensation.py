@@ -10,15 +10,17 @@ forward kinematics of the measured joint angles through the nominal model (what 
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-from pliant.control.coupling import end_effector_W
+from pliant.control import _fast
+from pliant.control.coupling import end_effector_tuple
 from pliant.control.params import Params
 from pliant.hardware.sim import Plant, SimConfig
 from pliant.server.controller import Targets
-from pliant.server.experiments.common import ee_reference_W, figure, make_rig, rot_of, run
+from pliant.server.experiments.common import ee_reference_W, figure, make_rig, run
 
 DEFAULT_GUST_M_S = 1.0
 SAMPLE_EVERY_TICKS = 5  # 50 Hz samples of the error
@@ -50,20 +52,27 @@ def compensation_samples(
     n = [0]
 
     def recorder(mode: str):  # noqa: ANN202
+        # Every tick counts the clamps; every 5th samples the errors (plain floats: this runs 12 500
+        # times a flight and was a sixth of the experiment's time in numpy).
+        ref = (float(ee_ref[0]), float(ee_ref[1]), float(ee_ref[2]))
+        p_BD, R_BD = mount.p_BD_t, mount.R_BD_t
+        errs, errs_paper, ts = out[mode], out[mode + "_paper"], out["t_" + mode]
+
         def rec(rig_, r) -> None:  # noqa: ANN001
             n[0] += 1
-            if r.out is not None and r.out.arm_clamped:
+            o = r.out
+            if o is not None and o.arm_clamped:
                 clamped[mode] += 1
             if n[0] % SAMPLE_EVERY_TICKS:
                 return
             tr = rig_.sim.truth()
-            out[mode].append(float(np.linalg.norm(np.asarray(tr.p_WE) - ee_ref)))
-            out["t_" + mode].append(tr.t_s)
+            errs.append(math.dist(tr.p_WE, ref))
+            ts.append(tr.t_s)
             # The paper's measurement: the estimate plus the FK of the measured angles (nominal model).
-            if r.out is not None and r.out.p_DE_meas is not None:
+            if o is not None and o.p_DE_meas is not None:
                 vs = r.vehicle
-                e_est = end_effector_W(vs.p_WB, rot_of(vs.q_WB), mount.p_BD, mount.R_BD, r.out.p_DE_meas)
-                out[mode + "_paper"].append(float(np.linalg.norm(e_est - ee_ref)))
+                e_est = end_effector_tuple(vs.p_WB, _fast.quat_to_mat(vs.q_WB), p_BD, R_BD, o.p_DE_meas)  # type: ignore[arg-type]
+                errs_paper.append(math.dist(e_est, ref))
 
         return rec
 
