@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
-from collections.abc import Callable
-from typing import TypeVar
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -27,3 +29,25 @@ def wait_value(fn: Callable[[], T | None], timeout: float = 5.0, dt: float = 0.0
         if v is not None or time.monotonic() >= t_end:
             return v
         time.sleep(dt)
+
+
+@contextlib.contextmanager
+def loop_stuck(controller: Any, timeout: float = 30.0) -> Iterator[threading.Event]:
+    """The control loop's thread blocked inside its next tick for the ``with`` body (at most
+    ``timeout`` s); on entry the loop is already stuck. Yields the event the tick waits on (set on
+    exit, and the controller's own ``tick`` put back)."""
+    stuck, release = threading.Event(), threading.Event()
+    tick = controller.tick
+
+    def stuck_tick(dt: float) -> Any:
+        stuck.set()
+        release.wait(timeout)
+        return tick(dt)
+
+    controller.tick = stuck_tick
+    try:
+        assert stuck.wait(10), "the control loop never entered its next tick"
+        yield release
+    finally:
+        release.set()
+        controller.tick = tick

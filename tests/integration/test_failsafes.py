@@ -1,9 +1,8 @@
 """Failsafes closed-loop on the simulator, through the running server."""
 
-import threading
-
 from tests.integration.conftest import core_of
 from tests.integration.test_api import fly, wait_for
+from tests.polling import loop_stuck
 
 
 def test_failsafe_link_loss_holds_then_lands(client):
@@ -36,24 +35,11 @@ def test_failsafe_servo_fault_retracts_or_turns_torque_off(client):
 def test_failsafe_kill_works_even_when_the_loop_is_stuck(client):
     fly(client)
     core = core_of(client)
-    stuck, release = threading.Event(), threading.Event()
-    tick = core.controller.tick
-
-    def stuck_tick(dt):
-        stuck.set()
-        release.wait(30)
-        return tick(dt)
-
-    core.controller.tick = stuck_tick  # the loop thread blocks inside its next tick
-    try:
-        assert stuck.wait(10)
+    with loop_stuck(core.controller) as release:  # the loop thread blocks inside its next tick
         r = client.post("/api/vehicle/kill", json={"confirm": True})
         assert r.status_code == 200
-        assert stuck.is_set() and not release.is_set()  # answered while the loop is still stuck
+        assert not release.is_set()  # answered while the loop is still stuck
         assert not core.sim.armed
-    finally:
-        release.set()
-        core.controller.tick = tick
     # the latch is the phase at once; the supervisor records the safety state at its next evaluation
     # (one tick later: a snapshot between the two can show phase killed, safety nominal)
     s = wait_for(client, lambda s: s["phase"] == "killed" and s["safety"]["state"] == "killed")

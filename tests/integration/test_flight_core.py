@@ -26,7 +26,7 @@ from pliant.server.recorder import read_record
 from pliant.server.settings import Settings
 from pliant.web.app import create_app
 from tests.integration.conftest import TOKEN
-from tests.polling import wait_for
+from tests.polling import loop_stuck, wait_for
 
 DEADMAN_S = 0.5
 BOUND_S = 0.6  # the acceptance bound: the hold within 0.6 s of the holder's last message
@@ -179,23 +179,10 @@ def test_core_timed_out_command_is_never_applied():
         answer = core.loop.out.answer
         core.loop.out.answer = lambda cmd, o: (answers.append((cmd, o)), answer(cmd, o))
         before = c.get("/api/state").json()["p_DE_ref"]
-        stuck, release = threading.Event(), threading.Event()
-        tick = core.controller.tick
-
-        def stuck_tick(dt):
-            stuck.set()
-            release.wait(30)
-            return tick(dt)
-
-        core.controller.tick = stuck_tick
-        try:
-            assert stuck.wait(10)
+        with loop_stuck(core.controller):
             r = c.post("/api/arm/target", json={"p_DE_m": [0.01, 0.0, 0.15]})
             assert r.status_code == 503
             assert "never applied after its deadline" in r.json()["detail"]
-        finally:
-            release.set()
-            core.controller.tick = tick
         seq = c.get("/api/state").json()["seq"]
         core.loop.wait_snapshot(seq + 5, 10)  # the core has taken what its inbox held
         assert wait_for(lambda: any(isinstance(cmd, m.ArmTarget) for cmd, _ in answers), 10)
