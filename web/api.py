@@ -116,8 +116,10 @@ def _out(r: CommandResult) -> CommandOut:
 
 
 def make_router(tokens: Tokens) -> APIRouter:
-    def role_of(request: Request) -> Role:
-        """The role the edge (pliant.web.edge) found for this request's credential."""
+    # Dependencies and routes that never block are ``async def``: FastAPI runs a plain ``def`` in its
+    # thread pool, a hop per call whose threads then contend for the interpreter lock with the event
+    # loop (and the teleop messages waiting on it).
+    def _role(request: Request) -> Role:
         role = request.scope.get("state", {}).get("pliant_role")
         if role is None:
             raise HTTPException(
@@ -127,8 +129,12 @@ def make_router(tokens: Tokens) -> APIRouter:
             )
         return role
 
-    def require_operator(request: Request) -> None:
-        if role_of(request) != Role.OPERATOR:
+    async def role_of(request: Request) -> Role:
+        """The role the edge (pliant.web.edge) found for this request's credential."""
+        return _role(request)
+
+    async def require_operator(request: Request) -> None:
+        if _role(request) != Role.OPERATOR:
             raise HTTPException(403, "viewers can watch but not command: use the operator token")
 
     r = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
@@ -145,7 +151,7 @@ def make_router(tokens: Tokens) -> APIRouter:
             raise HTTPException(exc.status, str(exc)) from None
 
     @r.get("/health")
-    def health(request: Request) -> dict[str, Any]:
+    async def health(request: Request) -> dict[str, Any]:
         """Alive: the flight core answers and its state is fresh."""
         lk: CoreLink = request.app.state.link
         try:
@@ -161,7 +167,7 @@ def make_router(tokens: Tokens) -> APIRouter:
         responses={200: {"description": "the latest snapshot",
                          "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Snapshot"}}}}},
     )  # fmt: skip
-    def state(request: Request) -> Response:
+    async def state(request: Request) -> Response:
         """The latest snapshot of the flight core (pliant.server.messages.Snapshot: every field, its
         unit and frame, in the schema)."""
         try:
@@ -259,12 +265,12 @@ def make_router(tokens: Tokens) -> APIRouter:
             raise HTTPException(exc.status, str(exc)) from None
 
     @r.get("/missions", dependencies=view)
-    def list_missions(request: Request) -> list[dict[str, Any]]:
+    async def list_missions(request: Request) -> list[dict[str, Any]]:
         """Every mission kept (the last 200), newest last; they survive restarts."""
         return [st.as_dict() for st in missions(request).missions.values()]
 
     @r.get("/missions/{mid}", dependencies=view)
-    def get_mission(mid: str, request: Request) -> dict[str, Any]:
+    async def get_mission(mid: str, request: Request) -> dict[str, Any]:
         st = missions(request).missions.get(mid)
         if st is None:
             raise HTTPException(404, f"no mission {mid}")

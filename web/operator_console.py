@@ -265,9 +265,12 @@ def make_console_router() -> APIRouter:
     def role_of(request: Request) -> Role | None:
         return request.scope.get("state", {}).get("pliant_role")
 
-    def operator(request: Request) -> None:
+    def require_operator(request: Request) -> None:
         if role_of(request) != Role.OPERATOR:
             raise HTTPException(403, "viewers can watch but not command: use the operator token")
+
+    async def operator(request: Request) -> None:  # the dependency; async: no thread-pool hop (web/api.py)
+        require_operator(request)
 
     for name, media in FILES.items():
 
@@ -324,7 +327,7 @@ def make_console_router() -> APIRouter:
     @r.post("/console/missions/check")
     async def check_mission(request: Request) -> dict[str, Any]:
         """Validate a mission document (the JSON of ``POST /api/missions``) without running it."""
-        operator(request)
+        require_operator(request)
         from pliant.web.missions import MissionSpec
 
         try:

@@ -78,9 +78,11 @@ def wait_state(client, pred, timeout=20.0):
     t_end = time.monotonic() + timeout
     s = None
     while time.monotonic() < t_end:
-        s = client.get("/api/state").json()
-        if pred(s):
-            return s
+        r = client.get("/api/state")
+        if r.status_code == 200:  # a 429 (test_roles' app limits 20 requests/s) is not the state
+            s = r.json()
+            if pred(s):
+                return s
         time.sleep(0.05)
     raise AssertionError(
         f"state condition not met; last state: { {k: s[k] for k in ('phase', 'control', 'p_DE_ref')} if s else None }"
