@@ -206,10 +206,12 @@ def test_console_key_joins_the_3d_view_to_the_pages_session(ui_client):
         assert s["control"]["label"] == "console" and s["control"]["sessions"] == 1
         with console_view(c, h["key"]) as (ws, msgs):
             assert c.get("/api/state").json()["control"]["sessions"] == 1  # the 3D view is no second session
-            # the gizmo sits on the target, and a drag moves the target by the drag
+            # the gizmo sits on the target, and a drag moves the target by the drag. On the ground the
+            # target follows the measured body position (mocap noise 0.5 mm per axis): the gizmo and s0
+            # are two samples of it, and 4 mm is 5.6 sigma of their difference (the drag is 20 mm)
             s0 = c.get("/api/state").json()
             g = gizmo_of(msgs)
-            assert g is not None and gizmo_position(msgs) == pytest.approx(s0["ee_ref_W"], abs=2e-3)
+            assert g is not None and gizmo_position(msgs) == pytest.approx(s0["ee_ref_W"], abs=4e-3)
             target = (s0["ee_ref_W"][0] - 0.02, s0["ee_ref_W"][1], s0["ee_ref_W"][2])
             drag(ws, g, target)
             h0 = s0["p_DE_ref"][2]  # z_D points forward (x_W): 2 cm back is 2 cm less arm height
