@@ -46,6 +46,7 @@ FLAGS = [
 TOKEN = "browser-test-token"
 VIEWER = "browser-test-viewer"
 VIEWPORT = {"width": 1400, "height": 900}
+BROWSER_DEADMAN_S = 2.0
 PAD = """
 window.__pad = { axes: [0, 0, 0, 0], buttons: Array.from({ length: 17 }, () => ({ pressed: false, value: 0 })) };
 navigator.getGamepads = () => [{ id: "test pad (injected)", index: 0, connected: true, mapping: "standard",
@@ -100,9 +101,11 @@ def server(request, tmp_path_factory):
 def sim():
     """One simulator server for the console's behaviour tests (they run in file order and each
     brings the robot into the state it needs)."""
-    with ServeProcess(
-        token=TOKEN, env={"PLIANT_VIEWER_TOKEN": VIEWER}, args=["--sim-surface-x", "1.2"]
-    ) as srv:
+    # The teleop deadman at 2 s, not 0.5 s: chromium renders WebGL in software on the same two cores,
+    # and a starved page or worker can go silent for more than 0.5 s (a correct hold, but not the one
+    # these tests are about). The deadman's own timing is tested in tests/integration.
+    env = {"PLIANT_VIEWER_TOKEN": VIEWER, "PLIANT_DEADMAN_S": str(BROWSER_DEADMAN_S)}
+    with ServeProcess(token=TOKEN, env=env, args=["--sim-surface-x", "1.2"]) as srv:
         yield srv
 
 
@@ -326,8 +329,10 @@ def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
         page.wait_for_function(
             "() => document.getElementById('sb-teleop').textContent.startsWith('LIVE')", timeout=120000
         )
-        s = _until(sim, lambda s: s["ee_ref_W"][0] > e0[0] + 0.03, 120, "the target moving forward")
-        assert not s["teleop"]["deadman_tripped"]
+        # moving forward with the deadman live (a starved page may have held briefly before: that hold
+        # ends with its next message, and the test waits for the state, not a moment)
+        s = _until(sim, lambda s: s["ee_ref_W"][0] > e0[0] + 0.03 and not s["teleop"]["deadman_tripped"],
+                   120, "the target moving forward, deadman live")  # fmt: skip
         assert abs(s["ee_ref_W"][1] - e0[1]) < 0.01
     finally:
         page.keyboard.up("KeyW")
