@@ -12,7 +12,8 @@ loop's own figures are read back (rate from the mean period, period jitter p50/p
 3. teleop at 1000 messages/s from the control holder;
 4. two CPU-bound processes at normal priority.
 
-Then the tick cost p50 in flight with recording on and off (two servers, one after the other).
+Then the tick cost p50 in flight with recording off and on: three pairs of servers, alternating,
+and the median of the three ratios.
 """
 
 from __future__ import annotations
@@ -209,12 +210,22 @@ def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
                 h.kill()
                 h.wait()
 
-    # Recording off and on, in flight (the record rate is the flying one).
-    for name, rec in (("record off", ""), ("record on", "/tmp/pliant-bench-records")):
-        with ServeProcess(token=TOKEN, record_dir=rec) as srv:
-            _fly(srv)
-            res[f"tick cost, {name}"] = loop_figures(srv, seconds)
+    # Recording off and on, in flight (the record rate is the flying one): PAIRS pairs, alternating,
+    # because one pair of servers started one after the other moved by +-10 % on this shared machine.
+    pairs = []
+    for _ in range(TICK_COST_PAIRS):
+        pair = {}
+        for name, rec in (("off", ""), ("on", "/tmp/pliant-bench-records")):
+            with ServeProcess(token=TOKEN, record_dir=rec) as srv:
+                _fly(srv)
+                pair[name] = loop_figures(srv, seconds / 2)["tick_cost_p50_ms"]
+        pairs.append(pair)
+    res["tick cost pairs"] = pairs
     return res
+
+
+#: off/on server pairs for the recorder's tick cost (the median ratio is reported)
+TICK_COST_PAIRS = 3
 
 
 def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
@@ -239,10 +250,15 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
     c = r["1 clients"]
     rows.append(("API POST /api/arm/target under load (1)", f"{c['command_latency_p50_ms']:.2f} ms",
                  f"p95 {c['command_latency_p95_ms']:.2f} ms", f"{c['requests']} requests, status {c['codes']}"))  # fmt: skip
-    off, on = r["tick cost, record off"], r["tick cost, record on"]
-    ratio = on["tick_cost_p50_ms"] / off["tick_cost_p50_ms"] if off["tick_cost_p50_ms"] else float("nan")
-    rows.append(("tick cost p50 in flight, recording off → on", f"{off['tick_cost_p50_ms']:.3f} ms",
-                 f"{on['tick_cost_p50_ms']:.3f} ms", f"ratio {ratio:.3f} (goal within 1.10)"))  # fmt: skip
+    pairs = r["tick cost pairs"]
+    ratios = sorted(p["on"] / p["off"] if p["off"] else float("nan") for p in pairs)
+    med = ratios[len(ratios) // 2]
+    offs = sorted(p["off"] for p in pairs)
+    ons = sorted(p["on"] for p in pairs)
+    each = ", ".join(f"{p['off']:.3f} → {p['on']:.3f}" for p in pairs)
+    rows.append(("tick cost p50 in flight, recording off → on (medians of the pairs)",
+                 f"{offs[len(offs) // 2]:.3f} ms", f"{ons[len(ons) // 2]:.3f} ms",
+                 f"median ratio {med:.3f} over {len(pairs)} alternating pairs ({each} ms; goal within 1.10)"))  # fmt: skip
     return rows
 
 
