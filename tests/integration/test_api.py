@@ -136,8 +136,10 @@ def test_api_kill_needs_confirmation_and_stops_the_motors(client):
     assert client.post("/api/vehicle/kill", json={}).status_code == 422
     r = client.post("/api/vehicle/kill", json={"confirm": True})
     assert r.status_code == 200
-    s = wait_for(client, lambda s: s["phase"] == "killed")
-    assert not s["armed"]
+    # the latch is the phase at once; `armed` (the vehicle's own report, read at the start of a tick)
+    # and the safety state follow at the next tick: a snapshot between can show phase killed, armed
+    wait_for(client, lambda s: s["phase"] == "killed" and not s["armed"] and s["safety"]["state"] == "killed",
+             timeout=30)  # fmt: skip
     assert client.post("/api/vehicle/arm").status_code == 409
 
 

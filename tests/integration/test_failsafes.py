@@ -40,10 +40,12 @@ def test_failsafe_kill_works_even_when_the_loop_is_stuck(client):
         assert r.status_code == 200
         assert not release.is_set()  # answered while the loop is still stuck
         assert not core.sim.armed
-    # the latch is the phase at once; the supervisor records the safety state at its next evaluation
-    # (one tick later: a snapshot between the two can show phase killed, safety nominal)
-    s = wait_for(client, lambda s: s["phase"] == "killed" and s["safety"]["state"] == "killed")
-    assert s["armed"] is False
+    # the latch is the phase at once (and the sim disarmed, asserted above); the snapshot's safety state
+    # and `armed` flag follow at the next tick (a snapshot between can show phase killed, safety
+    # nominal, armed true): wait for all three
+    wait_for(
+        client, lambda s: s["phase"] == "killed" and s["safety"]["state"] == "killed" and s["armed"] is False
+    )
 
 
 def test_after_a_servo_fault_the_operator_turns_torque_back_on(client):
