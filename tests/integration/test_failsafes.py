@@ -43,9 +43,8 @@ def test_failsafe_kill_works_even_when_the_loop_is_stuck(client):
     # the latch is the phase at once (and the sim disarmed, asserted above); the snapshot's safety state
     # and `armed` flag follow at the next tick (a snapshot between can show phase killed, safety
     # nominal, armed true): wait for all three
-    wait_for(
-        client, lambda s: s["phase"] == "killed" and s["safety"]["state"] == "killed" and s["armed"] is False
-    )
+    killed = lambda s: s["phase"] == "killed" and s["safety"]["state"] == "killed" and s["armed"] is False  # noqa: E731
+    wait_for(client, killed, timeout=30)
 
 
 def test_after_a_servo_fault_the_operator_turns_torque_back_on(client):
