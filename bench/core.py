@@ -67,20 +67,21 @@ def _fly(srv: ServeProcess) -> None:
     srv.wait_state(lambda s: s["phase"] == "flying" and abs(s["p_WB"][2] + 1.0) < 0.05)
 
 
-def teleop_client(srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str, Any]) -> threading.Thread:
-    """A control holder on /ws/teleop sending arm targets at ``rate_hz`` until ``t_end``; collects
-    the latency from its send to the tick that sent the servo goal (``t_applied``)."""
+def teleop_client(
+    srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str, Any], url: str = ""
+) -> threading.Thread:
+    """A control holder on /ws/teleop (``url``; by default the teleop gateway's) sending arm targets
+    at ``rate_hz`` until ``t_end``; collects the latency from its send to the tick that sent the
+    servo goal (``t_applied``). Samples accumulate in ``out`` across calls (see :func:`_summary`)."""
     from websockets.sync.client import connect
 
     def run() -> None:
-        lat: list[float] = []
-        front: list[float] = []  # client send -> the front read it
-        core: list[float] = []  # the front read it -> the tick sent the servo goal
+        lat: list[float] = out.setdefault("_lat", [])
+        front: list[float] = out.setdefault("_front", [])  # client send -> the web process read it
+        core: list[float] = out.setdefault("_core", [])  # the web process read it -> the tick sent the goal
         sent = answered = superseded = 0
         sends: dict[int, float] = {}
-        with connect(
-            f"ws://127.0.0.1:{srv.port}/ws/teleop", additional_headers=srv.headers, max_size=None
-        ) as ws:
+        with connect(url or srv.teleop_ws, additional_headers=srv.headers, max_size=None) as ws:
             stop = threading.Event()
 
             def reader() -> None:
@@ -120,10 +121,36 @@ def teleop_client(srv: ServeProcess, rate_hz: float, t_end: float, out: dict[str
             time.sleep(0.5)
             stop.set()
             rt.join(2)
-        out.update(sent=sent, answered=answered, superseded=superseded,
-                   latency_p50_ms=_q(lat, 0.5), latency_p95_ms=_q(lat, 0.95), latency_n=len(lat),
-                   front_p50_ms=_q(front, 0.5), front_p95_ms=_q(front, 0.95),
-                   core_p50_ms=_q(core, 0.5), core_p95_ms=_q(core, 0.95))  # fmt: skip
+        out["sent"] = out.get("sent", 0) + sent
+        out["answered"] = out.get("answered", 0) + answered
+        out["superseded"] = out.get("superseded", 0) + superseded
+        _summary(out)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def _summary(out: dict[str, Any]) -> None:
+    lat, front, core = out.get("_lat", []), out.get("_front", []), out.get("_core", [])
+    out.update(latency_p50_ms=_q(lat, 0.5), latency_p95_ms=_q(lat, 0.95), latency_n=len(lat),
+               front_p50_ms=_q(front, 0.5), front_p95_ms=_q(front, 0.95),
+               core_p50_ms=_q(core, 0.5), core_p95_ms=_q(core, 0.95))  # fmt: skip
+
+
+def teleop_alternating(srv: ServeProcess, rate_hz: float, t_end: float, outs: dict[str, dict[str, Any]],
+                       segment_s: float = 2.5) -> threading.Thread:  # fmt: skip
+    """The same holder through the teleop gateway and through the front's /ws/teleop, alternating
+    every ``segment_s`` under the same load: the two paths side by side."""
+    urls = {"gateway": srv.teleop_ws, "front": f"ws://127.0.0.1:{srv.port}/ws/teleop"}
+
+    def run() -> None:
+        i = 0
+        while time.monotonic() < t_end - 0.5:
+            name = ("gateway", "front")[i % 2]
+            seg_end = min(t_end, time.monotonic() + segment_s)
+            teleop_client(srv, rate_hz, seg_end, outs.setdefault(name, {}), urls[name]).join(segment_s + 10)
+            i += 1
 
     t = threading.Thread(target=run, daemon=True)
     t.start()
@@ -162,8 +189,9 @@ def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
         time.sleep(2.0)
         res["0 nothing"] = loop_figures(srv, seconds)
 
-        # (1) viewers and API load from a second process, plus a teleop holder at 50 Hz
-        tele: dict[str, Any] = {}
+        # (1) viewers and API load from a second process, plus a teleop holder at 50 Hz, through
+        # the teleop gateway and through the front in turn
+        tele: dict[str, dict[str, Any]] = {}
 
         def load(t_end: float) -> None:
             env = dict(os.environ, PYTHONPATH=os.getcwd())
@@ -173,13 +201,17 @@ def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
                  "--seconds", f"{secs:.1f}", "--viewers", "20", "--rps", "200"],
                 stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
             time.sleep(2.0)
-            res["_tele"] = teleop_client(srv, 50.0, t_end - 0.5, tele)
+            res["_tele"] = teleop_alternating(srv, 50.0, t_end - 0.5, tele)
 
         res["1 20+20 viewers, 200 req/s"] = loop_figures(srv, seconds, load)
         out, _ = res.pop("_load_proc").communicate(timeout=120)
-        res.pop("_tele").join(10)
+        res.pop("_tele").join(30)
         res["1 clients"] = json.loads(out.strip().splitlines()[-1])
-        res["1 teleop 50 Hz"] = tele
+        for d in tele.values():
+            for k in ("_lat", "_front", "_core"):
+                d.pop(k, None)  # the raw samples: summarised already
+        res["1 teleop 50 Hz"] = tele.get("gateway", {})
+        res["1 teleop 50 Hz via the front"] = tele.get("front", {})
 
         # (2) 50 MB chunked bodies without a token
         res["2 50 MB chunked, no token"] = loop_figures(
@@ -194,6 +226,8 @@ def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
         )
         for t in holder:
             t.join(10)
+        for k in ("_lat", "_front", "_core"):
+            fast.pop(k, None)
         res["3 teleop client"] = fast
 
         # (4) two CPU-bound processes at normal priority
@@ -238,12 +272,17 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
                      f"p50 {f['jitter_p50_ms']:.3f}, max {f['jitter_max_ms']:.2f} ms, {f['overruns']} overruns, "
                      f"{f['priority']}"))  # fmt: skip
     t = r["1 teleop 50 Hz"]
-    rows.append(("command → servo goal via /ws/teleop under load (1)", f"{t['latency_p50_ms']:.2f} ms",
+    tf = r["1 teleop 50 Hz via the front"]
+    rows.append(("command → servo goal via the teleop gateway under load (1)", f"{t['latency_p50_ms']:.2f} ms",
                  f"p95 {t['latency_p95_ms']:.2f} ms", f"{t['latency_n']} samples; goal < 4 ms period + 2 ms"))  # fmt: skip
-    rows.append(("  of which: client → the front read it (its event loop)", f"{t['front_p50_ms']:.2f} ms",
-                 f"p95 {t['front_p95_ms']:.2f} ms", "the front's event loop shared with 40 viewers"))  # fmt: skip
-    rows.append(("  of which: the front → the tick that sent the goal", f"{t['core_p50_ms']:.2f} ms",
+    rows.append(("  of which: client → the gateway read it", f"{t['front_p50_ms']:.2f} ms",
+                 f"p95 {t['front_p95_ms']:.2f} ms", "its own process and event loop"))  # fmt: skip
+    rows.append(("  of which: the gateway → the tick that sent the goal", f"{t['core_p50_ms']:.2f} ms",
                  f"p95 {t['core_p95_ms']:.2f} ms", "channel + waiting for the next 4 ms tick"))  # fmt: skip
+    ratio = tf["latency_p95_ms"] / t["latency_p95_ms"] if t.get("latency_p95_ms") else float("nan")
+    rows.append(("  the same, through the front's /ws/teleop (alternating)", f"{tf['latency_p50_ms']:.2f} ms",
+                 f"p95 {tf['latency_p95_ms']:.2f} ms", f"{tf['latency_n']} samples; front part p95 "
+                 f"{tf['front_p95_ms']:.2f} ms; p95 front / gateway {ratio:.2f}"))  # fmt: skip
     f3 = r["3 teleop client"]
     rows.append(("command → servo goal via /ws/teleop at 1000 msg/s, no other load", f"{f3['latency_p50_ms']:.2f} ms",
                  f"p95 {f3['latency_p95_ms']:.2f} ms", f"{f3['latency_n']} applied, {f3['superseded']} superseded"))  # fmt: skip

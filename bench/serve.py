@@ -50,6 +50,8 @@ class ServeProcess:
         self.lines: list[str] = []
         self.core_pid = 0
         self.front_pid = 0
+        self.gateway_pid = 0
+        self.teleop_port = 0  # the teleop gateway's (0: none)
         self.viewer_token = ""
         self._line_cond = threading.Condition()
         self.proc: subprocess.Popen[str] | None = None
@@ -64,12 +66,20 @@ class ServeProcess:
     def headers(self) -> dict[str, str]:
         return {"Authorization": f"Bearer {self.token}"}
 
+    @property
+    def teleop_ws(self) -> str:
+        """``/ws/teleop`` at the teleop gateway (ws:// or wss://), or at the front without one."""
+        port = self.teleop_port or self.port
+        return f"{'wss' if self.scheme == 'https' else 'ws'}://127.0.0.1:{port}/ws/teleop"
+
     def client(self, **kw: Any) -> httpx.Client:
         return httpx.Client(base_url=self.url, headers=self.headers, timeout=10.0, verify=self.verify, **kw)
 
     def start(self) -> ServeProcess:
+        # The gateway on any free port (port + 1, the default, may be taken on a shared machine).
+        gw = [] if "--teleop-port" in self.args else ["--teleop-port", "0"]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "pliant", "serve", "--port", str(self.port), *self.args],
+            [sys.executable, "-m", "pliant", "serve", "--port", str(self.port), *gw, *self.args],
             env=self.env,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -82,6 +92,8 @@ class ServeProcess:
                 self.core_pid = int(m.group(1))
             if m := re.search(r"web front pid (\d+)", line):
                 self.front_pid = int(m.group(1))
+            if m := re.search(r"teleop gateway pid (\d+) on port (\d+)", line):
+                self.gateway_pid, self.teleop_port = int(m.group(1)), int(m.group(2))
             if m := re.search(r"token=(\S+)", line):
                 if "viewers" in line:
                     self.viewer_token = m.group(1)

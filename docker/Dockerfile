@@ -16,7 +16,8 @@ COPY server server
 COPY web web
 RUN pip install --no-cache-dir . && apt-get purge -y gcc && apt-get autoremove -y
 USER pliant
-EXPOSE 8000
+# 8000: the API and the console; 8001 (PLIANT_PORT + 1): the teleop gateway (/ws/teleop only)
+EXPOSE 8000 8001
 VOLUME ["/data"]
 # The link is HTTPS (self-signed certificate kept in /data/tls, or PLIANT_TLS_CERT/KEY): the check skips verification.
 HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,os,ssl; urllib.request.urlopen('https://127.0.0.1:%s/api/health' % os.environ.get('PLIANT_PORT','8000'), context=ssl._create_unverified_context())"

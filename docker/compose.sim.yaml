@@ -5,7 +5,8 @@ services:
     image: pliant
     cap_add: [SYS_NICE]                # SCHED_FIFO for the flight core (it says at start what it got)
     stop_grace_period: 60s            # SIGTERM in flight lands first, then exits
-    ports: ["127.0.0.1:8000:8000"]   # loopback only on the host (the container listens on 0.0.0.0: HTTPS)
+    # loopback only on the host (the container listens on 0.0.0.0: HTTPS); 8001: the teleop gateway
+    ports: ["127.0.0.1:8000:8000", "127.0.0.1:8001:8001"]
     environment:
       PLIANT_BACKEND: sim
       PLIANT_TOKEN_FILE: /run/secrets/pliant_token

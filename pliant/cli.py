@@ -144,6 +144,22 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}", file=sys.stderr
         )
         return 2
+    teleop_listener = None
+    tport = settings.teleop_port
+    if tport is None:
+        tport = settings.port + 1 if settings.port else 0
+    if tport >= 0:
+        try:
+            teleop_listener = bind_listener(settings.host, tport)
+        except OSError as exc:
+            backends.close()
+            listener.close()
+            print(
+                f"error: cannot listen on {settings.host}:{tport} for the teleop gateway "
+                f"({exc.strerror or exc}): choose another with --teleop-port, or -1 for none",
+                file=sys.stderr,
+            )
+            return 2
     if not generated:
         print("pliant: token from PLIANT_TOKEN", flush=True)
     banner = []
@@ -169,6 +185,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         viewer,
         listener,
         [sys.executable, "-m", "pliant.web.front"],
+        teleop_listener=teleop_listener,
+        gateway_argv=[sys.executable, "-m", "pliant.web.gateway"],
         scheme="https" if tls_files is not None else "http",
         banner=banner,
         token_in_url=not insecure,
@@ -393,6 +411,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="bind address (default 127.0.0.1; beyond loopback the link is HTTPS unless --insecure-http)",
     )
     ss.add_argument("--port", type=int, help="HTTP(S) port (default 8000; 0 = any free port)")
+    ss.add_argument(
+        "--teleop-port",
+        dest="teleop_port",
+        type=int,
+        help="the teleop gateway's port: /ws/teleop in a process of its own (default: --port + 1; "
+        "0 = any free port; -1 = none, teleop on the main port only)",
+    )
     ss.add_argument(
         "--tls-cert", dest="tls_cert", metavar="FILE", help="TLS certificate (PEM): serve HTTPS and wss://"
     )

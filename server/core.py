@@ -2,13 +2,16 @@
 
 :class:`FlightCore` holds the backends and their drivers (the simulator is the core's "hardware"),
 the controller with its latched kill, the fixed-rate loop, the safety supervisor, the operator
-sessions with the deadman, and the recorder. It talks to one web front through one
-:class:`~pliant.server.channel.Channel`; the front holds no robot state of its own.
+sessions with the deadman, and the recorder. It talks to the web front, and to the teleop gateway
+(a second web process that serves only ``/ws/teleop``, so that an operator's teleop never waits
+behind the front's HTTP, 3D view and state streams), each through its own
+:class:`~pliant.server.channel.Channel`; neither holds robot state of its own.
 
 :func:`run` is ``pliant serve``'s process: it raises the core's priority where permitted, starts the
-web front as a child process (it inherits the listening socket and its end of the channel), restarts
-the front if it dies (it reattaches; the core keeps flying and treats the silence as an operator-link
-loss meanwhile), and on SIGTERM/SIGINT in flight lands first (bounded by ``shutdown_timeout_s``,
+web front and the teleop gateway as child processes (each inherits its listening socket and its end
+of its channel), restarts either if it dies (it reattaches; the core keeps flying, treats the front's
+silence as an operator-link loss meanwhile, and the gateway's death ends its sessions: an immediate
+hold if one of them held control), and on SIGTERM/SIGINT in flight lands first (bounded by ``shutdown_timeout_s``,
 recorded as a ``shutdown_landing`` safety transition), then exits; on the ground it exits at once. A
 second signal exits at once without waiting for the landing (with real hardware the autopilot's own
 offboard-loss failsafe then takes over).
@@ -36,7 +39,7 @@ from pliant.server.backends import Backends, build_backends
 from pliant.server.channel import Channel
 from pliant.server.commands import CommandProcessor
 from pliant.server.controller import Controller, Phase, Targets
-from pliant.server.frontlink import FrontLink
+from pliant.server.frontlink import FrontLink, peer_of_id
 from pliant.server.inbox import Inbox
 from pliant.server.journal import Journal
 from pliant.server.loop import ControlLoop, LoopOutputs
@@ -80,6 +83,16 @@ class FlightCore:
         self.link = FrontLink(
             self.controller, self.sessions, self.inbox, self.journal, self.welcome, supervise=supervise_front
         )
+        # The teleop gateway: commands and sessions only (no snapshots, not the operator-link clock).
+        self.gateway = FrontLink(
+            self.controller, self.sessions, self.inbox, self.journal, self.welcome, supervise=False, peer=2
+        )
+        self._links = {1: self.link, 2: self.gateway}
+        for lk in self._links.values():
+            lk.route_notice = self._route_notice
+        self.sessions.on_closed.append(self._session_closed)
+        self.teleop_port = 0
+        self.front_port = 0
         self.processor = CommandProcessor(self.controller, params, s, mission=lambda: self.link.mission)
         from pliant.server.supervisor import Supervisor
 
@@ -108,7 +121,7 @@ class FlightCore:
             self.journal,
             LoopOutputs(
                 publish=self.link.publish,
-                answer=self.link.answer,
+                answer=self.answer,
                 operator_link=self.link.view,
                 mission=lambda: self.link.mission,
             ),
@@ -120,6 +133,19 @@ class FlightCore:
         )
         self.started_wall = time.time()
         self.priority = "normal priority"
+
+    def answer(self, cmd: m.Command, o: m.Outcome) -> None:
+        """A command's outcome, to the web process that sent it."""
+        self._links.get(peer_of_id(cmd.id), self.link).answer(cmd, o)
+
+    def _route_notice(self, msg: m.PageNotice) -> None:
+        peer = self.sessions.peer_of(msg.session)
+        if peer in self._links:
+            self._links[peer].push(msg)
+
+    def _session_closed(self, sid: int) -> None:
+        for lk in self._links.values():
+            lk.push(m.SessionClosed(session=sid))
 
     def _open_recorder(self) -> FlightRecorder | None:
         s = self.settings
@@ -156,6 +182,8 @@ class FlightCore:
             core_pid=os.getpid(),
             started_wall=self.started_wall,
             priority=self.priority,
+            teleop_port=self.teleop_port,
+            front_port=self.front_port,
         )
 
     def start(self, rt_priority: int = 0) -> None:
@@ -175,9 +203,13 @@ class FlightCore:
     def attach(self, chan: Channel) -> None:
         self.link.attach(chan)
 
+    def attach_gateway(self, chan: Channel) -> None:
+        self.gateway.attach(chan)
+
     def stop(self) -> None:
         self.loop.stop()
         self.link.close()
+        self.gateway.close()
         self.backends.close()
         if self.recorder is not None:
             with contextlib.suppress(AssertionError):
@@ -225,10 +257,20 @@ def bind_listener(host: str, port: int) -> socket.socket:
 
 
 class FrontProcess:
-    """The web front as a child process; restarted with a back-off when it dies."""
+    """A web process (the front, or the teleop gateway) as a child; restarted with a back-off when
+    it dies. ``attach`` gives the core its end of each new channel."""
 
-    def __init__(self, core: FlightCore, argv: Sequence[str], listener: socket.socket) -> None:
+    def __init__(
+        self,
+        core: FlightCore,
+        argv: Sequence[str],
+        listener: socket.socket,
+        attach: Any = None,
+        name: str = "web front",
+    ) -> None:
         self.core = core
+        self.name = name
+        self._attach = attach or core.attach
         self.argv = list(argv)
         self.listener = listener
         self.pid = 0
@@ -241,7 +283,7 @@ class FrontProcess:
     def spawn(self) -> None:
         core_end, front_end = Channel.pair()
         fd, lfd = front_end.fileno(), self.listener.fileno()
-        self.core.attach(core_end)
+        self._attach(core_end)
         self.pid = spawn_normal([*self.argv, "--channel-fd", str(fd), "--listen-fd", str(lfd)], (fd, lfd))
         self.returncode = None
         front_end.sock.close()  # the child has its copy
@@ -296,12 +338,18 @@ def run(
     banner: Sequence[str] = (),
     token_in_url: bool = True,
     addresses: Sequence[str] = (),
+    teleop_listener: socket.socket | None = None,
+    gateway_argv: Sequence[str] = (),
 ) -> int:
-    """``pliant serve``: the core in this process, the web front in a child. Returns the exit code."""
+    """``pliant serve``: the core in this process, the web front (and, with ``teleop_listener``, the
+    teleop gateway) in children. Returns the exit code."""
     s = settings
     got = raise_process_priority(s.rt_priority - 1 if s.rt_priority > 1 else s.rt_priority)  # every thread
     core = FlightCore(s, params, operator_token, viewer_token, backends)
     core.priority = got
+    core.front_port = int(listener.getsockname()[1])
+    if teleop_listener is not None:
+        core.teleop_port = int(teleop_listener.getsockname()[1])
     signals = threading.Event()
     second = threading.Event()
     count = [0]
@@ -317,13 +365,24 @@ def run(
     core.start(rt_priority=s.rt_priority)
     say(f"pliant: flight core pid {os.getpid()}: {got}; control loop {s.control_rate_hz:.0f} Hz", flush=True)
     front = FrontProcess(core, front_argv, listener)
-    front.spawn()
+    children = [front]
+    if teleop_listener is not None:
+        children.append(
+            FrontProcess(core, gateway_argv, teleop_listener, core.attach_gateway, "teleop gateway")
+        )
+    for child in children:
+        child.spawn()
     announced = False
     host, port = listener.getsockname()[:2]
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     try:
         while not signals.is_set():
-            if not announced and core.link.ready.wait(0.05):
+            # the address is printed once both web processes serve
+            if (
+                not announced
+                and core.link.ready.wait(0.05)
+                and (len(children) == 1 or core.gateway.ready.is_set())
+            ):
                 announced = True
                 be = core.backends
                 what = be.description if s.backend == "hardware" else "simulator"
@@ -331,6 +390,9 @@ def run(
                     f"pliant: {s.backend} backend ({what}), web front pid {front.pid}",
                     flush=True,
                 )
+                for child in children[1:]:
+                    say(f"pliant: {child.name} pid {child.pid} on port {core.teleop_port} (/ws/teleop): "
+                        f"{core.gateway.peer_priority}", flush=True)  # fmt: skip
                 if token_in_url:
                     say(f"pliant: open {scheme}://{shown}:{port}/?token={operator_token}", flush=True)
                     say(
@@ -351,16 +413,19 @@ def run(
                         f"({', '.join(addresses) or 'see ip addr'})", flush=True)  # fmt: skip
                 for line in banner:
                     say(line, flush=True)
-            rc = front.exited()
-            if rc is not None:
-                delay = front.next_delay()
-                core.journal.warn(f"web front exited (code {rc}); restarting it in {delay:.1f} s")
-                say(f"pliant: web front exited (code {rc}); restarting in {delay:.1f} s", flush=True)
+            for child in children:
+                rc = child.exited()
+                if rc is None:
+                    continue
+                delay = child.next_delay()
+                core.journal.warn(f"{child.name} exited (code {rc}); restarting it in {delay:.1f} s")
+                say(f"pliant: {child.name} exited (code {rc}); restarting in {delay:.1f} s", flush=True)
                 if signals.wait(delay):
                     break
-                front.spawn()
-                announced = True  # the URL is the same; say the front is back once it is
-                threading.Thread(target=_say_back, args=(core, front, say), daemon=True).start()
+                child.spawn()
+                if child is front:
+                    announced = True  # the URL is the same; say the front is back once it is
+                threading.Thread(target=_say_back, args=(core, child, say), daemon=True).start()
             signals.wait(0.1)
         if core.flying:
             say("pliant: landing before exit (send the signal again to exit at once)", flush=True)
@@ -370,15 +435,19 @@ def run(
                 flush=True,
             )
     finally:
-        front.stop()
+        for child in children:
+            child.stop()
         core.stop()
         with contextlib.suppress(OSError):
             listener.close()
+            if teleop_listener is not None:
+                teleop_listener.close()
         if s.announce_stop:
             say("pliant: stopped cleanly", flush=True)
     return 0
 
 
-def _say_back(core: FlightCore, front: FrontProcess, say: Any) -> None:
-    if core.link.ready.wait(30.0):
-        say(f"pliant: web front back (pid {front.pid})", flush=True)
+def _say_back(core: FlightCore, child: FrontProcess, say: Any) -> None:
+    link = core.link if child.name == "web front" else core.gateway
+    if link.ready.wait(30.0):
+        say(f"pliant: {child.name} back (pid {child.pid})", flush=True)

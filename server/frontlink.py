@@ -12,6 +12,12 @@ only queues.
 
 A silent channel is an operator-link loss (:meth:`lost_for`); when the front process dies the
 channel closes, its sessions end, and a restarted front attaches a new channel (:meth:`attach`).
+
+There is one link per web process (*peer*): the front (peer 1: the API, the UI, snapshots, missions,
+the operator-link supervision) and the teleop gateway (peer 2: ``/ws/teleop`` only). Each peer's
+command ids lie in its own range (``id_base`` in its welcome), so the core routes an outcome to the
+process that sent the command (:func:`peer_of_id`); a session belongs to the peer that opened it, and
+a refusal notice for a session's page goes to that peer (:class:`~pliant.server.messages.PageNotice`).
 """
 
 from __future__ import annotations
@@ -48,6 +54,13 @@ def _finite(msg: m.Target) -> bool:
 
 BEAT_PERIOD_S = 0.1  # the front's heartbeat period (web/link.py sends it)
 
+#: the size of each peer's command-id range: peer p's ids are p * ID_SPAN + 1, + 2, ...
+ID_SPAN = 1 << 40
+
+
+def peer_of_id(cid: int) -> int:
+    return cid // ID_SPAN
+
 
 class FrontLink:
     def __init__(
@@ -60,8 +73,13 @@ class FrontLink:
         outcome_timeout_s: float = 0.5,
         max_pending: int = 10000,
         supervise: bool = True,
+        peer: int = 1,
     ) -> None:
         self.supervise = supervise
+        self.peer = peer
+        self.id_base = peer * ID_SPAN
+        #: where a page notice for a session goes (the core routes it to the session's peer)
+        self.route_notice: Callable[[m.PageNotice], None] = self.push
         self.controller = controller
         self.sessions = sessions
         self.inbox = inbox
@@ -71,7 +89,7 @@ class FrontLink:
         self._chan: Channel | None = None
         self._gen = 0
         self._cond = threading.Condition()
-        self._pending: deque[m.Outcome] = deque(maxlen=max_pending)
+        self._pending: deque[m.Outcome | m.PageNotice | m.SessionClosed] = deque(maxlen=max_pending)
         self._snap: m.Snapshot | None = None
         self._stop = False
         self.last_beat: float | None = None
@@ -80,6 +98,7 @@ class FrontLink:
         self.hello = threading.Event()
         self.ready = threading.Event()
         self.front_pid = 0
+        self.peer_priority = ""
         self.dropped_outcomes = 0
         self.dropped_snapshots = 0
         self.malformed = 0
@@ -151,10 +170,19 @@ class FrontLink:
                 "superseded": o.superseded,
             },
         )
+        self._queue(o)
+
+    def push(self, msg: m.PageNotice | m.SessionClosed) -> None:
+        """Queue a message for this peer (never blocks)."""
+        self._queue(msg)
+
+    def _queue(self, msg: m.Outcome | m.PageNotice | m.SessionClosed) -> None:
         with self._cond:
+            if self._chan is None:
+                return
             if len(self._pending) == self._pending.maxlen:
                 self.dropped_outcomes += 1
-            self._pending.append(o)
+            self._pending.append(msg)
             self._cond.notify()
 
     # --- threads -----------------------------------------------------------------------------
@@ -204,9 +232,14 @@ class FrontLink:
                 current = gen == self._gen
             if current:
                 self.up = False
-                self.mission = None  # missions run in the front: gone with it
-                self.sessions.close_all()
-                self.journal.warn("operator link: the web front went away")
+                if self.peer == 1:
+                    self.mission = None  # missions run in the front: gone with it
+                self.sessions.close_peer(self.peer)
+                self.journal.warn(
+                    "operator link: the web front went away"
+                    if self.peer == 1
+                    else "the teleop gateway went away: its sessions ended"
+                )
 
     def _handle(self, msg: m.Message, gen: int) -> None:
         now = time.monotonic()
@@ -219,7 +252,8 @@ class FrontLink:
             self.up = True
             chan = self._chan
             if chan is not None:
-                chan.send(m.encode(self._welcome()), timeout_s=1.0)
+                welcome = msgspec.structs.replace(self._welcome(), id_base=self.id_base)
+                chan.send(m.encode(welcome), timeout_s=1.0)
             self.hello.set()
             return
         if isinstance(msg, m.MissionUpdate):
@@ -232,8 +266,13 @@ class FrontLink:
             self.last_beat = now
             self.journal.warn(msg.text[:500])
             return
+        if isinstance(msg, m.PageNotice):
+            self.last_beat = now
+            self.route_notice(msg)
+            return
         if isinstance(msg, m.Ready):
             self.last_beat = now
+            self.peer_priority = msg.priority
             self.ready.set()
             return
         assert isinstance(msg, m.Command)
@@ -268,8 +307,13 @@ class FrontLink:
     def _session_op(self, msg: m.Command) -> m.Outcome:
         s = self.sessions
         if isinstance(msg, m.OpenSession):
-            sid = s.open(msg.label, msg.role)
-            return m.Outcome(id=msg.id, ok=True, applied={"session": sid, "holder": s.holder})
+            sid = s.open(msg.label, msg.role, peer=self.peer)
+            applied: dict[str, object] = {"session": sid, "holder": s.holder}
+            if msg.key:
+                applied["key"] = s.issue_key(sid)
+            return m.Outcome(id=msg.id, ok=True, applied=applied)
+        if isinstance(msg, m.ResolveKey):
+            return m.Outcome(id=msg.id, ok=True, applied={"session": s.resolve(msg.key)})
         if isinstance(msg, m.CloseSession):
             s.close(msg.session)
             return m.Outcome(id=msg.id, ok=True, applied={"holder": s.holder})

@@ -47,9 +47,10 @@ class Hello(Message, frozen=True, kw_only=True):
 
 
 class Ready(Message, frozen=True, kw_only=True):
-    """The front serves: its HTTP server accepts connections."""
+    """The front serves: its HTTP server accepts connections. ``priority``: what scheduling it got."""
 
     pid: int
+    priority: str = ""
 
 
 class Beat(Message, frozen=True, kw_only=True):
@@ -62,6 +63,15 @@ class Notice(Message, frozen=True, kw_only=True):
     """A line from the front for the operators' warnings and the flight record (missions)."""
 
     text: str
+
+
+class PageNotice(Message, frozen=True, kw_only=True):
+    """Something to tell the page of operator session ``session`` (a refusal the 3D view's proxy
+    made): front -> core -> the peer whose socket carries that session (it may be another process),
+    which sends ``payload`` (a JSON object) on it."""
+
+    session: int
+    payload: str
 
 
 class MissionUpdate(Message, frozen=True, kw_only=True):
@@ -193,10 +203,19 @@ class ResetKill(Command, frozen=True, kw_only=True):
 
 
 class OpenSession(Command, frozen=True, kw_only=True):
-    """An interactive operator connection (a browser, a teleop socket). The first one takes control."""
+    """An interactive operator connection (a browser, a teleop socket). The first one takes control.
+    ``key``: also issue a session key (``applied["key"]``), by which other connections, in any web
+    process, join this session (:class:`ResolveKey`); it ends with the session."""
 
     label: str
     role: Literal["operator", "viewer"] = "operator"
+    key: bool = False
+
+
+class ResolveKey(Command, frozen=True, kw_only=True):
+    """Which open session a key belongs to: ``applied["session"]`` (0: none, or it has ended)."""
+
+    key: str
 
 
 class CloseSession(Command, frozen=True, kw_only=True):
@@ -238,11 +257,13 @@ FrontMessage = (
     | OpenSession
     | CloseSession
     | TakeControl
+    | ResolveKey
+    | PageNotice
     | Kill
 )
 
 DISCRETE = (ArmMotors, DisarmMotors, Takeoff, Land, ArmTorque, Compensation, ResetKill, ResetLoopStats)
-SESSION_OPS = (OpenSession, CloseSession, TakeControl)
+SESSION_OPS = (OpenSession, CloseSession, TakeControl, ResolveKey)
 
 
 # --- core -> front ----------------------------------------------------------------------------
@@ -258,6 +279,13 @@ class Welcome(Message, frozen=True, kw_only=True):
     core_pid: int
     started_wall: float
     priority: str
+    #: this peer's command ids start above it (each web process has its own range, so the core
+    #: routes every outcome back to the process that sent the command)
+    id_base: int = 0
+    #: the teleop gateway's port (0: none; ``/ws/teleop`` is then served by the front only)
+    teleop_port: int = 0
+    #: the front's port (the teleop gateway accepts the console page's Origin from it)
+    front_port: int = 0
 
 
 class Outcome(Message, frozen=True, kw_only=True):
@@ -491,7 +519,14 @@ class SnapshotMsg(Message, frozen=True, kw_only=True):
     snapshot: Snapshot
 
 
-CoreMessage = Welcome | Outcome | SnapshotMsg
+class SessionClosed(Message, frozen=True, kw_only=True):
+    """Operator session ``session`` has ended (its socket closed, or its web process went away):
+    the connections that joined it by its key end too. Sent to every web process."""
+
+    session: int
+
+
+CoreMessage = Welcome | Outcome | SnapshotMsg | PageNotice | SessionClosed
 
 
 # --- encoding ---------------------------------------------------------------------------------

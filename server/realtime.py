@@ -5,7 +5,9 @@ thread holds the lock gets the CPU: raising only the loop thread would leave it 
 lock holder that ordinary processes preempt. So every thread of the core process is raised
 (:func:`raise_process_priority`: the threads that exist, and the main thread whose policy later
 threads inherit), and the loop thread then asks for one step more. The web front is started with
-ordinary scheduling (:func:`spawn_normal`, ``posix_spawn``'s scheduler argument).
+ordinary scheduling (:func:`spawn_normal`, ``posix_spawn``'s scheduler argument); the teleop
+gateway then raises itself to ``gateway_rt_priority`` (1 by default), below every core thread and
+above the front, or to nice -5 where SCHED_FIFO is refused (the core's fallback is -10).
 
 Order of preference: ``SCHED_FIFO`` (needs CAP_SYS_NICE or an RLIMIT_RTPRIO), else a negative nice
 value, else nothing. Each call returns a sentence saying what it got, printed at start-up.
@@ -35,16 +37,16 @@ def raise_priority(rt_priority: int, nice: int = -10, tid: int = 0) -> str:
         return "normal priority (the OS refused SCHED_FIFO and a negative nice value)"
 
 
-def raise_process_priority(rt_priority: int) -> str:
+def raise_process_priority(rt_priority: int, nice: int = -10) -> str:
     """Raise every thread of this process (Linux: /proc/self/task); returns what the main thread got."""
-    got = raise_priority(rt_priority)
+    got = raise_priority(rt_priority, nice)
     try:
         tids = [int(x) for x in os.listdir("/proc/self/task")]
     except OSError:
         tids = []
     for tid in tids:
         if tid != os.getpid():
-            raise_priority(rt_priority, tid=tid)
+            raise_priority(rt_priority, nice, tid=tid)
     return got
 
 

@@ -15,15 +15,21 @@ Nobody else's messages, connections or disconnects change it (a script's HTTP co
 Once tripped it stays tripped until the holder sends a valid message again, or another session takes
 control (or is granted it, the holder having left): the new holder starts with an idle deadman.
 
-Thread-safe: the core's channel reader feeds it, the control loop polls it.
+Each session belongs to a *peer*, the web process whose socket carries it (the front, or the teleop
+gateway): when a peer goes away only its sessions end. A session may have a *key* (a console page's),
+by which connections in any peer join it; the key ends with the session.
+
+Thread-safe: the core's channel readers feed it, the control loop polls it.
 """
 
 from __future__ import annotations
 
 import itertools
+import secrets
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -51,6 +57,11 @@ class Sessions:
         self._ids = itertools.count(1)
         self._labels: dict[int, str] = {}
         self._roles: dict[int, str] = {}
+        self._peers: dict[int, int] = {}
+        self._keys: dict[str, int] = {}
+        self._key_of: dict[int, str] = {}
+        #: called with the session id after a session ends (outside the lock)
+        self.on_closed: list[Callable[[int], None]] = []
         self.holder: int = 0
         self.since: float | None = None
         self.events: deque[LockEvent] = deque(maxlen=max_events)
@@ -61,21 +72,47 @@ class Sessions:
 
     # --- sessions and the lock --------------------------------------------------------------
 
-    def open(self, label: str, role: str = "operator") -> int:
-        """A new connection; returns its id. An operator session takes control if nobody holds it."""
+    def open(self, label: str, role: str = "operator", peer: int = 0) -> int:
+        """A new connection of ``peer``; returns its id. An operator session takes control if nobody
+        holds it."""
         with self._lock:
             sid = next(self._ids)
             self._labels[sid] = label[:60]
             self._roles[sid] = role
+            self._peers[sid] = peer
             if role == "operator" and not self.holder:
                 self._grant(sid, None)
         return sid
 
+    def issue_key(self, sid: int) -> str:
+        """A new unguessable key for open session ``sid`` (it ends with the session)."""
+        key = secrets.token_urlsafe(32)
+        with self._lock:
+            if sid not in self._labels:
+                raise KeyError(f"no session {sid}")
+            old = self._key_of.pop(sid, None)
+            if old is not None:
+                self._keys.pop(old, None)
+            self._keys[key] = sid
+            self._key_of[sid] = key
+        return key
+
+    def resolve(self, key: str) -> int:
+        """The open session ``key`` belongs to (0: none, or it has ended)."""
+        return self._keys.get(key, 0) if key else 0
+
+    def peer_of(self, sid: int) -> int | None:
+        return self._peers.get(sid)
+
     def close(self, sid: int) -> None:
         """The connection ``sid`` closed. The holder closing while its deadman is live trips it."""
         with self._lock:
-            self._labels.pop(sid, None)
+            known = self._labels.pop(sid, None) is not None
             self._roles.pop(sid, None)
+            self._peers.pop(sid, None)
+            key = self._key_of.pop(sid, None)
+            if key is not None:
+                self._keys.pop(key, None)
             if sid == self.holder:
                 if self._dm == DeadmanState.LIVE:
                     self._dm = DeadmanState.TRIPPED
@@ -83,11 +120,20 @@ class Sessions:
                     self._dm_reason = f"teleop deadman: the control holder (session {sid}) disconnected"
                 self.holder, self.since = 0, None
                 self.events.append(LockEvent("released", sid, None, time.time()))
+        if known:
+            for cb in list(self.on_closed):
+                cb(sid)
 
     def close_all(self) -> None:
-        """The front went away: every session is gone (the holder's deadman trips if live)."""
+        """Every session is gone (the holder's deadman trips if live)."""
         for sid in list(self._labels):
             self.close(sid)
+
+    def close_peer(self, peer: int) -> None:
+        """Web process ``peer`` went away: its sessions are gone (the holder's deadman trips if live)."""
+        for sid, p in list(self._peers.items()):
+            if p == peer:
+                self.close(sid)
 
     def take(self, sid: int) -> None:
         """``sid`` takes control now; the previous holder's targets are refused from now on."""

@@ -63,6 +63,13 @@ class Settings(BaseSettings):
         description="listen beyond loopback over plain HTTP (the token then crosses the network in clear)",
     )
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
+    teleop_port: int | None = Field(
+        None,
+        ge=-1,
+        le=65535,
+        description="the teleop gateway's port (/ws/teleop in a process of its own; None = port + 1, "
+        "or any free port when port is 0; 0 = any free port; -1 = no gateway)",
+    )
     params: str | None = Field(None, description="robot parameter file (TOML); default: the shipped one")
     token: str | None = Field(None, description="operator token; generated and printed at start when unset")
     viewer_token: str | None = Field(
@@ -100,6 +107,14 @@ class Settings(BaseSettings):
     )
     rt_priority: int = Field(
         50, ge=0, le=99, description="flight core: SCHED_FIFO priority to ask for (0: normal scheduling)"
+    )
+    gateway_rt_priority: int = Field(
+        1,
+        ge=0,
+        le=98,
+        description="teleop gateway: SCHED_FIFO priority to ask for, below the core's (0: ordinary "
+        "scheduling). Measured: under load (1) its read of a teleop message, p95 2.5 ms at nice -5 and "
+        "1.0 ms at SCHED_FIFO 1 (docs/benchmarks.md); it still cannot delay the core, whose threads run above it",
     )
     link_hold_s: float = Field(
         3.0, gt=0.0, le=60.0, description="flight link lost: hold this long, then land"

@@ -20,6 +20,7 @@ from pliant.web.auth import Role, Tokens
 from pliant.web.commands import CommandError, CommandResult, Commands
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner, MissionSpec
+from pliant.web.pages import PageSessions
 
 # Strict: numbers are numbers ("1" and true are refused), finite ones.
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -159,7 +160,9 @@ def make_router(tokens: Tokens) -> APIRouter:
         except Exception:  # noqa: BLE001 - no state yet
             age = None
         ok = lk.up and age is not None and age < 1.0
-        return {"ok": ok, "backend": request.app.state.settings.backend, "state_age_s": age}
+        # teleop_port: the teleop gateway's (0: none); clients open /ws/teleop there
+        return {"ok": ok, "backend": request.app.state.settings.backend, "state_age_s": age,
+                "teleop_port": request.app.state.teleop_port}  # fmt: skip
 
     @r.get(
         "/state",
@@ -358,6 +361,17 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         finally:
             bad.cancel()
 
+    return r
+
+
+def make_teleop_router() -> APIRouter:
+    """``/ws/teleop``: served by the teleop gateway (its own process and port, pliant.web.gateway)
+    and by the front (for clients that know only the main port)."""
+    r = APIRouter()
+
+    def ws_role(ws: WebSocket) -> Role | None:
+        return ws.scope.get("state", {}).get("pliant_role")
+
     @r.websocket("/ws/teleop")
     async def ws_teleop(ws: WebSocket) -> None:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
@@ -385,7 +399,9 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         s = ws.app.state.settings
         limit = s.max_message_bytes
         console = ws.query_params.get("client") == "console"
-        o = await lk.call(m.OpenSession, label="console" if console else "teleop", role="operator")
+        o = await lk.call(
+            m.OpenSession, label="console" if console else "teleop", role="operator", key=console
+        )
         if not o.ok:
             await ws.close(code=1011, reason=o.message[:120])
             return
@@ -399,12 +415,11 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
             except asyncio.QueueFull:
                 pass  # the client does not read its answers
 
-        key = ""
-        keys = getattr(ws.app.state, "console_sessions", None)
-        if console and keys is not None:
-            key = keys.issue(sid, reply)
-            reply({"hello": {"session": sid, "key": key, "label": "console", "holder": o.applied.get("holder", 0),
-                             "deadman_s": s.deadman_s}})  # fmt: skip
+        pages: PageSessions = ws.app.state.pages
+        pages.register(sid, reply)  # notices for this page, from whichever process made them
+        if console:
+            reply({"hello": {"session": sid, "key": o.applied.get("key", ""), "label": "console",
+                             "holder": o.applied.get("holder", 0), "deadman_s": s.deadman_s}})  # fmt: skip
 
         async def writer() -> None:
             while True:
@@ -478,8 +493,8 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
-            if key and keys is not None:
-                keys.revoke(key)  # the page's 3D view and clicks end with its session
+            pages.unregister(sid)
+            # closing the session ends its key, and with it the page's 3D view and clicks
             lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
             wtask.cancel()
 

@@ -34,19 +34,19 @@ from pliant.control.params import default_params, load_params
 from pliant.server import messages as m
 from pliant.server.settings import Settings
 from pliant.web.alerts import AlertLog
-from pliant.web.api import make_router, make_ws_router, validation_error_handler
+from pliant.web.api import make_router, make_teleop_router, make_ws_router, validation_error_handler
 from pliant.web.auth import COOKIE, VIEWER_ALLOWED_VISER_MESSAGES, Role, Tokens
 from pliant.web.commands import Commands
 from pliant.web.edge import PUBLIC, Edge
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner
 from pliant.web.operator_console import (
-    CSP,
-    ConsoleSessions,
     console_config,
+    console_csp,
     console_page,
     make_console_router,
 )
+from pliant.web.pages import PageSessions
 from pliant.web.viser_guard import HEADER
 
 log = logging.getLogger("pliant")
@@ -123,6 +123,9 @@ def create_app(
             await asyncio.to_thread(lk.wait_snapshot, 0, 5.0)
         app.state.core = core  # in-process only: tests may look inside
         app.state.link = lk
+        app.state.pages = PageSessions(lk, asyncio.get_running_loop())
+        assert lk.welcome is not None
+        app.state.teleop_port = lk.welcome.teleop_port
         commands = Commands(lk, s, params)
         app.state.commands = commands
         app.state.missions = MissionRunner(commands.with_origin("mission"), s.state_dir or None)
@@ -170,13 +173,14 @@ def create_app(
     app.state.settings = s
     app.state.params = params
     app.state.token = tokens.operator
-    app.state.console_sessions = ConsoleSessions()
+    app.state.teleop_port = 0  # the teleop gateway's port, from the core's welcome (0: none)
     app.state.alerts = AlertLog(params)
     console_cfg = console_config(s, params)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.state.tokens = tokens
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
+    app.include_router(make_teleop_router())
     app.include_router(make_console_router())
     # The edge (host, credential, Origin, rate and size checks) wraps everything, before any body.
     app.add_middleware(
@@ -244,9 +248,11 @@ def create_app(
             )
             resp.headers["Cache-Control"] = "no-store"
             return resp
+        port = request.app.state.teleop_port
+        cfg = dict(console_cfg, teleop_port=port)
         return HTMLResponse(
-            console_page(r, console_cfg),
-            headers={"Cache-Control": "no-store", "Content-Security-Policy": CSP},
+            console_page(r, cfg),
+            headers={"Cache-Control": "no-store", "Content-Security-Policy": console_csp(request, port)},
         )
 
     @app.post("/signin", include_in_schema=False)
@@ -280,24 +286,24 @@ def create_app(
             await ws.close(code=4404, reason="UI disabled")
             return
         lk: CoreLink = ws.app.state.link
-        keys: ConsoleSessions = ws.app.state.console_sessions
+        pages: PageSessions = ws.app.state.pages
         key = ws.query_params.get("session_key") or ""
         sid, own, ended = 0, False, None
         if r == Role.OPERATOR and key:
-            sid = keys.resolve(key)
+            sid = await pages.resolve(key)
             if not sid:
                 await ws.close(code=4409, reason="this console's session has ended: reload the page")
                 return
-            ended = keys.attach(key)
+            ended = pages.attach(sid)
         elif r == Role.OPERATOR:
             o = await lk.call(m.OpenSession, label="browser", role="operator")
             sid, own = (int(o.applied.get("session", 0)) if o.ok else 0), True
         try:
             await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=r == Role.VIEWER, link=lk, sid=sid,
-                                  secret=ui_.proxy_secret, ui=ui_, pages=keys, ended=ended)  # fmt: skip
+                                  secret=ui_.proxy_secret, ui=ui_, pages=pages, ended=ended)  # fmt: skip
         finally:
             if ended is not None:
-                keys.detach(key, ended)
+                pages.detach(sid, ended)
             if own and sid:
                 lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
 
@@ -351,7 +357,7 @@ async def proxy_websocket(
     sid: int = 0,
     secret: str = "",
     ui: Any = None,
-    pages: ConsoleSessions | None = None,
+    pages: PageSessions | None = None,
     ended: asyncio.Event | None = None,
 ) -> None:
     """Relay a browser websocket to viser on loopback, frame for frame, keeping the subprotocol.

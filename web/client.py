@@ -121,6 +121,14 @@ def _ws_url(base_url: str, path: str, **query: Any) -> str:
     return urllib.parse.urlunsplit((scheme, u.netloc, path, q, ""))
 
 
+def _on_port(url: str, port: int) -> str:
+    """``url`` on the same host, another port."""
+    u = urllib.parse.urlsplit(url)
+    host = u.hostname or "127.0.0.1"
+    host = f"[{host}]" if ":" in host else host
+    return urllib.parse.urlunsplit((u.scheme, f"{host}:{port}", u.path, u.query, ""))
+
+
 def _ssl_for(verify: Any) -> ssl.SSLContext | None:
     if isinstance(verify, ssl.SSLContext):
         return verify
@@ -207,7 +215,8 @@ class Client(_Common):
     # --- reading ------------------------------------------------------------------------------
 
     def health(self) -> dict[str, Any]:
-        """``{"ok": ..., "backend": ..., "state_age_s": ...}`` (no token needed)."""
+        """``{"ok": ..., "backend": ..., "state_age_s": ..., "teleop_port": ...}`` (no token needed;
+        ``teleop_port``: the teleop gateway's, 0 for none)."""
         return self._request("GET", "/api/health", retry=True)
 
     def state(self) -> State:
@@ -416,13 +425,29 @@ class Teleop:
         self._lock = threading.Lock()
         self._last = 0.0
         self._id = 0
+        self.url = ""  # where the session's socket is: the teleop gateway, or the main port
 
     def __enter__(self) -> Teleop:
         from websockets.sync.client import connect
 
         c = self.client
-        self._ws = connect(_ws_url(c.base_url, "/ws/teleop"), additional_headers={"Authorization": f"Bearer {c.token}"},
-                           ssl=_ssl_for(c.verify), open_timeout=5)  # fmt: skip
+        hdr = {"Authorization": f"Bearer {c.token}"}
+        main = _ws_url(c.base_url, "/ws/teleop")
+        urls = [main]
+        port = c.health().get("teleop_port") or 0
+        if port:  # the teleop gateway first (its own process: lower latency), then the main port
+            urls.insert(0, _on_port(main, int(port)))
+        err: Exception | None = None
+        for url in urls:
+            try:
+                self._ws = connect(url, additional_headers=hdr, ssl=_ssl_for(c.verify), open_timeout=5)
+                self.url = url
+                break
+            except (OSError, TimeoutError) as exc:  # not reachable from here: the next address
+                err = exc
+        else:
+            assert err is not None
+            raise err
         if self.takeover:
             self._send({"takeover": True})
         self._threads = [

@@ -8,7 +8,8 @@ In order, before any route runs and before any body is read:
    protected route without a valid one gets 401 (a websocket: close 4401) at once: the body, however
    long, is never read.
 3. **Origin**: a websocket from a foreign Origin is closed (4403), and so is a cookie-authenticated
-   state-changing request (403): same origin by default, ``allowed_origins`` for other cases.
+   state-changing request (403): same origin by default, ``allowed_origins`` for other cases (the
+   teleop gateway also accepts the same host on the front's port, ``sibling_ports``).
 4. **Rate**: one bucket per credential (operator, viewer) and one small bucket for everything
    unauthenticated, so a flood without a token cannot starve the operator; the operator's kill, land
    and disarm are never refused by a rate limit.
@@ -98,8 +99,10 @@ class Edge:
         allowed_origins: list[str],
         body_timeout_s: float = 10.0,
         hsts: bool = False,
+        sibling_ports: tuple[int, ...] = (),
     ) -> None:
         self.app = app
+        self.sibling_ports = sibling_ports
         self.tokens = tokens
         self.max_body = max_body_bytes
         self.body_timeout_s = body_timeout_s
@@ -134,7 +137,16 @@ class Edge:
         if o in self.origins:
             return True
         scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme", "http"), scope.get("scheme", "http"))
-        return o == f"{scheme}://{headers.get('host', '').lower()}"
+        host = headers.get("host", "").lower()
+        if o == f"{scheme}://{host}":
+            return True
+        if self.sibling_ports:  # the same host on a sibling port (the teleop gateway's front)
+            name = host[: host.rfind(":")] if host.rfind(":") > host.rfind("]") else host
+            default = {"http": 80, "https": 443}.get(scheme)
+            for p in self.sibling_ports:
+                if o == (f"{scheme}://{name}" if p == default else f"{scheme}://{name}:{p}"):
+                    return True
+        return False
 
     # --- ASGI ---------------------------------------------------------------------------------
 

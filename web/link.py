@@ -52,7 +52,11 @@ class CoreLink:
         self._welcome_ev = threading.Event()
         self.closed = threading.Event()
         self.on_close: list[Callable[[], None]] = []
+        #: called on the reader thread: a notice for a session's page, a session that ended
+        self.on_page_notice: list[Callable[[m.PageNotice], None]] = []
+        self.on_session_closed: list[Callable[[int], None]] = []
         self.malformed = 0
+        self.priority = "normal priority"  # what this web process got from the OS (told with Ready)
         self._reader = threading.Thread(target=self._read, name="pliant-front-reader", daemon=True)
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -66,7 +70,7 @@ class CoreLink:
         return self.welcome
 
     def ready(self) -> None:
-        self.send(m.Ready(pid=os.getpid()))
+        self.send(m.Ready(pid=os.getpid(), priority=self.priority))
 
     async def beat_forever(self) -> None:
         """The heartbeat, from the event loop it proves alive. A stalled event loop is logged (the
@@ -196,7 +200,12 @@ class CoreLink:
                         fut = self._pending.pop(msg.id, None)
                     if fut is not None and not fut.done():
                         fut.set_result(msg)
+                elif isinstance(msg, m.SessionClosed):
+                    _each(self.on_session_closed, msg.session)
+                elif isinstance(msg, m.PageNotice):
+                    _each(self.on_page_notice, msg)
                 elif isinstance(msg, m.Welcome):
+                    self._ids = itertools.count(msg.id_base + 1)  # this process's id range
                     self.welcome = msg
                     self._welcome_ev.set()
         except ChannelClosed:
@@ -218,6 +227,14 @@ class CoreLink:
                 cb()
             except Exception:  # noqa: BLE001
                 log.exception("on_close callback failed")
+
+
+def _each(callbacks: list[Callable[[Any], None]], arg: Any) -> None:
+    for cb in list(callbacks):
+        try:
+            cb(arg)
+        except Exception:  # noqa: BLE001 - one consumer's bug must not stop the reader
+            log.exception("channel callback failed")
 
 
 def _unavailable(cid: int, why: str) -> m.Outcome:

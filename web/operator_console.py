@@ -8,8 +8,8 @@ API, and embeds viser's client (``/ui``, an iframe) for the 3D view.
 **One page, one operator.** An operator's page opens ``/ws/teleop?client=console``: that socket is
 the page's operator session in the flight core (label ``console``; the first one to open takes
 control, the lock is the core's, server/sessions.py). Its first message is a hello with the session
-id and a *session key* (:class:`ConsoleSessions`: 256 random bits, known only to that socket's page,
-valid while the socket is open). The page passes the key to its 3D view (``/viser?session_key=``)
+id and a *session key* (256 random bits, issued by the flight core with the session, known only to
+that socket's page, valid while the socket is open; :mod:`pliant.web.pages`). The page passes the key to its 3D view (``/viser?session_key=``)
 and with every click (``POST /console/command``): the proxy and the routes map it back to the same
 session, so the iframe, the teleop socket and the clicks act as one operator, and the lock is not
 weakened: a key is honoured only with the operator credential (a viewer never gets a session, a
@@ -25,11 +25,7 @@ HTTP error whose detail the page shows: never a silent drop.
 
 from __future__ import annotations
 
-import asyncio
 import json
-import secrets
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Literal
 
@@ -62,6 +58,23 @@ CSP = (
     "connect-src 'self'; frame-src 'self'; frame-ancestors 'self'; base-uri 'none'; form-action 'self'"
 )
 
+_HOST_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789.-:[]")
+
+
+def console_csp(request: Request, teleop_port: int) -> str:
+    """:data:`CSP`, and with a teleop gateway (its own port) the page may also connect there: the
+    same host the page came from (the edge has checked it), the gateway's port."""
+    if not teleop_port:
+        return CSP
+    host = request.headers.get("host", "")
+    if host.rfind(":") > host.rfind("]"):
+        host = host[: host.rfind(":")]
+    if not host or not set(host) <= _HOST_CHARS:
+        return CSP
+    scheme = "wss" if request.url.scheme == "https" else "ws"
+    return CSP.replace("connect-src 'self'", f"connect-src 'self' {scheme}://{host}:{int(teleop_port)}")
+
+
 #: teleop at full scale (the page's speed slider scales it): end-effector speed, arm height speed,
 #: send rate, gamepad dead zone, and how old the page's last input may be before the sender stops
 #: (a page whose main thread hangs stops teleoperating; software WebGL stalls it up to ~0.8 s)
@@ -70,66 +83,6 @@ TELEOP = {"speed_m_s": 0.15, "height_mm_s": 40.0, "rate_hz": 20.0, "deadzone": 0
 
 def read_file(name: str) -> bytes:
     return (resources.files("pliant.web") / "console" / name).read_bytes()
-
-
-# --- session keys ------------------------------------------------------------------------------
-
-
-@dataclass
-class _Entry:
-    session: int
-    push: Callable[[dict[str, Any]], None]
-    ended: list[asyncio.Event] = field(default_factory=list)
-
-
-class ConsoleSessions:
-    """Session keys of the open console pages: key -> the operator session of that page's teleop
-    socket. Lives in the web front, on its event loop (no locking needed there)."""
-
-    def __init__(self) -> None:
-        self._by_key: dict[str, _Entry] = {}
-
-    def issue(self, session: int, push: Callable[[dict[str, Any]], None]) -> str:
-        """A new key for ``session``; ``push`` sends a message to that page (its teleop socket)."""
-        key = secrets.token_urlsafe(32)
-        self._by_key[key] = _Entry(session, push)
-        return key
-
-    def resolve(self, key: str | None) -> int:
-        """The session of ``key`` (0: none, or no longer open)."""
-        e = self._by_key.get(key or "")
-        return e.session if e is not None else 0
-
-    def attach(self, key: str) -> asyncio.Event:
-        """A connection joining ``key``'s session; the event is set when the session ends."""
-        ev = asyncio.Event()
-        e = self._by_key.get(key)
-        if e is None:
-            ev.set()
-        else:
-            e.ended.append(ev)
-        return ev
-
-    def detach(self, key: str, ev: asyncio.Event) -> None:
-        e = self._by_key.get(key)
-        if e is not None and ev in e.ended:
-            e.ended.remove(ev)
-
-    def revoke(self, key: str) -> None:
-        """The page's teleop socket closed: its key is gone and its joined connections end."""
-        e = self._by_key.pop(key, None)
-        if e is not None:
-            for ev in e.ended:
-                ev.set()
-
-    def push(self, session: int, msg: dict[str, Any]) -> None:
-        """Tell every page of ``session`` something (a refusal the proxy made, for instance)."""
-        for e in list(self._by_key.values()):
-            if e.session == session:
-                try:
-                    e.push(msg)
-                except Exception:  # noqa: BLE001 - a closing socket
-                    pass
 
 
 # --- the page ----------------------------------------------------------------------------------
@@ -285,7 +238,7 @@ def make_console_router() -> APIRouter:
     async def command(body: ConsoleCommandIn, request: Request) -> dict[str, Any]:
         """A click on the console: ``{key, name, args}``; answered with the core's outcome."""
         app = request.app
-        sid = app.state.console_sessions.resolve(body.key)
+        sid = await app.state.pages.resolve(body.key)
         if not sid:
             raise HTTPException(409, "this console's operator session has ended: reload the page")
         cmds: Commands = app.state.commands.with_origin("console")

@@ -46,9 +46,7 @@ class Holder:
     def __init__(self, srv: ServeProcess, rate_hz: float) -> None:
         from websockets.sync.client import connect
 
-        self.ws = connect(
-            f"ws://127.0.0.1:{srv.port}/ws/teleop", additional_headers=srv.headers, max_size=None
-        )
+        self.ws = connect(srv.teleop_ws, additional_headers=srv.headers, max_size=None)  # the gateway
         self.ws.send(json.dumps({"takeover": True}))
         self.period = 1.0 / rate_hz
         self.sending = threading.Event()

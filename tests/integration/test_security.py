@@ -20,7 +20,7 @@ import httpx
 import msgspec
 import pytest
 import viser
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from bench.serve import ServeProcess
@@ -130,10 +130,12 @@ def _concrete(path: str) -> str:
 
 
 def test_security_every_listening_socket_is_known_and_guarded(srv):
-    socks = listening([srv.core_pid, srv.front_pid])
+    assert srv.gateway_pid and srv.teleop_port, "pliant serve starts the teleop gateway"
+    socks = listening([srv.core_pid, srv.front_pid, srv.gateway_pid])
     tcp = [(ip, port) for proto, ip, port, _ in socks if proto.startswith("tcp")]
     assert ("127.0.0.1", srv.port) in tcp
-    others = [(ip, port) for ip, port in tcp if port != srv.port]
+    assert ("127.0.0.1", srv.teleop_port) in tcp  # probed in the gateway's own test below
+    others = [(ip, port) for ip, port in tcp if port not in (srv.port, srv.teleop_port)]
     assert others, "viser's loopback port should be listed too"
     for ip, port in others:
         assert ip == "127.0.0.1", f"{ip}:{port} listens beyond loopback"
@@ -311,6 +313,62 @@ def test_security_every_websocket_refuses_foreign_origins_forged_hosts_and_bad_t
     with connect(f"{base}/ws/state?token={VIEW}", origin=f"http://127.0.0.1:{srv.port}") as ws:
         assert json.loads(ws.recv(timeout=5))["seq"] > 0
     assert _robot(srv) == before
+
+
+def test_security_the_teleop_gateway_serves_teleop_only_behind_the_same_edge(srv):
+    """The gateway's port: /ws/teleop and /api/health, nothing else; the same credential, Origin,
+    Host and frame checks as the front; the console page's own origin (the front's port) is
+    accepted, no other."""
+    before = _robot(srv)
+    http = f"http://127.0.0.1:{srv.teleop_port}"
+    assert httpx.get(f"{http}/api/health").json()["ok"] is True
+    assert httpx.get(f"{http}/").status_code == 404  # no page here (the sign-in page is the front's)
+    for path in ("/api/state", "/api/vehicle/kill", "/api/routes", "/docs", "/openapi.json", "/viser",
+                 "/ws/state", "/console/command"):  # fmt: skip
+        for method in ("GET", "POST"):
+            assert httpx.request(method, f"{http}{path}", content=b"{}").status_code == 401, (method, path)
+            r = httpx.request(method, f"{http}{path}", headers=H_OP, content=b"{}")
+            assert r.status_code in (404, 405), (method, path, r.status_code)
+    r = httpx.post(f"{http}/api/health", headers=H_OP, content=b"x" * (2 << 20))
+    assert r.status_code == 413
+    base = f"ws://127.0.0.1:{srv.teleop_port}"
+    assert _ws_refused(f"{base}/ws/teleop") is not None
+    assert _ws_refused(f"{base}/ws/teleop?token=wrong") is not None
+    assert _ws_refused(f"{base}/ws/teleop", additional_headers={"Cookie": "pliant_auth=forged"}) is not None
+    assert _ws_refused(f"{base}/ws/teleop?token={VIEW}") is not None  # viewers cannot teleoperate
+    for origin in (
+        "https://evil.example",
+        f"http://evil.example:{srv.port}",
+        f"http://127.0.0.1:{srv.port + 7}",
+    ):
+        assert _ws_refused(f"{base}/ws/teleop?token={OP}", origin=origin) is not None, origin
+    assert _ws_refused(f"{base}/ws/teleop", additional_headers={**H_OP, "Host": "evil.example"}) is not None
+    for frame, code in ((b"\x00\x01\x02", 1003), ("not json {", 1007)):
+        with connect(
+            f"{base}/ws/teleop", additional_headers=H_OP, origin=f"http://127.0.0.1:{srv.port}"
+        ) as ws:
+            ws.send(frame)
+            t_end = time.monotonic() + 10
+            while time.monotonic() < t_end:
+                try:
+                    ws.recv(timeout=1)
+                except TimeoutError:
+                    continue
+                except Exception:  # noqa: BLE001 - closed
+                    break
+            assert ws.close_code == code, (frame, ws.close_code, ws.close_reason)
+    # the console page's origin (the front's port) is this gateway's sibling: accepted, and the
+    # socket answers; a NaN is refused with a reason, an oversize frame closes the socket (1009)
+    with connect(f"{base}/ws/teleop", additional_headers=H_OP, origin=f"http://127.0.0.1:{srv.port}") as ws:
+        ws.send(json.dumps({"p_DE_m": [0.0, 0.0, "NaN"], "id": 1}))
+        r1 = json.loads(ws.recv(timeout=10))
+        assert (r1["ok"], r1["status"]) == (False, 422), r1
+        ws.send(json.dumps({"p_DE_m": [0.0, 0.0, 0.12], "pad": "x" * 70000, "id": 2}))
+        with pytest.raises(ConnectionClosed):
+            ws.recv(timeout=10)
+        assert ws.close_code == 1009, (ws.close_code, ws.close_reason)
+    # nothing applied; the sessions these sockets opened end once the core has read their close
+    srv.wait_state(lambda s: robot(s) == before, 30)
 
 
 def test_security_a_viewer_through_the_ui_cannot_command(srv):

@@ -72,6 +72,13 @@ def test_tls_https_and_wss_with_the_printed_certificate(cert):
         with connect(f"wss://127.0.0.1:{srv.port}/ws/teleop", ssl=ctx, additional_headers=srv.headers) as ws:
             ws.send(json.dumps({"heartbeat": True, "id": 1}))
             assert json.loads(ws.recv(timeout=10))["ok"]
+        # the teleop gateway, on its own port, behind the same certificate, from the page's origin
+        assert srv.teleop_ws.startswith("wss://") and srv.teleop_port != srv.port
+        with connect(srv.teleop_ws, ssl=ctx, additional_headers=srv.headers, origin=origin) as ws:
+            ws.send(json.dumps({"heartbeat": True, "id": 2}))
+            assert json.loads(ws.recv(timeout=10))["ok"]
+        with pytest.raises(httpx.HTTPError):
+            httpx.get(f"http://127.0.0.1:{srv.teleop_port}/api/health", timeout=5)
         with connect(f"wss://127.0.0.1:{srv.port}/viser?token={TOKEN}", ssl=ctx, origin=origin,
                      subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:  # fmt: skip
             assert len(ws.recv(timeout=10)) > 16  # the UI proxy, over wss

@@ -86,3 +86,44 @@ def test_sessions_browser_holder_without_teleop_has_no_deadman():
     assert not s.poll(1e6)[0]
     s.close(b)  # not live: closing is no hold
     assert not s.poll(1e6)[0]
+
+
+def test_sessions_keys_join_a_session_and_end_with_it():
+    s = Sessions(deadman_s=0.5)
+    closed: list[int] = []
+    s.on_closed.append(closed.append)
+    a = s.open("console", peer=2)
+    b = s.open("console", peer=2)
+    ka, kb = s.issue_key(a), s.issue_key(b)
+    assert len(ka) >= 40 and ka != kb
+    assert (s.resolve(ka), s.resolve(kb)) == (a, b)
+    assert s.resolve("") == 0 and s.resolve(ka[:-1]) == 0 and s.resolve(ka + "x") == 0
+    s.close(a)
+    assert s.resolve(ka) == 0 and s.resolve(kb) == b  # the key ends with its session only
+    assert closed == [a]
+    s.close(a)  # closing twice: one notice
+    assert closed == [a]
+    try:
+        s.issue_key(a)
+    except KeyError:
+        pass
+    else:
+        raise AssertionError("a key for a closed session")
+
+
+def test_sessions_a_peer_going_away_ends_its_sessions_only():
+    s = Sessions(deadman_s=0.5)
+    front_browser = s.open("browser", peer=1)  # holds control first
+    gw_teleop = s.open("teleop", peer=2)
+    gw_console = s.open("console", peer=2)
+    s.take(gw_teleop)
+    assert s.feed(gw_teleop, received=10.0)  # live
+    assert (s.peer_of(front_browser), s.peer_of(gw_teleop)) == (1, 2)
+    closed: list[int] = []
+    s.on_closed.append(closed.append)
+    s.close_peer(2)
+    assert sorted(closed) == [gw_teleop, gw_console]
+    assert s.exists(front_browser) and not s.exists(gw_teleop) and not s.exists(gw_console)
+    tripped, why = s.poll(10.01)  # the holder's socket went with its process: an immediate hold
+    assert tripped and "disconnected" in why
+    assert s.holder == 0

@@ -14,6 +14,11 @@
   const OP = CFG.role === "operator";
   const $ = (id) => document.getElementById(id);
   const WS = location.origin.replace(/^http/, "ws"); // from the browser's own location, never a header
+  // The operator session's socket goes to the teleop gateway (its own process and port: teleop
+  // never waits behind this page's HTTP, 3D view and state streams) when the server has one.
+  const TWS = CFG.teleop_port
+    ? `${location.protocol === "https:" ? "wss" : "ws"}://${location.hostname}:${CFG.teleop_port}`
+    : WS;
   const num = (x) => typeof x === "number" && isFinite(x);
   const fmt = (x, d = 2) => (num(x) ? Number(x).toFixed(d) : "–");
   const clamp = (x, a, b) => Math.min(b, Math.max(a, x));
@@ -165,7 +170,9 @@
         if (had) localAlert("warning", "console", `operator session closed (${m.code}${m.reason ? ": " + m.reason : ""}); reconnecting`);
       }
     };
-    w.postMessage({ type: "connect", url: `${WS}/ws/teleop?client=console`, cfg: CFG });
+    const urls = [`${TWS}/ws/teleop?client=console`];
+    if (TWS !== WS) urls.push(`${WS}/ws/teleop?client=console`); // if the gateway's port is not reachable
+    w.postMessage({ type: "connect", urls, cfg: CFG });
   }
 
   function sendTeleop(msg, kind) {

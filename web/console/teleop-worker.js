@@ -10,7 +10,8 @@
  */
 "use strict";
 let cfg = null;
-let url = "";
+let urls = []; // the teleop gateway first, then the page's own origin
+let at = 0;
 let ws = null;
 let input = null;
 let lastInput = 0;
@@ -28,7 +29,7 @@ onmessage = (ev) => {
   const m = ev.data;
   if (m.type === "connect") {
     cfg = m.cfg;
-    url = m.url;
+    urls = m.urls;
     connect();
     setInterval(tick, 1000 / cfg.teleop.rate_hz);
   } else if (m.type === "input") {
@@ -40,7 +41,11 @@ onmessage = (ev) => {
 };
 
 function connect() {
-  ws = new WebSocket(url);
+  let opened = false;
+  ws = new WebSocket(urls[at]);
+  ws.onopen = () => {
+    opened = true;
+  };
   ws.onmessage = (e) => {
     const d = JSON.parse(e.data);
     if (d.hello || d.notice) {
@@ -57,7 +62,10 @@ function connect() {
   ws.onclose = (e) => {
     live = false;
     postMessage({ type: "closed", code: e.code, reason: e.reason });
-    setTimeout(connect, 1500);
+    // Never opened (the gateway's port not reachable from here, or restarting): try the next
+    // address; a socket that did open reconnects where it was.
+    if (!opened) at = (at + 1) % urls.length;
+    setTimeout(connect, opened ? 1500 : 300);
   };
 }
 

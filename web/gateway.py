@@ -1,0 +1,109 @@
+"""The teleop gateway: ``python -m pliant.web.gateway --channel-fd N --listen-fd M``.
+
+A web process of its own that serves only ``/ws/teleop`` (and ``/api/health``), on its own port
+(``--teleop-port``; by default the main port + 1), behind the same edge as the front (Host,
+credential, Origin, rate and size checks; TLS when the front has it). It exists for latency: in
+the front, an operator's teleop message waits behind HTTP requests, 3D-view frames and state streams
+on one event loop and one interpreter lock; here it waits for nothing but the core. The console
+page opens its operator session here (the page's origin, the front's port, is accepted).
+
+Started and restarted by the flight core (``pliant serve``), like the front: it inherits its end of
+its own channel and its bound listening socket. Its command ids lie in their own range, so the core
+routes outcomes back here; the sessions it opens are its own, so when it dies they end (an immediate
+hold when one of them held control) and nothing else changes. When the core's channel closes it exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import socket
+import sys
+from collections.abc import AsyncIterator, Sequence
+
+import uvicorn
+from fastapi import FastAPI
+from fastapi.responses import JSONResponse
+
+from pliant.server.channel import Channel
+from pliant.server.realtime import normal_priority, raise_process_priority
+from pliant.server.settings import Settings
+from pliant.web.api import make_teleop_router
+from pliant.web.app import install_log_redaction
+from pliant.web.auth import Tokens
+from pliant.web.edge import Edge
+from pliant.web.link import CoreLink
+from pliant.web.pages import PageSessions
+from pliant.web.protocol import uvicorn_options
+
+log = logging.getLogger("pliant.gateway")
+
+
+def create_gateway_app(settings: Settings, link: CoreLink) -> FastAPI:
+    """The gateway's app: ``/ws/teleop`` and ``/api/health``, behind the edge."""
+    assert link.welcome is not None, "start the link first"
+    w = link.welcome
+    tokens = Tokens(w.operator_token, w.viewer_token)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.pages = PageSessions(link, asyncio.get_running_loop())
+        beat = asyncio.get_running_loop().create_task(link.beat_forever())
+        link.ready()
+        try:
+            yield
+        finally:
+            beat.cancel()
+
+    app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None, title="pliant teleop gateway",
+                  lifespan=lifespan)  # fmt: skip
+    app.state.settings = settings
+    app.state.link = link
+    app.include_router(make_teleop_router())
+
+    @app.get("/api/health")
+    async def health() -> JSONResponse:
+        """Unauthenticated liveness: this process serves and its channel to the core is up."""
+        return JSONResponse({"ok": link.up, "service": "teleop gateway"}, status_code=200 if link.up else 503)
+
+    app.add_middleware(
+        Edge,
+        tokens=tokens,
+        max_body_bytes=settings.max_message_bytes,
+        rate_per_s=settings.rate_limit_per_s,
+        anon_rate_per_s=settings.anon_rate_limit_per_s,
+        allowed_hosts=settings.allowed_hosts,
+        allowed_origins=settings.allowed_origins,
+        body_timeout_s=settings.body_timeout_s,
+        hsts=settings.tls,
+        sibling_ports=(w.front_port,) if w.front_port else (),
+    )
+    return app
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="pliant.web.gateway", description=__doc__)
+    ap.add_argument("--channel-fd", type=int, required=True)
+    ap.add_argument("--listen-fd", type=int, required=True)
+    args = ap.parse_args(argv)
+    normal_priority()
+    link = CoreLink(Channel.from_fd(args.channel_fd))
+    welcome = link.start()
+    settings = Settings.model_validate_json(welcome.settings_json)
+    # Above the front and every ordinary process (an operator's message is read the moment it
+    # arrives, whatever the viewers and scripts load), below every thread of the flight core.
+    got = raise_process_priority(min(settings.gateway_rt_priority, max(0, settings.rt_priority - 2)), nice=-5)
+    link.priority = got  # told to the core with Ready (it prints it)
+    sock = socket.socket(fileno=args.listen_fd)
+    app = create_gateway_app(settings, link)
+    install_log_redaction()
+    server = uvicorn.Server(uvicorn.Config(app, lifespan="on", **uvicorn_options(settings)))
+    link.on_close.append(lambda: setattr(server, "should_exit", True))
+    server.run(sockets=[sock])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
