@@ -1,5 +1,5 @@
-"""The flight core under the web side's worst: `pliant serve` (two processes, as in production),
-measured side by side in one run.
+"""The flight core under the web side's worst: `pliant serve` (the core, the front and the teleop
+gateway, as in production), measured side by side in one run.
 
 For each scenario the core's loop statistics are reset, the scenario runs for S seconds, and the
 loop's own figures are read back (rate from the mean period, period jitter p50/p99/max, overruns):
@@ -7,12 +7,14 @@ loop's own figures are read back (rate from the mean period, period jitter p50/p
 0. nothing running;
 1. 20 `/ws/state` + 20 viser viewers + 200 API requests/s (a second process), with a teleop client at
    50 Hz measuring command -> servo goal latency (client send to the tick that sent the joint goal,
-   both CLOCK_MONOTONIC on this machine);
+   both CLOCK_MONOTONIC on this machine), through the teleop gateway and through the front's
+   `/ws/teleop` in alternating 2.5 s segments;
 2. 50 MB chunked JSON bodies without a token, back to back;
 3. teleop at 1000 messages/s from the control holder;
 4. two CPU-bound processes at normal priority.
 
-Then the tick cost p50 in flight with recording off and on: three pairs of servers, alternating,
+Then the tick cost p50 in flight with recording off and on: within one core, recording switched off
+and on in alternating windows (bench/recorder_toggle.py), and three pairs of servers, alternating,
 and the median of the three ratios.
 """
 
@@ -255,6 +257,10 @@ def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
                 pair[name] = loop_figures(srv, seconds / 2)["tick_cost_p50_ms"]
         pairs.append(pair)
     res["tick cost pairs"] = pairs
+    # ... and within one core: recording off and on in alternating windows (bench/recorder_toggle.py)
+    out = subprocess.run([sys.executable, "-m", "bench.recorder_toggle", "3", "12"], capture_output=True, text=True,
+                         timeout=300, env=dict(os.environ, PYTHONPATH=os.getcwd()), check=True)  # fmt: skip
+    res["tick cost toggle"] = json.loads(out.stdout.strip().splitlines()[-1])
     return res
 
 
@@ -298,6 +304,11 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
     rows.append(("tick cost p50 in flight, recording off → on (medians of the pairs)",
                  f"{offs[len(offs) // 2]:.3f} ms", f"{ons[len(ons) // 2]:.3f} ms",
                  f"median ratio {med:.3f} over {len(pairs)} alternating pairs ({each} ms; goal within 1.10)"))  # fmt: skip
+    tg = r["tick cost toggle"]
+    rows.append(("tick cost p50 in flight, recording off → on, within one core", f"{tg['off_median_ms']:.3f} ms",
+                 f"{tg['on_median_ms']:.3f} ms", f"ratio {tg['ratio']:.3f} (adjacent windows: "
+                 f"{tg['ratio_of_adjacent_windows']:.3f}); {tg['windows']} alternating {tg['window_s']:.0f} s windows, "
+                 f"{tg['written']} records written, {tg['dropped']} dropped; goal within 1.10"))  # fmt: skip
     return rows
 
 

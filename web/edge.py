@@ -14,7 +14,8 @@ In order, before any route runs and before any body is read:
    unauthenticated, so a flood without a token cannot starve the operator; the operator's kill, land
    and disarm are never refused by a rate limit.
 5. **Size**: the body is read here, counting the bytes actually received (chunked too), up to
-   ``max_message_bytes`` (413) and within ``body_timeout_s`` (408), then handed to the route.
+   ``max_message_bytes`` (413) and within ``body_timeout_s`` (408), then handed to the route; a JSON
+   body that is not UTF-8 text (or holds a NUL byte) gets 422 here.
 
 Every response carries ``Referrer-Policy: no-referrer``, ``X-Content-Type-Options: nosniff`` and a
 same-origin framing policy (and ``Strict-Transport-Security`` behind TLS).
@@ -210,6 +211,12 @@ class Edge:
             )
         except _Disconnected:
             return
+        if body and "json" in headers.get("content-type", "") and not _utf8_text(body):
+            # JSON on the wire is UTF-8 (RFC 8259) and never holds a raw NUL; left to the framework,
+            # such a body is guessed to be UTF-16 and answered 400 "error parsing the body"
+            return await _reply(
+                send, 422, {"detail": "malformed JSON: the body must be UTF-8 text without NUL bytes"}
+            )
         sent = False
 
         async def replay() -> Message:
@@ -249,6 +256,16 @@ class Edge:
             await send(msg)
 
         return wrapped
+
+
+def _utf8_text(body: bytes) -> bool:
+    if b"\x00" in body:
+        return False
+    try:
+        body.decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return True
 
 
 class _TooLarge(Exception):

@@ -108,6 +108,10 @@ def test_api_unreachable_arm_target_is_clamped_with_a_warning(client):
         ("/api/missions", '{"steps": []}'),
         ("/api/missions", '{"steps": [{"type": "teleport"}]}'),
         ("/api/body/attitude", '{"pitch_deg": 80}'),
+        # not UTF-8 JSON text: a NUL byte (the framework would guess UTF-16), invalid UTF-8
+        ("/api/arm/target", "0\x00\x800"),
+        ("/api/arm/target", b'{"p_DE_m": [0, 0, 0.1]}\xff'),
+        ("/api/vehicle/kill", b'{"confirm": true}\x00'),
     ],
 )
 def test_api_bad_input_gets_422_with_a_message(client, path, body):
