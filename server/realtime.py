@@ -6,8 +6,8 @@ lock holder that ordinary processes preempt. So every thread of the core process
 (:func:`raise_process_priority`: the threads that exist, and the main thread whose policy later
 threads inherit), and the loop thread then asks for one step more. The web front is started with
 ordinary scheduling (:func:`spawn_normal`, ``posix_spawn``'s scheduler argument); the teleop
-gateway then raises itself to ``gateway_rt_priority`` (1 by default), below every core thread and
-above the front, or to nice -5 where SCHED_FIFO is refused (the core's fallback is -10).
+gateway then asks for a nice value of its own (``gateway_nice``, -5 by default: above the front, below
+the core, whose fallback is -10; :func:`raise_nice`).
 
 Order of preference: ``SCHED_FIFO`` (needs CAP_SYS_NICE or an RLIMIT_RTPRIO), else a negative nice
 value, else nothing. Each call returns a sentence saying what it got, printed at start-up.
@@ -48,6 +48,22 @@ def raise_process_priority(rt_priority: int, nice: int = -10) -> str:
         if tid != os.getpid():
             raise_priority(rt_priority, nice, tid=tid)
     return got
+
+
+def raise_nice(nice: int) -> str:
+    """This process (every thread that exists, and later ones) at ``nice`` (<= 0) where permitted."""
+    if nice >= 0:
+        return "normal priority"
+    try:
+        tids = [int(x) for x in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    try:
+        for tid in tids:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+    except OSError:
+        return "normal priority (the OS refused a negative nice value)"
+    return f"nice {os.getpriority(os.PRIO_PROCESS, 0)}"
 
 
 def normal_priority() -> None:

@@ -108,13 +108,13 @@ class Settings(BaseSettings):
     rt_priority: int = Field(
         50, ge=0, le=99, description="flight core: SCHED_FIFO priority to ask for (0: normal scheduling)"
     )
-    gateway_rt_priority: int = Field(
-        1,
-        ge=0,
-        le=98,
-        description="teleop gateway: SCHED_FIFO priority to ask for, below the core's (0: ordinary "
-        "scheduling). Measured: under load (1) its read of a teleop message, p95 2.5 ms at nice -5 and "
-        "1.0 ms at SCHED_FIFO 1 (docs/benchmarks.md); it still cannot delay the core, whose threads run above it",
+    gateway_nice: int = Field(
+        -5,
+        ge=-19,
+        le=0,
+        description="teleop gateway: the nice value to ask for (0: ordinary), above the front and below "
+        "the core. Measured under load (1): its read of a teleop message p95 3.1-4.1 ms at 0 and 2.4-2.7 ms "
+        "at -5 (docs/benchmarks.md). SCHED_FIFO 1 gave 1.0 ms but slowed a browser on the same machine ~1.7x",
     )
     link_hold_s: float = Field(
         3.0, gt=0.0, le=60.0, description="flight link lost: hold this long, then land"

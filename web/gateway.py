@@ -28,7 +28,7 @@ from fastapi import FastAPI
 from fastapi.responses import JSONResponse
 
 from pliant.server.channel import Channel
-from pliant.server.realtime import normal_priority, raise_process_priority
+from pliant.server.realtime import normal_priority, raise_nice
 from pliant.server.settings import Settings
 from pliant.web.api import make_teleop_router
 from pliant.web.app import install_log_redaction
@@ -92,10 +92,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     link = CoreLink(Channel.from_fd(args.channel_fd))
     welcome = link.start()
     settings = Settings.model_validate_json(welcome.settings_json)
-    # Above the front and every ordinary process (an operator's message is read the moment it
-    # arrives, whatever the viewers and scripts load), below every thread of the flight core.
-    got = raise_process_priority(min(settings.gateway_rt_priority, max(0, settings.rt_priority - 2)), nice=-5)
-    link.priority = got  # told to the core with Ready (it prints it)
+    # Above the front and every ordinary process (an operator's message is read as it arrives,
+    # whatever the viewers and scripts load), below every thread of the flight core.
+    link.priority = raise_nice(settings.gateway_nice)  # told to the core with Ready (it prints it)
     sock = socket.socket(fileno=args.listen_fd)
     app = create_gateway_app(settings, link)
     install_log_redaction()
