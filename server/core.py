@@ -90,6 +90,7 @@ class FlightCore:
         self._links = {1: self.link, 2: self.gateway}
         for lk in self._links.values():
             lk.route_notice = self._route_notice
+            lk.route_answer = self.answer
         self.sessions.on_closed.append(self._session_closed)
         self.teleop_port = 0
         self.front_port = 0

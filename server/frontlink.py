@@ -78,8 +78,11 @@ class FrontLink:
         self.supervise = supervise
         self.peer = peer
         self.id_base = peer * ID_SPAN
-        #: where a page notice for a session goes (the core routes it to the session's peer)
+        #: where a page notice for a session goes (the core routes it to the session's peer), and
+        #: where an outcome goes (the peer that sent the command: a target this peer's command
+        #: supersedes may be another peer's)
         self.route_notice: Callable[[m.PageNotice], None] = self.push
+        self.route_answer: Callable[[m.Command, m.Outcome], None] = self.answer
         self.controller = controller
         self.sessions = sessions
         self.inbox = inbox
@@ -297,7 +300,7 @@ class FrontLink:
                 self.sessions.feed(msg.session, msg.received or now)
             old = self.inbox.put_target(msg)
             if old is not None:
-                self.answer(old, superseded(old))
+                self.route_answer(old, superseded(old))
             return
         if not self.inbox.put_command(msg):
             self.answer(

@@ -178,3 +178,60 @@ def test_gateway_python_client_teleop_uses_it_and_its_targets_apply(srv):
         assert wait_for(lambda: any(r.get("id") == i for r in t.replies), 20)
         r = next(r for r in t.replies if r.get("id") == i)
         assert r["ok"] and r["t_applied"] >= r["t_received"] > 0
+
+
+def test_gateway_outcomes_go_to_the_process_that_sent_the_command():
+    """A gateway target that supersedes the front's target in its slot: the front's command is
+    answered (superseded) on the front's channel, not the gateway's, so its caller never times out."""
+    from pliant.control.params import default_params
+    from pliant.server import messages as msgs
+    from pliant.server.channel import Channel
+    from pliant.server.core import FlightCore
+    from pliant.server.settings import Settings
+    from tests.polling import loop_stuck
+
+    s = Settings(port=0, token="t", ui=False, record_dir="", state_dir="")
+    core = FlightCore(s, default_params(), "t", "v", supervise_front=False)
+    ends = {}
+    for name, attach in (("front", core.attach), ("gateway", core.attach_gateway)):
+        core_end, peer_end = Channel.pair()
+        attach(core_end)
+        ends[name] = peer_end
+    core.start()
+
+    def first(name: str, kind: type, pred=lambda x: True):  # noqa: ANN001
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end:
+            data = ends[name].recv(timeout_s=0.5)
+            if data is None:
+                continue
+            x = msgs.decode_core(data)
+            if isinstance(x, kind) and pred(x):
+                return x
+        raise AssertionError(f"no {kind.__name__} on the {name}'s channel")
+
+    try:
+        base = {}
+        for name in ("front", "gateway"):
+            ends[name].send(msgs.encode(msgs.Hello(pid=os.getpid(), version="test")), timeout_s=5)
+            base[name] = first(name, msgs.Welcome).id_base
+        assert base["front"] != base["gateway"]
+        f_id, g_id = base["front"] + 1, base["gateway"] + 1
+        dl = time.monotonic() + 10
+        with loop_stuck(core.controller):  # no tick applies the first target before the second lands
+            ends["front"].send(
+                msgs.encode(msgs.ArmTarget(id=f_id, deadline=dl, p_DE=(0.0, 0.0, 0.12))), timeout_s=5
+            )
+            # the core's reader has put the front's target in its slot (each link has its own reader)
+            assert wait_for(lambda: getattr(core.inbox._slots.get("arm"), "id", None) == f_id, 10)
+            ends["gateway"].send(
+                msgs.encode(msgs.ArmTarget(id=g_id, deadline=dl, p_DE=(0.0, 0.0, 0.14))), timeout_s=5
+            )
+            o = first("front", msgs.Outcome, lambda x: x.id == f_id)
+        assert o.ok and o.superseded, o
+        og = first("gateway", msgs.Outcome, lambda x: x.id == g_id)
+        assert og.ok and not og.superseded and og.t_applied > 0, og
+    finally:
+        core.stop()
+        for e in ends.values():
+            e.close()
