@@ -54,10 +54,12 @@ navigator.getGamepads = () => [{ id: "test pad (injected)", index: 0, connected:
 """
 
 
-@pytest.fixture(scope="module", params=["sim", "https", "sitl"])
+@pytest.fixture(params=["sim", "https", "sitl"])
 def server(request, tmp_path_factory):
     """`pliant serve` on the simulator, over HTTPS with a self-signed certificate (accepted by
-    chromium for this test only, by its public key), and on the SITL through the real drivers."""
+    chromium for this test only, by its public key), and on the SITL through the real drivers.
+    One test uses it: per test, so that no server (a flight core at real-time priority, a SITL rig)
+    outlives it while the later tests' software WebGL needs the CPU."""
     if request.param == "sim":
         with ServeProcess(token=TOKEN, args=["--sim-surface-x", "1.2"]) as srv:
             yield srv
