@@ -51,3 +51,15 @@ def loop_stuck(controller: Any, timeout: float = 30.0) -> Iterator[threading.Eve
     finally:
         release.set()
         controller.tick = tick
+
+
+def wait_closed(ws: Any, timeout: float = 10.0) -> None:
+    """Read a websockets (sync) client socket until the server closes it or ``timeout`` s pass."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end and ws.close_code is None:
+        try:
+            ws.recv(timeout=min(1.0, max(0.05, t_end - time.monotonic())))
+        except TimeoutError:
+            continue
+        except Exception:  # noqa: BLE001 - closed
+            break

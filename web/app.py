@@ -37,7 +37,7 @@ from pliant.web.alerts import AlertLog
 from pliant.web.api import make_router, make_teleop_router, make_ws_router, validation_error_handler
 from pliant.web.auth import COOKIE, VIEWER_ALLOWED_VISER_MESSAGES, Role, Tokens
 from pliant.web.commands import Commands
-from pliant.web.edge import PUBLIC, Edge
+from pliant.web.edge import PUBLIC, install_edge
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner
 from pliant.web.operator_console import (
@@ -183,17 +183,7 @@ def create_app(
     app.include_router(make_teleop_router())
     app.include_router(make_console_router())
     # The edge (host, credential, Origin, rate and size checks) wraps everything, before any body.
-    app.add_middleware(
-        Edge,
-        tokens=tokens,
-        max_body_bytes=s.max_message_bytes,
-        rate_per_s=s.rate_limit_per_s,
-        anon_rate_per_s=s.anon_rate_limit_per_s,
-        allowed_hosts=s.allowed_hosts,
-        allowed_origins=s.allowed_origins,
-        body_timeout_s=s.body_timeout_s,
-        hsts=tls,
-    )
+    install_edge(app, s, tokens, hsts=tls)
 
     def role(request: Request) -> Role | None:
         return request.scope.get("state", {}).get("pliant_role")

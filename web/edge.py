@@ -294,3 +294,21 @@ async def _reply(
         }
     )
     await send({"type": "http.response.body", "body": data})
+
+
+def install_edge(
+    app: Any, settings: Any, tokens: Any, hsts: bool, sibling_ports: tuple[int, ...] = ()
+) -> None:
+    """Wrap ``app`` (the front's or the teleop gateway's) in the edge, configured from ``settings``."""
+    app.add_middleware(
+        Edge,
+        tokens=tokens,
+        max_body_bytes=settings.max_message_bytes,
+        rate_per_s=settings.rate_limit_per_s,
+        anon_rate_per_s=settings.anon_rate_limit_per_s,
+        allowed_hosts=settings.allowed_hosts,
+        allowed_origins=settings.allowed_origins,
+        body_timeout_s=settings.body_timeout_s,
+        hsts=hsts,
+        sibling_ports=sibling_ports,
+    )

@@ -33,7 +33,7 @@ from pliant.server.settings import Settings
 from pliant.web.api import make_teleop_router
 from pliant.web.app import install_log_redaction
 from pliant.web.auth import Tokens
-from pliant.web.edge import Edge
+from pliant.web.edge import install_edge
 from pliant.web.link import CoreLink
 from pliant.web.pages import PageSessions
 from pliant.web.protocol import uvicorn_options
@@ -68,17 +68,8 @@ def create_gateway_app(settings: Settings, link: CoreLink) -> FastAPI:
         """Unauthenticated liveness: this process serves and its channel to the core is up."""
         return JSONResponse({"ok": link.up, "service": "teleop gateway"}, status_code=200 if link.up else 503)
 
-    app.add_middleware(
-        Edge,
-        tokens=tokens,
-        max_body_bytes=settings.max_message_bytes,
-        rate_per_s=settings.rate_limit_per_s,
-        anon_rate_per_s=settings.anon_rate_limit_per_s,
-        allowed_hosts=settings.allowed_hosts,
-        allowed_origins=settings.allowed_origins,
-        body_timeout_s=settings.body_timeout_s,
-        hsts=settings.tls,
-        sibling_ports=(w.front_port,) if w.front_port else (),
+    install_edge(
+        app, settings, tokens, hsts=settings.tls, sibling_ports=(w.front_port,) if w.front_port else ()
     )
     return app
 

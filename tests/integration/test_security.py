@@ -25,7 +25,7 @@ from websockets.sync.client import connect
 
 from bench.serve import ServeProcess
 from tests.integration.conftest import robot
-from tests.polling import wait_for
+from tests.polling import wait_closed, wait_for
 
 OP = "sec-operator-token-0123456789"
 VIEW = "sec-viewer-token-9876543210"
@@ -299,14 +299,7 @@ def test_security_every_websocket_refuses_foreign_origins_forged_hosts_and_bad_t
                 f"{base}{path}", additional_headers=H_OP, origin=f"http://127.0.0.1:{srv.port}"
             ) as ws:
                 ws.send(frame)
-                t_end = time.monotonic() + 10
-                while time.monotonic() < t_end:
-                    try:
-                        ws.recv(timeout=1)
-                    except TimeoutError:
-                        continue
-                    except Exception:  # noqa: BLE001 - closed
-                        break
+                wait_closed(ws)
                 assert ws.close_code == code, (path, frame, ws.close_code, ws.close_reason)
                 assert ws.close_reason
     # the same-origin browser path works
@@ -348,14 +341,7 @@ def test_security_the_teleop_gateway_serves_teleop_only_behind_the_same_edge(srv
             f"{base}/ws/teleop", additional_headers=H_OP, origin=f"http://127.0.0.1:{srv.port}"
         ) as ws:
             ws.send(frame)
-            t_end = time.monotonic() + 10
-            while time.monotonic() < t_end:
-                try:
-                    ws.recv(timeout=1)
-                except TimeoutError:
-                    continue
-                except Exception:  # noqa: BLE001 - closed
-                    break
+            wait_closed(ws)
             assert ws.close_code == code, (frame, ws.close_code, ws.close_reason)
     # the console page's origin (the front's port) is this gateway's sibling: accepted, and the
     # socket answers; a NaN is refused with a reason, an oversize frame closes the socket (1009)

@@ -20,7 +20,7 @@ from websockets.sync.client import connect
 
 from bench.serve import ServeProcess
 from tests.integration.test_viser_ui import CAMERA, PROTO, collect_until, drag, gizmo_of, send
-from tests.polling import wait_for
+from tests.polling import wait_closed, wait_for
 
 TOKEN = "gateway-token"
 
@@ -111,14 +111,7 @@ def test_gateway_one_operator_across_two_processes(srv):
             # B's page closes: its session and key end, and so does its 3D view at the front
             tb.ws.close()
 
-            t_end = time.monotonic() + 20
-            while time.monotonic() < t_end and raw.close_code is None:
-                try:
-                    raw.recv(timeout=0.5)
-                except TimeoutError:
-                    continue
-                except Exception:  # noqa: BLE001 - closed
-                    break
+            wait_closed(raw, 20)
             assert raw.close_code == 4409, (raw.close_code, raw.close_reason)
         with srv.client() as c:
             r = c.post("/console/command", json={"key": b["key"], "name": "arm", "args": {}})
