@@ -4,6 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
+# The suite runs on this many workers, each test module whole on one of them (its module fixtures,
+# such as the browser tests' servers, and its order stay together). WORKERS=0 runs it in this process.
+WORKERS ?= 2
 
 .PHONY: serve test bench lint venv clean typecheck-tree
 
@@ -21,7 +24,7 @@ serve: $(STAMP)
 	$(BIN)/pliant serve $(ARGS)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest $(ARGS)
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile --durations=20 $(ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python -m bench.run $(ARGS)

@@ -24,3 +24,40 @@ def sitl_rig():
     r = SitlRig(default_params(), SitlConfig(mavlink_bind=("127.0.0.1", 0))).start()
     yield r
     r.stop()
+
+
+# --- the order and the split of `make test` (two workers, pytest-xdist --dist loadfile) -----------
+# Only wall time depends on these; no test depends on another module having run before it.
+
+#: The modules that take minutes (measured with ``--durations=0``), longest first: they start first, so
+#: that on two workers the short ones fill in around them. Every other module keeps its place after them.
+LONG_FIRST = (
+    "tests/browser/",
+    "tests/integration/test_examples.py",
+    "tests/integration/test_flight_core.py",
+)
+
+
+def _rank(nodeid: str) -> int:
+    return next((i for i, p in enumerate(LONG_FIRST) if nodeid.startswith(p)), len(LONG_FIRST))
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: ARG001
+    items.sort(key=lambda item: _rank(item.nodeid))  # stable: each module's tests stay in file order
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """Whole modules per worker, in the order above, with every browser test in one unit: one
+    chromium at a time (its software WebGL takes a core; two at once took longer than one after the
+    other)."""
+    if config.getoption("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class Scheduling(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return "tests/browser/" if nodeid.startswith("tests/browser/") else super()._split_scope(nodeid)
+
+    config.option.loadscopereorder = False  # keep the order above (xdist sorts by test count otherwise)
+    return Scheduling(config, log)

@@ -245,7 +245,7 @@ class Client(_Common):
     ) -> Iterator[Any]:
         """Snapshots at ``rate_hz`` from ``/ws/state``, forever; reconnects (with a back-off) when the
         server restarts, unless ``reconnect`` is False. ``typed``: pliant.server.messages.Snapshot."""
-        from websockets.exceptions import ConnectionClosed, InvalidStatus
+        from websockets.exceptions import ConnectionClosed, InvalidMessage, InvalidStatus
         from websockets.sync.client import connect
 
         url = _ws_url(self.base_url, "/ws/state", rate_hz=rate_hz)
@@ -265,7 +265,9 @@ class Client(_Common):
                     ) from None
                 if not reconnect:
                     raise ConnectionLost(0, f"state stream refused: {exc}") from None
-            except (ConnectionClosed, OSError, TimeoutError) as exc:
+            except (ConnectionClosed, InvalidMessage, OSError, TimeoutError) as exc:
+                # InvalidMessage: the port took the connection and closed it before answering (a
+                # server starting or stopping on it)
                 if not reconnect:
                     raise ConnectionLost(0, f"state stream lost: {exc}") from None
             time.sleep(delay)
@@ -428,6 +430,7 @@ class Teleop:
         self.url = ""  # where the session's socket is: the teleop gateway, or the main port
 
     def __enter__(self) -> Teleop:
+        from websockets.exceptions import InvalidMessage
         from websockets.sync.client import connect
 
         c = self.client
@@ -443,7 +446,8 @@ class Teleop:
                 self._ws = connect(url, additional_headers=hdr, ssl=_ssl_for(c.verify), open_timeout=5)
                 self.url = url
                 break
-            except (OSError, TimeoutError) as exc:  # not reachable from here: the next address
+            except (InvalidMessage, OSError, TimeoutError) as exc:  # not reachable from here (or
+                # closed before answering, as a restarting gateway does): the next address
                 err = exc
         else:
             assert err is not None
@@ -577,7 +581,7 @@ class AsyncClient(_Common):
     ) -> AsyncIterator[Any]:
         """Snapshots at ``rate_hz``, forever; reconnects across server restarts."""
         from websockets.asyncio.client import connect
-        from websockets.exceptions import ConnectionClosed, InvalidStatus
+        from websockets.exceptions import ConnectionClosed, InvalidMessage, InvalidStatus
 
         url = _ws_url(self.base_url, "/ws/state", rate_hz=rate_hz)
         delay = 0.2
@@ -596,7 +600,9 @@ class AsyncClient(_Common):
                     ) from None
                 if not reconnect:
                     raise ConnectionLost(0, f"state stream refused: {exc}") from None
-            except (ConnectionClosed, OSError, TimeoutError) as exc:
+            except (ConnectionClosed, InvalidMessage, OSError, TimeoutError) as exc:
+                # InvalidMessage: the port took the connection and closed it before answering (a
+                # server starting or stopping on it)
                 if not reconnect:
                     raise ConnectionLost(0, f"state stream lost: {exc}") from None
             await asyncio.sleep(delay)

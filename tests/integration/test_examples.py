@@ -10,6 +10,9 @@ from pathlib import Path
 import pytest
 
 from bench.serve import ServeProcess
+from pliant.web.client import Client, Conflict
+from pliant.web.missions import PRESETS
+from tests.polling import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "examples-token-123"
@@ -17,16 +20,63 @@ TOKEN = "examples-token-123"
 
 @pytest.mark.parametrize("form", ["mission", "client"])
 def test_example_inspection_runs_in_both_forms(form, tmp_path):
-    with ServeProcess(token=TOKEN) as srv:
-        r = subprocess.run([sys.executable, str(ROOT / "examples" / "inspection.py"), "--url", srv.url, "--token",
-                            TOKEN, "--form", form, "--out", str(tmp_path)],
-                           capture_output=True, text=True, timeout=400)  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "held 1.5" in r.stdout or "held 1.4" in r.stdout, r.stdout
-    rows = list(csv.DictReader(open(tmp_path / f"inspection-{form}.csv")))
-    push = [row for row in rows if row["phase"] == "push"]
-    assert len(push) > 40
-    assert (tmp_path / f"inspection-{form}.png").stat().st_size > 10_000
+    """The inspection example, as a researcher runs it. In mission form it is the paper's whole
+    inspection as one document (``PRESETS["inspection: push 1.5 N for 3 s"]``) against `pliant serve`
+    (the flight core in its own process at its own priority, as in flight): while it runs a second
+    client cannot start another mission, and afterwards its steps, its log and the simulator's truth
+    are checked through the API (tests/integration/test_missions.py has the runner's other rules)."""
+    with ServeProcess(token=TOKEN) as srv, Client(srv.url, TOKEN) as api:
+        proc = subprocess.Popen([sys.executable, str(ROOT / "examples" / "inspection.py"), "--url", srv.url,
+                                 "--token", TOKEN, "--form", form, "--out", str(tmp_path)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+        try:
+            if form == "mission":
+                assert wait_for(lambda: any(m["state"] == "running" for m in api.missions()), 120, 0.1), (
+                    "the example's mission did not start"
+                )
+                with pytest.raises(Conflict):  # one mission at a time
+                    api.start_mission(PRESETS["hover at 15 deg pitch"])
+            out, _ = proc.communicate(timeout=400)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode == 0, out
+        assert "held 1.5" in out or "held 1.4" in out, out
+        rows = list(csv.DictReader(open(tmp_path / f"inspection-{form}.csv")))
+        push = [row for row in rows if row["phase"] == "push"]
+        assert len(push) > 40
+        assert (tmp_path / f"inspection-{form}.png").stat().st_size > 10_000
+        if form == "mission":
+            (mid,) = [m["id"] for m in api.missions()]
+            check_inspection(api, mid)
+
+
+def check_inspection(api, mid):
+    """The finished inspection mission ``mid``: every step ok, the contact found, the 1.5 N held for
+    3 s by the estimate and by the simulator's truth, landed with the references reset."""
+    done = api.mission(mid)
+    assert done["state"] == "done", (done["message"], done["log"])
+    steps = {s["type"]: s for s in done["steps"]}
+    assert [s["outcome"] for s in done["steps"]] == ["ok"] * 8
+    assert "contact at" in steps["approach"]["result"]
+    push = [r for r in api.mission_log(mid) if r["step_type"] == "push"]
+    held = [r for r in push if r["t_s"] >= push[-1]["t_s"] - 2.9]  # the hold: its last 3 s, at 20 Hz
+    assert len(held) >= 50
+    # The runner held the estimate within 1.5 +- 0.2 N for 3 s, checked at 50 Hz. The simulator's
+    # truth (no sensor noise) stayed within it too, with 0.05 N for the arm's lag between two
+    # checks; the 20 Hz log of the estimate, sampled at other instants, adds its noise (0.1 N).
+    est = [r["contact_estimate_N"] for r in held]
+    true = [r["contact_true_N"] for r in held]
+    assert all(abs(f - 1.5) <= 0.25 for f in true), true
+    assert all(abs(f - 1.5) <= 0.3 for f in est), est
+    # The runner regulates the estimate less its free-air level (tared before the contact, a few
+    # hundredths of a newton); the log has the raw estimate, so its mean carries that level.
+    mean_est, mean_true = sum(est) / len(est), sum(true) / len(true)
+    assert abs(mean_true - 1.5) < 0.05 and abs(mean_est - 1.5) < 0.1, (mean_true, mean_est)
+    s = api.state()
+    assert s["landed"] and s["phase"] == "idle"
+    assert s["pitch_ref_deg"] == 0.0 and s["p_DE_ref"][:2] == [0.0, 0.0]  # references reset on landing
 
 
 @pytest.mark.parametrize("experiment,fold", [("stiffness", "knee"), ("soft", "ankle")])

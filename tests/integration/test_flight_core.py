@@ -83,19 +83,24 @@ class Holder:
         self.ws.close()
 
 
-def _holds_after_silence(srv: ServeProcess, holder: Holder, stream_s: float = 2.0) -> None:
+def _holds_after_silence(srv: ServeProcess, holder: Holder, stream_s: float = 2.0) -> float:
+    """The holder streams for ``stream_s``, then goes silent until the core holds; the time
+    (CLOCK_MONOTONIC, the record's clock) at which it went silent."""
     holder.sending.set()
     srv.wait_state(lambda s: s["teleop"]["active"] and not s["teleop"]["deadman_tripped"], 30)
     time.sleep(
         stream_s
     )  # pacing: the load and the stream run together for a while (nothing is asserted on it)
     holder.sending.clear()
+    t_silent = time.monotonic()
     srv.wait_state(lambda s: s["safety"]["state"] == "teleop_hold", 30)
+    return t_silent
 
 
-def _deadman_delays(record_dir) -> list[float]:
-    """For every teleop hold in the record: the core's trip time minus the front's receive time of
-    the holder's last valid teleop message before it (both CLOCK_MONOTONIC, ordered by them)."""
+def _deadman_delays(record_dir) -> list[tuple[float, float]]:
+    """For every teleop hold in the record: (the core's trip time, that time minus the front's
+    receive time of the holder's last valid teleop message before it); both CLOCK_MONOTONIC,
+    ordered by them."""
     events = []
     for f in sorted(record_dir.glob("pliant-*.mcap")):
         for topic, _, d in read_record(f):
@@ -109,7 +114,7 @@ def _deadman_delays(record_dir) -> list[float]:
         if kind == "rx":
             last_rx = t
         elif last_rx is not None:
-            delays.append(t - last_rx)
+            delays.append((t, t - last_rx))
             last_rx = None
     return delays
 
@@ -117,7 +122,9 @@ def _deadman_delays(record_dir) -> list[float]:
 def test_core_deadman_holds_within_bound_under_each_load(tmp_path):
     """(1) 20 /ws/state + 20 viser viewers + 200 req/s, (2) 50 MB chunked bodies without a token,
     (3) teleop at 1000 msg/s, (4) two CPU-bound processes: each time the holder goes silent, the
-    core holds within 0.6 s of the last message it received."""
+    core holds within 0.6 s of the last message it received. On a busy machine the test's own
+    sender can stall past the deadman too; that hold is the deadman working, and it is held to the
+    same bound."""
     with ServeProcess(
         token="core-token-1", record_dir=tmp_path, env={"PLIANT_DEADMAN_S": str(DEADMAN_S)}
     ) as srv:
@@ -134,36 +141,37 @@ def test_core_deadman_holds_within_bound_under_each_load(tmp_path):
                 3.0
             )  # pacing, not a wait for a result: the viewers connect (their browsers may take control: the holder takes it back)
             slow.ws.send(json.dumps({"takeover": True}))
-            _holds_after_silence(srv, slow)
-            cases.append("viewers + API load")
+            cases.append(("viewers + API load", _holds_after_silence(srv, slow)))
         finally:
             load.kill()
             load.wait()
         # (2) 50 MB chunked bodies without a token, back to back
         t_end = time.monotonic() + 6.0
         flood = chunked_flood(srv.port, t_end)
-        _holds_after_silence(srv, slow)
+        cases.append(("50 MB chunked bodies", _holds_after_silence(srv, slow)))
         flood.join(15)
-        cases.append("50 MB chunked bodies")
         slow.close()
         # (3) the holder itself at 1000 msg/s
         fast = Holder(srv, 1000.0)
-        _holds_after_silence(srv, fast)
-        cases.append("teleop 1000 msg/s")
+        cases.append(("teleop 1000 msg/s", _holds_after_silence(srv, fast)))
         # (4) two CPU-bound processes at normal priority
         hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
         try:
-            _holds_after_silence(srv, fast)
+            cases.append(("two CPU-bound processes", _holds_after_silence(srv, fast)))
         finally:
             for h in hogs:
                 h.kill()
                 h.wait()
-        cases.append("two CPU-bound processes")
         fast.close()
-    delays = _deadman_delays(tmp_path)
-    assert len(delays) == len(cases), (delays, cases)
-    for case, d in zip(cases, delays, strict=True):
-        assert DEADMAN_S <= d <= BOUND_S, f"{case}: hold {d:.3f} s after the holder's last message"
+    holds = _deadman_delays(tmp_path)
+    for case, t_silent in cases:  # each silence made its hold: the first one after it
+        after = [d for t, d in holds if t > t_silent]
+        assert after, f"{case}: no hold in the record after the holder went silent"
+        assert DEADMAN_S <= after[0] <= BOUND_S, (
+            f"{case}: hold {after[0]:.3f} s after the holder's last message"
+        )
+    for t, d in holds:  # and every other hold (a stalled sender) kept the bound too
+        assert DEADMAN_S <= d <= BOUND_S, f"hold at {t:.3f}: {d:.3f} s after the holder's last message"
 
 
 def test_core_timed_out_command_is_never_applied():

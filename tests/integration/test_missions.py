@@ -3,6 +3,7 @@ no hidden state, kept across restarts; and the Python client."""
 
 import inspect
 import json
+import socket
 import threading
 
 import pytest
@@ -23,44 +24,12 @@ from pliant.web.client import (
     Unauthorized,
     Unavailable,
 )
-from pliant.web.missions import PRESETS
 from tests.integration.conftest import TOKEN, core_of
 
 
 @pytest.fixture
 def api(client):
     return Client("http://testserver", TOKEN, http=client)
-
-
-def test_mission_inspection_pushes_to_1_5_N_and_holds_3_s():
-    """The whole inspection as one document, against `pliant serve` (the flight core in its own
-    process at its own priority, as in flight)."""
-    with ServeProcess(token=TOKEN) as srv, Client(srv.url, TOKEN) as api:
-        m = api.start_mission(PRESETS["inspection: push 1.5 N for 3 s"])
-        with pytest.raises(Conflict):  # one mission at a time
-            api.start_mission(PRESETS["hover at 15 deg pitch"])
-        done = api.wait_mission(m["id"], timeout_s=240)
-        assert done["state"] == "done", (done["message"], done["log"])
-        steps = {s["type"]: s for s in done["steps"]}
-        assert [s["outcome"] for s in done["steps"]] == ["ok"] * 8
-        assert "contact at" in steps["approach"]["result"]
-        push = [r for r in api.mission_log(m["id"]) if r["step_type"] == "push"]
-        held = [r for r in push if r["t_s"] >= push[-1]["t_s"] - 2.9]  # the hold: its last 3 s, at 20 Hz
-        assert len(held) >= 50
-        # The runner held the estimate within 1.5 +- 0.2 N for 3 s, checked at 50 Hz. The simulator's
-        # truth (no sensor noise) stayed within it too, with 0.05 N for the arm's lag between two
-        # checks; the 20 Hz log of the estimate, sampled at other instants, adds its noise (0.1 N).
-        est = [r["contact_estimate_N"] for r in held]
-        true = [r["contact_true_N"] for r in held]
-        assert all(abs(f - 1.5) <= 0.25 for f in true), true
-        assert all(abs(f - 1.5) <= 0.3 for f in est), est
-        # The runner regulates the estimate less its free-air level (tared before the contact, a few
-        # hundredths of a newton); the log has the raw estimate, so its mean carries that level.
-        mean_est, mean_true = sum(est) / len(est), sum(true) / len(true)
-        assert abs(mean_true - 1.5) < 0.05 and abs(mean_est - 1.5) < 0.1, (mean_true, mean_est)
-        s = api.state()
-        assert s["landed"] and s["phase"] == "idle"
-        assert s["pitch_ref_deg"] == 0.0 and s["p_DE_ref"][:2] == [0.0, 0.0]  # references reset on landing
 
 
 def test_mission_a_land_from_the_operator_ends_the_mission(api, client):
@@ -153,6 +122,60 @@ def test_mission_ids_survive_a_restart_and_are_never_reused(tmp_path):
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         api = Client("http://testserver", TOKEN, http=c)
         assert api.mission(first)["state"] == "done" and api.mission(second)["state"] == "done"
+
+
+class _ClosesFirst:
+    """A port that takes the first ``n`` connections and closes each before answering (a server
+    starting or stopping there), then serves ``/ws/state`` with one snapshot per connection."""
+
+    def __init__(self, n: int) -> None:
+        from websockets.sync.server import serve
+
+        self.n, self.closed = n, 0
+        self.server = serve(self._handler, "127.0.0.1", 0, process_request=self._process)
+        self.port = self.server.socket.getsockname()[1]
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def _process(self, conn, request):  # noqa: ANN001
+        if self.closed < self.n:
+            self.closed += 1
+            conn.socket.shutdown(socket.SHUT_RDWR)  # no HTTP response at all
+            raise ConnectionError("closed before answering")
+        return None
+
+    def _handler(self, ws) -> None:  # noqa: ANN001
+        ws.send(json.dumps({"seq": 1, "t_s": 1.0}))
+
+    def __enter__(self):  # noqa: ANN204
+        return self
+
+    def __exit__(self, *exc) -> None:  # noqa: ANN002
+        self.server.shutdown()
+
+
+def test_client_state_stream_rides_out_a_port_that_closes_before_answering():
+    """A port that closes the connection before the HTTP answer (found on a busy machine, between
+    one server stopping and the next starting): both clients' streams try again, and with
+    ``reconnect=False`` say the stream was lost."""
+    import asyncio
+
+    with _ClosesFirst(2) as srv:
+        c = Client(f"http://127.0.0.1:{srv.port}", TOKEN)
+        assert next(c.stream_state(rate_hz=10))["seq"] == 1
+        assert srv.closed == 2
+    with _ClosesFirst(2) as srv:
+
+        async def first() -> dict:
+            async with AsyncClient(f"http://127.0.0.1:{srv.port}", TOKEN) as ac:
+                async for s in ac.stream_state(rate_hz=10):
+                    return s
+            raise AssertionError("the stream ended")
+
+        assert asyncio.run(first())["seq"] == 1
+        assert srv.closed == 2
+    with _ClosesFirst(1) as srv:
+        with pytest.raises(ConnectionLost, match="state stream lost"):
+            next(Client(f"http://127.0.0.1:{srv.port}", TOKEN).stream_state(reconnect=False))
 
 
 def test_client_state_stream_reconnects_across_a_server_restart():

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
 import time
 
 import httpx
@@ -129,11 +130,26 @@ def test_gateway_killed_while_holding_holds_at_once_and_only_its_sessions_end(sr
     t, h = _page(srv)
     t.send_text(json.dumps({"takeover": True, "p_DE_m": [0.0, 0.0, 0.14], "id": 1}))
     assert t.until(lambda m: m.get("id") == 1)["ok"]
+    # The holder keeps feeding the deadman (heartbeats at 20 Hz) up to and through the kill, so the
+    # hold that follows is the disconnect's, not a silence's, however busy this machine is.
+    beating = threading.Event()
+
+    def beat() -> None:
+        while not beating.wait(0.05):
+            try:
+                t.send_text(json.dumps({"heartbeat": True}))
+            except Exception:  # noqa: BLE001 - the gateway is gone
+                return
+
+    feeder = threading.Thread(target=beat, daemon=True)
+    feeder.start()
     srv.wait_state(lambda s: s["control"]["holder"] == h["session"] and s["teleop"]["active"], 30)
     n = len(srv.lines)
     old = srv.gateway_pid
     os.kill(old, signal.SIGKILL)
     s = srv.wait_state(lambda s: s["safety"]["state"] == "teleop_hold", 30)
+    beating.set()
+    feeder.join(5)
     assert "disconnected" in s["safety"]["reason"], s["safety"]
     assert s["phase"] == "flying" and s["operator_link"]["up"], "the front and the flight go on"
     assert s["control"]["holder"] == 0

@@ -1,0 +1,168 @@
+"""What the browser tests share: Debian chromium's flags, the console's tokens, and the helpers that
+read the robot's state, open the console and find things in its 3D view (tests/browser/conftest.py
+has the servers and the browser)."""
+
+import math
+import os
+import shutil
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.polling import wait_for
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+#: Every browser test module: ``pytestmark = needs_chromium``.
+needs_chromium = pytest.mark.skipif(
+    not os.path.exists(CHROMIUM),
+    reason="needs Debian chromium: `apt-get update && apt-get install -y chromium` (CI's .ci/run does this)",
+)
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+TOKEN = "browser-test-token"
+VIEWER = "browser-test-viewer"
+VIEWPORT = {"width": 1400, "height": 900}
+BROWSER_DEADMAN_S = 2.0
+PAD = """
+window.__pad = { axes: [0, 0, 0, 0], buttons: Array.from({ length: 17 }, () => ({ pressed: false, value: 0 })) };
+navigator.getGamepads = () => [{ id: "test pad (injected)", index: 0, connected: true, mapping: "standard",
+  timestamp: performance.now(), axes: window.__pad.axes, buttons: window.__pad.buttons }];
+"""
+
+
+def _state(srv):
+    return httpx.get(f"{srv.url}/api/state", headers=srv.headers, verify=srv.verify, timeout=10).json()
+
+
+def _post(srv, path, body=None):
+    r = httpx.post(f"{srv.url}{path}", headers=srv.headers, json=body, verify=srv.verify, timeout=10)
+    assert r.status_code == 200, (path, r.status_code, r.text)
+    return r.json()
+
+
+def _until(srv, pred, timeout=60.0, what="the robot's state"):
+    s = {}
+
+    def ok():
+        nonlocal s
+        s = _state(srv)
+        return pred(s)
+
+    assert wait_for(ok, timeout, 0.1), (
+        f"{what} not reached; last: phase {s.get('phase')}, safety {s.get('safety')}, "
+        f"p_DE_ref {s.get('p_DE_ref')}, p_DE_meas {s.get('p_DE_meas')}, warnings {s.get('warnings', [])[-3:]}"
+    )
+    return s
+
+
+def open_console(browser, srv, token=TOKEN, init_script=None):
+    """The console page, signed in; for an operator, once its session is open and held."""
+    page = browser.new_page(viewport=VIEWPORT)
+    # software WebGL on a busy machine: a screenshot or a click can wait for a frame for a long time
+    page.set_default_timeout(120_000)
+    if init_script:
+        page.add_init_script(init_script)
+    page.goto(f"{srv.url}/?token={token}")
+    assert "token=" not in page.url  # the token left the address bar (a cookie now)
+    page.wait_for_function("() => window.pliantConsole && window.pliantConsole.state.snap", timeout=120000)
+    if token == TOKEN:
+        page.wait_for_function(
+            "() => { const s = window.pliantConsole.state; return s.session > 0 && s.snap.control.holder === s.session; }",
+            timeout=120000,
+        )
+    return page
+
+
+def _camera():
+    from pliant.web.ui import INITIAL_CAMERA
+
+    return np.array(INITIAL_CAMERA[0]), np.array(INITIAL_CAMERA[1])
+
+
+def project(page, p_W):
+    """Page pixel of a world point (NED) in the 3D view, with viser's initial camera (75 deg
+    vertical field of view, z up) and the iframe's size."""
+    from pliant.web.ui import ned_to_viser
+
+    box = page.locator("#viser").bounding_box()
+    C, L = _camera()
+    f = (L - C) / np.linalg.norm(L - C)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = ned_to_viser(p_W) - C
+    x, y, z = d @ r, d @ u, d @ f
+    t = math.tan(math.radians(75.0) / 2)
+    xn, yn = x / (z * t * box["width"] / box["height"]), y / (z * t)
+    return box["x"] + (xn + 1) / 2 * box["width"], box["y"] + (1 - yn) / 2 * box["height"]
+
+
+GIZMO_SCALE = 0.3  # web/ui.py: the gizmo's arrows are this long, m
+X_RED = np.array([255, 32, 96])  # the gizmo's x arrow
+
+
+def _reddish_near(page, xy, radius=14) -> int:
+    from io import BytesIO
+
+    from PIL import Image
+
+    png = page.screenshot(
+        clip={"x": xy[0] - radius, "y": xy[1] - radius, "width": 2 * radius, "height": 2 * radius}
+    )
+    a = np.asarray(Image.open(BytesIO(png)).convert("RGB"), dtype=float)
+    return int((np.linalg.norm(a - X_RED, axis=2) < 70).sum())
+
+
+def drag_gizmo(page, srv, dx):
+    """Grab the gizmo's x arrow where the target is and drag it ``dx`` m along x (NED), slowly (fast
+    moves miss the handle and orbit the camera). Returns the target before."""
+    s = _state(srv)
+    e = np.array(s["ee_ref_W"])
+    grab = e + [0.55 * GIZMO_SCALE, 0.0, 0.0]
+    xy0 = project(page, grab)
+    # The gizmo is drawn on the target: its x arrow shows where the target's projection says.
+    assert wait_for(lambda: _reddish_near(page, xy0) > 6, 120, 0.5), "the gizmo is not drawn on the target"
+    xy1 = project(page, grab + [dx, 0.0, 0.0])
+    page.mouse.move(*xy0)
+    time.sleep(0.3)  # pacing for the pointer, as a hand would
+    page.mouse.down()
+    for i in range(1, 16):
+        page.mouse.move(xy0[0] + (xy1[0] - xy0[0]) * i / 15, xy0[1] + (xy1[1] - xy0[1]) * i / 15)
+        time.sleep(0.04)
+    page.mouse.up()
+    return e
+
+
+def ensure_flying(srv):
+    s = _state(srv)
+    if s["killed"]:
+        _until(srv, lambda s: s["landed"], 120, "landed after the kill")
+        _post(srv, "/api/vehicle/reset", {"confirm": True})
+    s = _state(srv)
+    if s["phase"] != "flying":
+        if not s["armed"]:
+            _post(srv, "/api/vehicle/arm")
+        _post(srv, "/api/vehicle/takeoff", {"altitude_m": 1.0})
+    return _until(
+        srv, lambda s: s["phase"] == "flying" and abs(s["body_ref"][2] + 1.0) < 0.02, 120, "hovering at 1 m"
+    )
+
+
+def focus(page):
+    page.locator("#card-vehicle h2").click()  # the page has the keyboard (not a text box)
+    page.wait_for_function("() => document.hasFocus()", timeout=120000)
+
+
+def teleop_text(page):
+    return page.locator("#sb-teleop").inner_text()

@@ -1,0 +1,112 @@
+"""A real browser on the operator console (as tests/browser/test_console.py), the operator's hands:
+
+* the gizmo is dragged with the mouse and the target moves by the drag, landed and after a take-off
+  commanded through the API (the gizmo must sit on the flying target to be grabbed there at all);
+* keyboard teleop moves the target and the hold engages when the keys are released; a gamepad
+  (an injected ``navigator.getGamepads``) does the same;
+* scrolled down to the plots, the status bar and KILL are still on screen.
+
+Software WebGL is slow on a busy machine: every wait is for a condition, with generous deadlines.
+"""
+
+import numpy as np
+import pytest
+
+from tests.browser.common import (
+    PAD,
+    VIEWPORT,
+    _state,
+    _until,
+    drag_gizmo,
+    ensure_flying,
+    focus,
+    needs_chromium,
+    open_console,
+)
+
+pytestmark = needs_chromium
+
+
+def test_browser_gizmo_drag_moves_the_target_by_the_drag(sim, browser):
+    page = open_console(browser, sim)
+    e0 = drag_gizmo(page, sim, 0.04)
+    s = _until(sim, lambda s: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 120, "the target moved by the drag")
+    d = np.array(s["ee_ref_W"]) - e0
+    assert abs(d[0] - 0.04) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
+
+
+def test_browser_gizmo_sits_on_the_target_after_an_api_takeoff(sim, browser):
+    page = open_console(browser, sim)
+    ensure_flying(sim)  # commanded through the API, not the page
+    e0 = drag_gizmo(page, sim, -0.04)  # grabbed where the flying target is, or not at all
+    assert e0[2] < -0.8  # the target is up there, not on the ground
+    s = _until(sim, lambda s: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 120, "the target moved by the drag")
+    d = np.array(s["ee_ref_W"]) - e0
+    assert abs(d[0] + 0.04) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
+
+
+def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
+    page = open_console(browser, sim)
+    ensure_flying(sim)
+    focus(page)
+    e0 = np.array(_state(sim)["ee_ref_W"])
+    page.keyboard.down("KeyW")  # forward, in the heading frame (yaw 0: +x)
+    try:
+        page.wait_for_function(
+            "() => document.getElementById('sb-teleop').textContent.startsWith('LIVE')", timeout=120000
+        )
+        # moving forward with the deadman live (a starved page may have held briefly before: that hold
+        # ends with its next message, and the test waits for the state, not a moment)
+        s = _until(sim, lambda s: s["ee_ref_W"][0] > e0[0] + 0.03 and not s["teleop"]["deadman_tripped"],
+                   120, "the target moving forward, deadman live")  # fmt: skip
+        assert abs(s["ee_ref_W"][1] - e0[1]) < 0.01
+    finally:
+        page.keyboard.up("KeyW")
+    s = _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
+               "the hold after the keys were released")  # fmt: skip
+    page.wait_for_function(
+        "() => document.getElementById('sb-teleop').textContent.startsWith('HOLD')", timeout=120000
+    )
+    held, t_held = s["ee_ref_W"], s["t_s"]
+    # a second of the robot's time later, with nothing pressed, the target has not moved on
+    s = _until(sim, lambda s: s["t_s"] > t_held + 1.0, 120, "a second of flight")
+    assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)
+
+
+def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
+    page = open_console(browser, sim, init_script=PAD)
+    ensure_flying(sim)
+    focus(page)
+    page.wait_for_function(
+        "() => document.getElementById('gamepad').textContent.includes('test pad')", timeout=120000
+    )
+    e0 = np.array(_state(sim)["ee_ref_W"])
+    page.evaluate("() => { window.__pad.axes[0] = 1.0; }")  # left stick right: +y in the heading frame
+    try:
+        page.wait_for_function(
+            "() => document.getElementById('sb-teleop').textContent.includes('gamepad')", timeout=120000
+        )
+        _until(sim, lambda s: s["ee_ref_W"][1] > e0[1] + 0.03, 120, "the target moving right")
+    finally:
+        page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # idle stick
+    _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
+           "the hold when the gamepad went idle")  # fmt: skip
+
+
+def test_browser_status_bar_and_kill_stay_on_screen_at_the_plots(sim, browser):
+    page = open_console(browser, sim)
+    page.locator("#plots").scroll_into_view_if_needed()
+    assert page.evaluate("() => document.getElementById('panel').scrollTop") > 100  # scrolled down
+    page.wait_for_function("() => window.pliantConsole.state.hist.length > 20", timeout=120000)
+    for sel in ("#statusbar", "#kill", "#sb-armed", "#sb-batt", "#sb-control", "#plot-force"):
+        assert page.locator(sel).is_visible(), sel
+    bar, kill = page.locator("#statusbar").bounding_box(), page.locator("#kill").bounding_box()
+    assert bar["y"] == 0 and 0 <= kill["y"] and kill["y"] + kill["height"] <= VIEWPORT["height"]
+    on_top = page.evaluate(
+        "([x, y]) => document.elementFromPoint(x, y).id",
+        [kill["x"] + kill["width"] / 2, kill["y"] + kill["height"] / 2],
+    )
+    assert on_top == "kill"  # nothing covers it
+    # the plots' time axis is seconds since the start (not dates), with live values
+    t = page.evaluate("() => window.pliantConsole.state.hist.map((r) => r[0])")
+    assert 0 <= t[0] < 1e6 and t[-1] > t[0]
