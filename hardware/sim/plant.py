@@ -18,7 +18,7 @@ import tomllib
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -420,7 +420,7 @@ def build_plant(
         tilt_max=v.tilt_max,
         delta=delta,
         p_BD=_t3(p_BD),
-        R_BD=tuple(R_BD.ravel().tolist()),  # type: ignore[arg-type]
+        R_BD=cast(Mat3, tuple(R_BD.ravel().tolist())),
         servo_zero=_t3(a["servo_zero_offset_rad"]),
         arm_delay_s=s.delay_s if nominal else float(a["delay_s"]),
         arm_tau_s=s.tau_s if nominal else float(a["servo_tau_s"]),
