@@ -427,12 +427,19 @@ class MissionRunner:
         if spec.log_rate_hz <= 0:
             return
         period = 1.0 / spec.log_rate_hz
-        t0 = time.monotonic()
+        t0 = t_next = time.monotonic()
         while True:
+            # On a grid of instants t0 + k period, not a sleep of one period after each sample: a
+            # late wake-up (a busy machine, this process at normal priority) shortens the next sleep
+            # instead of slowing the log; instants more than a period gone are skipped, not burst.
+            now = time.monotonic()
+            if now - t_next >= period:
+                t_next += math.floor((now - t_next) / period) * period
+            await asyncio.sleep(max(0.0, t_next - now))
+            t_next += period
             try:
                 s = self._snap()
             except Exception:  # noqa: BLE001 - no state this instant
-                await asyncio.sleep(period)
                 continue
             if len(st.samples) < 200_000:
                 st.samples.append(
@@ -450,7 +457,6 @@ class MissionRunner:
                         "ee_W": list(s.ee_W) if s.ee_W is not None else None,
                     }
                 )
-            await asyncio.sleep(period)
 
     # --- the mission -------------------------------------------------------------------------
 
