@@ -54,6 +54,7 @@ class ServeProcess:
         self.teleop_port = 0  # the teleop gateway's (0: none)
         self.viewer_token = ""
         self._line_cond = threading.Condition()
+        self._eof = False  # the output is read to its end (every process that printed here has exited)
         self.proc: subprocess.Popen[str] | None = None
         self.scheme = "https" if "--tls-cert" in self.args else "http"
         self.verify: Any = True  # for https: an ssl.SSLContext trusting the server's certificate
@@ -85,6 +86,7 @@ class ServeProcess:
             stderr=subprocess.STDOUT,
             text=True,
         )
+        self._eof = False
         threading.Thread(target=self._read, daemon=True).start()
         self.wait_line(r"open http", self.timeout_s)
         for line in self.lines:
@@ -105,6 +107,9 @@ class ServeProcess:
             with self._line_cond:
                 self.lines.append(line.rstrip("\n"))
                 self._line_cond.notify_all()
+        with self._line_cond:
+            self._eof = True
+            self._line_cond.notify_all()
 
     def wait_line(self, pattern: str, timeout_s: float = 30.0, after: int = 0) -> str:
         """The first printed line (from index ``after``) matching ``pattern``; AssertionError on timeout."""
@@ -116,14 +121,13 @@ class ServeProcess:
                     if rx.search(line):
                         return line
                 left = t_end - time.monotonic()
-                if left <= 0 or (self.proc is not None and self.proc.poll() is not None and not self._more()):
+                # Given up early only once the output is read to its end: the process having exited
+                # is not enough (its last lines may still be in the pipe, not yet in self.lines).
+                if left <= 0 or self._eof:
                     raise AssertionError(
                         f"no line matching {pattern!r}; output:\n" + "\n".join(self.lines[-40:])
                     )
                 self._line_cond.wait(min(left, 0.2))
-
-    def _more(self) -> bool:
-        return False
 
     def state(self) -> dict[str, Any]:
         return httpx.get(
