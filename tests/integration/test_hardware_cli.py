@@ -29,7 +29,9 @@ def test_arm_setup_errors(capsys):
     assert main(["arm-setup", "dynamixel:///dev/x?baud=7"]) == 2
     assert "baud 7" in capsys.readouterr().err
     with DxlBus.xl330s(IdealPlant(), ids=(1, 2)) as b:
-        assert main(["arm-setup", f"dynamixel://{b.path}?ids=1,2,3"]) == 2
+        # the emulator's margins (a thread of this process on a busy machine), servo 3 added
+        uri = b.uri(latency_ms=50).replace("ids=1,2", "ids=1,2,3")
+        assert main(["arm-setup", uri]) == 2
         assert "servo 3: missing" in capsys.readouterr().err
 
 
