@@ -753,7 +753,9 @@ class MissionRunner:
                 raise MissionAbort(f"push force {f:.2f} N above the step's limit {step.max_force_N} N")
             now = time.monotonic()
             if abs(f - step.force_N) <= step.tolerance_N:
-                held += now - last
+                # Only watched time counts: a runner stalled between two checks (a busy machine; the
+                # front runs at normal priority) claims at most two periods of hold, not the stall.
+                held += min(now - last, 2 * self.POLL_S)
                 during.append(f)
             else:
                 held, during = 0.0, []
@@ -788,7 +790,15 @@ class MissionRunner:
         t0 = time.monotonic()
         self._allow_level = "caution" if step.stop_at == "critical" else None  # the push may pass caution
         peak = 0.0
-        while (el := time.monotonic() - t0) < step.duration_s:
+        # The push's clock: watched time, not wall time. A runner stalled between two checks advances
+        # the stiffness ramp and the base by at most two periods, so that the folding monitor is read
+        # at every step of the push instead of once after a jump.
+        period = 0.05  # the push's checks, 20 Hz
+        el, last = 0.0, t0
+        while el < step.duration_s:
+            now = time.monotonic()
+            el += min(now - last, 2 * period)
+            last = now
             snap = self._check(spec, st)
             f = snap.contact.estimate_N
             peak = max(peak, f)
@@ -809,7 +819,7 @@ class MissionRunner:
                 d = self._heading(snap)
                 await c.set_body_target(tuple(start[i] + dd * d[i] for i in range(3)))
             self._progress(st, el / step.duration_s)
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(period)
         self._allow_level = None
         return "ok", f"pushed for {step.duration_s:.0f} s, peak {peak:.2f} N"
 

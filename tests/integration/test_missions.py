@@ -302,3 +302,79 @@ def test_client_async_variant(client):
 
     s, r = asyncio.run(go())
     assert s["phase"] == "idle" and r["ok"]
+
+
+class _StalledRunner:
+    """The runner's clock jumps ``stall_s`` between two checks (a starved front); the commands and the
+    snapshot are recorded fakes: the runner's own arithmetic, with nothing else in the way."""
+
+    def __init__(self, stall_s: float, force_N: float = 1.5) -> None:
+        from types import SimpleNamespace as NS
+
+        from pliant.control.params import default_params
+        from pliant.web.missions import MissionRunner
+
+        self.t = 100.0
+        self.stall_s = stall_s
+        self.stiffness: list[float] = []
+        self.body: list[tuple[float, ...]] = []
+        outer = self
+
+        class Commands:
+            params = default_params()
+
+            async def set_stiffness(self, k: float) -> None:
+                outer.stiffness.append(k)
+
+            async def set_body_target(self, p: tuple[float, ...]) -> None:
+                outer.body.append(p)
+
+        self.snap = NS(contact=NS(estimate_N=force_N), folding=None, stiffness_target_N_per_m=200.0,
+                       stiffness_N_per_m=200.0, p_WB_target=(0.0, 0.0, -1.0), killed=False, phase="flying",
+                       safety=NS(state="nominal", reason=""), yaw_ref_deg=0.0)  # fmt: skip
+        self.runner = MissionRunner(Commands())
+        self.runner._snap = lambda: self.snap  # type: ignore[method-assign]
+
+    def clock(self) -> float:
+        self.t += self.stall_s
+        return self.t
+
+    def run(self, monkeypatch, step: dict):  # noqa: ANN001
+        import asyncio
+
+        from pliant.web import missions
+        from pliant.web.missions import MissionStatus, PushStep
+
+        async def no_sleep(_s: float) -> None:
+            return None
+
+        monkeypatch.setattr(missions.time, "monotonic", self.clock)
+        monkeypatch.setattr(missions.asyncio, "sleep", no_sleep)
+        st = MissionStatus.__new__(MissionStatus)
+        st.id, st.step_index, st.n_steps, st.step_progress, st.progress = "m", 0, 1, 0.0, 0.0
+        monkeypatch.setattr(self.runner, "_publish", lambda _st: None)
+        spec = missions.MissionSpec.model_validate({"steps": [{"type": "takeoff"}]})
+        push = PushStep.model_validate({"type": "push", **step})
+        if push.force_N is None:
+            return asyncio.run(self.runner._push_paper(spec, st, push))
+        return asyncio.run(self.runner._push_force(spec, st, push))
+
+
+def test_mission_push_advances_by_watched_time_not_by_a_stall(monkeypatch):
+    """A runner stalled for 1 s between two checks (found under load: the ramp jumped past the
+    folding monitor's caution and the push ended in the critical-folding failsafe): the paper's push
+    advances its stiffness ramp and its base by at most two 50 ms periods per check, and a force
+    hold counts at most two 20 ms periods per check, so a stall is never a hold nobody watched."""
+    r = _StalledRunner(stall_s=1.0)
+    out, _ = r.run(monkeypatch, {"stiffness_to_N_per_m": 290, "ramp_s": 20, "base_speed_m_s": 0.01,
+                                 "duration_s": 30})  # fmt: skip
+    assert out == "ok"
+    dk = [b - a for a, b in zip(r.stiffness, r.stiffness[1:], strict=False)]
+    assert max(dk) <= (290 - 200) / 20 * 0.1 + 1e-9, max(dk)  # 4.5 N/m s x 0.1 s, not x 1 s
+    dx = [b[0] - a[0] for a, b in zip(r.body, r.body[1:], strict=False)]
+    assert max(dx) <= 0.01 * 0.1 + 1e-12, max(dx)
+    assert len(r.stiffness) >= 300  # 30 s of watched time at 0.1 s a check
+    held = _StalledRunner(stall_s=1.0)
+    out, result = held.run(monkeypatch, {"force_N": 1.5, "hold_s": 3.0, "timeout_s": 600})
+    assert out == "ok" and "for 3.0 s" in result
+    assert len(held.body) >= 3.0 / 0.04  # 75 checks in the band, not 3 one-second stalls
