@@ -46,18 +46,23 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001
     items.sort(key=lambda item: _rank(item.nodeid))  # stable: each module's tests stay in file order
 
 
+#: One unit of work, run one after the other on one worker: the browser tests (one chromium at a time:
+#: its software WebGL takes a core; two at once took longer than one after the other) and the examples
+#: (missions whose regulation runs in the web front at normal priority: beside chromium on a machine
+#: with two CPU hogs, the front starved for seconds).
+ONE_UNIT = ("tests/browser/", "tests/integration/test_examples.py")
+
+
 @pytest.hookimpl(optionalhook=True)
 def pytest_xdist_make_scheduler(config, log):
-    """Whole modules per worker, in the order above, with every browser test in one unit: one
-    chromium at a time (its software WebGL takes a core; two at once took longer than one after the
-    other)."""
+    """Whole modules per worker, in the order above, with the modules of ``ONE_UNIT`` as one unit."""
     if config.getoption("dist") != "loadfile":
         return None
     from xdist.scheduler import LoadFileScheduling
 
     class Scheduling(LoadFileScheduling):
         def _split_scope(self, nodeid: str) -> str:
-            return "tests/browser/" if nodeid.startswith("tests/browser/") else super()._split_scope(nodeid)
+            return "one-unit" if nodeid.startswith(ONE_UNIT) else super()._split_scope(nodeid)
 
     config.option.loadscopereorder = False  # keep the order above (xdist sorts by test count otherwise)
     return Scheduling(config, log)
