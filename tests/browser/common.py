@@ -139,7 +139,7 @@ def drag_gizmo(page, srv, dx):
     page.mouse.down()
     for i in range(1, 16):
         page.mouse.move(xy0[0] + (xy1[0] - xy0[0]) * i / 15, xy0[1] + (xy1[1] - xy0[1]) * i / 15)
-        time.sleep(0.04)
+        time.sleep(0.04)  # pacing: the pointer moves as a hand would (fast moves miss the handle)
     page.mouse.up()
     return e
 
