@@ -66,7 +66,7 @@ def plain_numpy_ik(p: np.ndarray, g) -> np.ndarray:  # type: ignore[no-untyped-d
         E = 2 * g.l_p * (g.r_DE - y)
         F = -2 * z * g.l_p
         G = x**2 + y**2 + z**2 + g.r_DE**2 + g.l_p**2 - 2 * y * g.r_DE - ld2
-        th = 2 * np.arctan2(-F - np.sqrt(E**2 + F**2 - G**2), G - E)
+        th = 2 * np.arctan2(G + E, np.sqrt(E**2 + F**2 - G**2) - F)
         out.append(np.where(th > np.pi, th - 2 * np.pi, th))
     return np.stack(out, axis=1)
 

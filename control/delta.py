@@ -15,7 +15,11 @@ along the hip axis of leg i (its x in the leg frame)::
 The closure of leg i is ``E cos(theta) + F sin(theta) + G = 0`` with, in the leg frame (x, y, z),
 ``E = 2 l_p (r_DE - y)``, ``F = -2 l_p z``, ``G = x^2 + (y - r_DE)^2 + z^2 + l_p^2 - l_d^2`` and
 ``r_DE = r_D - r_E``. The knee-outward branch is ``theta = 2 atan2(-F - sqrt(E^2+F^2-G^2), G - E)``
-(ERRATA 4: the printed "+" root is the knee-inward branch).
+(ERRATA 4: the printed "+" root is the knee-inward branch). It is computed in the conjugate form
+``theta = 2 atan2(G + E, sqrt(D) - F)`` with ``D = E^2 + F^2 - G^2`` (the same tangent of theta/2:
+``(-F - sqrt D)(sqrt D - F) = F^2 - D = (G - E)(G + E)``). Near the arm's axis both ``-F - sqrt D``
+and ``G - E`` cancel to ~1e-6 of their terms, which cost the printed form up to 1.2e-11 rad; the
+conjugate's terms add (``-F = 2 l_p z > 0`` in the workspace), leaving at most ~1e-14 rad.
 
 Inverse kinematics is closed-form; forward kinematics solves the exact closure (the paper does not) by
 Newton's method with the analytic Jacobian, started from the classical delta solution.
@@ -139,7 +143,7 @@ def _ik_leg(g: DeltaGeometry, c: float, s: float, x: float, y: float, z: float) 
     D = E * E + F * F - G * G
     if not D >= 0.0:  # also catches NaN from overflowing squares of huge inputs
         return IK_REACH, 0.0
-    th = 2.0 * math.atan2(-F - math.sqrt(D), G - E)
+    th = 2.0 * math.atan2(G + E, math.sqrt(D) - F)
     if th > math.pi:
         th -= 2.0 * math.pi
     elif th <= -math.pi:
@@ -178,7 +182,7 @@ def ik_tuple(g: DeltaGeometry, x: float, y: float, z: float) -> tuple[int, int, 
         D = E * E + FF - G * G
         if not D >= 0.0:  # also catches NaN from overflowing squares of huge inputs
             return IK_REACH, i, (0.0, 0.0, 0.0)
-        th = 2.0 * math.atan2(-F - math.sqrt(D), G - E)
+        th = 2.0 * math.atan2(G + E, math.sqrt(D) - F)
         if th > pi:
             th -= 2.0 * pi
         elif th <= -pi:
@@ -283,14 +287,14 @@ def _ik_batch_body(x, y, z, code, n, g):
         bad_reach = ~(t >= 0.0)  # NaN (overflow) counts as unreachable
         np.maximum(t, 0.0, out=t)
         np.sqrt(t, out=t)
-        np.subtract(nF, t, out=t)  # numerator -F - sqrt(D)
-        G -= E  # denominator G - E
+        t += nF  # denominator sqrt(D) - F (the conjugate form: see the module's docstring)
+        G += E  # numerator G + E
         # theta = 2 atan2(num, den) wrapped to (-pi, pi]: flip both signs where den < 0 so that
         # atan2 sees a non-negative x and returns (-pi/2, pi/2]; this is the same angle mod 2 pi.
-        sgn = np.copysign(1.0, G, out=xl)
-        t *= sgn
-        np.abs(G, out=G)
-        th = np.arctan2(t, G, out=theta[i])
+        sgn = np.copysign(1.0, t, out=xl)
+        G *= sgn
+        np.abs(t, out=t)
+        th = np.arctan2(G, t, out=theta[i])
         th *= 2.0
         bad_lim = (th < g.theta_min - 1e-12) | (th > g.theta_max + 1e-12)
         flags.append((bad_lat, bad_reach, bad_lim))
@@ -665,7 +669,7 @@ def margins_tuple(
         if theta is not None:
             th = theta[i]
         else:
-            th = 2.0 * math.atan2(-F - math.sqrt(D), G - E)
+            th = 2.0 * math.atan2(G + E, math.sqrt(D) - F)
             if th > math.pi:
                 th -= 2.0 * math.pi
             elif th <= -math.pi:

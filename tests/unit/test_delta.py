@@ -65,6 +65,47 @@ def test_delta_ik_is_knee_outward_branch():
     assert np.abs(_leg_closure(r.theta, np.array([0.01, 0.02, 0.15]))).max() < 1e-12
 
 
+def _angle_error_extended(theta, p, g=G):
+    """Each leg's angle error (rad) in extended precision, from the geometry, not the IK's formula:
+    the closure residual |ankle - knee|^2 - l_d^2 over its derivative in theta."""
+    L = np.longdouble
+    out = []
+    px, py, pz = (L(v) for v in p)
+    lp, rD, rE, lm, le = (L(v) for v in (g.l_p, g.r_D, g.r_E, g.l_m, g.l_e))
+    for phi, th in zip(g.leg_angles, theta, strict=True):
+        c, s = np.cos(L(phi)), np.sin(L(phi))
+        x, y = c * px + s * py, -s * px + c * py  # leg frame
+        ct, st_ = np.cos(L(th)), np.sin(L(th))
+        dy, dz = y + rE - rD - lp * ct, pz - lp * st_  # knee -> ankle
+        l_d2 = x * x + (np.sqrt(lm * lm - x * x) + 2 * le) ** 2
+        res = x * x + dy * dy + dz * dz - l_d2
+        d_res = 2 * dy * lp * st_ - 2 * dz * lp * ct
+        out.append(float(abs(res / d_res)))
+    return np.array(out)
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18, reason="needs an extended-precision longdouble")
+@pytest.mark.parametrize("batch", [False, True], ids=["scalar", "batch"])
+def test_delta_ik_keeps_full_precision_near_the_axis(batch):
+    # Near the axis the printed root's numerator and denominator both cancel to ~1e-6 of their terms
+    # (found by the batch-equals-scalar property, 1.3e-12 rad apart at (0.2 mm, 0, 130.6 mm)); the
+    # conjugate form leaves 1.0e-15 rad on these points. Bound 1e-13: 100x that, and 100x under what
+    # the printed form gave near the axis (up to 1.2e-11).
+    rng = np.random.default_rng(7)
+    pts = np.column_stack(
+        [rng.uniform(-1e-3, 1e-3, 400), rng.uniform(-1e-3, 1e-3, 400), rng.uniform(0.08, 0.195, 400)]
+    )
+    pts[0] = (0.000200825146707502, 0.0, 0.13056272889205217)
+    res = inverse_kinematics(pts, G) if batch else None
+    worst = 0.0
+    for i, p in enumerate(pts):
+        r = inverse_kinematics(p, G)
+        assert r.ok
+        th = res.theta[i] if res is not None else r.theta
+        worst = max(worst, _angle_error_extended(th, p).max())
+    assert worst < 1e-13
+
+
 @given(thetas)
 def test_delta_fk_then_ik_returns_the_angles(theta):
     fk = forward_kinematics(theta, G)
