@@ -69,6 +69,10 @@ class ReplayUI(OperatorUI):
         self.t_play = self.t0
         self._seek_at = 0.0  # perf_counter of the operator's last seek
         self._seeking = False
+        # An operator's seek, applied by the playback thread, the one writer of t_play: a seek
+        # written from viser's thread could land between that thread's read and write of t_play
+        # while playing, and be shifted by a frame's advance or lost.
+        self._seek_to: float | None = None
         super().__init__(
             _ReadOnly(settings), None, p, None, asyncio.new_event_loop(), port=port, guarded=False
         )  # type: ignore[arg-type]
@@ -97,9 +101,7 @@ class ReplayUI(OperatorUI):
         if self._seeking or ev.client is None:
             return
         self._seek_at = time.perf_counter()
-        self.t_play = self.t0 + float(self.s_time.value)
-        self._hist.clear()
-        self._trail.clear()
+        self._seek_to = self.t0 + float(self.s_time.value)
 
     def _show_recorded_inputs(self, s: Any) -> None:
         """Put the operator's recorded inputs on the (inert) controls."""
@@ -121,7 +123,12 @@ class ReplayUI(OperatorUI):
         last = time.perf_counter()
         while not self._stop.is_set():
             now = time.perf_counter()
-            advanced = self.playing
+            seek, self._seek_to = self._seek_to, None
+            if seek is not None:  # the seek's frame shows the instant sought, then playback goes on
+                self.t_play = seek
+                self._hist.clear()
+                self._trail.clear()
+            advanced = self.playing and seek is None
             if advanced:
                 self.t_play = min(self.t1, self.t_play + (now - last) * self.speed)
                 if self.t_play >= self.t1:

@@ -43,7 +43,12 @@ def test_replay_plays_the_record_and_seeks(record):
     try:
         assert ui.t1 - ui.t0 > 2.0 and len(ui.states) > 100
         with connect(
-            f"ws://127.0.0.1:{ui.port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+            f"ws://127.0.0.1:{ui.port}",
+            subprotocols=[f"viser-v{viser.__version__}"],
+            max_size=None,
+            # No keepalive: its 20 s pong deadline closed this socket (1011) in a loaded run, before
+            # the seek was seen; this test waits on its own conditions.
+            ping_interval=None,
         ) as ws:
             msgs: list = []
             want = {"Time (s)", "Speed", "Pause", "Stiffness (N/m)"}

@@ -61,8 +61,11 @@ def patient(arm_uri: str) -> str:
     )
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def rig():
+    """A SITL of its own per test (about a second to start): a test that fails in flight leaves
+    the next one a robot on the ground, not its own flight (a shared rig turned one failure into a
+    cascade of 409s, "arm only on the ground")."""
     with SitlProcess() as p:
         yield p
 
@@ -90,14 +93,17 @@ def fly(c: TestClient, rig: SitlProcess, altitude=1.0) -> None:
 
 @pytest.mark.parametrize("mode", ["actuator", "setpoint"])
 def test_server_flies_the_sitl_through_the_drivers(rig, tmp_path, mode):
-    ap0 = rig.call("autopilot")["counters"]  # the rig is shared by this module's tests
+    ap0 = rig.call("autopilot")["counters"]
     with serve(rig, tmp_path, fc_mode=mode) as c:
         st = c.get("/api/state").json()
         assert st["devices"]["flight"] == "MavlinkFlight" and st["devices"]["arm"] == "DynamixelArm"
         assert st["sim"] is None  # no simulator truth in the state: the flight is the drivers'
         fly(c, rig)
         assert settled(rig.truth)
-        assert near(rig.truth()["p_WB"], (0.0, 0.0, -1.0), 0.03)  # and it stays there
+        # A second of flight later it is (still, or back) within 3 cm. Waited for, not sampled once:
+        # a SITL starved past the heartbeat timeout on a busy machine trips the link hold, which
+        # held it 3.04 cm off for a moment in one loaded run; a vehicle that flies off never returns.
+        assert wait_for(lambda: near(rig.truth()["p_WB"], (0.0, 0.0, -1.0), 0.03)), rig.truth()["p_WB"]
         # Arm target through the API: the emulated servos (the simulator's arm) follow. Compensation
         # off, so the commanded angles hold still and can be compared with the servos' own.
         assert c.post("/api/arm/compensation", json={"enabled": False}).status_code == 200

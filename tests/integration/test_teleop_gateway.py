@@ -122,6 +122,28 @@ def test_gateway_one_operator_across_two_processes(srv):
         tb.ws.close()
 
 
+def _heartbeats(t):  # noqa: ANN001, ANN202
+    """Teleop heartbeats on ``t`` at 20 Hz from a thread until the returned function is called (or
+    the socket fails: its gateway is gone)."""
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(0.05):
+            try:
+                t.send_text(json.dumps({"heartbeat": True}))
+            except Exception:  # noqa: BLE001 - the gateway is gone
+                return
+
+    feeder = threading.Thread(target=beat, daemon=True)
+    feeder.start()
+
+    def done() -> None:
+        stop.set()
+        feeder.join(5)
+
+    return done
+
+
 def test_gateway_killed_while_holding_holds_at_once_and_only_its_sessions_end(srv):
     with srv.client() as c:
         assert c.post("/api/vehicle/arm").status_code == 200
@@ -132,24 +154,13 @@ def test_gateway_killed_while_holding_holds_at_once_and_only_its_sessions_end(sr
     assert t.until(lambda m: m.get("id") == 1)["ok"]
     # The holder keeps feeding the deadman (heartbeats at 20 Hz) up to and through the kill, so the
     # hold that follows is the disconnect's, not a silence's, however busy this machine is.
-    beating = threading.Event()
-
-    def beat() -> None:
-        while not beating.wait(0.05):
-            try:
-                t.send_text(json.dumps({"heartbeat": True}))
-            except Exception:  # noqa: BLE001 - the gateway is gone
-                return
-
-    feeder = threading.Thread(target=beat, daemon=True)
-    feeder.start()
+    beating = _heartbeats(t)
     srv.wait_state(lambda s: s["control"]["holder"] == h["session"] and s["teleop"]["active"], 30)
     n = len(srv.lines)
     old = srv.gateway_pid
     os.kill(old, signal.SIGKILL)
     s = srv.wait_state(lambda s: s["safety"]["state"] == "teleop_hold", 30)
-    beating.set()
-    feeder.join(5)
+    beating()
     assert "disconnected" in s["safety"]["reason"], s["safety"]
     assert s["phase"] == "flying" and s["operator_link"]["up"], "the front and the flight go on"
     assert s["control"]["holder"] == 0
@@ -158,15 +169,21 @@ def test_gateway_killed_while_holding_holds_at_once_and_only_its_sessions_end(sr
     assert str(old) not in back
     # the new gateway serves on the same port; a new session takes control and the hold ends
     t2, h2 = _page(srv)
+    stop2 = None
     try:
         assert h2["session"] > h["session"]
         t2.send_text(json.dumps({"takeover": True, "p_DE_m": [0.0, 0.0, 0.14], "id": 2}))
         assert t2.until(lambda m: m.get("id") == 2)["ok"]
+        # The new holder feeds the deadman too: otherwise its 0.5 s runs out before a poll of the
+        # state on a busy machine sees the nominal window (a loaded run saw only the next hold).
+        stop2 = _heartbeats(t2)
         srv.wait_state(
             lambda s: s["safety"]["state"] == "nominal" and s["control"]["holder"] == h2["session"], 30
         )
         assert httpx.get(f"http://127.0.0.1:{srv.teleop_port}/api/health").json()["ok"] is True
     finally:
+        if stop2 is not None:
+            stop2()
         t2.ws.close()
         t.ws.close()
     with srv.client() as c:
