@@ -99,11 +99,21 @@ def srv(request, tmp_path_factory):
             yield s
         return
     from pliant.hardware.sitl.process import SitlProcess
+    from tests.integration.test_sitl import HEARTBEAT_TIMEOUT_S, patient
 
+    # The SITL tests' margins (tests/integration/test_sitl.py): with the drivers' defaults, a starved
+    # emulator's 0.5 s of missed reads became a servo fault whose torque-off the robot-unchanged check
+    # below saw, on a slow machine. Fault detection is tested in tests/interop, not here.
     with SitlProcess() as rig:
-        with ServeProcess(
-            token=OP, env=env, record_dir=rec, args=["--fc", rig.fc_uri, "--arm", rig.arm_uri]
-        ) as s:
+        args = [
+            "--fc",
+            rig.fc_uri,
+            "--arm",
+            patient(rig.arm_uri),
+            "--fc-heartbeat-timeout",
+            str(HEARTBEAT_TIMEOUT_S),
+        ]
+        with ServeProcess(token=OP, env=env, record_dir=rec, args=args) as s:
             s.record_dir = rec  # type: ignore[attr-defined]
             yield s
 
