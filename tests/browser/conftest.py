@@ -32,20 +32,13 @@ def server(request, tmp_path_factory):
             yield srv
         return
     from pliant.hardware.sitl.process import SitlProcess
-    from tests.integration.test_sitl import HEARTBEAT_TIMEOUT_S, patient
+    from tests.integration.test_sitl import patient_serve_args
 
     # The emulated devices share two cores with chromium's software WebGL: the SITL tests' margins
     # (a servo fault after 5 s of failing reads, not 0.5 s) keep a starved emulator from looking like
     # a servo fault that retracts the arm mid-test. Fault detection is tested in tests/interop.
     with SitlProcess() as rig:  # in its own process, as the real devices are
-        args = [
-            "--fc",
-            rig.fc_uri,
-            "--arm",
-            patient(rig.arm_uri),
-            "--fc-heartbeat-timeout",
-            str(HEARTBEAT_TIMEOUT_S),
-        ]
+        args = patient_serve_args(rig)
         with ServeProcess(token=TOKEN, args=args) as srv:
             srv.rig = rig  # type: ignore[attr-defined]
             yield srv

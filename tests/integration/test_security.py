@@ -99,20 +99,13 @@ def srv(request, tmp_path_factory):
             yield s
         return
     from pliant.hardware.sitl.process import SitlProcess
-    from tests.integration.test_sitl import HEARTBEAT_TIMEOUT_S, patient
+    from tests.integration.test_sitl import patient_serve_args
 
     # The SITL tests' margins (tests/integration/test_sitl.py): with the drivers' defaults, a starved
     # emulator's 0.5 s of missed reads became a servo fault whose torque-off the robot-unchanged check
     # below saw, on a slow machine. Fault detection is tested in tests/interop, not here.
     with SitlProcess() as rig:
-        args = [
-            "--fc",
-            rig.fc_uri,
-            "--arm",
-            patient(rig.arm_uri),
-            "--fc-heartbeat-timeout",
-            str(HEARTBEAT_TIMEOUT_S),
-        ]
+        args = patient_serve_args(rig)
         with ServeProcess(token=OP, env=env, record_dir=rec, args=args) as s:
             s.record_dir = rec  # type: ignore[attr-defined]
             yield s

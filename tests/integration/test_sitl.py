@@ -61,6 +61,18 @@ def patient(arm_uri: str) -> str:
     )
 
 
+def patient_serve_args(rig: SitlProcess) -> list[str]:
+    """`pliant serve` arguments for the rig's devices with the margins above."""
+    return [
+        "--fc",
+        rig.fc_uri,
+        "--arm",
+        patient(rig.arm_uri),
+        "--fc-heartbeat-timeout",
+        str(HEARTBEAT_TIMEOUT_S),
+    ]
+
+
 @pytest.fixture
 def rig():
     """A SITL of its own per test (about a second to start): a test that fails in flight leaves
