@@ -135,6 +135,10 @@ class ControlGains:
     integral_limit_Nm: float = 0.0
     integral_zone_rad: float = 0.1
     integral_speed_zone_m_s: float = 0.25
+    # Kinematic coupling in contact (control/step.py): the compensation along the arm's axis z_D fades
+    # out as the compressive contact force rises from ``contact_release_N`` to ``contact_hold_N`` (N).
+    contact_release_N: float = 0.05
+    contact_hold_N: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -175,6 +179,8 @@ OPTIONAL_KEYS = {
     "control.integral_limit_Nm",
     "control.integral_zone_rad",
     "control.integral_speed_zone_m_s",
+    "control.contact_release_N",
+    "control.contact_hold_N",
 }
 
 # (key, kind, lo, hi): kind is "f" scalar, "i" integer, "v3" three scalars, "m3" 3x3; the range is
@@ -253,6 +259,8 @@ SCHEMA: dict[str, list[tuple[str, str, float, float]]] = {
         ("integral_limit_Nm", "f", 0.0, 100.0),
         ("integral_zone_rad", "f", 0.0, 3.2),
         ("integral_speed_zone_m_s", "f", 0.0, 100.0),
+        ("contact_release_N", "f", 0.0, 100.0),
+        ("contact_hold_N", "f", 0.0, 100.0),
     ],
     "arm_servo": [
         ("rate_max", "f", 0.01, 100.0),
@@ -412,7 +420,10 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
             f"{path}: battery points must have distinct masses, the heavier with the shorter time"
         )
     battery = BatteryParams(**b)
-    control = ControlGains(**vals["control"])
+    c = vals["control"]
+    if c.get("contact_release_N", 0.05) >= c.get("contact_hold_N", 0.2):
+        raise ParamsError(f"{path}: control.contact_release_N must be below control.contact_hold_N")
+    control = ControlGains(**c)
     a = vals["arm_servo"]
     if any(d not in (-1.0, 1.0) for d in a["direction"]):
         raise ParamsError(f"arm_servo.direction: each entry must be 1 or -1, got {list(a['direction'])}")

@@ -28,7 +28,7 @@ from pliant.control.delta import (
 )
 from pliant.control.errors import InvalidInputError
 from pliant.control.folding import FoldingStatus, assess_tuple
-from pliant.control.params import Params
+from pliant.control.params import ControlGains, Params
 from pliant.control.pose import pose_tuple_i, reference_rotation
 
 V3 = tuple[float, float, float]
@@ -164,6 +164,16 @@ def _check_quat(q: tuple[float, float, float, float]) -> None:
         raise InvalidInputError(f"q_WB must be a unit quaternion (|q|^2 = {qn:.4f})")
 
 
+def _axial_weight(f_compress_N: float, c: ControlGains) -> float:
+    """Share of the kinematic compensation kept along z_D at the compressive contact force
+    ``f_compress_N``: 1 up to ``contact_release_N``, 0 from ``contact_hold_N``, linear between."""
+    if f_compress_N <= c.contact_release_N:
+        return 1.0
+    if f_compress_N >= c.contact_hold_N:
+        return 0.0
+    return (c.contact_hold_N - f_compress_N) / (c.contact_hold_N - c.contact_release_N)
+
+
 def control_step(
     inp: StepInput, mem: ControllerMemory, params: Params, dt_s: float, with_reason: bool = True
 ) -> tuple[StepOutput, ControllerMemory]:
@@ -195,26 +205,6 @@ def control_step(
     omega = rotor_speeds(T12, T34, T5, veh)
 
     g = params.delta
-    mount = params.mount
-    if inp.compensate:
-        R_ref = reference_rotation(inp.pitch_ref, inp.yaw_ref)
-        p_BD, R_BD = mount.p_BD_t, mount.R_BD_t
-        req = compensated_tuple(inp.p_DE_ref, inp.p_WB, R, inp.p_WB_ref, R_ref, p_BD, R_BD)  # type: ignore[arg-type]
-    else:
-        req = inp.p_DE_ref
-    code, leg, th = ik_tuple(g, *req)
-    clamped = False
-    reason = ""
-    p_cmd = req
-    if code != IK_OK:
-        clamped = True
-        reason = f"leg {leg + 1}: {IK_REASONS[code]}" if leg >= 0 else IK_REASONS[code]
-        home = _home(params)
-        p_cmd, _ = clamp_tuple(g, req, home)
-        code, leg, th = ik_tuple(g, *p_cmd)
-        if code != IK_OK:  # pragma: no cover - the clamp returns a reachable point
-            th = mem.theta_last if mem.theta_last is not None else ik_tuple(g, *home)[2]
-            p_cmd = home
     margins = None
     th_m = inp.theta_meas
     last = mem.theta_meas_last
@@ -269,6 +259,36 @@ def control_step(
                     A[1] * s0 + A[4] * s1 + A[7] * s2,
                     A[2] * s0 + A[5] * s1 + A[8] * s2,
                 )
+    mount = params.mount
+    if inp.compensate:
+        R_ref = reference_rotation(inp.pitch_ref, inp.yaw_ref)
+        p_BD, R_BD = mount.p_BD_t, mount.R_BD_t
+        req = compensated_tuple(inp.p_DE_ref, inp.p_WB, R, inp.p_WB_ref, R_ref, p_BD, R_BD)  # type: ignore[arg-type]
+        # In contact the arm stops extending to compensate: compensating the body's push-back there
+        # extends the arm into the surface, which pushes the body further back (loop gain k_s / K_p,x,
+        # about 7 to 10: a runaway), and it overrides the height, hence the stiffness, the operator
+        # chose. Retracting still compensates (a body overshooting towards the surface at the impact
+        # is taken up by the arm, not by the contact), and so do x_D and y_D, across the surface.
+        dz = req[2] - inp.p_DE_ref[2]
+        if dz > 0.0:
+            w = _axial_weight(-f_used[2], params.control)
+            if w < 1.0:
+                req = (req[0], req[1], inp.p_DE_ref[2] + w * dz)
+    else:
+        req = inp.p_DE_ref
+    code, leg, th = ik_tuple(g, *req)
+    clamped = False
+    reason = ""
+    p_cmd = req
+    if code != IK_OK:
+        clamped = True
+        reason = f"leg {leg + 1}: {IK_REASONS[code]}" if leg >= 0 else IK_REASONS[code]
+        home = _home(params)
+        p_cmd, _ = clamp_tuple(g, req, home)
+        code, leg, th = ik_tuple(g, *p_cmd)
+        if code != IK_OK:  # pragma: no cover - the clamp returns a reachable point
+            th = mem.theta_last if mem.theta_last is not None else ik_tuple(g, *home)[2]
+            p_cmd = home
     if ok:
         folding = assess_tuple(
             p_meas,

@@ -75,6 +75,8 @@ def test_params_bare_values_are_accepted():
             "mount.R_BD",
         ),
         (lambda d: d["control"]["kp"].__setitem__("value", [1.0, -2.0, 3.0]), "control.kp"),
+        # the contact fade (control/step.py) is an interval: release below hold
+        (lambda d: d["control"]["contact_release_N"].__setitem__("value", 0.3), "control.contact_release_N"),
     ],
 )
 def test_params_rejects_bad_values_naming_the_key(mutate, key):

@@ -115,3 +115,51 @@ def test_step_reuses_the_configuration_of_a_repeated_reading_exactly():
     assert out2.p_DE_meas == pytest.approx(fresh.p_DE_meas, abs=1e-12)
     assert out2.folding.workspace == fresh.folding.workspace
     assert out2.folding.load_N == fresh.folding.load_N == 1.5  # the force is never cached
+
+
+# --- the kinematic coupling in contact -------------------------------------------------------------
+# At level hover z_D points along +x_W: a body behind its reference in x (pushed back off a surface
+# ahead) asks the arm to extend, a body ahead of it (overshooting towards the surface) to retract.
+BEHIND = (-0.02, 0.01, -1.005)  # 2 cm behind, 1 cm right, 5 mm high: lateral compensation too
+AHEAD = (0.02, 0.01, -1.005)
+
+
+def _cmd(p_WB, f_compress_N, control=P.control):
+    import dataclasses
+
+    params = dataclasses.replace(P, control=control)
+    out, _ = control_step(
+        _inp(p_WB=p_WB, f_contact_D=(0.1, -0.05, -f_compress_N)), ControllerMemory(), params, 0.004
+    )
+    return out.p_DE_cmd
+
+
+def test_step_in_contact_the_arm_does_not_extend_to_compensate():
+    """Compensating a body pushed back off a surface would extend the arm into it (a runaway: see
+    tests/integration/test_contact.py); in contact the arm keeps its reference height along z_D, so
+    the stiffness stays the one asked for, and still compensates across the surface."""
+    c = P.control
+    free = _cmd(BEHIND, 0.0)
+    assert free[2] == pytest.approx(0.13 + 0.02, abs=1e-9)  # free flight: the full compensation
+    held = _cmd(BEHIND, c.contact_hold_N)
+    assert held[2] == pytest.approx(0.13, abs=1e-12)
+    assert held[:2] == pytest.approx(free[:2], abs=1e-12)  # x_D, y_D: unchanged
+    assert _cmd(BEHIND, 3.0)[2] == pytest.approx(0.13, abs=1e-12)
+    # between the release and the hold force the extension fades, monotonically and continuously
+    fs = np.linspace(0.0, c.contact_hold_N + 0.05, 41)
+    zs = [_cmd(BEHIND, f)[2] for f in fs]
+    assert all(b <= a + 1e-15 for a, b in zip(zs, zs[1:], strict=False))
+    assert max(abs(b - a) for a, b in zip(zs, zs[1:], strict=False)) < 0.02 / 10
+    assert _cmd(BEHIND, c.contact_release_N)[2] == pytest.approx(free[2], abs=1e-12)
+    mid = 0.5 * (c.contact_release_N + c.contact_hold_N)
+    assert _cmd(BEHIND, mid)[2] == pytest.approx(0.13 + 0.01, abs=1e-9)
+
+
+def test_step_in_contact_the_arm_still_retracts_to_compensate():
+    """A body overshooting towards the surface is taken up by the arm retracting, in contact too."""
+    free = _cmd(AHEAD, 0.0)
+    assert free[2] == pytest.approx(0.13 - 0.02, abs=1e-9)
+    assert _cmd(AHEAD, 3.0) == pytest.approx(free, abs=1e-12)
+    # a pull (tension along z_D) is not a push on a surface: the compensation is whole
+    out, _ = control_step(_inp(p_WB=BEHIND, f_contact_D=(0.0, 0.0, 1.0)), ControllerMemory(), P, 0.004)
+    assert out.p_DE_cmd == pytest.approx(_cmd(BEHIND, 0.0), abs=1e-12)
