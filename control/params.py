@@ -139,6 +139,9 @@ class ControlGains:
     # out as the compressive contact force rises from ``contact_release_N`` to ``contact_hold_N`` (N).
     contact_release_N: float = 0.05
     contact_hold_N: float = 0.2
+    # The arm's moving mass (kg, lumped at the end effector): its weight, which the servos hold, is
+    # taken out of the force their currents give, so what is left is the contact force.
+    arm_moving_mass_kg: float = 0.049
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,7 @@ OPTIONAL_KEYS = {
     "control.integral_speed_zone_m_s",
     "control.contact_release_N",
     "control.contact_hold_N",
+    "control.arm_moving_mass_kg",
 }
 
 # (key, kind, lo, hi): kind is "f" scalar, "i" integer, "v3" three scalars, "m3" 3x3; the range is
@@ -261,6 +265,7 @@ SCHEMA: dict[str, list[tuple[str, str, float, float]]] = {
         ("integral_speed_zone_m_s", "f", 0.0, 100.0),
         ("contact_release_N", "f", 0.0, 100.0),
         ("contact_hold_N", "f", 0.0, 100.0),
+        ("arm_moving_mass_kg", "f", 0.0, 10.0),
     ],
     "arm_servo": [
         ("rate_max", "f", 0.01, 100.0),

@@ -254,10 +254,14 @@ def control_step(
             A, B = sp[1]
             if min(abs(B[0]), abs(B[1]), abs(B[2])) >= 1e-12:
                 s0, s1, s2 = tau[0] / B[0], tau[1] / B[1], tau[2] / B[2]
+                # The servos hold the plate's load: the contact and the moving parts' weight
+                # (quasi-static: the body's acceleration is not measured here). The weight goes.
+                wt = params.control.arm_moving_mass_kg * params.vehicle.gravity
+                w_D = _fast.mtv(params.mount.R_BD_t, (R[6] * wt, R[7] * wt, R[8] * wt))  # type: ignore[arg-type]
                 f_used = (
-                    A[0] * s0 + A[3] * s1 + A[6] * s2,
-                    A[1] * s0 + A[4] * s1 + A[7] * s2,
-                    A[2] * s0 + A[5] * s1 + A[8] * s2,
+                    A[0] * s0 + A[3] * s1 + A[6] * s2 - w_D[0],
+                    A[1] * s0 + A[4] * s1 + A[7] * s2 - w_D[1],
+                    A[2] * s0 + A[5] * s1 + A[8] * s2 - w_D[2],
                 )
     mount = params.mount
     if inp.compensate:

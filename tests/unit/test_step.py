@@ -99,10 +99,25 @@ def test_step_contact_force_from_servo_torques():
 
     th = (1.2, 1.2, 1.2)
     f = (0.3, -0.2, -2.5)
-    tau = tuple(joint_torques_for_force(th, f, P.delta).tolist())
-    out, _ = control_step(_inp(theta_meas=th, joint_torque_Nm=tau), ControllerMemory(), P, 0.004)
-    assert out.f_contact_D == pytest.approx(f, abs=1e-9)
-    assert out.folding.load_N > 2.5
+    # the servos hold the contact and the moving parts' weight (at level hover along -x_D, at a
+    # 20 deg nose-up pitch partly along -z_D too, where it would read as a push): the weight goes
+    for pitch in (0.0, math.radians(20.0)):
+        q = (math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0)
+        R = np.array(reference_rotation(pitch, 0.0)).reshape(3, 3)
+        w_D = P.mount.R_BD.T @ R.T @ [0.0, 0.0, P.control.arm_moving_mass_kg * P.vehicle.gravity]
+        if pitch == 0.0:
+            assert w_D == pytest.approx([-0.481, 0.0, 0.0], abs=1e-3)
+        else:
+            assert w_D[2] == pytest.approx(-0.164, abs=1e-3)
+        tau = tuple(joint_torques_for_force(th, np.add(f, w_D), P.delta).tolist())
+        inp = _inp(theta_meas=th, q_WB=q, pitch_ref=pitch, joint_torque_Nm=tau)
+        out, _ = control_step(inp, ControllerMemory(), P, 0.004)
+        assert out.f_contact_D == pytest.approx(f, abs=1e-9)
+        assert out.folding.load_N == pytest.approx(2.5 + math.hypot(0.3, 0.2), abs=1e-9)
+        # the weight alone (free flight) is no contact
+        tau0 = tuple(joint_torques_for_force(th, w_D, P.delta).tolist())
+        free, _ = control_step(inp._replace(joint_torque_Nm=tau0), ControllerMemory(), P, 0.004)
+        assert free.f_contact_D == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
 
 
 def test_step_reuses_the_configuration_of_a_repeated_reading_exactly():
