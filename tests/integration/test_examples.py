@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -65,17 +67,28 @@ def check_inspection(api, mid):
     # The log is the front's 20 Hz grid (normal priority): on a busy machine some instants are skipped,
     # so the hold must be covered end to end at no less than half the rate.
     assert len(held) >= 29 and held[-1]["t_s"] - held[0]["t_s"] >= 2.5, [r["t_s"] for r in held]
-    # The runner held the estimate within 1.5 +- 0.2 N for 3 s, checked at 50 Hz. The simulator's
-    # truth (no sensor noise) stayed within it too, with 0.05 N for the arm's lag between two
-    # checks; the 20 Hz log of the estimate, sampled at other instants, adds its noise (0.1 N).
+    # The runner regulates the push along the arm: the servo currents' axial force less its free-air
+    # level, within 1.5 +- 0.2 N for 3 s, checked at 50 Hz; the step's result says the mean it held.
+    # The simulator's truth is the wall's normal force, and the arm is pitched to the wall's normal
+    # by the mission's pitch: cos(pitch) of it is along the arm.
+    doc = PRESETS["inspection: push 1.5 N for 3 s"]
+    pitch = math.radians(next(st["pitch_deg"] for st in doc["steps"] if st["type"] == "set_pitch"))
+    held_mean = float(re.search(r"held (\d+\.\d+) N", steps["push"]["result"]).group(1))
+    # measured 1.48-1.52 N: a proportional regulation inside its +- 0.2 N acceptance
+    assert abs(held_mean - 1.5) < 0.06, steps["push"]["result"]
     est = [r["contact_estimate_N"] for r in held]
-    true = [r["contact_true_N"] for r in held]
-    assert all(abs(f - 1.5) <= 0.25 for f in true), true
+    axial_true = [r["contact_true_N"] * math.cos(pitch) for r in held]
+    # Every instant within the tolerance, with 0.05 N for the arm's lag between two checks; the 20 Hz
+    # log of the estimate, sampled at other instants, adds its noise (0.1 N).
+    assert all(abs(f - 1.5) <= 0.25 for f in axial_true), axial_true
     assert all(abs(f - 1.5) <= 0.3 for f in est), est
-    # The runner regulates the estimate less its free-air level (tared before the contact, a few
-    # hundredths of a newton); the log has the raw estimate, so its mean carries that level.
-    mean_est, mean_true = sum(est) / len(est), sum(true) / len(true)
-    assert abs(mean_true - 1.5) < 0.05 and abs(mean_est - 1.5) < 0.1, (mean_true, mean_est)
+    mean_est, mean_true = sum(est) / len(est), sum(axial_true) / len(axial_true)
+    # The estimate is the contact force: at the same instants its mean is the truth's (measured within
+    # 0.005 N; it read 0.085 N over it while the arm's own weight was counted as contact), and the truth
+    # is what the runner held, to its tare (a hundredth or two) and the result's rounding (measured
+    # 0.005-0.016 N).
+    assert abs(mean_est - mean_true) < 0.03, (mean_est, mean_true)
+    assert abs(mean_true - held_mean) < 0.05, (mean_true, held_mean)
     s = api.state()
     assert s["landed"] and s["phase"] == "idle"
     assert s["pitch_ref_deg"] == 0.0 and s["p_DE_ref"][:2] == [0.0, 0.0]  # references reset on landing
