@@ -41,6 +41,17 @@ def compensated_tuple(
     return _fast.mtv(R_BD, inner)
 
 
+def free_load_tuple(
+    m_kg: float, R_WB: _fast.Mat3, R_BD: _fast.Mat3, gravity: float, a_W: V3 = (0.0, 0.0, 0.0)
+) -> V3:
+    """Load on the end-effector plate in D (N) of a mass ``m_kg`` lumped there, without contact: its
+    weight and its inertia against the body's acceleration ``a_W`` (quasi-static), W being NED:
+    ``R_BD^T R_WB^T m (g e_z - a_W)``. The servos hold it (the simulator) and the controller takes it
+    out of the force their currents give."""
+    gW = (-m_kg * a_W[0], -m_kg * a_W[1], m_kg * (gravity - a_W[2]))
+    return _fast.mtv(R_BD, _fast.mtv(R_WB, gW))
+
+
 def compensated_arm_target(
     p_DE_ref: ArrayLike,
     p_WB: ArrayLike,

@@ -425,10 +425,9 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
             f"{path}: battery points must have distinct masses, the heavier with the shorter time"
         )
     battery = BatteryParams(**b)
-    c = vals["control"]
-    if c.get("contact_release_N", 0.05) >= c.get("contact_hold_N", 0.2):
+    control = ControlGains(**vals["control"])
+    if control.contact_release_N >= control.contact_hold_N:
         raise ParamsError(f"{path}: control.contact_release_N must be below control.contact_hold_N")
-    control = ControlGains(**c)
     a = vals["arm_servo"]
     if any(d not in (-1.0, 1.0) for d in a["direction"]):
         raise ParamsError(f"arm_servo.direction: each entry must be 1 or -1, got {list(a['direction'])}")

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 from pliant.control import _fast
 from pliant.control.allocation import allocate_tuple, rotor_speeds, setpoint_of_u
-from pliant.control.coupling import compensated_tuple
+from pliant.control.coupling import compensated_tuple, free_load_tuple
 from pliant.control.delta import (
     IK_OK,
     IK_REASONS,
@@ -256,8 +256,8 @@ def control_step(
                 s0, s1, s2 = tau[0] / B[0], tau[1] / B[1], tau[2] / B[2]
                 # The servos hold the plate's load: the contact and the moving parts' weight
                 # (quasi-static: the body's acceleration is not measured here). The weight goes.
-                wt = params.control.arm_moving_mass_kg * params.vehicle.gravity
-                w_D = _fast.mtv(params.mount.R_BD_t, (R[6] * wt, R[7] * wt, R[8] * wt))  # type: ignore[arg-type]
+                R_BD_t = params.mount.R_BD_t
+                w_D = free_load_tuple(params.control.arm_moving_mass_kg, R, R_BD_t, params.vehicle.gravity)  # type: ignore[arg-type]
                 f_used = (
                     A[0] * s0 + A[3] * s1 + A[6] * s2 - w_D[0],
                     A[1] * s0 + A[4] * s1 + A[7] * s2 - w_D[1],

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field, replace
 
 from pliant.control import _fast
 from pliant.control.battery import power_W, state_of_charge, usable_energy_Wh
+from pliant.control.coupling import free_load_tuple
 from pliant.control.delta import _closure_parts, _solve3, fk_tuple
 from pliant.control.dynamics import StateTuple
 from pliant.control.folding import FoldingStatus
@@ -790,9 +791,7 @@ class Simulator:
         m = pl.arm_moving_mass_kg + self.payload_kg
         if m <= 0.0:
             return (0.0, 0.0, 0.0)
-        a = self._accel_W
-        gW = (-m * a[0], -m * a[1], m * (pl.gravity - a[2]))
-        return _fast.mtv(pl.R_BD, _fast.mtv(R, gW))
+        return free_load_tuple(m, R, pl.R_BD, pl.gravity, self._accel_W)
 
     def _contact(self, R: _fast.Mat3, fe: list[float], te: list[float]) -> None:
         c = self.config

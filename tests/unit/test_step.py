@@ -139,12 +139,9 @@ BEHIND = (-0.02, 0.01, -1.005)  # 2 cm behind, 1 cm right, 5 mm high: lateral co
 AHEAD = (0.02, 0.01, -1.005)
 
 
-def _cmd(p_WB, f_compress_N, control=P.control):
-    import dataclasses
-
-    params = dataclasses.replace(P, control=control)
+def _cmd(p_WB, f_compress_N):
     out, _ = control_step(
-        _inp(p_WB=p_WB, f_contact_D=(0.1, -0.05, -f_compress_N)), ControllerMemory(), params, 0.004
+        _inp(p_WB=p_WB, f_contact_D=(0.1, -0.05, -f_compress_N)), ControllerMemory(), P, 0.004
     )
     return out.p_DE_cmd
 
