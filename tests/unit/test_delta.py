@@ -1,4 +1,5 @@
 import math
+import re
 
 import numpy as np
 import pytest
@@ -235,3 +236,17 @@ def test_delta_statics_round_trip_and_virtual_work(theta, f):
     # virtual work: the servos' power balances the external force's: tau . dtheta = -F . dp
     J = jacobian(theta, G)
     assert np.allclose(tau, -J.T @ np.asarray(f), atol=1e-9)
+
+
+def test_delta_ik_joint_limit_reason_gives_the_knee_outward_angle():
+    """The joint-limit reason names the angle the leg would need: the knee-outward root that closes
+    that leg's loop (the reason computes it with its own per-leg arithmetic, so it is checked here)."""
+    p = (0.004, -0.003, 0.06)  # below the lowest reachable height: the hips past their limit
+    low = inverse_kinematics(p, G)
+    assert low.code == IK_LIMITS
+    leg = int(re.search(r"leg (\d)", low.reason).group(1)) - 1
+    th = math.radians(float(re.search(r"theta = (-?\d+\.\d+) deg", low.reason).group(1)))
+    assert not G.theta_min <= th <= G.theta_max
+    assert G.r_D + G.l_p * math.cos(th) > G.r_D  # knee outward
+    theta = [th if i == leg else 0.0 for i in range(3)]
+    assert _angle_error_extended(theta, p)[leg] < 2e-4  # the reason's 0.01 deg rounding: 8.7e-5 rad
