@@ -18,15 +18,26 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --no-deps 'mavproxy==1.8.75'
 	@touch $(STAMP)
 
-venv: $(STAMP)
+# The compiled core (pliant/accel.py): the hot modules compiled with mypyc into the venv, rebuilt
+# whenever one of them changes (a stale build is never used: the import checks every source's hash).
+# Without a C compiler it records why, and everything runs interpreted.
+CORE := $(VENV)/pliant-core/manifest.json
+CORE_SRCS := pliant/accel.py control/_fast.py control/allocation.py control/coupling.py control/delta.py \
+	control/folding.py control/pose.py control/step.py control/stiffness.py hardware/sim/creases.py \
+	hardware/sim/simulator.py
 
-serve: $(STAMP)
+$(CORE): $(STAMP) $(CORE_SRCS)
+	$(BIN)/pliant core build
+
+venv: $(STAMP) $(CORE)
+
+serve: $(STAMP) $(CORE)
 	$(BIN)/pliant serve $(ARGS)
 
-test: $(STAMP)
+test: $(STAMP) $(CORE)
 	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile --durations=20 $(ARGS)
 
-bench: $(STAMP)
+bench: $(STAMP) $(CORE)
 	$(BIN)/python -m bench.run $(ARGS)
 
 lint: $(STAMP) typecheck-tree

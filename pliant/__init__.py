@@ -23,6 +23,10 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from pliant import accel as _accel
+
+_accel.install()  # the compiled core, when built and current (pliant/accel.py); else the sources
+
 __version__ = "0.2.0"
 
 #: public name -> (module, attribute)

@@ -162,7 +162,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             return 2
     if not generated:
         print("pliant: token from PLIANT_TOKEN", flush=True)
-    banner = []
+    from pliant import accel
+
+    banner = [f"pliant: {accel.describe()}"]
     if tls_files is not None:
         banner.append(f"pliant: TLS certificate SHA-256 fingerprint {tls_files.fingerprint} ({tls_how})")
         banner.append(
@@ -541,7 +543,18 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--port", type=int, default=0, help="viser port on 127.0.0.1 (default: any free)")
     sr.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
     sr.set_defaults(func=_cmd_replay)
+    sc = sub.add_parser("core", help="the compiled core (mypyc): build it, or show which core runs")
+    sc.add_argument(
+        "action", choices=["build", "status"], help="build: compile into the venv; status: which core"
+    )
+    sc.set_defaults(func=_cmd_core)
     return ap
+
+
+def _cmd_core(args: argparse.Namespace) -> int:
+    from pliant import accel
+
+    return accel.cli(args.action)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -628,8 +628,8 @@ class Simulator:
             self._step_arm(dt)
         self.t += dt
         self.k += 1
-        # The lists are replaced (not mutated) every step, so the history may keep them as they are.
-        self._history.append((self.t, (self._pc, self._vc, q2, w2), self._com))  # type: ignore[arg-type]
+        pc, vc = self._pc, self._vc
+        self._history.append((self.t, ((pc[0], pc[1], pc[2]), (vc[0], vc[1], vc[2]), q2, w2), self._com))
 
     def _wrench(
         self, T0: float, T1: float, T2: float, T3: float, T5: float, trig: tuple[float, float, float, float]

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from pliant import accel
 from pliant.control.params import Params
 from pliant.server.experiments.common import plant_for, write_outputs
 
@@ -361,10 +362,10 @@ def _run(name: str, params: Params, args: argparse.Namespace) -> tuple[dict[str,
         res, fig = run_batch(name, params, args)
         return res, fig, batch_summary(res)
     res, fig = e.run(params, args)
-    text = e.summary({"experiment": name, "seed": args.seed, **res})
+    text = e.summary({"experiment": name, "seed": args.seed, **res}) + f"\n{accel.describe()}"
     res.pop("samples", None)  # the raw samples serve --runs pooling; the JSON keeps the statistics
     plant = "nominal (the controller's model)" if getattr(args, "nominal", False) else "drawn with the seed"
-    return {"plant": plant, **res}, fig, text
+    return {"plant": plant, **res, "core": accel.status()["mode"]}, fig, text
 
 
 def batch_summary(r: dict[str, Any]) -> str:
@@ -393,6 +394,7 @@ def batch_summary(r: dict[str, Any]) -> str:
             )
         else:
             lines.append(f"  {k:<33}       n/a")
+    lines.append(accel.describe())
     return "\n".join(lines)
 
 

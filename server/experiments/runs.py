@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from pliant import accel
 from pliant.control.params import Params
 from pliant.server.experiments.common import figure
 
@@ -136,6 +137,7 @@ def run_batch(name: str, params: Params, args: argparse.Namespace) -> tuple[dict
     res["per_run"] = [
         {k: v for k, v in r.items() if k not in ("samples", "series", "curve")} for r in per_run
     ]
+    res["core"] = accel.status()["mode"]  # the workers import the same core (same venv, same check)
     res["real_time_factor_median"] = float(
         np.median([r["real_time_factor"] for r in per_run if "real_time_factor" in r] or [math.nan])
     )

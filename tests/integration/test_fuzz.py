@@ -58,9 +58,39 @@ def fuzz_app():
                 bad.append(f"arm {theta}")
             orig_arm(theta)
 
-        sim.command_actuators, sim.command_arm = spy_act, spy_arm
+        # The spy sits where the backends hand commands to the simulator (the simulator is a
+        # compiled class: its methods cannot be replaced on the instance).
+        spy = _CommandSpy(sim, spy_act, spy_arm)
+        ctl = app.state.core.controller
+        assert ctl.flight.sim is sim and ctl.arm.sim is sim
+        ctl.flight.sim = ctl.arm.sim = spy
         schema = c.get("/openapi.json").json()
         yield c, app, schema, bad
+
+
+class _CommandSpy:
+    """The simulator, as the backend adapters see it, with its two command entry points observed."""
+
+    def __init__(self, sim, on_actuators, on_arm):
+        object.__setattr__(self, "_sim", sim)
+        object.__setattr__(self, "seen", {"actuators": 0, "arm": 0})
+
+        def act(*a):
+            self.seen["actuators"] += 1
+            on_actuators(*a)
+
+        def arm(theta):
+            self.seen["arm"] += 1
+            on_arm(theta)
+
+        object.__setattr__(self, "command_actuators", act)
+        object.__setattr__(self, "command_arm", arm)
+
+    def __getattr__(self, name):
+        return getattr(self._sim, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._sim, name, value)
 
 
 def _operations(schema):
@@ -136,3 +166,5 @@ def test_fuzz_the_loop_never_failed_a_tick(fuzz_app):
     assert core.loop.running and core.loop.failed_ticks == 0
     assert not any("control tick failed" in w for w in core.journal.warnings())
     assert not bad
+    seen = core.controller.flight.sim.seen  # the spy did see the commands it vouches for
+    assert seen["actuators"] > 10 and seen["arm"] > 10, seen
