@@ -50,8 +50,11 @@ def _tree_of(commit: str, dest: Path) -> Path:
     return dest / "tree"
 
 
-def _rtf(pythonpath: str | None, duration: float) -> float:
+def _rtf(pythonpath: str | None, duration: float, pure: bool = False) -> float:
     env = dict(os.environ)
+    env.pop("PLIANT_PURE", None)
+    if pure:
+        env["PLIANT_PURE"] = "1"  # this tree with its interpreted core (pliant/accel.py)
     flags = []
     if pythonpath is not None:
         # Without site (-S) the editable install's finder is not installed: the baseline tree is
@@ -78,17 +81,29 @@ def bench_twin(quick: bool) -> list[tuple[str, str, str, str]]:
     reps = 2 if quick else 3
     with tempfile.TemporaryDirectory() as tmp:
         base = _tree_of(BASELINE_COMMIT, Path(tmp))
-        new_r, base_r = [], []
-        for _ in range(reps):  # alternate, so both see the same machine
+        new_r, pure_r, base_r = [], [], []
+        for _ in range(reps):  # alternate, so all three see the same machine
             new_r.append(_rtf(None, dur))
+            pure_r.append(_rtf(None, dur, pure=True))
             base_r.append(_rtf(str(base), dur))
-    mn, mb = statistics.median(new_r), statistics.median(base_r)
+    from pliant import accel
+
+    core = accel.describe()
+    mn, mp, mb = statistics.median(new_r), statistics.median(pure_r), statistics.median(base_r)
     rows.append(
         (
-            f"compensation experiment, one run, real-time factor (this tree; sampled plant, {dur:.0f} s phases)",
+            f"compensation experiment, one run, real-time factor (this tree; sampled plant, {dur:.0f} s phases; {core})",
             f"{mn:.1f}×",
             f"{min(new_r):.1f}× (worst of {reps})",
-            "target ≥ 40×",
+            f"target ≥ 40×; ratio to the baseline {mn / mb:.2f}×",
+        )
+    )
+    rows.append(
+        (
+            "compensation experiment, one run, real-time factor (this tree, interpreted core: PLIANT_PURE=1, same run)",
+            f"{mp:.1f}×",
+            f"{min(pure_r):.1f}× (worst of {reps})",
+            f"compiled / interpreted {mn / mp:.2f}×",
         )
     )
     rows.append(
@@ -96,7 +111,7 @@ def bench_twin(quick: bool) -> list[tuple[str, str, str, str]]:
             f"compensation experiment, one run, real-time factor (before issue 13, {BASELINE_COMMIT}, same run)",
             f"{mb:.1f}×",
             f"{min(base_r):.1f}× (worst of {reps})",
-            f"ratio new/old {mn / mb:.2f}×",
+            f"interpreted new/old {mp / mb:.2f}×",
         )
     )
     rows.extend(bench_runs(quick))

@@ -14,7 +14,9 @@ COPY control control
 COPY hardware hardware
 COPY server server
 COPY web web
-RUN pip install --no-cache-dir . && apt-get purge -y gcc && apt-get autoremove -y
+# The compiled core (pliant/accel.py) is built while gcc and mypy are here; neither is needed to run it.
+RUN pip install --no-cache-dir . mypy && pliant core build && pliant core status \
+    && pip uninstall -y mypy && apt-get purge -y gcc && apt-get autoremove -y
 USER pliant
 # 8000: the API and the console; 8001 (PLIANT_PORT + 1): the teleop gateway (/ws/teleop only)
 EXPOSE 8000 8001

@@ -169,6 +169,23 @@ class _CompiledCoreFinder(importlib.abc.MetaPathFinder):
                 reason = verify(self.manifest, {n: _source_of(n) for n in MODULES})
             except (ImportError, OSError, KeyError, TypeError) as exc:
                 reason = f"cannot verify the compiled core: {exc}"
+            if not reason:
+                # The shared library first: if it cannot load here (a missing symbol, another
+                # libc), nothing compiled has been imported yet and the sources take over.
+                group = self.manifest["group"]
+                try:
+                    if group["name"] not in sys.modules:
+                        loader = importlib.machinery.ExtensionFileLoader(group["name"], group["so"])
+                        spec = importlib.util.spec_from_file_location(
+                            group["name"], group["so"], loader=loader
+                        )
+                        assert spec is not None
+                        mod = importlib.util.module_from_spec(spec)
+                        sys.modules[group["name"]] = mod
+                        loader.exec_module(mod)
+                except Exception as exc:  # noqa: BLE001 - any failure to load means: interpreted
+                    sys.modules.pop(group["name"], None)
+                    reason = f"the compiled core does not load here: {exc}"
             if reason:
                 _STATUS.update(mode="interpreted", reason=reason)
                 warnings.warn(f"pliant: compiled core not used: {reason}", RuntimeWarning, stacklevel=2)

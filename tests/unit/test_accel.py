@@ -167,3 +167,30 @@ def test_accel_the_makefile_rebuilds_on_a_change_to_any_compiled_source():
     assert listed == expected
     for target in ("venv", "serve", "test", "bench"):
         assert re.search(rf"^{target}: .*\$\(CORE\)", text, re.M), target
+
+
+def test_accel_a_core_that_does_not_load_leaves_the_sources_in_charge(tmp_path, monkeypatch):
+    # A build of exactly these sources whose shared library is not a loadable extension (another
+    # libc, a truncated copy): verified, then refused before any compiled module is imported.
+    mods = {}
+    for name in accel.MODULES:
+        so = tmp_path / f"{name}.so"
+        so.write_bytes(b"\0")
+        src = accel._source_of(name)
+        mods[name] = {"source": str(src), "sha256": accel._sha256(src), "so": str(so)}
+    group = tmp_path / "broken__mypyc.so"
+    group.write_bytes(b"not an ELF file")
+    manifest = {
+        "version": accel.MANIFEST_VERSION,
+        "abi": accel._abi(),
+        "built": True,
+        "group": {"name": "broken__mypyc", "so": str(group)},
+        "modules": mods,
+    }
+    monkeypatch.setattr(accel, "_STATUS", {"mode": "compiled", "reason": "pending", "modules": []})
+    finder = accel._CompiledCoreFinder(manifest)
+    with pytest.warns(RuntimeWarning, match="does not load here"):
+        assert finder.find_spec("pliant.control.step") is None
+    assert accel._STATUS["mode"] == "interpreted" and "does not load here" in accel._STATUS["reason"]
+    assert "broken__mypyc" not in sys.modules
+    assert finder.find_spec("pliant.control.delta") is None  # decided once, for all of them
