@@ -119,7 +119,10 @@ def bench_twin(quick: bool) -> list[tuple[str, str, str, str]]:
 
 
 def bench_runs(quick: bool) -> list[tuple[str, str, str, str]]:
-    """--runs throughput (runs per second with one worker per core) against single runs in a row."""
+    """--runs throughput with one worker per core against the same runs on one worker, for the
+    acceptance's own case (`compensation --runs 20`, default options: 60 s phases and the four gust
+    levels); quick: 6 short hover-payload runs. A warm-up batch first (matplotlib's import and font
+    cache are not the experiment's)."""
     import argparse
 
     from pliant.control.params import default_params
@@ -127,28 +130,67 @@ def bench_runs(quick: bool) -> list[tuple[str, str, str, str]]:
     from pliant.server.experiments.runs import run_batch
 
     P = default_params()
-    n = 4 if quick else 6
-    opts = experiment_options("hover-payload")
-    opts.update(attach=1.0)
-    ratios, singles, batches = [], [], []
+    if quick:
+        name, n, what = "hover-payload", 6, "hover-payload, 16 s runs"
+        opts = experiment_options(name)
+        opts.update(attach=1.0)
+    else:
+        name, n, what = "compensation", 20, "compensation, 60 s phases, 4 gust levels"
+        opts = experiment_options(name)
+    run_batch(
+        name, P, argparse.Namespace(**{**opts, "runs": 2, "jobs": 2, "duration": 2.0, "gust_levels": []})
+    )
+    ratios, singles, batches, ceilings = [], [], [], []
+    jobs = os.cpu_count() or 1
     for _ in range(1 if quick else 3):
+        ceilings.append(_ceiling(jobs))
         t0 = time.perf_counter()
-        run_batch("hover-payload", P, argparse.Namespace(**{**opts, "runs": n, "jobs": 1}))
+        run_batch(name, P, argparse.Namespace(**{**opts, "runs": n, "jobs": 1}))
         t_single = (time.perf_counter() - t0) / n
         t0 = time.perf_counter()
-        run_batch("hover-payload", P, argparse.Namespace(**{**opts, "runs": n, "jobs": os.cpu_count() or 1}))
+        run_batch(name, P, argparse.Namespace(**{**opts, "runs": n, "jobs": jobs}))
         t_batch = (time.perf_counter() - t0) / n
         singles.append(t_single)
         batches.append(t_batch)
         ratios.append(t_single / t_batch)
     return [
         (
-            f"`--runs {n}` throughput, {os.cpu_count()} worker processes vs 1 (hover-payload, 16 s runs)",
+            f"`--runs {n}` throughput, {jobs} worker processes vs 1 ({what})",
             f"{statistics.median(ratios):.2f}×",
             f"{min(ratios):.2f}× (worst of {len(ratios)})",
             f"target ≥ 1.8×; {statistics.median(singles):.2f} s vs {statistics.median(batches):.2f} s per run",
-        )
+        ),
+        (
+            f"the machine's ceiling: {jobs} processes of plain CPU work vs the same work in a row (same run)",
+            f"{statistics.median(ceilings):.2f}×",
+            f"{min(ceilings):.2f}× (worst of {len(ceilings)})",
+            f"--runs reaches {statistics.median(ratios) / statistics.median(ceilings):.0%} of it",
+        ),
     ]
+
+
+def _spin(n: int) -> float:
+    x = 0.0
+    for i in range(n):
+        x += i * 0.5
+    return x
+
+
+def _ceiling(jobs: int, n: int = 4_000_000) -> float:
+    """What this machine gives ``jobs`` CPU-bound processes right now: the same work in a row over
+    the same work on ``jobs`` forked workers (1 vCPU of a busy host gives less than a core)."""
+    import multiprocessing as mp
+
+    t0 = time.perf_counter()
+    for _ in range(2 * jobs):
+        _spin(n)
+    serial = time.perf_counter() - t0
+    with mp.get_context("fork").Pool(jobs) as pool:
+        pool.map(_spin, [1000] * jobs)  # the workers are up before the clock starts
+        t0 = time.perf_counter()
+        pool.map(_spin, [n] * (2 * jobs), chunksize=1)
+        parallel = time.perf_counter() - t0
+    return serial / parallel
 
 
 def _site() -> str:
