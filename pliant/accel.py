@@ -198,8 +198,7 @@ class _CompiledCoreFinder(importlib.abc.MetaPathFinder):
         so = self._paths.get(fullname)
         if so is None or not self._verified():
             return None
-        entry = self.manifest["modules"].get(fullname)
-        loader = _DocumentedExtensionLoader(fullname, so, entry["source"] if entry else None)
+        loader = _DocumentedExtensionLoader(fullname, so, self.manifest["modules"])
         return importlib.util.spec_from_file_location(fullname, so, loader=loader)
 
 
@@ -207,14 +206,36 @@ class _DocumentedExtensionLoader(importlib.machinery.ExtensionFileLoader):
     """An extension module that reads like its source to ``help()`` and ``inspect``: mypyc drops the
     docstrings (and writes a filler into classes), so they are put back from the source file."""
 
-    def __init__(self, fullname: str, path: str, source: str | None) -> None:
+    def __init__(self, fullname: str, path: str, manifest_modules: dict[str, Any]) -> None:
         super().__init__(fullname, path)
-        self.source = source
+        self.manifest_modules = manifest_modules
+
+    def create_module(self, spec: Any) -> ModuleType:
+        # An extension initialises here, importing what it needs: other compiled modules are then
+        # created (and half-initialised ones sit in sys.modules) inside this call.
+        _NESTING[0] += 1
+        try:
+            return super().create_module(spec)  # type: ignore[no-any-return]
+        finally:
+            _NESTING[0] -= 1
 
     def exec_module(self, module: ModuleType) -> None:
         super().exec_module(module)
-        if self.source:
-            _restore_docs(module, Path(self.source))
+        if _NESTING[0]:
+            return  # inside another module's initialisation: the outermost one sweeps
+        # Every compiled module imported by now is complete: this one, and those its compiled code
+        # imported natively on the way (mypyc initialises a module of its own group in place,
+        # without the import system's finders).
+        for name, entry in self.manifest_modules.items():
+            m = sys.modules.get(name)
+            if m is not None and name not in _RESTORED:
+                _RESTORED.add(name)
+                m.__file__ = entry["so"]
+                _restore_docs(m, Path(entry["source"]))
+
+
+_RESTORED: set[str] = set()
+_NESTING = [0]
 
 
 def _restore_docs(module: ModuleType, source: Path) -> None:
@@ -233,10 +254,10 @@ def _restore_docs(module: ModuleType, source: Path) -> None:
             except (AttributeError, TypeError):
                 pass
         elif isinstance(node, ast.FunctionDef) and doc and not getattr(obj, "__doc__", None):
-            module.__dict__[node.name] = _documented(obj, node, doc)
+            module.__dict__[node.name] = _documented(obj, node, doc, module.__dict__)
 
 
-def _documented(native: Any, node: Any, doc: str) -> Any:
+def _documented(native: Any, node: Any, doc: str, namespace: dict[str, Any]) -> Any:
     """A Python function that calls ``native`` (a compiled function, whose ``__doc__`` is read-only)
     with the source's docstring and signature. Compiled callers still call the native one directly;
     only calls from interpreted code pass here (one extra call, for functions that are not per-step
@@ -251,7 +272,7 @@ def _documented(native: Any, node: Any, doc: str) -> Any:
     f.__doc__ = doc
     del f.__wrapped__  # inspect would follow it to the native, positional-only signature
     try:
-        f.__signature__ = _signature(node)  # type: ignore[attr-defined]
+        f.__signature__ = _signature(node, namespace)  # type: ignore[attr-defined]
     except (ValueError, TypeError):
         f.__signature__ = inspect.signature(native)  # type: ignore[attr-defined]
     f.__pliant_native__ = native  # type: ignore[attr-defined]
@@ -268,7 +289,10 @@ class _Source:
         return self.text
 
 
-def _signature(node: Any) -> Any:
+def _signature(node: Any, namespace: dict[str, Any]) -> Any:
+    """The source's signature of the function ``node`` (annotations as the strings the source's
+    ``from __future__ import annotations`` makes them; defaults evaluated in the module, as Python
+    did when it ran the ``def``)."""
     import ast
     import inspect
 
@@ -279,6 +303,10 @@ def _signature(node: Any) -> Any:
         try:
             return ast.literal_eval(expr)
         except ValueError:
+            pass
+        try:
+            return eval(compile(ast.Expression(expr), "<default>", "eval"), dict(namespace))  # noqa: S307
+        except Exception:  # noqa: BLE001 - shown as written when it cannot be evaluated here
             return _Source(ast.unparse(expr))
 
     def ann(x: Any) -> Any:

@@ -194,3 +194,42 @@ def test_accel_a_core_that_does_not_load_leaves_the_sources_in_charge(tmp_path, 
     assert accel._STATUS["mode"] == "interpreted" and "does not load here" in accel._STATUS["reason"]
     assert "broken__mypyc" not in sys.modules
     assert finder.find_spec("pliant.control.delta") is None  # decided once, for all of them
+
+
+_INTROSPECT = r"""
+import inspect, json, importlib
+from pliant import accel
+out = {}
+for name in accel.MODULES:
+    m = importlib.import_module(name)
+    out[name + ":__doc__"] = m.__doc__
+    for k, v in vars(m).items():
+        if getattr(v, "__module__", None) != name or k.startswith("__"):
+            continue
+        if inspect.isclass(v):
+            if v.__doc__ and not v.__doc__.startswith(k + "("):  # not a dataclass's generated one
+                out[f"{name}.{k}:doc"] = v.__doc__
+        elif callable(v) and inspect.getdoc(v):
+            out[f"{name}.{k}:doc"] = v.__doc__
+            out[f"{name}.{k}:sig"] = str(inspect.signature(v))
+print(json.dumps({"core": accel.status()["mode"], "api": out}))
+"""
+
+
+def test_accel_compiled_modules_read_like_their_sources_to_help_and_inspect():
+    _current_build()
+
+    def introspect(pure: bool) -> dict:
+        env = {k: v for k, v in os.environ.items() if k != accel.ENV_PURE}
+        if pure:
+            env[accel.ENV_PURE] = "1"
+        out = subprocess.run(
+            [sys.executable, "-c", _INTROSPECT], capture_output=True, text=True, env=env, check=True
+        )
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    compiled, pure = introspect(False), introspect(True)
+    assert (compiled["core"], pure["core"]) == ("compiled", "interpreted")
+    documented = [k for k, v in pure["api"].items() if k.endswith(":doc") and v]
+    assert len(documented) > 40  # the public functions and classes of ten modules
+    assert compiled["api"] == pure["api"]
