@@ -371,13 +371,24 @@ def build(dest: Path | None = None, quiet: bool = False, force: bool = False) ->
     """Compile :data:`MODULES` into ``dest`` (default :func:`core_dir`) and write its manifest.
 
     On failure (no mypy, no C compiler, a type error mypyc refuses) the manifest records the reason
-    and ``built: false``, and the interpreted core is used. Returns the manifest."""
+    and ``built: false``, and the interpreted core is used. Two builds at once (``make serve`` and
+    ``make test`` in two terminals) take turns: the second finds the first's result up to date.
+    Returns the manifest."""
+    import fcntl
+
+    dest = dest or core_dir()
+    dest.mkdir(parents=True, exist_ok=True)
+    with open(dest / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _build(dest, quiet, force)
+
+
+def _build(dest: Path, quiet: bool, force: bool) -> dict[str, Any]:
     import shutil
     import subprocess
     import tempfile
     import time
 
-    dest = dest or core_dir()
     t0 = time.monotonic()
     base: dict[str, Any] = {"version": MANIFEST_VERSION, "abi": _abi(), "built": False}
     sources = {n: _source_of(n) for n in MODULES}
