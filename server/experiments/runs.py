@@ -101,8 +101,11 @@ def run_batch(name: str, params: Params, args: argparse.Namespace) -> tuple[dict
     nominal = bool(getattr(args, "nominal", False))
     spec = getattr(args, "plant", None)
     with ProcessPoolExecutor(max_workers=jobs, mp_context=_context()) as ex:
+        # Longest first: the runs, then the gust levels' shorter flights (20 s phases), which fill
+        # the workers' tails instead of one worker idling through the last run.
+        run_results = ex.map(_one, tasks, chunksize=1)  # submits every run now
         gust_futs = [ex.submit(_gust_job, (params, args.seed, g, 20.0, nominal, spec)) for g in levels]
-        per_run = list(ex.map(_one, tasks, chunksize=1))
+        per_run = list(run_results)
         by_gust = [f.result() for f in gust_futs]
     metrics = {key: stats([fn(r) for r in per_run], worse, seeds) for key, (fn, worse) in e.metrics.items()}
     res: dict[str, Any] = {

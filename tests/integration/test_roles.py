@@ -73,11 +73,17 @@ def test_roles_viewer_viser_frames_are_dropped_by_the_proxy(app_client):
             wait_state(c, lambda s: s["p_DE_ref"] != before)
 
 
-def test_roles_api_rate_limit(app_client):
+def test_roles_api_rate_limit():
+    # 1 request/s sustained, a burst of 2: the client outruns it however slow the machine is (at
+    # 20/s, 150 requests taking more than 5.5 s on a loaded machine never met the limit).
+    app = create_app(Settings(port=0, ui=False, record_dir="", rate_limit_per_s=1.0), OP, VIEW)
     o = {"Authorization": f"Bearer {OP}"}
-    codes = [app_client.get("/api/missions", headers=o).status_code for _ in range(150)]
-    assert 429 in codes and codes[0] == 200
-    assert app_client.get("/api/health").status_code == 200  # the health check is never limited
+    with TestClient(app) as c:
+        codes = []
+        while 429 not in codes and len(codes) < 200:
+            codes.append(c.get("/api/missions", headers=o).status_code)
+        assert codes[0] == 200 and codes[-1] == 429, codes
+        assert c.get("/api/health").status_code == 200  # the health check is never limited
 
 
 def test_roles_tokens_must_differ():
