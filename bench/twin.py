@@ -140,10 +140,9 @@ def bench_runs(quick: bool) -> list[tuple[str, str, str, str]]:
     run_batch(
         name, P, argparse.Namespace(**{**opts, "runs": 2, "jobs": 2, "duration": 2.0, "gust_levels": []})
     )
-    ratios, singles, batches, ceilings = [], [], [], []
+    ratios, singles, batches = [], [], []
     jobs = os.cpu_count() or 1
     for _ in range(1 if quick else 3):
-        ceilings.append(_ceiling(jobs))
         t0 = time.perf_counter()
         run_batch(name, P, argparse.Namespace(**{**opts, "runs": n, "jobs": 1}))
         t_single = (time.perf_counter() - t0) / n
@@ -160,37 +159,7 @@ def bench_runs(quick: bool) -> list[tuple[str, str, str, str]]:
             f"{min(ratios):.2f}× (worst of {len(ratios)})",
             f"target ≥ 1.8×; {statistics.median(singles):.2f} s vs {statistics.median(batches):.2f} s per run",
         ),
-        (
-            f"the machine's ceiling: {jobs} processes of plain CPU work vs the same work in a row (same run)",
-            f"{statistics.median(ceilings):.2f}×",
-            f"{min(ceilings):.2f}× (worst of {len(ceilings)})",
-            f"--runs reaches {statistics.median(ratios) / statistics.median(ceilings):.0%} of it",
-        ),
     ]
-
-
-def _spin(n: int) -> float:
-    x = 0.0
-    for i in range(n):
-        x += i * 0.5
-    return x
-
-
-def _ceiling(jobs: int, n: int = 4_000_000) -> float:
-    """What this machine gives ``jobs`` CPU-bound processes right now: the same work in a row over
-    the same work on ``jobs`` forked workers (1 vCPU of a busy host gives less than a core)."""
-    import multiprocessing as mp
-
-    t0 = time.perf_counter()
-    for _ in range(2 * jobs):
-        _spin(n)
-    serial = time.perf_counter() - t0
-    with mp.get_context("fork").Pool(jobs) as pool:
-        pool.map(_spin, [1000] * jobs)  # the workers are up before the clock starts
-        t0 = time.perf_counter()
-        pool.map(_spin, [n] * (2 * jobs), chunksize=1)
-        parallel = time.perf_counter() - t0
-    return serial / parallel
 
 
 def _site() -> str:
