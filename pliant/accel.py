@@ -35,6 +35,7 @@ import json
 import os
 import sys
 import sysconfig
+import threading
 import warnings
 from pathlib import Path
 from types import ModuleType
@@ -161,10 +162,17 @@ class _CompiledCoreFinder(importlib.abc.MetaPathFinder):
         self._paths = {n: e["so"] for n, e in manifest["modules"].items()}
         self._paths[manifest["group"]["name"]] = manifest["group"]["so"]
         self._ok: bool | None = None
+        self._deciding = False
 
     def _verified(self) -> bool:
         if self._ok is None:
-            self._ok = False  # while verifying, the sources are found the normal way
+            with _VERIFY_LOCK:  # one thread decides; an import racing it waits for the answer
+                self._decide()
+        return bool(self._ok)
+
+    def _decide(self) -> None:
+        if self._ok is None and not self._deciding:
+            self._deciding = True  # while verifying (this thread), the sources are found the normal way
             try:
                 reason = verify(self.manifest, {n: _source_of(n) for n in MODULES})
             except (ImportError, OSError, KeyError, TypeError) as exc:
@@ -186,13 +194,11 @@ class _CompiledCoreFinder(importlib.abc.MetaPathFinder):
                 except Exception as exc:  # noqa: BLE001 - any failure to load means: interpreted
                     sys.modules.pop(group["name"], None)
                     reason = f"the compiled core does not load here: {exc}"
-            if reason:
-                _STATUS.update(mode="interpreted", reason=reason)
-                warnings.warn(f"pliant: compiled core not used: {reason}", RuntimeWarning, stacklevel=2)
-            else:
-                _STATUS.update(mode="compiled", reason="")
+            _STATUS.update(mode="interpreted" if reason else "compiled", reason=reason)
             self._ok = not reason
-        return self._ok
+            self._deciding = False
+            if reason:  # last: under -W error this raises, and the decision stands
+                warnings.warn(f"pliant: compiled core not used: {reason}", RuntimeWarning, stacklevel=2)
 
     def find_spec(self, fullname: str, path: Any = None, target: Any = None) -> Any:
         so = self._paths.get(fullname)
@@ -235,6 +241,7 @@ class _DocumentedExtensionLoader(importlib.machinery.ExtensionFileLoader):
 
 
 _RESTORED: set[str] = set()
+_VERIFY_LOCK = threading.RLock()
 _NESTING = [0]
 
 
