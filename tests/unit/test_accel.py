@@ -85,25 +85,33 @@ def test_accel_a_current_build_is_what_this_process_imports():
     assert accel.describe() == f"core: compiled (mypyc, {len(accel.MODULES)} modules)"
 
 
-def _fake(tmp_path: pathlib.Path) -> tuple[dict, dict]:
-    sources, mods = {}, {}
-    for i, name in enumerate(accel.MODULES):
-        src = tmp_path / f"m{i}.py"
-        src.write_text(f"x = {i}\n")
-        so = tmp_path / f"m{i}.so"
+def _manifest(
+    tmp_path: pathlib.Path, sources: dict, group: bytes = b"\0", group_name: str = "g__mypyc"
+) -> dict:
+    """A manifest of a build of ``sources`` (module name -> file), with placeholder extensions."""
+    mods = {}
+    for name, src in sources.items():
+        so = tmp_path / f"{name}.so"
         so.write_bytes(b"\0")
-        sources[name] = src
         mods[name] = {"source": str(src), "sha256": accel._sha256(src), "so": str(so)}
-    group = tmp_path / "group.so"
-    group.write_bytes(b"\0")
-    manifest = {
+    lib = tmp_path / f"{group_name}.so"
+    lib.write_bytes(group)
+    return {
         "version": accel.MANIFEST_VERSION,
         "abi": accel._abi(),
         "built": True,
-        "group": {"name": "g__mypyc", "so": str(group)},
+        "group": {"name": group_name, "so": str(lib)},
         "modules": mods,
     }
-    return manifest, sources
+
+
+def _fake(tmp_path: pathlib.Path) -> tuple[dict, dict]:
+    sources = {}
+    for i, name in enumerate(accel.MODULES):
+        src = tmp_path / f"m{i}.py"
+        src.write_text(f"x = {i}\n")
+        sources[name] = src
+    return _manifest(tmp_path, sources), sources
 
 
 def test_accel_verify_accepts_only_a_build_of_exactly_these_sources(tmp_path):
@@ -172,21 +180,8 @@ def test_accel_the_makefile_rebuilds_on_a_change_to_any_compiled_source():
 def test_accel_a_core_that_does_not_load_leaves_the_sources_in_charge(tmp_path, monkeypatch):
     # A build of exactly these sources whose shared library is not a loadable extension (another
     # libc, a truncated copy): verified, then refused before any compiled module is imported.
-    mods = {}
-    for name in accel.MODULES:
-        so = tmp_path / f"{name}.so"
-        so.write_bytes(b"\0")
-        src = accel._source_of(name)
-        mods[name] = {"source": str(src), "sha256": accel._sha256(src), "so": str(so)}
-    group = tmp_path / "broken__mypyc.so"
-    group.write_bytes(b"not an ELF file")
-    manifest = {
-        "version": accel.MANIFEST_VERSION,
-        "abi": accel._abi(),
-        "built": True,
-        "group": {"name": "broken__mypyc", "so": str(group)},
-        "modules": mods,
-    }
+    sources = {name: accel._source_of(name) for name in accel.MODULES}
+    manifest = _manifest(tmp_path, sources, group=b"not an ELF file", group_name="broken__mypyc")
     monkeypatch.setattr(accel, "_STATUS", {"mode": "compiled", "reason": "pending", "modules": []})
     finder = accel._CompiledCoreFinder(manifest)
     with pytest.warns(RuntimeWarning, match="does not load here"):
