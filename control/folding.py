@@ -69,6 +69,17 @@ class FoldingStatus(NamedTuple):
         return min(self.knee_margin, self.ankle_margin) <= 0.0
 
 
+def margin_level(margin: float, p: FoldingParams) -> str:
+    """The level of one fold margin alone: ``critical`` below ``critical_margin``, ``caution``
+    below ``caution_margin``, else ``ok`` (the one definition: the monitor, the snapshot's knee and
+    ankle levels and the level every screen shows use it)."""
+    if margin < p.critical_margin:
+        return CRITICAL
+    if margin < p.caution_margin:
+        return CAUTION
+    return OK
+
+
 def fold_forces(h: float, p: FoldingParams) -> tuple[float, float]:
     """(F_knee, F_ankle) in N at normalised height ``h`` (below 0 taken as 0). Beyond full extension
     (h > 1, past the characterised range) the knee law is extrapolated, not clamped: the legs only
@@ -108,10 +119,11 @@ def assess_tuple(
     f_fold = fk if mode == "knee" else fa
     to_fold = max(f_fold - load, 0.0) / k
     ws = margins if margins is not None else margins_tuple(geometry, p_DE[0], p_DE[1], p_DE[2], theta)
-    if m < p.critical_margin:
+    ml = margin_level(m, p)
+    if ml == CRITICAL:
         level = CRITICAL
     elif (
-        m < p.caution_margin
+        ml == CAUTION
         or ws.joint_limit_rad < p.joint_limit_caution
         or ws.boundary_m < p.workspace_caution_m
         or ws.ik_singularity < p.singularity_caution

@@ -28,19 +28,23 @@ from pliant.control.errors import InvalidInputError, OutOfRangeError
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
 from pliant.hardware.backend import BackendError, DeviceTimeout, LinkLost
+from pliant.server import authority
 from pliant.server import messages as m
 from pliant.server.controller import Controller, Phase
+from pliant.server.sessions import Sessions
 from pliant.server.settings import Settings
 
 V3 = tuple[float, float, float]
 
 
 class CommandError(Exception):
-    """A command that cannot be carried out: ``status`` is the HTTP status to report."""
+    """A command that cannot be carried out: ``status`` is the HTTP status to report, ``refusal``
+    why as data (a 409's kind: the phase or the vehicle by default)."""
 
-    def __init__(self, message: str, status: int = 422) -> None:
+    def __init__(self, message: str, status: int = 422, refusal: m.Refusal | None = None) -> None:
         super().__init__(message)
         self.status = status
+        self.refusal = refusal or m.Refusal(kind="invalid" if status == 422 else "state")
 
 
 @dataclass
@@ -66,7 +70,7 @@ def outcome_of(cmd: m.Command, res: Result) -> m.Outcome:
 
 
 def refused(cmd: m.Command, exc: CommandError) -> m.Outcome:
-    return m.Outcome(id=cmd.id, ok=False, status=exc.status, message=str(exc))
+    return m.Outcome(id=cmd.id, ok=False, status=exc.status, message=str(exc), refusal=exc.refusal)
 
 
 def _vec3(v: Any, name: str) -> V3:
@@ -86,24 +90,33 @@ def _num(x: Any, name: str) -> float:
 
 
 class CommandProcessor:
-    """Applies commands to the controller. Call only from the loop thread."""
-
-    #: what a mission running does not stop other sources from doing (they end it: see web/missions.py)
-    MISSION_FREE = (m.Land, m.DisarmMotors, m.TeleopBeat, m.ResetLoopStats)
+    """Applies commands to the controller, each admitted first by the one authority
+    (:mod:`pliant.server.authority`: the principal, the lock, the protections, the resume gate).
+    Call only from the loop thread."""
 
     def __init__(
         self,
         controller: Controller,
         params: Params,
         settings: Settings,
-        mission: Callable[[], m.MissionView | None] = lambda: None,
+        sessions: Sessions | None = None,
+        protection: Callable[[], str] = lambda: "",
+        acknowledge: Callable[[int, int], int] = lambda seq, by: 0,
     ) -> None:
         self.c = controller
         self.params = params
         self.settings = settings
-        self.mission = mission
+        self.sessions = sessions if sessions is not None else Sessions(settings.deadman_s)
+        #: the protection in force now ("" when none): the supervisor's, with the kill latch
+        self.protection = protection
+        self._acknowledge = acknowledge
         self.home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
         self.arming = False
+
+    def protection_now(self) -> str:
+        """The protection in force: the supervisor's view, and the kill latch read now whatever
+        the supervisor has seen (a kill from the channel reader is in force at once)."""
+        return self.protection() or ("killed" if self.c.kill_switch.latched else "")
 
     # --- dispatch ---------------------------------------------------------------------------
 
@@ -113,18 +126,17 @@ class CommandProcessor:
             handler = self._handlers[type(cmd)]
         except KeyError:
             raise CommandError(f"unknown command {type(cmd).__name__}") from None
-        mv = self.mission()
-        if mv is not None and cmd.origin != "mission" and not isinstance(cmd, self.MISSION_FREE):
-            if not (isinstance(cmd, m.ArmTorque) and not cmd.enabled):  # torque off is always allowed
-                raise CommandError(
-                    f"mission {mv.id} ({mv.name}) is running, step {mv.step_index + 1} {mv.step_type}: it owns the "
-                    f"vehicle; abort it first (POST /api/missions/{mv.id}/abort), or land, disarm or kill",
-                    409,
-                )
         try:
-            return handler(self, cmd)
+            authority.check(cmd, self.sessions, self.protection_now())
+        except authority.Refused as exc:
+            raise CommandError(str(exc), exc.status, exc.refusal) from None
+        try:
+            res = handler(self, cmd)
         except InvalidInputError as exc:
             raise CommandError(str(exc)) from None
+        if not isinstance(cmd, (m.TeleopBeat, m.AckAlert, m.ResetLoopStats)):
+            self.sessions.note_applied(cmd.session)
+        return res
 
     # --- arm --------------------------------------------------------------------------------
 
@@ -293,6 +305,7 @@ class CommandProcessor:
         c.flight.disarm()
         if c.phase != Phase.KILLED:
             c.phase = Phase.IDLE
+        self.sessions.clear_trip()
         return Result(message="disarmed")
 
     def takeoff(self, t: m.Takeoff) -> Result:
@@ -315,8 +328,38 @@ class CommandProcessor:
     def land(self, t: m.Land) -> Result:
         if self.c.phase not in (Phase.FLYING, Phase.TAKEOFF):
             raise CommandError(f"cannot land while {self.c.phase.value}", 409)
-        self.c.land()
-        return Result(message="landing")
+        self.c.land(by=self.sessions.who(t.session))
+        self.sessions.clear_trip()  # the landing supersedes a teleop hold: none survives it
+        return Result(message="landing", applied={"by": self.sessions.who(t.session)})
+
+    # --- principals -------------------------------------------------------------------------
+
+    def resume(self, t: m.Resume) -> Result:
+        prot = self.protection_now()
+        s = self.sessions
+        if prot and prot != "teleop_hold":
+            raise CommandError(
+                f"{prot} is in force: resume once it has ended",
+                409,
+                m.Refusal(kind="protection", name=prot),
+            )
+        if prot == "teleop_hold" and s.holder and not s.holds(t.session):
+            raise CommandError(
+                f"the teleop hold is {s.who(s.holder)}'s: take control to end it",
+                409,
+                m.Refusal(kind="control", by=s.holder, by_label=s.label(s.holder)),
+            )
+        s.resume(t.session)
+        return Result(message="resumed", applied={"session": t.session})
+
+    def release_control(self, t: m.ReleaseControl) -> Result:
+        if not self.sessions.release(t.session):
+            raise CommandError(f"{self.sessions.who(t.session)} does not hold control", 409)
+        return Result(message="control released: nobody holds it", applied={"holder": 0})
+
+    def ack_alert(self, t: m.AckAlert) -> Result:
+        n = self._acknowledge(t.seq, t.session)
+        return Result(message=f"{n} alert(s) acknowledged", applied={"acknowledged": n})
 
     def reset_kill(self, t: m.ResetKill) -> Result:
         c = self.c
@@ -326,6 +369,7 @@ class CommandProcessor:
         if not vs.landed or vs.armed:
             raise CommandError("reset the kill only on the ground with the motors disarmed", 409)
         c.reset_kill()
+        self.sessions.clear_trip()
         return Result(message="kill reset: arming is allowed again")
 
     _handlers: dict[type, Callable[[Any, Any], Result | Deferred]] = {
@@ -344,4 +388,7 @@ class CommandProcessor:
         m.ArmTorque: arm_torque,
         m.Compensation: compensation,
         m.ResetKill: reset_kill,
+        m.Resume: resume,
+        m.ReleaseControl: release_control,
+        m.AckAlert: ack_alert,
     }

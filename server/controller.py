@@ -87,8 +87,8 @@ class KillSwitch:
 
     def kill(self, reason: str = "") -> None:
         with self._lock:
+            self.reason = reason or self.reason or "kill"  # before the latch: a reader sees both
             self._latched = True
-            self.reason = reason or self.reason or "kill"
             self._flight.kill()
 
     def guarded(self, send: Callable[..., Any], *args: Any) -> bool:
@@ -130,6 +130,7 @@ class Controller:
 
         self._home: V3 = tuple(home_position(params.delta).tolist())
         self.landings = 0  # completed landings (each resets the references, see tick)
+        self.landing_by = ""  # who commanded the landing under way (a principal, or a failsafe)
 
     @property
     def phase(self) -> Phase:
@@ -166,8 +167,10 @@ class Controller:
         self._ref = vs.p_WB
         self._phase = Phase.TAKEOFF
 
-    def land(self) -> None:
+    def land(self, by: str = "") -> None:
+        """Descend to the ground (``by``: who asked, for the record and the refusals it causes)."""
         self._phase = Phase.LANDING
+        self.landing_by = by
 
     # --- the tick ----------------------------------------------------------------------------
 

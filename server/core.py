@@ -35,6 +35,7 @@ from typing import Any
 from pliant.control.delta import home_position
 from pliant.control.params import Params
 from pliant.server import messages as m
+from pliant.server.alerts import AlertLog
 from pliant.server.backends import Backends, build_backends
 from pliant.server.channel import Channel
 from pliant.server.commands import CommandProcessor
@@ -92,9 +93,21 @@ class FlightCore:
             lk.route_notice = self._route_notice
             lk.route_answer = self.answer
         self.sessions.on_closed.append(self._session_closed)
+        # The alerts: kept here, mirrored by the web front (the gateway shows none)
+        self.alerts = AlertLog()
+        self.alerts.on_alert.append(lambda a: self.link.push(m.AlertMsg(alert=a)))
+        self.journal.on_line.append(self.alerts.journal_line)
+        self.link.alert_history = self.alerts.history
         self.teleop_port = 0
         self.front_port = 0
-        self.processor = CommandProcessor(self.controller, params, s, mission=lambda: self.link.mission)
+        self.processor = CommandProcessor(
+            self.controller,
+            params,
+            s,
+            self.sessions,
+            protection=lambda: self.supervisor.protection(),
+            acknowledge=lambda seq, by: self.alerts.acknowledge(seq, self.sessions.who(by)),
+        )
         from pliant.server.supervisor import Supervisor
 
         self.supervisor = Supervisor(
@@ -131,7 +144,11 @@ class FlightCore:
             devices=be.devices,
             record_rate_hz=s.record_rate_hz,
             record_ground_rate_hz=s.record_ground_rate_hz,
+            alerts=self.alerts,
         )
+        for lk in self._links.values():
+            lk.protection = self.supervisor.protection
+            lk.protection_reason = self.supervisor.protection_reason
         self.started_wall = time.time()
         self.priority = "normal priority"
 

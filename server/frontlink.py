@@ -92,7 +92,7 @@ class FrontLink:
         self._chan: Channel | None = None
         self._gen = 0
         self._cond = threading.Condition()
-        self._pending: deque[m.Outcome | m.PageNotice | m.SessionClosed] = deque(maxlen=max_pending)
+        self._pending: deque[m.Outcome | m.PageNotice | m.SessionClosed | m.AlertMsg] = deque(maxlen=max_pending)
         self._snap: m.Snapshot | None = None
         self._stop = False
         self.last_beat: float | None = None
@@ -106,6 +106,11 @@ class FrontLink:
         self.dropped_snapshots = 0
         self.malformed = 0
         self.mission: m.MissionView | None = None
+        #: the protection in force ("" when none) and its reason (the core wires its supervisor in)
+        self.protection: Callable[[], str] = lambda: ""
+        #: the alerts a web process that says hello gets first (the core wires its alert list in)
+        self.alert_history: Callable[[], list[m.AlertView]] = list
+        self.protection_reason: Callable[[], str] = lambda: ""
         self._sender = threading.Thread(target=self._send_loop, name="pliant-core-sender", daemon=True)
         self._sender.start()
 
@@ -175,11 +180,11 @@ class FrontLink:
         )
         self._queue(o)
 
-    def push(self, msg: m.PageNotice | m.SessionClosed) -> None:
+    def push(self, msg: m.PageNotice | m.SessionClosed | m.AlertMsg) -> None:
         """Queue a message for this peer (never blocks)."""
         self._queue(msg)
 
-    def _queue(self, msg: m.Outcome | m.PageNotice | m.SessionClosed) -> None:
+    def _queue(self, msg: m.Outcome | m.PageNotice | m.SessionClosed | m.AlertMsg) -> None:
         with self._cond:
             if self._chan is None:
                 return
@@ -257,6 +262,8 @@ class FrontLink:
             if chan is not None:
                 welcome = msgspec.structs.replace(self._welcome(), id_base=self.id_base)
                 chan.send(m.encode(welcome), timeout_s=1.0)
+                for a in self.alert_history():  # the core's alert list, for the new process's mirror
+                    self.push(m.AlertMsg(alert=a))
             self.hello.set()
             return
         if isinstance(msg, m.MissionUpdate):
@@ -267,7 +274,7 @@ class FrontLink:
             return
         if isinstance(msg, m.Notice):
             self.last_beat = now
-            self.journal.warn(msg.text[:500])
+            self.journal.say(msg.severity, msg.text[:500])
             return
         if isinstance(msg, m.PageNotice):
             self.last_beat = now
@@ -281,22 +288,54 @@ class FrontLink:
         assert isinstance(msg, m.Command)
         self.last_beat = now  # any message proves the front alive
         if isinstance(msg, m.Kill):
-            self.controller.kill(msg.reason)
-            self.journal.warn(f"KILL: motors stopped ({msg.reason})")
+            who = self.sessions.who(msg.session) if msg.session else "an unnamed principal"
+            self.controller.kill(f"{msg.reason}; by {who}")
+            self.journal.warn(f"KILL: motors stopped ({msg.reason}; by {who})")
             self.answer(msg, m.Outcome(id=msg.id, ok=True, message="killed: motors stopped"))
             return
         if isinstance(msg, m.SESSION_OPS):
             self.answer(msg, self._session_op(msg))
             return
-        if msg.session and not self.sessions.holds(msg.session):
-            if not self.sessions.exists(msg.session):
-                why = f"session {msg.session} is not open"
-            else:
-                why = f"{self.sessions.describe()}: take control first"
-            self.answer(msg, m.Outcome(id=msg.id, ok=False, status=409, message=why))
+        if msg.stream and msg.received and now - msg.received > self.sessions.deadman_s:
+            # a frame that waited (a stopped or starved web process, a full socket): it proves no
+            # operator alive now, ends no hold and is never applied
+            self.answer(
+                msg,
+                m.Outcome(
+                    id=msg.id,
+                    ok=False,
+                    status=409,
+                    message=f"stale: received {now - msg.received:.2f} s ago, older than the deadman time "
+                    f"({self.sessions.deadman_s:.2f} s); not applied",
+                    refusal=m.Refusal(kind="stale"),
+                ),
+            )
             return
+        if isinstance(msg, m.Target) and not isinstance(msg, m.TeleopBeat):
+            # The lock before the latest-wins slot: a target the core will refuse must not take the
+            # holder's target's place (the loop checks again, with the protections, when it applies).
+            why = self.sessions.may_command(msg.session)
+            if why is not None:
+                h = self.sessions.holder
+                self.answer(
+                    msg,
+                    m.Outcome(
+                        id=msg.id,
+                        ok=False,
+                        status=409,
+                        message=why,
+                        refusal=m.Refusal(
+                            kind="control" if self.sessions.exists(msg.session) else "principal",
+                            by=h,
+                            by_label=self.sessions.label(h) if h else "",
+                        ),
+                    ),
+                )
+                return
         if isinstance(msg, m.Target):
-            if msg.session and _finite(msg):
+            # Only a frame the core may apply proves the holder alive: not one of a stream waiting to
+            # resume, nor one sent while a protection holds the robot (its deadman rests meanwhile).
+            if msg.stream and _finite(msg) and not self.sessions.gated(msg.session) and not self.protection():
                 self.sessions.feed(msg.session, msg.received or now)
             old = self.inbox.put_target(msg)
             if old is not None:
@@ -310,7 +349,11 @@ class FrontLink:
     def _session_op(self, msg: m.Command) -> m.Outcome:
         s = self.sessions
         if isinstance(msg, m.OpenSession):
-            sid = s.open(msg.label, msg.role, peer=self.peer)
+            if msg.role == "mission":
+                why = self.open_mission_refusal(msg.session)
+                if why is not None:
+                    return m.Outcome(id=msg.id, ok=False, status=409, message=why[0], refusal=why[1])
+            sid = s.open(msg.label, msg.role, peer=self.peer, on_behalf=msg.session)
             applied: dict[str, object] = {"session": sid, "holder": s.holder}
             if msg.key:
                 applied["key"] = s.issue_key(sid)
@@ -318,10 +361,27 @@ class FrontLink:
         if isinstance(msg, m.ResolveKey):
             return m.Outcome(id=msg.id, ok=True, applied={"session": s.resolve(msg.key)})
         if isinstance(msg, m.CloseSession):
-            s.close(msg.session)
+            s.close(msg.session, release=msg.release)
             return m.Outcome(id=msg.id, ok=True, applied={"holder": s.holder})
         try:
             s.take(msg.session)
         except (KeyError, PermissionError) as exc:
-            return m.Outcome(id=msg.id, ok=False, status=409, message=str(exc).strip("'"))
+            return m.Outcome(
+                id=msg.id, ok=False, status=409, message=str(exc).strip("'"), refusal=m.Refusal(kind="principal")
+            )
         return m.Outcome(id=msg.id, ok=True, message=s.describe(), applied={"holder": s.holder})
+
+    def open_mission_refusal(self, starter: int) -> tuple[str, m.Refusal] | None:
+        """Why principal ``starter`` may not start a mission now (None: it may). A mission never
+        starts into a protection: it is refused with the protection's name."""
+        why = self.sessions.may_command(starter)
+        if why is not None:
+            h = self.sessions.holder
+            return why, m.Refusal(kind="control", by=h, by_label=self.sessions.label(h) if h else "")
+        prot = self.protection()
+        if prot:
+            return (
+                f"{prot} is in force: a mission never starts into it ({self.protection_reason()})",
+                m.Refusal(kind="protection", name=prot),
+            )
+        return None

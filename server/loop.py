@@ -27,7 +27,9 @@ import msgspec
 
 from pliant.control.params import Params
 from pliant.hardware.sim import Simulator
+from pliant.server import authority
 from pliant.server import messages as m
+from pliant.server.alerts import AlertLog
 from pliant.server.commands import CommandError, CommandProcessor, Deferred, outcome_of, refused
 from pliant.server.controller import Controller, Phase, TickResult
 from pliant.server.inbox import Inbox, expired
@@ -70,6 +72,7 @@ class ControlLoop:
         devices: Callable[[], m.DevicesView] | None = None,
         record_rate_hz: float = 50.0,
         record_ground_rate_hz: float = 5.0,
+        alerts: AlertLog | None = None,
     ) -> None:
         self.params = params
         self.controller = controller
@@ -84,6 +87,8 @@ class ControlLoop:
         # The simulator's truth (and energy) describes the flight only when the simulator flies it.
         self.sim_truth = (sim is not None) if sim_truth is None else sim_truth
         self.devices = devices
+        #: the core's alert list, fed every snapshot (a critical level of one tick is latched)
+        self.alerts = alerts if alerts is not None else AlertLog()
         self.worker = DeviceWorker()
         self.record_rate_hz = record_rate_hz
         self.record_ground_rate_hz = record_ground_rate_hz
@@ -169,28 +174,51 @@ class ControlLoop:
 
     def _tick(self, start: float, sim_t0: float) -> None:
         now = time.monotonic()
-        answers = self._apply(now)
-        if self.sim is not None:
-            self.sim.advance_to(sim_t0 + (start - self.ticker.t_start))
+        # Protections first: the supervisor evaluates what the last tick saw (a critical level of
+        # one tick included), then the commands are admitted against the protection now in force.
         self.supervisor.step(now, self._last)
-        landings = self.controller.landings
-        r = self.controller.tick(self.ticker.period_s)
-        t_sent = time.monotonic()  # the actuator commands have gone to the devices
-        self._last = r
-        if self.controller.landings != landings:
-            self.journal.warn("landed: references reset (pitch 0, arm centred, compensation on)")
-        self._publish(r)
-        for cmd, o in answers:
-            self.out.answer(cmd, msgspec.structs.replace(o, t_applied=t_sent) if o.ok else o)
+        answers = self._apply(now)
+        t_sent = 0.0
+        try:
+            if self.sim is not None:
+                self.sim.advance_to(sim_t0 + (start - self.ticker.t_start))
+            landings = self.controller.landings
+            r = self.controller.tick(self.ticker.period_s)
+            t_sent = time.monotonic()  # the actuator commands have gone to the devices
+            self._last = r
+            if self.controller.landings != landings:
+                self.journal.info("landed: references reset (pitch 0, arm centred, compensation on)")
+            self._publish(r)
+        finally:
+            # Applied commands keep their outcomes even when the rest of the tick raised: they
+            # were applied (to the targets), only the tick that was to send them failed.
+            for cmd, o in answers:
+                if o.ok:
+                    o = (
+                        msgspec.structs.replace(o, t_applied=t_sent)
+                        if t_sent
+                        else msgspec.structs.replace(
+                            o, warnings=(*o.warnings, "applied, but the control tick that was to send it failed")
+                        )
+                    )
+                self.out.answer(cmd, o)
 
     def _apply(self, now: float) -> list[tuple[m.Command, m.Outcome]]:
         targets, cmds = self.inbox.take()
         answers: list[tuple[m.Command, m.Outcome]] = []
-        for cmd in (*targets, *cmds):
+        # A resume first: it is the fresh action the stream's target that came with it waits for.
+        first = [c for c in cmds if isinstance(c, m.Resume)]
+        rest = [c for c in cmds if not isinstance(c, m.Resume)] if first else cmds
+        for cmd in (*first, *targets, *rest):
             if now > cmd.deadline:
                 answers.append((cmd, expired(cmd, now)))
                 continue
             if isinstance(cmd, m.ResetLoopStats):
+                try:
+                    authority.check(cmd, self.sessions, self.supervisor.protection())
+                except authority.Refused as exc:
+                    answers.append((cmd, refused(cmd, CommandError(str(exc), exc.status, exc.refusal))))
+                    continue
                 self.ticker.reset()
                 answers.append((cmd, m.Outcome(id=cmd.id, ok=True, message="loop statistics reset")))
                 continue
@@ -243,6 +271,7 @@ class ControlLoop:
             surface = self.sim.config.surface
             energy = self.sim.energy_Wh
         rec = self.journal.recorder
+        ks = self.controller.kill_switch
         parts = Parts(
             seq=self._seq,
             mono_time=now,
@@ -258,10 +287,16 @@ class ControlLoop:
             sim_truth=sim_truth,
             sim_surface=surface,
             energy_used_Wh=energy,
-            killed=self.controller.phase == Phase.KILLED,
+            killed=ks.latched,
+            kill_reason=ks.reason,
             mission=self.out.mission(),
+            alerts=self.alerts.view(),
         )
         snap = build_snapshot(r, self.controller.targets, self.params, parts)
+        self.alerts.update(snap, now)
+        view = self.alerts.view()
+        if view != snap.alerts:
+            snap = msgspec.structs.replace(snap, alerts=view)
         self._snapshot = snap
         with self._cond:
             self._cond.notify_all()

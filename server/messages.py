@@ -60,9 +60,11 @@ class Beat(Message, frozen=True, kw_only=True):
 
 
 class Notice(Message, frozen=True, kw_only=True):
-    """A line from the front for the operators' warnings and the flight record (missions)."""
+    """A line from the front for the journal, the alerts and the flight record (missions), with the
+    alert's ``severity`` (info for a routine step, warning for an abort)."""
 
     text: str
+    severity: Literal["info", "warning", "critical"] = "warning"
 
 
 class PageNotice(Message, frozen=True, kw_only=True):
@@ -81,13 +83,17 @@ class MissionUpdate(Message, frozen=True, kw_only=True):
 
 
 class Command(Message, frozen=True, kw_only=True):
-    """Base of every command. ``session`` 0: not an operator session (HTTP scripts, missions);
-    otherwise the interactive session that sent it (see :class:`OpenSession`). ``received``: when
-    the front received it from the operator (the deadman's clock). ``origin``: for the record."""
+    """Base of every command. ``session``: its principal, an open session of the core (a console
+    page, a teleop socket, the web process's script principal for HTTP, a mission; 0 is refused, but
+    for a :class:`Kill`). ``stream``: a frame of a teleop stream (it feeds the holder's deadman and
+    waits for a resume after a protection). ``received``: CLOCK_MONOTONIC when it entered the web
+    process (the deadman's clock; a stream frame older than the deadman time is never applied).
+    ``origin``: the path it came by (http, console, ui, teleop, mission), for the record."""
 
     id: int
     deadline: float
     session: int = 0
+    stream: bool = False
     received: float = 0.0
     origin: str = ""
 
@@ -203,13 +209,31 @@ class ResetKill(Command, frozen=True, kw_only=True):
 
 
 class OpenSession(Command, frozen=True, kw_only=True):
-    """An interactive operator connection (a browser, a teleop socket). The first one takes control.
-    ``key``: also issue a session key (``applied["key"]``), by which other connections, in any web
-    process, join this session (:class:`ResolveKey`); it ends with the session."""
+    """A new principal (pliant.server.sessions): ``role`` console, teleop, script, mission or viewer.
+    An interactive one (console, teleop) takes control when nobody holds it. A mission is opened on
+    behalf of ``session`` (the principal that starts it, which must hold control or find it free,
+    with no protection in force) and takes control from it until it ends. ``key``: also issue a
+    session key (``applied["key"]``), by which other connections, in any web process, join this
+    session (:class:`ResolveKey`); it ends with the session."""
 
     label: str
-    role: Literal["operator", "viewer"] = "operator"
+    role: Literal["console", "teleop", "script", "mission", "viewer"] = "teleop"
     key: bool = False
+
+
+class Resume(Command, frozen=True, kw_only=True):
+    """An explicit operator action: the session's stream may act again after a protection, and its
+    teleop hold ends (pliant.server.sessions)."""
+
+
+class ReleaseControl(Command, frozen=True, kw_only=True):
+    """The session gives control up (nobody holds it then)."""
+
+
+class AckAlert(Command, frozen=True, kw_only=True):
+    """Acknowledge latched critical alert ``seq`` (0: every one)."""
+
+    seq: int = 0
 
 
 class ResolveKey(Command, frozen=True, kw_only=True):
@@ -219,7 +243,10 @@ class ResolveKey(Command, frozen=True, kw_only=True):
 
 
 class CloseSession(Command, frozen=True, kw_only=True):
-    pass
+    """The session's connection ended; ``release``: cleanly (the client closed it), which releases
+    control, where a lost connection of a teleoperating holder trips its deadman."""
+
+    release: bool = False
 
 
 class TakeControl(Command, frozen=True, kw_only=True):
@@ -257,12 +284,27 @@ FrontMessage = (
     | OpenSession
     | CloseSession
     | TakeControl
+    | ReleaseControl
+    | Resume
+    | AckAlert
     | ResolveKey
     | PageNotice
     | Kill
 )
 
-DISCRETE = (ArmMotors, DisarmMotors, Takeoff, Land, ArmTorque, Compensation, ResetKill, ResetLoopStats)
+DISCRETE = (
+    ArmMotors,
+    DisarmMotors,
+    Takeoff,
+    Land,
+    ArmTorque,
+    Compensation,
+    ResetKill,
+    ResetLoopStats,
+    Resume,
+    ReleaseControl,
+    AckAlert,
+)
 SESSION_OPS = (OpenSession, CloseSession, TakeControl, ResolveKey)
 
 
@@ -288,6 +330,19 @@ class Welcome(Message, frozen=True, kw_only=True):
     front_port: int = 0
 
 
+class Refusal(msgspec.Struct, frozen=True, kw_only=True):
+    """Why a command was refused, as data: ``kind`` principal (no such session, or a viewer),
+    control (another principal holds control: ``by``, ``by_label``), protection (``name``: the
+    safety state, ``landing`` or ``killed`` in force), resume (the stream must resume after
+    protection ``name``), stale (a stream frame older than the deadman time), state (the phase or
+    the vehicle does not allow it), invalid (the values)."""
+
+    kind: Literal["principal", "control", "protection", "resume", "stale", "state", "invalid"]
+    name: str = ""
+    by: int = 0
+    by_label: str = ""
+
+
 class Outcome(Message, frozen=True, kw_only=True):
     """What became of command ``id``. ``status``: 200 applied, 409 refused in this state, 422 invalid,
     503 a device did not answer or the deadline passed (then it was *not* applied). ``superseded``: a
@@ -302,6 +357,7 @@ class Outcome(Message, frozen=True, kw_only=True):
     applied: dict[str, Any] = {}
     superseded: bool = False
     t_applied: float = 0.0
+    refusal: Refusal | None = None
 
 
 # --- the snapshot -----------------------------------------------------------------------------
@@ -312,9 +368,18 @@ class View(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class FoldingView(View, frozen=True, kw_only=True):
+    """The critical-folding monitor's output at this tick (pliant.control.folding): ``level`` ok,
+    caution or critical (joint-limit and workspace cautions included); ``knee_margin``,
+    ``ankle_margin`` fractions (1 unloaded, 0 at the fold) and their levels ``knee_level``,
+    ``ankle_level``; ``mode`` the nearer fold; ``load_N`` the fold-relevant load; the fold forces
+    at this configuration; ``compression_to_fold_mm``; ``reason`` a sentence for the operator. The
+    level every screen shows (debounced workspace cautions) is ``Snapshot.alerts.folding``."""
+
     level: str
     knee_margin: float
     ankle_margin: float
+    knee_level: str = "ok"
+    ankle_level: str = "ok"
     mode: str
     load_N: float
     knee_force_N: float
@@ -370,17 +435,28 @@ class TeleopView(View, frozen=True, kw_only=True):
 
 
 class SafetyView(View, frozen=True, kw_only=True):
+    """The safety state (pliant.server.safety: nominal, teleop_hold, fold_retract, operator_hold,
+    arm_retract, arm_torque_off, link_hold, shutdown_landing, operator_landing, link_landing,
+    killed), the reason it was entered, and its ``severity`` (info, warning, critical) as the core
+    rates it: what every screen shows."""
+
     state: str
     reason: str
+    severity: str = "info"
 
 
 class ControlView(View, frozen=True, kw_only=True):
-    """The operator lock: ``holder`` session id (0: nobody), its label, since (wall time)."""
+    """The operator lock: ``holder`` session id (0: nobody), its label and ``kind`` (console, teleop,
+    script, mission), ``since`` (wall time, s since the epoch), open ``sessions``; ``last_by``: the
+    principal whose command the core applied last (who moved the robot last), its label."""
 
     holder: int
     label: str
     since: float | None
     sessions: int
+    kind: str = ""
+    last_by: int = 0
+    last_by_label: str = ""
 
 
 class ContactView(View, frozen=True, kw_only=True):
@@ -452,6 +528,50 @@ class LinkView(View, frozen=True, kw_only=True):
     restarts: int
 
 
+class AlertView(msgspec.Struct, frozen=True, kw_only=True):
+    """One alert of the core's list (pliant.server.alerts). ``t_wall``: wall-clock time (s since the
+    epoch) of the event, ``t_last`` of its latest repeat (``count``); ``latched``: a critical alert
+    not yet acknowledged; ``acked_by``/``acked_t`` who acknowledged it and when; ``replaces``: the
+    seq of the alert this one updates (0: a new alert)."""
+
+    seq: int
+    t_wall: float
+    t_last: float
+    severity: Literal["info", "warning", "critical"]
+    source: str
+    text: str
+    count: int = 1
+    latched: bool = False
+    acked_by: str = ""
+    acked_t: float | None = None
+    replaces: int = 0
+
+
+class FoldingDisplayView(msgspec.Struct, frozen=True, kw_only=True):
+    """The folding level every screen shows, computed once in the core: ``level`` the worst of the
+    knee, ankle and (debounced) workspace bars; ``knee_level``/``ankle_level`` the margins' levels;
+    ``workspace`` a joint-limit or workspace caution shown; ``last_critical`` (and its wall time) the
+    newest critical level's reason, kept."""
+
+    level: str = "ok"
+    knee_level: str = "ok"
+    ankle_level: str = "ok"
+    workspace: bool = False
+    reason: str = ""
+    last_critical: str = ""
+    last_critical_t: float | None = None
+
+
+class AlertsView(msgspec.Struct, frozen=True, kw_only=True):
+    """The alerts in one snapshot: ``seq`` of the newest, how many criticals are ``latched`` (not
+    yet acknowledged), the shown ``folding`` level, the ``battery`` level (ok, warning, critical)."""
+
+    seq: int = 0
+    latched: int = 0
+    folding: FoldingDisplayView = FoldingDisplayView()
+    battery: str = "ok"
+
+
 class Snapshot(View, frozen=True, kw_only=True):
     """Everything the UI and the API show, at one tick. Immutable: readers never see a half update.
 
@@ -513,6 +633,13 @@ class Snapshot(View, frozen=True, kw_only=True):
     recorder: RecorderView | None
     operator_link: LinkView
     mission: MissionView | None
+    alerts: AlertsView = AlertsView()
+
+
+class AlertMsg(Message, frozen=True, kw_only=True):
+    """A new or changed alert, core -> every web process (which mirrors the core's list)."""
+
+    alert: AlertView
 
 
 class SnapshotMsg(Message, frozen=True, kw_only=True):
@@ -526,7 +653,7 @@ class SessionClosed(Message, frozen=True, kw_only=True):
     session: int
 
 
-CoreMessage = Welcome | Outcome | SnapshotMsg | PageNotice | SessionClosed
+CoreMessage = Welcome | Outcome | SnapshotMsg | PageNotice | SessionClosed | AlertMsg
 
 
 # --- encoding ---------------------------------------------------------------------------------
@@ -542,12 +669,13 @@ def encode(msg: Message) -> bytes:
     return _enc.encode(msg)
 
 
-def decode_front(data: bytes) -> Any:
+def decode_front(data: bytes) -> FrontMessage:
     """A front-to-core message; raises ``msgspec.ValidationError``/``DecodeError`` if malformed."""
     return _front_dec.decode(data)
 
 
-def decode_core(data: bytes) -> Any:
+def decode_core(data: bytes) -> CoreMessage:
+    """A core-to-front message; raises ``msgspec.ValidationError``/``DecodeError`` if malformed."""
     return _core_dec.decode(data)
 
 

@@ -3,29 +3,13 @@
 ``evaluate(state, inputs, config)`` returns the next state, the actions to take on entering it and,
 when the state changes, the reason. The supervisor (:mod:`pliant.server.supervisor`) gathers the
 inputs, applies the actions once on entry, records every transition and shows it to every client.
-Priority (highest first):
+Priority, highest first: killed, link_landing, operator_landing, shutdown_landing, link_hold,
+arm_torque_off, arm_retract, operator_hold, fold_retract, teleop_hold, nominal.
 
-====================  =================================================  ===============================
-state                 entered when                                       actions
-====================  =================================================  ===============================
-killed                a kill was requested (latched until a reset)       motors off
-link_landing          flight link lost for longer than link_hold_s       land (the autopilot's own too)
-operator_landing      operator link (web front) lost for
-                      operator_hold_s + operator_land_s, in flight       land
-shutdown_landing      SIGTERM/SIGINT in flight                           land, then the core exits
-link_hold             flight link lost                                   hold the body where it is
-arm_torque_off        a servo fault and the arm cannot move              torque off
-arm_retract           a servo fault, the arm can still move              arm to its safest configuration
-operator_hold         operator link silent for operator_hold_s, flying   hold the body where it is
-fold_retract          folding critical and auto-retract configured       back off; centre arm, no longer
-teleop_hold           the control holder's deadman tripped               hold the body where it is
-nominal               otherwise
-====================  =================================================  ===============================
-
-``fold_retract`` ends by itself (level below critical for ``fold_clear_s``); ``teleop_hold`` when the
-deadman is no longer tripped (the holder resumed, or another session took control, see
-:mod:`pliant.server.sessions`). Link states end when the link is back; a landing that started goes on
-to the ground. ``killed`` ends only with a reset on the ground (the loop clears the latch).
+:data:`CONTRACT` is the written contract of every state: what enters it, what ends it, what the
+operator or a script does to resume, and which inputs are refused meanwhile (every path alike:
+:mod:`pliant.server.authority` applies it). ``docs/safety.md`` is generated from it (``pliant
+safety table``) and a test checks the two agree and that the code behaves as the table says.
 """
 
 from __future__ import annotations
@@ -106,6 +90,145 @@ _ACTIONS = {
 }
 
 
+#: what inputs are, for the contract: ``arm`` (arm targets: arm position, height, stiffness, an
+#: end-effector target the arm reaches), ``body`` (body position, pitch, yaw, an end-effector target the
+#: body reaches), ``flight`` (arm the motors, take off), ``config`` (compensation, torque on, the kill
+#: reset). Kill, land, disarm, torque off, resume and acknowledgements are never refused by a state.
+CATEGORIES = ("arm", "body", "flight", "config")
+MOVES = frozenset({"arm", "body", "flight"})
+
+
+@dataclass(frozen=True)
+class StateContract:
+    """One row of the safety contract (docs/safety.md)."""
+
+    enters: str
+    ends: str
+    resume: str
+    refuses: frozenset[str]
+    actions: str
+
+
+_RESUME_STREAM = (
+    "streams (the console's keys, a teleop socket) resume on a fresh action once it has ended: keys "
+    'released and pressed again, or `{"resume": true}` / `POST /api/control/resume`; single commands '
+    "(HTTP, clicks, the gizmo) act again at once"
+)
+
+CONTRACT: dict[str, StateContract] = {
+    SafetyState.NOMINAL: StateContract(
+        "none of the below", "-", "-", frozenset(), "none; the control holder (or, when nobody holds "
+        "control, a script) commands"
+    ),
+    SafetyState.TELEOP_HOLD: StateContract(
+        "in flight, the control holder's teleop deadman tripped: no fresh stream frame for `deadman_s`, "
+        "or its connection lost while teleoperating",
+        "the holder resumes, releases control or loses it (another takes control); a landing or "
+        "touching down, a disarm, a kill",
+        'the holder: release the keys and press again (the console), or `{"resume": true}` / '
+        "`POST /api/control/resume`; another operator: take control",
+        MOVES,
+        "hold the body where it is",
+    ),
+    SafetyState.FOLD_RETRACT: StateContract(
+        "folding critical (with `fold_auto_retract`), even for one tick",
+        "the folding level below critical for `fold_clear_s`",
+        _RESUME_STREAM,
+        MOVES,
+        "back off the surface; arm to mid-range height, centred, never extending",
+    ),
+    SafetyState.OPERATOR_HOLD: StateContract(
+        "in flight, the web front silent for `operator_hold_s`",
+        "the web front answers again (or, after `operator_land_s` more, operator_landing)",
+        _RESUME_STREAM,
+        MOVES,
+        "hold the body where it is",
+    ),
+    SafetyState.ARM_RETRACT: StateContract(
+        "an arm servo fault (overheating, voltage) with the arm still able to move",
+        "every servo healthy again",
+        _RESUME_STREAM,
+        frozenset({"arm", "flight"}),
+        "arm to its safest configuration at reduced torque; the body still obeys",
+    ),
+    SafetyState.ARM_TORQUE_OFF: StateContract(
+        "an arm servo fault the arm cannot move with",
+        "every servo healthy again",
+        _RESUME_STREAM,
+        frozenset({"arm", "flight", "config"}),
+        "arm torque off; the body still obeys",
+    ),
+    SafetyState.LINK_HOLD: StateContract(
+        "the flight controller's link lost",
+        "the link back (or, after `link_hold_s` in flight, link_landing)",
+        _RESUME_STREAM,
+        MOVES | {"config"},
+        "hold the body where it is",
+    ),
+    SafetyState.SHUTDOWN_LANDING: StateContract(
+        "SIGTERM or SIGINT in flight", "on the ground (then the server exits)", "none: the server stops",
+        MOVES | {"config"}, "land",
+    ),
+    SafetyState.OPERATOR_LANDING: StateContract(
+        "the web front silent for `operator_hold_s` + `operator_land_s` in flight",
+        "on the ground with the web front back",
+        _RESUME_STREAM + "; arm and take off again",
+        MOVES | {"config"},
+        "land",
+    ),
+    SafetyState.LINK_LANDING: StateContract(
+        "the flight controller's link lost for `link_hold_s` in flight",
+        "the link back (on the ground)",
+        _RESUME_STREAM + "; arm and take off again",
+        MOVES | {"config"},
+        "land",
+    ),
+    SafetyState.KILLED: StateContract(
+        "KILL from any operator path (HTTP, the console, a teleop socket, the Python client)",
+        "`POST /api/vehicle/reset` on the ground with the motors disarmed",
+        "reset the kill, arm, take off; " + _RESUME_STREAM,
+        MOVES | {"config"},
+        "motors off at once (latched)",
+    ),
+    # not a safety state: the phase of a landing the operator (or a mission) commanded
+    "landing": StateContract(
+        "a land command (any operator principal), in flight",
+        "on the ground",
+        "arm and take off again; " + _RESUME_STREAM,
+        MOVES | {"config"},
+        "descend at the climb rate; the references reset on the ground",
+    ),
+}
+
+
+def protection(state: SafetyState, landing: bool, killed: bool) -> str:
+    """The protection in force ("" when none): the kill latch first, then the safety state, then a
+    commanded landing."""
+    if killed:
+        return SafetyState.KILLED.value
+    if state != SafetyState.NOMINAL:
+        return state.value
+    return "landing" if landing else ""
+
+
+def refuses(protection_name: str, category: str) -> bool:
+    """Whether ``category`` inputs are refused while ``protection_name`` is in force."""
+    c = CONTRACT.get(protection_name)
+    return c is not None and category in c.refuses
+
+
+def contract_markdown() -> str:
+    """The contract as the Markdown table of docs/safety.md."""
+    rows = [
+        "| state | entered when | ends when | to resume | refused meanwhile | actions on entry |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, c in CONTRACT.items():
+        ref = ", ".join(k for k in CATEGORIES if k in c.refuses) or "nothing"
+        rows.append(f"| `{name}` | {c.enters} | {c.ends} | {c.resume} | {ref} | {c.actions} |")
+    return "\n".join(rows) + "\n"
+
+
 def actions_of(state: SafetyState) -> SafetyActions:
     return _ACTIONS[state]
 
@@ -152,10 +275,10 @@ def _target(state: SafetyState, x: SafetyInputs, cfg: SafetyConfig) -> tuple[Saf
             return SafetyState.FOLD_RETRACT, "critical folding risk: backing off and retracting the arm"
         if state == SafetyState.FOLD_RETRACT and x.fold_clear_for_s < cfg.fold_clear_s:
             return SafetyState.FOLD_RETRACT, "waiting for the folding risk to clear"
-    if x.teleop_tripped:
+    if x.teleop_tripped and x.flying:
         return SafetyState.TELEOP_HOLD, x.teleop_reason or "teleop deadman: holding"
     if state == SafetyState.TELEOP_HOLD:
-        return SafetyState.NOMINAL, "teleop resumed"
+        return SafetyState.NOMINAL, "teleop hold ended" + ("" if x.flying else " (on the ground)")
     return SafetyState.NOMINAL, _recovered(state)
 
 

@@ -13,12 +13,14 @@ from dataclasses import dataclass
 from pliant.control import _fast
 from pliant.control.battery import flight_time_min, remaining_time_s
 from pliant.control.coupling import end_effector_tuple
+from pliant.control.folding import margin_level
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
 from pliant.hardware.sim.simulator import SimTruth, Surface
 from pliant.server.controller import Targets, TickResult
 from pliant.server.messages import (
     ActuatorsView,
+    AlertsView,
     BatteryView,
     ContactView,
     ControlView,
@@ -58,7 +60,9 @@ class Parts:
     sim_surface: Surface | None = None
     energy_used_Wh: float | None = None  # the simulator's, when it flies the vehicle
     killed: bool = False
+    kill_reason: str = ""
     mission: MissionView | None = None
+    alerts: AlertsView = AlertsView()
 
 
 def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts) -> Snapshot:
@@ -81,6 +85,8 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
             level=f.level,
             knee_margin=f.knee_margin,
             ankle_margin=f.ankle_margin,
+            knee_level=margin_level(f.knee_margin, P.folding),
+            ankle_level=margin_level(f.ankle_margin, P.folding),
             mode=f.mode,
             load_N=f.load_N,
             knee_force_N=f.knee_force_N,
@@ -120,13 +126,21 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
             folded=tr.folded,
             surface=None if surf is None else SurfaceView(point_W=surf.point_W, normal_W=surf.normal_W),
         )
+    # One snapshot, one truth: a kill latched at any moment of the tick (the channel reader's) shows
+    # in every field alike, sampled once (parts.killed).
+    killed = parts.killed
+    safety = parts.safety
+    if killed and safety.state != "killed":
+        safety = SafetyView(
+            state="killed", reason=f"kill requested: motors off ({parts.kill_reason or 'kill'})", severity="critical"
+        )
     return Snapshot(
         seq=parts.seq,
         t_s=vs.t_s,
         wall_time=parts.wall_time,
         mono_time=parts.mono_time,
-        phase=r.phase.value,
-        armed=vs.armed,
+        phase="killed" if killed else r.phase.value,
+        armed=vs.armed and not killed,
         landed=vs.landed,
         link=vs.link.value,
         p_WB=vs.p_WB,
@@ -161,14 +175,15 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         loop=parts.loop,
         teleop=parts.teleop,
         warnings=parts.warnings,
-        safety=parts.safety,
+        safety=safety,
         error=r.error,
         sim=sim,
         devices=parts.devices,
         arm_torque_enabled=ast.torque_enabled,
-        killed=parts.killed,
+        killed=killed,
         control=parts.control,
         recorder=parts.recorder,
         operator_link=parts.operator_link,
         mission=parts.mission,
+        alerts=parts.alerts,
     )

@@ -10,9 +10,17 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from pliant.server.alerts import SAFETY_SEVERITY
 from pliant.server.controller import Controller, Phase, TickResult
 from pliant.server.messages import SafetyView
-from pliant.server.safety import SafetyActions, SafetyConfig, SafetyInputs, SafetyState, evaluate
+from pliant.server.safety import (
+    SafetyActions,
+    SafetyConfig,
+    SafetyInputs,
+    SafetyState,
+    evaluate,
+    protection,
+)
 from pliant.server.sessions import Sessions
 
 V3 = tuple[float, float, float]
@@ -47,9 +55,28 @@ class Supervisor:
         self.shutdown_requested = False
         self._link_lost_since: float | None = None
         self._fold_clear_since: float | None = None
+        self._in_force = ""
 
     def view(self) -> SafetyView:
-        return SafetyView(state=self.state.value, reason=self.reason)
+        return SafetyView(
+            state=self.state.value, reason=self.reason, severity=SAFETY_SEVERITY.get(self.state.value, "warning")
+        )
+
+    def protection(self) -> str:
+        """The protection in force now ("" when none): the kill latch (read now, from any thread's
+        kill), the safety state, a commanded landing. What the authority refuses inputs by."""
+        c = self.c
+        return protection(self.state, c.phase == Phase.LANDING, c.kill_switch.latched)
+
+    def protection_reason(self) -> str:
+        c = self.c
+        if c.kill_switch.latched:
+            return f"killed ({c.kill_switch.reason})"
+        if self.state != SafetyState.NOMINAL:
+            return self.reason
+        if c.phase == Phase.LANDING:
+            return f"landing, commanded by {c.landing_by or 'the core'}"
+        return ""
 
     def inputs(self, now: float, last: TickResult | None) -> SafetyInputs:
         link_lost = None
@@ -88,10 +115,23 @@ class Supervisor:
         )
 
     def step(self, now: float, last: TickResult | None) -> None:
-        """Evaluate and, on a transition, record it and apply the new state's actions."""
+        """Evaluate and, on a transition, record it and apply the new state's actions. A protection
+        that begins gates every interactive session's stream (it resumes on a fresh action only);
+        on the ground no teleop hold survives (landed, disarmed)."""
+        if self.c.phase not in FLYING:
+            self.sessions.clear_trip()
+        self._step(now, last)
+        prot = self.protection()
+        if prot and prot != self._in_force:
+            self.sessions.gate_all(prot)
+        self._in_force = prot
+
+    def _step(self, now: float, last: TickResult | None) -> None:
         new, act, why = evaluate(self.state, self.inputs(now, last), self.config)
         if why is None:
             return
+        if new == SafetyState.KILLED:
+            why = f"kill requested: motors off ({self.c.kill_switch.reason or 'kill'})"
         old = self.state
         self.state = new
         self.reason = why
@@ -119,7 +159,7 @@ class Supervisor:
             return  # the kill switch already cut the motors (it is why we are here)
         vs = c.flight.read_state()
         if act.land and c.phase in (Phase.FLYING, Phase.TAKEOFF):
-            c.land()
+            c.land(by=f"the {self.state.value} failsafe")
         if act.hold_body and c.phase == Phase.FLYING:
             c.set_targets(p_WB=vs.p_WB)
         if act.back_off and c.phase == Phase.FLYING:

@@ -11,11 +11,13 @@ import math
 import time
 from typing import Annotated, Any, Literal
 
+import msgspec
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse, Response
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError
 
 from pliant.server import messages as m
+from pliant.web.arrival import ArrivalClock
 from pliant.web.auth import Role, Tokens
 from pliant.web.commands import CommandError, CommandResult, Commands
 from pliant.web.link import CoreLink
@@ -67,6 +69,10 @@ class TorqueIn(_In):
     enabled: StrictBool = Field(description="arm servo torque on (true) or off (false)")
 
 
+class AckIn(_In):
+    seq: StrictInt = Field(0, ge=0, description="the latched alert to acknowledge (0: every one)")
+
+
 class TakeoffIn(_In):
     altitude_m: Finite = Field(1.0, description="take-off altitude above the ground, m")
 
@@ -83,11 +89,48 @@ class KillIn(_In):
     )
 
 
+class RefusalOut(BaseModel):
+    """Why the flight core refused, as data: ``kind`` principal, control (``by``: who holds it),
+    protection (``name``: the safety state, landing or killed in force), resume, stale, state,
+    invalid."""
+
+    kind: str
+    name: str = ""
+    by: int = 0
+    by_label: str = ""
+
+
 class ErrorOut(BaseModel):
-    """Every refusal: ``detail`` says why (a person can act on it); 422 adds ``errors``, one per field."""
+    """Every refusal: ``detail`` says why (a person can act on it); 422 adds ``errors``, one per
+    field; a refusal of the flight core adds ``refusal``."""
 
     detail: str
     errors: list[dict[str, Any]] | None = None
+    refusal: RefusalOut | None = None
+
+
+#: the header by which an HTTP request acts as an open session (its key, from a teleop hello)
+SESSION_KEY_HEADER = "X-Pliant-Session-Key"
+
+
+class RefusedError(HTTPException):
+    """An HTTP error carrying the core's :class:`~pliant.server.messages.Refusal`."""
+
+    def __init__(self, status: int, detail: str, refusal: m.Refusal | None) -> None:
+        super().__init__(status, detail)
+        self.refusal = refusal
+
+
+def refusal_error(exc: CommandError) -> RefusedError:
+    return RefusedError(exc.status, str(exc), exc.refusal)
+
+
+async def refused_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RefusedError)
+    body: dict[str, Any] = {"detail": exc.detail}
+    if exc.refusal is not None:
+        body["refusal"] = msgspec.to_builtins(exc.refusal)
+    return JSONResponse(body, status_code=exc.status_code, headers=exc.headers)
 
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -140,16 +183,32 @@ def make_router(tokens: Tokens) -> APIRouter:
 
     r = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
     view = [Depends(role_of)]
-    auth = [Depends(require_operator)]
+    auth = [Depends(require_operator), Depends(principal)]
 
     def cmds(request: Request) -> Commands:
-        return request.app.state.commands
+        """The commands of this request's principal (resolved by :func:`principal`)."""
+        return request.state.pliant_commands
+
+    async def principal(request: Request) -> None:
+        """The request's principal: the console session whose key it carries (header
+        ``X-Pliant-Session-Key``, so a page's or a script's own teleop session and its HTTP calls act
+        as one), else this web process's script principal. An unknown key is refused: never
+        silently another principal."""
+        base: Commands = request.app.state.commands
+        key = request.headers.get(SESSION_KEY_HEADER, "")
+        if not key:
+            request.state.pliant_commands = base
+            return
+        sid = await request.app.state.pages.resolve(key)
+        if not sid:
+            raise HTTPException(409, "the session of this session key has ended (or never was): open a new one")
+        request.state.pliant_commands = base.as_principal(sid)
 
     async def run(coro: Any) -> CommandOut:
         try:
             return _out(await coro)
         except CommandError as exc:
-            raise HTTPException(exc.status, str(exc)) from None
+            raise refusal_error(exc) from None
 
     @r.get("/health")
     async def health(request: Request) -> dict[str, Any]:
@@ -252,20 +311,55 @@ def make_router(tokens: Tokens) -> APIRouter:
     @r.post("/diagnostics/loop/reset", dependencies=auth)
     async def reset_loop_stats(request: Request) -> CommandOut:
         """Start the control loop's statistics (jitter, tick cost, rate) afresh, e.g. before a measurement."""
-        o = await request.app.state.link.call(m.ResetLoopStats)
+        o = await request.app.state.link.call(m.ResetLoopStats, session=cmds(request).session, origin="http")
         if not o.ok:
-            raise HTTPException(o.status, o.message)
+            raise refusal_error(CommandError(o.message, o.status, o.refusal))
         return CommandOut(ok=True, message=o.message)
+
+    @r.post("/control/take", dependencies=auth)
+    async def take_control(request: Request) -> CommandOut:
+        """This principal (the script, or the session of the key it carries) takes control from
+        whoever holds it: the holder's commands are refused from then on (a mission ends)."""
+        return await run(cmds(request).take_control())
+
+    @r.post("/control/release", dependencies=auth)
+    async def release_control(request: Request) -> CommandOut:
+        """Give control up: nobody holds it (scripts may then command, a console may take it)."""
+        return await run(cmds(request).release_control())
+
+    @r.post("/control/resume", dependencies=auth)
+    async def resume(request: Request) -> CommandOut:
+        """After a protection: this principal's stream acts again; ends a teleop hold (the holder's,
+        or one nobody holds control over). Refused while another protection is in force."""
+        return await run(cmds(request).resume())
+
+    @r.get("/alerts", dependencies=view)
+    async def alerts(request: Request, after: int = Query(0, ge=0)) -> dict[str, Any]:
+        """The core's alerts after ``after`` (their ``seq``), oldest first, with ``latched`` criticals
+        (not yet acknowledged); the same list on every screen, kept across page reloads."""
+        mirror = request.app.state.alerts
+        return {
+            "seq": mirror.seq,
+            "alerts": [msgspec.to_builtins(a) for a in mirror.since(after)],
+            "latched": [a.seq for a in mirror.latched()],
+        }
+
+    @r.post("/alerts/ack", dependencies=auth)
+    async def ack_alerts(body: AckIn, request: Request) -> CommandOut:
+        """Acknowledge latched critical alert ``seq`` (0: every one): for every screen."""
+        return await run(cmds(request).ack_alert(body.seq))
 
     def missions(request: Request) -> MissionRunner:
         return request.app.state.missions
 
     @r.post("/missions", dependencies=auth, status_code=201)
     async def start_mission(spec: MissionSpec, request: Request) -> dict[str, Any]:
+        """Start a mission: it runs as a principal of its own that holds control until it ends (the
+        starter, this request's principal, must hold control or find it free; never into a hold)."""
         try:
-            return missions(request).start(spec).as_dict()
+            return (await missions(request).start(spec, cmds(request).session)).as_dict()
         except CommandError as exc:
-            raise HTTPException(exc.status, str(exc)) from None
+            raise refusal_error(exc) from None
 
     @r.get("/missions", dependencies=view)
     async def list_missions(request: Request) -> list[dict[str, Any]]:
@@ -375,18 +469,25 @@ def make_teleop_router() -> APIRouter:
     @r.websocket("/ws/teleop")
     async def ws_teleop(ws: WebSocket) -> None:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
-        ``{"height_mm": h}`` or ``{"heartbeat": true}`` (``"id"`` is echoed). Each gets exactly one
-        answer ``{"ok": .., "seq": .., "id": .., ...}`` with the flight core's outcome
-        (``superseded`` when a newer target took its place first; ``t_received``/``t_applied``:
-        CLOCK_MONOTONIC when the front read the message and when the tick that used it sent the
-        actuator commands). The connection is an operator session: only the control holder's
-        messages are applied and feed the deadman; no valid message from the holder for the deadman
-        time, or the holder's socket closing, holds the robot. Operator only.
+        ``{"height_mm": h}`` or ``{"heartbeat": true}``; ``{"takeover": true}``, ``{"release":
+        true}``, ``{"resume": true}`` (may come with a target), ``{"kill": true}`` (``"id"`` is
+        echoed). Each gets exactly one answer ``{"ok": .., "seq": .., "id": .., ...}`` with the
+        flight core's outcome (``superseded`` when a newer target took its place first;
+        ``t_received``/``t_applied``: CLOCK_MONOTONIC when the frame entered this process, at the
+        earliest, and when the tick that used it sent the actuator commands; a refusal has
+        ``status``, ``error`` and ``refusal``: its kind, the protection's name, who holds control).
 
-        ``?client=console`` (the operator console, web/operator_console.py): the session is labelled
-        ``console`` and the first message the socket sends is ``{"hello": {"session", "key", ...}}``,
-        the key by which the page's 3D view and clicks join this session; the socket also carries
-        ``{"notice": {...}}`` messages to the page (a refusal the UI proxy made)."""
+        The connection is an operator session and a *stream*: only the control holder's frames are
+        applied and feed the deadman; no fresh frame from the holder for the deadman time, or the
+        holder's connection lost (not closed cleanly), holds the robot until the holder resumes,
+        releases control or loses it. After any protection the stream resumes only with
+        ``{"resume": true}`` (the safety contract, docs/safety.md). A frame older than the deadman
+        time when the core sees it is refused (``stale``). Operator only.
+
+        ``?client=console`` (the operator console, web/operator_console.py) or ``?key=1``: the first
+        message the socket sends is ``{"hello": {"session", "key", ...}}``, the key by which the
+        page's 3D view and clicks (or a script's HTTP requests, header ``X-Pliant-Session-Key``) act
+        as this session; the socket also carries ``{"notice": {...}}`` messages to the page."""
         role = ws_role(ws)
         if role is None:
             await ws.close(code=4401, reason="missing or wrong token")
@@ -397,11 +498,14 @@ def make_teleop_router() -> APIRouter:
         await ws.accept()
         lk: CoreLink = ws.app.state.link
         s = ws.app.state.settings
+        clock: ArrivalClock = ws.app.state.arrival
         limit = s.max_message_bytes
         console = ws.query_params.get("client") == "console"
+        want_key = console or ws.query_params.get("key") in ("1", "true")
         o = await lk.call(
-            m.OpenSession, label="console" if console else "teleop", role="operator", key=console
-        )
+            m.OpenSession, label="console" if console else "teleop", role="console" if console else "teleop",
+            key=want_key,
+        )  # fmt: skip
         if not o.ok:
             await ws.close(code=1011, reason=o.message[:120])
             return
@@ -417,8 +521,8 @@ def make_teleop_router() -> APIRouter:
 
         pages: PageSessions = ws.app.state.pages
         pages.register(sid, reply)  # notices for this page, from whichever process made them
-        if console:
-            reply({"hello": {"session": sid, "key": o.applied.get("key", ""), "label": "console",
+        if want_key:
+            reply({"hello": {"session": sid, "key": o.applied.get("key", ""), "label": "console" if console else "teleop",
                              "holder": o.applied.get("holder", 0), "deadman_s": s.deadman_s}})  # fmt: skip
 
         async def writer() -> None:
@@ -432,22 +536,30 @@ def make_teleop_router() -> APIRouter:
                 if res.ok:
                     d.update(warnings=list(res.warnings), applied=res.applied, superseded=res.superseded,
                              t_received=rx, t_applied=res.t_applied)  # fmt: skip
+                    if res.message:
+                        d["message"] = res.message
                 else:
                     err = res.message
                     if res.status == 409 and "take control first" in err:
                         err += ': send {"takeover": true} to take it'
                     d.update(status=res.status, error=err)
+                    if res.refusal is not None:
+                        d["refusal"] = msgspec.to_builtins(res.refusal)
                 aloop.call_soon_threadsafe(reply, d)
 
             fut.add_done_callback(done)
 
         wtask = aloop.create_task(writer())
         seq = 0
+        release = False
         try:
             while True:
                 frame = await ws.receive()
-                rx = time.monotonic()
+                rx = clock.stamp()  # the earliest it can have arrived (web/arrival.py)
                 if frame["type"] == "websocket.disconnect":
+                    # a clean close (normal, or going away: a page closed or reloaded) releases
+                    # control; a lost connection of a teleoperating holder is a hold
+                    release = frame.get("code") in (1000, 1001)
                     break
                 text = frame.get("text")
                 if text is None:
@@ -465,6 +577,10 @@ def make_teleop_router() -> APIRouter:
                         break
                     reply({"ok": False, "seq": seq, "status": 422, "error": _first_error(exc)})
                     continue
+                if msg.kill:  # ahead of everything, on the socket the operator already has
+                    _, fut = lk.submit(m.Kill, 2.0, reason="operator (teleop socket)", session=sid, origin="teleop")
+                    answer_later(fut, seq, msg.id, rx)
+                    continue
                 if msg.takeover:
                     o = await lk.call(m.TakeControl, session=sid)
                     if not o.ok or (
@@ -472,10 +588,21 @@ def make_teleop_router() -> APIRouter:
                         and msg.p_WE_m is None
                         and msg.height_mm is None
                         and not msg.heartbeat
+                        and not msg.resume
                     ):
                         reply(
                             {"ok": o.ok, "seq": seq, "id": msg.id, "status": o.status, "message": o.message}
                         )
+                        continue
+                if msg.release:
+                    _, fut = lk.submit(m.ReleaseControl, 2.0, session=sid, origin="teleop")
+                    answer_later(fut, seq, msg.id, rx)
+                    continue
+                if msg.resume:
+                    # an explicit operator action: sent first, then the frame's target (if any)
+                    _, fut = lk.submit(m.Resume, s.deadman_s, session=sid, stream=True, received=rx, origin="teleop")
+                    if msg.p_DE_m is None and msg.p_WE_m is None and msg.height_mm is None and not msg.heartbeat:
+                        answer_later(fut, seq, msg.id, rx)
                         continue
                 cls: type[m.Command]
                 fields: dict[str, Any]
@@ -487,15 +614,16 @@ def make_teleop_router() -> APIRouter:
                     cls, fields = m.ArmHeight, {"height_mm": msg.height_mm}
                 else:
                     cls, fields = m.TeleopBeat, {}
-                # A teleop target older than the deadman time is stale: its deadline.
-                _, fut = lk.submit(cls, s.deadman_s, session=sid, received=rx, origin="teleop", **fields)
+                # A teleop frame older than the deadman time is stale: its deadline.
+                _, fut = lk.submit(cls, s.deadman_s, session=sid, stream=True, received=rx, origin="teleop",
+                                   **fields)  # fmt: skip
                 answer_later(fut, seq, msg.id, rx)
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
             pages.unregister(sid)
             # closing the session ends its key, and with it the page's 3D view and clicks
-            lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
+            lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid, release=release))
             wtask.cancel()
 
     return r
@@ -529,6 +657,11 @@ class TeleopIn(_In):
     )
     heartbeat: StrictBool | None = None
     takeover: StrictBool | None = Field(None, description="take control from the operator who holds it")
+    release: StrictBool | None = Field(None, description="give control up (nobody holds it then)")
+    resume: StrictBool | None = Field(
+        None, description="after a protection: this stream acts again (ends its teleop hold); a fresh action"
+    )
+    kill: StrictBool | None = Field(None, description="motors off now (latched until a reset)")
     id: StrictInt | None = Field(None, description="echoed back, for latency measurement")
 
 

@@ -33,8 +33,15 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from pliant.control.params import default_params, load_params
 from pliant.server import messages as m
 from pliant.server.settings import Settings
-from pliant.web.alerts import AlertLog
-from pliant.web.api import make_router, make_teleop_router, make_ws_router, validation_error_handler
+from pliant.web.api import (
+    RefusedError,
+    make_router,
+    make_teleop_router,
+    make_ws_router,
+    refused_handler,
+    validation_error_handler,
+)
+from pliant.web.arrival import ArrivalClock
 from pliant.web.auth import COOKIE, VIEWER_ALLOWED_VISER_MESSAGES, Role, Tokens
 from pliant.web.commands import Commands
 from pliant.web.edge import PUBLIC, install_edge
@@ -126,11 +133,18 @@ def create_app(
         app.state.pages = PageSessions(lk, asyncio.get_running_loop())
         assert lk.welcome is not None
         app.state.teleop_port = lk.welcome.teleop_port
-        commands = Commands(lk, s, params)
+        # The HTTP API's principal: the operator credential's script session (a request carrying a
+        # console's session key acts as that console instead: web/api.py)
+        o = await lk.call(m.OpenSession, label="script (HTTP)", role="script")
+        if not o.ok:
+            raise RuntimeError(f"the flight core refused the web front's script principal: {o.message}")
+        commands = Commands(lk, s, params, session=int(o.applied["session"]))
         app.state.commands = commands
+        app.state.alerts = lk.alerts
         app.state.missions = MissionRunner(commands.with_origin("mission"), s.state_dir or None)
         beat = asyncio.get_running_loop().create_task(lk.beat_forever())
-        watch = asyncio.get_running_loop().create_task(_feed_alerts(lk, app.state.alerts))
+        app.state.arrival = ArrivalClock()
+        ticking = asyncio.get_running_loop().create_task(app.state.arrival.run())
         app.state.ui = None
         if s.ui:
             from pliant.web.ui import OperatorUI
@@ -143,14 +157,13 @@ def create_app(
                 asyncio.get_running_loop(),
                 port=s.viser_port,
                 panels=False,  # the console page draws the panels
-                alerts=app.state.alerts,
             )
         lk.ready()
         try:
             yield
         finally:
             beat.cancel()
-            watch.cancel()
+            ticking.cancel()
             await app.state.missions.stop()
             if app.state.ui is not None:
                 app.state.ui.stop()
@@ -174,9 +187,9 @@ def create_app(
     app.state.params = params
     app.state.token = tokens.operator
     app.state.teleop_port = 0  # the teleop gateway's port, from the core's welcome (0: none)
-    app.state.alerts = AlertLog(params)
     console_cfg = console_config(s, params)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
+    app.add_exception_handler(RefusedError, refused_handler)
     app.state.tokens = tokens
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
@@ -286,7 +299,7 @@ def create_app(
                 return
             ended = pages.attach(sid)
         elif r == Role.OPERATOR:
-            o = await lk.call(m.OpenSession, label="browser", role="operator")
+            o = await lk.call(m.OpenSession, label="browser", role="console")
             sid, own = (int(o.applied.get("session", 0)) if o.ok else 0), True
         try:
             await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=r == Role.VIEWER, link=lk, sid=sid,
@@ -475,13 +488,3 @@ def _refusal(link: CoreLink | None, sid: int) -> str:
     if c is None or not c.holder:
         return "nobody holds control: take control first (status bar)"
     return f"control is held by {c.label} #{c.holder}, not by this console: take control first (status bar)"
-
-
-async def _feed_alerts(link: CoreLink, alerts: AlertLog, rate_hz: float = 20.0) -> None:
-    """Every snapshot the front reads goes through the alert log (at ``rate_hz``)."""
-    while not link.closed.is_set():
-        try:
-            alerts.update(link.snapshot())
-        except Exception:  # noqa: BLE001 - no state yet, or one bad snapshot: the next one
-            pass
-        await asyncio.sleep(1.0 / rate_hz)

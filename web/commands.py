@@ -23,11 +23,13 @@ V3 = tuple[float, float, float]
 
 
 class CommandError(Exception):
-    """A command that cannot be carried out: ``status`` is the HTTP status to report."""
+    """A command that cannot be carried out: ``status`` is the HTTP status to report; ``refusal``
+    the core's reason as data (None for a shape error found here)."""
 
-    def __init__(self, message: str, status: int = 422) -> None:
+    def __init__(self, message: str, status: int = 422, refusal: m.Refusal | None = None) -> None:
         super().__init__(message)
         self.status = status
+        self.refusal = refusal
 
 
 @dataclass
@@ -62,7 +64,7 @@ def _num(x: Any, name: str) -> float:
 
 def result_of(o: m.Outcome) -> CommandResult:
     if not o.ok:
-        raise CommandError(o.message, o.status)
+        raise CommandError(o.message, o.status, o.refusal)
     return CommandResult(
         ok=True,
         message=o.message,
@@ -73,27 +75,39 @@ def result_of(o: m.Outcome) -> CommandResult:
 
 
 class Commands:
-    """``origin`` labels the commands in the flight record (http, ui, teleop, mission)."""
+    """Commands of one principal: ``session`` (the core's session they carry; a call may name
+    another), ``origin`` the path, for the flight record (http, console, ui, teleop, mission)."""
 
     def __init__(
-        self, link: CoreLink, settings: Settings, params: Params, origin: str = "http", timeout_s: float = 2.0
+        self,
+        link: CoreLink,
+        settings: Settings,
+        params: Params,
+        origin: str = "http",
+        timeout_s: float = 2.0,
+        session: int = 0,
     ) -> None:
         self.link = link
         self.settings = settings
         self.params = params
         self.origin = origin
         self.timeout_s = timeout_s
+        self.session = session
         self.home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
         self.sync = _Sync(self)
 
     def with_origin(self, origin: str) -> Commands:
-        return Commands(self.link, self.settings, self.params, origin, self.timeout_s)
+        return Commands(self.link, self.settings, self.params, origin, self.timeout_s, self.session)
+
+    def as_principal(self, session: int, origin: str | None = None) -> Commands:
+        """The same commands, carrying principal ``session``."""
+        return Commands(self.link, self.settings, self.params, origin or self.origin, self.timeout_s, session)
 
     async def send(
         self, cls: type[m.Command], session: int = 0, received: float = 0.0, **fields: Any
     ) -> CommandResult:
         o = await self.link.call(
-            cls, self.timeout_s, session=session, received=received, origin=self.origin, **fields
+            cls, self.timeout_s, session=session or self.session, received=received, origin=self.origin, **fields
         )
         return result_of(o)
 
@@ -101,7 +115,7 @@ class Commands:
         self, cls: type[m.Command], session: int = 0, received: float = 0.0, **fields: Any
     ) -> CommandResult:
         o = self.link.call_sync(
-            cls, self.timeout_s, session=session, received=received, origin=self.origin, **fields
+            cls, self.timeout_s, session=session or self.session, received=received, origin=self.origin, **fields
         )
         return result_of(o)
 
@@ -182,6 +196,21 @@ class Commands:
     async def reset_kill(self, **kw: Any) -> CommandResult:
         return await self.run("reset_kill", **kw)
 
+    async def take_control(self, **kw: Any) -> CommandResult:
+        """This principal takes control from whoever holds it (a mission that loses it ends)."""
+        return await self.run("take_control", **kw)
+
+    async def release_control(self, **kw: Any) -> CommandResult:
+        return await self.run("release_control", **kw)
+
+    async def resume(self, **kw: Any) -> CommandResult:
+        """After a protection: this principal's stream may act again; ends its teleop hold."""
+        return await self.run("resume", **kw)
+
+    async def ack_alert(self, seq: int = 0, **kw: Any) -> CommandResult:
+        """Acknowledge latched critical alert ``seq`` (0: every one)."""
+        return await self.run("ack_alert", seq, **kw)
+
 
 def _one(cls: type[m.Command], **fields: Any) -> list[tuple[type[m.Command], dict[str, Any]]]:
     return [(cls, fields)]
@@ -230,7 +259,17 @@ _BUILD: dict[str, Any] = {
     "land": lambda: _one(m.Land),
     "kill": lambda reason="operator": _one(m.Kill, reason=str(reason)[:200]),
     "reset_kill": lambda: _one(m.ResetKill),
+    "take_control": lambda: _one(m.TakeControl),
+    "release_control": lambda: _one(m.ReleaseControl),
+    "resume": lambda: _one(m.Resume),
+    "ack_alert": lambda seq=0: _one(m.AckAlert, seq=_int(seq, "seq")),
 }
+
+
+def _int(x: Any, name: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+        raise CommandError(f"{name} must be a non-negative integer")
+    return x
 
 
 class _Sync:

@@ -31,6 +31,7 @@ from pliant.server.channel import Channel
 from pliant.server.realtime import normal_priority, raise_nice
 from pliant.server.settings import Settings
 from pliant.web.api import make_teleop_router
+from pliant.web.arrival import ArrivalClock
 from pliant.web.app import install_log_redaction
 from pliant.web.auth import Tokens
 from pliant.web.edge import install_edge
@@ -50,12 +51,15 @@ def create_gateway_app(settings: Settings, link: CoreLink) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.pages = PageSessions(link, asyncio.get_running_loop())
+        app.state.arrival = ArrivalClock()
+        ticking = asyncio.get_running_loop().create_task(app.state.arrival.run())
         beat = asyncio.get_running_loop().create_task(link.beat_forever())
         link.ready()
         try:
             yield
         finally:
             beat.cancel()
+            ticking.cancel()
 
     app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None, title="pliant teleop gateway",
                   lifespan=lifespan)  # fmt: skip

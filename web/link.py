@@ -28,6 +28,7 @@ import msgspec
 from pliant import __version__
 from pliant.server import messages as m
 from pliant.server.channel import Channel, ChannelClosed
+from pliant.web.alerts import AlertMirror
 
 log = logging.getLogger("pliant.front")
 
@@ -55,6 +56,8 @@ class CoreLink:
         #: called on the reader thread: a notice for a session's page, a session that ended
         self.on_page_notice: list[Callable[[m.PageNotice], None]] = []
         self.on_session_closed: list[Callable[[int], None]] = []
+        #: the core's alerts, mirrored (the core sends its list after the welcome, then each change)
+        self.alerts = AlertMirror()
         self.malformed = 0
         self.priority = "normal priority"  # what this web process got from the OS (told with Ready)
         self._reader = threading.Thread(target=self._read, name="pliant-front-reader", daemon=True)
@@ -200,6 +203,8 @@ class CoreLink:
                         fut = self._pending.pop(msg.id, None)
                     if fut is not None and not fut.done():
                         fut.set_result(msg)
+                elif isinstance(msg, m.AlertMsg):
+                    self.alerts.put(msg.alert)
                 elif isinstance(msg, m.SessionClosed):
                     _each(self.on_session_closed, msg.session)
                 elif isinstance(msg, m.PageNotice):

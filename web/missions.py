@@ -312,7 +312,11 @@ class MissionRunner:
     MAX_PUSH_SPEED_M_S = 0.03
 
     def __init__(self, commands: Commands, state_dir: str | Path | None = None) -> None:
+        self._base = commands
+        #: the running mission's commands carry its own principal (its session in the core)
         self.commands = commands
+        self._sid = 0
+        self._held = False
         self.store = MissionStore(state_dir)
         self.missions = self.store.missions
         self._tasks: dict[str, asyncio.Task[None]] = {}
@@ -330,10 +334,28 @@ class MissionRunner:
                 return m
         return None
 
-    def start(self, spec: MissionSpec) -> MissionStatus:
+    async def start(self, spec: MissionSpec, starter: int = 0) -> MissionStatus:
+        """Start ``spec`` on behalf of principal ``starter`` (default: the script principal). The
+        core opens the mission's own session, which holds control until the mission ends (then the
+        starter has it back); it refuses when the starter may not command or a protection is in
+        force (a mission never starts into a hold)."""
         if self.active is not None:
             raise CommandError(f"mission {self.active.id} is running: abort it first", 409)
-        st = MissionStatus(self.store.new_id(), spec.name, n_steps=len(spec.steps), spec=spec.model_dump())
+        mid = self.store.new_id()
+        lk = self._base.link
+        o = await lk.call(
+            msgs.OpenSession, label=f"mission {mid} ({spec.name[:30]})", role="mission",
+            session=starter or self._base.session,
+        )  # fmt: skip
+        if not o.ok:
+            raise CommandError(f"mission not started: {o.message}", o.status, o.refusal)
+        if self.active is not None:  # another start won the race while the core answered
+            lk.send(msgs.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=int(o.applied["session"])))
+            raise CommandError(f"mission {self.active.id} is running: abort it first", 409)
+        self._sid = int(o.applied["session"])
+        self._held = False
+        self.commands = self._base.as_principal(self._sid, "mission")
+        st = MissionStatus(mid, spec.name, n_steps=len(spec.steps), spec=spec.model_dump())
         self.missions[st.id] = st
         self._publish(st)
         task = asyncio.get_running_loop().create_task(self._run(spec, st))
@@ -368,8 +390,8 @@ class MissionRunner:
     def _snap(self) -> Any:
         return self.commands.link.snapshot()
 
-    def _warn(self, text: str) -> None:
-        self.commands.link.send(msgs.Notice(text=text))
+    def _warn(self, text: str, severity: str = "warning") -> None:
+        self.commands.link.send(msgs.Notice(text=text, severity=severity))  # type: ignore[arg-type]
 
     def _publish(self, st: MissionStatus | None) -> None:
         """The core shows the running mission in every snapshot, records it, and lets no other source
@@ -388,6 +410,12 @@ class MissionRunner:
         snap = self._snap()
         if snap.killed or snap.phase == "killed":
             raise MissionAbort("the motors were killed", safe_action=False)
+        c = snap.control
+        if self._sid and c.holder == self._sid:
+            self._held = True
+        elif self._sid and self._held:  # it held control, and lost it: the operator took over
+            who = f"{c.label} #{c.holder}" if c.holder else "nobody"
+            raise MissionAbort(f"control taken by {who}", safe_action=False)
         if snap.safety.state != "nominal":
             raise MissionAbort(f"failsafe {snap.safety.state}: {snap.safety.reason}", safe_action=False)
         if snap.phase == "flying":
@@ -477,7 +505,8 @@ class MissionRunner:
                                  "t_start": t_start, "t_end": time.time()})  # fmt: skip
                 self._say(st, f"  {outcome}: {result}" if result else f"  {outcome}")
                 self._warn(
-                    f"mission {st.id} step {i + 1} {step.type}: {outcome}{': ' + result if result else ''}"
+                    f"mission {st.id} step {i + 1} {step.type}: {outcome}{': ' + result if result else ''}",
+                    "info",
                 )
             st.state, st.message = "done", "mission complete"
             st.progress = 1.0
@@ -516,6 +545,11 @@ class MissionRunner:
             st.ended_at = time.time()
             self._abort.pop(st.id, None)
             self._publish(None)
+            if self._sid:  # the mission's principal ends: control goes back to its starter
+                lk = self._base.link
+                lk.send(msgs.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=self._sid))
+                self._sid = 0
+            self.commands = self._base
             self.store.save_log(st)
             self.store.prune()
             self.store.save()

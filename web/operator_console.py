@@ -15,12 +15,11 @@ session, so the iframe, the teleop socket and the clicks act as one operator, an
 weakened: a key is honoured only with the operator credential (a viewer never gets a session, a
 key or control), a guessed key cannot be, and a closed socket ends the session and its key.
 
-How the clicks keep the lock: discrete commands (arm, take off, land, torque, compensation) go to the
-core *with* the session, which refuses them atomically unless it holds control. Continuous targets
-(arm height, stiffness, end-effector and body targets, pitch, yaw) would feed the teleop deadman if
-sent with the session (a slider move must not start a deadman), so the front checks the holder in the
-latest snapshot and sends them without one, as the viser proxy does for the gizmo. A refusal is an
-HTTP error whose detail the page shows: never a silent drop.
+How the clicks keep the lock: every click goes to the core *with* the page's session as its principal
+(they are single commands, not a stream: they feed no deadman and wait for no resume), and the core
+alone decides (the lock, the protections: pliant.server.authority), atomically with the state it
+applies them in. A refusal is an HTTP error whose detail (and ``refusal``) the page shows: never a
+silent drop.
 """
 
 from __future__ import annotations
@@ -29,6 +28,7 @@ import json
 from importlib import resources
 from typing import Any, Literal
 
+import msgspec
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -43,6 +43,7 @@ from pliant.web.api import (
     TakeoffIn,
     TorqueIn,
 )
+from pliant.web.api import refusal_error
 from pliant.web.auth import Role
 from pliant.web.commands import CommandError, CommandResult, Commands
 
@@ -106,7 +107,7 @@ def console_page(role: Role, config: dict[str, Any]) -> str:
 def console_config(settings: Any, params: Any) -> dict[str, Any]:
     """What the page needs to know (no secret: the page is served to viewers too)."""
     from pliant import __version__
-    from pliant.web.alerts import BatteryThresholds
+    from pliant.server.alerts import BatteryThresholds
     from pliant.web.ui import EXAMPLE_MISSIONS, GIZMO_MAX_STEP_M
 
     st, fp = params.stiffness, params.folding
@@ -153,6 +154,7 @@ Name = Literal[
     "set_attitude",
     "mission_start",
     "mission_abort",
+    "ack_alert",
 ]
 
 
@@ -173,7 +175,12 @@ class _MissionStartIn(BaseModel):
     spec: dict[str, Any]
 
 
-#: discrete commands: sent with the page's session (the core refuses them unless it holds control)
+class _AckIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    seq: int = Field(0, ge=0)
+
+
+#: every click: sent with the page's session, the core decides
 _DISCRETE: dict[str, Any] = {
     "arm": (None, lambda c, a, s: c.arm(session=s)),
     "disarm": (None, lambda c, a, s: c.disarm(session=s)),
@@ -181,15 +188,12 @@ _DISCRETE: dict[str, Any] = {
     "takeoff": (TakeoffIn, lambda c, a, s: c.takeoff(a.altitude_m, session=s)),
     "set_compensation": (CompensationIn, lambda c, a, s: c.set_compensation(a.enabled, session=s)),
     "set_arm_torque": (TorqueIn, lambda c, a, s: c.set_arm_torque(a.enabled, session=s)),
-}
-#: continuous targets: the front checks the holder, then sends them without a session (a session's
-#: targets feed its teleop deadman)
-_TARGETS: dict[str, Any] = {
-    "set_arm_height": (HeightIn, lambda c, a: c.set_arm_height(a.height_mm)),
-    "set_stiffness": (StiffnessIn, lambda c, a: c.set_stiffness(a.k_N_per_m)),
-    "set_ee_target": (EeTargetIn, lambda c, a: c.set_ee_target(a.p_WE_m, a.mode)),
-    "set_body_target": (BodyTargetIn, lambda c, a: c.set_body_target(a.p_WB_m)),
-    "set_attitude": (AttitudeIn, lambda c, a: c.set_attitude(a.pitch_deg, a.yaw_deg)),
+    "set_arm_height": (HeightIn, lambda c, a, s: c.set_arm_height(a.height_mm, session=s)),
+    "set_stiffness": (StiffnessIn, lambda c, a, s: c.set_stiffness(a.k_N_per_m, session=s)),
+    "set_ee_target": (EeTargetIn, lambda c, a, s: c.set_ee_target(a.p_WE_m, a.mode, session=s)),
+    "set_body_target": (BodyTargetIn, lambda c, a, s: c.set_body_target(a.p_WB_m, session=s)),
+    "set_attitude": (AttitudeIn, lambda c, a, s: c.set_attitude(a.pitch_deg, a.yaw_deg, session=s)),
+    "ack_alert": (_AckIn, lambda c, a, s: c.ack_alert(a.seq, session=s)),
 }
 
 
@@ -199,17 +203,6 @@ def _first_error(exc: ValidationError, prefix: str = "") -> str:
         loc = ".".join(str(x) for x in e.get("loc", ()))
         errs.append(f"{prefix}{loc}: {e.get('msg')}" if loc else f"{prefix}{e.get('msg')}")
     return "; ".join(errs) or "invalid"
-
-
-def holder_refusal(snapshot: Any, session: int) -> str | None:
-    """Why ``session`` may not command now (None: it holds control)."""
-    if snapshot is None:
-        return "no state from the flight core yet"
-    c = snapshot.control
-    if c.holder == session and session:
-        return None
-    who = f"{c.label} #{c.holder}" if c.holder else "nobody"
-    return f"control is held by {who}, not by this console: take control first"
 
 
 def make_console_router() -> APIRouter:
@@ -241,24 +234,13 @@ def make_console_router() -> APIRouter:
         sid = await app.state.pages.resolve(body.key)
         if not sid:
             raise HTTPException(409, "this console's operator session has ended: reload the page")
-        cmds: Commands = app.state.commands.with_origin("console")
-        try:
-            snap = app.state.link.snapshot()
-        except Exception:  # noqa: BLE001 - no state yet
-            snap = None
+        cmds: Commands = app.state.commands.as_principal(sid, "console")
         try:
             if body.name in _DISCRETE:
                 model, call = _DISCRETE[body.name]
                 a = model.model_validate(body.args) if model is not None else _no_args(body.args)
                 res: CommandResult = await call(cmds, a, sid)
                 return _result(res)
-            if body.name in _TARGETS:
-                model, call = _TARGETS[body.name]
-                a = model.model_validate(body.args)
-                why = holder_refusal(snap, sid)
-                if why is not None:
-                    raise HTTPException(409, why)
-                return _result(await call(cmds, a))
             missions = app.state.missions
             if body.name == "mission_abort":  # any operator may abort (it ends in a retract)
                 return {
@@ -268,14 +250,11 @@ def make_console_router() -> APIRouter:
             from pliant.web.missions import MissionSpec
 
             spec = MissionSpec.model_validate(_MissionStartIn.model_validate(body.args).spec)
-            why = holder_refusal(snap, sid)
-            if why is not None:
-                raise HTTPException(409, why)
-            return {"ok": True, "mission": missions.start(spec).as_dict()}
+            return {"ok": True, "mission": (await missions.start(spec, sid)).as_dict()}
         except ValidationError as exc:
             raise HTTPException(422, _first_error(exc)) from None
         except CommandError as exc:
-            raise HTTPException(exc.status, str(exc)) from None
+            raise refusal_error(exc) from None
 
     @r.post("/console/missions/check")
     async def check_mission(request: Request) -> dict[str, Any]:
@@ -295,15 +274,11 @@ def make_console_router() -> APIRouter:
         return {"ok": True, "name": spec.name, "steps": steps, "takes_off": "takeoff" in steps}
 
     @r.get("/console/alerts")
-    def alerts(request: Request, after: int = Query(0, ge=0)) -> dict[str, Any]:
-        """Alerts after ``after`` (their ``seq``), and the folding level every screen shows."""
-        log = request.app.state.alerts
-        return {
-            "seq": log.seq,
-            "alerts": [a.as_dict() for a in log.since(after)],
-            "folding": log.folding.as_dict(),
-            "battery": log.battery_level,
-        }
+    async def alerts(request: Request, after: int = Query(0, ge=0)) -> dict[str, Any]:
+        """The core's alerts after ``after`` (their ``seq``; a changed alert names the one it
+        ``replaces``), mirrored here: nothing in the page or this front computes a level."""
+        mirror = request.app.state.alerts
+        return {"seq": mirror.seq, "alerts": [msgspec.to_builtins(a) for a in mirror.since(after)]}
 
     return r
 

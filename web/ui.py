@@ -178,19 +178,17 @@ class OperatorUI:
         port: int = 0,
         guarded: bool = True,
         panels: bool = True,
-        alerts: Any = None,
     ) -> None:
         """``guarded``: viser answers only this process's proxy (the live UI, always); False only for
         ``pliant replay``, a read-only view on loopback with inert controls. ``panels``: also build
-        the viser side panel (replay); the live console draws its own. ``alerts``: the front's
-        :class:`~pliant.web.alerts.AlertLog` (the folding level every screen shows)."""
+        the viser side panel (replay); the live console draws its own. Every level it shows is the
+        core's, from the snapshot."""
         self.commands = commands
         self.link = link
         self.params = params
         self.missions = missions
         self.app_loop = app_loop
         self.panels = panels
-        self.alerts = alerts
         self._last_holder: int | None = None
         from pliant.web.viser_guard import start_guarded_viser, start_unguarded_viser
 
@@ -343,15 +341,10 @@ class OperatorUI:
     # --- the gizmo -----------------------------------------------------------------------------
 
     def _may_command(self, c: ViewClient) -> str | None:
-        """Why this browser may not command now (None: it may)."""
+        """Why this browser cannot command at all (a viewer's, or one without a session). Whether
+        its session may move the robot now is the flight core's decision, on the command."""
         if c.role != "operator" or not c.session:
             return "this console is view only"
-        s = self._fresh()
-        if s is None:
-            return "no state from the flight core yet"
-        if s.control.holder != c.session:
-            who = f"{s.control.label} #{s.control.holder}" if s.control.holder else "nobody"
-            return f"control is held by {who}, not by this console: take control first (status bar)"
         return None
 
     def _fresh(self) -> Snapshot | None:
@@ -398,7 +391,7 @@ class OperatorUI:
     def _send_target(self, c: ViewClient, pos: tuple[float, float, float]) -> None:
         """Command the end-effector target (blocking: viser's thread pool)."""
         try:
-            res = self.commands.sync.set_ee_target(pos, c.mode)
+            res = self.commands.sync.set_ee_target(pos, c.mode, session=c.session)
         except CommandError as exc:
             self._notify_soon(c.client, "Target refused", str(exc), "red")
         else:
@@ -648,7 +641,7 @@ class OperatorUI:
 
     async def _start(self, spec: MissionSpec) -> Any:
         assert self.missions is not None
-        return self.missions.start(spec)
+        return await self.missions.start(spec)
 
     def _abort_mission(self, ev: Any) -> None:
         if self._mission_id is not None and self.missions is not None:
@@ -682,11 +675,13 @@ class OperatorUI:
     async def _update_async(self, s: Snapshot, plots: bool) -> None:
         self._update(s, plots)
 
-    def _level(self, s: Snapshot) -> str:
-        """The folding level every screen shows (the alert log's debounced one when there is one)."""
-        if self.alerts is not None and self.alerts.folding is not None:
-            return str(self.alerts.folding.level)
-        return s.folding.level if s.folding is not None else "ok"
+    @staticmethod
+    def _level(s: Snapshot) -> str:
+        """The folding level every screen shows: the core's (``Snapshot.alerts.folding``), verbatim.
+        A record written before the core kept its alerts has none: its monitor's level then."""
+        if s.alerts.seq == 0 and s.folding is not None and s.alerts.folding.level == "ok":
+            return s.folding.level
+        return s.alerts.folding.level
 
     def _update(self, s: Snapshot, plots: bool) -> None:
         P = self.params
@@ -749,9 +744,9 @@ class OperatorUI:
         """The folding level in the 3D view: the arm's colour and, unless ok, a label."""
         text = ""
         if lvl != "ok":
-            fd = self.alerts.folding if self.alerts is not None else None
+            fd = s.alerts.folding
             f = s.folding
-            if fd is not None and fd.workspace and fd.margin_level == "ok":
+            if fd.workspace and fd.knee_level == "ok" and fd.ankle_level == "ok":
                 text = f"{lvl.upper()} · near a joint limit"
             elif f is not None:
                 text = f"{lvl.upper()} · {f.mode} margin {100 * min(f.knee_margin, f.ankle_margin):.0f} %"
@@ -809,13 +804,10 @@ class OperatorUI:
         )
         if f:
             self.fold_md.content = f"**{lvl.upper()}** ({f.mode} nearer) — {f.reason}"
-            for bar, m in ((self.p_knee, f.knee_margin), (self.p_ankle, f.ankle_margin)):
+            colours = {"ok": "green", "caution": "orange", "critical": "red"}
+            for bar, m, lv in ((self.p_knee, f.knee_margin, f.knee_level), (self.p_ankle, f.ankle_margin, f.ankle_level)):
                 bar.value = max(0.0, min(100.0, 100.0 * m))
-                bar.color = (
-                    "green"
-                    if m >= self.params.folding.caution_margin
-                    else ("orange" if m >= self.params.folding.critical_margin else "red")
-                )
+                bar.color = colours.get(lv, "red")  # the core's level of each margin
         else:
             self.fold_md.content = "no folding estimate (motors killed or no arm state)"
         if level_rank(lvl) > level_rank(self._last_level):

@@ -9,6 +9,7 @@ from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator
 from pliant.server import messages as m
 from pliant.server.commands import CommandError, CommandProcessor
 from pliant.server.controller import Controller, Phase, Targets
+from pliant.server.sessions import Sessions
 from pliant.server.settings import Settings
 
 
@@ -75,24 +76,29 @@ def test_controller_kill_during_a_tick_stays_killed_and_nothing_is_sent_after_it
         assert ctl.tick(0.004).phase == Phase.KILLED
     ctl.phase = Phase.IDLE  # a stray write does not clear the latch
     assert ctl.phase == Phase.KILLED
-    proc = CommandProcessor(ctl, P, Settings())
+    sessions = Sessions(0.5)
+    sid = sessions.open("script", "script")
+    proc = CommandProcessor(ctl, P, Settings(), sessions)
     with pytest.raises(CommandError) as e:
-        proc.apply(m.ArmMotors(id=1, deadline=1e9))
+        proc.apply(m.ArmMotors(id=1, deadline=1e9, session=sid))
     assert e.value.status == 409 and "killed" in str(e.value)
+    assert e.value.refusal.kind == "protection" and e.value.refusal.name == "killed"
 
 
 def test_controller_kill_reset_only_on_the_ground_disarmed():
     P, sim, flight, arm, ctl = _flying()
-    proc = CommandProcessor(ctl, P, Settings())
+    sessions = Sessions(0.5)
+    sid = sessions.open("script", "script")
+    proc = CommandProcessor(ctl, P, Settings(), sessions)
     ctl.kill("test")
     with pytest.raises(CommandError, match="on the ground"):
-        proc.apply(m.ResetKill(id=1, deadline=1e9))  # still in the air, falling
+        proc.apply(m.ResetKill(id=1, deadline=1e9, session=sid))  # still in the air, falling
     for _ in range(3000):  # fall to the ground (3 s)
         sim.step()
     assert sim.landed
-    proc.apply(m.ResetKill(id=2, deadline=1e9))
+    proc.apply(m.ResetKill(id=2, deadline=1e9, session=sid))
     assert ctl.phase == Phase.IDLE
-    d = proc.apply(m.ArmMotors(id=3, deadline=1e9))  # arming is allowed again (a device call)
+    d = proc.apply(m.ArmMotors(id=3, deadline=1e9, session=sid))  # arming is allowed again (a device call)
     d.call()
     d.then(None)
     assert sim.armed and ctl.phase == Phase.IDLE

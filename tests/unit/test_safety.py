@@ -19,7 +19,9 @@ TABLE = [
     (S.NOMINAL, X(), S.NOMINAL, None),
     (S.NOMINAL, X(teleop_tripped=True, teleop_reason="teleop deadman: no message"), S.TELEOP_HOLD, "deadman"),
     (S.TELEOP_HOLD, X(teleop_tripped=True), S.TELEOP_HOLD, None),
-    (S.TELEOP_HOLD, X(teleop_tripped=False), S.NOMINAL, "resumed"),
+    (S.TELEOP_HOLD, X(teleop_tripped=False), S.NOMINAL, "ended"),
+    (S.NOMINAL, X(teleop_tripped=True, flying=False), S.NOMINAL, None),  # on the ground: no hold
+    (S.TELEOP_HOLD, X(teleop_tripped=True, flying=False), S.NOMINAL, "on the ground"),
     (S.NOMINAL, X(fold_level="caution"), S.NOMINAL, None),
     (S.NOMINAL, X(fold_level="critical"), S.FOLD_RETRACT, "critical folding"),
     (S.FOLD_RETRACT, X(fold_level="caution", fold_clear_for_s=0.5), S.FOLD_RETRACT, None),

@@ -5,7 +5,7 @@ from pliant.server.sessions import Sessions
 
 def test_sessions_first_operator_holds_viewers_never():
     s = Sessions(deadman_s=0.5)
-    v = s.open("viewer page", role="viewer")
+    v = s.open("viewer page", "viewer")
     assert s.holder == 0
     a = s.open("browser")
     b = s.open("teleop")
@@ -33,11 +33,17 @@ def test_sessions_deadman_is_the_holders_and_measured_from_receive_time():
     assert s.poll(100.49)[0] is False
     tripped, why = s.poll(100.51)
     assert tripped and "deadman" in why
-    # a message the front received before the trip does not resume it, a later one does
+    # no frame of the stream ends the hold, not even a fresh one: only a resume (a fresh action)
     s.feed(h, received=100.45)
     assert s.poll(100.52)[0]
     s.feed(h, received=100.60)
-    assert s.poll(100.61) == (False, "")
+    assert s.poll(100.61)[0]
+    s.resume(other)  # somebody else's resume does not end the holder's hold
+    assert s.poll(100.62)[0]
+    s.resume(h)
+    assert s.poll(100.63) == (False, "")
+    assert s.feed(h, received=100.64)  # and the deadman starts again with the next frame
+    assert s.poll(101.2)[0]
 
 
 def test_sessions_age_uses_the_newest_receive_time_not_arrival_order():

@@ -1,7 +1,8 @@
 /* pliant operator console: status bar, alerts, controls, teleop, missions and plots around the
  * viser 3D view. Plain JavaScript, no libraries, nothing fetched from outside this server.
  *
- * Data in:  /ws/state (snapshots, ~20 Hz), /console/alerts (the front's alert log, polled),
+ * Data in:  /ws/state (snapshots, ~20 Hz), /console/alerts (the flight core's alerts, mirrored by
+ *           the front, polled; every level and severity shown comes from the core, verbatim),
  *           /api/missions/{id} (a running mission), /ws/teleop (this page's operator session).
  * Commands: POST /console/command with this page's session key (the page's clicks act as its
  *           session: refused unless it holds control), POST /api/vehicle/kill and /reset (confirm).
@@ -23,7 +24,6 @@
   const fmt = (x, d = 2) => (num(x) ? Number(x).toFixed(d) : "–");
   const clamp = (x, a, b) => Math.min(b, Math.max(a, x));
   const hhmmss = (t) => new Date(t * 1000).toLocaleTimeString([], { hour12: false });
-  const LEVELS = ["ok", "caution", "critical"];
 
   const st = {
     snap: null,
@@ -35,9 +35,8 @@
     view: "",
     alertSeq: 0,
     alerts: new Map(),
-    acked: new Set(JSON.parse(sessionStorage.getItem("pliant.acked") || "[]")),
     localN: 0,
-    fold: null,
+    gate: "",
     mission: null,
     missionDoc: null,
     hist: [],
@@ -157,6 +156,10 @@
         localAlert(n.severity || "warning", n.source || "console", n.text);
       } else if (m.type === "reply") {
         onTeleopReply(m.kind, m.d);
+      } else if (m.type === "gate") {
+        st.gate = m.gate;
+        if (m.gate === "release") toast("warning", `Teleop holds (${m.protection}): release the keys, then press again to resume`);
+        renderTeleop();
       } else if (m.type === "live") {
         tp.live = m.live;
         if (!m.live && m.why !== "released") localAlert("warning", "teleop", `teleop stopped: ${m.why}`);
@@ -312,11 +315,17 @@
     const hold = mine && s.teleop && s.teleop.deadman_tripped;
     const cell = $("sb-teleop-cell");
     let text = "idle", cls = "";
-    if (tp.live) {
+    if (st.gate === "release") {
+      text = "HOLD · release the keys";
+      cls = "s-hold";
+    } else if (st.gate === "press") {
+      text = "HOLD · press to resume";
+      cls = "s-hold";
+    } else if (tp.live) {
       text = `LIVE · ${tp.src || "…"}`;
       cls = "s-live";
     } else if (hold) {
-      text = "HOLD (released)";
+      text = "HOLD · press to resume";
       cls = "s-hold";
     } else if (OP && !$("tp-enable").checked) text = "off";
     $("sb-teleop").textContent = OP ? text : s && s.teleop && s.teleop.active ? (s.teleop.deadman_tripped ? "hold" : "live") : "–";
@@ -336,18 +345,8 @@
     cell.className = `sb-cell${level ? " s-" + level : ""}`;
   }
 
-  function batteryLevel(b) {
-    const B = CFG.battery;
-    if (b.remaining < B.critical || b.flight_time_remaining_s < B.critical_time_s) return "critical";
-    if (b.remaining < B.warn || b.flight_time_remaining_s < B.warn_time_s) return "warning";
-    return "ok";
-  }
-
-  function safetyLevel(state) {
-    if (state === "nominal") return "ok";
-    if (["teleop_hold", "fold_retract", "operator_hold", "link_hold"].includes(state)) return "warning";
-    return "critical";
-  }
+  // Levels are the flight core's, shown verbatim (its severity "info" is the bar's "ok").
+  const shown = (sev) => (sev === "info" ? "ok" : sev || "ok");
 
   function renderLink() {
     const s = st.snap;
@@ -408,8 +407,8 @@
     renderLink();
     const bt = s.battery;
     setCell("sb-batt", `${fmt(100 * bt.remaining, 0)} % · ${fmt(bt.voltage_V, 1)} V · ${fmt(bt.flight_time_remaining_s / 60, 1)} min`,
-      batteryLevel(bt), "battery: remaining, voltage, flight time left");
-    setCell("sb-safety", s.safety.state, safetyLevel(s.safety.state), s.safety.reason || "nominal");
+      shown(s.alerts && s.alerts.battery), "battery: remaining, voltage, flight time left");
+    setCell("sb-safety", s.safety.state, shown(s.safety.severity), s.safety.reason || "nominal");
     renderControl(s);
     renderTeleop();
     // history for the plots
@@ -506,12 +505,6 @@
     }
   }
 
-  function marginLevel(m) {
-    if (m < CFG.folding.critical) return "critical";
-    if (m < CFG.folding.caution) return "caution";
-    return "ok";
-  }
-
   function setBar(id, frac, level, text) {
     const el = $(id);
     el.style.width = `${clamp(frac, 0, 1) * 100}%`;
@@ -521,7 +514,8 @@
 
   function renderFolding(s) {
     const f = s.folding;
-    const d = st.fold || {};
+    const d = (s.alerts && s.alerts.folding) || {}; // the level every screen shows: the core's
+    $("fold-last").textContent = d.last_critical ? `last CRITICAL at ${hhmmss(d.last_critical_t)}: ${d.last_critical}` : "";
     if (!f) {
       $("fold-chip").textContent = "no data";
       $("fold-chip").className = "chip";
@@ -529,17 +523,15 @@
       for (const id of ["bar-knee", "bar-ankle", "bar-ws"]) setBar(id, 0, "", "–");
       return;
     }
-    const lk = marginLevel(f.knee_margin), la = marginLevel(f.ankle_margin);
-    const ws = !!d.workspace; // joint limit / workspace caution, debounced by the front (web/alerts.py)
-    // The level is the worst of the three bars: their colours always agree with it.
-    let lvl = LEVELS[Math.max(LEVELS.indexOf(lk), LEVELS.indexOf(la), ws ? 1 : 0)];
+    const lk = d.knee_level || f.knee_level, la = d.ankle_level || f.ankle_level;
+    const ws = !!d.workspace; // a joint-limit or workspace caution, debounced by the core
+    const lvl = d.level || f.level; // the worst of the three bars (the core's): their colours agree
     setBar("bar-knee", f.knee_margin, lk, `${fmt(100 * f.knee_margin, 0)} %`);
     setBar("bar-ankle", f.ankle_margin, la, `${fmt(100 * f.ankle_margin, 0)} %`);
     setBar("bar-ws", ws ? 0.5 : 1, ws ? "caution" : "ok", ws ? "near" : "clear");
     $("fold-chip").textContent = lvl;
     $("fold-chip").className = `chip ${lvl}`;
     $("fold-reason").textContent = `${f.mode} nearer · ${fmt(f.load_N, 2)} N load · ${f.reason}`;
-    $("fold-last").textContent = d.last_critical ? `last CRITICAL at ${hhmmss(d.last_critical_t)}: ${d.last_critical}` : "";
   }
 
   // --- alerts ----------------------------------------------------------------------------------
@@ -547,10 +539,9 @@
   async function pollAlerts() {
     try {
       const d = await getJSON(`/console/alerts?after=${st.alertSeq}`);
-      st.fold = d.folding;
       for (const a of d.alerts) {
-        const key = `${a.t_wall}|${a.source}|${a.text}`;
-        st.alerts.set(key, { ...a, key });
+        if (a.replaces) st.alerts.delete(`core-${a.replaces}`);
+        st.alerts.set(`core-${a.seq}`, { ...a, key: `core-${a.seq}` });
         st.alertSeq = Math.max(st.alertSeq, a.seq);
       }
       if (d.alerts.length) renderAlerts();
@@ -559,10 +550,14 @@
     }
   }
 
-  function ack(key) {
-    st.acked.add(key);
-    sessionStorage.setItem("pliant.acked", JSON.stringify(Array.from(st.acked).slice(-500)));
-    renderAlerts();
+  /** Acknowledge a latched critical alert: the core's acknowledgement, for every screen. */
+  async function ack(a) {
+    if (a.seq) {
+      if (await command("ack_alert", { seq: a.seq }, "Acknowledge")) pollAlerts();
+    } else {
+      st.alerts.delete(a.key); // a notice of this page only
+      renderAlerts();
+    }
   }
 
   function renderAlerts() {
@@ -574,13 +569,13 @@
     const crit = [];
     for (const a of all.slice(0, 200)) {
       const li = document.createElement("li");
-      const acked = st.acked.has(a.key);
+      const acked = a.severity === "critical" && !a.latched && (a.acked_by || !a.seq);
       li.className = `sev-${a.severity}${acked ? " acked" : ""}`;
       const cells = [
         ["t", hhmmss(a.t_wall)],
         [`sev ${a.severity}`, a.severity],
         ["src", a.source],
-        ["txt", a.text + (a.count > 1 ? ` (×${a.count})` : "")],
+        ["txt", a.text + (a.count > 1 ? ` (×${a.count})` : "") + (a.acked_by ? ` · acknowledged by ${a.acked_by}` : "")],
       ];
       for (const [c, v] of cells) {
         const sp = document.createElement("span");
@@ -588,11 +583,11 @@
         sp.textContent = v;
         li.appendChild(sp);
       }
-      if (a.severity === "critical" && !acked) {
+      if (a.severity === "critical" && a.latched && OP) {
         const btn = document.createElement("button");
         btn.className = "btn small";
         btn.textContent = "Acknowledge";
-        btn.onclick = () => ack(a.key);
+        btn.onclick = () => ack(a);
         li.appendChild(btn);
         crit.push(a);
       } else li.appendChild(document.createElement("span"));
@@ -615,7 +610,8 @@
       const btn = document.createElement("button");
       btn.className = "btn small";
       btn.textContent = "Acknowledge";
-      btn.onclick = () => ack(a.key);
+      btn.onclick = () => ack(a);
+      btn.hidden = !OP;
       div.append(t, g, btn);
       banner.appendChild(div);
     }
@@ -962,10 +958,8 @@
     $("footer").textContent = `pliant ${CFG.version} · ${OP ? `operator console, session #${st.session || "…"}` : "viewer"}`;
   }
 
-  $("ack-all").onclick = () => {
-    for (const a of st.alerts.values()) if (a.severity === "critical") st.acked.add(a.key);
-    sessionStorage.setItem("pliant.acked", JSON.stringify(Array.from(st.acked).slice(-500)));
-    renderAlerts();
+  $("ack-all").onclick = async () => {
+    if (OP && (await command("ack_alert", { seq: 0 }, "Acknowledge all"))) pollAlerts();
   };
   $("viser").addEventListener("load", () => {
     try {

@@ -7,6 +7,11 @@
  * change and at least every tick. The worker sends targets at a steady rate while the posted input
  * is active and fresh; when the keys are released, the gamepad is idle, the window loses focus, or
  * the page stops posting for `input_stale_ms` (it hangs), it sends nothing and the core holds.
+ *
+ * After a protection (a hold, the fold retract, a landing, a kill: the flight core's safety
+ * contract) the core refuses this stream until it resumes on a fresh operator action: the worker then
+ * sends nothing until every key is released, and resumes ({"resume": true}) with the next press. A
+ * key that was held when the protection began never moves the robot again by itself.
  */
 "use strict";
 let cfg = null;
@@ -21,6 +26,9 @@ let h = null;
 let last = 0;
 let id = 0;
 let resync = false;
+// "": sending; "release": refused by a protection, waiting for every key to be released;
+// "press": released, the next press resumes
+let gate = "";
 const pending = new Map();
 
 const clamp = (x, a, b) => Math.min(b, Math.max(a, x));
@@ -57,6 +65,11 @@ function connect() {
     if (kind === "teleop" && (!d.ok || (d.warnings && d.warnings.length) || (d.applied && d.applied.clamped))) {
       resync = true; // refused or at a limit: start again from where the core holds the target
     }
+    const r = d.refusal;
+    if (kind === "teleop" && r && (r.kind === "resume" || r.kind === "protection" || r.kind === "stale") && !gate) {
+      gate = "release"; // the core holds: this stream waits for a fresh action
+      postMessage({ type: "gate", gate, protection: r.name || r.kind });
+    }
     postMessage({ type: "reply", kind, d });
   };
   ws.onclose = (e) => {
@@ -87,8 +100,13 @@ function tick() {
       live = false;
       postMessage({ type: "live", live: false, why: fresh || input === null ? "released" : "the page stopped responding" });
     }
+    if (gate === "release" && fresh) {
+      gate = "press"; // every key released: the next press resumes
+      postMessage({ type: "gate", gate });
+    }
     return;
   }
+  if (gate === "release") return; // still held since the protection: nothing, not even a heartbeat
   const b = input.base;
   if (!live || resync) {
     p = b.p.slice();
@@ -106,15 +124,20 @@ function tick() {
   const yaw = (b.yaw_deg * Math.PI) / 180; // the heading frame: forward along the heading
   const step = cfg.teleop.speed_m_s * input.scale * dt;
   let sent = false;
+  const extra = gate === "press" ? { resume: true } : {};
+  if (gate === "press") {
+    gate = "";
+    postMessage({ type: "gate", gate });
+  }
   if (v.fwd || v.right || v.up) {
     p[0] += (Math.cos(yaw) * v.fwd - Math.sin(yaw) * v.right) * step;
     p[1] += (Math.sin(yaw) * v.fwd + Math.cos(yaw) * v.right) * step;
     p[2] -= v.up * step; // NED: up is -z
-    sent = send({ p_WE_m: p, mode: input.mode }) || sent;
+    sent = send({ p_WE_m: p, mode: input.mode, ...extra }) || sent;
   }
   if (v.dh) {
     h = clamp(h + v.dh * cfg.teleop.height_mm_s * input.scale * dt, cfg.arm.z_mm[0], cfg.arm.z_mm[1]);
-    sent = send({ height_mm: h }) || sent;
+    sent = send({ height_mm: h, ...(sent ? {} : extra) }) || sent;
   }
-  if (!sent) send({ heartbeat: true });
+  if (!sent) send({ heartbeat: true, ...extra });
 }

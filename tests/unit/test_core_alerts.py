@@ -1,12 +1,15 @@
-"""The console's alert log (web/alerts.py): what becomes an alert, the debounced joint-limit caution,
-the displayed folding level, battery thresholds with hysteresis, the core's journal lines."""
+"""The flight core's alert list (server/alerts.py): what becomes an alert, the debounced joint-limit
+caution, the shown folding level, battery thresholds with hysteresis, the journal's lines with their
+severities, criticals latched until acknowledged; and the front's mirror (web/alerts.py)."""
 
 import msgspec
 import pytest
 
+from pliant.control.folding import margin_level
 from pliant.control.params import default_params
+from pliant.server.alerts import AlertLog, BatteryThresholds
 from pliant.server.messages import Snapshot
-from pliant.web.alerts import AlertLog, BatteryThresholds, _overlap
+from pliant.web.alerts import AlertMirror
 
 P = default_params()
 FP = P.folding
@@ -41,6 +44,9 @@ def snap(seq: int, **over) -> Snapshot:
             d[k] = {**d[k], **v}
         else:
             d[k] = v
+    f = d["folding"]
+    f["knee_level"] = margin_level(f["knee_margin"], FP)  # as the core's snapshot builder says
+    f["ankle_level"] = margin_level(f["ankle_margin"], FP)
     return msgspec.convert(d, Snapshot)
 
 
@@ -49,7 +55,7 @@ def joint_caution(seq: int) -> Snapshot:
     return snap(seq, folding={"level": "caution", "reason": "a hip joint is 1.0 deg from its limit"})
 
 
-def feed(log: AlertLog, snaps, dt: float = 0.05, t0: float = 0.0) -> float:
+def feed(log: AlertLog, snaps, dt: float = 0.004, t0: float = 0.0) -> float:
     t = t0
     for s in snaps:
         log.update(s, t)
@@ -62,54 +68,65 @@ def texts(log: AlertLog) -> list[str]:
 
 
 def test_alerts_a_brief_joint_limit_caution_is_not_shown():
-    log = AlertLog(P)
+    log = AlertLog()
     feed(log, [snap(1)])
-    t = feed(log, [joint_caution(i) for i in range(2, 6)], t0=0.05)  # 0.2 s < debounce_s
+    t = feed(log, [joint_caution(i) for i in range(2, 6)], dt=0.05, t0=0.05)  # 0.2 s < debounce_s
     assert log.folding.level == "ok" and not log.folding.workspace
-    feed(log, [snap(i) for i in range(6, 10)], t0=t)
+    feed(log, [snap(i) for i in range(6, 10)], dt=0.05, t0=t)
     assert not [a for a in log.since(0) if a.source == "folding"]
 
 
 def test_alerts_a_lasting_joint_limit_caution_is_shown_and_clears_with_hysteresis():
-    log = AlertLog(P)
-    t = feed(log, [joint_caution(i) for i in range(1, 20)])  # 0.95 s > debounce_s
-    assert log.folding.level == "caution" and log.folding.workspace and log.folding.margin_level == "ok"
+    log = AlertLog()
+    t = feed(log, [joint_caution(i) for i in range(1, 20)], dt=0.05)  # 0.95 s > debounce_s
+    f = log.folding
+    assert f.level == "caution" and f.workspace and f.knee_level == "ok" and f.ankle_level == "ok"
     (a,) = [a for a in log.since(0) if a.source == "folding"]
-    assert a.severity == "warning" and "workspace" in a.text
-    t = feed(log, [snap(i) for i in range(20, 30)], t0=t)  # 0.5 s ok < clear_s: still shown
+    assert a.severity == "warning" and "workspace" in a.text and not a.latched
+    t = feed(log, [snap(i) for i in range(20, 30)], dt=0.05, t0=t)  # 0.5 s ok < clear_s: still shown
     assert log.folding.level == "caution"
-    feed(log, [snap(i) for i in range(30, 60)], t0=t)
+    feed(log, [snap(i) for i in range(30, 60)], dt=0.05, t0=t)
     assert log.folding.level == "ok"
     # flickering back within realert_s does not raise it again
-    feed(log, [joint_caution(i) for i in range(60, 80)], t0=3.0)
+    feed(log, [joint_caution(i) for i in range(60, 80)], dt=0.05, t0=3.0)
     assert len([a for a in log.since(0) if a.source == "folding"]) == 1
 
 
 def test_alerts_fold_margins_show_at_once_and_critical_is_remembered():
-    log = AlertLog(P)
+    log = AlertLog()
     m_caution = (FP.caution_margin + FP.critical_margin) / 2
     feed(log, [snap(1, folding={"level": "caution", "knee_margin": m_caution, "reason": "knee risk"})])
-    assert log.folding.level == "caution" and log.folding.margin_level == "caution"
+    assert log.folding.level == "caution" and log.folding.knee_level == "caution"
     feed(log, [snap(2, folding={"level": "critical", "knee_margin": FP.critical_margin / 2,
-                                "reason": "knee fold at 3.9 N"})], t0=0.05)  # fmt: skip
+                                "reason": "knee fold at 3.9 N"})], t0=0.004)  # one tick, 4 ms  # fmt: skip
     assert log.folding.level == "critical"
-    feed(log, [snap(3)], t0=0.1)
+    feed(log, [snap(3)], t0=0.008)
     assert log.folding.level == "ok"  # the bars and the level agree at once...
     assert log.folding.last_critical == "knee fold at 3.9 N"  # ...and the critical moment stays on screen
     sev = [(a.severity, a.source) for a in log.since(0)]
     assert ("warning", "folding") in sev and ("critical", "folding") in sev
+    # the one-tick critical is latched, with its reason, until an operator acknowledges it
+    (c,) = [a for a in log.since(0) if a.severity == "critical"]
+    assert c.latched and "knee fold at 3.9 N" in c.text and log.view().latched == 1
+    feed(log, [snap(i) for i in range(4, 400)], t0=0.012)  # 1.6 s later: still latched
+    assert log.view().latched == 1
+    assert log.acknowledge(c.seq, "console #3") == 1
+    (c2,) = [a for a in log.since(c.seq) if a.severity == "critical"]
+    assert not c2.latched and c2.acked_by == "console #3" and c2.replaces == c.seq and log.view().latched == 0
+    assert log.acknowledge(c.seq, "console #3") == 0  # once
 
 
 def test_alerts_safety_transitions_kill_servo_and_control():
-    log = AlertLog(P)
+    log = AlertLog()
     feed(log, [snap(1)])
     feed(log, [snap(2, safety={"state": "teleop_hold", "reason": "teleop deadman"})], t0=1)
     feed(log, [snap(3, safety={"state": "killed", "reason": "operator"}, killed=True)], t0=2)
     feed(log, [snap(4, servos=[{"ok": False, "fault": "overload", "temperature_C": 60.0}] * 3,
                     control={"holder": 2})], t0=3)  # fmt: skip
     got = {(a.severity, a.source) for a in log.since(0)}
-    assert ("info", "safety") in got  # a teleop hold is ordinary
-    assert ("critical", "safety") in got and ("critical", "vehicle") in got
+    assert ("warning", "safety") in got  # a teleop hold: the robot holds, the operator must act
+    kills = [a for a in log.since(0) if a.severity == "critical" and "KILL" in a.text.upper()]
+    assert len(kills) == 1 and "operator" in kills[0].text  # one kill, one critical, with its reason
     assert sum(1 for a in log.since(0) if a.source == "arm" and a.severity == "critical") == 3
     assert any(a.source == "control" and "#2" in a.text for a in log.since(0))
 
@@ -120,24 +137,27 @@ def test_alerts_battery_thresholds_have_hysteresis():
     assert b.level(0.19, 600) == "critical" and b.level(0.9, 30) == "critical"
     assert b.level(0.36, 600, previous="warning") == "warning"  # must recover past the margin
     assert b.level(0.38, 600, previous="warning") == "ok"
-    log = AlertLog(P)
+    log = AlertLog()
     feed(log, [snap(i, battery={"remaining": r}) for i, r in enumerate((0.5, 0.34, 0.36, 0.34, 0.19), 1)])
     bat = [a.severity for a in log.since(0) if a.source == "battery"]
     assert bat == ["warning", "critical"]
 
 
-def test_alerts_new_journal_lines_only_once():
-    log = AlertLog(P)
-    feed(log, [snap(1, warnings=("12:00:00 old news",))])
-    feed(log, [snap(2, warnings=("12:00:00 old news", "12:00:01 arm target clamped by 3 mm"))], t0=1)
-    feed(log, [snap(3, warnings=("12:00:01 arm target clamped by 3 mm", "12:00:02 KILL: motors stopped (x)",
-                                 "12:00:02 safety nominal -> killed: x"))], t0=2)  # fmt: skip
-    got = [(a.severity, a.text) for a in log.since(0) if a.source == "core"]
-    assert got == [("warning", "arm target clamped by 3 mm"), ("critical", "KILL: motors stopped (x)")]
+def test_alerts_journal_lines_with_their_severity_and_the_true_time():
+    log = AlertLog()
+    log.journal_line("info", "mission m1 step 1 takeoff: done", 100.0)
+    log.journal_line("warning", "mission m1 aborted: folding critical", 101.0)
+    log.journal_line("warning", "KILL: motors stopped (x)", 102.0)  # the safety transition tells it
+    log.journal_line("warning", "safety nominal -> killed: x", 102.0)
+    got = [(a.severity, a.text, a.t_wall) for a in log.since(0) if a.source == "core"]
+    assert got == [
+        ("info", "mission m1 step 1 takeoff: done", 100.0),
+        ("warning", "mission m1 aborted: folding critical", 101.0),
+    ]
 
 
 def test_alerts_the_same_alert_repeated_is_counted_once():
-    log = AlertLog(P)
+    log = AlertLog()
     for i in range(3):
         log.raise_("warning", "core", "the same", t_wall=100.0 + i)
     (a,) = log.since(0)
@@ -147,7 +167,15 @@ def test_alerts_the_same_alert_repeated_is_counted_once():
         log.raise_("loud", "core", "x")
 
 
-def test_alerts_overlap_of_a_bounded_journal():
-    assert _overlap(("a", "b", "c"), ("b", "c", "d")) == 2
-    assert _overlap(("a",), ("b",)) == 0
-    assert _overlap((), ("a",)) == 0
+def test_alerts_the_mirror_keeps_what_the_core_said_and_replaces_changed_alerts():
+    log = AlertLog()
+    mirror = AlertMirror()
+    log.on_alert.append(mirror.put)
+    a = log.raise_("critical", "folding", "folding critical (knee)", t_wall=5.0)
+    log.raise_("info", "control", "control: console #2 took control", t_wall=6.0)
+    assert [x.seq for x in mirror.latched()] == [a.seq]
+    log.acknowledge(0, "script (HTTP) #1")
+    assert mirror.latched() == [] and len(mirror.since(0)) == 2
+    (acked,) = [x for x in mirror.since(0) if x.severity == "critical"]
+    assert acked.acked_by == "script (HTTP) #1" and acked.t_wall == 5.0
+    assert mirror.seq == log.seq

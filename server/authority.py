@@ -1,0 +1,117 @@
+"""One authority: who may move the robot, when, and what outranks what. The flight core's only
+admission decision, taken on the control loop's thread just before a command is applied.
+
+Every command carries its principal (:mod:`pliant.server.sessions`). In order:
+
+1. **Always**: KILL, land, disarm, torque off, the kill reset (its own checks decide), resume,
+   acknowledgements and diagnostics pass from any principal that may command, whoever holds control
+   and whatever protection is in force. A KILL passes even without a principal: nothing may delay it.
+2. **The lock**: otherwise the principal must hold control (or nobody holds it and it is one that may
+   command, see :meth:`~pliant.server.sessions.Sessions.may_command`): else 409, naming the holder.
+3. **Protections outrank inputs**: while a protection is in force (the kill latch, any safety state
+   but nominal, a commanded landing), the inputs its row of :data:`~pliant.server.safety.CONTRACT`
+   refuses are refused with its name, from every path, the holder's included.
+4. **The resume gate**: a stream frame of a session gated by a protection that has since ended is
+   refused until the session resumes.
+
+A refusal is a :class:`~pliant.server.messages.Refusal` in the outcome: its ``kind`` (``principal``,
+``control``, ``protection``, ``resume``, ``stale``), the protection's ``name`` and who (``by``).
+"""
+
+from __future__ import annotations
+
+from pliant.server import messages as m
+from pliant.server.safety import protection, refuses
+from pliant.server.safety import SafetyState
+from pliant.server.sessions import Sessions
+
+#: commands no protection and no lock refuses (from a principal that may command)
+ALWAYS = (
+    m.Kill,
+    m.Land,
+    m.DisarmMotors,
+    m.ResetKill,
+    m.Resume,
+    m.AckAlert,
+    m.ResetLoopStats,
+    m.ReleaseControl,
+)
+
+ARM_TARGETS = (m.ArmTarget, m.ArmHeight, m.Stiffness)
+BODY_TARGETS = (m.BodyTarget, m.Pitch, m.Yaw)
+
+
+class Refused(Exception):
+    """A command the authority refused: ``outcome`` says why."""
+
+    def __init__(self, message: str, refusal: m.Refusal, status: int = 409) -> None:
+        super().__init__(message)
+        self.refusal = refusal
+        self.status = status
+
+
+def category(cmd: m.Command) -> str:
+    """The contract's category of ``cmd`` ("" for those no state refuses)."""
+    if isinstance(cmd, ARM_TARGETS):
+        return "arm"
+    if isinstance(cmd, BODY_TARGETS):
+        return "body"
+    if isinstance(cmd, m.EeTarget):
+        return "body" if cmd.mode == "body" else "arm"
+    if isinstance(cmd, (m.ArmMotors, m.Takeoff)):
+        return "flight"
+    if isinstance(cmd, m.Compensation) or (isinstance(cmd, m.ArmTorque) and cmd.enabled):
+        return "config"
+    return ""
+
+
+def always(cmd: m.Command) -> bool:
+    return isinstance(cmd, ALWAYS) or (isinstance(cmd, m.ArmTorque) and not cmd.enabled)
+
+
+def in_force(state: SafetyState, landing: bool, killed: bool) -> str:
+    """The protection in force now ("" when none)."""
+    return protection(state, landing, killed)
+
+
+def check(cmd: m.Command, sessions: Sessions, protection_name: str) -> None:
+    """Raise :class:`Refused` unless ``cmd`` may be applied now (see the module's docstring)."""
+    sid = cmd.session
+    if isinstance(cmd, m.Kill):
+        return
+    why = sessions.may_command(sid)
+    if always(cmd):
+        if why is not None and not sessions.exists(sid):
+            raise Refused(why, m.Refusal(kind="principal"), 409 if sid else 422)
+        if why is not None and "can watch" in why:
+            raise Refused(why, m.Refusal(kind="principal"), 403)
+        return
+    if isinstance(cmd, m.TeleopBeat):
+        if not sessions.holds(sid):
+            raise Refused(
+                why or f"{sessions.describe()}: take control first",
+                m.Refusal(kind="control", by=sessions.holder, by_label=sessions.label(sessions.holder)),
+            )
+        return  # a heartbeat moves nothing
+    if why is not None:
+        if not sessions.exists(sid):
+            raise Refused(why, m.Refusal(kind="principal"), 409 if sid else 422)
+        if "can watch" in why:
+            raise Refused(why, m.Refusal(kind="principal"), 403)
+        h = sessions.holder
+        raise Refused(why, m.Refusal(kind="control", by=h, by_label=sessions.label(h)))
+    cat = category(cmd)
+    if protection_name and cat and refuses(protection_name, cat):
+        raise Refused(
+            f"{protection_name} is in force: {cat} inputs are refused until it ends "
+            "(see the safety contract, docs/safety.md)",
+            m.Refusal(kind="protection", name=protection_name),
+        )
+    if cmd.stream and cat:
+        gated = sessions.gated(sid)
+        if gated:
+            raise Refused(
+                f"{gated} ended; this stream was going when it began: release the keys and press "
+                'again, or send {"resume": true}, to resume',
+                m.Refusal(kind="resume", name=gated),
+            )
