@@ -543,12 +543,22 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--port", type=int, default=0, help="viser port on 127.0.0.1 (default: any free)")
     sr.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
     sr.set_defaults(func=_cmd_replay)
+    sy = sub.add_parser("safety", help="the safety contract: every safety state, what ends it, how to resume")
+    sy.add_argument("action", choices=["table"], help="table: print the contract as docs/safety.md's table")
+    sy.set_defaults(func=_cmd_safety)
     sc = sub.add_parser("core", help="the compiled core (mypyc): build it, or show which core runs")
     sc.add_argument(
         "action", choices=["build", "status"], help="build: compile into the venv; status: which core"
     )
     sc.set_defaults(func=_cmd_core)
     return ap
+
+
+def _cmd_safety(args: argparse.Namespace) -> int:
+    from pliant.server.safety import contract_markdown
+
+    print(contract_markdown(), end="")
+    return 0
 
 
 def _cmd_core(args: argparse.Namespace) -> int:

@@ -6,11 +6,11 @@ Every command carries its principal (:mod:`pliant.server.sessions`). In order:
 1. **Always**: KILL, land, disarm, torque off, the kill reset (its own checks decide), resume,
    acknowledgements and diagnostics pass from any principal that may command, whoever holds control
    and whatever protection is in force. A KILL passes even without a principal: nothing may delay it.
-2. **The lock**: otherwise the principal must hold control (or nobody holds it and it is one that may
-   command, see :meth:`~pliant.server.sessions.Sessions.may_command`): else 409, naming the holder.
-3. **Protections outrank inputs**: while a protection is in force (the kill latch, any safety state
+2. **Protections outrank inputs**: while a protection is in force (the kill latch, any safety state
    but nominal, a commanded landing), the inputs its row of :data:`~pliant.server.safety.CONTRACT`
    refuses are refused with its name, from every path, the holder's included.
+3. **The lock**: otherwise the principal must hold control (or nobody holds it and it is one that may
+   command, see :meth:`~pliant.server.sessions.Sessions.may_command`): else 409, naming the holder.
 4. **The resume gate**: a stream frame of a session gated by a protection that has since ended is
    refused until the session resumes.
 
@@ -21,9 +21,8 @@ A refusal is a :class:`~pliant.server.messages.Refusal` in the outcome: its ``ki
 from __future__ import annotations
 
 from pliant.server import messages as m
-from pliant.server.safety import protection, refuses
-from pliant.server.safety import SafetyState
-from pliant.server.sessions import Sessions
+from pliant.server.safety import SafetyState, protection, refuses
+from pliant.server.sessions import COMMANDING, Sessions
 
 #: commands no protection and no lock refuses (from a principal that may command)
 ALWAYS = (
@@ -74,32 +73,36 @@ def in_force(state: SafetyState, landing: bool, killed: bool) -> str:
     return protection(state, landing, killed)
 
 
+def observe(sessions: Sessions, protection_name: str, before: str) -> str:
+    """The protection in force is now ``protection_name`` (it was ``before``): one that begins (or
+    takes another's place) gates every interactive session's stream. Returns the new one."""
+    if protection_name and protection_name != before:
+        sessions.gate_all(protection_name)
+    return protection_name
+
+
 def check(cmd: m.Command, sessions: Sessions, protection_name: str) -> None:
     """Raise :class:`Refused` unless ``cmd`` may be applied now (see the module's docstring)."""
     sid = cmd.session
     if isinstance(cmd, m.Kill):
         return
-    why = sessions.may_command(sid)
+    kind = sessions.kind_of(sid)
+    if kind is None:
+        why = f"session {sid} is not open" if sid else "no principal: every command needs one"
+        raise Refused(why, m.Refusal(kind="principal"), 409 if sid else 422)
+    if kind not in COMMANDING:
+        raise Refused(f"a {kind.value} can watch but not command", m.Refusal(kind="principal"), 403)
     if always(cmd):
-        if why is not None and not sessions.exists(sid):
-            raise Refused(why, m.Refusal(kind="principal"), 409 if sid else 422)
-        if why is not None and "can watch" in why:
-            raise Refused(why, m.Refusal(kind="principal"), 403)
         return
+    holder = sessions.holder
+    lock = sessions.may_command(sid)
     if isinstance(cmd, m.TeleopBeat):
         if not sessions.holds(sid):
             raise Refused(
-                why or f"{sessions.describe()}: take control first",
-                m.Refusal(kind="control", by=sessions.holder, by_label=sessions.label(sessions.holder)),
+                lock or f"{sessions.describe()}: take control first",
+                m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else ""),
             )
         return  # a heartbeat moves nothing
-    if why is not None:
-        if not sessions.exists(sid):
-            raise Refused(why, m.Refusal(kind="principal"), 409 if sid else 422)
-        if "can watch" in why:
-            raise Refused(why, m.Refusal(kind="principal"), 403)
-        h = sessions.holder
-        raise Refused(why, m.Refusal(kind="control", by=h, by_label=sessions.label(h)))
     cat = category(cmd)
     if protection_name and cat and refuses(protection_name, cat):
         raise Refused(
@@ -107,6 +110,8 @@ def check(cmd: m.Command, sessions: Sessions, protection_name: str) -> None:
             "(see the safety contract, docs/safety.md)",
             m.Refusal(kind="protection", name=protection_name),
         )
+    if lock is not None:
+        raise Refused(lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else ""))
     if cmd.stream and cat:
         gated = sessions.gated(sid)
         if gated:

@@ -31,6 +31,7 @@ from collections.abc import Callable
 
 import msgspec
 
+from pliant.server import authority
 from pliant.server import messages as m
 from pliant.server.channel import Channel, ChannelClosed
 from pliant.server.controller import Controller
@@ -312,30 +313,19 @@ class FrontLink:
             )
             return
         if isinstance(msg, m.Target) and not isinstance(msg, m.TeleopBeat):
-            # The lock before the latest-wins slot: a target the core will refuse must not take the
-            # holder's target's place (the loop checks again, with the protections, when it applies).
-            why = self.sessions.may_command(msg.session)
-            if why is not None:
-                h = self.sessions.holder
+            # The authority before the latest-wins slot: a target the core refuses now must not take
+            # another's place (the loop checks again when it applies, atomically with the state).
+            try:
+                authority.check(msg, self.sessions, self.protection_now())
+            except authority.Refused as exc:
                 self.answer(
-                    msg,
-                    m.Outcome(
-                        id=msg.id,
-                        ok=False,
-                        status=409,
-                        message=why,
-                        refusal=m.Refusal(
-                            kind="control" if self.sessions.exists(msg.session) else "principal",
-                            by=h,
-                            by_label=self.sessions.label(h) if h else "",
-                        ),
-                    ),
+                    msg, m.Outcome(id=msg.id, ok=False, status=exc.status, message=str(exc), refusal=exc.refusal)
                 )
                 return
         if isinstance(msg, m.Target):
             # Only a frame the core may apply proves the holder alive: not one of a stream waiting to
             # resume, nor one sent while a protection holds the robot (its deadman rests meanwhile).
-            if msg.stream and _finite(msg) and not self.sessions.gated(msg.session) and not self.protection():
+            if msg.stream and _finite(msg) and not self.sessions.gated(msg.session) and not self.protection_now():
                 self.sessions.feed(msg.session, msg.received or now)
             old = self.inbox.put_target(msg)
             if old is not None:
@@ -371,6 +361,10 @@ class FrontLink:
             )
         return m.Outcome(id=msg.id, ok=True, message=s.describe(), applied={"holder": s.holder})
 
+    def protection_now(self) -> str:
+        """The protection in force (the supervisor's, and the kill latch read now)."""
+        return self.protection() or ("killed" if self.controller.kill_switch.latched else "")
+
     def open_mission_refusal(self, starter: int) -> tuple[str, m.Refusal] | None:
         """Why principal ``starter`` may not start a mission now (None: it may). A mission never
         starts into a protection: it is refused with the protection's name."""
@@ -378,7 +372,7 @@ class FrontLink:
         if why is not None:
             h = self.sessions.holder
             return why, m.Refusal(kind="control", by=h, by_label=self.sessions.label(h) if h else "")
-        prot = self.protection()
+        prot = self.protection_now()
         if prot:
             return (
                 f"{prot} is in force: a mission never starts into it ({self.protection_reason()})",

@@ -10,6 +10,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from pliant.server import authority
 from pliant.server.alerts import SAFETY_SEVERITY
 from pliant.server.controller import Controller, Phase, TickResult
 from pliant.server.messages import SafetyView
@@ -121,10 +122,7 @@ class Supervisor:
         if self.c.phase not in FLYING:
             self.sessions.clear_trip()
         self._step(now, last)
-        prot = self.protection()
-        if prot and prot != self._in_force:
-            self.sessions.gate_all(prot)
-        self._in_force = prot
+        self._in_force = authority.observe(self.sessions, self.protection(), self._in_force)
 
     def _step(self, now: float, last: TickResult | None) -> None:
         new, act, why = evaluate(self.state, self.inputs(now, last), self.config)

@@ -181,14 +181,6 @@ def make_router(tokens: Tokens) -> APIRouter:
         if _role(request) != Role.OPERATOR:
             raise HTTPException(403, "viewers can watch but not command: use the operator token")
 
-    r = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
-    view = [Depends(role_of)]
-    auth = [Depends(require_operator), Depends(principal)]
-
-    def cmds(request: Request) -> Commands:
-        """The commands of this request's principal (resolved by :func:`principal`)."""
-        return request.state.pliant_commands
-
     async def principal(request: Request) -> None:
         """The request's principal: the console session whose key it carries (header
         ``X-Pliant-Session-Key``, so a page's or a script's own teleop session and its HTTP calls act
@@ -203,6 +195,14 @@ def make_router(tokens: Tokens) -> APIRouter:
         if not sid:
             raise HTTPException(409, "the session of this session key has ended (or never was): open a new one")
         request.state.pliant_commands = base.as_principal(sid)
+
+    r = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
+    view = [Depends(role_of)]
+    auth = [Depends(require_operator), Depends(principal)]
+
+    def cmds(request: Request) -> Commands:
+        """The commands of this request's principal (resolved by :func:`principal`)."""
+        return request.state.pliant_commands
 
     async def run(coro: Any) -> CommandOut:
         try:

@@ -178,10 +178,22 @@ def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):
         # now go silent: the deadman holds the robot
         s = wait_for(client, lambda s: s["teleop"]["deadman_tripped"], timeout=10.0)
         assert any("deadman" in w for w in s["warnings"])
-        ws.send_text('{"heartbeat": true}')
+        wait_for(client, lambda s: s["safety"]["state"] == "teleop_hold", timeout=10.0)
+        # the stream coming back does not end the hold: its target is refused, with the protection
+        ws.send_text('{"p_DE_m": [0.0, 0.0, 0.12], "id": 8}')
+        r = ws.receive_json()
+        assert r["status"] == 409 and r["refusal"] == {"kind": "protection", "name": "teleop_hold", "by": 0,
+                                                       "by_label": ""}  # fmt: skip
+        # a body target from a script is refused as well: the hold holds, from every path
+        b = client.post("/api/body/target", json={"p_WB_m": [0.5, 0.0, -1.0]})
+        assert b.status_code == 409 and b.json()["refusal"]["name"] == "teleop_hold"
+        # an explicit resume (a fresh action) ends it
+        ws.send_text('{"resume": true, "id": 9}')
         assert ws.receive_json()["ok"]
-        # the holder is back: the hold ends (the state shown follows within a snapshot or two)
-        wait_for(client, lambda s: not s["teleop"]["deadman_tripped"], timeout=10.0)
+        wait_for(client, lambda s: not s["teleop"]["deadman_tripped"] and s["safety"]["state"] == "nominal",
+                 timeout=10.0)  # fmt: skip
+        ws.send_text('{"p_DE_m": [0.0, 0.0, 0.12], "id": 10}')
+        assert ws.receive_json()["ok"]
         ws.send_text("not json")  # a malformed frame closes the socket cleanly, with a reason
         with pytest.raises(WebSocketDisconnect) as e:
             ws.receive_json()
