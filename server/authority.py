@@ -81,8 +81,9 @@ def observe(sessions: Sessions, protection_name: str, before: str) -> str:
     return protection_name
 
 
-def check(cmd: m.Command, sessions: Sessions, protection_name: str) -> None:
-    """Raise :class:`Refused` unless ``cmd`` may be applied now (see the module's docstring)."""
+def check(cmd: m.Command, sessions: Sessions, protection_name: str, reason: str = "") -> None:
+    """Raise :class:`Refused` unless ``cmd`` may be applied now (see the module's docstring);
+    ``reason``: why the protection in force was entered (for the refusal's message)."""
     sid = cmd.session
     if isinstance(cmd, m.Kill):
         return
@@ -105,8 +106,9 @@ def check(cmd: m.Command, sessions: Sessions, protection_name: str) -> None:
         return  # a heartbeat moves nothing
     cat = category(cmd)
     if protection_name and cat and refuses(protection_name, cat):
+        why = f" ({reason})" if reason else ""
         raise Refused(
-            f"{protection_name} is in force: {cat} inputs are refused until it ends "
+            f"{protection_name} is in force{why}: {cat} inputs are refused until it ends "
             "(see the safety contract, docs/safety.md)",
             m.Refusal(kind="protection", name=protection_name),
         )

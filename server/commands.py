@@ -102,6 +102,7 @@ class CommandProcessor:
         sessions: Sessions | None = None,
         protection: Callable[[], str] = lambda: "",
         acknowledge: Callable[[int, int], int] = lambda seq, by: 0,
+        protection_reason: Callable[[], str] = lambda: "",
     ) -> None:
         self.c = controller
         self.params = params
@@ -109,6 +110,7 @@ class CommandProcessor:
         self.sessions = sessions if sessions is not None else Sessions(settings.deadman_s)
         #: the protection in force now ("" when none): the supervisor's, with the kill latch
         self.protection = protection
+        self.protection_reason = protection_reason
         self._acknowledge = acknowledge
         self.home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
         self.arming = False
@@ -127,7 +129,8 @@ class CommandProcessor:
         except KeyError:
             raise CommandError(f"unknown command {type(cmd).__name__}") from None
         try:
-            authority.check(cmd, self.sessions, self.protection_now())
+            prot = self.protection_now()
+            authority.check(cmd, self.sessions, prot, self.protection_reason() if prot else "")
         except authority.Refused as exc:
             raise CommandError(str(exc), exc.status, exc.refusal) from None
         try:

@@ -13,11 +13,8 @@ flight backend and :attr:`Controller.phase` reads ``killed`` until :meth:`Contro
 from __future__ import annotations
 
 import math
-import threading
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from enum import StrEnum
-from typing import Any
 
 from pliant.control.errors import InvalidInputError
 from pliant.control.params import Params
@@ -31,6 +28,7 @@ from pliant.hardware.backend import (
     VehicleState,
     validate_joint_targets,
 )
+from pliant.server.killswitch import KillSwitch
 
 V3 = tuple[float, float, float]
 
@@ -68,40 +66,6 @@ class TickResult:
     sent_actuators: ActuatorCommand | None
     sent_theta: V3 | None
     error: str = ""
-
-
-class KillSwitch:
-    """The motors-off latch. :meth:`kill` cuts the flight backend at once, from any thread, and
-    latches; :meth:`guarded` sends a command only while not latched, under the same lock, so no
-    command sent by a tick that was already running can follow a kill."""
-
-    def __init__(self, flight: FlightBackend) -> None:
-        self._flight = flight
-        self._lock = threading.Lock()
-        self._latched = False
-        self.reason = ""
-
-    @property
-    def latched(self) -> bool:
-        return self._latched
-
-    def kill(self, reason: str = "") -> None:
-        with self._lock:
-            self.reason = reason or self.reason or "kill"  # before the latch: a reader sees both
-            self._latched = True
-            self._flight.kill()
-
-    def guarded(self, send: Callable[..., Any], *args: Any) -> bool:
-        with self._lock:
-            if self._latched:
-                return False
-            send(*args)
-            return True
-
-    def reset(self) -> None:
-        with self._lock:
-            self._latched = False
-            self.reason = ""
 
 
 class Controller:

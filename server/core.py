@@ -106,6 +106,7 @@ class FlightCore:
             s,
             self.sessions,
             protection=lambda: self.supervisor.protection(),
+            protection_reason=lambda: self.supervisor.protection_reason(),
             acknowledge=lambda seq, by: self.alerts.acknowledge(seq, self.sessions.who(by)),
         )
         from pliant.server.supervisor import Supervisor

@@ -316,7 +316,8 @@ class FrontLink:
             # The authority before the latest-wins slot: a target the core refuses now must not take
             # another's place (the loop checks again when it applies, atomically with the state).
             try:
-                authority.check(msg, self.sessions, self.protection_now())
+                prot = self.protection_now()
+                authority.check(msg, self.sessions, prot, self.protection_reason() if prot else "")
             except authority.Refused as exc:
                 self.answer(
                     msg, m.Outcome(id=msg.id, ok=False, status=exc.status, message=str(exc), refusal=exc.refusal)
@@ -368,14 +369,14 @@ class FrontLink:
     def open_mission_refusal(self, starter: int) -> tuple[str, m.Refusal] | None:
         """Why principal ``starter`` may not start a mission now (None: it may). A mission never
         starts into a protection: it is refused with the protection's name."""
-        why = self.sessions.may_command(starter)
-        if why is not None:
-            h = self.sessions.holder
-            return why, m.Refusal(kind="control", by=h, by_label=self.sessions.label(h) if h else "")
         prot = self.protection_now()
         if prot:
             return (
                 f"{prot} is in force: a mission never starts into it ({self.protection_reason()})",
                 m.Refusal(kind="protection", name=prot),
             )
+        why = self.sessions.may_command(starter)
+        if why is not None:
+            h = self.sessions.holder
+            return why, m.Refusal(kind="control", by=h, by_label=self.sessions.label(h) if h else "")
         return None

@@ -259,6 +259,12 @@ class Sessions:
                 return f"a {p.kind.value} can watch but not command"
             if sid == self.holder or (not self.holder and p.kind != Kind.MISSION):
                 return None
+            h = self._p.get(self.holder)
+            if h is not None and h.kind == Kind.MISSION:
+                return (
+                    f"{self.describe()}: it owns the vehicle; abort it first (POST /api/missions/<id>/abort), "
+                    "take control, or land, disarm or kill"
+                )
             return f"{self.describe()}: take control first"
 
     def describe(self) -> str:

@@ -41,7 +41,8 @@ def _fly(srv: ServeProcess) -> None:
 
 class Holder:
     """A teleop client that takes control and streams arm targets at ``rate_hz`` until paused; the
-    socket stays open while it is silent (the deadman, not a disconnect, must hold the robot)."""
+    socket stays open while it is silent (the deadman, not a disconnect, must hold the robot). Each
+    stream starts with a resume: the operator's fresh action that ends the last hold."""
 
     def __init__(self, srv: ServeProcess, rate_hz: float) -> None:
         from websockets.sync.client import connect
@@ -57,12 +58,18 @@ class Holder:
 
     def _send(self) -> None:
         i = 0
+        fresh = True
         while not self.closed.is_set():
             if not self.sending.wait(0.05):
+                fresh = True
                 continue
             z = 0.13 + 0.02 * (i % 50) / 50.0
+            msg: dict[str, object] = {"p_DE_m": [0.0, 0.0, z], "id": i}
+            if fresh:
+                msg["resume"] = True
+                fresh = False
             try:
-                self.ws.send(json.dumps({"p_DE_m": [0.0, 0.0, z], "id": i}))
+                self.ws.send(json.dumps(msg))
             except Exception:  # noqa: BLE001 - closed
                 return
             self.sent += 1

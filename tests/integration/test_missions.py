@@ -51,19 +51,30 @@ def test_mission_a_land_from_the_operator_ends_the_mission(api, client):
     api.set_stiffness(150)  # no mission: commands are accepted again
 
 
-def test_mission_a_deadman_trip_aborts_the_mission(api, client):
+def test_mission_taking_control_ends_it_and_a_mission_never_starts_into_a_hold(api, client):
     m = api.start_mission(
         {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60}]}
     )
     api.wait_for(lambda s: s["mission"] is not None and s["mission"]["step_type"] == "hold", timeout_s=30)
     with client.websocket_connect(f"/ws/teleop?token={TOKEN}") as ws:
+        # an operator takes control: the mission, which held it, ends, naming who took it
         ws.send_text(json.dumps({"takeover": True, "heartbeat": True}))
         ws.receive_json()
-        ws.send_text(json.dumps({"heartbeat": True}))
-        ws.receive_json()
-        # silence: the holder's deadman trips (a failsafe), which always ends a mission
         done = api.wait_mission(m["id"], timeout_s=30)
-    assert done["state"] == "aborted" and "teleop_hold" in done["message"]
+        assert done["state"] == "aborted" and "control taken by teleop" in done["message"]
+        ws.send_text(json.dumps({"p_DE_m": [0.0, 0.0, 0.14]}))
+        assert ws.receive_json()["ok"]
+        # silence: the new holder's deadman trips; a mission is refused while the hold is on
+        api.wait_for(lambda s: s["safety"]["state"] == "teleop_hold", timeout_s=30)
+        with pytest.raises(Conflict) as e:
+            api.start_mission({"steps": [{"type": "hold", "duration_s": 1}]})
+        assert "teleop_hold" in e.value.message
+        ws.send_text(json.dumps({"resume": True}))
+        assert ws.receive_json()["ok"]
+    # the teleop socket closed cleanly: nobody holds control, a script's mission runs to done
+    api.wait_for(lambda s: s["control"]["holder"] == 0 and s["safety"]["state"] == "nominal", timeout_s=30)
+    done = api.wait_mission(api.start_mission({"steps": [{"type": "hold", "duration_s": 1}]})["id"], 30)
+    assert done["state"] == "done", done
 
 
 def test_mission_step_failure_is_reported_and_ends_safe(api):
@@ -331,7 +342,8 @@ class _StalledRunner:
 
         self.snap = NS(contact=NS(estimate_N=force_N), folding=None, stiffness_target_N_per_m=200.0,
                        stiffness_N_per_m=200.0, p_WB_target=(0.0, 0.0, -1.0), killed=False, phase="flying",
-                       safety=NS(state="nominal", reason=""), yaw_ref_deg=0.0)  # fmt: skip
+                       safety=NS(state="nominal", reason=""), yaw_ref_deg=0.0,
+                       control=NS(holder=0, label="", sessions=1))  # fmt: skip
         self.runner = MissionRunner(Commands())
         self.runner._snap = lambda: self.snap  # type: ignore[method-assign]
 
