@@ -81,9 +81,14 @@ def observe(sessions: Sessions, protection_name: str, before: str) -> str:
     return protection_name
 
 
-def check(cmd: m.Command, sessions: Sessions, protection_name: str, reason: str = "") -> None:
+def check(
+    cmd: m.Command, sessions: Sessions, protection_name: str, reason: str = "", lock_only: bool = False
+) -> None:
     """Raise :class:`Refused` unless ``cmd`` may be applied now (see the module's docstring);
-    ``reason``: why the protection in force was entered (for the refusal's message)."""
+    ``reason``: why the protection in force was entered (for the refusal's message). ``lock_only``:
+    only the principal and the lock (the channel reader's check before a latest-wins slot: the
+    protections and the gate are decided on the loop thread, atomically with the state they are
+    evaluated on, a resume sent with a frame included)."""
     sid = cmd.session
     if isinstance(cmd, m.Kill):
         return
@@ -105,6 +110,10 @@ def check(cmd: m.Command, sessions: Sessions, protection_name: str, reason: str 
             )
         return  # a heartbeat moves nothing
     cat = category(cmd)
+    if lock_only:
+        if lock is not None:
+            raise Refused(lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else ""))
+        return
     if protection_name and cat and refuses(protection_name, cat):
         why = f" ({reason})" if reason else ""
         raise Refused(

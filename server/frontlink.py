@@ -313,11 +313,11 @@ class FrontLink:
             )
             return
         if isinstance(msg, m.Target) and not isinstance(msg, m.TeleopBeat):
-            # The authority before the latest-wins slot: a target the core refuses now must not take
-            # another's place (the loop checks again when it applies, atomically with the state).
+            # The lock before the latest-wins slot: a target of a principal that may not command must
+            # not take the holder's target's place. The protections and the resume gate are the loop
+            # thread's to decide, when it applies, on the state it has just evaluated.
             try:
-                prot = self.protection_now()
-                authority.check(msg, self.sessions, prot, self.protection_reason() if prot else "")
+                authority.check(msg, self.sessions, "", lock_only=True)
             except authority.Refused as exc:
                 self.answer(
                     msg, m.Outcome(id=msg.id, ok=False, status=exc.status, message=str(exc), refusal=exc.refusal)

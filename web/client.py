@@ -184,6 +184,7 @@ class Client(_Common):
         self.verify = verify
         self._http = http or httpx.Client(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
+        self.session_key = ""  # an open teleop session's: this client's HTTP commands act as it
 
     def __enter__(self) -> Client:
         return self
@@ -201,7 +202,8 @@ class Client(_Common):
         t_end = time.monotonic() + (self.reconnect_s if retry else 0.0)
         while True:
             try:
-                return _checked(self._http.request(method, path, json=body))
+                hdr = {"X-Pliant-Session-Key": self.session_key} if self.session_key and method != "GET" else None
+                return _checked(self._http.request(method, path, json=body, headers=hdr))
             except httpx.TransportError as exc:
                 if time.monotonic() >= t_end:
                     raise ConnectionLost(
@@ -375,8 +377,25 @@ class Client(_Common):
 
     def teleop(self, rate_hz: float = 20.0, takeover: bool = True) -> Teleop:
         """A teleop session (``with c.teleop() as t: t.arm_target(...)``): heartbeats at ``rate_hz``
-        keep the deadman fed while the block runs; leaving it closes the session (the robot holds)."""
+        keep the deadman fed while the block runs; leaving it closes the session cleanly (control is
+        released; the robot keeps its last targets). While it is open this client's HTTP commands
+        act as that session (one principal: they are not refused for the lock it holds). After a
+        protection (a hold, the fold retract), its stream waits for :meth:`Teleop.resume`."""
         return Teleop(self, rate_hz, takeover)
+
+    # --- control (the operator lock, pliant.server.sessions) ----------------------------------
+
+    def take_control(self) -> dict[str, Any]:
+        """Take control from whoever holds it (a console, a mission: which then ends)."""
+        return self._command("POST", "/api/control/take")
+
+    def release_control(self) -> dict[str, Any]:
+        """Give control up (nobody holds it then)."""
+        return self._command("POST", "/api/control/release")
+
+    def resume(self) -> dict[str, Any]:
+        """After a protection: this principal's stream acts again; ends its teleop hold."""
+        return self._command("POST", "/api/control/resume")
 
     # --- missions -----------------------------------------------------------------------------
 
@@ -428,6 +447,7 @@ class Teleop:
         self._last = 0.0
         self._id = 0
         self.url = ""  # where the session's socket is: the teleop gateway, or the main port
+        self.session = 0  # its session in the flight core (from the socket's hello)
 
     def __enter__(self) -> Teleop:
         from websockets.exceptions import InvalidMessage
@@ -435,7 +455,7 @@ class Teleop:
 
         c = self.client
         hdr = {"Authorization": f"Bearer {c.token}"}
-        main = _ws_url(c.base_url, "/ws/teleop")
+        main = _ws_url(c.base_url, "/ws/teleop", key=1)
         urls = [main]
         port = c.health().get("teleop_port") or 0
         if port:  # the teleop gateway first (its own process: lower latency), then the main port
@@ -452,6 +472,9 @@ class Teleop:
         else:
             assert err is not None
             raise err
+        hello = json.loads(self._ws.recv(timeout=10))["hello"]  # the session and its key
+        self.session = int(hello["session"])
+        c.session_key = hello["key"]
         if self.takeover:
             self._send({"takeover": True})
         self._threads = [
@@ -466,10 +489,16 @@ class Teleop:
         self.close()
 
     def close(self) -> None:
-        """End the session: the flight core holds the robot (the holder disconnected)."""
+        """End the session cleanly: control is released (a lost connection, not this, holds)."""
         self._stop.set()
+        if self.client.session_key and getattr(self, "session", 0):
+            self.client.session_key = ""
         with contextlib.suppress(Exception):
             self._ws.close()
+
+    def resume(self) -> int:
+        """After a protection: the stream acts again (ends this session's teleop hold)."""
+        return self._send({"resume": True})
 
     def _send(self, msg: dict[str, Any]) -> int:
         with self._lock:
@@ -689,6 +718,18 @@ class AsyncClient(_Common):
         """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""
         self._confirm(confirm, "reset_kill")
         return await self._command("POST", "/api/vehicle/reset", {"confirm": True})
+
+    async def take_control(self) -> dict[str, Any]:
+        """Take control from whoever holds it (a console, a mission: which then ends)."""
+        return await self._command("POST", "/api/control/take")
+
+    async def release_control(self) -> dict[str, Any]:
+        """Give control up (nobody holds it then)."""
+        return await self._command("POST", "/api/control/release")
+
+    async def resume(self) -> dict[str, Any]:
+        """After a protection: this principal's stream acts again; ends its teleop hold."""
+        return await self._command("POST", "/api/control/resume")
 
     @contextlib.asynccontextmanager
     async def flight(self, altitude_m: float = 1.0, timeout_s: float = 60.0) -> AsyncIterator[AsyncClient]:

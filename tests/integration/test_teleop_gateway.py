@@ -242,16 +242,20 @@ def test_gateway_outcomes_go_to_the_process_that_sent_the_command():
             ends[name].send(msgs.encode(msgs.Hello(pid=os.getpid(), version="test")), timeout_s=5)
             base[name] = first(name, msgs.Welcome).id_base
         assert base["front"] != base["gateway"]
-        f_id, g_id = base["front"] + 1, base["gateway"] + 1
+        f_id, g_id = base["front"] + 2, base["gateway"] + 1
         dl = time.monotonic() + 10
+        # every command has a principal: a script's, opened by the front (nobody holds control)
+        ends["front"].send(msgs.encode(msgs.OpenSession(id=base["front"] + 1, deadline=dl, label="script",
+                                                        role="script")), timeout_s=5)  # fmt: skip
+        sid = int(first("front", msgs.Outcome, lambda x: x.id == base["front"] + 1).applied["session"])
         with loop_stuck(core.controller):  # no tick applies the first target before the second lands
             ends["front"].send(
-                msgs.encode(msgs.ArmTarget(id=f_id, deadline=dl, p_DE=(0.0, 0.0, 0.12))), timeout_s=5
+                msgs.encode(msgs.ArmTarget(id=f_id, deadline=dl, session=sid, p_DE=(0.0, 0.0, 0.12))), timeout_s=5
             )
             # the core's reader has put the front's target in its slot (each link has its own reader)
             assert wait_for(lambda: getattr(core.inbox._slots.get("arm"), "id", None) == f_id, 10)
             ends["gateway"].send(
-                msgs.encode(msgs.ArmTarget(id=g_id, deadline=dl, p_DE=(0.0, 0.0, 0.14))), timeout_s=5
+                msgs.encode(msgs.ArmTarget(id=g_id, deadline=dl, session=sid, p_DE=(0.0, 0.0, 0.14))), timeout_s=5
             )
             o = first("front", msgs.Outcome, lambda x: x.id == f_id)
         assert o.ok and o.superseded, o

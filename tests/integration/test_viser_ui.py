@@ -203,9 +203,10 @@ def test_console_key_joins_the_3d_view_to_the_pages_session(ui_client):
         h = hello(t)
         assert h["session"] > 0 and len(h["key"]) >= 40 and h["label"] == "console"
         s = wait_state(c, lambda s: s["control"]["holder"] == h["session"])
-        assert s["control"]["label"] == "console" and s["control"]["sessions"] == 1
+        # two principals: this console and the web front's script principal (HTTP)
+        assert s["control"]["label"] == "console" and s["control"]["sessions"] == 2
         with console_view(c, h["key"]) as (ws, msgs):
-            assert c.get("/api/state").json()["control"]["sessions"] == 1  # the 3D view is no second session
+            assert c.get("/api/state").json()["control"]["sessions"] == 2  # the 3D view is no other session
             # the gizmo sits on the target, and a drag moves the target by the drag. On the ground the
             # target follows the measured body position (mocap noise 0.5 mm per axis): the gizmo and s0
             # are two samples of it, and 4 mm is 5.6 sigma of their difference (the drag is 20 mm)

@@ -88,14 +88,13 @@ def test_frontlink_gated_or_protected_frames_feed_no_deadman(core):
     _, sessions, inbox, link, answers = core
     sid = sessions.open("teleop", "teleop")
     sessions.gate_all("fold_retract")
-    link._handle(frame(sid, time.monotonic()), 1)
-    assert answers[-1].refusal.kind == "resume"
+    link._handle(frame(sid, time.monotonic()), 1)  # the loop refuses it (the gate): no deadman
     assert not sessions.teleop_view(time.monotonic()).active
     sessions.resume(sid)
     link.protection = lambda: "operator_hold"
     link._handle(frame(sid, time.monotonic()), 1)
-    assert answers[-1].refusal.kind == "protection" and answers[-1].refusal.name == "operator_hold"
     assert not sessions.teleop_view(time.monotonic()).active
+    assert all(o.superseded for o in answers)  # no refusal here: the loop decides, on its state
 
 
 def test_frontlink_kill_at_once_even_without_a_principal(core):
