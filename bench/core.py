@@ -200,6 +200,7 @@ def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
             secs = t_end - time.monotonic()
             res["_load_proc"] = subprocess.Popen(
                 [sys.executable, "-m", "bench.load_clients", "--port", str(srv.port), "--token", TOKEN,
+                 "--viewer-token", srv.viewer_token,
                  "--seconds", f"{secs:.1f}", "--viewers", "20", "--rps", "200"],
                 stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
             time.sleep(2.0)

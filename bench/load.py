@@ -44,6 +44,7 @@ def run_load(seconds: float = 60.0, viewers: int = 20, rps: float = 200.0, unloa
         lat0 = _light_latency(srv, 3.0)
         env = dict(os.environ, PYTHONPATH=os.getcwd())
         p = subprocess.Popen([sys.executable, "-m", "bench.load_clients", "--port", str(srv.port), "--token", TOKEN,
+                              "--viewer-token", srv.viewer_token,
                               "--seconds", str(seconds), "--viewers", str(viewers), "--rps", str(rps)],
                              stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
         time.sleep(3.0)  # the clients connect

@@ -17,6 +17,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--token", required=True)
+    ap.add_argument("--viewer-token", default="", help="the 3D viewers' token (default: --token)")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--viewers", type=int, default=20)
     ap.add_argument("--rps", type=float, default=200.0)
@@ -33,7 +34,7 @@ def main() -> None:
     import bench.server as bs
 
     bs.TOKEN = a.token
-    threads = viser_viewers(_Srv(), a.viewers, stop)  # type: ignore[arg-type]
+    threads = viser_viewers(_Srv(), a.viewers, stop, a.viewer_token)  # type: ignore[arg-type]
     received = [0]
     per_viewer = [0] * a.viewers
 

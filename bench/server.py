@@ -42,8 +42,10 @@ def state_latency(srv: ServeProcess, clients: int, seconds: float) -> tuple[floa
     return statistics.median(lat), _q(lat, 0.95)
 
 
-def viser_viewers(srv: object, n: int, stop: threading.Event) -> list[threading.Thread]:
-    """n headless viewers on the viser view through the proxy (camera message sent, frames drained)."""
+def viser_viewers(srv: object, n: int, stop: threading.Event, token: str = "") -> list[threading.Thread]:
+    """n headless viewers on the viser view through the proxy (camera message sent, frames drained),
+    with ``token`` (default: the operator's; a viewer token makes them viewers, who hold no session
+    and so never take the operator lock from the scripts that load the API meanwhile)."""
     import msgspec
     import viser
     from websockets.sync.client import connect
@@ -54,7 +56,7 @@ def viser_viewers(srv: object, n: int, stop: threading.Event) -> list[threading.
     port = srv.port  # type: ignore[attr-defined]
 
     def one() -> None:
-        with connect(f"ws://127.0.0.1:{port}/viser?token={TOKEN}", subprotocols=[f"viser-v{viser.__version__}"],
+        with connect(f"ws://127.0.0.1:{port}/viser?token={token or TOKEN}", subprotocols=[f"viser-v{viser.__version__}"],
                      max_size=None) as ws:  # fmt: skip
             ws.send(cam)
             while not stop.is_set():

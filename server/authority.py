@@ -112,7 +112,9 @@ def check(
     cat = category(cmd)
     if lock_only:
         if lock is not None:
-            raise Refused(lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else ""))
+            raise Refused(
+                lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else "")
+            )
         return
     if protection_name and cat and refuses(protection_name, cat):
         why = f" ({reason})" if reason else ""
@@ -122,7 +124,9 @@ def check(
             m.Refusal(kind="protection", name=protection_name),
         )
     if lock is not None:
-        raise Refused(lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else ""))
+        raise Refused(
+            lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else "")
+        )
     if cmd.stream and cat:
         gated = sessions.gated(sid)
         if gated:

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from pliant.control.delta import IK_OK, clamp_tuple, home_position, ik_tuple
@@ -65,7 +66,11 @@ class Deferred:
 
 def outcome_of(cmd: m.Command, res: Result) -> m.Outcome:
     return m.Outcome(
-        id=cmd.id, ok=True, message=res.message, warnings=tuple(res.warnings), applied=res.applied
+        id=cmd.id,
+        ok=True,
+        message=res.message,
+        warnings=tuple(res.warnings),
+        applied=msgspec.convert(res.applied, m.Applied),
     )
 
 

@@ -93,7 +93,9 @@ class FrontLink:
         self._chan: Channel | None = None
         self._gen = 0
         self._cond = threading.Condition()
-        self._pending: deque[m.Outcome | m.PageNotice | m.SessionClosed | m.AlertMsg] = deque(maxlen=max_pending)
+        self._pending: deque[m.Outcome | m.PageNotice | m.SessionClosed | m.AlertMsg] = deque(
+            maxlen=max_pending
+        )
         self._snap: m.Snapshot | None = None
         self._stop = False
         self.last_beat: float | None = None
@@ -320,13 +322,19 @@ class FrontLink:
                 authority.check(msg, self.sessions, "", lock_only=True)
             except authority.Refused as exc:
                 self.answer(
-                    msg, m.Outcome(id=msg.id, ok=False, status=exc.status, message=str(exc), refusal=exc.refusal)
+                    msg,
+                    m.Outcome(id=msg.id, ok=False, status=exc.status, message=str(exc), refusal=exc.refusal),
                 )
                 return
         if isinstance(msg, m.Target):
             # Only a frame the core may apply proves the holder alive: not one of a stream waiting to
             # resume, nor one sent while a protection holds the robot (its deadman rests meanwhile).
-            if msg.stream and _finite(msg) and not self.sessions.gated(msg.session) and not self.protection_now():
+            if (
+                msg.stream
+                and _finite(msg)
+                and not self.sessions.gated(msg.session)
+                and not self.protection_now()
+            ):
                 self.sessions.feed(msg.session, msg.received or now)
             old = self.inbox.put_target(msg)
             if old is not None:
@@ -345,22 +353,24 @@ class FrontLink:
                 if why is not None:
                     return m.Outcome(id=msg.id, ok=False, status=409, message=why[0], refusal=why[1])
             sid = s.open(msg.label, msg.role, peer=self.peer, on_behalf=msg.session)
-            applied: dict[str, object] = {"session": sid, "holder": s.holder}
-            if msg.key:
-                applied["key"] = s.issue_key(sid)
-            return m.Outcome(id=msg.id, ok=True, applied=applied)
+            key = s.issue_key(sid) if msg.key else None
+            return m.Outcome(id=msg.id, ok=True, applied=m.Applied(session=sid, holder=s.holder, key=key))
         if isinstance(msg, m.ResolveKey):
-            return m.Outcome(id=msg.id, ok=True, applied={"session": s.resolve(msg.key)})
+            return m.Outcome(id=msg.id, ok=True, applied=m.Applied(session=s.resolve(msg.key)))
         if isinstance(msg, m.CloseSession):
             s.close(msg.session, release=msg.release)
-            return m.Outcome(id=msg.id, ok=True, applied={"holder": s.holder})
+            return m.Outcome(id=msg.id, ok=True, applied=m.Applied(holder=s.holder))
         try:
             s.take(msg.session)
         except (KeyError, PermissionError) as exc:
             return m.Outcome(
-                id=msg.id, ok=False, status=409, message=str(exc).strip("'"), refusal=m.Refusal(kind="principal")
+                id=msg.id,
+                ok=False,
+                status=409,
+                message=str(exc).strip("'"),
+                refusal=m.Refusal(kind="principal"),
             )
-        return m.Outcome(id=msg.id, ok=True, message=s.describe(), applied={"holder": s.holder})
+        return m.Outcome(id=msg.id, ok=True, message=s.describe(), applied=m.Applied(holder=s.holder))
 
     def protection_now(self) -> str:
         """The protection in force (the supervisor's, and the kill latch read now)."""

@@ -198,7 +198,11 @@ class ControlLoop:
                         msgspec.structs.replace(o, t_applied=t_sent)
                         if t_sent
                         else msgspec.structs.replace(
-                            o, warnings=(*o.warnings, "applied, but the control tick that was to send it failed")
+                            o,
+                            warnings=(
+                                *o.warnings,
+                                "applied, but the control tick that was to send it failed",
+                            ),
                         )
                     )
                 self.out.answer(cmd, o)

@@ -67,13 +67,22 @@ class Notice(Message, frozen=True, kw_only=True):
     severity: Literal["info", "warning", "critical"] = "warning"
 
 
+class PageNote(msgspec.Struct, frozen=True, kw_only=True):
+    """A notice for an operator's page: ``severity`` (info, warning, critical), where it comes from
+    (``source``: "3D view", ...), and the ``text`` a person reads."""
+
+    severity: Literal["info", "warning", "critical"] = "warning"
+    source: str = ""
+    text: str
+
+
 class PageNotice(Message, frozen=True, kw_only=True):
     """Something to tell the page of operator session ``session`` (a refusal the 3D view's proxy
     made): front -> core -> the peer whose socket carries that session (it may be another process),
-    which sends ``payload`` (a JSON object) on it."""
+    which sends it as ``{"notice": note}`` on that socket."""
 
     session: int
-    payload: str
+    note: PageNote
 
 
 class MissionUpdate(Message, frozen=True, kw_only=True):
@@ -343,6 +352,38 @@ class Refusal(msgspec.Struct, frozen=True, kw_only=True):
     by_label: str = ""
 
 
+class Applied(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, forbid_unknown_fields=True):
+    """What a command changed, as the core applied it (every field optional: a command sets those
+    it changed). Arm: ``p_DE`` (D, m) with ``clamped`` and ``clamped_by_mm`` when the target was
+    clamped into the workspace, ``stiffness_N_per_m``, ``height_mm``, ``k_N_per_m``; ``moved`` what an
+    end-effector target moved (arm or body); body: ``p_WB`` (W, NED, m), ``pitch_deg``, ``yaw_deg``;
+    ``torque``, ``compensate``; take-off ``altitude_m``; a landing's ``by`` (who); principals:
+    ``session``, ``holder``, ``key`` (a new session's key); ``acknowledged`` (alerts)."""
+
+    p_DE: tuple[float, float, float] | None = None
+    clamped: bool | None = None
+    clamped_by_mm: float | None = None
+    stiffness_N_per_m: float | None = None
+    height_mm: float | None = None
+    k_N_per_m: float | None = None
+    moved: Literal["arm", "body"] | None = None
+    p_WB: tuple[float, float, float] | None = None
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None
+    torque: bool | None = None
+    compensate: bool | None = None
+    altitude_m: float | None = None
+    by: str | None = None
+    session: int | None = None
+    holder: int | None = None
+    key: str | None = None
+    acknowledged: int | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields it has (what the HTTP answer's ``applied`` shows)."""
+        return {k: v for k, v in msgspec.structs.asdict(self).items() if v is not None}
+
+
 class Outcome(Message, frozen=True, kw_only=True):
     """What became of command ``id``. ``status``: 200 applied, 409 refused in this state, 422 invalid,
     503 a device did not answer or the deadline passed (then it was *not* applied). ``superseded``: a
@@ -354,7 +395,7 @@ class Outcome(Message, frozen=True, kw_only=True):
     status: int = 200
     message: str = ""
     warnings: tuple[str, ...] = ()
-    applied: dict[str, Any] = {}
+    applied: Applied = Applied()
     superseded: bool = False
     t_applied: float = 0.0
     refusal: Refusal | None = None

@@ -117,8 +117,11 @@ _RESUME_STREAM = (
 
 CONTRACT: dict[str, StateContract] = {
     SafetyState.NOMINAL: StateContract(
-        "none of the below", "-", "-", frozenset(), "none; the control holder (or, when nobody holds "
-        "control, a script) commands"
+        "none of the below",
+        "-",
+        "-",
+        frozenset(),
+        "none; the control holder (or, when nobody holds control, a script) commands",
     ),
     SafetyState.TELEOP_HOLD: StateContract(
         "in flight, the control holder's teleop deadman tripped: no fresh stream frame for `deadman_s`, "
@@ -166,8 +169,11 @@ CONTRACT: dict[str, StateContract] = {
         "hold the body where it is",
     ),
     SafetyState.SHUTDOWN_LANDING: StateContract(
-        "SIGTERM or SIGINT in flight", "on the ground (then the server exits)", "none: the server stops",
-        MOVES | {"config"}, "land",
+        "SIGTERM or SIGINT in flight",
+        "on the ground (then the server exits)",
+        "none: the server stops",
+        MOVES | {"config"},
+        "land",
     ),
     SafetyState.OPERATOR_LANDING: StateContract(
         "the web front silent for `operator_hold_s` + `operator_land_s` in flight",

@@ -132,7 +132,9 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
     safety = parts.safety
     if killed and safety.state != "killed":
         safety = SafetyView(
-            state="killed", reason=f"kill requested: motors off ({parts.kill_reason or 'kill'})", severity="critical"
+            state="killed",
+            reason=f"kill requested: motors off ({parts.kill_reason or 'kill'})",
+            severity="critical",
         )
     return Snapshot(
         seq=parts.seq,

@@ -60,7 +60,9 @@ class Supervisor:
 
     def view(self) -> SafetyView:
         return SafetyView(
-            state=self.state.value, reason=self.reason, severity=SAFETY_SEVERITY.get(self.state.value, "warning")
+            state=self.state.value,
+            reason=self.reason,
+            severity=SAFETY_SEVERITY.get(self.state.value, "warning"),
         )
 
     def protection(self) -> str:

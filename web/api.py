@@ -193,7 +193,9 @@ def make_router(tokens: Tokens) -> APIRouter:
             return
         sid = await request.app.state.pages.resolve(key)
         if not sid:
-            raise HTTPException(409, "the session of this session key has ended (or never was): open a new one")
+            raise HTTPException(
+                409, "the session of this session key has ended (or never was): open a new one"
+            )
         request.state.pliant_commands = base.as_principal(sid)
 
     r = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
@@ -509,7 +511,7 @@ def make_teleop_router() -> APIRouter:
         if not o.ok:
             await ws.close(code=1011, reason=o.message[:120])
             return
-        sid = int(o.applied["session"])
+        sid = int(o.applied.session or 0)
         aloop = asyncio.get_running_loop()
         out: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=4096)
 
@@ -522,8 +524,8 @@ def make_teleop_router() -> APIRouter:
         pages: PageSessions = ws.app.state.pages
         pages.register(sid, reply)  # notices for this page, from whichever process made them
         if want_key:
-            reply({"hello": {"session": sid, "key": o.applied.get("key", ""), "label": "console" if console else "teleop",
-                             "holder": o.applied.get("holder", 0), "deadman_s": s.deadman_s}})  # fmt: skip
+            reply({"hello": {"session": sid, "key": o.applied.key or "", "label": "console" if console else "teleop",
+                             "holder": o.applied.holder or 0, "deadman_s": s.deadman_s}})  # fmt: skip
 
         async def writer() -> None:
             while True:
@@ -534,7 +536,7 @@ def make_teleop_router() -> APIRouter:
                 res: m.Outcome = f.result()
                 d: dict[str, Any] = {"ok": res.ok, "seq": seq, "id": mid}
                 if res.ok:
-                    d.update(warnings=list(res.warnings), applied=res.applied, superseded=res.superseded,
+                    d.update(warnings=list(res.warnings), applied=res.applied.as_dict(), superseded=res.superseded,
                              t_received=rx, t_applied=res.t_applied)  # fmt: skip
                     if res.message:
                         d["message"] = res.message
@@ -578,7 +580,9 @@ def make_teleop_router() -> APIRouter:
                     reply({"ok": False, "seq": seq, "status": 422, "error": _first_error(exc)})
                     continue
                 if msg.kill:  # ahead of everything, on the socket the operator already has
-                    _, fut = lk.submit(m.Kill, 2.0, reason="operator (teleop socket)", session=sid, origin="teleop")
+                    _, fut = lk.submit(
+                        m.Kill, 2.0, reason="operator (teleop socket)", session=sid, origin="teleop"
+                    )
                     answer_later(fut, seq, msg.id, rx)
                     continue
                 if msg.takeover:
@@ -600,8 +604,15 @@ def make_teleop_router() -> APIRouter:
                     continue
                 if msg.resume:
                     # an explicit operator action: sent first, then the frame's target (if any)
-                    _, fut = lk.submit(m.Resume, s.deadman_s, session=sid, stream=True, received=rx, origin="teleop")
-                    if msg.p_DE_m is None and msg.p_WE_m is None and msg.height_mm is None and not msg.heartbeat:
+                    _, fut = lk.submit(
+                        m.Resume, s.deadman_s, session=sid, stream=True, received=rx, origin="teleop"
+                    )
+                    if (
+                        msg.p_DE_m is None
+                        and msg.p_WE_m is None
+                        and msg.height_mm is None
+                        and not msg.heartbeat
+                    ):
                         answer_later(fut, seq, msg.id, rx)
                         continue
                 cls: type[m.Command]
@@ -623,7 +634,9 @@ def make_teleop_router() -> APIRouter:
         finally:
             pages.unregister(sid)
             # closing the session ends its key, and with it the page's 3D view and clicks
-            lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid, release=release))
+            lk.send(
+                m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid, release=release)
+            )
             wtask.cancel()
 
     return r

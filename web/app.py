@@ -138,7 +138,7 @@ def create_app(
         o = await lk.call(m.OpenSession, label="script (HTTP)", role="script")
         if not o.ok:
             raise RuntimeError(f"the flight core refused the web front's script principal: {o.message}")
-        commands = Commands(lk, s, params, session=int(o.applied["session"]))
+        commands = Commands(lk, s, params, session=int(o.applied.session or 0))
         app.state.commands = commands
         app.state.alerts = lk.alerts
         app.state.missions = MissionRunner(commands.with_origin("mission"), s.state_dir or None)
@@ -300,7 +300,7 @@ def create_app(
             ended = pages.attach(sid)
         elif r == Role.OPERATOR:
             o = await lk.call(m.OpenSession, label="browser", role="console")
-            sid, own = (int(o.applied.get("session", 0)) if o.ok else 0), True
+            sid, own = (int(o.applied.session or 0) if o.ok else 0), True
         try:
             await proxy_websocket(ws, ui_.port, s.max_message_bytes, viewer=r == Role.VIEWER, link=lk, sid=sid,
                                   secret=ui_.proxy_secret, ui=ui_, pages=pages, ended=ended)  # fmt: skip
@@ -408,9 +408,7 @@ async def proxy_websocket(
         if ui is not None:
             ui.refused(sid, why)
         if pages is not None:
-            pages.push(
-                sid, {"notice": {"severity": "warning", "source": "3D view", "text": f"Refused: {why}"}}
-            )
+            pages.push(sid, m.PageNote(severity="warning", source="3D view", text=f"Refused: {why}"))
 
     async def client_to_viser() -> None:
         while True:

@@ -202,7 +202,11 @@ class Client(_Common):
         t_end = time.monotonic() + (self.reconnect_s if retry else 0.0)
         while True:
             try:
-                hdr = {"X-Pliant-Session-Key": self.session_key} if self.session_key and method != "GET" else None
+                hdr = (
+                    {"X-Pliant-Session-Key": self.session_key}
+                    if self.session_key and method != "GET"
+                    else None
+                )
                 return _checked(self._http.request(method, path, json=body, headers=hdr))
             except httpx.TransportError as exc:
                 if time.monotonic() >= t_end:

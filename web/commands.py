@@ -69,7 +69,7 @@ def result_of(o: m.Outcome) -> CommandResult:
         ok=True,
         message=o.message,
         warnings=list(o.warnings),
-        applied=dict(o.applied),
+        applied=o.applied.as_dict(),
         superseded=o.superseded,
     )
 
@@ -107,7 +107,12 @@ class Commands:
         self, cls: type[m.Command], session: int = 0, received: float = 0.0, **fields: Any
     ) -> CommandResult:
         o = await self.link.call(
-            cls, self.timeout_s, session=session or self.session, received=received, origin=self.origin, **fields
+            cls,
+            self.timeout_s,
+            session=session or self.session,
+            received=received,
+            origin=self.origin,
+            **fields,
         )
         return result_of(o)
 
@@ -115,7 +120,12 @@ class Commands:
         self, cls: type[m.Command], session: int = 0, received: float = 0.0, **fields: Any
     ) -> CommandResult:
         o = self.link.call_sync(
-            cls, self.timeout_s, session=session or self.session, received=received, origin=self.origin, **fields
+            cls,
+            self.timeout_s,
+            session=session or self.session,
+            received=received,
+            origin=self.origin,
+            **fields,
         )
         return result_of(o)
 

@@ -31,8 +31,8 @@ from pliant.server.channel import Channel
 from pliant.server.realtime import normal_priority, raise_nice
 from pliant.server.settings import Settings
 from pliant.web.api import make_teleop_router
-from pliant.web.arrival import ArrivalClock
 from pliant.web.app import install_log_redaction
+from pliant.web.arrival import ArrivalClock
 from pliant.web.auth import Tokens
 from pliant.web.edge import install_edge
 from pliant.web.link import CoreLink

@@ -350,9 +350,13 @@ class MissionRunner:
         if not o.ok:
             raise CommandError(f"mission not started: {o.message}", o.status, o.refusal)
         if self.active is not None:  # another start won the race while the core answered
-            lk.send(msgs.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=int(o.applied["session"])))
+            lk.send(
+                msgs.CloseSession(
+                    id=lk.next_id(), deadline=time.monotonic() + 5.0, session=int(o.applied.session or 0)
+                )
+            )
             raise CommandError(f"mission {self.active.id} is running: abort it first", 409)
-        self._sid = int(o.applied["session"])
+        self._sid = int(o.applied.session or 0)
         self._held = False
         self.commands = self._base.as_principal(self._sid, "mission")
         st = MissionStatus(mid, spec.name, n_steps=len(spec.steps), spec=spec.model_dump())
@@ -547,7 +551,9 @@ class MissionRunner:
             self._publish(None)
             if self._sid:  # the mission's principal ends: control goes back to its starter
                 lk = self._base.link
-                lk.send(msgs.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=self._sid))
+                lk.send(
+                    msgs.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=self._sid)
+                )
                 self._sid = 0
             self.commands = self._base
             self.store.save_log(st)

@@ -42,8 +42,8 @@ from pliant.web.api import (
     StiffnessIn,
     TakeoffIn,
     TorqueIn,
+    refusal_error,
 )
-from pliant.web.api import refusal_error
 from pliant.web.auth import Role
 from pliant.web.commands import CommandError, CommandResult, Commands
 

@@ -15,11 +15,12 @@ Lives on this process's event loop: the link's callbacks (its reader thread) hop
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 from collections import deque
 from collections.abc import Callable
 from typing import Any
+
+import msgspec
 
 from pliant.server import messages as m
 from pliant.web.link import CoreLink
@@ -51,18 +52,18 @@ class PageSessions:
     def unregister(self, session: int) -> None:
         self._sockets.pop(session, None)
 
-    def push(self, session: int, msg: dict[str, Any]) -> None:
+    def push(self, session: int, note: m.PageNote) -> None:
         """Tell ``session``'s page something (a refusal the 3D view's proxy made), through the core
         to whichever web process holds that page's socket."""
-        self._link.send(m.PageNotice(session=session, payload=json.dumps(msg)))
+        self._link.send(m.PageNotice(session=session, note=note))
 
     def _deliver(self, n: m.PageNotice) -> None:
         push = self._sockets.get(n.session)
         if push is None:
             return
         try:
-            push(json.loads(n.payload))
-        except Exception:  # noqa: BLE001 - a closing socket, or a payload that is not JSON
+            push({"notice": msgspec.to_builtins(n.note)})
+        except Exception:  # noqa: BLE001 - a closing socket
             log.debug("page notice for session %d not delivered", n.session)
 
     # --- joining a session by its key ----------------------------------------------------------
@@ -72,7 +73,7 @@ class PageSessions:
         if not key:
             return 0
         o = await self._link.call(m.ResolveKey, key=key[:100])
-        return int(o.applied.get("session", 0)) if o.ok else 0
+        return int(o.applied.session or 0) if o.ok else 0
 
     def attach(self, session: int) -> asyncio.Event:
         """A connection joining ``session``; the event is set when the session ends."""

@@ -805,7 +805,10 @@ class OperatorUI:
         if f:
             self.fold_md.content = f"**{lvl.upper()}** ({f.mode} nearer) — {f.reason}"
             colours = {"ok": "green", "caution": "orange", "critical": "red"}
-            for bar, m, lv in ((self.p_knee, f.knee_margin, f.knee_level), (self.p_ankle, f.ankle_margin, f.ankle_level)):
+            for bar, m, lv in (
+                (self.p_knee, f.knee_margin, f.knee_level),
+                (self.p_ankle, f.ankle_margin, f.ankle_level),
+            ):
                 bar.value = max(0.0, min(100.0, 100.0 * m))
                 bar.color = colours.get(lv, "red")  # the core's level of each margin
         else:

@@ -197,7 +197,7 @@ def test_gateway_python_client_teleop_uses_it_and_its_targets_apply(srv):
     c = Client(srv.url, TOKEN)
     assert c.health()["teleop_port"] == srv.teleop_port
     with c.teleop(rate_hz=20.0) as t:
-        assert t.url == srv.teleop_ws  # the gateway, not the main port
+        assert t.url.split("?")[0] == srv.teleop_ws  # the gateway, not the main port
         i = t.arm_target((0.0, 0.0, 0.15))
         s = srv.wait_state(lambda s: abs(s["p_DE_ref"][2] - 0.15) < 1e-9, 30)
         assert s["control"]["label"] == "teleop"
@@ -247,15 +247,17 @@ def test_gateway_outcomes_go_to_the_process_that_sent_the_command():
         # every command has a principal: a script's, opened by the front (nobody holds control)
         ends["front"].send(msgs.encode(msgs.OpenSession(id=base["front"] + 1, deadline=dl, label="script",
                                                         role="script")), timeout_s=5)  # fmt: skip
-        sid = int(first("front", msgs.Outcome, lambda x: x.id == base["front"] + 1).applied["session"])
+        sid = int(first("front", msgs.Outcome, lambda x: x.id == base["front"] + 1).applied.session)
         with loop_stuck(core.controller):  # no tick applies the first target before the second lands
             ends["front"].send(
-                msgs.encode(msgs.ArmTarget(id=f_id, deadline=dl, session=sid, p_DE=(0.0, 0.0, 0.12))), timeout_s=5
+                msgs.encode(msgs.ArmTarget(id=f_id, deadline=dl, session=sid, p_DE=(0.0, 0.0, 0.12))),
+                timeout_s=5,
             )
             # the core's reader has put the front's target in its slot (each link has its own reader)
             assert wait_for(lambda: getattr(core.inbox._slots.get("arm"), "id", None) == f_id, 10)
             ends["gateway"].send(
-                msgs.encode(msgs.ArmTarget(id=g_id, deadline=dl, session=sid, p_DE=(0.0, 0.0, 0.14))), timeout_s=5
+                msgs.encode(msgs.ArmTarget(id=g_id, deadline=dl, session=sid, p_DE=(0.0, 0.0, 0.14))),
+                timeout_s=5,
             )
             o = first("front", msgs.Outcome, lambda x: x.id == f_id)
         assert o.ok and o.superseded, o

@@ -274,7 +274,10 @@ def test_gizmo_follows_the_target_and_a_large_jump_asks_first(ui_client):
         with console_view(c, h["key"]) as (ws, msgs):
             g = gizmo_of(msgs)
             # an API command moves the target: the gizmo follows it
-            r = c.post("/api/arm/height", json={"height_mm": 170.0})
+            # (with the console's key: the console holds control, so its principal commands)
+            r = c.post(
+                "/api/arm/height", json={"height_mm": 170.0}, headers={"X-Pliant-Session-Key": h["key"]}
+            )
             assert r.status_code == 200
             s = wait_state(c, lambda s: abs(s["p_DE_ref"][2] - 0.170) < 1e-6)
 
@@ -423,8 +426,9 @@ def test_alerts_route_reports_the_kill_and_the_scene_draws_no_thrust_while_disar
             shown = [m["visible"] for m in msgs if m["type"] == "SetSceneNodeVisibilityMessage"
                      and m["name"] == "/ned/body/thrust"]  # fmt: skip
             assert shown and shown[-1] is False  # disarmed: no thrust drawn
-            assert c.post("/api/vehicle/arm").status_code == 200
-            assert c.post("/api/vehicle/takeoff", json={"altitude_m": 1.0}).status_code == 200
+            key = {"X-Pliant-Session-Key": h["key"]}  # this console holds control: act as it
+            assert c.post("/api/vehicle/arm", headers=key).status_code == 200
+            assert c.post("/api/vehicle/takeoff", json={"altitude_m": 1.0}, headers=key).status_code == 200
             collect_until(ws, lambda m: thrust_visible(m, True))
             assert c.post("/api/vehicle/kill", json={"confirm": True}).status_code == 200
             collect_until(ws, lambda m: thrust_visible(m, False))
@@ -437,9 +441,9 @@ def test_alerts_route_reports_the_kill_and_the_scene_draws_no_thrust_while_disar
 
     assert wait_for(killed_alert, 20)
     d = c.get("/console/alerts").json()
-    assert {"seq", "alerts", "folding", "battery"} <= set(d) and d["folding"]["level"] in (
-        "ok",
-        "caution",
-        "critical",
-    )
+    assert {"seq", "alerts"} <= set(d)
+    kills = [a for a in d["alerts"] if a["severity"] == "critical" and "KILL" in a["text"]]
+    assert len(kills) == 1 and kills[0]["latched"]  # one kill, one critical, latched until acknowledged
+    s = c.get("/api/state").json()
+    assert s["alerts"]["folding"]["level"] in ("ok", "caution", "critical") and s["alerts"]["latched"] >= 1
     assert c.get("/console/alerts?after=-1").status_code == 422

@@ -15,7 +15,8 @@ import itertools
 from pathlib import Path
 
 import pytest
-from hypothesis import settings, strategies as st
+from hypothesis import settings
+from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
 from pliant.control.params import default_params
@@ -34,13 +35,16 @@ _ids = itertools.count(1)
 
 #: one command of each category, and the ones that are always allowed
 SAMPLES = {
-    "arm": lambda sid, stream=False: m.ArmTarget(id=next(_ids), deadline=1e12, session=sid, stream=stream,
-                                                 p_DE=(0.0, 0.0, 0.14)),  # fmt: skip
-    "body": lambda sid, stream=False: m.BodyTarget(id=next(_ids), deadline=1e12, session=sid, stream=stream,
-                                                   p_WB=(0.0, 0.0, -1.0)),  # fmt: skip
+    "arm": lambda sid, stream=False: m.ArmTarget(
+        id=next(_ids), deadline=1e12, session=sid, stream=stream, p_DE=(0.0, 0.0, 0.14)
+    ),  # fmt: skip
+    "body": lambda sid, stream=False: m.BodyTarget(
+        id=next(_ids), deadline=1e12, session=sid, stream=stream, p_WB=(0.0, 0.0, -1.0)
+    ),  # fmt: skip
     "flight": lambda sid, stream=False: m.Takeoff(id=next(_ids), deadline=1e12, session=sid),
-    "config": lambda sid, stream=False: m.Compensation(id=next(_ids), deadline=1e12, session=sid, stream=stream,
-                                                       enabled=True),  # fmt: skip
+    "config": lambda sid, stream=False: m.Compensation(
+        id=next(_ids), deadline=1e12, session=sid, stream=stream, enabled=True
+    ),  # fmt: skip
 }
 ALWAYS = [
     lambda sid: m.Kill(id=next(_ids), deadline=1e12, session=sid),
@@ -365,5 +369,9 @@ class AuthorityMachine(RuleBasedStateMachine):
                 assert refusal(make(sid), self.s, self._protection()) is None
 
 
-AuthorityMachine.TestCase.settings = settings(max_examples=int(__import__("os").environ.get("PLIANT_SM_EXAMPLES", "150")), stateful_step_count=40, deadline=None)
+AuthorityMachine.TestCase.settings = settings(
+    max_examples=int(__import__("os").environ.get("PLIANT_SM_EXAMPLES", "150")),
+    stateful_step_count=40,
+    deadline=None,
+)
 test_authority_contract_state_machine = AuthorityMachine.TestCase

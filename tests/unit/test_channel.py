@@ -20,7 +20,14 @@ def test_channel_round_trips_typed_messages():
         a.send(m.encode(c))
     got = [m.decode_front(b.recv(timeout_s=1.0)) for _ in cmds]
     assert got == cmds
-    o = m.Outcome(id=1, ok=False, status=409, message="no", warnings=("w",), applied={"x": [1, 2]})
+    o = m.Outcome(
+        id=1,
+        ok=False,
+        status=409,
+        message="no",
+        warnings=("w",),
+        applied=m.Applied(p_DE=(1.0, 2.0, 3.0), clamped=True),
+    )
     b.send(m.encode(o))
     assert m.decode_core(a.recv(timeout_s=1.0)) == o
 

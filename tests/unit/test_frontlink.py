@@ -116,6 +116,6 @@ def test_frontlink_a_mission_never_opens_into_a_protection_or_without_control(co
     assert not o.ok and o.refusal.kind == "protection" and o.refusal.name == "teleop_hold"
     link.protection = lambda: ""
     o = link._session_op(m.OpenSession(id=3, deadline=1e12, label="mission", role="mission", session=console))
-    assert o.ok and sessions.holder == o.applied["session"]
-    sessions.close(int(o.applied["session"]))  # the mission ends: its starter has control back
+    assert o.ok and sessions.holder == o.applied.session
+    sessions.close(int(o.applied.session))  # the mission ends: its starter has control back
     assert sessions.holder == console
