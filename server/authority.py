@@ -30,10 +30,8 @@ ALWAYS = (
     m.Land,
     m.DisarmMotors,
     m.ResetKill,
-    m.Resume,
     m.AckAlert,
     m.ResetLoopStats,
-    m.ReleaseControl,
 )
 
 ARM_TARGETS = (m.ArmTarget, m.ArmHeight, m.Stiffness)
@@ -81,14 +79,37 @@ def observe(sessions: Sessions, protection_name: str, before: str) -> str:
     return protection_name
 
 
+def resume(sessions: Sessions, sid: int, protection_name: str) -> None:
+    """An explicit resume of principal ``sid`` (raises :class:`Refused`): refused while a protection
+    other than the teleop hold is in force (resume once it has ended), and a teleop hold that another
+    principal holds control over is theirs to end (or take control). Otherwise the principal's stream
+    may act again and a teleop hold it may end ends."""
+    kind = sessions.kind_of(sid)
+    if kind is None or kind not in COMMANDING:
+        raise Refused(
+            f"session {sid} cannot resume: not an open operator principal", m.Refusal(kind="principal")
+        )
+    if protection_name and protection_name != "teleop_hold":
+        raise Refused(
+            f"{protection_name} is in force: resume once it has ended",
+            m.Refusal(kind="protection", name=protection_name),
+        )
+    h = sessions.holder
+    if protection_name == "teleop_hold" and h and h != sid:
+        raise Refused(
+            f"the teleop hold is {sessions.who(h)}'s: take control to end it",
+            m.Refusal(kind="control", by=h, by_label=sessions.label(h)),
+        )
+    sessions.resume(sid)
+
+
 def check(
-    cmd: m.Command, sessions: Sessions, protection_name: str, reason: str = "", lock_only: bool = False
+    cmd: m.Command, sessions: Sessions, protection_name: str, reason: str = "", gate: bool = True
 ) -> None:
     """Raise :class:`Refused` unless ``cmd`` may be applied now (see the module's docstring);
-    ``reason``: why the protection in force was entered (for the refusal's message). ``lock_only``:
-    only the principal and the lock (the channel reader's check before a latest-wins slot: the
-    protections and the gate are decided on the loop thread, atomically with the state they are
-    evaluated on, a resume sent with a frame included)."""
+    ``reason``: why the protection in force was entered (for the refusal's message). ``gate``
+    False: not the resume gate (the channel reader's check before a latest-wins slot; the loop
+    checks the gate when it applies)."""
     sid = cmd.session
     if isinstance(cmd, m.Kill):
         return
@@ -110,12 +131,6 @@ def check(
             )
         return  # a heartbeat moves nothing
     cat = category(cmd)
-    if lock_only:
-        if lock is not None:
-            raise Refused(
-                lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else "")
-            )
-        return
     if protection_name and cat and refuses(protection_name, cat):
         why = f" ({reason})" if reason else ""
         raise Refused(
@@ -127,7 +142,7 @@ def check(
         raise Refused(
             lock, m.Refusal(kind="control", by=holder, by_label=sessions.label(holder) if holder else "")
         )
-    if cmd.stream and cat:
+    if gate and cmd.stream and cat:
         gated = sessions.gated(sid)
         if gated:
             raise Refused(

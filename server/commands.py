@@ -342,29 +342,6 @@ class CommandProcessor:
 
     # --- principals -------------------------------------------------------------------------
 
-    def resume(self, t: m.Resume) -> Result:
-        prot = self.protection_now()
-        s = self.sessions
-        if prot and prot != "teleop_hold":
-            raise CommandError(
-                f"{prot} is in force: resume once it has ended",
-                409,
-                m.Refusal(kind="protection", name=prot),
-            )
-        if prot == "teleop_hold" and s.holder and not s.holds(t.session):
-            raise CommandError(
-                f"the teleop hold is {s.who(s.holder)}'s: take control to end it",
-                409,
-                m.Refusal(kind="control", by=s.holder, by_label=s.label(s.holder)),
-            )
-        s.resume(t.session)
-        return Result(message="resumed", applied={"session": t.session})
-
-    def release_control(self, t: m.ReleaseControl) -> Result:
-        if not self.sessions.release(t.session):
-            raise CommandError(f"{self.sessions.who(t.session)} does not hold control", 409)
-        return Result(message="control released: nobody holds it", applied={"holder": 0})
-
     def ack_alert(self, t: m.AckAlert) -> Result:
         n = self._acknowledge(t.seq, t.session)
         return Result(message=f"{n} alert(s) acknowledged", applied={"acknowledged": n})
@@ -396,7 +373,5 @@ class CommandProcessor:
         m.ArmTorque: arm_torque,
         m.Compensation: compensation,
         m.ResetKill: reset_kill,
-        m.Resume: resume,
-        m.ReleaseControl: release_control,
         m.AckAlert: ack_alert,
     }

@@ -296,9 +296,6 @@ class FrontLink:
             self.journal.warn(f"KILL: motors stopped ({msg.reason}; by {who})")
             self.answer(msg, m.Outcome(id=msg.id, ok=True, message="killed: motors stopped"))
             return
-        if isinstance(msg, m.SESSION_OPS):
-            self.answer(msg, self._session_op(msg))
-            return
         if msg.stream and msg.received and now - msg.received > self.sessions.deadman_s:
             # a frame that waited (a stopped or starved web process, a full socket): it proves no
             # operator alive now, ends no hold and is never applied
@@ -314,12 +311,17 @@ class FrontLink:
                 ),
             )
             return
+        if isinstance(msg, m.SESSION_OPS):
+            self.answer(msg, self._session_op(msg))
+            return
         if isinstance(msg, m.Target) and not isinstance(msg, m.TeleopBeat):
-            # The lock before the latest-wins slot: a target of a principal that may not command must
-            # not take the holder's target's place. The protections and the resume gate are the loop
-            # thread's to decide, when it applies, on the state it has just evaluated.
+            # The authority before the latest-wins slot: a target refused now must not take another's
+            # place (the loop checks again, the resume gate included, when it applies).
             try:
-                authority.check(msg, self.sessions, "", lock_only=True)
+                prot = self.protection_now()
+                authority.check(
+                    msg, self.sessions, prot, self.protection_reason() if prot else "", gate=False
+                )
             except authority.Refused as exc:
                 self.answer(
                     msg,
@@ -360,6 +362,23 @@ class FrontLink:
         if isinstance(msg, m.CloseSession):
             s.close(msg.session, release=msg.release)
             return m.Outcome(id=msg.id, ok=True, applied=m.Applied(holder=s.holder))
+        if isinstance(msg, m.Resume):
+            try:
+                authority.resume(s, msg.session, self.protection_now())
+            except authority.Refused as exc:
+                return m.Outcome(
+                    id=msg.id, ok=False, status=exc.status, message=str(exc), refusal=exc.refusal
+                )
+            return m.Outcome(id=msg.id, ok=True, message="resumed", applied=m.Applied(session=msg.session))
+        if isinstance(msg, m.ReleaseControl):
+            if not s.release(msg.session):
+                return m.Outcome(
+                    id=msg.id, ok=False, status=409, message=f"{s.who(msg.session)} does not hold control",
+                    refusal=m.Refusal(kind="control", by=s.holder, by_label=s.label(s.holder) if s.holder else ""),
+                )  # fmt: skip
+            return m.Outcome(
+                id=msg.id, ok=True, message="control released: nobody holds it", applied=m.Applied(holder=0)
+            )
         try:
             s.take(msg.session)
         except (KeyError, PermissionError) as exc:

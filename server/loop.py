@@ -210,10 +210,7 @@ class ControlLoop:
     def _apply(self, now: float) -> list[tuple[m.Command, m.Outcome]]:
         targets, cmds = self.inbox.take()
         answers: list[tuple[m.Command, m.Outcome]] = []
-        # A resume first: it is the fresh action the stream's target that came with it waits for.
-        first = [c for c in cmds if isinstance(c, m.Resume)]
-        rest = [c for c in cmds if not isinstance(c, m.Resume)] if first else cmds
-        for cmd in (*first, *targets, *rest):
+        for cmd in (*targets, *cmds):
             if now > cmd.deadline:
                 answers.append((cmd, expired(cmd, now)))
                 continue

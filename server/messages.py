@@ -310,11 +310,10 @@ DISCRETE = (
     Compensation,
     ResetKill,
     ResetLoopStats,
-    Resume,
-    ReleaseControl,
     AckAlert,
 )
-SESSION_OPS = (OpenSession, CloseSession, TakeControl, ResolveKey)
+#: handled by the core's channel reader the moment it reads them (in order with the frames after)
+SESSION_OPS = (OpenSession, CloseSession, TakeControl, ReleaseControl, Resume, ResolveKey)
 
 
 # --- core -> front ----------------------------------------------------------------------------

@@ -352,6 +352,11 @@ class Sessions:
                 )
             return self._dm == DeadmanState.TRIPPED, self._dm_reason
 
+    @property
+    def tripped(self) -> bool:
+        """Whether the holder's deadman is tripped now (a teleop hold is due, or in force)."""
+        return self._dm == DeadmanState.TRIPPED
+
     def clear_trip(self) -> None:
         """The robot is on the ground (landed, disarmed, the kill reset): no hold survives it, and the
         holder's deadman starts again with its next stream frame."""

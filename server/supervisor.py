@@ -69,7 +69,10 @@ class Supervisor:
         """The protection in force now ("" when none): the kill latch (read now, from any thread's
         kill), the safety state, a commanded landing. What the authority refuses inputs by."""
         c = self.c
-        return protection(self.state, c.phase == Phase.LANDING, c.kill_switch.latched)
+        st = self.state
+        if st == SafetyState.TELEOP_HOLD and not self.sessions.tripped:
+            st = SafetyState.NOMINAL  # ended now (a resume, a take-over): the next tick records it
+        return protection(st, c.phase == Phase.LANDING, c.kill_switch.latched)
 
     def protection_reason(self) -> str:
         c = self.c

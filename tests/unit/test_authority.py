@@ -25,6 +25,9 @@ from pliant.server import authority
 from pliant.server import messages as m
 from pliant.server.commands import CommandError, CommandProcessor
 from pliant.server.controller import Controller, Phase
+from pliant.server.frontlink import FrontLink
+from pliant.server.inbox import Inbox
+from pliant.server.journal import Journal
 from pliant.server.safety import CONTRACT, contract_markdown
 from pliant.server.sessions import Sessions
 from pliant.server.settings import Settings
@@ -198,6 +201,9 @@ class AuthorityMachine(RuleBasedStateMachine):
         self.forced = ""
         self.now = 1000.0
         self.proc = CommandProcessor(self.ctl, P, Settings(), self.s, protection=self._protection)
+        # resume and release are the channel reader's (in order with the frames that follow them)
+        self.link = FrontLink(self.ctl, self.s, Inbox(), Journal(), welcome=lambda: None, supervise=False)  # type: ignore[arg-type]
+        self.link.protection = self._protection
         self.model = Model()
         self.in_force = ""
 
@@ -273,7 +279,7 @@ class AuthorityMachine(RuleBasedStateMachine):
     def release_control(self, data: st.DataObject) -> None:
         sid = data.draw(st.sampled_from(self._open_ids()))
         before = self.model.protection()
-        ok = self._apply(m.ReleaseControl(id=next(_ids), deadline=1e12, session=sid))
+        ok = self.link._session_op(m.ReleaseControl(id=next(_ids), deadline=1e12, session=sid)).ok
         expect = self.model.kind[sid] in COMMANDING and self.model.holder == sid
         assert ok == expect
         if expect:
@@ -285,7 +291,7 @@ class AuthorityMachine(RuleBasedStateMachine):
     def resume(self, data: st.DataObject) -> None:
         sid = data.draw(st.sampled_from(self._open_ids()))
         before = self.model.protection()
-        ok = self._apply(m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True))
+        ok = self.link._session_op(m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True)).ok
         md = self.model
         prot = md.protection()
         expect = md.kind[sid] in COMMANDING and (
@@ -350,6 +356,9 @@ class AuthorityMachine(RuleBasedStateMachine):
         self._observe(before)
 
     # --- the contract holds ----------------------------------------------------------------
+
+    def teardown(self) -> None:
+        self.link.close()
 
     @invariant()
     def same_truth(self) -> None:

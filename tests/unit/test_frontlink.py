@@ -90,11 +90,15 @@ def test_frontlink_gated_or_protected_frames_feed_no_deadman(core):
     sessions.gate_all("fold_retract")
     link._handle(frame(sid, time.monotonic()), 1)  # the loop refuses it (the gate): no deadman
     assert not sessions.teleop_view(time.monotonic()).active
-    sessions.resume(sid)
+    # a resume sent with the frame comes first (the reader handles it at once, in order)
+    link._handle(m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True, received=time.monotonic()), 1)
+    assert answers[-1].ok and not sessions.gated(sid)
     link.protection = lambda: "operator_hold"
-    link._handle(frame(sid, time.monotonic()), 1)
+    link._handle(frame(sid, time.monotonic()), 1)  # refused now, by the protection, before its slot
+    assert answers[-1].refusal.kind == "protection" and answers[-1].refusal.name == "operator_hold"
     assert not sessions.teleop_view(time.monotonic()).active
-    assert all(o.superseded for o in answers)  # no refusal here: the loop decides, on its state
+    link._handle(m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True, received=time.monotonic()), 1)
+    assert answers[-1].refusal.kind == "protection"  # resume once it has ended
 
 
 def test_frontlink_kill_at_once_even_without_a_principal(core):
