@@ -8,7 +8,7 @@ ARGS ?=
 # such as the browser tests' servers, and its order stay together). WORKERS=0 runs it in this process.
 WORKERS ?= 2
 
-.PHONY: serve test bench lint venv clean typecheck-tree
+.PHONY: serve test bench lint venv clean typecheck-tree mutation
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -39,6 +39,17 @@ test: $(STAMP) $(CORE)
 
 bench: $(STAMP) $(CORE)
 	$(BIN)/python -m bench.run $(ARGS)
+
+# Mutation testing of the safety modules (tests/mutation/cosmic-ray.toml; about an hour on one
+# core; not part of `make test`). The report lists every surviving mutant: docs/mutation.md says why.
+MUTATION_DB := .venv/mutation.sqlite
+mutation: $(STAMP)
+	@$(BIN)/python -c "import cosmic_ray" 2>/dev/null || $(BIN)/python -m pip install --quiet 'cosmic-ray>=8.4'
+	rm -f $(MUTATION_DB)
+	$(BIN)/cosmic-ray init tests/mutation/cosmic-ray.toml $(MUTATION_DB)
+	$(BIN)/cr-filter-operators $(MUTATION_DB) tests/mutation/cosmic-ray.toml
+	$(BIN)/cosmic-ray exec tests/mutation/cosmic-ray.toml $(MUTATION_DB)
+	$(BIN)/python -m tests.mutation.report $(MUTATION_DB)
 
 lint: $(STAMP) typecheck-tree
 	$(BIN)/ruff check .

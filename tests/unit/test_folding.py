@@ -59,3 +59,20 @@ def test_folding_margins_are_finite_for_any_finite_input():
         s = assess(rng.normal(0, 0.1, 3), rng.normal(0, 20, 3), G, M, F)
         assert np.isfinite([s.knee_margin, s.ankle_margin, s.load_N]).all()
         assert s.level in (OK, CAUTION, CRITICAL)
+
+
+def test_folding_levels_switch_exactly_at_the_parameter_files_margins():
+    """The default file's thresholds (critical below a 30 % margin, caution below 45 %), pinned at
+    both sides of each, on the monitor's level and on the one level function every screen shows."""
+    from pliant.control.folding import margin_level
+
+    assert (F.critical_margin, F.caution_margin) == (0.3, 0.45)
+    fk = force_to_fold_N([0, 0, 0.195], M, F)  # knee, 4 N
+    for margin, level in ((0.28, CRITICAL), (0.32, CAUTION), (0.43, CAUTION), (0.47, OK)):
+        s = push(0.195, (1.0 - margin) * fk)
+        assert s.knee_margin == pytest.approx(margin)
+        assert s.level == level, (margin, s.level)
+        assert margin_level(margin, F) == level
+    assert margin_level(F.critical_margin, F) == CAUTION  # at the threshold: the lower level
+    assert margin_level(F.caution_margin, F) == OK
+    assert [level_rank(x) for x in (OK, CAUTION, CRITICAL)] == [0, 1, 2]
