@@ -42,14 +42,10 @@ bench: $(STAMP) $(CORE)
 
 # Mutation testing of the safety modules (tests/mutation/cosmic-ray.toml; about an hour on one
 # core; not part of `make test`). The report lists every surviving mutant: docs/mutation.md says why.
-MUTATION_DB := .venv/mutation.sqlite
+# It runs in a copy of the tree (.venv/mutation-tree): cosmic-ray mutates files in place.
 mutation: $(STAMP)
 	@$(BIN)/python -c "import cosmic_ray" 2>/dev/null || $(BIN)/python -m pip install --quiet 'cosmic-ray>=8.4'
-	rm -f $(MUTATION_DB)
-	$(BIN)/cosmic-ray init tests/mutation/cosmic-ray.toml $(MUTATION_DB)
-	$(BIN)/cr-filter-operators $(MUTATION_DB) tests/mutation/cosmic-ray.toml
-	$(BIN)/cosmic-ray exec tests/mutation/cosmic-ray.toml $(MUTATION_DB)
-	$(BIN)/python -m tests.mutation.report $(MUTATION_DB)
+	$(BIN)/python -m tests.mutation.run $(ARGS)
 
 lint: $(STAMP) typecheck-tree
 	$(BIN)/ruff check .

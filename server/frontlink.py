@@ -291,7 +291,8 @@ class FrontLink:
         assert isinstance(msg, m.Command)
         self.last_beat = now  # any message proves the front alive
         if isinstance(msg, m.Kill):
-            who = self.sessions.who(msg.session) if msg.session else "an unnamed principal"
+            sid = msg.session if self.sessions.exists(msg.session) else self.sessions.resolve(msg.key)
+            who = self.sessions.who(sid) if sid else "an unnamed principal"
             self.controller.kill(f"{msg.reason}; by {who}")
             self.journal.warn(f"KILL: motors stopped ({msg.reason}; by {who})")
             self.answer(msg, m.Outcome(id=msg.id, ok=True, message="killed: motors stopped"))

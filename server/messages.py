@@ -263,9 +263,12 @@ class TakeControl(Command, frozen=True, kw_only=True):
 
 
 class Kill(Command, frozen=True, kw_only=True):
-    """Motors off now. Handled the moment the core reads it; latched until :class:`ResetKill`."""
+    """Motors off now. Handled the moment the core reads it; latched until :class:`ResetKill`.
+    Never refused: not for its principal either (``key``: the session key it came with, if any,
+    resolved by the core itself for the record: who killed)."""
 
     reason: str = "operator"
+    key: str = ""
 
 
 FrontMessage = (

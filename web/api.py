@@ -301,9 +301,12 @@ def make_router(tokens: Tokens) -> APIRouter:
     async def land(request: Request) -> CommandOut:
         return await run(cmds(request).land())
 
-    @r.post("/vehicle/kill", dependencies=auth)
+    @r.post("/vehicle/kill", dependencies=[Depends(require_operator)])
     async def kill(body: KillIn, request: Request) -> CommandOut:
-        return await run(cmds(request).kill("operator (HTTP)"))
+        """Motors off now. It waits for nothing: not even for its principal to be resolved (the core
+        does that itself, from the session key the request carries, for the record)."""
+        c: Commands = request.app.state.commands
+        return await run(c.kill("operator (HTTP)", key=request.headers.get(SESSION_KEY_HEADER, "")[:100]))
 
     @r.post("/vehicle/reset", dependencies=auth)
     async def reset_kill(body: KillIn, request: Request) -> CommandOut:

@@ -199,9 +199,10 @@ class Commands:
     async def land(self, **kw: Any) -> CommandResult:
         return await self.run("land", **kw)
 
-    async def kill(self, reason: str = "operator", **kw: Any) -> CommandResult:
-        """Motors off now (the core handles it ahead of everything else)."""
-        return await self.run("kill", reason, **kw)
+    async def kill(self, reason: str = "operator", key: str = "", **kw: Any) -> CommandResult:
+        """Motors off now (the core handles it ahead of everything else); ``key``: the session key
+        the request came with (the core names who killed from it)."""
+        return await self.run("kill", reason, key, **kw)
 
     async def reset_kill(self, **kw: Any) -> CommandResult:
         return await self.run("reset_kill", **kw)
@@ -267,7 +268,7 @@ _BUILD: dict[str, Any] = {
     "disarm": lambda: _one(m.DisarmMotors),
     "takeoff": lambda alt=1.0: _one(m.Takeoff, altitude_m=_num(alt, "altitude_m")),
     "land": lambda: _one(m.Land),
-    "kill": lambda reason="operator": _one(m.Kill, reason=str(reason)[:200]),
+    "kill": lambda reason="operator", key="": _one(m.Kill, reason=str(reason)[:200], key=str(key)[:100]),
     "reset_kill": lambda: _one(m.ResetKill),
     "take_control": lambda: _one(m.TakeControl),
     "release_control": lambda: _one(m.ReleaseControl),

@@ -45,8 +45,13 @@ def _state(srv):
     return httpx.get(f"{srv.url}/api/state", headers=srv.headers, verify=srv.verify, timeout=10).json()
 
 
-def _post(srv, path, body=None):
-    r = httpx.post(f"{srv.url}{path}", headers=srv.headers, json=body, verify=srv.verify, timeout=10)
+def _post(srv, path, body=None, page=None):
+    """An HTTP command; with ``page``, as that console page's principal (its session key): the page
+    holds control, so a script's own principal would be refused."""
+    headers = dict(srv.headers)
+    if page is not None:
+        headers["X-Pliant-Session-Key"] = page.evaluate("() => window.pliantConsole.state.key")
+    r = httpx.post(f"{srv.url}{path}", headers=headers, json=body, verify=srv.verify, timeout=10)
     assert r.status_code == 200, (path, r.status_code, r.text)
     return r.json()
 
@@ -144,16 +149,18 @@ def drag_gizmo(page, srv, dx):
     return e
 
 
-def ensure_flying(srv):
+def ensure_flying(srv, page=None):
+    """Flying at 1 m, commanded through the API (as ``page``'s principal when a console page holds
+    control)."""
     s = _state(srv)
     if s["killed"]:
         _until(srv, lambda s: s["landed"], 120, "landed after the kill")
-        _post(srv, "/api/vehicle/reset", {"confirm": True})
+        _post(srv, "/api/vehicle/reset", {"confirm": True}, page)
     s = _state(srv)
     if s["phase"] != "flying":
         if not s["armed"]:
-            _post(srv, "/api/vehicle/arm")
-        _post(srv, "/api/vehicle/takeoff", {"altitude_m": 1.0})
+            _post(srv, "/api/vehicle/arm", None, page)
+        _post(srv, "/api/vehicle/takeoff", {"altitude_m": 1.0}, page)
     return _until(
         srv, lambda s: s["phase"] == "flying" and abs(s["body_ref"][2] + 1.0) < 0.02, 120, "hovering at 1 m"
     )

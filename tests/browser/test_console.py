@@ -67,7 +67,7 @@ def test_browser_console_shows_the_robot_and_the_operator_controls_it(server, br
     if hasattr(server, "rig"):  # the emulated servos, read back by the driver
         assert abs(server.rig.truth()["p_DE_kin"][2] - target) < 0.002
     # the slider follows the state (a value set elsewhere shows here too)
-    _post(server, "/api/arm/height", {"height_mm": 150.0})
+    _post(server, "/api/arm/height", {"height_mm": 150.0}, page)  # the page's principal: it holds control
     page.wait_for_function(
         "() => Math.abs(Number(document.getElementById('height-n').value) - 150) < 0.6", timeout=120000
     )
@@ -75,7 +75,7 @@ def test_browser_console_shows_the_robot_and_the_operator_controls_it(server, br
 
 def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
     page = open_console(browser, sim)
-    ensure_flying(sim)
+    ensure_flying(sim, page)
     page.locator("#kill").click()
     dlg = page.locator("#confirm")
     dlg.wait_for(state="visible", timeout=120000)
@@ -99,12 +99,14 @@ def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
     dlg.wait_for(state="visible", timeout=120000)
     page.locator("#confirm-yes").click()
     _until(sim, lambda s: not s["killed"], 120, "the kill reset")
-    for _ in range(10):  # each critical alert stays until it is acknowledged, one by one
-        buttons = page.locator("#critical .crit button")
-        if buttons.count() == 0:
-            break
-        buttons.first.click()
+    # one kill, one critical (with who killed), latched in the core until acknowledged
+    assert page.locator("#critical .crit").count() == 1
+    assert "console" in page.locator("#critical .crit").first.inner_text()
+    page.reload()  # the acknowledgement is the core's: a reload shows the alert still latched
+    page.locator("#critical .crit").first.wait_for(timeout=120000)
+    page.locator("#critical .crit button").first.click()
     page.wait_for_function("() => !document.querySelector('#critical .crit')", timeout=120000)
+    assert _state(sim)["alerts"]["latched"] == 0
 
 
 def test_browser_viewer_console_has_no_command_controls(sim, browser):
@@ -129,9 +131,9 @@ def test_browser_viewer_console_has_no_command_controls(sim, browser):
 def test_browser_readme_screenshot(sim, browser):
     """The README's picture: flying at the wall, the arm extended, a caution in the list."""
     page = open_console(browser, sim)
-    ensure_flying(sim)
-    _post(sim, "/api/body/target", {"p_WB_m": [0.55, 0.0, -1.0]})
-    _post(sim, "/api/arm/stiffness", {"k_N_per_m": 230})
+    ensure_flying(sim, page)
+    _post(sim, "/api/body/target", {"p_WB_m": [0.55, 0.0, -1.0]}, page)
+    _post(sim, "/api/arm/stiffness", {"k_N_per_m": 230}, page)
     _until(sim, lambda s: abs(s["p_WB"][0] - 0.55) < 0.03, 120, "at the wall")
     page.locator("#plots").scroll_into_view_if_needed()
     page.locator("#card-fold").scroll_into_view_if_needed()

@@ -37,7 +37,7 @@ def test_browser_gizmo_drag_moves_the_target_by_the_drag(sim, browser):
 
 def test_browser_gizmo_sits_on_the_target_after_an_api_takeoff(sim, browser):
     page = open_console(browser, sim)
-    ensure_flying(sim)  # commanded through the API, not the page
+    ensure_flying(sim, page)  # commanded through the API (as the page's principal), not its buttons
     e0 = drag_gizmo(page, sim, -0.04)  # grabbed where the flying target is, or not at all
     assert e0[2] < -0.8  # the target is up there, not on the ground
     s = _until(sim, lambda s: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 120, "the target moved by the drag")
@@ -47,7 +47,7 @@ def test_browser_gizmo_sits_on_the_target_after_an_api_takeoff(sim, browser):
 
 def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
     page = open_console(browser, sim)
-    ensure_flying(sim)
+    ensure_flying(sim, page)
     focus(page)
     e0 = np.array(_state(sim)["ee_ref_W"])
     page.keyboard.down("KeyW")  # forward, in the heading frame (yaw 0: +x)
@@ -75,7 +75,7 @@ def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
 
 def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
     page = open_console(browser, sim, init_script=PAD)
-    ensure_flying(sim)
+    ensure_flying(sim, page)
     focus(page)
     page.wait_for_function(
         "() => document.getElementById('gamepad').textContent.includes('test pad')", timeout=120000

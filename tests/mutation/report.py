@@ -21,7 +21,7 @@ def listed() -> set[tuple[str, int, str]]:
     return out
 
 
-def main(db: str) -> int:
+def main(db: str, tree: str = ".") -> int:
     c = sqlite3.connect(db)
     rows = c.execute(
         "select s.module_path, s.start_pos_row, s.operator_name, r.worker_outcome, r.test_outcome "
@@ -43,11 +43,11 @@ def main(db: str) -> int:
     by_mod = Counter(m for m, _, _ in survived)
     print("survivors by module:", dict(by_mod))
     for mod, line, op in sorted(survived):
-        src = Path(mod).read_text(encoding="utf-8").splitlines()[line - 1].strip()
+        src = (Path(tree) / mod).read_text(encoding="utf-8").splitlines()[line - 1].strip()
         flag = "" if (mod, line, op) in known else "  <-- not explained in docs/mutation.md"
         print(f"{mod}:{line}: {op}: {src}{flag}")
     return 1 if unexplained else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1]))
+    sys.exit(main(*sys.argv[1:3]))

@@ -82,9 +82,11 @@
   }
 
   async function post(path, body) {
+    const headers = { "Content-Type": "application/json" };
+    if (st.key) headers["X-Pliant-Session-Key"] = st.key; // this page's principal (who killed, who reset)
     const r = await fetch(path, {
       method: "POST",
-      headers: { "Content-Type": "application/json" },
+      headers,
       body: JSON.stringify(body),
       credentials: "same-origin",
     });
