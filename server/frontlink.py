@@ -291,7 +291,8 @@ class FrontLink:
         assert isinstance(msg, m.Command)
         self.last_beat = now  # any message proves the front alive
         if isinstance(msg, m.Kill):
-            sid = msg.session if self.sessions.exists(msg.session) else self.sessions.resolve(msg.key)
+            # who killed: the session of the key it came with (a console page's), else its principal
+            sid = self.sessions.resolve(msg.key) or (msg.session if self.sessions.exists(msg.session) else 0)
             who = self.sessions.who(sid) if sid else "an unnamed principal"
             self.controller.kill(f"{msg.reason}; by {who}")
             self.journal.warn(f"KILL: motors stopped ({msg.reason}; by {who})")

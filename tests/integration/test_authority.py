@@ -25,7 +25,10 @@ def test_authority_a_teleop_stream_into_the_wall_at_the_stiffest_arm_never_folds
     answers: list[dict] = []
     seen: set[str] = set()
     folded = ""
-    speed, rate = 0.05, 20.0  # m/s towards the wall (a third of the console's full teleop speed)
+    speed, rate = (
+        0.15,
+        20.0,
+    )  # m/s towards the wall: the console's full teleop speed (web/operator_console.py)
     with client.websocket_connect("/ws/teleop") as ws:  # this script's stream holds control
         t0 = time.monotonic()
         i = 0
@@ -103,3 +106,22 @@ def test_authority_a_command_applied_before_a_tick_raised_keeps_its_outcome(clie
     assert out["applied"]["p_DE"][2] == 0.15
     assert any("tick that was to send it failed" in w for w in out["warnings"]), out
     wait_for(client, lambda s: abs(s["p_DE_ref"][2] - 0.15) < 1e-9)
+
+
+def test_authority_who_killed_and_who_landed_are_named(client):
+    fly(client)
+    with client.websocket_connect("/ws/teleop?client=console") as t:
+        hello = t.receive_json()["hello"]
+        key = {"X-Pliant-Session-Key": hello["key"]}
+        r = client.post("/api/vehicle/land", headers=key)
+        assert r.status_code == 200 and r.json()["applied"]["by"] == f"console #{hello['session']}"
+        wait_for(client, lambda s: s["phase"] == "idle", timeout=60)
+        # KILL waits for nothing (not for the key to resolve); the core names the console from it
+        assert client.post("/api/vehicle/kill", json={"confirm": True}, headers=key).status_code == 200
+        s = wait_for(client, lambda s: s["safety"]["state"] == "killed", timeout=10)
+        assert f"by console #{hello['session']}" in s["safety"]["reason"], s["safety"]
+        # a stale key still kills (named then by its principal: the script)
+        client.post("/api/vehicle/reset", json={"confirm": True})
+    r = client.post("/api/vehicle/kill", json={"confirm": True}, headers={"X-Pliant-Session-Key": "gone"})
+    assert r.status_code == 200
+    assert wait_for(client, lambda s: s["killed"], timeout=10)["killed"]

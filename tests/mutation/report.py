@@ -37,11 +37,11 @@ def main(dbs: list[str]) -> int:
             "from mutation_specs s join work_results r on s.job_id = r.job_id"
         ).fetchall()
         for mod, line, op, worker, test in rows:
-            if worker == "skipped":
+            if str(worker).lower() == "skipped":
                 total["skipped (filtered operator)"] += 1
                 continue
             total[f"{worker}/{test}"] += 1
-            if test == "survived":
+            if str(test).lower() == "survived":
                 survived.append((mod, int(line), op))
         pending = c.execute(
             "select count(*) from work_items where job_id not in (select job_id from work_results)"

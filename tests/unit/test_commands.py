@@ -56,7 +56,9 @@ def refused(proc, c) -> CommandError:  # noqa: ANN001
 def test_commands_arm_target_inside_is_applied_outside_is_clamped_or_refused(rig):
     proc, ctl, _, _, sid, _, _ = rig
     o = apply(proc, cmd(m.ArmTarget, sid, p_DE=(0.0, 0.0, 0.15)))
-    assert ctl.targets.p_DE == (0.0, 0.0, 0.15) and o.applied.clamped is False and o.applied.clamped_by_mm == 0.0
+    assert (
+        ctl.targets.p_DE == (0.0, 0.0, 0.15) and o.applied.clamped is False and o.applied.clamped_by_mm == 0.0
+    )
     far = (0.0, 0.0, 0.5)
     o = apply(proc, cmd(m.ArmTarget, sid, p_DE=far))
     q = ctl.targets.p_DE

@@ -91,13 +91,17 @@ def test_frontlink_gated_or_protected_frames_feed_no_deadman(core):
     link._handle(frame(sid, time.monotonic()), 1)  # the loop refuses it (the gate): no deadman
     assert not sessions.teleop_view(time.monotonic()).active
     # a resume sent with the frame comes first (the reader handles it at once, in order)
-    link._handle(m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True, received=time.monotonic()), 1)
+    link._handle(
+        m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True, received=time.monotonic()), 1
+    )
     assert answers[-1].ok and not sessions.gated(sid)
     link.protection = lambda: "operator_hold"
     link._handle(frame(sid, time.monotonic()), 1)  # refused now, by the protection, before its slot
     assert answers[-1].refusal.kind == "protection" and answers[-1].refusal.name == "operator_hold"
     assert not sessions.teleop_view(time.monotonic()).active
-    link._handle(m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True, received=time.monotonic()), 1)
+    link._handle(
+        m.Resume(id=next(_ids), deadline=1e12, session=sid, stream=True, received=time.monotonic()), 1
+    )
     assert answers[-1].refusal.kind == "protection"  # resume once it has ended
 
 
