@@ -221,7 +221,7 @@ class _DocumentedExtensionLoader(importlib.machinery.ExtensionFileLoader):
         # created (and half-initialised ones sit in sys.modules) inside this call.
         _NESTING[0] += 1
         try:
-            return super().create_module(spec)  # type: ignore[no-any-return]
+            return super().create_module(spec)
         finally:
             _NESTING[0] -= 1
 

@@ -41,11 +41,13 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 from pliant.control.folding import level_rank
 from pliant.server.messages import AlertsView, AlertView, FoldingDisplayView, Snapshot
 
 SEVERITIES = ("info", "warning", "critical")
+Severity = Literal["info", "warning", "critical"]
 
 #: safety states and the severity of entering them (killed: the kill's own alert, see _update_safety)
 SAFETY_SEVERITY = {
@@ -180,6 +182,7 @@ class AlertLog:
         one is latched until acknowledged."""
         if severity not in SEVERITIES:
             raise ValueError(f"severity must be one of {SEVERITIES}, got {severity!r}")
+        sev: Severity = severity  # type: ignore[assignment]  # checked just above
         t = time.time() if t_wall is None else t_wall
         text = text[:500]
         with self._lock:
@@ -194,7 +197,7 @@ class AlertLog:
                         seq=self._seq,
                         t_wall=old.t_wall,
                         t_last=t,
-                        severity=severity,
+                        severity=sev,
                         source=source,
                         text=text,
                         count=old.count + 1,
@@ -207,7 +210,7 @@ class AlertLog:
                     seq=self._seq,
                     t_wall=t,
                     t_last=t,
-                    severity=severity,
+                    severity=sev,
                     source=source,
                     text=text,
                     latched=severity == "critical",

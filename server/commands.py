@@ -117,7 +117,7 @@ class CommandProcessor:
         self.protection = protection
         self.protection_reason = protection_reason
         self._acknowledge = acknowledge
-        self.home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
+        self.home: V3 = tuple(home_position(params.delta).tolist())
         self.arming = False
 
     def protection_now(self) -> str:
@@ -164,7 +164,7 @@ class CommandProcessor:
             f"arm target ({', '.join(f'{v * 1e3:.1f}' for v in p)}) mm is outside the workspace; "
             f"clamped by {d * 1e3:.1f} mm to ({', '.join(f'{v * 1e3:.1f}' for v in q)}) mm"
         )
-        return q  # type: ignore[return-value]
+        return q
 
     def _arm_to(self, p: V3, res: Result, clamp: bool = True) -> Result:
         q = self._clamp_arm(p, res, clamp)
@@ -259,13 +259,13 @@ class CommandProcessor:
         ref = self.c.body_ref
         p_ref = np.asarray(ref if ref is not None else self.c.flight.read_state().p_WB)
         p_DE = P.mount.R_BD.T @ (R.T @ (e - p_ref) - P.mount.p_BD)
-        p_t: V3 = tuple(p_DE.tolist())  # type: ignore[assignment]
+        p_t: V3 = tuple(p_DE.tolist())
         reach = ik_tuple(P.delta, *p_t)[0] == IK_OK
         if t.mode == "arm" or (t.mode == "auto" and reach):
             res = self._arm_to(p_t, Result(), t.clamp)
             res.applied["moved"] = "arm"
             return res
-        body: V3 = tuple((e - R @ (P.mount.p_BD + P.mount.R_BD @ np.asarray(tg.p_DE))).tolist())  # type: ignore[assignment]
+        body: V3 = tuple((e - R @ (P.mount.p_BD + P.mount.R_BD @ np.asarray(tg.p_DE))).tolist())
         res = self._body_to(body)
         res.applied["moved"] = "body"
         return res

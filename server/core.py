@@ -120,7 +120,7 @@ class FlightCore:
                 operator_hold_s=s.operator_hold_s,
                 operator_land_s=s.operator_land_s,
             ),
-            tuple(home_position(params.delta).tolist()),  # type: ignore[arg-type]
+            tuple(home_position(params.delta).tolist()),
             self.journal.record,
             self.journal.warn,
             self.link.lost_for,

@@ -72,7 +72,8 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
     R = _fast.quat_to_mat(vs.q_WB)
     eul: V3 = tuple(math.degrees(a) for a in _fast.euler_of(R))  # type: ignore[assignment]
     p_meas = out.p_DE_meas if out is not None else None
-    p_BD, R_BD = P.mount.p_BD_t, P.mount.R_BD_t
+    p_BD: V3 = P.mount.p_BD_t  # type: ignore[assignment]  # shape (3,)
+    R_BD: tuple[float, float, float, float, float, float, float, float, float] = P.mount.R_BD_t  # type: ignore[assignment]
     ee_W = end_effector_tuple(vs.p_WB, R, p_BD, R_BD, p_meas) if p_meas is not None else None
     Rr = reference_rotation(tg.pitch, tg.yaw)
     ee_ref = end_effector_tuple(r.body_ref, Rr, p_BD, R_BD, tg.p_DE)

@@ -383,7 +383,7 @@ async def proxy_websocket(
     try:
         up = await websockets.connect(
             f"ws://127.0.0.1:{port}",
-            subprotocols=protos or None,  # type: ignore[arg-type]
+            subprotocols=protos or None,
             additional_headers=headers,
             max_size=None,
             compression=None,
@@ -437,7 +437,10 @@ async def proxy_websocket(
             else:
                 await ws.send_text(frame)
 
-    tasks = [asyncio.create_task(client_to_viser()), asyncio.create_task(viser_to_client())]
+    tasks: list[asyncio.Task[Any]] = [
+        asyncio.create_task(client_to_viser()),
+        asyncio.create_task(viser_to_client()),
+    ]
     if ended is not None:
         tasks.append(asyncio.create_task(ended.wait()))
     try:

@@ -495,7 +495,7 @@ class Teleop:
     def close(self) -> None:
         """End the session cleanly: control is released (a lost connection, not this, holds)."""
         self._stop.set()
-        if self.client.session_key and getattr(self, "session", 0):
+        if self.client.session_key and self.session:
             self.client.session_key = ""
         with contextlib.suppress(Exception):
             self._ws.close()

@@ -93,7 +93,7 @@ class Commands:
         self.origin = origin
         self.timeout_s = timeout_s
         self.session = session
-        self.home: V3 = tuple(home_position(params.delta).tolist())  # type: ignore[assignment]
+        self.home: V3 = tuple(home_position(params.delta).tolist())
         self.sync = _Sync(self)
 
     def with_origin(self, origin: str) -> Commands:

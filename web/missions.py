@@ -364,7 +364,8 @@ class MissionRunner:
         self._publish(st)
         task = asyncio.get_running_loop().create_task(self._run(spec, st))
         self._tasks[st.id] = task
-        task.add_done_callback(lambda _t, mid=st.id: self._tasks.pop(mid, None))
+        mid = st.id
+        task.add_done_callback(lambda _t: self._tasks.pop(mid, None))
         return st
 
     def abort(self, mid: str, reason: str = "aborted by the operator") -> MissionStatus:

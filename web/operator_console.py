@@ -238,7 +238,9 @@ def make_console_router() -> APIRouter:
         try:
             if body.name in _DISCRETE:
                 model, call = _DISCRETE[body.name]
-                a = model.model_validate(body.args) if model is not None else _no_args(body.args)
+                if model is None:
+                    _no_args(body.args)
+                a = model.model_validate(body.args) if model is not None else None
                 res: CommandResult = await call(cmds, a, sid)
                 return _result(res)
             missions = app.state.missions

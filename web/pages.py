@@ -39,9 +39,18 @@ class PageSessions:
         self._joined: dict[int, list[asyncio.Event]] = {}
         self._gone: deque[int] = deque(maxlen=RECENTLY_CLOSED)
         self._gone_set: set[int] = set()
-        link.on_page_notice.append(lambda n: loop.call_soon_threadsafe(self._deliver, n))
-        link.on_session_closed.append(lambda sid: loop.call_soon_threadsafe(self._closed, sid))
-        link.on_close.append(lambda: loop.call_soon_threadsafe(self.end_all))
+
+        def hop(fn: Callable[..., None]) -> Callable[..., None]:
+            """``fn`` run on this process's event loop (the link calls from its reader thread)."""
+
+            def call(*a: Any) -> None:
+                loop.call_soon_threadsafe(fn, *a)
+
+            return call
+
+        link.on_page_notice.append(hop(self._deliver))
+        link.on_session_closed.append(hop(self._closed))
+        link.on_close.append(hop(self.end_all))
 
     # --- the page sockets in this process ------------------------------------------------------
 

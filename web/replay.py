@@ -74,8 +74,14 @@ class ReplayUI(OperatorUI):
         # while playing, and be shifted by a frame's advance or lost.
         self._seek_to: float | None = None
         super().__init__(
-            _ReadOnly(settings), None, p, None, asyncio.new_event_loop(), port=port, guarded=False
-        )  # type: ignore[arg-type]
+            _ReadOnly(settings),  # type: ignore[arg-type]  # inert: every command refused (read-only)
+            None,
+            p,
+            None,
+            asyncio.new_event_loop(),
+            port=port,
+            guarded=False,
+        )
 
     def _build_gui(self) -> None:
         gui = self.server.gui

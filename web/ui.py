@@ -573,21 +573,21 @@ class OperatorUI:
                 (np.array([0.0, 1.0]), z),
                 ({"label": "t (s)"}, {"label": "contact force (N)", "stroke": "blue"}),
                 title="Contact force (N)",
-                scales=x,  # type: ignore[arg-type]
+                scales=x,
                 aspect=2.0,
             )
             self.plot_stiff = gui.add_uplot(
                 (np.array([0.0, 1.0]), z),
                 ({"label": "t (s)"}, {"label": "stiffness (N/m)", "stroke": "red"}),
                 title="Arm stiffness (N/m)",
-                scales=x,  # type: ignore[arg-type]
+                scales=x,
                 aspect=2.0,
             )
             self.plot_err = gui.add_uplot(
                 (np.array([0.0, 1.0]), z),
                 ({"label": "t (s)"}, {"label": "EE error (mm)", "stroke": "green"}),
                 title="End-effector error (mm)",
-                scales=x,  # type: ignore[arg-type]
+                scales=x,
                 aspect=2.0,
             )
         with gui.add_folder("Missions"):

@@ -83,7 +83,7 @@ def _install() -> None:
         return real_serve(handler, host, port, process_request=guarded, **kw)
 
     server_view = _View(websockets.asyncio.server, serve=serve)
-    infra.websockets = _View(websockets, asyncio=_View(websockets.asyncio, server=server_view))  # type: ignore[attr-defined]
+    infra.websockets = _View(websockets, asyncio=_View(websockets.asyncio, server=server_view))  # type: ignore[assignment]
     _installed = True
 
 

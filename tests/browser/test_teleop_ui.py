@@ -4,10 +4,15 @@
   commanded through the API (the gizmo must sit on the flying target to be grabbed there at all);
 * keyboard teleop moves the target and the hold engages when the keys are released; a gamepad
   (an injected ``navigator.getGamepads``) does the same;
+* holding W into the wall at the stiffest arm never folds it: the fold retract outranks the held key,
+  which does nothing more until released and pressed again; the critical stays until acknowledged;
 * scrolled down to the plots, the status bar and KILL are still on screen.
 
 Software WebGL is slow on a busy machine: every wait is for a condition, with generous deadlines.
 """
+
+import os
+import time
 
 import numpy as np
 import pytest
@@ -15,6 +20,7 @@ import pytest
 from tests.browser.common import (
     PAD,
     VIEWPORT,
+    _post,
     _state,
     _until,
     drag_gizmo,
@@ -23,6 +29,7 @@ from tests.browser.common import (
     needs_chromium,
     open_console,
 )
+from tests.polling import wait_for
 
 pytestmark = needs_chromium
 
@@ -91,6 +98,58 @@ def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
         page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # idle stick
     _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
            "the hold when the gamepad went idle")  # fmt: skip
+
+
+def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim, browser):
+    """The operator holds W (forward) into the wall with the arm at 290 N/m. The fold retract outranks
+    the held key: the arm never folds, the key does nothing more until released and pressed again,
+    and the critical level stays in the alert strip until acknowledged."""
+    page = open_console(browser, sim)
+    ensure_flying(sim, page)
+    _post(sim, "/api/arm/stiffness", {"k_N_per_m": 290.0}, page)
+    page.locator("#tp-speed").fill("100")  # the full teleop speed, 0.15 m/s
+    focus(page)
+    seen, folded = set(), ""
+    page.keyboard.down("KeyW")
+    try:
+        page.wait_for_function(
+            "() => document.getElementById('sb-teleop').textContent.startsWith('LIVE')", timeout=120000
+        )
+
+        def retracted_and_waiting() -> bool:
+            nonlocal folded
+            s = _state(sim)
+            seen.add(s["safety"]["state"])
+            folded = folded or (s["sim"] or {}).get("folded", "")
+            return "fold_retract" in seen and s["safety"]["state"] == "nominal"
+
+        assert wait_for(retracted_and_waiting, 180, 0.05), f"no fold retract; saw {seen}"
+        # the retract is over and W is still held: the key does nothing (the stream waits)
+        page.wait_for_function(
+            "() => document.getElementById('sb-teleop').textContent.includes('release the keys')",
+            timeout=120000,
+        )
+        held = _state(sim)["ee_ref_W"]
+        time.sleep(1.5)  # pacing: W stays held a while longer (its frames, if any, would move the target)
+        s = _state(sim)
+        assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6) and not s["sim"]["folded"]
+    finally:
+        page.keyboard.up("KeyW")
+    assert not folded, f"the arm folded ({folded})"
+    page.wait_for_function(
+        "() => document.getElementById('sb-teleop').textContent.includes('press to resume')", timeout=120000
+    )
+    # the critical level was latched as a CRITICAL alert, shown until acknowledged
+    crit = page.locator("#critical .crit", has_text="folding critical")
+    crit.first.wait_for(timeout=120000)
+    page.reload()
+    crit.first.wait_for(timeout=120000)  # the core keeps it across a reload
+    crit.first.locator("button").click()
+    page.wait_for_function(
+        "() => !Array.from(document.querySelectorAll('#critical .crit')).some((e) => e.textContent.includes('folding'))",
+        timeout=120000,
+    )
+    page.screenshot(path=os.environ.get("PLIANT_SHOT_WALL", "/dev/null"), full_page=False)
 
 
 def test_browser_status_bar_and_kill_stay_on_screen_at_the_plots(sim, browser):
