@@ -206,6 +206,48 @@ def test_gateway_python_client_teleop_uses_it_and_its_targets_apply(srv):
         assert r["ok"] and r["t_applied"] >= r["t_received"] > 0
 
 
+def test_gateway_frames_queued_while_it_was_stopped_are_never_applied(srv):
+    """The gateway is stopped (SIGSTOP) for 2 s while the operator's page keeps sending: the frames
+    wait in the kernel's socket buffer. Read after SIGCONT, they are stamped at the stall's start
+    (web/arrival.py): stale, they neither end the hold the silence caused nor move the robot."""
+    with srv.client() as c:
+        if srv.state()["phase"] != "flying":
+            assert c.post("/api/vehicle/arm").status_code == 200
+            assert c.post("/api/vehicle/takeoff", json={"altitude_m": 1.0}).status_code == 200
+    srv.wait_state(lambda s: s["phase"] == "flying" and abs(s["p_WB"][2] + 1.0) < 0.1, 60)
+    t, h = _page(srv)
+    try:
+        t.send_text(json.dumps({"takeover": True, "resume": True, "p_DE_m": [0.0, 0.0, 0.13], "id": 1}))
+        assert t.until(lambda m: m.get("id") == 1)["ok"]
+        srv.wait_state(lambda s: abs(s["p_DE_ref"][2] - 0.13) < 1e-9, 30)
+        pid = srv.gateway_pid
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            for i in range(40):  # 2 s of the page's frames into the stopped gateway (a new height)
+                t.send_text(json.dumps({"p_DE_m": [0.0, 0.0, 0.17], "id": 100 + i}))
+                time.sleep(0.05)  # pacing: the page's 20 Hz
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        answers = {}
+        t_end = time.monotonic() + 60
+        while len(answers) < 40 and time.monotonic() < t_end:
+            m = t.receive_json(timeout=30)
+            if isinstance(m.get("id"), int) and m["id"] >= 100:
+                answers[m["id"]] = m
+        assert len(answers) == 40
+        assert not [a for a in answers.values() if a["ok"]], [a for a in answers.values() if a["ok"]][:2]
+        kinds = {a["refusal"]["kind"] for a in answers.values()}
+        assert "stale" in kinds and kinds <= {"stale", "protection", "resume"}, kinds
+        s = srv.wait_state(lambda s: s["safety"]["state"] == "teleop_hold", 30)  # the silence's hold
+        assert s["p_DE_ref"][2] == pytest.approx(0.13) and s["teleop"]["deadman_tripped"]
+        # a fresh action (resume) from the operator ends it, and only then do targets act again
+        t.send_text(json.dumps({"resume": True, "p_DE_m": [0.0, 0.0, 0.15], "id": 2}))
+        assert t.until(lambda m: m.get("id") == 2)["ok"]
+        srv.wait_state(lambda s: abs(s["p_DE_ref"][2] - 0.15) < 1e-9, 30)
+    finally:
+        t.ws.close()
+
+
 def test_gateway_outcomes_go_to_the_process_that_sent_the_command():
     """A gateway target that supersedes the front's target in its slot: the front's command is
     answered (superseded) on the front's channel, not the gateway's, so its caller never times out."""
