@@ -45,6 +45,7 @@ bench: $(STAMP) $(CORE)
 # It runs in a copy of the tree (.venv/mutation-tree): cosmic-ray mutates files in place.
 mutation: $(STAMP)
 	@$(BIN)/python -c "import cosmic_ray" 2>/dev/null || $(BIN)/python -m pip install --quiet 'cosmic-ray>=8.4'
+	$(BIN)/python -m tests.mutation.named
 	$(BIN)/python -m tests.mutation.run $(ARGS)
 
 lint: $(STAMP) typecheck-tree
