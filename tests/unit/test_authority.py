@@ -384,3 +384,16 @@ AuthorityMachine.TestCase.settings = settings(
     deadline=None,
 )
 test_authority_contract_state_machine = AuthorityMachine.TestCase
+
+
+def test_authority_heartbeats_are_the_holders_alone():
+    s = Sessions(DEADMAN_S)
+    holder = s.open("console", "console")
+    other = s.open("teleop", "teleop")
+    beat = lambda sid: m.TeleopBeat(id=next(_ids), deadline=1e12, session=sid, stream=True)  # noqa: E731
+    assert refusal(beat(holder), s, "") is None
+    r = refusal(beat(other), s, "")
+    assert r is not None and r.kind == "control" and r.by == holder
+    assert refusal(beat(holder), s, "fold_retract") is None  # a beat moves nothing: no protection refuses it
+    s.gate_all("fold_retract")
+    assert refusal(beat(holder), s, "") is None  # nor does the resume gate
