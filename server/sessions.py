@@ -190,11 +190,6 @@ class Sessions:
             for cb in list(self.on_closed):
                 cb(sid)
 
-    def close_all(self) -> None:
-        """Every session is gone (the holder's deadman trips if live)."""
-        for sid in list(self._p):
-            self.close(sid)
-
     def close_peer(self, peer: int) -> None:
         """Web process ``peer`` went away: its sessions are gone (the holder's deadman trips if live)."""
         for sid, p in list(self._p.items()):

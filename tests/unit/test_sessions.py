@@ -133,3 +133,29 @@ def test_sessions_a_peer_going_away_ends_its_sessions_only():
     tripped, why = s.poll(10.01)  # the holder's socket went with its process: an immediate hold
     assert tripped and "disconnected" in why
     assert s.holder == 0
+
+
+def test_sessions_a_mission_hands_control_back_to_its_starter_only():
+    s = Sessions(deadman_s=0.5)
+    a = s.open("console", "console")  # holds control
+    b = s.open("teleop", "teleop")
+    mission = s.open("mission m1", "mission", on_behalf=a)
+    assert s.holds(mission) and s.may_command(a) is not None and "mission" in s.may_command(a)
+    s.close(b)  # somebody else leaving changes nothing for the mission
+    s.close(mission)
+    assert s.holder == a  # back to its starter
+    m2 = s.open("mission m2", "mission", on_behalf=a)
+    s.close(a)  # the starter left while it ran: the mission ends to nobody
+    s.close(m2)
+    assert s.holder == 0
+
+
+def test_sessions_nobody_feeds_a_deadman_without_holding_control():
+    s = Sessions(deadman_s=0.5)
+    assert not s.feed(0, 1.0)  # no principal, nobody holding: nothing becomes live
+    assert not s.teleop_view(1.0).active and not s.poll(5.0)[0]
+    h = s.open("teleop", "teleop")
+    assert s.feed(h, 10.0) and not s.tripped
+    assert s.poll(10.6)[0] and s.tripped  # the property the supervisor reads for the hold's end
+    s.resume(h)
+    assert not s.tripped
