@@ -107,7 +107,8 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     page = open_console(browser, sim)
     ensure_flying(sim, page)
     _post(sim, "/api/arm/stiffness", {"k_N_per_m": 290.0}, page)
-    page.locator("#tp-speed").fill("100")  # the full teleop speed, 0.15 m/s
+    # the console's default teleop speed (50 %: 0.075 m/s); at full speed the monitor's lead time,
+    # not the authority, is the limit (tests/integration/test_authority.py)
     focus(page)
     seen, folded = set(), ""
     page.keyboard.down("KeyW")
