@@ -397,3 +397,39 @@ def test_authority_heartbeats_are_the_holders_alone():
     assert refusal(beat(holder), s, "fold_retract") is None  # a beat moves nothing: no protection refuses it
     s.gate_all("fold_retract")
     assert refusal(beat(holder), s, "") is None  # nor does the resume gate
+
+
+def test_authority_categories_and_what_an_arm_fault_still_lets_through():
+    s = Sessions(DEADMAN_S)
+    sid = s.open("script (HTTP)", "script")
+    ee = lambda mode: m.EeTarget(id=next(_ids), deadline=1e12, session=sid, p_WE=(0.3, 0.0, -1.0), mode=mode)  # noqa: E731
+    assert [authority.category(ee(x)) for x in ("body", "arm", "auto")] == ["body", "arm", "arm"]
+    assert authority.category(m.ArmTorque(id=1, deadline=1e12, enabled=False)) == ""
+    assert authority.category(m.ArmTorque(id=1, deadline=1e12, enabled=True)) == "config"
+    assert authority.category(m.Compensation(id=1, deadline=1e12, enabled=False)) == "config"
+    assert authority.category(m.Land(id=1, deadline=1e12)) == ""
+    # a servo fault's retract: the arm is the core's, the body still obeys
+    assert refusal(ee("body"), s, "arm_retract") is None
+    for mode in ("arm", "auto"):
+        r = refusal(ee(mode), s, "arm_retract")
+        assert r is not None and r.name == "arm_retract"
+
+
+def test_authority_the_resume_gate_is_for_streams_only():
+    s = Sessions(DEADMAN_S)
+    sid = s.open("console", "console")
+    s.gate_all("fold_retract")
+    r = refusal(SAMPLES["arm"](sid, True), s, "")
+    assert r is not None and r.kind == "resume" and r.name == "fold_retract"
+    assert refusal(SAMPLES["arm"](sid, False), s, "") is None  # a click: a fresh action
+    authority.check(SAMPLES["arm"](sid, True), s, "", gate=False)  # the reader's check skips the gate
+    # a resume outside any protection, from someone who does not hold control: its own gate ends
+    other = s.open("teleop", "teleop")
+    s.gate_all("fold_retract")
+    authority.resume(s, other, "")
+    assert not s.gated(other) and s.gated(sid)
+    with pytest.raises(authority.Refused) as e:  # during a hold the holder's own: not another's
+        s.feed(sid, 1.0)
+        s.poll(5.0)
+        authority.resume(s, other, "teleop_hold")
+    assert e.value.refusal.kind == "control" and e.value.refusal.by == sid

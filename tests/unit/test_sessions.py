@@ -159,3 +159,20 @@ def test_sessions_nobody_feeds_a_deadman_without_holding_control():
     assert s.poll(10.6)[0] and s.tripped  # the property the supervisor reads for the hold's end
     s.resume(h)
     assert not s.tripped
+
+
+def test_sessions_labels_refusal_texts_and_who_moved_last():
+    s = Sessions(deadman_s=0.5)
+    assert s.label(999) == "?" and s.who(0) == "nobody"
+    assert "no principal" in s.may_command(0) and "not open" in s.may_command(999)
+    assert s.control_view().last_by == 0 and s.control_view().last_by_label == ""
+    a = s.open("console", "console")
+    b = s.open("teleop", "teleop")
+    assert s.label(a) == "console" and s.who(b) == f"teleop #{b}"
+    why = s.may_command(b)
+    assert "take control first" in why and "mission" not in why  # a console holds it, not a mission
+    s.note_applied(a)
+    assert (s.control_view().last_by, s.control_view().last_by_label) == (a, "console")
+    loose = s.open("teleop without a web process")  # no peer given: no web process owns it
+    s.close_peer(1)
+    assert s.exists(loose)
