@@ -107,11 +107,9 @@ def console_page(role: Role, config: dict[str, Any]) -> str:
 def console_config(settings: Any, params: Any) -> dict[str, Any]:
     """What the page needs to know (no secret: the page is served to viewers too)."""
     from pliant import __version__
-    from pliant.server.alerts import BatteryThresholds
     from pliant.web.ui import EXAMPLE_MISSIONS, GIZMO_MAX_STEP_M
 
-    st, fp = params.stiffness, params.folding
-    b = BatteryThresholds()
+    st = params.stiffness  # every level the page shows is the core's (Snapshot.alerts, .safety)
     return {
         "version": __version__,
         "backend": settings.backend,
@@ -125,13 +123,6 @@ def console_config(settings: Any, params: Any) -> dict[str, Any]:
             "z_mm": [st.z_min * 1e3, st.z_max * 1e3],
             "k_N_per_m": list(st.k_range),
             "c": [st.c0, st.c1, st.c2],
-        },
-        "folding": {"caution": fp.caution_margin, "critical": fp.critical_margin},
-        "battery": {
-            "warn": b.warn_fraction,
-            "critical": b.critical_fraction,
-            "warn_time_s": b.warn_time_s,
-            "critical_time_s": b.critical_time_s,
         },
         "teleop": TELEOP,
         "missions": EXAMPLE_MISSIONS,

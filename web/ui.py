@@ -8,7 +8,7 @@ alerts, controls, teleop and plots itself. This module draws what only a 3D view
 * the body, both tilting rotor groups and the tail at their live tilt with their thrust arrows
   (only while armed; the geometry is :func:`rotor_forces_B`, from the allocation's input vector),
   the delta arm from the measured joint angles, coloured by the folding level every screen shows
-  (:class:`pliant.web.alerts.AlertLog`), a label while it is not ok, the wall, the contact force
+  (the core's, ``Snapshot.alerts.folding``), a label while it is not ok, the wall, the contact force
   (only when there is one), the body reference as a ghost, the end-effector trail, the achieved end
   effector and its target;
 * for each operator's browser its own translation gizmo on the end-effector target. It sits on the
