@@ -158,8 +158,9 @@ class Sessions:
 
     def close(self, sid: int, release: bool = False) -> None:
         """The connection ``sid`` closed; ``release``: cleanly (the client said goodbye). The holder's
-        connection *lost* while its deadman is live trips it (a hold); a clean close releases control.
-        A mission ending hands control back to the principal it ran for, if that one is still open."""
+        connection *lost* while its deadman is live trips it (a hold; a hold already on stays on); a
+        clean close releases control and ends its hold. A mission ending hands control back to the
+        principal it ran for, if that one is still open."""
         with self._lock:
             p = self._p.pop(sid, None)
             key = self._key_of.pop(sid, None)
@@ -173,19 +174,17 @@ class Sessions:
                     self._dm_reason = ""
                     self.events.append(LockEvent("returned", back, sid, time.time()))
                 else:
-                    if self._dm == DeadmanState.LIVE and not release:
+                    if release:  # a clean close releases control: its hold ends with it
+                        self._dm, self._dm_reason = DeadmanState.IDLE, ""
+                    elif self._dm == DeadmanState.LIVE:  # lost while teleoperating: a hold
                         self._trip(
                             time.monotonic(),
                             f"teleop deadman: the control holder ({p.label} #{sid}) disconnected; holding",
                         )
-                    elif self._dm != DeadmanState.TRIPPED:
-                        self._dm = DeadmanState.IDLE
                     self.holder, self.since = 0, None
                     self.events.append(LockEvent("released", sid, None, time.time()))
-            # missions run for a principal that left keep running for nobody in particular
-            for q in self._p.values():
-                if q.on_behalf == sid:
-                    q.on_behalf = 0
+            # (a mission whose starter left hands control to nobody: ids are never reused, so the
+            # starter's absence at the mission's end says it)
         if p is not None:
             for cb in list(self.on_closed):
                 cb(sid)

@@ -163,11 +163,11 @@ class Model:
                 back = self.on_behalf.get(sid, 0)
                 self.holder = back if back in self.kind else 0
                 self.dm = "idle"
-            else:
-                if self.dm == "live" and not clean:
-                    self.dm = "tripped"
-                elif self.dm != "tripped":
+            else:  # the contract: releasing control ends the hold; a lost connection holds
+                if clean:
                     self.dm = "idle"
+                elif self.dm == "live":
+                    self.dm = "tripped"
                 self.holder = 0
         for k, v in list(self.on_behalf.items()):
             if v == sid:
@@ -393,7 +393,10 @@ def test_authority_heartbeats_are_the_holders_alone():
     beat = lambda sid: m.TeleopBeat(id=next(_ids), deadline=1e12, session=sid, stream=True)  # noqa: E731
     assert refusal(beat(holder), s, "") is None
     r = refusal(beat(other), s, "")
-    assert r is not None and r.kind == "control" and r.by == holder
+    assert r is not None and r.kind == "control" and r.by == holder and r.by_label == "console"
+    with pytest.raises(authority.Refused) as e:  # and the lock's refusal names the holder too
+        authority.check(SAMPLES["body"](other), s, "")
+    assert e.value.refusal.by_label == "console" and "console #" in str(e.value)
     assert refusal(beat(holder), s, "fold_retract") is None  # a beat moves nothing: no protection refuses it
     s.gate_all("fold_retract")
     assert refusal(beat(holder), s, "") is None  # nor does the resume gate
@@ -433,3 +436,12 @@ def test_authority_the_resume_gate_is_for_streams_only():
         s.poll(5.0)
         authority.resume(s, other, "teleop_hold")
     assert e.value.refusal.kind == "control" and e.value.refusal.by == sid
+
+
+def test_authority_a_heartbeat_when_nobody_holds_control_says_so():
+    s = Sessions(DEADMAN_S)
+    script = s.open("script (HTTP)", "script")  # a script never holds control by itself
+    with pytest.raises(authority.Refused) as e:
+        authority.check(m.TeleopBeat(id=1, deadline=1e12, session=script, stream=True), s, "")
+    assert "nobody holds control: take control first" in str(e.value)
+    assert e.value.refusal.by == 0 and e.value.refusal.by_label == ""

@@ -1,5 +1,7 @@
 """Operator sessions, the lock and the holder's deadman (server/sessions.py)."""
 
+import pytest
+
 from pliant.server.sessions import Sessions
 
 
@@ -173,6 +175,41 @@ def test_sessions_labels_refusal_texts_and_who_moved_last():
     assert "take control first" in why and "mission" not in why  # a console holds it, not a mission
     s.note_applied(a)
     assert (s.control_view().last_by, s.control_view().last_by_label) == (a, "console")
+    assert s.label(s.open("x" * 100, "viewer")) == "x" * 60  # labels are bounded for every screen
     loose = s.open("teleop without a web process")  # no peer given: no web process owns it
     s.close_peer(1)
     assert s.exists(loose)
+
+
+def test_sessions_lock_events_descriptions_and_the_deadmans_age():
+    s = Sessions(deadman_s=0.5)
+    assert s.describe() == "nobody holds control"
+    a = s.open("console", "console")
+    b = s.open("teleop", "teleop")
+    assert s.describe().startswith(f"control is held by console #{a} since ")
+    s.take(b)
+    mission = s.open("mission m1", "mission", on_behalf=b)
+    assert [(e.kind, e.session, e.by) for e in s.events] == [
+        ("granted", a, None),
+        ("taken_over", b, a),
+        ("taken_over", mission, b),
+    ]
+    assert "abort it first" in s.may_command(b)  # a mission holds it: how to get it back
+    s.close(mission)
+    assert s.holds(b) and s.events[-1].kind == "returned"
+    assert s.teleop_view(3.0).age_s is None  # idle: no age
+    s.feed(b, 10.0)
+    assert s.teleop_view(10.2).age_s == pytest.approx(0.2)
+
+
+def test_sessions_a_clean_close_releases_and_ends_the_hold_a_lost_one_holds():
+    s = Sessions(deadman_s=0.5)
+    h = s.open("teleop", "teleop")
+    s.feed(h, 1.0)
+    assert s.poll(2.0)[0]  # silence: the hold is on
+    s.close(h, release=True)  # the holder leaves cleanly: it released control, the hold ends
+    assert not s.poll(2.1)[0] and s.holder == 0
+    h2 = s.open("teleop", "teleop")
+    s.feed(h2, 3.0)
+    s.close(h2)  # lost while teleoperating: a hold nobody holds control over
+    assert s.poll(3.1)[0] and s.holder == 0
