@@ -252,8 +252,7 @@ def bind_listener(host: str, port: int) -> socket.socket:
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind((host, port))
-    sock.listen(512)
-    sock.set_inheritable(True)
+    sock.listen(512)  # not inheritable: spawn_normal passes it to its own web process only
     return sock
 
 
@@ -288,7 +287,6 @@ class FrontProcess:
         self.pid = spawn_normal([*self.argv, "--channel-fd", str(fd), "--listen-fd", str(lfd)], (fd, lfd))
         self.returncode = None
         front_end.sock.close()  # the child has its copy
-        os.set_inheritable(lfd, False)
         self.starts += 1
         self._started_at = time.monotonic()
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -25,3 +26,9 @@ def json_safe(x: Any) -> Any:
         return json_safe(float(x))
     except (TypeError, ValueError):
         return str(x)
+
+
+def strict_dumps(x: Any) -> str:
+    """``x`` as strict JSON text (RFC 8259): never ``NaN`` or ``Infinity``, which Python's ``json``
+    writes by default and no other JSON parser reads; a non-finite number becomes ``null``."""
+    return json.dumps(json_safe(x), allow_nan=False, separators=(",", ":"), ensure_ascii=False)

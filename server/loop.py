@@ -171,7 +171,7 @@ class ControlLoop:
         now = time.monotonic()
         answers = self._apply(now)
         if self.sim is not None:
-            self.sim.advance_to(sim_t0 + (start - self.ticker.t_start))
+            self.sim.advance_to(sim_t0 + (start - self.ticker.t_origin))
         self.supervisor.step(now, self._last)
         landings = self.controller.landings
         r = self.controller.tick(self.ticker.period_s)

@@ -16,6 +16,7 @@ value, else nothing. Each call returns a sentence saying what it got, printed at
 from __future__ import annotations
 
 import os
+import threading
 
 
 def raise_priority(rt_priority: int, nice: int = -10, tid: int = 0) -> str:
@@ -77,12 +78,26 @@ def normal_priority() -> None:
         pass
 
 
+_spawning = threading.Lock()
+
+
 def spawn_normal(argv: list[str], pass_fds: tuple[int, ...]) -> int:
     """Start ``argv`` as a child at ordinary priority, in its own process group (a terminal's Ctrl-C
-    reaches the core, which stops the child when it is done), inheriting ``pass_fds``. Returns the pid."""
-    for fd in pass_fds:
-        os.set_inheritable(fd, True)
+    reaches the core, which stops the child when it is done), inheriting ``pass_fds`` and no other
+    descriptor. Returns the pid.
+
+    ``posix_spawn`` passes every inheritable descriptor, so ``pass_fds`` are inheritable only for
+    the spawn itself (one spawn at a time), then closed to later children again: the front must not
+    hold the teleop gateway's listening socket, nor the gateway the front's (each process holds only
+    its own listener; the core keeps both, to hand them to a restarted child)."""
     kw: dict[str, object] = {"setpgroup": 0}
     if hasattr(os, "SCHED_OTHER"):
         kw["scheduler"] = (os.SCHED_OTHER, os.sched_param(0))
-    return os.posix_spawn(argv[0], argv, dict(os.environ), **kw)  # type: ignore[arg-type]
+    with _spawning:
+        for fd in pass_fds:
+            os.set_inheritable(fd, True)
+        try:
+            return os.posix_spawn(argv[0], argv, dict(os.environ), **kw)  # type: ignore[arg-type]
+        finally:
+            for fd in pass_fds:
+                os.set_inheritable(fd, False)

@@ -83,7 +83,8 @@ class Ticker:
         self._cost = RollingQuantiles(window)  # ms
         self.overruns = 0
         self.ticks = 0
-        self.t_start = 0.0
+        self.t_start = 0.0  # when the statistics began (reset() moves it)
+        self.t_origin = 0.0  # when the schedule began (nothing moves it: the simulator's time base)
         self._t0 = 0.0
         self._k = 0
         self._last = 0.0
@@ -91,7 +92,9 @@ class Ticker:
         self.priority = ""
 
     def reset(self) -> None:
-        """Statistics afresh (the schedule itself goes on)."""
+        """Statistics afresh. The schedule itself goes on, and so does ``t_origin``: the loop times the
+        simulator from it, so a reset in flight must not move it (moving it froze the simulated world
+        for as long as it had run, and a target set meanwhile overshot on resume)."""
         self._jitter = RollingQuantiles(self._jitter.window)
         self._cost = RollingQuantiles(self._cost.window)
         self.overruns = 0
@@ -100,7 +103,7 @@ class Ticker:
         self._stats = None
 
     def start(self, now: float | None = None) -> None:
-        self.t_start = self._t0 = self._last = time.perf_counter() if now is None else now
+        self.t_start = self.t_origin = self._t0 = self._last = time.perf_counter() if now is None else now
         self._k = 1
 
     def wait(self) -> tuple[float, float]:

@@ -16,14 +16,19 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError
 
 from pliant.server import messages as m
+from pliant.server.jsonsafe import strict_dumps
 from pliant.web.auth import Role, Tokens
 from pliant.web.commands import CommandError, CommandResult, Commands
+from pliant.web.edge import StrictJSONResponse
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner, MissionSpec
 from pliant.web.pages import PageSessions
 
-# Strict: numbers are numbers ("1" and true are refused), finite ones.
-Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+# Strict: numbers are numbers ("1" and true are refused), finite ones, and no larger than any command
+# needs (m, mm, deg, N/m: the largest sensible is a few hundred), so that nothing the core computes
+# from one (a clamp distance, a squared norm) overflows to infinity: -1e308 is a 422 naming the bound.
+MAX_MAGNITUDE = 1e6
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)]
 Vec3 = tuple[Finite, Finite, Finite]
 
 
@@ -287,7 +292,7 @@ def make_router(tokens: Tokens) -> APIRouter:
             raise HTTPException(404, f"no mission {mid}")
         rows = runner.store.load_log(mid)
         if format == "json":
-            return JSONResponse(rows)
+            return StrictJSONResponse(rows)
         import csv
         import io
 
@@ -422,8 +427,8 @@ def make_teleop_router() -> APIRouter:
                              "holder": o.applied.get("holder", 0), "deadman_s": s.deadman_s}})  # fmt: skip
 
         async def writer() -> None:
-            while True:
-                await ws.send_json(await out.get())
+            while True:  # strict JSON (never NaN or Infinity, which send_json would write)
+                await ws.send_text(strict_dumps(await out.get()))
 
         def answer_later(fut: Any, seq: int, mid: int | None, rx: float) -> None:
             def done(f: Any) -> None:

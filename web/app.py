@@ -37,7 +37,7 @@ from pliant.web.alerts import AlertLog
 from pliant.web.api import make_router, make_teleop_router, make_ws_router, validation_error_handler
 from pliant.web.auth import COOKIE, VIEWER_ALLOWED_VISER_MESSAGES, Role, Tokens
 from pliant.web.commands import Commands
-from pliant.web.edge import PUBLIC, install_edge
+from pliant.web.edge import PUBLIC, StrictJSONResponse, install_edge
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner
 from pliant.web.operator_console import (
@@ -167,6 +167,7 @@ def create_app(
         title="pliant",
         version=__import__("pliant").__version__,
         lifespan=lifespan,
+        default_response_class=StrictJSONResponse,
         description="Ground control for the overactuated aerial manipulator with an origami delta arm. "
         "All routes except /api/health need `Authorization: Bearer <token>`.",
     )

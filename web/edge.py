@@ -24,12 +24,16 @@ same-origin framing policy (and ``Strict-Transport-Security`` behind TLS).
 from __future__ import annotations
 
 import asyncio
-import json
+import ipaddress
+import re
 import socket
 import time
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
+from starlette.responses import JSONResponse
+
+from pliant.server.jsonsafe import strict_dumps
 from pliant.web.auth import Role, Tokens, identify
 
 Scope = MutableMapping[str, Any]
@@ -81,11 +85,39 @@ def _headers(scope: Scope) -> dict[str, str]:
     return out
 
 
-def host_name(host_header: str) -> str:
-    h = host_header.strip().lower()
-    if h.startswith("["):  # [v6]:port
-        return h[1 : h.find("]")] if "]" in h else h
-    return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
+_REG_NAME = re.compile(
+    r"[a-z0-9_](?:[a-z0-9_-]{0,61}[a-z0-9_])?(?:\.[a-z0-9_](?:[a-z0-9_-]{0,61}[a-z0-9_])?)*\.?"
+)
+
+
+def host_name(host_header: str) -> str | None:
+    """The host in a Host header, lower case, or None when the header is not exactly
+    ``host[:port]`` (RFC 9110 7.2, RFC 3986 3.2.2): a DNS name or IPv4 address, or an IPv6 address
+    in brackets (and only an IPv6 address in brackets), then at most a port 1-65535; no user info,
+    no empty port, nothing trailing. A header that only *starts* with an allowed name
+    (``127.0.0.1:1@evil.example``, ``[::1]x``, ``localhost:x``) is no name at all."""
+    h = host_header.lower()
+    if h.startswith("["):
+        end = h.find("]")
+        if end < 0:
+            return None
+        name, rest = h[1:end], h[end + 1 :]
+        try:
+            ipaddress.IPv6Address(name)
+        except ValueError:
+            return None
+    else:
+        name, sep, port = h.partition(":")
+        rest = sep + port
+        if not _REG_NAME.fullmatch(name):
+            return None
+    if rest:
+        port = rest[1:]
+        if rest[0] != ":" or not (port.isascii() and port.isdigit()) or len(port) > 5:
+            return None
+        if not 1 <= int(port) <= 65535:
+            return None
+    return name
 
 
 class Edge:
@@ -122,11 +154,11 @@ class Edge:
     # --- checks -------------------------------------------------------------------------------
 
     def host_ok(self, scope: Scope, headers: dict[str, str]) -> bool:
+        name = host_name(headers.get("host", ""))
+        if name is None:
+            return False  # malformed: refused even where any name is allowed
         if self.any_host:
             return True
-        name = host_name(headers.get("host", ""))
-        if not name:
-            return False
         server = scope.get("server")
         return name in self.hosts or (server is not None and name == str(server[0]).lower())
 
@@ -276,10 +308,19 @@ class _Disconnected(Exception):
     pass
 
 
+class StrictJSONResponse(JSONResponse):
+    """A JSON response that is always strict JSON: a non-finite number is written ``null``, where
+    Starlette's JSONResponse raises (a 500) and ``json.dumps`` writes ``Infinity``, which no other
+    parser reads. The default response class of the front and the gateway."""
+
+    def render(self, content: Any) -> bytes:
+        return strict_dumps(content).encode("utf-8")
+
+
 async def _reply(
     send: Send, status: int, body: dict[str, Any], headers: list[tuple[bytes, bytes]] | None = None
 ) -> None:
-    data = json.dumps(body).encode()
+    data = strict_dumps(body).encode()
     await send(
         {
             "type": "http.response.start",

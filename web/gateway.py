@@ -25,7 +25,6 @@ from collections.abc import AsyncIterator, Sequence
 
 import uvicorn
 from fastapi import FastAPI
-from fastapi.responses import JSONResponse
 
 from pliant.server.channel import Channel
 from pliant.server.realtime import normal_priority, raise_nice
@@ -33,7 +32,7 @@ from pliant.server.settings import Settings
 from pliant.web.api import make_teleop_router
 from pliant.web.app import install_log_redaction
 from pliant.web.auth import Tokens
-from pliant.web.edge import install_edge
+from pliant.web.edge import StrictJSONResponse, install_edge
 from pliant.web.link import CoreLink
 from pliant.web.pages import PageSessions
 from pliant.web.protocol import uvicorn_options
@@ -58,15 +57,17 @@ def create_gateway_app(settings: Settings, link: CoreLink) -> FastAPI:
             beat.cancel()
 
     app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None, title="pliant teleop gateway",
-                  lifespan=lifespan)  # fmt: skip
+                  lifespan=lifespan, default_response_class=StrictJSONResponse)  # fmt: skip
     app.state.settings = settings
     app.state.link = link
     app.include_router(make_teleop_router())
 
     @app.get("/api/health")
-    async def health() -> JSONResponse:
+    async def health() -> StrictJSONResponse:
         """Unauthenticated liveness: this process serves and its channel to the core is up."""
-        return JSONResponse({"ok": link.up, "service": "teleop gateway"}, status_code=200 if link.up else 503)
+        return StrictJSONResponse(
+            {"ok": link.up, "service": "teleop gateway"}, status_code=200 if link.up else 503
+        )
 
     install_edge(
         app, settings, tokens, hsts=settings.tls, sibling_ports=(w.front_port,) if w.front_port else ()

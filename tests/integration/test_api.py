@@ -191,3 +191,81 @@ def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):
         with pytest.raises(WebSocketDisconnect) as e:
             ws.receive_json()
         assert e.value.code == 1003 and "binary" in e.value.reason
+
+
+def _strict(text: str):
+    """Parse as RFC 8259 JSON: Python's json reads NaN and Infinity, which are not JSON."""
+
+    def refuse(name):
+        raise AssertionError(f"not JSON: {name} in {text[:200]}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+EXTREME = (-1e308, 1e308, 1.7e308, -1.7e308, 5e-324)
+
+
+def test_api_every_answer_is_strict_json_and_huge_numbers_are_refused_by_name(client):
+    before = robot(client.get("/api/state").json())
+    for x in EXTREME:
+        if x == EXTREME[-1]:  # the huge ones were refused and changed nothing (the tiny one applies)
+            assert robot(client.get("/api/state").json()) == before
+        for path, body in (
+            ("/api/arm/target", {"p_DE_m": [x, 0.0, 0.12]}),
+            ("/api/ee/target", {"p_WE_m": [x, x, -1.0]}),
+            ("/api/body/target", {"p_WB_m": [x, 0.0, -1.0]}),
+            ("/api/arm/height", {"height_mm": x}),
+            ("/api/arm/stiffness", {"k_N_per_m": x}),
+            ("/api/body/attitude", {"pitch_deg": x, "yaw_deg": x}),
+            ("/api/vehicle/takeoff", {"altitude_m": x}),
+        ):
+            r = client.post(path, json=body)
+            d = _strict(r.text)
+            if abs(x) > 1e6:  # beyond any command's magnitude: refused, naming the bound
+                assert r.status_code == 422, (path, x, r.text)
+                assert "1000000" in d["detail"], d
+    with client.websocket_connect("/ws/teleop", headers={"Authorization": f"Bearer {TOKEN}"}) as ws:
+        for i, x in enumerate(EXTREME):
+            ws.send_text(json.dumps({"p_DE_m": [x, 0.0, 0.12], "id": i}))
+            d = _strict(ws.receive_text())
+            if abs(x) > 1e6:
+                assert d["status"] == 422 and "1000000" in d["error"], d
+            else:
+                assert d["ok"] and d["id"] == i, d
+            ws.send_text(json.dumps({"height_mm": x, "id": i}))
+            _strict(ws.receive_text())
+    _strict(client.get("/api/state").text)
+
+
+def test_api_strict_json_writes_non_finite_numbers_as_null():
+    from pliant.server.jsonsafe import strict_dumps
+    from pliant.web.edge import StrictJSONResponse
+
+    doc = {"clamped_by_mm": math.inf, "x": [math.nan, -math.inf, 1.5], "ok": True}
+    assert _strict(strict_dumps(doc)) == {"clamped_by_mm": None, "x": [None, None, 1.5], "ok": True}
+    assert _strict(StrictJSONResponse(doc).body.decode())["clamped_by_mm"] is None
+
+
+def test_api_loop_reset_never_touches_the_simulated_clock(client):
+    """Resetting the loop's statistics must not move the simulator's time base: it once froze the
+    simulated world for as long as the loop had run (15 s in flight), then a target set meanwhile
+    overshot on resume."""
+    core = client.app.state.core
+    sim, loop = core.sim, core.loop
+    assert wait_for_value(lambda: sim.t > 1.0)  # the loop has run a while: a reset would freeze it ~1 s
+    ticks_before = loop.ticker.ticks
+    assert client.post("/api/diagnostics/loop/reset").status_code == 200  # applied by a tick
+    seq = loop.snapshot().seq
+    t_before = sim.t  # the simulated time after the reset was applied
+    loop.wait_snapshot(seq + 25, 5.0)  # 25 ticks later (0.1 s of a 250 Hz loop)
+    assert loop.ticker.ticks < ticks_before  # the statistics were reset ...
+    assert sim.t > t_before  # ... and the simulated world went on
+
+
+def wait_for_value(pred, timeout=15.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return bool(pred())

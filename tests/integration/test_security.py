@@ -157,6 +157,35 @@ def test_security_every_listening_socket_is_known_and_guarded(srv):
             assert pid == srv.core_pid, (proto, ip, port)
 
 
+def test_security_each_process_holds_only_its_own_listening_sockets(srv):
+    """The front holds its port (and viser's loopback port), the gateway its own; neither holds the
+    other's (a front that held the gateway's listener kept it open when the gateway died). The
+    core binds both, to hand them to a restarted child."""
+    ports = {pid: {port for proto, _, port, _ in listening([pid]) if proto.startswith("tcp")}
+             for pid in (srv.core_pid, srv.front_pid, srv.gateway_pid)}  # fmt: skip
+    assert ports[srv.gateway_pid] == {srv.teleop_port}, ports
+    assert srv.port in ports[srv.front_pid] and srv.teleop_port not in ports[srv.front_pid], ports
+    assert len(ports[srv.front_pid]) == 2, ports  # its own and viser's (127.0.0.1, checked above)
+    assert {srv.port, srv.teleop_port} <= ports[srv.core_pid], ports
+
+
+MALFORMED_HOSTS = ("localhost:x", "127.0.0.1:1@evil.example", "127.0.0.1:99999", "[::1]x", "127.0.0.1:0",
+                   "127.0.0.1:", "[localhost]", "::1", "user@127.0.0.1", "127.0.0.1 evil", "[::1]:8000x",
+                   "127.0.0.1:+80", "127.0.0.1:８０")  # fmt: skip
+
+
+def test_security_host_is_parsed_strictly_on_every_port(srv):
+    for port in (srv.port, srv.teleop_port):
+        for host in MALFORMED_HOSTS:
+            r = httpx.get(f"http://127.0.0.1:{port}/api/health", headers={"Host": host.encode()})
+            assert r.status_code == 400, (port, host, r.status_code)
+            code = _ws_refused(f"ws://127.0.0.1:{port}/ws/teleop", additional_headers={**H_OP, "Host": host})
+            assert code is not None, (port, host)
+        for host in (f"127.0.0.1:{port}", "localhost", "[::1]:65535", "LOCALHOST:1"):
+            r = httpx.get(f"http://127.0.0.1:{port}/api/health", headers={"Host": host})
+            assert r.status_code == 200, (port, host, r.status_code)
+
+
 def test_security_every_http_route_refuses_what_it_should(srv):
     before = _robot(srv)
     routes = [r for r in _routes(srv) if r["kind"] == "http"]

@@ -29,3 +29,16 @@ def test_ticker_samples_above_the_top_keep_their_exact_maximum():
     r.add(137.25)
     assert r.max() == 137.25
     assert r.quantile(1.0) == 137.25
+
+
+def test_ticker_reset_restarts_the_statistics_but_never_the_time_base():
+    from pliant.server.ticker import Ticker
+
+    tk = Ticker(1000.0)
+    tk.start(now=5.0)
+    for _ in range(3):
+        tk.done(tk.wait()[0])
+    origin = tk.t_origin
+    tk.reset()
+    assert tk.ticks == 0 and tk.t_start > origin  # the statistics begin afresh
+    assert tk.t_origin == origin == 5.0  # the simulator's time base does not move
