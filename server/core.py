@@ -131,6 +131,8 @@ class FlightCore:
             devices=be.devices,
             record_rate_hz=s.record_rate_hz,
             record_ground_rate_hz=s.record_ground_rate_hz,
+            record_space_min_s=60.0 * s.record_space_min_minutes,
+            record_space_refuse=s.record_space_refuse_takeoff,
         )
         self.started_wall = time.time()
         self.priority = "normal priority"

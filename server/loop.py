@@ -32,6 +32,7 @@ from pliant.server.commands import CommandError, CommandProcessor, Deferred, out
 from pliant.server.controller import Controller, Phase, TickResult
 from pliant.server.inbox import Inbox, expired
 from pliant.server.journal import Journal
+from pliant.server.recorder import describe_free
 from pliant.server.sessions import Sessions
 from pliant.server.snapshot import Parts, build_snapshot
 from pliant.server.supervisor import Supervisor
@@ -41,6 +42,8 @@ from pliant.server.worker import DeviceWorker
 log = logging.getLogger("pliant.loop")
 
 FLYING = (Phase.FLYING, Phase.TAKEOFF, Phase.LANDING)
+#: a state snapshot's encoded size before one has been recorded (measured: about 3 kB in flight)
+STATE_BYTES_GUESS = 3000
 
 
 @dataclass
@@ -70,7 +73,11 @@ class ControlLoop:
         devices: Callable[[], m.DevicesView] | None = None,
         record_rate_hz: float = 50.0,
         record_ground_rate_hz: float = 5.0,
+        record_space_min_s: float = 0.0,
+        record_space_refuse: bool = False,
     ) -> None:
+        """``record_space_min_s``: a take-off with room for less flight record than this is warned
+        about, or with ``record_space_refuse`` refused (0: no check)."""
         self.params = params
         self.controller = controller
         self.ticker = Ticker(rate_hz)
@@ -87,6 +94,8 @@ class ControlLoop:
         self.worker = DeviceWorker()
         self.record_rate_hz = record_rate_hz
         self.record_ground_rate_hz = record_ground_rate_hz
+        self.record_space_min_s = record_space_min_s
+        self.record_space_refuse = record_space_refuse
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._snapshot: m.Snapshot | None = None
@@ -194,11 +203,19 @@ class ControlLoop:
                 self.ticker.reset()
                 answers.append((cmd, m.Outcome(id=cmd.id, ok=True, message="loop statistics reset")))
                 continue
+            short = self._record_room_short() if isinstance(cmd, m.Takeoff) else ""
+            if short and self.record_space_refuse:
+                why = f"{short}: take-off refused (record_space_refuse_takeoff)"
+                answers.append((cmd, m.Outcome(id=cmd.id, ok=False, status=409, message=why)))
+                continue
             try:
                 res = self.processor.apply(cmd)
             except CommandError as exc:
                 answers.append((cmd, refused(cmd, exc)))
                 continue
+            if short and not isinstance(res, Deferred):  # taking off: told everyone, and the caller
+                self.journal.warn(short)
+                res.warnings.append(short)
             if isinstance(res, Deferred):
                 if not self.worker.submit(cmd, res):
                     self.processor.arming = False
@@ -217,6 +234,20 @@ class ControlLoop:
             except CommandError as exc:
                 answers.append((cmd, refused(cmd, exc)))
         return answers
+
+    def _record_room_short(self) -> str:
+        """A sentence when the flight record has room for less than ``record_space_min_s``, else ""."""
+        rec = self.journal.recorder
+        if rec is None or self.record_space_min_s <= 0:
+            return ""
+        room = rec.room_s(self.record_rate_hz, STATE_BYTES_GUESS)
+        if room is None or room >= self.record_space_min_s:
+            return ""
+        return (
+            f"records: room for {room / 60:.1f} min of flight record in {rec.directory} "
+            f"({describe_free(rec.directory)}), less than the {self.record_space_min_s / 60:.0f} min "
+            "asked for (record_space_min_minutes): free space before a long flight"
+        )
 
     def _devices_view(self) -> m.DevicesView | None:
         """Driver status (refreshed at 2 Hz: it walks the drivers' event lists)."""

@@ -167,6 +167,19 @@ class Settings(BaseSettings):
     record_max_mb: float = Field(
         2048.0, ge=1.0, description="the records directory's cap: the oldest records are removed above it"
     )
+    record_space_min_minutes: float = Field(
+        10.0,
+        ge=0.0,
+        le=1440.0,
+        description="take-off warns (on the console and in its answer) when the records directory has room "
+        "for fewer minutes of flight record than this, at the flight record rate (a nearly full SD card "
+        "would otherwise stop the record mid-flight, told only then); 0: no check",
+    )
+    record_space_refuse_takeoff: bool = Field(
+        False,
+        description="with too little room for the flight record (record_space_min_minutes), refuse the "
+        "take-off (409) instead of only warning: for flights whose record is the point (experiments)",
+    )
     announce_stop: bool = Field(
         False, description="print a line when the server has shut down (the CLI sets it)"
     )

@@ -269,3 +269,36 @@ def wait_for_value(pred, timeout=15.0):
             return True
         time.sleep(0.02)
     return bool(pred())
+
+
+def _little_room_client(tmp_path, refuse):
+    from fastapi.testclient import TestClient
+
+    from pliant.server.settings import Settings
+    from pliant.web.app import create_app
+
+    # A 1 MB cap on the records directory: room for seconds of flight record, not 10 minutes.
+    s = Settings(port=0, token=TOKEN, ui=False, record_dir=str(tmp_path), record_max_mb=1.0, state_dir="",
+                 record_space_min_minutes=10.0, record_space_refuse_takeoff=refuse)  # fmt: skip
+    c = TestClient(create_app(s, TOKEN))
+    c.headers["Authorization"] = f"Bearer {TOKEN}"
+    return c
+
+
+def test_api_take_off_with_little_room_for_the_record_warns(tmp_path):
+    with _little_room_client(tmp_path, refuse=False) as c:
+        assert c.post("/api/vehicle/arm").status_code == 200
+        r = c.post("/api/vehicle/takeoff", json={"altitude_m": 1.0})
+        assert r.status_code == 200, r.text
+        (w,) = [w for w in r.json()["warnings"] if w.startswith("records: room for")]
+        assert str(tmp_path) in w and "record_space_min_minutes" in w
+        s = wait_for(c, lambda s: any("records: room for" in x for x in s["warnings"]))
+        assert s["phase"] in ("takeoff", "flying")
+
+
+def test_api_take_off_with_little_room_for_the_record_is_refused_when_asked(tmp_path):
+    with _little_room_client(tmp_path, refuse=True) as c:
+        assert c.post("/api/vehicle/arm").status_code == 200
+        r = c.post("/api/vehicle/takeoff", json={"altitude_m": 1.0})
+        assert r.status_code == 409 and "record_space_refuse_takeoff" in r.json()["detail"], r.text
+        assert c.get("/api/state").json()["phase"] == "idle"
