@@ -67,6 +67,11 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
+    # First of all: a SIGTERM or SIGINT from here on is kept and acted on once the core runs (it
+    # lands first in flight), whatever start-up is doing when it comes (pliant.server.stopping).
+    from pliant.server.stopping import StopSignals
+
+    stop = StopSignals().install()
     import secrets
 
     from pydantic import ValidationError
@@ -128,7 +133,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
         t_end = time.monotonic() + 5.0
         while time.monotonic() < t_end and backends.flight.read_state().link.value == "lost":
-            time.sleep(0.05)
+            if stop.wait(0.05):
+                break
         up = backends.flight.read_state().link.value != "lost"
         print(
             "pliant: flight controller link up"
@@ -193,6 +199,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         banner=banner,
         token_in_url=not insecure,
         addresses=_external_addresses(settings.host),
+        stop=stop,
     )
 
 

@@ -30,7 +30,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from pliant.control.delta import home_position
 from pliant.control.params import Params
@@ -48,8 +48,18 @@ from pliant.server.recorder import FlightRecorder
 from pliant.server.safety import SafetyConfig
 from pliant.server.sessions import Sessions
 from pliant.server.settings import Settings
+from pliant.server.stopping import StopSignals
 
 log = logging.getLogger("pliant.core")
+
+
+class Interrupt(Protocol):
+    """What ends a shutdown landing early (a second signal): ``threading.Event``-like."""
+
+    def is_set(self) -> bool: ...
+
+    def wait(self, timeout_s: float) -> bool: ...
+
 
 SECRET_SETTINGS = {"token", "viewer_token"}
 
@@ -225,7 +235,7 @@ class FlightCore:
     def flying(self) -> bool:
         return self.controller.phase in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING)
 
-    def land_for_shutdown(self, timeout_s: float, interrupted: threading.Event) -> bool:
+    def land_for_shutdown(self, timeout_s: float, interrupted: Interrupt) -> bool:
         """In flight: land (the supervisor records it), wait until down and disarmed. True if landed."""
         if not self.flying:
             return True
@@ -341,9 +351,12 @@ def run(
     addresses: Sequence[str] = (),
     teleop_listener: socket.socket | None = None,
     gateway_argv: Sequence[str] = (),
+    stop: StopSignals | None = None,
 ) -> int:
     """``pliant serve``: the core in this process, the web front (and, with ``teleop_listener``, the
-    teleop gateway) in children. Returns the exit code."""
+    teleop gateway) in children. Returns the exit code. ``stop``: the signals, installed by the
+    caller as early as it can (else here); one that came before this call is acted on at once."""
+    stop = stop or StopSignals().install()
     s = settings
     got = raise_process_priority(s.rt_priority - 1 if s.rt_priority > 1 else s.rt_priority)  # every thread
     core = FlightCore(s, params, operator_token, viewer_token, backends)
@@ -351,18 +364,6 @@ def run(
     core.front_port = int(listener.getsockname()[1])
     if teleop_listener is not None:
         core.teleop_port = int(teleop_listener.getsockname()[1])
-    signals = threading.Event()
-    second = threading.Event()
-    count = [0]
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        count[0] += 1
-        if count[0] >= 2:
-            second.set()
-        signals.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
     core.start(rt_priority=s.rt_priority)
     say(f"pliant: flight core pid {os.getpid()}: {got}; control loop {s.control_rate_hz:.0f} Hz", flush=True)
     front = FrontProcess(core, front_argv, listener)
@@ -372,12 +373,13 @@ def run(
             FrontProcess(core, gateway_argv, teleop_listener, core.attach_gateway, "teleop gateway")
         )
     for child in children:
-        child.spawn()
+        if not stop.requested:  # a stop during start-up: no child to start, only to stop
+            child.spawn()
     announced = False
     host, port = listener.getsockname()[:2]
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     try:
-        while not signals.is_set():
+        while not stop.requested:
             # the address is printed once both web processes serve
             if (
                 not announced
@@ -421,16 +423,21 @@ def run(
                 delay = child.next_delay()
                 core.journal.warn(f"{child.name} exited (code {rc}); restarting it in {delay:.1f} s")
                 say(f"pliant: {child.name} exited (code {rc}); restarting in {delay:.1f} s", flush=True)
-                if signals.wait(delay):
+                if stop.wait(delay):
                     break
                 child.spawn()
                 if child is front:
                     announced = True  # the URL is the same; say the front is back once it is
                 threading.Thread(target=_say_back, args=(core, child, say), daemon=True).start()
-            signals.wait(0.1)
+            stop.wait(0.1)
         if core.flying:
+            # The landing starts now; the copies of this signal that a supervisor forwards (timeout,
+            # a shell: the group's and its own) come within the settle time and are the same request.
+            core.supervisor.shutdown_requested = True
+            time.sleep(s.shutdown_signal_settle_s)
+            again = stop.after(stop.count)
             say("pliant: landing before exit (send the signal again to exit at once)", flush=True)
-            landed = core.land_for_shutdown(s.shutdown_timeout_s, second)
+            landed = core.land_for_shutdown(s.shutdown_timeout_s, again)
             say(
                 "pliant: landed and disarmed" if landed else "pliant: exiting without a completed landing",
                 flush=True,

@@ -102,6 +102,14 @@ class Settings(BaseSettings):
     shutdown_timeout_s: float = Field(
         60.0, gt=0.0, le=600.0, description="SIGTERM in flight: land first, waiting at most this long"
     )
+    shutdown_signal_settle_s: float = Field(
+        0.3,
+        ge=0.0,
+        le=5.0,
+        description="SIGTERM/SIGINT in flight: signals within this of the first are copies of it (a "
+        "supervisor such as timeout or a shell forwards one and the group gets another), not the second "
+        "signal that exits without landing; the landing has started meanwhile",
+    )
     front_restart_s: float = Field(
         0.5, gt=0.0, le=60.0, description="a crashed web front is restarted after this (doubling to 10 s)"
     )
