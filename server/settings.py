@@ -147,7 +147,10 @@ class Settings(BaseSettings):
         description="browser Origins allowed besides the server's own, e.g. https://gcs.lab",
     )
     header_timeout_s: float = Field(
-        10.0, gt=0.0, le=300.0, description="a request's headers must arrive within this"
+        10.0,
+        gt=0.0,
+        le=300.0,
+        description="an authenticated connection's next request's headers must arrive within this",
     )
     body_timeout_s: float = Field(
         10.0, gt=0.0, le=300.0, description="a request's body must arrive within this"
@@ -155,9 +158,53 @@ class Settings(BaseSettings):
     idle_timeout_s: float = Field(
         5.0, gt=0.0, le=300.0, description="idle keep-alive connections close after this"
     )
-    max_connections: int = Field(256, ge=8, description="open HTTP connections at most (new ones are closed)")
-    max_connections_per_client: int = Field(
-        64, ge=2, description="open HTTP connections from one address at most"
+    # Admission (web/protocol.py): every connection is in one pool, by what it has shown.
+    anon_max_connections: int = Field(
+        64,
+        ge=4,
+        le=10000,
+        description="connections that have not shown a valid credential, at most: full, a new one closes "
+        "the oldest waiting one, so slowloris connections push out only each other",
+    )
+    anon_max_per_client: int = Field(
+        16, ge=1, le=10000, description="of those, from one address at most (its oldest closes first)"
+    )
+    anon_header_timeout_s: float = Field(
+        2.0,
+        gt=0.0,
+        le=60.0,
+        description="a connection that has not shown a credential must finish a request's headers "
+        "within this (a browser or a script sends them in one packet)",
+    )
+    anon_grace_s: float = Field(
+        0.5,
+        gt=0.0,
+        le=10.0,
+        description="a new connection is not closed to make room in the anonymous pool before this: a "
+        "burst of connections is accepted before any is read, and the newest must not push out one whose "
+        "headers are on their way (the operator's among them)",
+    )
+    anon_burst_max: int = Field(
+        1024,
+        ge=16,
+        le=100000,
+        description="anonymous connections at most even within their grace: beyond it the oldest waiting "
+        "one closes whatever its age (a bound on file descriptors)",
+    )
+    operator_max_connections: int = Field(
+        64,
+        ge=2,
+        le=10000,
+        description="the operator's lane: its connections at most, which nothing else can take",
+    )
+    viewer_max_connections: int = Field(
+        64, ge=1, le=10000, description="connections with the viewer token at most (then 503)"
+    )
+    viewer_max_per_client: int = Field(
+        16,
+        ge=1,
+        le=10000,
+        description="connections with the viewer token from one address at most (then 503)",
     )
     record_dir: str = Field("records", description="flight records (MCAP) go here; empty: no record")
     state_dir: str = Field(

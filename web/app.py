@@ -47,6 +47,7 @@ from pliant.web.operator_console import (
     make_console_router,
 )
 from pliant.web.pages import PageSessions
+from pliant.web.protocol import Admission, limits_of
 from pliant.web.viser_guard import HEADER
 
 log = logging.getLogger("pliant")
@@ -179,6 +180,7 @@ def create_app(
     console_cfg = console_config(s, params)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.state.tokens = tokens
+    app.state.admission = Admission(limits_of(s), tokens)  # the connection pools (web/protocol.py)
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
     app.include_router(make_teleop_router())
@@ -213,6 +215,12 @@ def create_app(
         for o in out:
             o["needs"] = "nothing" if o["path"] in PUBLIC else "a token"
         return out
+
+    @app.get("/api/diagnostics/admission", tags=["diagnostics"])
+    def admission(request: Request) -> dict[str, Any]:
+        """The connection pools (web/protocol.py): open connections per pool, anonymous ones closed
+        to make room, timed out, viewer and operator requests refused over their caps."""
+        return request.app.state.admission.view()
 
     @app.get("/openapi.json", include_in_schema=False)
     def openapi(request: Request) -> Response:

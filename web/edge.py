@@ -214,6 +214,9 @@ class Edge:
         path: str = scope.get("path", "")
         method: str = scope.get("method", "GET")
         send = self._with_headers(send)
+        refusal = scope.get("state", {}).get("pliant_admission")
+        if refusal:  # over its pool's cap (web/protocol.py): answered before anything else
+            return await _reply(send, 503, {"detail": refusal}, [(b"retry-after", b"1")])
         if not self.host_ok(scope, headers):
             return await _reply(send, 400, {"detail": "unknown Host: use the address pliant printed"})
         allow_query = path == "/" or any(path.startswith(p) for p in QUERY_TOKEN_OK[1:])

@@ -37,7 +37,12 @@ class EmbeddedServer:
         self.app = create_app(self.settings, token)
         from pliant.web.protocol import uvicorn_options
 
-        cfg = uvicorn.Config(self.app, host=self.settings.host, port=port, **uvicorn_options(self.settings))
+        cfg = uvicorn.Config(
+            self.app,
+            host=self.settings.host,
+            port=port,
+            **uvicorn_options(self.settings, self.app.state.admission),
+        )
         self.server = uvicorn.Server(cfg)
         self.thread = threading.Thread(target=self.server.run, name="pliant-embedded", daemon=True)
 

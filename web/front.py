@@ -38,7 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sock = socket.socket(fileno=args.listen_fd)
     app = create_app(settings, link=link, tls=settings.tls)
     install_log_redaction()
-    config = uvicorn.Config(app, lifespan="on", **uvicorn_options(settings))
+    config = uvicorn.Config(app, lifespan="on", **uvicorn_options(settings, app.state.admission))
     server = uvicorn.Server(config)
     link.on_close.append(lambda: setattr(server, "should_exit", True))
     server.run(sockets=[sock])

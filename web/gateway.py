@@ -35,7 +35,7 @@ from pliant.web.auth import Tokens
 from pliant.web.edge import StrictJSONResponse, install_edge
 from pliant.web.link import CoreLink
 from pliant.web.pages import PageSessions
-from pliant.web.protocol import uvicorn_options
+from pliant.web.protocol import Admission, limits_of, uvicorn_options
 
 log = logging.getLogger("pliant.gateway")
 
@@ -60,6 +60,7 @@ def create_gateway_app(settings: Settings, link: CoreLink) -> FastAPI:
                   lifespan=lifespan, default_response_class=StrictJSONResponse)  # fmt: skip
     app.state.settings = settings
     app.state.link = link
+    app.state.admission = Admission(limits_of(settings), tokens)
     app.include_router(make_teleop_router())
 
     @app.get("/api/health")
@@ -90,7 +91,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     sock = socket.socket(fileno=args.listen_fd)
     app = create_gateway_app(settings, link)
     install_log_redaction()
-    server = uvicorn.Server(uvicorn.Config(app, lifespan="on", **uvicorn_options(settings)))
+    server = uvicorn.Server(
+        uvicorn.Config(app, lifespan="on", **uvicorn_options(settings, app.state.admission))
+    )
     link.on_close.append(lambda: setattr(server, "should_exit", True))
     server.run(sockets=[sock])
     return 0

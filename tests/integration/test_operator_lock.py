@@ -81,10 +81,10 @@ def test_lock_a_plain_teleop_socket_gets_no_hello_and_no_key(ui_client):
 def test_lock_console_session_outlives_the_header_timeout_and_sockets_are_not_leaked():
     """A console's session socket stays open for as long as the page does (the server's header
     timeout is for requests, not for upgraded websockets), and closed websockets no longer count
-    against their address's connection cap."""
+    against their pool's cap (the operator's lane)."""
     from websockets.sync.client import connect
 
-    env = {"PLIANT_HEADER_TIMEOUT_S": "1", "PLIANT_MAX_CONNECTIONS_PER_CLIENT": "8"}
+    env = {"PLIANT_HEADER_TIMEOUT_S": "1", "PLIANT_OPERATOR_MAX_CONNECTIONS": "8"}
     with ServeProcess(token=TOKEN, env=env) as srv:
         base = f"ws://127.0.0.1:{srv.port}"
         hdr = {"Authorization": f"Bearer {TOKEN}"}

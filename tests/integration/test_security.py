@@ -468,6 +468,31 @@ def test_security_a_flood_without_a_token_never_refuses_the_operators_kill_and_l
         assert c.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
 
 
+def test_security_no_anonymous_client_and_no_viewer_crowds_the_operator_out(srv):
+    """Slowloris from six other loopback addresses on both ports and viewer streams beyond their caps
+    from the operator's own address, both at once (bench/attack.py, in processes of their own, the
+    figures of issue 32 in `make bench`): the operator's new connections are answered, KILL among
+    them, and the pools show why (anonymous connections closed to make room or timed out, viewers
+    refused over their caps, none of them in the operator's lane)."""
+    from bench.attack import ATTACKERS, Attacking, admission, probe
+
+    with (
+        Attacking("slowloris", ports=[srv.port, srv.teleop_port], addrs=ATTACKERS, per_addr=30, max_s=60),
+        Attacking("viewers", port=srv.port, n=60, token=VIEW, max_s=60),
+    ):
+        assert wait_for(lambda: admission(srv)["refused_viewer"] > 0, 30, 0.2), admission(srv)
+        pr = probe(srv, n=21, within_s=30.0, pause_s=0.0)  # within_s: answered at all (no timing here)
+        adm = admission(srv)
+    assert pr.ok == pr.tries, pr.failures  # every one answered: state, kill, a teleop session
+    assert adm["evicted"] + adm["timed_out"] > 0, adm  # slowloris pushed out only its own kind
+    assert adm["open"].get("viewer", 0) <= 16 and adm["refused_viewer"] > 0, adm
+    assert adm["refused_operator"] == 0 and adm["admitted"]["operator"] >= 2 * pr.tries // 3, (
+        adm
+    )  # (a third: the gateway)
+    with httpx.Client(base_url=srv.url, headers=H_OP) as c:  # put the robot back for the next tests
+        assert c.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
+
+
 def test_security_no_token_is_ever_written_to_a_record(srv):
     # Make sure something was recorded (commands with the tokens in their requests included).
     with httpx.Client(base_url=srv.url, headers=H_OP) as c:
