@@ -17,6 +17,7 @@ figures side by side; :func:`bench_attack` is ``make bench``'s section.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import socket
 import statistics
@@ -254,8 +255,14 @@ def admission(srv: ServeProcess, port: int | None = None) -> dict[str, Any]:
     p = port or srv.port
     if p != srv.port:
         return {}
-    return httpx.get(f"{srv.url}/api/diagnostics/admission", headers={"Authorization": f"Bearer {srv.token}"},
-                     timeout=10).json()  # fmt: skip
+    for _ in range(20):  # under attack a server without admission may refuse this too
+        try:
+            r = httpx.get(f"{srv.url}/api/diagnostics/admission", headers={"Authorization": f"Bearer {srv.token}"},
+                          timeout=10)  # fmt: skip
+            return r.json() if r.status_code == 200 else {"status": r.status_code}
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    return {"status": "unreachable"}
 
 
 ATTACKERS = [f"127.0.0.{i}" for i in range(2, 8)]  # six addresses, none the operator's (127.0.0.1)
@@ -269,7 +276,10 @@ def scenarios(srv: ServeProcess, n: int = 100, per_addr: int = 60, viewers: int 
 
     def settle() -> None:
         time.sleep(2.0)  # the previous attack's sockets are gone
-        with httpx.Client(base_url=srv.url, headers={"Authorization": f"Bearer {srv.token}"}) as c:
+        with (
+            contextlib.suppress(httpx.HTTPError),
+            httpx.Client(base_url=srv.url, headers={"Authorization": f"Bearer {srv.token}"}) as c,
+        ):
             c.post("/api/vehicle/reset", json={"confirm": True})
 
     settle()

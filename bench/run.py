@@ -290,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Python {platform.python_version()}, numpy {np.__version__}, "
         f"{__import__('os').cpu_count()} CPUs{' (quick)' if args.quick else ''}."
     )
+    from bench.attack import bench_attack
     from bench.core import bench_core
     from bench.drivers import bench_drivers
     from bench.load import bench_load
@@ -323,6 +324,11 @@ def main(argv: list[str] | None = None) -> int:
         (
             "Load (clients in a second process: 20 /ws/state + 20 viser viewers + 200 API req/s)",
             bench_load(args.quick),
+        ),
+        (
+            "Admission: the operator's new requests under issue 32's attacks (attackers in processes "
+            "of their own, loopback 127.0.0.2-7; one `pliant serve`, scenarios one after the other)",
+            bench_attack(args.quick),
         ),
     ]
     text = header + "\n\n" + "\n\n".join(f"### {name}\n\n{table(rows)}" for name, rows in sections)
