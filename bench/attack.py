@@ -251,6 +251,34 @@ def probe(srv: ServeProcess, n: int = 100, within_s: float = 1.0, pause_s: float
     return pr
 
 
+def wait_until(pred: Any, timeout_s: float) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return bool(pred())
+
+
+def kept_kills(client: Any, n: int, within_s: float = 0.1) -> Probe:
+    """``n`` kills through a :class:`~pliant.web.client.Client`'s kept connection."""
+    pr = Probe()
+    for _ in range(n):
+        t0 = time.perf_counter()
+        try:
+            client.kill(confirm=True)
+            good = True
+        except Exception as exc:  # noqa: BLE001 - counted, with its reason
+            good = False
+            pr.failures.append(type(exc).__name__)
+        dt = time.perf_counter() - t0
+        pr.tries += 1
+        pr.latencies_ms.append(dt * 1e3)
+        pr.ok += good and dt <= within_s
+        time.sleep(0.1)
+    return pr
+
+
 def admission(srv: ServeProcess, port: int | None = None) -> dict[str, Any]:
     p = port or srv.port
     if p != srv.port:
@@ -295,14 +323,25 @@ def scenarios(srv: ServeProcess, n: int = 100, per_addr: int = 60, viewers: int 
         adm = admission(srv)
     out["viewers"] = {"probe": pr, **vw.stats, "admission": adm}
     settle()
-    with (
-        Attacking("slowloris", ports=ports, addrs=ATTACKERS, per_addr=per_addr) as sl,
-        Attacking("viewers", port=srv.port, n=viewers) as vw,
-    ):
-        time.sleep(4.0)
-        pr = probe(srv, n)
-        adm = admission(srv)
-    out["both"] = {"probe": pr, "slowloris": sl.stats, "viewers": vw.stats, "admission": adm}
+    from pliant.web.client import Client
+
+    with Client(srv.url, srv.token) as kept:  # signed in before the attack: its kept connection
+        assert wait_until(lambda: kept.safety_lane_open, 10), "the kept connection never opened"
+        with (
+            Attacking("slowloris", ports=ports, addrs=ATTACKERS, per_addr=per_addr) as sl,
+            Attacking("viewers", port=srv.port, n=viewers) as vw,
+        ):
+            time.sleep(4.0)
+            pr = probe(srv, n)
+            kills = kept_kills(kept, 20)
+            adm = admission(srv)
+    out["both"] = {
+        "probe": pr,
+        "kept_kill": kills,
+        "slowloris": sl.stats,
+        "viewers": vw.stats,
+        "admission": adm,
+    }
     settle()
     return out
 
@@ -323,6 +362,10 @@ def bench_attack(quick: bool) -> list[tuple[str, str, str, str]]:
                      f"{pr.success_pct:.0f} % of {pr.tries}",
                      f"{pr.q(0.5):.1f} / {pr.q(0.95):.1f} / {max(pr.latencies_ms):.0f} ms (p50 / p95 / max)",
                      "target ≥ 99 %; " + (", ".join(sorted(set(pr.failures)))[:120] or "no failure")))  # fmt: skip
+    k: Probe = res["both"]["kept_kill"]
+    rows.append(("KILL on the Python client's kept connection, both attacks at once",
+                 f"{k.q(0.5):.1f} ms", f"{k.q(0.95):.1f} / {max(k.latencies_ms):.0f} ms (p95 / max)",
+                 f"target < 100 ms: {k.ok} of {k.tries} within it"))  # fmt: skip
     return rows
 
 
@@ -330,6 +373,9 @@ def main() -> None:
     with serve() as srv:
         time.sleep(1.0)
         res = scenarios(srv)
+    k: Probe = res["both"].pop("kept_kill")
+    print(f"kept-connection KILL under both: {k.ok} of {k.tries} within 100 ms; p50 {k.q(0.5):.1f} ms "
+          f"p95 {k.q(0.95):.1f} ms max {max(k.latencies_ms):.0f} ms; failures {sorted(set(k.failures))}")  # fmt: skip
     for name, r in res.items():
         pr: Probe = r.pop("probe")
         print(f"{name:10s} {pr.success_pct:5.1f} % of {pr.tries}; p50 {pr.q(0.5):.1f} ms p95 {pr.q(0.95):.1f} ms "

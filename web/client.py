@@ -18,6 +18,14 @@ Errors are typed (every one a :class:`PliantAPIError` with ``status`` and ``mess
 (503: a device or the flight core did not answer; not applied), :class:`ConnectionLost` (the
 server cannot be reached). Commands are never retried by the client (a retry could apply one
 twice); reads and waits ride out a server restart for ``reconnect_s``.
+
+**Kill, land and disarm travel on a connection kept for them** (:class:`_SafetyLane`): opened when
+the client is made (in the background: making a client never waits for the server), shown the token
+at once so the server files it in the operator's lane (pliant.web.protocol), and kept alive with a
+``GET /api/health`` every ``keepalive_s`` (below the server's idle close). So a KILL never waits for
+a new connection to be accepted, however many anonymous or viewer connections crowd the server.
+These three are the only commands sent again, once, if the kept connection turns out closed when
+one is sent (each is idempotent: a second kill, land or disarm changes nothing).
 """
 
 from __future__ import annotations
@@ -165,8 +173,56 @@ class _Common:
             raise ValueError(f"{what} needs confirm=True from the caller (it is never a stray call)")
 
 
+#: how often the kept connection is used when idle (the server closes idle ones after 5 s)
+KEEPALIVE_S = 2.0
+#: the transport errors after which a safety command is sent once more on a fresh connection: the
+#: kept one was closed under it (a server restart, or its idle close racing the command)
+_STALE = (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError, httpx.ConnectError)
+
+
+def _lane_http(base_url: str, token: str, verify: Any, timeout_s: float) -> dict[str, Any]:
+    return dict(base_url=base_url, timeout=timeout_s, verify=verify, headers={"Authorization": f"Bearer {token}"},
+                limits=httpx.Limits(max_connections=1, max_keepalive_connections=1, keepalive_expiry=None))  # fmt: skip
+
+
+def _keep_alive(http: httpx.Client, stop: threading.Event, opened: threading.Event, period_s: float) -> None:
+    """The kept connection's heartbeat (a thread holding no reference to the client)."""
+    while not stop.is_set():
+        try:
+            if http.get("/api/health").status_code < 500:
+                opened.set()
+        except (httpx.HTTPError, RuntimeError):  # not up (yet), or closed: the next period
+            opened.clear()
+        stop.wait(period_s)
+
+
+class _SafetyLane:
+    """One connection for kill, land and disarm, opened at once and kept alive (blocking client)."""
+
+    def __init__(self, base_url: str, token: str, verify: Any, timeout_s: float, keepalive_s: float) -> None:
+        import weakref
+
+        self.http = httpx.Client(**_lane_http(base_url, token, verify, timeout_s))
+        self.stop = threading.Event()
+        self.opened = threading.Event()  # the connection answered (it is kept)
+        threading.Thread(target=_keep_alive, args=(self.http, self.stop, self.opened, keepalive_s), daemon=True,
+                         name="pliant-safety-lane").start()  # fmt: skip
+        weakref.finalize(self, self.stop.set)
+
+    def request(self, method: str, path: str, body: Any) -> httpx.Response:
+        try:
+            return self.http.request(method, path, json=body)
+        except _STALE:
+            return self.http.request(method, path, json=body)  # idempotent: see the module docstring
+
+    def close(self) -> None:
+        self.stop.set()
+        self.http.close()
+
+
 class Client(_Common):
-    """Blocking client. ``verify``: True, a CA file, an ``ssl.SSLContext`` or False (TLS)."""
+    """Blocking client. ``verify``: True, a CA file, an ``ssl.SSLContext`` or False (TLS).
+    ``keepalive_s``: how often the connection kept for kill, land and disarm is used when idle."""
 
     def __init__(
         self,
@@ -176,14 +232,19 @@ class Client(_Common):
         reconnect_s: float = 10.0,
         verify: Any = True,
         http: httpx.Client | None = None,
+        keepalive_s: float = KEEPALIVE_S,
     ) -> None:
-        """``http``: an existing httpx client to use instead (e.g. FastAPI's TestClient)."""
+        """``http``: an existing httpx client to use instead (e.g. FastAPI's TestClient; then the
+        safety commands use it too)."""
         self.base_url = base_url.rstrip("/")
         self.token = token
         self.reconnect_s = reconnect_s
         self.verify = verify
         self._http = http or httpx.Client(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
+        self._lane = (
+            None if http is not None else _SafetyLane(self.base_url, token, verify, timeout_s, keepalive_s)
+        )
 
     def __enter__(self) -> Client:
         return self
@@ -192,8 +253,15 @@ class Client(_Common):
         self.close()
 
     def close(self) -> None:
-        """Close the connections."""
+        """Close the connections (the kept one included)."""
+        if self._lane is not None:
+            self._lane.close()
         self._http.close()
+
+    @property
+    def safety_lane_open(self) -> bool:
+        """Whether the connection kept for kill, land and disarm has answered (and is kept)."""
+        return self._lane is not None and self._lane.opened.is_set()
 
     # --- transport ---------------------------------------------------------------------------
 
@@ -211,6 +279,15 @@ class Client(_Common):
 
     def _command(self, method: str, path: str, body: Any = None) -> dict[str, Any]:
         return self._request(method, path, body)
+
+    def _safety(self, path: str, body: Any = None) -> dict[str, Any]:
+        """Kill, land or disarm: on the kept connection."""
+        if self._lane is None:
+            return self._request("POST", path, body)
+        try:
+            return _checked(self._lane.request("POST", path, body))
+        except httpx.TransportError as exc:
+            raise ConnectionLost(0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}") from None
 
     # --- reading ------------------------------------------------------------------------------
 
@@ -330,8 +407,8 @@ class Client(_Common):
         return self._command("POST", "/api/vehicle/arm")
 
     def disarm(self) -> dict[str, Any]:
-        """Disarm the motors (on the ground)."""
-        return self._command("POST", "/api/vehicle/disarm")
+        """Disarm the motors (on the ground). On the kept connection."""
+        return self._safety("/api/vehicle/disarm")
 
     def takeoff(self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0) -> dict[str, Any]:
         """Take off to ``altitude_m`` (armed, on the ground). ``wait``: until flying there (5 cm)."""
@@ -343,16 +420,18 @@ class Client(_Common):
         return r
 
     def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
-        """Land (the motors disarm on the ground). ``wait``: until landed and disarmed."""
-        r = self._command("POST", "/api/vehicle/land")
+        """Land (the motors disarm on the ground). ``wait``: until landed and disarmed. On the kept
+        connection."""
+        r = self._safety("/api/vehicle/land")
         if wait:
             self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
         return r
 
     def kill(self, confirm: bool = False) -> dict[str, Any]:
-        """Motors off now: the robot falls. Needs ``confirm=True`` from the caller."""
+        """Motors off now: the robot falls. Needs ``confirm=True`` from the caller. On the kept
+        connection: it never waits for a free one."""
         self._confirm(confirm, "kill")
-        return self._command("POST", "/api/vehicle/kill", {"confirm": True})
+        return self._safety("/api/vehicle/kill", {"confirm": True})
 
     def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
         """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""
@@ -513,25 +592,65 @@ def _typed(d: dict[str, Any]) -> Any:
 
 
 class AsyncClient(_Common):
-    """Asynchronous client: the same methods as :class:`Client`, awaitable."""
+    """Asynchronous client: the same methods as :class:`Client`, awaitable. The connection kept for
+    kill, land and disarm is opened on entering ``async with`` (or at the first of them)."""
 
     def __init__(self, base_url: str, token: str, timeout_s: float = 10.0, reconnect_s: float = 10.0,
-                 verify: Any = True, http: httpx.AsyncClient | None = None) -> None:  # fmt: skip
+                 verify: Any = True, http: httpx.AsyncClient | None = None,
+                 keepalive_s: float = KEEPALIVE_S) -> None:  # fmt: skip
         self.base_url = base_url.rstrip("/")
         self.token = token
         self.reconnect_s = reconnect_s
         self.verify = verify
         self._http = http or httpx.AsyncClient(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
+        self._lane_args = None if http is not None else (timeout_s, keepalive_s)
+        self._lane: httpx.AsyncClient | None = None
+        self._keeper: asyncio.Task[None] | None = None
 
     async def __aenter__(self) -> AsyncClient:
+        self._open_lane()
         return self
 
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
 
+    def _open_lane(self) -> None:
+        if self._lane_args is None or self._lane is not None:
+            return
+        timeout_s, keepalive_s = self._lane_args
+        self._lane = lane = httpx.AsyncClient(**_lane_http(self.base_url, self.token, self.verify, timeout_s))
+
+        async def keep() -> None:
+            while True:
+                with contextlib.suppress(httpx.HTTPError):
+                    await lane.get("/api/health")
+                await asyncio.sleep(keepalive_s)
+
+        self._keeper = asyncio.get_running_loop().create_task(keep())
+
+    async def _safety(self, path: str, body: Any = None) -> dict[str, Any]:
+        """Kill, land or disarm: on the kept connection."""
+        self._open_lane()
+        if self._lane is None:
+            return await self._request("POST", path, body)
+        try:
+            try:
+                r = await self._lane.post(path, json=body)
+            except _STALE:
+                r = await self._lane.post(path, json=body)  # idempotent: see the module docstring
+        except httpx.TransportError as exc:
+            raise ConnectionLost(0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}") from None
+        return _checked(r)
+
     async def aclose(self) -> None:
-        """Close the connections."""
+        """Close the connections (the kept one included)."""
+        if self._keeper is not None:
+            self._keeper.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._keeper
+        if self._lane is not None:
+            await self._lane.aclose()
         await self._http.aclose()
 
     async def _request(self, method: str, path: str, body: Any = None, retry: bool = False) -> Any:
@@ -659,8 +778,8 @@ class AsyncClient(_Common):
         return await self._command("POST", "/api/vehicle/arm")
 
     async def disarm(self) -> dict[str, Any]:
-        """Disarm the motors (on the ground)."""
-        return await self._command("POST", "/api/vehicle/disarm")
+        """Disarm the motors (on the ground). On the kept connection."""
+        return await self._safety("/api/vehicle/disarm")
 
     async def takeoff(
         self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0
@@ -674,16 +793,16 @@ class AsyncClient(_Common):
         return r
 
     async def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
-        """Land; ``wait``: until landed and disarmed."""
-        r = await self._command("POST", "/api/vehicle/land")
+        """Land; ``wait``: until landed and disarmed. On the kept connection."""
+        r = await self._safety("/api/vehicle/land")
         if wait:
             await self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
         return r
 
     async def kill(self, confirm: bool = False) -> dict[str, Any]:
-        """Motors off now. Needs ``confirm=True`` from the caller."""
+        """Motors off now. Needs ``confirm=True`` from the caller. On the kept connection."""
         self._confirm(confirm, "kill")
-        return await self._command("POST", "/api/vehicle/kill", {"confirm": True})
+        return await self._safety("/api/vehicle/kill", {"confirm": True})
 
     async def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
         """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""

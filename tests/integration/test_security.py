@@ -493,6 +493,30 @@ def test_security_no_anonymous_client_and_no_viewer_crowds_the_operator_out(srv)
         assert c.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
 
 
+def test_security_the_clients_kill_travels_on_the_connection_kept_since_sign_in(srv):
+    """The Python client opens a connection for kill, land and disarm when it is made and keeps it
+    alive; under both attacks every kill is answered on that very connection (no new one)."""
+    from bench.attack import ATTACKERS, Attacking
+    from pliant.web.client import Client
+
+    with Client(srv.url, OP, keepalive_s=0.5) as c:
+        assert wait_for(lambda: c.safety_lane_open, 30, 0.05)
+        time.sleep(6.0)  # longer than the server's idle close (5 s): the heartbeat kept it
+        pool = c._lane.http._transport._pool  # type: ignore[union-attr]
+        (kept,) = pool.connections
+        with (
+            Attacking("slowloris", ports=[srv.port, srv.teleop_port], addrs=ATTACKERS, per_addr=30, max_s=60),
+            Attacking("viewers", port=srv.port, n=60, token=VIEW, max_s=60),
+        ):
+            time.sleep(2.0)
+            answers = [c.kill(confirm=True)["ok"] for _ in range(10)]
+            answers.append(c.disarm()["ok"])  # on the ground, killed: disarming is allowed
+            assert pool.connections == [kept], pool.connections  # the same connection all along
+        assert all(answers), answers
+    with httpx.Client(base_url=srv.url, headers=H_OP) as h:  # put the robot back for the next tests
+        assert h.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
+
+
 def test_security_no_token_is_ever_written_to_a_record(srv):
     # Make sure something was recorded (commands with the tokens in their requests included).
     with httpx.Client(base_url=srv.url, headers=H_OP) as c:
