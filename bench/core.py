@@ -40,17 +40,47 @@ def _q(a: list[float], f: float) -> float:
     return a[min(len(a) - 1, int(f * len(a)))] if a else float("nan")
 
 
+def api_prober(srv: ServeProcess, t_end: float, out: list[float], period_s: float = 0.2) -> threading.Thread:
+    """``POST /api/arm/target`` every ``period_s`` until ``t_end`` (one kept connection, as a script
+    has): the API command latency of a scenario, in ms, into ``out``."""
+
+    def run() -> None:
+        with srv.client() as c:
+            while time.monotonic() < t_end:
+                t0 = time.perf_counter()
+                try:
+                    c.post("/api/arm/target", json={"p_DE_m": [0.0, 0.0, 0.13]})
+                    out.append((time.perf_counter() - t0) * 1e3)
+                except Exception:  # noqa: BLE001 - not answered within the client's 10 s: counted as such
+                    out.append(10_000.0)
+                time.sleep(period_s)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
 def loop_figures(srv: ServeProcess, seconds: float, during: Any = None) -> dict[str, Any]:
+    """The loop's figures over a scenario, with the front's longest event-loop stall and the API
+    command p95 (a prober at 5 Hz) over the same time."""
+    api: list[float] = []
     with srv.client() as c:
         assert c.post("/api/diagnostics/loop/reset").status_code == 200
+        assert c.post("/api/diagnostics/front/reset").status_code == 200
         t_end = time.monotonic() + seconds
         if during is not None:
             during(t_end)
+        prober = api_prober(srv, t_end, api)
         while time.monotonic() < t_end:
             time.sleep(0.1)
         time.sleep(0.15)  # the stats shown are refreshed ten times a second
         lp = c.get("/api/state").json()["loop"]
+        stall = c.get("/api/diagnostics/front").json()["loop_stall_max_ms"]
+        prober.join(15)
     return {
+        "front_stall_max_ms": stall,
+        "api_p95_ms": _q(api, 0.95),
+        "api_n": len(api),
         "rate_hz": 1e3 / lp["period_mean_ms"] if lp["period_mean_ms"] else 0.0,
         "jitter_p50_ms": lp["jitter_p50_ms"],
         "jitter_p99_ms": lp["jitter_p99_ms"],
@@ -277,6 +307,9 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
         rows.append((f"loop under: {key[2:]}", f"{f['rate_hz']:.2f} Hz", f"p99 {f['jitter_p99_ms']:.3f} ms",
                      f"p50 {f['jitter_p50_ms']:.3f}, max {f['jitter_max_ms']:.2f} ms, {f['overruns']} overruns, "
                      f"{f['priority']}"))  # fmt: skip
+        rows.append((f"  the front under: {key[2:]}: its longest event-loop stall; API command p95",
+                     f"{f['front_stall_max_ms']:.0f} ms", f"p95 {f['api_p95_ms']:.1f} ms",
+                     f"POST /api/arm/target at 5 Hz, {f['api_n']} samples; goal: stall < 100 ms, p95 < 20 ms"))  # fmt: skip
     t = r["1 teleop 50 Hz"]
     tf = r["1 teleop 50 Hz via the front"]
     rows.append(("command → servo goal via the teleop gateway under load (1)", f"{t['latency_p50_ms']:.2f} ms",

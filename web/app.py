@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import anyio
-from fastapi import FastAPI, Request, WebSocket
+from fastapi import FastAPI, HTTPException, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
@@ -221,6 +221,20 @@ def create_app(
         """The connection pools (web/protocol.py): open connections per pool, anonymous ones closed
         to make room, timed out, viewer and operator requests refused over their caps."""
         return request.app.state.admission.view()
+
+    @app.get("/api/diagnostics/front", tags=["diagnostics"])
+    def front_stats(request: Request) -> dict[str, Any]:
+        """The web front's own figures: its event loop's longest stall since the last reset (the
+        heartbeat's lateness: the core holds the robot after ``operator_hold_s`` of it)."""
+        return {"loop_stall_max_ms": 1e3 * getattr(request.app.state.link, "worst_loop_lag_s", 0.0)}
+
+    @app.post("/api/diagnostics/front/reset", tags=["diagnostics"])
+    def front_stats_reset(request: Request) -> dict[str, Any]:
+        """The front's figures afresh (for a benchmark's next scenario). Operator only."""
+        if role(request) != Role.OPERATOR:
+            raise HTTPException(403, "viewers can watch but not command: use the operator token")
+        request.app.state.link.worst_loop_lag_s = 0.0
+        return {"ok": True}
 
     @app.get("/openapi.json", include_in_schema=False)
     def openapi(request: Request) -> Response:
