@@ -19,11 +19,15 @@ Errors are typed (every one a :class:`PliantAPIError` with ``status`` and ``mess
 server cannot be reached). Commands are never retried by the client (a retry could apply one
 twice); reads and waits ride out a server restart for ``reconnect_s``.
 
-**Kill, land and disarm travel on a connection kept for them** (:class:`_SafetyLane`): opened when
-the client is made (in the background: making a client never waits for the server), shown the token
-at once so the server files it in the operator's lane (pliant.web.protocol), and kept alive with a
+**Kill, land and disarm travel on a connection kept for them** (:class:`_SafetyLane`): opened at the
+client's first request, its sign-in (in the background: it never waits for the server), to the teleop
+gateway's port when the server has one and it answers from here (a process of its own above the
+front's priority, which serves these three too), else the main port; shown the token at once so the
+server files it in the operator's lane (pliant.web.protocol), and kept alive with a
 ``GET /api/health`` every ``keepalive_s`` (below the server's idle close). So a KILL never waits for
-a new connection to be accepted, however many anonymous or viewer connections crowd the server.
+a new connection to be accepted, however many anonymous or viewer connections crowd the server, nor
+behind the front's viewers and scripts. If the gateway cannot be reached when one is sent, it goes to
+the main port at once.
 These three are the only commands sent again, once, if the kept connection turns out closed when
 one is sent (each is idempotent: a second kill, land or disarm changes nothing).
 """
@@ -180,40 +184,81 @@ KEEPALIVE_S = 2.0
 _STALE = (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError, httpx.ConnectError)
 
 
-def _lane_http(base_url: str, token: str, verify: Any, timeout_s: float) -> dict[str, Any]:
-    return dict(base_url=base_url, timeout=timeout_s, verify=verify, headers={"Authorization": f"Bearer {token}"},
-                limits=httpx.Limits(max_connections=1, max_keepalive_connections=1, keepalive_expiry=None))  # fmt: skip
+def _lane_http(token: str, verify: Any, timeout_s: float) -> dict[str, Any]:
+    # two connections at most: the one kept (the gateway's port, once known) and the main port's,
+    # used only when the gateway cannot be reached
+    return dict(timeout=timeout_s, verify=verify, headers={"Authorization": f"Bearer {token}"},
+                limits=httpx.Limits(max_connections=2, max_keepalive_connections=2, keepalive_expiry=None))  # fmt: skip
 
 
-def _keep_alive(http: httpx.Client, stop: threading.Event, opened: threading.Event, period_s: float) -> None:
-    """The kept connection's heartbeat (a thread holding no reference to the client)."""
+class _Where:
+    """Where the kept connection goes: the teleop gateway's port when it answers, else the main one."""
+
+    def __init__(self, main: str) -> None:
+        self.main = main
+        self.url = main
+
+    def found(self, health: Any) -> str:
+        """The URL to try next, from the main port's ``/api/health`` answer."""
+        port = health.get("teleop_port") if isinstance(health, dict) else 0
+        return _on_port(self.main, int(port)) if port else ""
+
+
+def _keep_alive(http: httpx.Client, lock: threading.Lock, where: _Where, stop: threading.Event,
+                opened: threading.Event, period_s: float) -> None:  # fmt: skip
+    """The kept connection's heartbeat (a thread holding no reference to the client). One request at
+    a time (``lock``): a kill never finds the kept connection busy and opens another."""
     while not stop.is_set():
         try:
-            if http.get("/api/health").status_code < 500:
-                opened.set()
-        except (httpx.HTTPError, RuntimeError):  # not up (yet), or closed: the next period
+            with lock:
+                r = http.get(f"{where.url}/api/health")
+            if where.url == where.main and (gw := where.found(r.json())):
+                try:
+                    with lock:
+                        up = http.get(f"{gw}/api/health").status_code == 200
+                    if up:
+                        where.url = gw  # from now on the kept connection is the gateway's
+                except httpx.HTTPError:
+                    pass  # not reachable from here: the main port it is
+            opened.set()
+        except (httpx.HTTPError, ValueError, RuntimeError):  # not up (yet), or closed: the next period
             opened.clear()
+            where.url = where.main  # and look for the gateway again
         stop.wait(period_s)
 
 
 class _SafetyLane:
-    """One connection for kill, land and disarm, opened at once and kept alive (blocking client)."""
+    """One connection for kill, land and disarm, opened at once and kept alive (blocking client): on
+    the teleop gateway's port (its own process, above the front's priority), else the main port."""
 
     def __init__(self, base_url: str, token: str, verify: Any, timeout_s: float, keepalive_s: float) -> None:
         import weakref
 
-        self.http = httpx.Client(**_lane_http(base_url, token, verify, timeout_s))
+        self.http = httpx.Client(**_lane_http(token, verify, timeout_s))
+        self.lock = threading.Lock()
+        self.where = _Where(base_url)
         self.stop = threading.Event()
         self.opened = threading.Event()  # the connection answered (it is kept)
-        threading.Thread(target=_keep_alive, args=(self.http, self.stop, self.opened, keepalive_s), daemon=True,
-                         name="pliant-safety-lane").start()  # fmt: skip
+        threading.Thread(target=_keep_alive, args=(self.http, self.lock, self.where, self.stop, self.opened,
+                         keepalive_s), daemon=True, name="pliant-safety-lane").start()  # fmt: skip
         weakref.finalize(self, self.stop.set)
 
     def request(self, method: str, path: str, body: Any) -> httpx.Response:
+        with self.lock:
+            return self._request(method, path, body)
+
+    def _request(self, method: str, path: str, body: Any) -> httpx.Response:
+        url = self.where.url
         try:
-            return self.http.request(method, path, json=body)
-        except _STALE:
-            return self.http.request(method, path, json=body)  # idempotent: see the module docstring
+            try:
+                return self.http.request(method, f"{url}{path}", json=body)
+            except _STALE:
+                return self.http.request(method, f"{url}{path}", json=body)  # idempotent: see above
+        except httpx.TransportError:
+            if url == self.where.main:
+                raise
+            self.where.url = self.where.main  # the gateway went away: the main port, at once
+            return self.http.request(method, f"{self.where.main}{path}", json=body)
 
     def close(self) -> None:
         self.stop.set()
@@ -242,9 +287,14 @@ class Client(_Common):
         self.verify = verify
         self._http = http or httpx.Client(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
-        self._lane = (
-            None if http is not None else _SafetyLane(self.base_url, token, verify, timeout_s, keepalive_s)
-        )
+        # the connection kept for kill, land and disarm: opened at the first request (sign-in)
+        self._lane_args = None if http is not None else (verify, timeout_s, keepalive_s)
+        self._lane: _SafetyLane | None = None
+
+    def _open_lane(self) -> None:
+        if self._lane is None and self._lane_args is not None:
+            verify, timeout_s, keepalive_s = self._lane_args
+            self._lane = _SafetyLane(self.base_url, self.token, verify, timeout_s, keepalive_s)
 
     def __enter__(self) -> Client:
         return self
@@ -266,6 +316,7 @@ class Client(_Common):
     # --- transport ---------------------------------------------------------------------------
 
     def _request(self, method: str, path: str, body: Any = None, retry: bool = False) -> Any:
+        self._open_lane()
         t_end = time.monotonic() + (self.reconnect_s if retry else 0.0)
         while True:
             try:
@@ -282,6 +333,7 @@ class Client(_Common):
 
     def _safety(self, path: str, body: Any = None) -> dict[str, Any]:
         """Kill, land or disarm: on the kept connection."""
+        self._open_lane()
         if self._lane is None:
             return self._request("POST", path, body)
         try:
@@ -606,6 +658,7 @@ class AsyncClient(_Common):
         self._http.headers["Authorization"] = f"Bearer {token}"
         self._lane_args = None if http is not None else (timeout_s, keepalive_s)
         self._lane: httpx.AsyncClient | None = None
+        self._where = _Where(self.base_url)
         self._keeper: asyncio.Task[None] | None = None
 
     async def __aenter__(self) -> AsyncClient:
@@ -619,12 +672,23 @@ class AsyncClient(_Common):
         if self._lane_args is None or self._lane is not None:
             return
         timeout_s, keepalive_s = self._lane_args
-        self._lane = lane = httpx.AsyncClient(**_lane_http(self.base_url, self.token, self.verify, timeout_s))
+        self._lane = lane = httpx.AsyncClient(**_lane_http(self.token, self.verify, timeout_s))
+        self._where = where = _Where(self.base_url)
+        self._lane_lock = lock = asyncio.Lock()
 
         async def keep() -> None:
             while True:
-                with contextlib.suppress(httpx.HTTPError):
-                    await lane.get("/api/health")
+                try:
+                    async with lock:
+                        r = await lane.get(f"{where.url}/api/health")
+                    if where.url == where.main and (gw := where.found(r.json())):
+                        with contextlib.suppress(httpx.HTTPError):
+                            async with lock:
+                                up = (await lane.get(f"{gw}/api/health")).status_code == 200
+                            if up:
+                                where.url = gw
+                except (httpx.HTTPError, ValueError):
+                    where.url = where.main
                 await asyncio.sleep(keepalive_s)
 
         self._keeper = asyncio.get_running_loop().create_task(keep())
@@ -634,11 +698,26 @@ class AsyncClient(_Common):
         self._open_lane()
         if self._lane is None:
             return await self._request("POST", path, body)
+        async with self._lane_lock:
+            return await self._lane_post(path, body)
+
+    async def _lane_post(self, path: str, body: Any) -> dict[str, Any]:
+        assert self._lane is not None
+        where = self._where
+        url = where.url
         try:
             try:
-                r = await self._lane.post(path, json=body)
-            except _STALE:
-                r = await self._lane.post(path, json=body)  # idempotent: see the module docstring
+                try:
+                    r = await self._lane.post(f"{url}{path}", json=body)
+                except _STALE:
+                    r = await self._lane.post(
+                        f"{url}{path}", json=body
+                    )  # idempotent: see the module docstring
+            except httpx.TransportError:
+                if url == where.main:
+                    raise
+                where.url = where.main  # the gateway went away: the main port, at once
+                r = await self._lane.post(f"{where.main}{path}", json=body)
         except httpx.TransportError as exc:
             raise ConnectionLost(0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}") from None
         return _checked(r)

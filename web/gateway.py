@@ -1,6 +1,7 @@
 """The teleop gateway: ``python -m pliant.web.gateway --channel-fd N --listen-fd M``.
 
-A web process of its own that serves only ``/ws/teleop`` (and ``/api/health``), on its own port
+A web process of its own that serves only ``/ws/teleop``, ``/api/health`` and the three safety
+commands (kill, land, disarm: the Python client's kept connection), on its own port
 (``--teleop-port``; by default the main port + 1), behind the same edge as the front (Host,
 credential, Origin, rate and size checks; TLS when the front has it). It exists for latency: in
 the front, an operator's teleop message waits behind HTTP requests, 3D-view frames and state streams
@@ -22,16 +23,19 @@ import logging
 import socket
 import sys
 from collections.abc import AsyncIterator, Sequence
+from typing import Any
 
 import uvicorn
-from fastapi import FastAPI
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request
 
+from pliant.control.params import default_params, load_params
 from pliant.server.channel import Channel
 from pliant.server.realtime import normal_priority, raise_nice
 from pliant.server.settings import Settings
-from pliant.web.api import make_teleop_router
+from pliant.web.api import ERROR_RESPONSES, CommandOut, KillIn, make_teleop_router
 from pliant.web.app import install_log_redaction
-from pliant.web.auth import Tokens
+from pliant.web.auth import Role, Tokens
+from pliant.web.commands import CommandError, Commands
 from pliant.web.edge import StrictJSONResponse, install_edge
 from pliant.web.link import CoreLink
 from pliant.web.pages import PageSessions
@@ -40,8 +44,45 @@ from pliant.web.protocol import Admission, limits_of, uvicorn_options
 log = logging.getLogger("pliant.gateway")
 
 
+def make_safety_router(commands: Commands) -> APIRouter:
+    """``POST /api/vehicle/{kill,land,disarm}`` here too, the same routes as the front's (operator
+    only, never rate-limited by the edge): the Python client keeps its connection for these three on
+    this port (web/client.py), in this lighter process above the front's priority, so a kill waits
+    neither for a free slot nor behind the front's viewers and scripts."""
+    r = APIRouter(prefix="/api/vehicle", responses=ERROR_RESPONSES)
+
+    async def operator(request: Request) -> None:
+        role = request.scope.get("state", {}).get("pliant_role")
+        if role is None:
+            raise HTTPException(401, "missing or wrong token (send 'Authorization: Bearer <token>')")
+        if role != Role.OPERATOR:
+            raise HTTPException(403, "viewers can watch but not command: use the operator token")
+
+    async def run(coro: Any) -> CommandOut:
+        try:
+            res = await coro
+        except CommandError as exc:
+            raise HTTPException(exc.status, str(exc)) from None
+        return CommandOut(ok=res.ok, message=res.message, warnings=res.warnings, applied=res.applied)
+
+    @r.post("/kill", dependencies=[Depends(operator)])
+    async def kill(body: KillIn) -> CommandOut:
+        return await run(commands.kill("operator (HTTP, teleop gateway)"))
+
+    @r.post("/land", dependencies=[Depends(operator)])
+    async def land() -> CommandOut:
+        return await run(commands.land())
+
+    @r.post("/disarm", dependencies=[Depends(operator)])
+    async def disarm() -> CommandOut:
+        return await run(commands.disarm())
+
+    return r
+
+
 def create_gateway_app(settings: Settings, link: CoreLink) -> FastAPI:
-    """The gateway's app: ``/ws/teleop`` and ``/api/health``, behind the edge."""
+    """The gateway's app: ``/ws/teleop``, ``/api/health`` and the three safety commands, behind the
+    edge."""
     assert link.welcome is not None, "start the link first"
     w = link.welcome
     tokens = Tokens(w.operator_token, w.viewer_token)
@@ -62,6 +103,8 @@ def create_gateway_app(settings: Settings, link: CoreLink) -> FastAPI:
     app.state.link = link
     app.state.admission = Admission(limits_of(settings), tokens)
     app.include_router(make_teleop_router())
+    params = load_params(settings.params) if settings.params else default_params()
+    app.include_router(make_safety_router(Commands(link, settings, params)))
 
     @app.get("/api/health")
     async def health() -> StrictJSONResponse:

@@ -348,7 +348,7 @@ def test_security_the_teleop_gateway_serves_teleop_only_behind_the_same_edge(srv
     http = f"http://127.0.0.1:{srv.teleop_port}"
     assert httpx.get(f"{http}/api/health").json()["ok"] is True
     assert httpx.get(f"{http}/").status_code == 404  # no page here (the sign-in page is the front's)
-    for path in ("/api/state", "/api/vehicle/kill", "/api/routes", "/docs", "/openapi.json", "/viser",
+    for path in ("/api/state", "/api/vehicle/arm", "/api/routes", "/docs", "/openapi.json", "/viser",
                  "/ws/state", "/console/command"):  # fmt: skip
         for method in ("GET", "POST"):
             assert httpx.request(method, f"{http}{path}", content=b"{}").status_code == 401, (method, path)
@@ -356,6 +356,11 @@ def test_security_the_teleop_gateway_serves_teleop_only_behind_the_same_edge(srv
             assert r.status_code in (404, 405), (method, path, r.status_code)
     r = httpx.post(f"{http}/api/health", headers=H_OP, content=b"x" * (2 << 20))
     assert r.status_code == 413
+    # the three safety commands (the Python client's kept connection): the operator's only
+    for path in ("/api/vehicle/kill", "/api/vehicle/land", "/api/vehicle/disarm"):
+        assert httpx.post(f"{http}{path}", json={"confirm": True}).status_code == 401, path
+        assert httpx.post(f"{http}{path}", headers=H_VIEW, json={"confirm": True}).status_code == 403, path
+    assert httpx.post(f"{http}/api/vehicle/kill", headers=H_OP, json={"confirm": 1}).status_code == 422
     base = f"ws://127.0.0.1:{srv.teleop_port}"
     assert _ws_refused(f"{base}/ws/teleop") is not None
     assert _ws_refused(f"{base}/ws/teleop?token=wrong") is not None
@@ -494,16 +499,21 @@ def test_security_no_anonymous_client_and_no_viewer_crowds_the_operator_out(srv)
 
 
 def test_security_the_clients_kill_travels_on_the_connection_kept_since_sign_in(srv):
-    """The Python client opens a connection for kill, land and disarm when it is made and keeps it
-    alive; under both attacks every kill is answered on that very connection (no new one)."""
+    """The Python client opens a connection for kill, land and disarm when it is made (to the teleop
+    gateway) and keeps it alive; under both attacks every kill is answered on that very connection."""
     from bench.attack import ATTACKERS, Attacking
     from pliant.web.client import Client
 
     with Client(srv.url, OP, keepalive_s=0.5) as c:
         assert wait_for(lambda: c.safety_lane_open, 30, 0.05)
         time.sleep(6.0)  # longer than the server's idle close (5 s): the heartbeat kept it
+        assert c._lane.where.url.endswith(f":{srv.teleop_port}")  # type: ignore[union-attr]  # the gateway's
         pool = c._lane.http._transport._pool  # type: ignore[union-attr]
-        (kept,) = pool.connections
+
+        def to_gateway() -> list:
+            return [x for x in pool.connections if x._origin.port == srv.teleop_port]
+
+        (kept,) = to_gateway()
         with (
             Attacking("slowloris", ports=[srv.port, srv.teleop_port], addrs=ATTACKERS, per_addr=30, max_s=60),
             Attacking("viewers", port=srv.port, n=60, token=VIEW, max_s=60),
@@ -511,7 +521,7 @@ def test_security_the_clients_kill_travels_on_the_connection_kept_since_sign_in(
             time.sleep(2.0)
             answers = [c.kill(confirm=True)["ok"] for _ in range(10)]
             answers.append(c.disarm()["ok"])  # on the ground, killed: disarming is allowed
-            assert pool.connections == [kept], pool.connections  # the same connection all along
+            assert to_gateway() == [kept], pool.connections  # the same connection all along
         assert all(answers), answers
     with httpx.Client(base_url=srv.url, headers=H_OP) as h:  # put the robot back for the next tests
         assert h.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
