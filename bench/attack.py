@@ -326,6 +326,7 @@ def scenarios(srv: ServeProcess, n: int = 100, per_addr: int = 60, viewers: int 
     from pliant.web.client import Client
 
     with Client(srv.url, srv.token) as kept:  # signed in before the attack: its kept connection
+        kept.state()  # the first request: the kept connection opens
         assert wait_until(lambda: kept.safety_lane_open, 10), "the kept connection never opened"
         with (
             Attacking("slowloris", ports=ports, addrs=ATTACKERS, per_addr=per_addr) as sl,
