@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import anyio
-from fastapi import FastAPI, Request, WebSocket
+from fastapi import FastAPI, HTTPException, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
@@ -44,7 +44,7 @@ from pliant.web.api import (
 from pliant.web.arrival import ArrivalClock
 from pliant.web.auth import COOKIE, VIEWER_ALLOWED_VISER_MESSAGES, Role, Tokens
 from pliant.web.commands import Commands
-from pliant.web.edge import PUBLIC, install_edge
+from pliant.web.edge import PUBLIC, StrictJSONResponse, install_edge
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner
 from pliant.web.operator_console import (
@@ -54,6 +54,7 @@ from pliant.web.operator_console import (
     make_console_router,
 )
 from pliant.web.pages import PageSessions
+from pliant.web.protocol import Admission, limits_of
 from pliant.web.viser_guard import HEADER
 
 log = logging.getLogger("pliant")
@@ -180,6 +181,7 @@ def create_app(
         title="pliant",
         version=__import__("pliant").__version__,
         lifespan=lifespan,
+        default_response_class=StrictJSONResponse,
         description="Ground control for the overactuated aerial manipulator with an origami delta arm. "
         "All routes except /api/health need `Authorization: Bearer <token>`.",
     )
@@ -191,6 +193,7 @@ def create_app(
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.add_exception_handler(RefusedError, refused_handler)
     app.state.tokens = tokens
+    app.state.admission = Admission(limits_of(s), tokens)  # the connection pools (web/protocol.py)
     app.include_router(make_router(tokens))
     app.include_router(make_ws_router(tokens))
     app.include_router(make_teleop_router())
@@ -225,6 +228,26 @@ def create_app(
         for o in out:
             o["needs"] = "nothing" if o["path"] in PUBLIC else "a token"
         return out
+
+    @app.get("/api/diagnostics/admission", tags=["diagnostics"])
+    def admission(request: Request) -> dict[str, Any]:
+        """The connection pools (web/protocol.py): open connections per pool, anonymous ones closed
+        to make room, timed out, viewer and operator requests refused over their caps."""
+        return request.app.state.admission.view()
+
+    @app.get("/api/diagnostics/front", tags=["diagnostics"])
+    def front_stats(request: Request) -> dict[str, Any]:
+        """The web front's own figures: its event loop's longest stall since the last reset (the
+        heartbeat's lateness: the core holds the robot after ``operator_hold_s`` of it)."""
+        return {"loop_stall_max_ms": 1e3 * getattr(request.app.state.link, "worst_loop_lag_s", 0.0)}
+
+    @app.post("/api/diagnostics/front/reset", tags=["diagnostics"])
+    def front_stats_reset(request: Request) -> dict[str, Any]:
+        """The front's figures afresh (for a benchmark's next scenario). Operator only."""
+        if role(request) != Role.OPERATOR:
+            raise HTTPException(403, "viewers can watch but not command: use the operator token")
+        request.app.state.link.worst_loop_lag_s = 0.0
+        return {"ok": True}
 
     @app.get("/openapi.json", include_in_schema=False)
     def openapi(request: Request) -> Response:

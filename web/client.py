@@ -18,6 +18,18 @@ Errors are typed (every one a :class:`PliantAPIError` with ``status`` and ``mess
 (503: a device or the flight core did not answer; not applied), :class:`ConnectionLost` (the
 server cannot be reached). Commands are never retried by the client (a retry could apply one
 twice); reads and waits ride out a server restart for ``reconnect_s``.
+
+**Kill, land and disarm travel on a connection kept for them** (:class:`_SafetyLane`): opened at the
+client's first request, its sign-in (in the background: it never waits for the server), to the teleop
+gateway's port when the server has one and it answers from here (a process of its own above the
+front's priority, which serves these three too), else the main port; shown the token at once so the
+server files it in the operator's lane (pliant.web.protocol), and kept alive with a
+``GET /api/health`` every ``keepalive_s`` (below the server's idle close). So a KILL never waits for
+a new connection to be accepted, however many anonymous or viewer connections crowd the server, nor
+behind the front's viewers and scripts. If the gateway cannot be reached when one is sent, it goes to
+the main port at once.
+These three are the only commands sent again, once, if the kept connection turns out closed when
+one is sent (each is idempotent: a second kill, land or disarm changes nothing).
 """
 
 from __future__ import annotations
@@ -165,8 +177,99 @@ class _Common:
             raise ValueError(f"{what} needs confirm=True from the caller (it is never a stray call)")
 
 
+#: how often the kept connection is used when idle (the server closes idle ones after 5 s)
+KEEPALIVE_S = 2.0
+#: the transport errors after which a safety command is sent once more on a fresh connection: the
+#: kept one was closed under it (a server restart, or its idle close racing the command)
+_STALE = (httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError, httpx.ConnectError)
+
+
+def _lane_http(token: str, verify: Any, timeout_s: float) -> dict[str, Any]:
+    # two connections at most: the one kept (the gateway's port, once known) and the main port's,
+    # used only when the gateway cannot be reached
+    return dict(timeout=timeout_s, verify=verify, headers={"Authorization": f"Bearer {token}"},
+                limits=httpx.Limits(max_connections=2, max_keepalive_connections=2, keepalive_expiry=None))  # fmt: skip
+
+
+class _Where:
+    """Where the kept connection goes: the teleop gateway's port when it answers, else the main one."""
+
+    def __init__(self, main: str) -> None:
+        self.main = main
+        self.url = main
+
+    def found(self, health: Any) -> str:
+        """The URL to try next, from the main port's ``/api/health`` answer."""
+        port = health.get("teleop_port") if isinstance(health, dict) else 0
+        return _on_port(self.main, int(port)) if port else ""
+
+
+def _keep_alive(http: httpx.Client, lock: threading.Lock, where: _Where, stop: threading.Event,
+                opened: threading.Event, period_s: float) -> None:  # fmt: skip
+    """The kept connection's heartbeat (a thread holding no reference to the client). One request at
+    a time (``lock``): a kill never finds the kept connection busy and opens another."""
+    while not stop.is_set():
+        try:
+            with lock:
+                r = http.get(f"{where.url}/api/health")
+            if where.url == where.main and (gw := where.found(r.json())):
+                try:
+                    with lock:
+                        up = http.get(f"{gw}/api/health").status_code == 200
+                    if up:
+                        where.url = gw  # from now on the kept connection is the gateway's
+                except httpx.HTTPError:
+                    pass  # not reachable from here: the main port it is
+            opened.set()
+        except (httpx.HTTPError, ValueError, RuntimeError):  # not up (yet), or closed: the next period
+            opened.clear()
+            where.url = where.main  # and look for the gateway again
+        stop.wait(period_s)
+
+
+class _SafetyLane:
+    """One connection for kill, land and disarm, opened at once and kept alive (blocking client): on
+    the teleop gateway's port (its own process, above the front's priority), else the main port."""
+
+    def __init__(self, base_url: str, token: str, verify: Any, timeout_s: float, keepalive_s: float) -> None:
+        import weakref
+
+        self.http = httpx.Client(**_lane_http(token, verify, timeout_s))
+        self.lock = threading.Lock()
+        self.where = _Where(base_url)
+        self.stop = threading.Event()
+        self.opened = threading.Event()  # the connection answered (it is kept)
+        threading.Thread(target=_keep_alive, args=(self.http, self.lock, self.where, self.stop, self.opened,
+                         keepalive_s), daemon=True, name="pliant-safety-lane").start()  # fmt: skip
+        weakref.finalize(self, self.stop.set)
+
+    def request(
+        self, method: str, path: str, body: Any, headers: dict[str, str] | None = None
+    ) -> httpx.Response:
+        with self.lock:
+            return self._request(method, path, body, headers)
+
+    def _request(self, method: str, path: str, body: Any, headers: dict[str, str] | None) -> httpx.Response:
+        url = self.where.url
+        try:
+            try:
+                return self.http.request(method, f"{url}{path}", json=body, headers=headers)
+            except _STALE:  # idempotent: see above
+                return self.http.request(method, f"{url}{path}", json=body, headers=headers)
+        except httpx.TransportError:
+            if url == self.where.main:
+                raise
+            self.where.url = self.where.main  # the gateway went away: the main port, at once
+            return self.http.request(method, f"{self.where.main}{path}", json=body, headers=headers)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.http.close()
+
+
 class Client(_Common):
-    """Blocking client. ``verify``: True, a CA file, an ``ssl.SSLContext`` or False (TLS)."""
+    """Blocking client. ``verify``: True, a CA file, an ``ssl.SSLContext`` or False (TLS).
+    ``keepalive_s``: how often the connection kept for kill, land and disarm is used when idle."""
 
     def __init__(
         self,
@@ -176,8 +279,10 @@ class Client(_Common):
         reconnect_s: float = 10.0,
         verify: Any = True,
         http: httpx.Client | None = None,
+        keepalive_s: float = KEEPALIVE_S,
     ) -> None:
-        """``http``: an existing httpx client to use instead (e.g. FastAPI's TestClient)."""
+        """``http``: an existing httpx client to use instead (e.g. FastAPI's TestClient; then the
+        safety commands use it too)."""
         self.base_url = base_url.rstrip("/")
         self.token = token
         self.reconnect_s = reconnect_s
@@ -185,6 +290,14 @@ class Client(_Common):
         self._http = http or httpx.Client(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
         self.session_key = ""  # an open teleop session's: this client's HTTP commands act as it
+        # the connection kept for kill, land and disarm: opened at the first request (sign-in)
+        self._lane_args = None if http is not None else (verify, timeout_s, keepalive_s)
+        self._lane: _SafetyLane | None = None
+
+    def _open_lane(self) -> None:
+        if self._lane is None and self._lane_args is not None:
+            verify, timeout_s, keepalive_s = self._lane_args
+            self._lane = _SafetyLane(self.base_url, self.token, verify, timeout_s, keepalive_s)
 
     def __enter__(self) -> Client:
         return self
@@ -193,12 +306,20 @@ class Client(_Common):
         self.close()
 
     def close(self) -> None:
-        """Close the connections."""
+        """Close the connections (the kept one included)."""
+        if self._lane is not None:
+            self._lane.close()
         self._http.close()
+
+    @property
+    def safety_lane_open(self) -> bool:
+        """Whether the connection kept for kill, land and disarm has answered (and is kept)."""
+        return self._lane is not None and self._lane.opened.is_set()
 
     # --- transport ---------------------------------------------------------------------------
 
     def _request(self, method: str, path: str, body: Any = None, retry: bool = False) -> Any:
+        self._open_lane()
         t_end = time.monotonic() + (self.reconnect_s if retry else 0.0)
         while True:
             try:
@@ -217,6 +338,17 @@ class Client(_Common):
 
     def _command(self, method: str, path: str, body: Any = None) -> dict[str, Any]:
         return self._request(method, path, body)
+
+    def _safety(self, path: str, body: Any = None) -> dict[str, Any]:
+        """Kill, land or disarm: on the kept connection."""
+        self._open_lane()
+        if self._lane is None:
+            return self._request("POST", path, body)
+        try:
+            hdr = {"X-Pliant-Session-Key": self.session_key} if self.session_key else None
+            return _checked(self._lane.request("POST", path, body, hdr))
+        except httpx.TransportError as exc:
+            raise ConnectionLost(0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}") from None
 
     # --- reading ------------------------------------------------------------------------------
 
@@ -336,8 +468,8 @@ class Client(_Common):
         return self._command("POST", "/api/vehicle/arm")
 
     def disarm(self) -> dict[str, Any]:
-        """Disarm the motors (on the ground)."""
-        return self._command("POST", "/api/vehicle/disarm")
+        """Disarm the motors (on the ground). On the kept connection."""
+        return self._safety("/api/vehicle/disarm")
 
     def takeoff(self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0) -> dict[str, Any]:
         """Take off to ``altitude_m`` (armed, on the ground). ``wait``: until flying there (5 cm)."""
@@ -349,16 +481,18 @@ class Client(_Common):
         return r
 
     def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
-        """Land (the motors disarm on the ground). ``wait``: until landed and disarmed."""
-        r = self._command("POST", "/api/vehicle/land")
+        """Land (the motors disarm on the ground). ``wait``: until landed and disarmed. On the kept
+        connection."""
+        r = self._safety("/api/vehicle/land")
         if wait:
             self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
         return r
 
     def kill(self, confirm: bool = False) -> dict[str, Any]:
-        """Motors off now: the robot falls. Needs ``confirm=True`` from the caller."""
+        """Motors off now: the robot falls. Needs ``confirm=True`` from the caller. On the kept
+        connection: it never waits for a free one."""
         self._confirm(confirm, "kill")
-        return self._command("POST", "/api/vehicle/kill", {"confirm": True})
+        return self._safety("/api/vehicle/kill", {"confirm": True})
 
     def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
         """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""
@@ -546,25 +680,92 @@ def _typed(d: dict[str, Any]) -> Any:
 
 
 class AsyncClient(_Common):
-    """Asynchronous client: the same methods as :class:`Client`, awaitable."""
+    """Asynchronous client: the same methods as :class:`Client`, awaitable. The connection kept for
+    kill, land and disarm is opened on entering ``async with`` (or at the first of them)."""
 
     def __init__(self, base_url: str, token: str, timeout_s: float = 10.0, reconnect_s: float = 10.0,
-                 verify: Any = True, http: httpx.AsyncClient | None = None) -> None:  # fmt: skip
+                 verify: Any = True, http: httpx.AsyncClient | None = None,
+                 keepalive_s: float = KEEPALIVE_S) -> None:  # fmt: skip
         self.base_url = base_url.rstrip("/")
         self.token = token
         self.reconnect_s = reconnect_s
         self.verify = verify
         self._http = http or httpx.AsyncClient(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
+        self._lane_args = None if http is not None else (timeout_s, keepalive_s)
+        self._lane: httpx.AsyncClient | None = None
+        self._where = _Where(self.base_url)
+        self._keeper: asyncio.Task[None] | None = None
 
     async def __aenter__(self) -> AsyncClient:
+        self._open_lane()
         return self
 
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
 
+    def _open_lane(self) -> None:
+        if self._lane_args is None or self._lane is not None:
+            return
+        timeout_s, keepalive_s = self._lane_args
+        self._lane = lane = httpx.AsyncClient(**_lane_http(self.token, self.verify, timeout_s))
+        self._where = where = _Where(self.base_url)
+        self._lane_lock = lock = asyncio.Lock()
+
+        async def keep() -> None:
+            while True:
+                try:
+                    async with lock:
+                        r = await lane.get(f"{where.url}/api/health")
+                    if where.url == where.main and (gw := where.found(r.json())):
+                        with contextlib.suppress(httpx.HTTPError):
+                            async with lock:
+                                up = (await lane.get(f"{gw}/api/health")).status_code == 200
+                            if up:
+                                where.url = gw
+                except (httpx.HTTPError, ValueError):
+                    where.url = where.main
+                await asyncio.sleep(keepalive_s)
+
+        self._keeper = asyncio.get_running_loop().create_task(keep())
+
+    async def _safety(self, path: str, body: Any = None) -> dict[str, Any]:
+        """Kill, land or disarm: on the kept connection."""
+        self._open_lane()
+        if self._lane is None:
+            return await self._request("POST", path, body)
+        async with self._lane_lock:
+            return await self._lane_post(path, body)
+
+    async def _lane_post(self, path: str, body: Any) -> dict[str, Any]:
+        assert self._lane is not None
+        where = self._where
+        url = where.url
+        try:
+            try:
+                try:
+                    r = await self._lane.post(f"{url}{path}", json=body)
+                except _STALE:
+                    r = await self._lane.post(
+                        f"{url}{path}", json=body
+                    )  # idempotent: see the module docstring
+            except httpx.TransportError:
+                if url == where.main:
+                    raise
+                where.url = where.main  # the gateway went away: the main port, at once
+                r = await self._lane.post(f"{where.main}{path}", json=body)
+        except httpx.TransportError as exc:
+            raise ConnectionLost(0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}") from None
+        return _checked(r)
+
     async def aclose(self) -> None:
-        """Close the connections."""
+        """Close the connections (the kept one included)."""
+        if self._keeper is not None:
+            self._keeper.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._keeper
+        if self._lane is not None:
+            await self._lane.aclose()
         await self._http.aclose()
 
     async def _request(self, method: str, path: str, body: Any = None, retry: bool = False) -> Any:
@@ -692,8 +893,8 @@ class AsyncClient(_Common):
         return await self._command("POST", "/api/vehicle/arm")
 
     async def disarm(self) -> dict[str, Any]:
-        """Disarm the motors (on the ground)."""
-        return await self._command("POST", "/api/vehicle/disarm")
+        """Disarm the motors (on the ground). On the kept connection."""
+        return await self._safety("/api/vehicle/disarm")
 
     async def takeoff(
         self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0
@@ -707,16 +908,16 @@ class AsyncClient(_Common):
         return r
 
     async def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
-        """Land; ``wait``: until landed and disarmed."""
-        r = await self._command("POST", "/api/vehicle/land")
+        """Land; ``wait``: until landed and disarmed. On the kept connection."""
+        r = await self._safety("/api/vehicle/land")
         if wait:
             await self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
         return r
 
     async def kill(self, confirm: bool = False) -> dict[str, Any]:
-        """Motors off now. Needs ``confirm=True`` from the caller."""
+        """Motors off now. Needs ``confirm=True`` from the caller. On the kept connection."""
         self._confirm(confirm, "kill")
-        return await self._command("POST", "/api/vehicle/kill", {"confirm": True})
+        return await self._safety("/api/vehicle/kill", {"confirm": True})
 
     async def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
         """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""

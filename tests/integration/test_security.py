@@ -157,6 +157,35 @@ def test_security_every_listening_socket_is_known_and_guarded(srv):
             assert pid == srv.core_pid, (proto, ip, port)
 
 
+def test_security_each_process_holds_only_its_own_listening_sockets(srv):
+    """The front holds its port (and viser's loopback port), the gateway its own; neither holds the
+    other's (a front that held the gateway's listener kept it open when the gateway died). The
+    core binds both, to hand them to a restarted child."""
+    ports = {pid: {port for proto, _, port, _ in listening([pid]) if proto.startswith("tcp")}
+             for pid in (srv.core_pid, srv.front_pid, srv.gateway_pid)}  # fmt: skip
+    assert ports[srv.gateway_pid] == {srv.teleop_port}, ports
+    assert srv.port in ports[srv.front_pid] and srv.teleop_port not in ports[srv.front_pid], ports
+    assert len(ports[srv.front_pid]) == 2, ports  # its own and viser's (127.0.0.1, checked above)
+    assert {srv.port, srv.teleop_port} <= ports[srv.core_pid], ports
+
+
+MALFORMED_HOSTS = ("localhost:x", "127.0.0.1:1@evil.example", "127.0.0.1:99999", "[::1]x", "127.0.0.1:0",
+                   "127.0.0.1:", "[localhost]", "::1", "user@127.0.0.1", "127.0.0.1 evil", "[::1]:8000x",
+                   "127.0.0.1:+80", "127.0.0.1:８０")  # fmt: skip
+
+
+def test_security_host_is_parsed_strictly_on_every_port(srv):
+    for port in (srv.port, srv.teleop_port):
+        for host in MALFORMED_HOSTS:
+            r = httpx.get(f"http://127.0.0.1:{port}/api/health", headers={"Host": host.encode()})
+            assert r.status_code == 400, (port, host, r.status_code)
+            code = _ws_refused(f"ws://127.0.0.1:{port}/ws/teleop", additional_headers={**H_OP, "Host": host})
+            assert code is not None, (port, host)
+        for host in (f"127.0.0.1:{port}", "localhost", "[::1]:65535", "LOCALHOST:1"):
+            r = httpx.get(f"http://127.0.0.1:{port}/api/health", headers={"Host": host})
+            assert r.status_code == 200, (port, host, r.status_code)
+
+
 def test_security_every_http_route_refuses_what_it_should(srv):
     before = _robot(srv)
     routes = [r for r in _routes(srv) if r["kind"] == "http"]
@@ -319,7 +348,7 @@ def test_security_the_teleop_gateway_serves_teleop_only_behind_the_same_edge(srv
     http = f"http://127.0.0.1:{srv.teleop_port}"
     assert httpx.get(f"{http}/api/health").json()["ok"] is True
     assert httpx.get(f"{http}/").status_code == 404  # no page here (the sign-in page is the front's)
-    for path in ("/api/state", "/api/vehicle/kill", "/api/routes", "/docs", "/openapi.json", "/viser",
+    for path in ("/api/state", "/api/vehicle/arm", "/api/routes", "/docs", "/openapi.json", "/viser",
                  "/ws/state", "/console/command"):  # fmt: skip
         for method in ("GET", "POST"):
             assert httpx.request(method, f"{http}{path}", content=b"{}").status_code == 401, (method, path)
@@ -327,6 +356,11 @@ def test_security_the_teleop_gateway_serves_teleop_only_behind_the_same_edge(srv
             assert r.status_code in (404, 405), (method, path, r.status_code)
     r = httpx.post(f"{http}/api/health", headers=H_OP, content=b"x" * (2 << 20))
     assert r.status_code == 413
+    # the three safety commands (the Python client's kept connection): the operator's only
+    for path in ("/api/vehicle/kill", "/api/vehicle/land", "/api/vehicle/disarm"):
+        assert httpx.post(f"{http}{path}", json={"confirm": True}).status_code == 401, path
+        assert httpx.post(f"{http}{path}", headers=H_VIEW, json={"confirm": True}).status_code == 403, path
+    assert httpx.post(f"{http}/api/vehicle/kill", headers=H_OP, json={"confirm": 1}).status_code == 422
     base = f"ws://127.0.0.1:{srv.teleop_port}"
     assert _ws_refused(f"{base}/ws/teleop") is not None
     assert _ws_refused(f"{base}/ws/teleop?token=wrong") is not None
@@ -437,6 +471,60 @@ def test_security_a_flood_without_a_token_never_refuses_the_operators_kill_and_l
     assert 429 not in codes and all(c in (200, 409) for c in codes), codes
     with httpx.Client(base_url=srv.url, headers=H_OP) as c:  # put the robot back for the next tests
         assert c.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
+
+
+def test_security_no_anonymous_client_and_no_viewer_crowds_the_operator_out(srv):
+    """Slowloris from six other loopback addresses on both ports and viewer streams beyond their caps
+    from the operator's own address, both at once (bench/attack.py, in processes of their own, the
+    figures of issue 32 in `make bench`): the operator's new connections are answered, KILL among
+    them, and the pools show why (anonymous connections closed to make room or timed out, viewers
+    refused over their caps, none of them in the operator's lane)."""
+    from bench.attack import ATTACKERS, Attacking, admission, probe
+
+    with (
+        Attacking("slowloris", ports=[srv.port, srv.teleop_port], addrs=ATTACKERS, per_addr=30, max_s=60),
+        Attacking("viewers", port=srv.port, n=60, token=VIEW, max_s=60),
+    ):
+        assert wait_for(lambda: admission(srv)["refused_viewer"] > 0, 30, 0.2), admission(srv)
+        pr = probe(srv, n=21, within_s=30.0, pause_s=0.0)  # within_s: answered at all (no timing here)
+        adm = admission(srv)
+    assert pr.ok == pr.tries, pr.failures  # every one answered: state, kill, a teleop session
+    assert adm["evicted"] + adm["timed_out"] > 0, adm  # slowloris pushed out only its own kind
+    assert adm["open"].get("viewer", 0) <= 16 and adm["refused_viewer"] > 0, adm
+    assert adm["refused_operator"] == 0 and adm["admitted"]["operator"] >= 2 * pr.tries // 3, (
+        adm
+    )  # (a third: the gateway)
+    with httpx.Client(base_url=srv.url, headers=H_OP) as c:  # put the robot back for the next tests
+        assert c.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
+
+
+def test_security_the_clients_kill_travels_on_the_connection_kept_since_sign_in(srv):
+    """The Python client opens a connection for kill, land and disarm when it is made (to the teleop
+    gateway) and keeps it alive; under both attacks every kill is answered on that very connection."""
+    from bench.attack import ATTACKERS, Attacking
+    from pliant.web.client import Client
+
+    with Client(srv.url, OP, keepalive_s=0.5) as c:
+        assert wait_for(lambda: c.safety_lane_open, 30, 0.05)
+        time.sleep(6.0)  # longer than the server's idle close (5 s): the heartbeat kept it
+        assert c._lane.where.url.endswith(f":{srv.teleop_port}")  # type: ignore[union-attr]  # the gateway's
+        pool = c._lane.http._transport._pool  # type: ignore[union-attr]
+
+        def to_gateway() -> list:
+            return [x for x in pool.connections if x._origin.port == srv.teleop_port]
+
+        (kept,) = to_gateway()
+        with (
+            Attacking("slowloris", ports=[srv.port, srv.teleop_port], addrs=ATTACKERS, per_addr=30, max_s=60),
+            Attacking("viewers", port=srv.port, n=60, token=VIEW, max_s=60),
+        ):
+            time.sleep(2.0)
+            answers = [c.kill(confirm=True)["ok"] for _ in range(10)]
+            answers.append(c.disarm()["ok"])  # on the ground, killed: disarming is allowed
+            assert to_gateway() == [kept], pool.connections  # the same connection all along
+        assert all(answers), answers
+    with httpx.Client(base_url=srv.url, headers=H_OP) as h:  # put the robot back for the next tests
+        assert h.post("/api/vehicle/reset", json={"confirm": True}).status_code == 200
 
 
 def test_security_no_token_is_ever_written_to_a_record(srv):
