@@ -367,6 +367,8 @@ def read_record(path: str | Path) -> list[tuple[str, int, dict[str, Any]]]:
     crash (no summary): it reads the records sequentially. Raises RecordError for a file that is
     not MCAP at all."""
     from mcap.exceptions import McapError
+    from mcap.records import Channel as McapChannel
+    from mcap.records import Message as McapMessage
     from mcap.stream_reader import StreamReader
 
     out = []
@@ -381,10 +383,9 @@ def read_record(path: str | Path) -> list[tuple[str, int, dict[str, Any]]]:
     with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, skip_magic=False).records:
-                kind = type(rec).__name__
-                if kind == "Channel":
+                if isinstance(rec, McapChannel):
                     channels[rec.id] = rec.topic
-                elif kind == "Message":
+                elif isinstance(rec, McapMessage):
                     out.append((channels.get(rec.channel_id, "?"), rec.log_time, json.loads(rec.data)))
         except (McapError, EOFError, ValueError, json.JSONDecodeError, struct.error):
             pass  # a record cut by the crash: everything before it is kept

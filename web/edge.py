@@ -169,7 +169,8 @@ class Edge:
         o = origin.rstrip("/").lower()
         if o in self.origins:
             return True
-        scheme = {"ws": "http", "wss": "https"}.get(scope.get("scheme", "http"), scope.get("scheme", "http"))
+        raw = str(scope.get("scheme") or "http")
+        scheme = {"ws": "http", "wss": "https"}.get(raw, raw)
         host = headers.get("host", "").lower()
         if o == f"{scheme}://{host}":
             return True

@@ -112,9 +112,9 @@ def local_names_and_addresses(bind_host: str) -> tuple[list[str], list[str]]:
     try:  # IPv6 (Linux)
         for line in Path("/proc/net/if_inet6").read_text().splitlines():
             h = line.split()[0]
-            ip = ipaddress.ip_address(bytes.fromhex(h))
-            if not ip.is_link_local:
-                addrs.add(str(ip))
+            ip6 = ipaddress.ip_address(bytes.fromhex(h))
+            if not ip6.is_link_local:
+                addrs.add(str(ip6))
     except OSError:
         pass
     try:
