@@ -181,17 +181,20 @@ def leg_home(d: Description) -> LegHome:
         knee = np.array([0.0, r_D + l_p * math.cos(th), l_p * math.sin(th)])
         return float(np.linalg.norm(ankle - knee) - chord)
 
-    # Knee outward of the ankle: the chord length grows with theta from the base plane up to the
-    # point where the knee is above the ankle; bisect on the branch that starts in the base plane.
-    lo, hi = -0.6, 1.5
-    if gap(lo) * gap(hi) > 0:
-        raise DescriptionError("delta geometry: the home height is not reachable")
-    for _ in range(200):
+    # Knee outward of the ankle: from the base plane up, the chord first shortens; the root on that
+    # branch (the first sign change of the gap) is the configuration.
+    grid = np.linspace(-0.6, 2.5, 311)
+    gaps = [gap(float(t)) for t in grid]
+    idx = next((i for i in range(len(grid) - 1) if gaps[i] > 0.0 >= gaps[i + 1]), None)
+    if idx is None:
+        raise DescriptionError(f"delta geometry: the height {z:.4f} m is not reachable")
+    lo, hi = float(grid[idx]), float(grid[idx + 1])
+    for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if gap(lo) * gap(mid) <= 0:
-            hi = mid
-        else:
+        if gap(mid) > 0.0:
             lo = mid
+        else:
+            hi = mid
     th = 0.5 * (lo + hi)
     hip = np.array([0.0, r_D, 0.0])
     knee = np.array([0.0, r_D + l_p * math.cos(th), l_p * math.sin(th)])
@@ -396,9 +399,7 @@ def build_model(d: Description) -> tuple[str, ModelInfo]:
     # The delta: base fixed to the airframe, frame D.
     qBD = _quat_of(R_BD)
     a(f'      <body name="delta" pos="{B(mount_A)}" quat="{_f(qBD)}">')
-    a(
-        f'        <geom name="delta_base" type="cylinder" size="0.07 0.015" pos="0 0 -0.015" mass="{m_base:.9g}"/>'
-    )
+    a(f'        <geom name="delta_base" type="cylinder" size="0.07 0.015" pos="0 0 0" mass="{m_base:.9g}"/>')
     kd = cr["damping_Nms_per_rad"]
     arm_c = cr["armature_kgm2"]
     for i, phi in enumerate(LEG_ANGLES_DEG):

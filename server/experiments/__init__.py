@@ -32,7 +32,9 @@ class Experiment:
 
 def _plant(p: Params, a: argparse.Namespace) -> Any:
     """The plant of this run (``--nominal``: the controller's model; else drawn with ``--seed``)."""
-    return plant_for(p, a.seed, getattr(a, "nominal", False), getattr(a, "plant", None))
+    return plant_for(
+        p, a.seed, getattr(a, "nominal", False), getattr(a, "plant", None), getattr(a, "physics", "builtin")
+    )
 
 
 def common_options(ap: argparse.ArgumentParser) -> None:
@@ -57,7 +59,15 @@ def common_options(ap: argparse.ArgumentParser) -> None:
         "--plant",
         metavar="FILE",
         default=None,
-        help="plant description (default: the shipped default_plant.toml)",
+        help="plant description (default: the shipped default_plant.toml; with --physics mujoco the "
+        "shipped robot.toml)",
+    )
+    ap.add_argument(
+        "--physics",
+        choices=("builtin", "mujoco"),
+        default="builtin",
+        help="the plant's physics: the built-in simulator (default) or the MuJoCo model of the robot "
+        "(hardware/sim/robot.xml, its own description; shares nothing with the parameter file)",
     )
 
 
@@ -71,6 +81,10 @@ def _with_common(add: Callable[[argparse.ArgumentParser], None]) -> Callable[[ar
 
 def _f(x: Any, fmt: str = ".3f") -> str:
     return "n/a" if x is None else format(x, fmt)
+
+
+def _pct(x: float | None) -> float | None:
+    return None if x is None else 100.0 * x
 
 
 def _none(ap: argparse.ArgumentParser) -> None:
@@ -169,10 +183,12 @@ def _stiff_summary(r: dict[str, Any]) -> str:
     c0, c1, c2 = r["coefficients"]
     return (
         f"{len(r['heights_m'])} heights, {r['samples']} samples; k_s(z) = {c0:.2f} + {c1:.1f} z + {c2:.0f} z^2\n"
-        f"  80 mm: {r['stiffness_80mm_fit_N_per_m']:.1f} N/m (model {r['stiffness_80mm_model_N_per_m']:.1f}, "
-        f"error {100 * r['relative_error_80mm']:.2f} %)\n"
-        f" 195 mm: {r['stiffness_195mm_fit_N_per_m']:.1f} N/m (model {r['stiffness_195mm_model_N_per_m']:.1f}, "
-        f"error {100 * r['relative_error_195mm']:.2f} %)\n"
+        f"  80 mm: {r['stiffness_80mm_fit_N_per_m']:.1f} N/m (plant {_f(r['stiffness_80mm_model_N_per_m'], '.1f')}, "
+        f"error {_f(_pct(r['relative_error_80mm']), '.2f')} %; parameter file off by "
+        f"{100 * r['model_relative_error_80mm']:.1f} %)\n"
+        f" 195 mm: {r['stiffness_195mm_fit_N_per_m']:.1f} N/m (plant {_f(r['stiffness_195mm_model_N_per_m'], '.1f')}, "
+        f"error {_f(_pct(r['relative_error_195mm']), '.2f')} %; parameter file off by "
+        f"{100 * r['model_relative_error_195mm']:.1f} %)\n"
         f"fit RMSE {r['fit_rmse_N']:.3f} N"
     )
 

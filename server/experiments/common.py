@@ -17,6 +17,7 @@ from pliant.control.coupling import end_effector_W
 from pliant.control.params import Params
 from pliant.control.pose import reference_rotation
 from pliant.hardware.sim import Plant, SimArm, SimConfig, SimFlight, Simulator, build_plant
+from pliant.hardware.sim.mjcf import Description, load_description
 from pliant.hardware.sim.plant import PlantSpec, load_plant_spec
 from pliant.server.controller import Controller, Targets, TickResult
 from pliant.server.jsonsafe import json_safe
@@ -30,7 +31,7 @@ class Rig:
     """A simulator and the product's controller, wired through the backend interfaces."""
 
     params: Params
-    sim: Simulator
+    sim: Any  # Simulator, or MujocoSimulator (the same interface)
     controller: Controller
     wall_s: float = 0.0
     sim_s: float = 0.0
@@ -41,18 +42,42 @@ class Rig:
         return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
 
 
-def make_rig(params: Params, config: SimConfig, targets: Targets, plant: Plant | None = None) -> Rig:
-    """The simulator flying ``plant`` (default: the controller's own model) and the controller."""
-    sim = Simulator(params, config, plant)
+def make_rig(
+    params: Params, config: SimConfig, targets: Targets, plant: Plant | Description | None = None
+) -> Rig:
+    """The simulator flying ``plant`` (default: the controller's own model) and the controller. A
+    :class:`~pliant.hardware.sim.mjcf.Description` flies the MuJoCo plant (its own physics step; the
+    arm driver converts servo current with the parameter file's constant, as the Dynamixel driver
+    does: the plant itself never sees the parameters)."""
+    sim: Any
+    if isinstance(plant, Description):
+        from dataclasses import replace
+
+        from pliant.hardware.sim.mujoco_plant import MUJOCO_DT_S, MujocoSimulator
+
+        dt = config.dt_s if config.dt_s != SimConfig().dt_s else MUJOCO_DT_S
+        sim = MujocoSimulator(replace(config, dt_s=dt), plant, params.arm_servo.torque_per_amp)
+    else:
+        sim = Simulator(params, config, plant)
     ctl = Controller(params, SimFlight(sim), SimArm(sim), targets)
     return Rig(params, sim, ctl)
 
 
 def plant_for(
-    params: Params, seed: int, nominal: bool = False, spec: PlantSpec | str | Path | None = None
-) -> Plant:
+    params: Params,
+    seed: int,
+    nominal: bool = False,
+    spec: PlantSpec | str | Path | None = None,
+    physics: str = "builtin",
+) -> Plant | Description:
     """The plant of one run: drawn over the plant file's uncertainties with ``seed`` (the default), or
-    the controller's own model with ``nominal``."""
+    the controller's own model with ``nominal``. ``physics="mujoco"``: the MuJoCo plant's description
+    (``spec`` a robot description file, default the shipped ``robot.toml``), drawn with ``seed``
+    unless ``nominal`` (its own nominal values, not the controller's)."""
+    if physics == "mujoco":
+        return load_description(spec if isinstance(spec, str | Path) else None, None if nominal else seed)
+    if physics != "builtin":
+        raise ValueError(f"physics must be 'builtin' or 'mujoco', got {physics!r}")
     if isinstance(spec, str | Path):
         spec = load_plant_spec(spec)
     return build_plant(params, None, spec, seed=seed, nominal=nominal)
@@ -61,11 +86,13 @@ def plant_for(
 def run(rig: Rig, seconds: float, on_tick: Callable[[Rig, TickResult], None] | None = None) -> None:
     """Step the rig for ``seconds`` of simulated time, as fast as possible (stepped mode)."""
     sim, ctl = rig.sim, rig.controller
-    n = int(round(seconds / PHYSICS_DT_S))
-    dt_ctl = PHYSICS_DT_S * CONTROL_EVERY
+    dt = sim.config.dt_s
+    every = max(1, int(round(PHYSICS_DT_S * CONTROL_EVERY / dt)))  # 250 Hz control whatever the step
+    n = int(round(seconds / dt))
+    dt_ctl = dt * every
     t0 = time.perf_counter()
     for k in range(n):
-        if k % CONTROL_EVERY == 0:
+        if k % every == 0:
             r = ctl.tick(dt_ctl)
             if on_tick is not None:
                 on_tick(rig, r)

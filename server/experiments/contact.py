@@ -62,11 +62,13 @@ def stiffness(
     fit = fit_stiffness(H, Dd, F)
     # The plant's arm is the truth the fit is compared with (the parameter file's model is the
     # controller's belief); the heights are the commanded (nominal-model) ones, as on the bench.
+    # The MuJoCo plant has no closed-form stiffness (it emerges from its creases): there the fit is the
+    # only truth and the plant's curve is not drawn.
     scale = sim.plant.stiffness_scale
-    k80 = model.stiffness(model.z_min) * scale
-    k195 = model.stiffness(model.z_max) * scale
     f80 = fit.model.stiffness_clamped(model.z_min)
     f195 = fit.model.stiffness_clamped(model.z_max)
+    k80 = model.stiffness(model.z_min) * scale if scale is not None else None
+    k195 = model.stiffness(model.z_max) * scale if scale is not None else None
     res = {
         "heights_m": fit.heights_m.tolist(),
         "stiffness_N_per_m": fit.stiffness_N_per_m.tolist(),
@@ -78,8 +80,8 @@ def stiffness(
         "stiffness_195mm_fit_N_per_m": f195,
         "stiffness_80mm_model_N_per_m": k80,
         "stiffness_195mm_model_N_per_m": k195,
-        "relative_error_80mm": abs(f80 - k80) / k80,
-        "relative_error_195mm": abs(f195 - k195) / k195,
+        "relative_error_80mm": abs(f80 - k80) / k80 if k80 is not None else None,
+        "relative_error_195mm": abs(f195 - k195) / k195 if k195 is not None else None,
         "model_relative_error_80mm": abs(f80 - model.stiffness(model.z_min)) / model.stiffness(model.z_min),
         "model_relative_error_195mm": abs(f195 - model.stiffness(model.z_max)) / model.stiffness(model.z_max),
         "samples": len(F),
@@ -101,7 +103,8 @@ def stiffness(
     zz = np.linspace(model.z_min, model.z_max, 100)
     a2.plot(fit.heights_m * 1000, fit.stiffness_N_per_m, "o", label="spring fits")
     a2.plot(zz * 1000, [fit.model.stiffness_clamped(z) for z in zz], "-", label="quadratic fit")
-    a2.plot(zz * 1000, [model.stiffness(z) * scale for z in zz], "k--", lw=1, label="the plant's arm")
+    if scale is not None:
+        a2.plot(zz * 1000, [model.stiffness(z) * scale for z in zz], "k--", lw=1, label="the plant's arm")
     a2.plot(zz * 1000, [model.stiffness(z) for z in zz], ":", color="gray", lw=1, label="parameter file")
     a2.set_xlabel("end-effector height along z_D (mm)")
     a2.set_ylabel("stiffness k_s (N/m)")

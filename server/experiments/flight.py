@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from pliant.control.allocation import max_thrust_N
-from pliant.control.battery import flight_time_min, usable_energy_Wh
+from pliant.control.battery import flight_time_min
 from pliant.control.params import Params
 from pliant.hardware.sim import Plant, SimConfig
 from pliant.server.controller import Targets
@@ -158,7 +158,8 @@ def flight_time(
     rig = make_rig(params, SimConfig(seed=seed), Targets(compensate=False), plant)
     run(rig, sim_check_s)
     used = rig.sim.energy_Wh
-    sim_minutes = usable_energy_Wh(b) / used * sim_check_s / 60.0 if used > 0 else math.inf
+    # The plant's own battery (the MuJoCo plant's pack; the built-in one is the parameter file's).
+    sim_minutes = rig.sim.usable_energy_Wh() / used * sim_check_s / 60.0 if used > 0 else math.inf
     m0 = params.vehicle.mass
     res = {
         "masses_kg": masses.tolist(),
@@ -171,6 +172,7 @@ def flight_time(
         "mass_kg": m0,
         "flight_time_at_mass_min": flight_time_min(m0, b),
         "simulated_hover_at_mass_min": sim_minutes,
+        "simulated_mass_kg": rig.sim.plant.mass,
     }
     fig, ax = figure(figsize=(6.4, 4.2))
     ax.plot(masses, times, label="model t = t_a (m/m_a)^-n")

@@ -37,12 +37,13 @@ def _one(job: tuple[str, Params, dict[str, Any]]) -> dict[str, Any]:
     return {"seed": opts["seed"], **res}
 
 
-def _gust_job(job: tuple[Params, int, float, float, bool, Any]) -> dict[str, Any]:
+def _gust_job(job: tuple[Params, int, float, float, bool, Any, str]) -> dict[str, Any]:
     from pliant.server.experiments.common import plant_for
     from pliant.server.experiments.compensation import compensation_samples, summarise
 
-    params, seed, gust, duration, nominal, spec = job
-    s = compensation_samples(params, seed, gust, duration, plant=plant_for(params, seed, nominal, spec))
+    params, seed, gust, duration, nominal, spec, physics = job
+    plant = plant_for(params, seed, nominal, spec, physics)
+    s = compensation_samples(params, seed, gust, duration, plant=plant)
     return summarise(s, gust, duration, seed)
 
 
@@ -100,11 +101,14 @@ def run_batch(name: str, params: Params, args: argparse.Namespace) -> tuple[dict
     levels = tuple(getattr(args, "gust_levels", ()) or ()) if name == "compensation" else ()
     nominal = bool(getattr(args, "nominal", False))
     spec = getattr(args, "plant", None)
+    physics = getattr(args, "physics", "builtin")
     with ProcessPoolExecutor(max_workers=jobs, mp_context=_context()) as ex:
         # Longest first: the runs, then the gust levels' shorter flights (20 s phases), which fill
         # the workers' tails instead of one worker idling through the last run.
         run_results = ex.map(_one, tasks, chunksize=1)  # submits every run now
-        gust_futs = [ex.submit(_gust_job, (params, args.seed, g, 20.0, nominal, spec)) for g in levels]
+        gust_futs = [
+            ex.submit(_gust_job, (params, args.seed, g, 20.0, nominal, spec, physics)) for g in levels
+        ]
         per_run = list(run_results)
         by_gust = [f.result() for f in gust_futs]
     metrics = {key: stats([fn(r) for r in per_run], worse, seeds) for key, (fn, worse) in e.metrics.items()}
