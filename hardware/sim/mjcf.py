@@ -333,6 +333,8 @@ def build_model(d: Description) -> tuple[str, ModelInfo]:
     )
     a('      <site name="ft" pos="0 0 0"/>')
     a("    </body>")
+    # A stand (a mocap body) the airframe can be welded to: the load-cell and thrust-stand experiments.
+    a('    <body name="stand" mocap="true" pos="0 0 -1"/>')
     a('    <body name="airframe" pos="0 0 -1">')
     a('      <freejoint name="root"/>')
     a('      <site name="mocap" pos="0 0 0"/>')
@@ -452,10 +454,12 @@ def build_model(d: Description) -> tuple[str, ModelInfo]:
             # centre (the flap's frame is the leg frame, rotated by -phi_0 = 0 from D).
             pc = np.array([0.0, 0.0, dl["home_height_m"]]) - Rl @ leg.ankle
             a(f'                  <body name="plate" pos="{_f(Rl.T @ pc)}" quat="{_f(_quat_of(Rl.T))}">')
+            # The plate (4 mm thick, its far face 3 mm beyond the ankles: the creases' flaps sit behind
+            # it) is the end effector; its far face is what touches a surface.
             a(
-                f'                    <geom name="plate" type="cylinder" size="{d["delta.r_E_m"] + 0.004:.6g} 0.002" mass="{m["plate_kg"]:.9g}"/>'
+                f'                    <geom name="plate" type="cylinder" size="{d["delta.r_E_m"] + 0.004:.6g} 0.002" pos="0 0 0.001" mass="{m["plate_kg"]:.9g}"/>'
             )
-            a('                    <site name="ee" pos="0 0 0"/>')
+            a('                    <site name="ee" pos="0 0 0.003"/>')
             a("                  </body>")
         a("                </body>")
         a("              </body>")
@@ -466,6 +470,7 @@ def build_model(d: Description) -> tuple[str, ModelInfo]:
     a("    </body>")
     a("  </worldbody>")
     a("  <equality>")
+    a('    <weld name="stand" body1="stand" body2="airframe" solref="0.002 1" active="false"/>')
     for i in range(3):
         # The parallelogram: the far pivot turns back what the near one turned (the ankle fold segment
         # stays parallel to the knee's).

@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from pliant.hardware.sim.mjcf import Description, build_model, leg_home, load_description
+from pliant.hardware.sim.mjcf import Description, _quat_of, build_model, leg_home, load_description
+from pliant.hardware.sim.world import SimConfig, SimTruth, Surface
 
 V3 = tuple[float, float, float]
 #: The MuJoCo plant's physics step (the convergence check in bench/twin.py and
@@ -82,12 +83,10 @@ class MujocoSimulator:
 
     def __init__(
         self,
-        config: Any = None,
+        config: SimConfig | None = None,
         description: Description | None = None,
         driver_torque_per_amp: float = XL330_TORQUE_PER_AMP,
     ) -> None:
-        from pliant.hardware.sim.simulator import SimConfig
-
         self.config = config if config is not None else SimConfig(dt_s=MUJOCO_DT_S)
         self.description = description if description is not None else load_description()
         self.driver_torque_per_amp = float(driver_torque_per_amp)
@@ -111,7 +110,7 @@ class MujocoSimulator:
         m.opt.timestep = self.config.dt_s
         self.data = mujoco.MjData(m)
 
-    def reset(self, config: Any = None, plant: Description | None = None) -> None:
+    def reset(self, config: SimConfig | None = None, plant: Description | None = None) -> None:
         import mujoco
 
         if config is not None:
@@ -125,6 +124,8 @@ class MujocoSimulator:
         self.plant = MujocoPlantInfo(float(np.sum(m.body_mass[2:])), d_.seed, d_)
         self._mujoco = mujoco
         self.rng = np.random.default_rng(c.seed)
+        self._nbuf: list[float] = []
+        self._ni = 0
         # Indices.
         jid = lambda n: m.joint(n).id  # noqa: E731
         self._rotor_dofs = [int(m.jnt_dofadr[jid(f"spin_r{i}")]) for i in range(1, 6)]
@@ -139,6 +140,7 @@ class MujocoSimulator:
         self._rotor_bodies = [m.body(f"r{i}").id for i in range(1, 6)]
         self._airframe = m.body("airframe").id
         self._plate = m.body("plate").id
+        self._ee_site = m.site("ee").id
         self._delta = m.body("delta").id
         self._wall = m.body("wall").id
         self._wall_mocap = int(m.body_mocapid[self._wall])
@@ -198,8 +200,17 @@ class MujocoSimulator:
         self._cda = np.asarray(ae["frame_drag_area_m2"], dtype=float)
         self._rotor_drag = rot["drag_coefficient"]
         self._ground_effect = bool(ae["ground_effect"])
-        self._rotor_R = np.array([0.1143, 0.1143, 0.1143, 0.1143, 0.1016])  # 9-inch mains, 8-inch tail
+        self._rotor_R = np.array(
+            [0.1143, 0.1143, 0.1143, 0.1143, 0.1016]
+        )  # 9-inch mains, 8-inch tail (paper)
         self._ge = np.ones(6)
+        self._ge_on = True
+        self._rot_sel = np.array([0, 1, 3, 4, 5])
+        self._rb_idx = np.array(self._rotor_bodies)
+        self._half_rho_cda = -0.5 * self._rho * self._cda
+        self._slow_count = 0
+        self._servo_key: tuple[bool, float] | None = None
+        self._hip_ctrl = np.array(self._hip_act)
         # Servos (arm and tilts).
         sv = d_.values["servo"]
         self._servo_kp = sv["stiffness_Nm_per_rad"]
@@ -217,7 +228,8 @@ class MujocoSimulator:
         self._tilt_offset = tl["offset_rad"]
         self._tilt_max = math.radians(tl["range_deg"])
         mc = d_.values["mocap"]
-        self._mocap_bias = np.asarray(mc["position_bias_m"], dtype=float)
+        mb_ = [float(x) for x in np.ravel(mc["position_bias_m"])]
+        self._mocap_bias_t = (mb_[0], mb_[1], mb_[2])
         # State.
         self.t = 0.0
         self.k = 0
@@ -249,7 +261,11 @@ class MujocoSimulator:
             p = np.array([p[0], p[1], -self._gear_z])
         d.qpos[0:3] = p
         d.qpos[3:7] = q
-        self._hold_pose = (p.copy(), q.copy())
+        # The stand: welded to it (a body clamped for the load cell or the thrust stand) or free.
+        st = int(m.body_mocapid[m.body("stand").id])
+        d.mocap_pos[st] = p
+        d.mocap_quat[st] = q
+        d.eq_active[m.equality("stand").id] = 1 if c.hold_body else 0
         self._v_cmd = np.zeros(5)
         if c.start_hovering:
             w = math.sqrt(self.plant.mass * 9.80665 / (2.0 * (1.0 + 0.8) * self._ap_kf))
@@ -340,9 +356,7 @@ class MujocoSimulator:
         self.folded = ""
         self.fold_time = None
 
-    def set_surface(self, surface: Any) -> None:
-        from pliant.hardware.sim.simulator import Surface
-
+    def set_surface(self, surface: Surface | None) -> None:
         self.config = replace(self.config, surface=surface)
         d = self.data
         i = self._wall_mocap
@@ -351,7 +365,7 @@ class MujocoSimulator:
             d.mocap_quat[i] = (1.0, 0.0, 0.0, 0.0)
             self.contact_W, self.contact_N = (0.0, 0.0, 0.0), 0.0
             return
-        s: Surface = surface
+        s = surface
         n = np.asarray(s.normal_W, dtype=float)
         # The wall box's -x face is the surface: its x axis is -n.
         x = -n
@@ -360,8 +374,6 @@ class MujocoSimulator:
         y /= np.linalg.norm(y)
         z = np.cross(x, y)
         R = np.column_stack([x, y, z])
-        from pliant.hardware.sim.mjcf import _quat_of
-
         d.mocap_pos[i] = s.point_W
         d.mocap_quat[i] = _quat_of(R)
 
@@ -389,11 +401,6 @@ class MujocoSimulator:
         if self.k % self._slow_every == 0 and self.k > 0:
             self._slow_update()
         self._apply_rotor_forces()
-        if c.hold_body:
-            p, q = self._hold_pose
-            d.qpos[0:3] = p
-            d.qpos[3:7] = q
-            d.qvel[0:6] = 0.0
         self._mujoco.mj_step(m, d)
         # Crease plasticity: a crease bent past its yield angle keeps the excess.
         q = d.qpos[self._arm_q]
@@ -431,20 +438,25 @@ class MujocoSimulator:
         m, d = self.model, self.data
         c = self.config
         dts = self._slow_every * c.dt_s
-        # Arm servo goals after the chain's delay; torque off or limited.
+        # Arm servo goals after the chain's delay; torque off or limited (the servo parameters are
+        # written only when they change).
         q = self._goal_queue
-        while q and q[0][0] <= self.t + 1e-12:
-            goal = q.popleft()[1]
-            if not self.folded:
-                z = self._servo_zero
-                self.theta_goal = [goal[0] - z[0], goal[1] - z[1], goal[2] - z[2]]
-        kp = self._servo_kp if self.torque_enabled else 0.0
-        tau = self._servo_tau_max * self.servo_speed_fraction
-        for i, a in enumerate(self._hip_act):
-            d.ctrl[a] = self.theta_goal[i]
-            m.actuator_gainprm[a, 0] = kp
-            m.actuator_biasprm[a, 1] = -kp
-            m.actuator_forcerange[a] = (-tau, tau)
+        if q and q[0][0] <= self.t + 1e-12:
+            while q and q[0][0] <= self.t + 1e-12:
+                goal = q.popleft()[1]
+                if not self.folded:
+                    z = self._servo_zero
+                    self.theta_goal = [goal[0] - z[0], goal[1] - z[1], goal[2] - z[2]]
+            d.ctrl[self._hip_ctrl] = self.theta_goal
+        key = (self.torque_enabled, self.servo_speed_fraction)
+        if key != self._servo_key:
+            self._servo_key = key
+            kp = self._servo_kp if self.torque_enabled else 0.0
+            tau = self._servo_tau_max * self.servo_speed_fraction
+            for a in self._hip_act:
+                m.actuator_gainprm[a, 0] = kp
+                m.actuator_biasprm[a, 1] = -kp
+                m.actuator_forcerange[a] = (-tau, tau)
         # Gusts (OU per world axis) and drag: the airframe's bluff-body drag on the airspeed in body
         # axes, each rotor's drag (c T v in its plane) at the rotor.
         if c.gust_m_s > 0.0:
@@ -453,33 +465,24 @@ class MujocoSimulator:
         R = d.xmat[self._airframe].reshape(3, 3)
         v_air = d.qvel[0:3] - self.wind
         vb = R.T @ v_air
-        f_b = -0.5 * self._rho * self._cda * np.abs(vb) * vb
-        d.xfrc_applied[self._airframe, :3] = R @ f_b
-        T = self.rotor_thrusts_N()
-        for i, b in enumerate(self._rotor_bodies):
-            n = d.xmat[b].reshape(3, 3)[:, 2]
-            vi = v_air - (v_air @ n) * n
-            d.xfrc_applied[b, :3] = -self._rotor_drag * abs(T[i]) * vi
+        d.xfrc_applied[self._airframe, :3] = R @ (self._half_rho_cda * np.abs(vb) * vb)
+        w = d.qvel[self._rot_slice]
+        T = np.abs(self._kf * w * w * self._ge)[self._rot_sel]
+        n = d.xmat[self._rb_idx][:, 2::3]  # each rotor's axis in W, (5, 3)
+        vi = v_air - (n @ v_air)[:, None] * n
+        d.xfrc_applied[self._rb_idx, :3] = (-self._rotor_drag * T)[:, None] * vi
         # Ground effect (Cheeseman-Bennett) per rotor, from its height over the floor.
-        if self._ground_effect:
-            ge = np.ones(6)
-            for j, (i, b) in enumerate(zip((0, 1, 3, 4, 5), self._rotor_bodies, strict=True)):
-                h = -float(d.xpos[b][2])
-                Rr = self._rotor_R[j]
-                if h < 5.0 * Rr:
-                    x = Rr / (4.0 * max(h, 0.5 * Rr))
-                    ge[i] = 1.0 / (1.0 - x * x)
-            self._ge = ge
-        # Battery: the motors' electrical power (V I, through the ESCs) and the avionics.
-        V = d.ctrl[self._motor_act0 : self._motor_act0 + 5]
-        w = d.qvel[self._rotor_dofs]
-        I = (V - self._k_t * w) / self._R_ohm
-        P = float(np.sum(np.abs(V * I))) / self._esc_eta + (self._avionics_W if self.armed else 0.0)
-        self.energy_Wh += P * dts / 3600.0
-        self._soc = max(0.0, 1.0 - self.energy_Wh / self._usable_Wh)
-        v_oc = self._cells * (self._v_empty + (self._v_full - self._v_empty) * self._soc)
-        self._i_pack = P / max(self._voltage, 1.0)
-        self._voltage = v_oc - self._r_int * self._i_pack
+        if self._ground_effect and d.qpos[2] > -1.0:
+            h = np.maximum(-d.xpos[self._rb_idx][:, 2], 0.5 * self._rotor_R)
+            x = self._rotor_R / (4.0 * h)
+            ge = np.where(h < 5.0 * self._rotor_R, 1.0 / (1.0 - x * x), 1.0)
+            self._ge[self._rot_sel] = ge
+        elif self._ge_on:
+            self._ge[:] = 1.0
+        self._ge_on = bool(d.qpos[2] > -1.0)
+        self._slow_count += 1
+        if self._slow_count % 5 == 0:
+            self._battery(5 * dts)
         # Contact: the wall's force sensor (MuJoCo's), filtered as the F/T is plotted (first order).
         if c.surface is not None:
             f = -d.sensordata[self._ft_adr : self._ft_adr + 3]
@@ -487,16 +490,31 @@ class MujocoSimulator:
             fW = Rw @ f
             n = np.asarray(c.surface.normal_W, dtype=float)
             Fn = max(0.0, -float(fW @ n))
-            self.contact_W = (float(fW[0]), float(fW[1]), float(fW[2]))
+            # fW is the push on the wall; contact_W the wall's on the robot.
+            self.contact_W = (-float(fW[0]), -float(fW[1]), -float(fW[2]))
             self.contact_N = Fn
             a_ = dts / (c.ft_tau_s + dts)
-            meas = -fW + c.ft_noise_N * self.rng.standard_normal(3)
+            meas = fW + c.ft_noise_N * self.rng.standard_normal(3)
             self._ft += a_ * (meas - self._ft)
-        # Fold ratio: the most loaded crease against its yield.
+        # Landed: resting on the gear and slow.
+        self.landed = bool(d.qpos[2] > -self._gear_z - 0.01 and abs(d.qvel[2]) + abs(d.qvel[0]) < 0.05)
+
+    def _battery(self, dts: float) -> None:
+        """The motors' electrical power (V I, through the ESCs) and the avionics drain the pack; its
+        voltage is the open-circuit voltage of its charge less the sag through its resistance."""
+        m, d = self.model, self.data
+        V = d.ctrl[self._motor_act0 : self._motor_act0 + 5]
+        w = d.qvel[self._rotor_dofs]
+        current = (V - self._k_t * w) / self._R_ohm
+        P = float(np.sum(np.abs(V * current))) / self._esc_eta + (self._avionics_W if self.armed else 0.0)
+        self.energy_Wh += P * dts / 3600.0
+        self._soc = max(0.0, 1.0 - self.energy_Wh / self._usable_Wh)
+        v_oc = self._cells * (self._v_empty + (self._v_full - self._v_empty) * self._soc)
+        self._i_pack = P / max(self._voltage, 1.0)
+        self._voltage = v_oc - self._r_int * self._i_pack
+        # Fold ratio: the most bent fold crease against its yield.
         e = np.abs(d.qpos[self._arm_q] - m.qpos_spring[self._arm_q]) / self._yield
         self.fold_ratio = float(np.max(e))
-        # Landed: resting on the gear (floor contact) and slow.
-        self.landed = bool(d.qpos[2] > -self._gear_z - 0.01 and float(np.linalg.norm(d.qvel[0:3])) < 0.05)
 
     # --- measurements ----------------------------------------------------------------------------
 
@@ -511,21 +529,61 @@ class MujocoSimulator:
             (float(w[0]), float(w[1]), float(w[2])),
         )
 
+    def _normals(self, n: int) -> list[float]:
+        """``n`` standard normal draws from the run's generator, drawn in blocks (a numpy call per
+        draw costs a microsecond)."""
+        b = self._nbuf
+        if self._ni + n > len(b):
+            self._nbuf = b = b[self._ni :] + self.rng.standard_normal(4096).tolist()
+            self._ni = 0
+        i = self._ni
+        self._ni = i + n
+        return b[i : i + n]
+
     def estimate(self) -> tuple[V3, V3, tuple[float, float, float, float], V3]:
         """Motion capture: the pose ``latency`` ago with the marker calibration's bias and noise."""
         c = self.config
-        qpos, qvel = self._history[0]
-        z = self.rng.standard_normal(12)
-        R = _quat_mat(qpos[3:7])
-        p = qpos[0:3] + R @ self._mocap_bias + c.mocap_pos_noise_m * z[0:3]
-        v = qvel[0:3] + c.mocap_vel_noise_m_s * z[3:6]
-        q = _quat_mul(qpos[3:7], _quat_exp(c.mocap_att_noise_rad * z[6:9]))
-        w = qvel[3:6] + c.mocap_rate_noise_rad_s * z[9:12]
+        qp, qv = self._history[0]
+        z = self._normals(12)
+        qw, qx, qy, qz = float(qp[3]), float(qp[4]), float(qp[5]), float(qp[6])
+        bx, by, bz = self._mocap_bias_t
+        pn, vn, an, wn = (
+            c.mocap_pos_noise_m,
+            c.mocap_vel_noise_m_s,
+            c.mocap_att_noise_rad,
+            c.mocap_rate_noise_rad_s,
+        )
+        # The markers' calibration error, a fixed offset in the body frame, rotated into W.
+        px = (
+            float(qp[0])
+            + (1 - 2 * (qy * qy + qz * qz)) * bx
+            + 2 * (qx * qy - qw * qz) * by
+            + 2 * (qx * qz + qw * qy) * bz
+        )
+        py = (
+            float(qp[1])
+            + 2 * (qx * qy + qw * qz) * bx
+            + (1 - 2 * (qx * qx + qz * qz)) * by
+            + 2 * (qy * qz - qw * qx) * bz
+        )
+        pz = (
+            float(qp[2])
+            + 2 * (qx * qz - qw * qy) * bx
+            + 2 * (qy * qz + qw * qx) * by
+            + (1 - 2 * (qx * qx + qy * qy)) * bz
+        )
+        # Attitude noise: a small body-frame rotation (first order: q (1, r/2)).
+        rx, ry, rz = 0.5 * an * z[6], 0.5 * an * z[7], 0.5 * an * z[8]
+        w2 = qw - qx * rx - qy * ry - qz * rz
+        x2 = qx + qw * rx + qy * rz - qz * ry
+        y2 = qy + qw * ry + qz * rx - qx * rz
+        z2 = qz + qw * rz + qx * ry - qy * rx
+        nq = 1.0 / math.sqrt(w2 * w2 + x2 * x2 + y2 * y2 + z2 * z2)
         return (
-            (float(p[0]), float(p[1]), float(p[2])),
-            (float(v[0]), float(v[1]), float(v[2])),
-            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            (float(w[0]), float(w[1]), float(w[2])),
+            (px + pn * z[0], py + pn * z[1], pz + pn * z[2]),
+            (float(qv[0]) + vn * z[3], float(qv[1]) + vn * z[4], float(qv[2]) + vn * z[5]),
+            (w2 * nq, x2 * nq, y2 * nq, z2 * nq),
+            (float(qv[3]) + wn * z[9], float(qv[4]) + wn * z[10], float(qv[5]) + wn * z[11]),
         )
 
     def measured_theta(self) -> V3:
@@ -545,7 +603,7 @@ class MujocoSimulator:
         f = self.data.actuator_force
         out = []
         for a in self._hip_act:
-            i_a = float(f[a]) / self._servo_kt + self._current_noise * float(self.rng.standard_normal())
+            i_a = float(f[a]) / self._servo_kt + self._current_noise * self._normals(1)[0]
             i_a = round(i_a / 0.001) * 0.001
             out.append(i_a * self.driver_torque_per_amp)
         return (out[0], out[1], out[2])
@@ -578,15 +636,13 @@ class MujocoSimulator:
         """The plate's centre in the delta's base frame D, m. Shape (3,)."""
         d = self.data
         R = d.xmat[self._delta].reshape(3, 3)
-        return R.T @ (d.xpos[self._plate] - d.xpos[self._delta])
+        return R.T @ (d.site_xpos[self._ee_site] - d.xpos[self._delta])
 
-    def truth(self) -> Any:
-        from pliant.hardware.sim.simulator import SimTruth
-
+    def truth(self) -> SimTruth:
         d = self.data
         p, v, q, w = self.state
         pD = self.plate_in_D()
-        pW = d.xpos[self._plate]
+        pW = d.site_xpos[self._ee_site]
         com = d.subtree_com[self._airframe]
         R = d.xmat[self._airframe].reshape(3, 3)
         cB = R.T @ (com - d.qpos[0:3])
@@ -619,35 +675,3 @@ class MujocoSimulator:
     @property
     def act(self) -> _Act:
         return _Act(self)
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def _quat_exp(r: np.ndarray) -> np.ndarray:
-    a = float(np.linalg.norm(r))
-    if a < 1e-15:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    s = math.sin(0.5 * a) / a
-    return np.array([math.cos(0.5 * a), r[0] * s, r[1] * s, r[2] * s])
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )

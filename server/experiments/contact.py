@@ -3,10 +3,12 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from pliant.control.errors import InvalidInputError
 from pliant.control.folding import level_rank
 from pliant.control.params import Params
 from pliant.control.stiffness import fit_stiffness
@@ -59,7 +61,15 @@ def stiffness(
                 H.append(float(z))
                 Dd.append(d)
                 F.append(sim.ft_normal_N())
-    fit = fit_stiffness(H, Dd, F)
+    fit: Any
+    try:
+        fit = fit_stiffness(H, Dd, F)
+        monotonic = True
+    except InvalidInputError:
+        # The plant's stiffness is not monotonic in height (a plant with a model of its own may not
+        # be): the per-height spring fits stand, and a plain quadratic through them is reported.
+        fit = _plain_fit(np.asarray(H), np.asarray(Dd), np.asarray(F))
+        monotonic = False
     # The plant's arm is the truth the fit is compared with (the parameter file's model is the
     # controller's belief); the heights are the commanded (nominal-model) ones, as on the bench.
     # The MuJoCo plant has no closed-form stiffness (it emerges from its creases): there the fit is the
@@ -85,6 +95,7 @@ def stiffness(
         "model_relative_error_80mm": abs(f80 - model.stiffness(model.z_min)) / model.stiffness(model.z_min),
         "model_relative_error_195mm": abs(f195 - model.stiffness(model.z_max)) / model.stiffness(model.z_max),
         "samples": len(F),
+        "monotonic": monotonic,
     }
     fig, (a1, a2) = figure(1, 2, figsize=(11, 4.2))
     Ha, Da, Fa = np.array(H), np.array(Dd), np.array(F)
@@ -112,6 +123,44 @@ def stiffness(
     a2.legend()
     a2.grid(alpha=0.3)
     return res, fig
+
+
+@dataclass(frozen=True)
+class _PlainModel:
+    c: tuple[float, float, float]
+    z_min: float
+    z_max: float
+
+    def stiffness_clamped(self, z: float) -> float:
+        z = min(max(z, self.z_min), self.z_max)
+        return self.c[0] + self.c[1] * z + self.c[2] * z * z
+
+
+@dataclass(frozen=True)
+class _PlainFit:
+    heights_m: np.ndarray
+    stiffness_N_per_m: np.ndarray
+    coefficients: tuple[float, float, float]
+    fit_rmse_N: float
+    spring_rmse_N: np.ndarray
+    model: _PlainModel
+
+
+def _plain_fit(H: np.ndarray, D: np.ndarray, F: np.ndarray) -> _PlainFit:
+    """The paper's two steps without the monotonic model: F = k delta at each height (least squares
+    through the origin), then a quadratic in height through the k's."""
+    hs = np.unique(H)
+    ks, rm = [], []
+    for h in hs:
+        m = H == h
+        k = float((F[m] * D[m]).sum() / (D[m] ** 2).sum())
+        ks.append(k)
+        rm.append(float(np.sqrt(np.mean((F[m] - k * D[m]) ** 2))))
+    c2, c1, c0 = np.polyfit(hs, ks, 2)
+    k_of = np.array([c0 + c1 * h + c2 * h * h for h in H])
+    rmse = float(np.sqrt(np.mean((F - k_of * D) ** 2)))
+    c = (float(c0), float(c1), float(c2))
+    return _PlainFit(hs, np.array(ks), c, rmse, np.array(rm), _PlainModel(c, float(hs[0]), float(hs[-1])))
 
 
 # ---------------------------------------------------------------------------------------------------
