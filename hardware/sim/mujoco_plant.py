@@ -39,7 +39,7 @@ from pliant.hardware.sim.world import SimConfig, SimTruth, Surface
 V3 = tuple[float, float, float]
 #: The MuJoCo plant's physics step (the convergence check in bench/twin.py and
 #: tests/unit/test_mujoco_plant.py: halving it moves the fold forces by < 2 %).
-MUJOCO_DT_S = 0.002
+MUJOCO_DT_S = 0.001
 #: XL-330 e-manual: stall torque 0.52 N m at 1.47 A (what a driver converts the current with unless
 #: told its own constant).
 XL330_TORQUE_PER_AMP = 0.52 / 1.47
@@ -156,6 +156,11 @@ class MujocoSimulator:
         yield_of = {"kfold": cr["knee_fold_yield_rad"], "afold": cr["ankle_fold_yield_rad"]}
         self._crease_names = names
         self._yield = np.array([yield_of.get(n.rstrip("012"), math.inf) for n in names])
+        # The fold creases stiffen as they close (the laminate's plates bear on each other): the
+        # moment k x (1 + (x / x_h)^2); MuJoCo carries the linear part, the cubic one is applied here.
+        k_fold, x_h = cr["fold_Nm_per_rad"], cr["fold_hardening_rad"]
+        self._k3 = np.array([k_fold / (x_h * x_h) if n.rstrip("012") in yield_of else 0.0 for n in names])
+        self._arm_v = slice(self._arm_q.start - 1, self._arm_q.stop - 1)  # hinges: dof = qpos - 1
         self._spring0 = m.qpos_spring[self._arm_q].copy()
         self._mode_of = ["knee" if n.startswith("k") else "ankle" for n in names]
         # Rotor constants (the plant's own, drawn).
@@ -401,10 +406,12 @@ class MujocoSimulator:
         if self.k % self._slow_every == 0 and self.k > 0:
             self._slow_update()
         self._apply_rotor_forces()
-        self._mujoco.mj_step(m, d)
-        # Crease plasticity: a crease bent past its yield angle keeps the excess.
         q = d.qpos[self._arm_q]
         sp = m.qpos_spring[self._arm_q]
+        e = q - sp
+        d.qfrc_applied[self._arm_v] = -self._k3 * e * e * e
+        self._mujoco.mj_step(m, d)
+        # Crease plasticity: a crease bent past its yield angle keeps the excess.
         e = q - sp
         over = np.abs(e) > self._yield
         if over.any():
