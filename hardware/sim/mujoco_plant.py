@@ -161,6 +161,11 @@ class MujocoSimulator:
         k_fold, x_h = cr["fold_Nm_per_rad"], cr["fold_hardening_rad"]
         self._k3 = np.array([k_fold / (x_h * x_h) if n.rstrip("012") in yield_of else 0.0 for n in names])
         self._arm_v = slice(self._arm_q.start - 1, self._arm_q.stop - 1)  # hinges: dof = qpos - 1
+        self._arm_jnt = [j for j in range(m.njnt) if arm0 <= m.jnt_qposadr[j] < arm1]
+        self._stiff0 = m.jnt_stiffness[self._arm_jnt].copy()
+        self._k30 = self._k3.copy()
+        self._yield0 = self._yield.copy()
+        self._fold_residual = cr["fold_residual_stiffness"]
         self._spring0 = m.qpos_spring[self._arm_q].copy()
         self._mode_of = ["knee" if n.startswith("k") else "ankle" for n in names]
         # Rotor constants (the plant's own, drawn).
@@ -349,15 +354,15 @@ class MujocoSimulator:
         self.payload_kg = float(mass_kg)
 
     def reset_fold(self) -> None:
-        """Unfold the arm by hand: the creases get their shape back (their plastic bends undone)."""
+        """Unfold the arm by hand: the creases get their shape and stiffness back and the arm is put
+        back in its home configuration (the servos then go to their last goals)."""
         m, d = self.model, self.data
         m.qpos_spring[self._arm_q] = self._spring0
-        q = d.qpos[self._arm_q]
-        hips = [a - self._arm_q.start for a in self._hip_qadr]
-        for i in range(len(q)):
-            if i not in hips:
-                q[i] = self._spring0[i]
-        d.qvel[self._arm_q.start - 1 : self._arm_q.stop - 1] = 0.0
+        m.jnt_stiffness[self._arm_jnt] = self._stiff0
+        self._k3[:] = self._k30
+        self._yield[:] = self._yield0
+        d.qpos[self._arm_q] = m.qpos0[self._arm_q]
+        d.qvel[self._arm_v] = 0.0
         self.folded = ""
         self.fold_time = None
 
@@ -415,11 +420,19 @@ class MujocoSimulator:
         e = q - sp
         over = np.abs(e) > self._yield
         if over.any():
+            # A fold crease bent past its yield gives way: it keeps the whole bend and is left with a
+            # fraction of its stiffness (the creased laminate is broken), so the arm stays folded
+            # until it is unfolded by hand (reset_fold).
             idx = np.nonzero(over)[0]
+            r = self._fold_residual
             for i in idx:
-                sp[i] = q[i] - math.copysign(self._yield[i], e[i])
+                sp[i] = q[i]
+                j = self._arm_jnt[i]
+                m.jnt_stiffness[j] = r * self._stiff0[i]
+                self._k3[i] = r * self._k30[i]
+                self._yield[i] = math.inf
             if not self.folded:
-                worst = int(idx[np.argmax(np.abs(e[idx]) / self._yield[idx])])
+                worst = int(idx[np.argmax(np.abs(e[idx]) / self._yield0[idx])])
                 self.folded = self._mode_of[worst]
                 self.fold_time = self.t
         self.t += c.dt_s
