@@ -381,7 +381,7 @@ def build_model(d: Description) -> tuple[str, ModelInfo]:
             a(f'        <body name="{r}" pos="0 0 {zz - 0.02 if j == 0 else zz + 0.02:.6g}">')
             a(f'          <joint name="spin_{r}" type="hinge" axis="0 0 {-spin:.0f}"/>')
             a(
-                f'          <inertial pos="0 0 0" mass="{m["rotor_kg"]:.9g}" diaginertia="{rotor_I / 2:.6g} {rotor_I / 2:.6g} {rotor_I:.6g}"/>'
+                f'          <inertial pos="0 0 0" mass="{m["rotor_kg"]:.9g}" diaginertia="{0.5005 * rotor_I:.9g} {0.5005 * rotor_I:.9g} {rotor_I:.9g}"/>'
             )
             a(f'          <geom name="disk_{r}" type="cylinder" size="0.114 0.004" density="0"/>')
             a(f'          <site name="thrust_{r}" pos="0 0 0"/>')
@@ -392,7 +392,7 @@ def build_model(d: Description) -> tuple[str, ModelInfo]:
     a('        <body name="r5" pos="0 0 -0.02">')
     a('          <joint name="spin_r5" type="hinge" axis="0 0 1"/>')
     a(
-        f'          <inertial pos="0 0 0" mass="{m["rotor_kg"]:.9g}" diaginertia="{rotor_I / 2:.6g} {rotor_I / 2:.6g} {rotor_I:.6g}"/>'
+        f'          <inertial pos="0 0 0" mass="{m["rotor_kg"]:.9g}" diaginertia="{0.5005 * rotor_I:.9g} {0.5005 * rotor_I:.9g} {rotor_I:.9g}"/>'
     )
     a('          <geom name="disk_r5" type="cylinder" size="0.1016 0.004" density="0"/>')
     a('          <site name="thrust_r5" pos="0 0 0"/>')

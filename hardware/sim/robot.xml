@@ -40,14 +40,14 @@
         <geom class="visual" type="cylinder" size="0.014 0.012" pos="0 0 -0.025" mass="0.043" density="1000"/>
         <body name="r1" pos="0 0 -0.045">
           <joint name="spin_r1" type="hinge" axis="0 0 -1"/>
-          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4e-05 1.4e-05 2.8e-05"/>
+          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4014e-05 1.4014e-05 2.8e-05"/>
           <geom name="disk_r1" type="cylinder" size="0.114 0.004" density="0"/>
           <site name="thrust_r1" pos="0 0 0"/>
         </body>
         <geom class="visual" type="cylinder" size="0.014 0.012" pos="0 0 0.025" mass="0.043" density="1000"/>
         <body name="r2" pos="0 0 0.045">
           <joint name="spin_r2" type="hinge" axis="0 0 1"/>
-          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4e-05 1.4e-05 2.8e-05"/>
+          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4014e-05 1.4014e-05 2.8e-05"/>
           <geom name="disk_r2" type="cylinder" size="0.114 0.004" density="0"/>
           <site name="thrust_r2" pos="0 0 0"/>
         </body>
@@ -57,14 +57,14 @@
         <geom class="visual" type="cylinder" size="0.014 0.012" pos="0 0 -0.025" mass="0.043" density="1000"/>
         <body name="r3" pos="0 0 -0.045">
           <joint name="spin_r3" type="hinge" axis="0 0 -1"/>
-          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4e-05 1.4e-05 2.8e-05"/>
+          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4014e-05 1.4014e-05 2.8e-05"/>
           <geom name="disk_r3" type="cylinder" size="0.114 0.004" density="0"/>
           <site name="thrust_r3" pos="0 0 0"/>
         </body>
         <geom class="visual" type="cylinder" size="0.014 0.012" pos="0 0 0.025" mass="0.043" density="1000"/>
         <body name="r4" pos="0 0 0.045">
           <joint name="spin_r4" type="hinge" axis="0 0 1"/>
-          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4e-05 1.4e-05 2.8e-05"/>
+          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4014e-05 1.4014e-05 2.8e-05"/>
           <geom name="disk_r4" type="cylinder" size="0.114 0.004" density="0"/>
           <site name="thrust_r4" pos="0 0 0"/>
         </body>
@@ -73,7 +73,7 @@
         <geom class="visual" type="cylinder" size="0.014 0.012" mass="0.043" density="1000"/>
         <body name="r5" pos="0 0 -0.02">
           <joint name="spin_r5" type="hinge" axis="0 0 1"/>
-          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4e-05 1.4e-05 2.8e-05"/>
+          <inertial pos="0 0 0" mass="0.032" diaginertia="1.4014e-05 1.4014e-05 2.8e-05"/>
           <geom name="disk_r5" type="cylinder" size="0.1016 0.004" density="0"/>
           <site name="thrust_r5" pos="0 0 0"/>
         </body>
