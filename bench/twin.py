@@ -115,6 +115,85 @@ def bench_twin(quick: bool) -> list[tuple[str, str, str, str]]:
         )
     )
     rows.extend(bench_runs(quick))
+    rows.extend(bench_mujoco(quick))
+    return rows
+
+
+_MJ_SNIPPET = """
+import sys, time
+from pliant.control.params import default_params
+from pliant.server.experiments.compensation import compensation_samples
+from pliant.server.experiments.common import plant_for
+P = default_params()
+dur, physics = float(sys.argv[1]), sys.argv[2]
+s = compensation_samples(P, 0, 1.0, dur, plant=plant_for(P, 0, False, None, physics))
+print(s["real_time_factor"])
+"""
+
+
+def mujoco_step_cost(dt_s: float, steps: int = 2000) -> tuple[float, float]:
+    """(median, p99) microseconds of one ``mujoco.mj_step`` of the robot's model in hover at ``dt_s``,
+    and of one MuJoCo plant step (the same plus the plant's per-step Python: rotor forces, creases),
+    medians over blocks of 100 steps."""
+    import mujoco
+
+    from pliant.hardware.sim.mujoco_plant import MujocoSimulator
+    from pliant.hardware.sim.world import SimConfig
+
+    sim = MujocoSimulator(SimConfig(dt_s=dt_s))
+    m, d = sim.model, sim.data
+    sim.run(0.2)
+    bare, full = [], []
+    for _ in range(steps // 100):
+        t0 = time.perf_counter()
+        mujoco.mj_step(m, d, 100)
+        bare.append((time.perf_counter() - t0) / 100 * 1e6)
+        t0 = time.perf_counter()
+        for _ in range(100):
+            sim.step()
+        full.append((time.perf_counter() - t0) / 100 * 1e6)
+    return statistics.median(bare), statistics.median(full)
+
+
+def bench_mujoco(quick: bool) -> list[tuple[str, str, str, str]]:
+    """Issue 28: MuJoCo's step on the robot's model at candidate timesteps, and the compensation
+    experiment's real-time factor on the MuJoCo plant side by side with the built-in plant (alternating
+    in one run, each in a fresh process)."""
+    from pliant.hardware.sim.mujoco_plant import MUJOCO_DT_S
+
+    rows = []
+    for dt in (0.002, 0.001, 0.0005):
+        bare, full = mujoco_step_cost(dt, 1000 if quick else 4000)
+        rows.append(
+            (
+                f"MuJoCo step of the robot's model at {dt * 1000:g} ms (`mj_step`; the plant's step with its Python)",
+                f"{bare:.1f} µs",
+                f"{full:.1f} µs",
+                f"{1e3 * dt / full:.0f}× real time for the plant alone"
+                + (" (converged step)" if dt == MUJOCO_DT_S else ""),
+            )
+        )
+    dur = 8.0 if quick else 20.0
+    reps = 2 if quick else 3
+    b, mj = [], []
+    for _ in range(reps):
+        for physics, out in (("builtin", b), ("mujoco", mj)):
+            r = subprocess.run(
+                [sys.executable, "-c", _MJ_SNIPPET, str(dur), physics],
+                check=True,
+                capture_output=True,
+                text=True,
+                cwd=tempfile.gettempdir(),
+            ).stdout
+            out.append(float(r.strip().splitlines()[-1]))
+    rows.append(
+        (
+            f"compensation experiment, one run, real-time factor: MuJoCo plant ({MUJOCO_DT_S * 1000:g} ms step, full controller, {dur:.0f} s phases)",
+            f"{statistics.median(mj):.1f}×",
+            f"{min(mj):.1f}× (worst of {reps})",
+            f"target ≥ 40×; the built-in plant in the same run {statistics.median(b):.1f}× (worst {min(b):.1f}×)",
+        )
+    )
     return rows
 
 

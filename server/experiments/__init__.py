@@ -380,7 +380,11 @@ def _run(name: str, params: Params, args: argparse.Namespace) -> tuple[dict[str,
     res, fig = e.run(params, args)
     text = e.summary({"experiment": name, "seed": args.seed, **res}) + f"\n{accel.describe()}"
     res.pop("samples", None)  # the raw samples serve --runs pooling; the JSON keeps the statistics
-    plant = "nominal (the controller's model)" if getattr(args, "nominal", False) else "drawn with the seed"
+    mujoco = getattr(args, "physics", "builtin") == "mujoco"
+    nominal = "nominal (robot.toml)" if mujoco else "nominal (the controller's model)"
+    plant = nominal if getattr(args, "nominal", False) else "drawn with the seed"
+    if mujoco:
+        plant += ", MuJoCo"
     return {"plant": plant, **res, "core": accel.status()["mode"]}, fig, text
 
 

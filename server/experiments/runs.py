@@ -116,9 +116,10 @@ def run_batch(name: str, params: Params, args: argparse.Namespace) -> tuple[dict
         "runs": n,
         "seeds": seeds,
         "jobs": jobs,
-        "plant": "nominal (the controller's model)"
+        "plant": ("nominal (robot.toml)" if physics == "mujoco" else "nominal (the controller's model)")
         if nominal
-        else f"drawn from {spec or 'default_plant.toml'}",
+        else f"drawn from {spec or ('robot.toml' if physics == 'mujoco' else 'default_plant.toml')}",
+        "physics": physics,
         "metrics": metrics,
     }
     if name == "compensation":
