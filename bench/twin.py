@@ -132,15 +132,17 @@ print(s["real_time_factor"])
 
 
 def mujoco_step_cost(dt_s: float, steps: int = 2000) -> tuple[float, float]:
-    """(median, p99) microseconds of one ``mujoco.mj_step`` of the robot's model in hover at ``dt_s``,
-    and of one MuJoCo plant step (the same plus the plant's per-step Python: rotor forces, creases),
-    medians over blocks of 100 steps."""
+    """Median microseconds of one ``mujoco.mj_step`` of the robot's model at ``dt_s`` and of one MuJoCo
+    plant step (the same plus the plant's Python: rotor forces, creases, the 250 Hz and 50 Hz
+    updates), over blocks of 100 steps."""
     import mujoco
 
     from pliant.hardware.sim.mujoco_plant import MujocoSimulator
     from pliant.hardware.sim.world import SimConfig
 
-    sim = MujocoSimulator(SimConfig(dt_s=dt_s))
+    # On the stand with the rotors at hover speed and the arm at home: the step's work without a
+    # controller (free, the uncontrolled airframe would drift off and crash).
+    sim = MujocoSimulator(SimConfig(dt_s=dt_s, hold_body=True))
     m, d = sim.model, sim.data
     sim.run(0.2)
     bare, full = [], []
@@ -169,7 +171,7 @@ def bench_mujoco(quick: bool) -> list[tuple[str, str, str, str]]:
                 f"MuJoCo step of the robot's model at {dt * 1000:g} ms (`mj_step`; the plant's step with its Python)",
                 f"{bare:.1f} µs",
                 f"{full:.1f} µs",
-                f"{1e3 * dt / full:.0f}× real time for the plant alone"
+                f"{1e6 * dt / full:.0f}× real time for the plant alone"
                 + (" (converged step)" if dt == MUJOCO_DT_S else ""),
             )
         )

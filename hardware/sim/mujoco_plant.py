@@ -166,6 +166,13 @@ class MujocoSimulator:
         self._k30 = self._k3.copy()
         self._yield0 = self._yield.copy()
         self._fold_residual = cr["fold_residual_stiffness"]
+        # (qpos address, cubic coefficient, yield angle) of each fold crease.
+        self._fold_terms0 = [
+            (arm0 + i, float(self._k3[i]), float(self._yield[i]))
+            for i in range(len(names))
+            if self._k3[i] > 0.0
+        ]
+        self._fold_terms = list(self._fold_terms0)
         self._spring0 = m.qpos_spring[self._arm_q].copy()
         self._mode_of = ["knee" if n.startswith("k") else "ankle" for n in names]
         # Rotor constants (the plant's own, drawn).
@@ -215,6 +222,7 @@ class MujocoSimulator:
         )  # 9-inch mains, 8-inch tail (paper)
         self._ge = np.ones(6)
         self._ge_on = True
+        self._set_rotor_terms()
         self._rot_sel = np.array([0, 1, 3, 4, 5])
         self._rb_idx = np.array(self._rotor_bodies)
         self._half_rho_cda = -0.5 * self._rho * self._cda
@@ -359,8 +367,7 @@ class MujocoSimulator:
         m, d = self.model, self.data
         m.qpos_spring[self._arm_q] = self._spring0
         m.jnt_stiffness[self._arm_jnt] = self._stiff0
-        self._k3[:] = self._k30
-        self._yield[:] = self._yield0
+        self._fold_terms = list(self._fold_terms0)
         d.qpos[self._arm_q] = m.qpos0[self._arm_q]
         d.qvel[self._arm_v] = 0.0
         self.folded = ""
@@ -395,15 +402,25 @@ class MujocoSimulator:
 
     # --- the step --------------------------------------------------------------------------------
 
+    def _set_rotor_terms(self) -> None:
+        """(dof, k_f, k_q, ground effect, thrust actuator offset) per rotor, for the per-step loop."""
+        self._rotor_terms = [
+            (dof, float(self._kf[j]), float(self._kq[j]), float(self._ge[j]), k)
+            for k, (dof, j) in enumerate(zip(self._rotor_dofs, (0, 1, 3, 4, 5), strict=True))
+        ]
+
     def _apply_rotor_forces(self) -> None:
+        """Each rotor's thrust k_f w|w| (times its slipstream and ground-effect factors) and its
+        aerodynamic torque -k_q w|w| on its spinning joint, from the joint's speed (plain floats: five
+        rotors cost less than the numpy calls would)."""
         d = self.data
-        w = d.qvel[self._rot_slice]
-        s = w * np.abs(w)
-        f = self._kf * s * self._ge
+        qv, ctrl, qf = d.qvel, d.ctrl, d.qfrc_applied
         a = self._thrust_act0
-        d.ctrl[a : a + 2] = f[0:2]
-        d.ctrl[a + 2 : a + 5] = f[3:6]
-        d.qfrc_applied[self._rot_slice] = -self._kq * s
+        for dof, kf, kq, ge, act in self._rotor_terms:
+            w = float(qv[dof])
+            s = w * abs(w)
+            ctrl[a + act] = kf * ge * s
+            qf[dof] = -kq * s
 
     def step(self) -> None:
         m, d = self.model, self.data
@@ -411,33 +428,34 @@ class MujocoSimulator:
         if self.k % self._slow_every == 0 and self.k > 0:
             self._slow_update()
         self._apply_rotor_forces()
-        q = d.qpos[self._arm_q]
-        sp = m.qpos_spring[self._arm_q]
-        e = q - sp
-        d.qfrc_applied[self._arm_v] = -self._k3 * e * e * e
+        qpos, spring, qf = d.qpos, m.qpos_spring, d.qfrc_applied
+        # The fold creases' hardening (the cubic part of their moment; MuJoCo has the linear one).
+        for qa, k3, _ in self._fold_terms:
+            e = float(qpos[qa]) - float(spring[qa])
+            qf[qa - 1] = -k3 * e * e * e
         self._mujoco.mj_step(m, d)
-        # Crease plasticity: a crease bent past its yield angle keeps the excess.
-        e = q - sp
-        over = np.abs(e) > self._yield
-        if over.any():
-            # A fold crease bent past its yield gives way: it keeps the whole bend and is left with a
-            # fraction of its stiffness (the creased laminate is broken), so the arm stays folded
-            # until it is unfolded by hand (reset_fold).
-            idx = np.nonzero(over)[0]
-            r = self._fold_residual
-            for i in idx:
-                sp[i] = q[i]
-                j = self._arm_jnt[i]
-                m.jnt_stiffness[j] = r * self._stiff0[i]
-                self._k3[i] = r * self._k30[i]
-                self._yield[i] = math.inf
-            if not self.folded:
-                worst = int(idx[np.argmax(np.abs(e[idx]) / self._yield0[idx])])
-                self.folded = self._mode_of[worst]
-                self.fold_time = self.t
+        # A fold crease bent past its yield gives way: it keeps the whole bend and is left with a
+        # fraction of its stiffness (the creased laminate is broken), so the arm stays folded until it
+        # is unfolded by hand (reset_fold).
+        for n, (qa, _, y) in enumerate(self._fold_terms):
+            e = float(qpos[qa]) - float(spring[qa])
+            if abs(e) > y:
+                self._give_way(n, e)
         self.t += c.dt_s
         self.k += 1
         self._record()
+
+    def _give_way(self, n: int, e: float) -> None:
+        m, d = self.model, self.data
+        qa, k3, y = self._fold_terms[n]
+        r = self._fold_residual
+        i = qa - self._arm_q.start
+        m.qpos_spring[qa] = d.qpos[qa]
+        m.jnt_stiffness[self._arm_jnt[i]] = r * self._stiff0[i]
+        self._fold_terms[n] = (qa, r * k3, math.inf)
+        if not self.folded:
+            self.folded = self._mode_of[i]
+            self.fold_time = self.t
 
     def _record(self) -> None:
         d = self.data
@@ -477,31 +495,10 @@ class MujocoSimulator:
                 m.actuator_gainprm[a, 0] = kp
                 m.actuator_biasprm[a, 1] = -kp
                 m.actuator_forcerange[a] = (-tau, tau)
-        # Gusts (OU per world axis) and drag: the airframe's bluff-body drag on the airspeed in body
-        # axes, each rotor's drag (c T v in its plane) at the rotor.
-        if c.gust_m_s > 0.0:
-            a_ = math.exp(-dts / c.gust_tau_s)
-            self.wind = a_ * self.wind + c.gust_m_s * math.sqrt(1.0 - a_ * a_) * self.rng.standard_normal(3)
-        R = d.xmat[self._airframe].reshape(3, 3)
-        v_air = d.qvel[0:3] - self.wind
-        vb = R.T @ v_air
-        d.xfrc_applied[self._airframe, :3] = R @ (self._half_rho_cda * np.abs(vb) * vb)
-        w = d.qvel[self._rot_slice]
-        T = np.abs(self._kf * w * w * self._ge)[self._rot_sel]
-        n = d.xmat[self._rb_idx][:, 2::3]  # each rotor's axis in W, (5, 3)
-        vi = v_air - (n @ v_air)[:, None] * n
-        d.xfrc_applied[self._rb_idx, :3] = (-self._rotor_drag * T)[:, None] * vi
-        # Ground effect (Cheeseman-Bennett) per rotor, from its height over the floor.
-        if self._ground_effect and d.qpos[2] > -1.0:
-            h = np.maximum(-d.xpos[self._rb_idx][:, 2], 0.5 * self._rotor_R)
-            x = self._rotor_R / (4.0 * h)
-            ge = np.where(h < 5.0 * self._rotor_R, 1.0 / (1.0 - x * x), 1.0)
-            self._ge[self._rot_sel] = ge
-        elif self._ge_on:
-            self._ge[:] = 1.0
-        self._ge_on = bool(d.qpos[2] > -1.0)
         self._slow_count += 1
         if self._slow_count % 5 == 0:
+            # Air, ground and battery change over tens of milliseconds: 50 Hz.
+            self._air(5 * dts)
             self._battery(5 * dts)
         # Contact: the wall's force sensor (MuJoCo's), filtered as the F/T is plotted (first order).
         if c.surface is not None:
@@ -519,6 +516,36 @@ class MujocoSimulator:
         # Landed: resting on the gear and slow.
         self.landed = bool(d.qpos[2] > -self._gear_z - 0.01 and abs(d.qvel[2]) + abs(d.qvel[0]) < 0.05)
 
+    def _air(self, dt_air: float) -> None:
+        """Gusts, drag and ground effect (every 20 ms)."""
+        d = self.data
+        c = self.config
+        # Gusts (OU per world axis) and drag: the airframe's bluff-body drag on the airspeed in body
+        # axes, each rotor's drag (c T v in its plane) at the rotor.
+        if c.gust_m_s > 0.0:
+            a_ = math.exp(-dt_air / c.gust_tau_s)
+            self.wind = a_ * self.wind + c.gust_m_s * math.sqrt(1.0 - a_ * a_) * self.rng.standard_normal(3)
+        R = d.xmat[self._airframe].reshape(3, 3)
+        v_air = d.qvel[0:3] - self.wind
+        vb = R.T @ v_air
+        d.xfrc_applied[self._airframe, :3] = R @ (self._half_rho_cda * np.abs(vb) * vb)
+        w = d.qvel[self._rot_slice]
+        T = np.abs(self._kf * w * w * self._ge)[self._rot_sel]
+        n = d.xmat[self._rb_idx][:, 2::3]  # each rotor's axis in W, (5, 3)
+        vi = v_air - (n @ v_air)[:, None] * n
+        d.xfrc_applied[self._rb_idx, :3] = (-self._rotor_drag * T)[:, None] * vi
+        # Ground effect (Cheeseman-Bennett) per rotor, from its height over the floor.
+        if self._ground_effect and d.qpos[2] > -1.0:
+            h = np.maximum(-d.xpos[self._rb_idx][:, 2], 0.5 * self._rotor_R)
+            x = self._rotor_R / (4.0 * h)
+            ge = np.where(h < 5.0 * self._rotor_R, 1.0 / (1.0 - x * x), 1.0)
+            self._ge[self._rot_sel] = ge
+            self._set_rotor_terms()
+        elif self._ge_on:
+            self._ge[:] = 1.0
+            self._set_rotor_terms()
+        self._ge_on = bool(d.qpos[2] > -1.0)
+
     def _battery(self, dts: float) -> None:
         """The motors' electrical power (V I, through the ESCs) and the avionics drain the pack; its
         voltage is the open-circuit voltage of its charge less the sag through its resistance."""
@@ -533,8 +560,9 @@ class MujocoSimulator:
         self._i_pack = P / max(self._voltage, 1.0)
         self._voltage = v_oc - self._r_int * self._i_pack
         # Fold ratio: the most bent fold crease against its yield.
-        e = np.abs(d.qpos[self._arm_q] - m.qpos_spring[self._arm_q]) / self._yield
-        self.fold_ratio = float(np.max(e))
+        self.fold_ratio = max(
+            abs(float(d.qpos[qa]) - float(m.qpos_spring[qa])) / y for qa, _, y in self._fold_terms
+        )
 
     # --- measurements ----------------------------------------------------------------------------
 
