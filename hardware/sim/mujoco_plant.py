@@ -284,7 +284,6 @@ class MujocoSimulator:
         d.mocap_pos[st] = p
         d.mocap_quat[st] = q
         d.eq_active[m.equality("stand").id] = 1 if c.hold_body else 0
-        self._v_cmd = np.zeros(5)
         if c.start_hovering:
             w = math.sqrt(self.plant.mass * 9.80665 / (2.0 * (1.0 + 0.8) * self._ap_kf))
             d.qvel[self._rotor_dofs[:4]] = w
@@ -325,14 +324,14 @@ class MujocoSimulator:
         w12 = math.sqrt(max(T12, 0.0) / (2.0 * kf))
         w34 = math.sqrt(max(T34, 0.0) / (2.0 * kf))
         w5 = math.copysign(math.sqrt(abs(T5) / kfr), T5)
-        kt, R = self._ap_kt, self._ap_R
-        v = []
-        for w, k in ((w12, kf), (w12, kf), (w34, kf), (w34, kf), (w5, kfr)):
-            v.append(kt * w + R * self._ap_kq * k * w * abs(w) / kt)
+        kt, R, kq = self._ap_kt, self._ap_R, self._ap_kq
         vmax = self._voltage
-        self._v_cmd = np.clip(np.array(v), -vmax, vmax)
+        ctrl = self.data.ctrl
+        a = self._motor_act0
+        for n, (w, k) in enumerate(((w12, kf), (w12, kf), (w34, kf), (w34, kf), (w5, kfr))):
+            v = kt * w + R * kq * k * w * abs(w) / kt
+            ctrl[a + n] = vmax if v > vmax else (-vmax if v < -vmax else v)
         d = self.data
-        d.ctrl[self._motor_act0 : self._motor_act0 + 5] = self._v_cmd
         tm = self._tilt_max
         # Group 12 (tilt0 joint) turns with alpha1, group 34 (tilt1) with alpha0.
         d.ctrl[self._tilt_act[0]] = min(max(alpha1, -tm), tm) + self._tilt_offset
