@@ -162,8 +162,8 @@
     <weld body1="flap2" body2="plate" solref="0.002 1"/>
   </equality>
   <actuator>
-    <position name="tilt0" joint="tilt0" kp="0.6" forcerange="-0.39 0.39"/>
-    <position name="tilt1" joint="tilt1" kp="0.6" forcerange="-0.39 0.39"/>
+    <position name="tilt0" joint="tilt0" kp="1.5" forcerange="-0.39 0.39"/>
+    <position name="tilt1" joint="tilt1" kp="1.5" forcerange="-0.39 0.39"/>
     <position name="hip0" joint="hip0" kp="0.6" forcerange="-0.52 0.52"/>
     <position name="hip1" joint="hip1" kp="0.6" forcerange="-0.52 0.52"/>
     <position name="hip2" joint="hip2" kp="0.6" forcerange="-0.52 0.52"/>
