@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from pliant.hardware.sim.mjcf import Description, _quat_of, build_model, leg_home, load_description
+from pliant.hardware.sim.mjcf import Description, ModelInfo, _quat_of, build_model, leg_home, load_description
 from pliant.hardware.sim.world import SimConfig, SimTruth, Surface
 
 V3 = tuple[float, float, float]
@@ -102,7 +102,8 @@ class MujocoSimulator:
         if self._built is None or self._built[0] != key:
             xml, info = build_model(self.description)
             self._built = (key, xml, info)
-        _, xml, self.info = self._built
+        _, xml, info = self._built
+        self.info: ModelInfo = info
         # A model of its own per reset: the plant edits it (payload mass, plastic creases, servo gains).
         self.model = m = mujoco.MjModel.from_xml_string(xml)
         self._base_mass = m.body_mass.copy()
@@ -637,7 +638,12 @@ class MujocoSimulator:
         q = self.data.qpos
         r = self._servo_res
         z = self._servo_zero
-        return tuple(round((float(q[a]) + z[i]) / r) * r for i, a in enumerate(self._hip_qadr))  # type: ignore[return-value]
+        a0, a1, a2 = self._hip_qadr
+        return (
+            round((float(q[a0]) + z[0]) / r) * r,
+            round((float(q[a1]) + z[1]) / r) * r,
+            round((float(q[a2]) + z[2]) / r) * r,
+        )
 
     @property
     def theta(self) -> list[float]:

@@ -22,6 +22,8 @@ from pliant.hardware.sim.plant import PlantSpec, load_plant_spec
 from pliant.server.controller import Controller, Targets, TickResult
 from pliant.server.jsonsafe import json_safe
 
+#: A plant an experiment flies: the built-in one, or the MuJoCo plant's description.
+PlantLike = Plant | Description
 PHYSICS_DT_S = 0.001
 CONTROL_EVERY = 4  # 250 Hz control on 1 kHz physics (the server's default rates)
 

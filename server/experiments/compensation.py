@@ -18,9 +18,9 @@ import numpy as np
 from pliant.control import _fast
 from pliant.control.coupling import end_effector_tuple
 from pliant.control.params import Params
-from pliant.hardware.sim import Plant, SimConfig
+from pliant.hardware.sim import SimConfig
 from pliant.server.controller import Targets
-from pliant.server.experiments.common import ee_reference_W, figure, make_rig, run
+from pliant.server.experiments.common import PlantLike, ee_reference_W, figure, make_rig, run
 
 DEFAULT_GUST_M_S = 1.0
 SAMPLE_EVERY_TICKS = 5  # 50 Hz samples of the error
@@ -37,7 +37,7 @@ def compensation_samples(
     gust: float = DEFAULT_GUST_M_S,
     duration: float = 60.0,
     settle_s: float = 5.0,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
 ) -> dict[str, Any]:
     """Run the flight; returns the error samples (truth and paper-way, fixed and compensated)."""
     targets = Targets(p_WB=(0.0, 0.0, -1.0), p_DE=(0.0, 0.0, 0.1375), compensate=False)
@@ -123,7 +123,7 @@ def compensation(
     gust: float = DEFAULT_GUST_M_S,
     duration: float = 60.0,
     settle_s: float = 5.0,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
     gust_levels: tuple[float, ...] = (),
     gust_level_duration: float = 20.0,
 ) -> tuple[dict[str, Any], Any]:

@@ -12,9 +12,9 @@ from pliant.control.errors import InvalidInputError
 from pliant.control.folding import level_rank
 from pliant.control.params import Params
 from pliant.control.stiffness import fit_stiffness
-from pliant.hardware.sim import Plant, SimConfig, Surface
+from pliant.hardware.sim import SimConfig, Surface
 from pliant.server.controller import Targets
-from pliant.server.experiments.common import figure, make_rig, rot_of, run
+from pliant.server.experiments.common import PlantLike, figure, make_rig, rot_of, run
 
 # ---------------------------------------------------------------------------------------------------
 # Virtual load cell
@@ -26,7 +26,7 @@ def stiffness(
     step_mm: float = 5.0,
     max_push_mm: int = 10,
     samples_per_push: int = 20,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """The paper's load-cell characterisation on the simulated arm: the body clamped on a stand, the
     centred end effector pushed along z_D in 1 mm increments at heights 80-195 mm, the F/T force
@@ -179,7 +179,7 @@ def _push(
     preload_mm: float,
     base_push_m_s: float,
     ramp_s: float,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     model = params.stiffness
     z0 = model.height_for(k_start)
@@ -317,7 +317,11 @@ def _push(
 
 
 def push_stiff(
-    params: Params, seed: int = 0, duration: float = 40.0, ramp_s: float = 24.0, plant: Plant | None = None
+    params: Params,
+    seed: int = 0,
+    duration: float = 40.0,
+    ramp_s: float = 24.0,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """In light contact, raise the stiffness to 290 N/m by extending the arm until it folds."""
     return _push(
@@ -335,7 +339,11 @@ def push_stiff(
 
 
 def push_soft(
-    params: Params, seed: int = 0, duration: float = 40.0, push_m_s: float = 0.01, plant: Plant | None = None
+    params: Params,
+    seed: int = 0,
+    duration: float = 40.0,
+    push_m_s: float = 0.01,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Keep the softest configuration and push further with the base until the arm folds."""
     k0 = params.stiffness.k_range[0]

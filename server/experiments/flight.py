@@ -10,15 +10,15 @@ import numpy as np
 from pliant.control.allocation import max_thrust_N
 from pliant.control.battery import flight_time_min
 from pliant.control.params import Params
-from pliant.hardware.sim import Plant, SimConfig
+from pliant.hardware.sim import SimConfig
 from pliant.server.controller import Targets
-from pliant.server.experiments.common import figure, make_rig, rot_of, run
+from pliant.server.experiments.common import PlantLike, figure, make_rig, rot_of, run
 
 PAPER_THRUST_KGF = 4.85
 PAPER_TW = 2.43
 
 
-def thrust(params: Params, seed: int = 0, plant: Plant | None = None) -> tuple[dict[str, Any], Any]:
+def thrust(params: Params, seed: int = 0, plant: PlantLike | None = None) -> tuple[dict[str, Any], Any]:
     """Virtual thrust stand: the vehicle on the ground, every rotor commanded to full speed; thrust
     read from the plant's rotors (their own k_f) once their speeds have settled, against the model's
     maximum."""
@@ -70,7 +70,7 @@ def hover_pitch(
     pitches_deg: tuple[float, ...] = (-20, -15, -10, -5, 0, 5, 10, 15, 20),
     settle_s: float = 4.0,
     measure_s: float = 6.0,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Hover at fixed pitch references in still air (the overactuated platform's point): the pitch is
     ramped over 2 s, held while settling, then position and pitch errors are measured."""
@@ -148,7 +148,7 @@ def hover_pitch(
 
 
 def flight_time(
-    params: Params, seed: int = 0, sim_check_s: float = 20.0, plant: Plant | None = None
+    params: Params, seed: int = 0, sim_check_s: float = 20.0, plant: PlantLike | None = None
 ) -> tuple[dict[str, Any], Any]:
     """Hover time against take-off mass from the battery model through the paper's two points, and a
     check at the configured mass: the simulator's drain over ``sim_check_s`` of hover, extrapolated."""
@@ -209,7 +209,7 @@ def hover_payload(
     payload_kg: float = 0.2,
     attach_s: float = 5.0,
     after_s: float = 15.0,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Hover holding the end effector still (compensation on); ``payload_kg`` is grasped at the end
     effector ``attach_s`` in. The controller is not told: the integrals have to find the extra
