@@ -3,16 +3,18 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from pliant.control.errors import InvalidInputError
 from pliant.control.folding import level_rank
 from pliant.control.params import Params
 from pliant.control.stiffness import fit_stiffness
-from pliant.hardware.sim import Plant, SimConfig, Surface
+from pliant.hardware.sim import SimConfig, Surface
 from pliant.server.controller import Targets
-from pliant.server.experiments.common import figure, make_rig, rot_of, run
+from pliant.server.experiments.common import PlantLike, figure, make_rig, rot_of, run
 
 # ---------------------------------------------------------------------------------------------------
 # Virtual load cell
@@ -24,7 +26,7 @@ def stiffness(
     step_mm: float = 5.0,
     max_push_mm: int = 10,
     samples_per_push: int = 20,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """The paper's load-cell characterisation on the simulated arm: the body clamped on a stand, the
     centred end effector pushed along z_D in 1 mm increments at heights 80-195 mm, the F/T force
@@ -59,14 +61,24 @@ def stiffness(
                 H.append(float(z))
                 Dd.append(d)
                 F.append(sim.ft_normal_N())
-    fit = fit_stiffness(H, Dd, F)
+    fit: Any
+    try:
+        fit = fit_stiffness(H, Dd, F)
+        monotonic = True
+    except InvalidInputError:
+        # The plant's stiffness is not monotonic in height (a plant with a model of its own may not
+        # be): the per-height spring fits stand, and a plain quadratic through them is reported.
+        fit = _plain_fit(np.asarray(H), np.asarray(Dd), np.asarray(F))
+        monotonic = False
     # The plant's arm is the truth the fit is compared with (the parameter file's model is the
     # controller's belief); the heights are the commanded (nominal-model) ones, as on the bench.
+    # The MuJoCo plant has no closed-form stiffness (it emerges from its creases): there the fit is the
+    # only truth and the plant's curve is not drawn.
     scale = sim.plant.stiffness_scale
-    k80 = model.stiffness(model.z_min) * scale
-    k195 = model.stiffness(model.z_max) * scale
     f80 = fit.model.stiffness_clamped(model.z_min)
     f195 = fit.model.stiffness_clamped(model.z_max)
+    k80 = model.stiffness(model.z_min) * scale if scale is not None else None
+    k195 = model.stiffness(model.z_max) * scale if scale is not None else None
     res = {
         "heights_m": fit.heights_m.tolist(),
         "stiffness_N_per_m": fit.stiffness_N_per_m.tolist(),
@@ -78,11 +90,12 @@ def stiffness(
         "stiffness_195mm_fit_N_per_m": f195,
         "stiffness_80mm_model_N_per_m": k80,
         "stiffness_195mm_model_N_per_m": k195,
-        "relative_error_80mm": abs(f80 - k80) / k80,
-        "relative_error_195mm": abs(f195 - k195) / k195,
+        "relative_error_80mm": abs(f80 - k80) / k80 if k80 is not None else None,
+        "relative_error_195mm": abs(f195 - k195) / k195 if k195 is not None else None,
         "model_relative_error_80mm": abs(f80 - model.stiffness(model.z_min)) / model.stiffness(model.z_min),
         "model_relative_error_195mm": abs(f195 - model.stiffness(model.z_max)) / model.stiffness(model.z_max),
         "samples": len(F),
+        "monotonic": monotonic,
     }
     fig, (a1, a2) = figure(1, 2, figsize=(11, 4.2))
     Ha, Da, Fa = np.array(H), np.array(Dd), np.array(F)
@@ -101,7 +114,8 @@ def stiffness(
     zz = np.linspace(model.z_min, model.z_max, 100)
     a2.plot(fit.heights_m * 1000, fit.stiffness_N_per_m, "o", label="spring fits")
     a2.plot(zz * 1000, [fit.model.stiffness_clamped(z) for z in zz], "-", label="quadratic fit")
-    a2.plot(zz * 1000, [model.stiffness(z) * scale for z in zz], "k--", lw=1, label="the plant's arm")
+    if scale is not None:
+        a2.plot(zz * 1000, [model.stiffness(z) * scale for z in zz], "k--", lw=1, label="the plant's arm")
     a2.plot(zz * 1000, [model.stiffness(z) for z in zz], ":", color="gray", lw=1, label="parameter file")
     a2.set_xlabel("end-effector height along z_D (mm)")
     a2.set_ylabel("stiffness k_s (N/m)")
@@ -109,6 +123,44 @@ def stiffness(
     a2.legend()
     a2.grid(alpha=0.3)
     return res, fig
+
+
+@dataclass(frozen=True)
+class _PlainModel:
+    c: tuple[float, float, float]
+    z_min: float
+    z_max: float
+
+    def stiffness_clamped(self, z: float) -> float:
+        z = min(max(z, self.z_min), self.z_max)
+        return self.c[0] + self.c[1] * z + self.c[2] * z * z
+
+
+@dataclass(frozen=True)
+class _PlainFit:
+    heights_m: np.ndarray
+    stiffness_N_per_m: np.ndarray
+    coefficients: tuple[float, float, float]
+    fit_rmse_N: float
+    spring_rmse_N: np.ndarray
+    model: _PlainModel
+
+
+def _plain_fit(H: np.ndarray, D: np.ndarray, F: np.ndarray) -> _PlainFit:
+    """The paper's two steps without the monotonic model: F = k delta at each height (least squares
+    through the origin), then a quadratic in height through the k's."""
+    hs = np.unique(H)
+    ks, rm = [], []
+    for h in hs:
+        m = H == h
+        k = float((F[m] * D[m]).sum() / (D[m] ** 2).sum())
+        ks.append(k)
+        rm.append(float(np.sqrt(np.mean((F[m] - k * D[m]) ** 2))))
+    c2, c1, c0 = np.polyfit(hs, ks, 2)
+    k_of = np.array([c0 + c1 * h + c2 * h * h for h in H])
+    rmse = float(np.sqrt(np.mean((F - k_of * D) ** 2)))
+    c = (float(c0), float(c1), float(c2))
+    return _PlainFit(hs, np.array(ks), c, rmse, np.array(rm), _PlainModel(c, float(hs[0]), float(hs[-1])))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -127,7 +179,7 @@ def _push(
     preload_mm: float,
     base_push_m_s: float,
     ramp_s: float,
-    plant: Plant | None = None,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     model = params.stiffness
     z0 = model.height_for(k_start)
@@ -265,7 +317,11 @@ def _push(
 
 
 def push_stiff(
-    params: Params, seed: int = 0, duration: float = 40.0, ramp_s: float = 24.0, plant: Plant | None = None
+    params: Params,
+    seed: int = 0,
+    duration: float = 40.0,
+    ramp_s: float = 24.0,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """In light contact, raise the stiffness to 290 N/m by extending the arm until it folds."""
     return _push(
@@ -283,7 +339,11 @@ def push_stiff(
 
 
 def push_soft(
-    params: Params, seed: int = 0, duration: float = 40.0, push_m_s: float = 0.01, plant: Plant | None = None
+    params: Params,
+    seed: int = 0,
+    duration: float = 40.0,
+    push_m_s: float = 0.01,
+    plant: PlantLike | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Keep the softest configuration and push further with the base until the arm folds."""
     k0 = params.stiffness.k_range[0]
