@@ -173,3 +173,25 @@ def focus(page):
 
 def teleop_text(page):
     return page.locator("#sb-teleop").inner_text()
+
+
+def press_through_holds(page, key, until, timeout=180.0, repress=lambda: True):
+    """Hold ``key`` until ``until()``. A starved page (software WebGL on a busy machine) can go
+    silent long enough for the core's deadman to hold the robot; after any hold the console asks for
+    the keys to be released and pressed again (the safety contract), so whenever the page says so
+    (and ``repress()``), the key is released and pressed again, as an operator would. The caller
+    releases the key."""
+    page.keyboard.down(key)
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if until():
+            return True
+        if repress() and "release the keys" in teleop_text(page):
+            page.keyboard.up(key)
+            page.wait_for_function(
+                "() => document.getElementById('sb-teleop').textContent.includes('press to resume')",
+                timeout=120000,
+            )
+            page.keyboard.down(key)
+        time.sleep(0.1)  # pacing: a poll of the page and the state
+    return False

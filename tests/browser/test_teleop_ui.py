@@ -28,8 +28,9 @@ from tests.browser.common import (
     focus,
     needs_chromium,
     open_console,
+    press_through_holds,
+    teleop_text,
 )
-from tests.polling import wait_for
 
 pytestmark = needs_chromium
 
@@ -57,16 +58,15 @@ def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
     ensure_flying(sim, page)
     focus(page)
     e0 = np.array(_state(sim)["ee_ref_W"])
-    page.keyboard.down("KeyW")  # forward, in the heading frame (yaw 0: +x)
     try:
-        page.wait_for_function(
-            "() => document.getElementById('sb-teleop').textContent.startsWith('LIVE')", timeout=120000
-        )
-        # moving forward with the deadman live (a starved page may have held briefly before: that hold
-        # ends with its next message, and the test waits for the state, not a moment)
-        s = _until(sim, lambda s: s["ee_ref_W"][0] > e0[0] + 0.03 and not s["teleop"]["deadman_tripped"],
-                   120, "the target moving forward, deadman live")  # fmt: skip
-        assert abs(s["ee_ref_W"][1] - e0[1]) < 0.01
+        # forward, in the heading frame (yaw 0: +x), with the deadman live (a starved page's hold
+        # ends with the keys pressed again, as the console asks)
+        moved = press_through_holds(
+            page, "KeyW",
+            lambda: (lambda s: s["ee_ref_W"][0] > e0[0] + 0.03 and not s["teleop"]["deadman_tripped"])(_state(sim)),
+        )  # fmt: skip
+        assert moved, "the target did not move forward"
+        assert abs(_state(sim)["ee_ref_W"][1] - e0[1]) < 0.01
     finally:
         page.keyboard.up("KeyW")
     s = _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
@@ -93,7 +93,17 @@ def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
         page.wait_for_function(
             "() => document.getElementById('sb-teleop').textContent.includes('gamepad')", timeout=120000
         )
-        _until(sim, lambda s: s["ee_ref_W"][1] > e0[1] + 0.03, 120, "the target moving right")
+        t_end = time.monotonic() + 180
+        while _state(sim)["ee_ref_W"][1] <= e0[1] + 0.03:  # (a starved page's hold: the stick let go
+            assert time.monotonic() < t_end, "the target did not move right"  # and pushed again)
+            if "release the keys" in teleop_text(page):
+                page.evaluate("() => { window.__pad.axes[0] = 0.0; }")
+                page.wait_for_function(
+                    "() => document.getElementById('sb-teleop').textContent.includes('press to resume')",
+                    timeout=120000,
+                )
+                page.evaluate("() => { window.__pad.axes[0] = 1.0; }")
+            time.sleep(0.1)  # pacing: a poll
     finally:
         page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # idle stick
     _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
@@ -111,11 +121,7 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     # not the authority, is the limit (tests/integration/test_authority.py)
     focus(page)
     seen, folded = set(), ""
-    page.keyboard.down("KeyW")
     try:
-        page.wait_for_function(
-            "() => document.getElementById('sb-teleop').textContent.startsWith('LIVE')", timeout=120000
-        )
 
         def retracted_and_waiting() -> bool:
             nonlocal folded
@@ -124,7 +130,10 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
             folded = folded or (s["sim"] or {}).get("folded", "")
             return "fold_retract" in seen and s["safety"]["state"] == "nominal"
 
-        assert wait_for(retracted_and_waiting, 180, 0.05), f"no fold retract; saw {seen}"
+        # W held into the wall (re-pressed only after a starved page's hold, before the retract)
+        assert press_through_holds(
+            page, "KeyW", retracted_and_waiting, repress=lambda: "fold_retract" not in seen
+        ), f"no fold retract; saw {seen}"
         # the retract is over and W is still held: the key does nothing (the stream waits)
         page.wait_for_function(
             "() => document.getElementById('sb-teleop').textContent.includes('release the keys')",
