@@ -145,7 +145,6 @@ def create_app(
         app.state.missions = MissionRunner(commands.with_origin("mission"), s.state_dir or None)
         beat = asyncio.get_running_loop().create_task(lk.beat_forever())
         app.state.arrival = ArrivalClock()
-        ticking = asyncio.get_running_loop().create_task(app.state.arrival.run())
         app.state.ui = None
         if s.ui:
             from pliant.web.ui import OperatorUI
@@ -159,6 +158,7 @@ def create_app(
                 port=s.viser_port,
                 panels=False,  # the console page draws the panels
             )
+        ticking = asyncio.get_running_loop().create_task(app.state.arrival.run())  # serving from here
         lk.ready()
         try:
             yield

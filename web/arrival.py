@@ -40,7 +40,9 @@ class ArrivalClock:
         self._last = now
 
     async def run(self) -> None:
-        """Tick forever (a task on the event loop whose frames it stamps)."""
+        """Tick forever (a task on the event loop whose frames it stamps). Start it when the loop is
+        serving: the time before (a start-up's slow set-up) is no stall of the frames' wait."""
+        self._last = time.monotonic()
         while True:
             self._tick(time.monotonic())
             await asyncio.sleep(self.period_s)

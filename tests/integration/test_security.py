@@ -505,6 +505,7 @@ def test_security_the_clients_kill_travels_on_the_connection_kept_since_sign_in(
     from pliant.web.client import Client
 
     with Client(srv.url, OP, keepalive_s=0.5) as c:
+        c.health()  # the sign-in: the client's first request opens the kept connection
         assert wait_for(lambda: c.safety_lane_open, 30, 0.05)
         time.sleep(6.0)  # longer than the server's idle close (5 s): the heartbeat kept it
         assert c._lane.where.url.endswith(f":{srv.teleop_port}")  # type: ignore[union-attr]  # the gateway's

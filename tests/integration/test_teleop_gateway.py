@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import threading
 import time
@@ -220,7 +221,11 @@ def test_gateway_frames_queued_while_it_was_stopped_are_never_applied(srv):
         t.send_text(json.dumps({"takeover": True, "resume": True, "p_DE_m": [0.0, 0.0, 0.13], "id": 1}))
         assert t.until(lambda m: m.get("id") == 1)["ok"]
         srv.wait_state(lambda s: abs(s["p_DE_ref"][2] - 0.13) < 1e-9, 30)
-        pid = srv.gateway_pid
+        pid = srv.gateway_pid  # the gateway now (an earlier test may have had it restarted)
+        for line in srv.lines:
+            back = re.search(r"teleop gateway back \(pid (\d+)\)", line)
+            if back:
+                pid = int(back.group(1))
         os.kill(pid, signal.SIGSTOP)
         try:
             for i in range(40):  # 2 s of the page's frames into the stopped gateway (a new height)
