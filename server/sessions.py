@@ -111,7 +111,6 @@ class Sessions:
         self._dm = DeadmanState.IDLE
         self._dm_last_rx = 0.0
         self._dm_reason = ""
-        self._dm_trip_t = 0.0
         #: the principal whose command the core applied last (who moved the robot last)
         self.last_by = 0
         self._last_by_label = ""
@@ -333,7 +332,6 @@ class Sessions:
 
     def _trip(self, now: float, reason: str) -> None:
         self._dm = DeadmanState.TRIPPED
-        self._dm_trip_t = now
         self._dm_reason = reason
 
     def poll(self, now: float) -> tuple[bool, str]:

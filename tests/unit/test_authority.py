@@ -445,3 +445,18 @@ def test_authority_a_heartbeat_when_nobody_holds_control_says_so():
         authority.check(m.TeleopBeat(id=1, deadline=1e12, session=script, stream=True), s, "")
     assert "nobody holds control: take control first" in str(e.value)
     assert e.value.refusal.by == 0 and e.value.refusal.by_label == ""
+
+
+def test_authority_resume_and_commands_need_an_open_operator_principal():
+    s = Sessions(DEADMAN_S)
+    viewer = s.open("viewer", "viewer")
+    for sid in (0, 999, viewer):
+        with pytest.raises(authority.Refused) as e:
+            authority.resume(s, sid, "")
+        assert e.value.refusal.kind == "principal"
+    with pytest.raises(authority.Refused) as e:
+        authority.check(SAMPLES["arm"](0), s, "")
+    assert "no principal" in str(e.value) and e.value.status == 422
+    with pytest.raises(authority.Refused) as e:
+        authority.check(SAMPLES["arm"](999), s, "")
+    assert "not open" in str(e.value) and e.value.status == 409

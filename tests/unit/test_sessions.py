@@ -1,5 +1,7 @@
 """Operator sessions, the lock and the holder's deadman (server/sessions.py)."""
 
+import re
+
 import pytest
 
 from pliant.server.sessions import Sessions
@@ -103,7 +105,7 @@ def test_sessions_keys_join_a_session_and_end_with_it():
     a = s.open("console", peer=2)
     b = s.open("console", peer=2)
     ka, kb = s.issue_key(a), s.issue_key(b)
-    assert len(ka) >= 40 and ka != kb
+    assert len(ka) == 43 and ka != kb  # 256 random bits, URL-safe base64
     assert (s.resolve(ka), s.resolve(kb)) == (a, b)
     assert s.resolve("") == 0 and s.resolve(ka[:-1]) == 0 and s.resolve(ka + "x") == 0
     s.close(a)
@@ -213,3 +215,18 @@ def test_sessions_a_clean_close_releases_and_ends_the_hold_a_lost_one_holds():
     s.feed(h2, 3.0)
     s.close(h2)  # lost while teleoperating: a hold nobody holds control over
     assert s.poll(3.1)[0] and s.holder == 0
+
+
+def test_sessions_ids_start_at_one_a_holders_take_ends_its_hold_and_the_view_says_it():
+    s = Sessions(deadman_s=0.5)
+    h = s.open("teleop", "teleop")
+    assert h == 1  # 0 means "no principal": no session is ever 0
+    assert re.fullmatch(r"control is held by teleop #1 since \d\d:\d\d:\d\d", s.describe())
+    s.feed(h, 1.0)
+    v = s.teleop_view(1.1)
+    assert v.active and not v.deadman_tripped
+    s.take(h)  # holding already: a live stream goes on
+    assert s.teleop_view(1.2).active and not s.poll(1.2)[0]
+    assert s.poll(2.0)[0] and s.teleop_view(2.0).deadman_tripped
+    s.take(h)  # the holder taking control again ends its own hold
+    assert not s.poll(2.1)[0] and not s.teleop_view(2.1).deadman_tripped
