@@ -159,7 +159,8 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
         "() => !Array.from(document.querySelectorAll('#critical .crit')).some((e) => e.textContent.includes('folding'))",
         timeout=120000,
     )
-    page.screenshot(path=os.environ.get("PLIANT_SHOT_WALL", "/dev/null"), full_page=False)
+    if os.environ.get("PLIANT_SHOT_WALL"):  # for a person to look at: the console after the push
+        page.screenshot(path=os.environ["PLIANT_SHOT_WALL"])
 
 
 def test_browser_status_bar_and_kill_stay_on_screen_at_the_plots(sim, browser):

@@ -245,9 +245,13 @@ def test_gateway_frames_queued_while_it_was_stopped_are_never_applied(srv):
         assert "stale" in kinds and kinds <= {"stale", "protection", "resume"}, kinds
         s = srv.wait_state(lambda s: s["safety"]["state"] == "teleop_hold", 30)  # the silence's hold
         assert s["p_DE_ref"][2] == pytest.approx(0.13) and s["teleop"]["deadman_tripped"]
-        # a fresh action (resume) from the operator ends it, and only then do targets act again
+        # a fresh action (resume) from the operator ends it, and only then do targets act again. (Sent
+        # after the gateway's drain window: for 0.25 s after a stall every frame read is stamped at the
+        # stall's start, a fresh one too; web/arrival.py.)
+        time.sleep(0.5)  # pacing: past the drain window, as an operator's next action is
         t.send_text(json.dumps({"resume": True, "p_DE_m": [0.0, 0.0, 0.15], "id": 2}))
-        assert t.until(lambda m: m.get("id") == 2)["ok"]
+        r = t.until(lambda m: m.get("id") == 2)
+        assert r["ok"], (r.get("error"), r.get("refusal"))
         srv.wait_state(lambda s: abs(s["p_DE_ref"][2] - 0.15) < 1e-9, 30)
     finally:
         t.ws.close()
