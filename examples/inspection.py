@@ -4,8 +4,8 @@ push to 1.5 N and hold 3 s while logging force and end-effector error at 20 Hz, 
 
 Two forms, the same task:
 
-* ``--form mission``: one mission document (``PRESETS["inspection: push 1.5 N for 3 s"]``), run by
-  the server; its 20 Hz log comes back from ``GET /api/missions/{id}/log``;
+* ``--form mission``: one mission document (:data:`INSPECTION` below), run by the server; its
+  20 Hz log comes back from ``GET /api/missions/{id}/log``;
 * ``--form client``: client calls for the flight (``with c.flight(1.2):``, attitude, end-effector
   offset, stiffness), the contact steps as a two-step mission (approach, push: the server regulates
   the force at 50 Hz), and the log taken by the script itself from ``stream_state(20)``.
@@ -28,46 +28,62 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pliant import Client
-from pliant.web.missions import PRESETS
+from pliant import Client, MissionStatus, Snapshot
+
+#: the whole inspection as one mission document (the schema ``MissionSpec``; the docs' "Missions")
+INSPECTION: dict[str, Any] = {
+    "name": "inspection",
+    "log_rate_hz": 20,
+    "steps": [
+        {"type": "takeoff", "altitude_m": 1.2},
+        {"type": "set_pitch", "pitch_deg": 10, "settle_s": 3},
+        {"type": "ee_move", "p_m": [0.0, 0.05, 0.0], "frame": "world_offset", "mode": "arm", "tolerance_m": 0.005},
+        {"type": "set_arm", "k_N_per_m": 200, "settle_s": 1},
+        {"type": "approach", "speed_m_s": 0.05, "contact_N": 0.3, "margin_N": 0.15, "max_distance_m": 1.5,
+         "timeout_s": 60},
+        {"type": "push", "force_N": 1.5, "hold_s": 3, "tolerance_N": 0.2, "timeout_s": 60},
+        {"type": "retract"},
+        {"type": "land"},
+    ],
+}  # fmt: skip
 
 COLUMNS = ["t_s", "phase", "contact_estimate_N", "contact_true_N", "ee_error_mm", "stiffness_N_per_m",
            "stiffness_target_N_per_m", "folding_level"]  # fmt: skip
 
 
-def row_of_state(t0: float, s: dict[str, Any]) -> dict[str, Any]:
+def row_of_state(t0: float, s: Snapshot) -> dict[str, Any]:
     return {
         "t_s": round(time.monotonic() - t0, 3),
-        "phase": s["mission"]["step_type"] if s["mission"] else s["phase"],
-        "contact_estimate_N": s["contact"]["estimate_N"],
-        "contact_true_N": s["sim"]["contact_true_N"] if s["sim"] else None,
-        "ee_error_mm": s["ee_error_m"] * 1e3 if s["ee_error_m"] is not None else None,
-        "stiffness_N_per_m": s["stiffness_N_per_m"],
-        "stiffness_target_N_per_m": s["stiffness_target_N_per_m"],
-        "folding_level": (s["folding"] or {}).get("level"),
+        "phase": s.mission.step_type if s.mission else s.phase,
+        "contact_estimate_N": s.contact.estimate_N,
+        "contact_true_N": s.sim.contact_true_N if s.sim else None,
+        "ee_error_mm": s.ee_error_m * 1e3 if s.ee_error_m is not None else None,
+        "stiffness_N_per_m": s.stiffness_N_per_m,
+        "stiffness_target_N_per_m": s.stiffness_target_N_per_m,
+        "folding_level": s.folding.level if s.folding else None,
     }
 
 
-def row_of_sample(r: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "t_s": r["t_s"],
-        "phase": r["step_type"],
-        "contact_estimate_N": r["contact_estimate_N"],
-        "contact_true_N": r["contact_true_N"],
-        "ee_error_mm": r["ee_error_m"] * 1e3 if r["ee_error_m"] is not None else None,
-        "stiffness_N_per_m": r["stiffness_N_per_m"],
-        "stiffness_target_N_per_m": r["stiffness_target_N_per_m"],
-        "folding_level": r["folding_level"],
-    }
+def by_mission(c: Client) -> tuple[list[dict[str, Any]], MissionStatus]:
+    m = c.start_mission(INSPECTION)
+    done = c.wait_mission(m.id, timeout_s=300)
+    rows = [
+        {
+            "t_s": r.t_s,
+            "phase": r.step_type,
+            "contact_estimate_N": r.contact_estimate_N,
+            "contact_true_N": r.contact_true_N,
+            "ee_error_mm": r.ee_error_m * 1e3 if r.ee_error_m is not None else None,
+            "stiffness_N_per_m": r.stiffness_N_per_m,
+            "stiffness_target_N_per_m": r.stiffness_target_N_per_m,
+            "folding_level": r.folding_level,
+        }
+        for r in c.mission_log(m.id)
+    ]
+    return rows, done
 
 
-def by_mission(c: Client) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    m = c.start_mission(PRESETS["inspection: push 1.5 N for 3 s"])
-    done = c.wait_mission(m["id"], timeout_s=300)
-    return [row_of_sample(r) for r in c.mission_log(m["id"])], done
-
-
-def by_client(c: Client) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+def by_client(c: Client) -> tuple[list[dict[str, Any]], MissionStatus]:
     rows: list[dict[str, Any]] = []
     stop = threading.Event()
     t0 = time.monotonic()
@@ -84,8 +100,8 @@ def by_client(c: Client) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     try:
         with c.flight(altitude_m=1.2):
             c.set_attitude(pitch_deg=10)
-            c.wait_for(lambda s: abs(s["euler_deg"][1] - 10) < 0.5, timeout_s=10)
-            ref = c.state()["ee_ref_W"]
+            c.wait_for(lambda s: abs(s.euler_deg[1] - 10) < 0.5, timeout_s=10)
+            ref = c.state().ee_ref_W
             c.set_ee_target([ref[0], ref[1] + 0.05, ref[2]], mode="arm", allow_clamp=False, wait=True)
             c.set_stiffness(200)
             contact = {"name": "approach and push", "steps": [
@@ -95,7 +111,7 @@ def by_client(c: Client) -> tuple[list[dict[str, Any]], dict[str, Any]]:
                 {"type": "retract"},
             ]}  # fmt: skip
             m = c.start_mission(contact)
-            done = c.wait_mission(m["id"], timeout_s=180)
+            done = c.wait_mission(m.id, timeout_s=180)
     finally:
         stop.set()
         logger.join(5)
@@ -150,12 +166,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with Client(a.url, a.token) as c:
         rows, done = (by_mission if a.form == "mission" else by_client)(c)
-    push = next((s for s in done["steps"] if s["type"] == "push"), None)
-    result = push["result"] if push else done["message"]
+    push = next((s for s in done.steps if s.type == "push"), None)
+    result = push.result if push else done.message
     csv_p, png_p = write(rows, Path(a.out), a.form, result)
-    print(f"{a.form}: mission {done['state']}; push: {result}")
+    print(f"{a.form}: mission {done.state}; push: {result}")
     print(f"wrote {csv_p} ({len(rows)} rows) and {png_p}")
-    return 0 if done["state"] == "done" else 1
+    return 0 if done.state == "done" else 1
 
 
 if __name__ == "__main__":

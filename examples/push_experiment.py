@@ -21,9 +21,9 @@ import copy
 import os
 import sys
 import threading
+from typing import Any
 
-from pliant import Client, PliantAPIError
-from pliant.web.missions import PRESETS
+from pliant import MISSION_PRESETS, Client, PliantAPIError
 
 EXPERIMENTS = {
     "stiffness": "push with rising stiffness (paper)",
@@ -32,7 +32,7 @@ EXPERIMENTS = {
 
 
 def mission(stop_at: str, ramp_s: float, experiment: str = "stiffness") -> dict:
-    doc = copy.deepcopy(PRESETS[EXPERIMENTS[experiment]])
+    doc = copy.deepcopy(MISSION_PRESETS[EXPERIMENTS[experiment]])
     for step in doc["steps"]:
         if step["type"] == "push":
             step["stop_at"] = stop_at
@@ -59,11 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     if not a.token:
         print("error: give --token or set PLIANT_TOKEN (printed by `pliant serve`)", file=sys.stderr)
         return 2
-    peak = {"ft_N": 0.0, "level": "ok", "folded": ""}
+    peak: dict[str, Any] = {"ft_N": 0.0, "level": "ok", "folded": ""}
     stop = threading.Event()
     with Client(a.url, a.token) as c:
         s = c.state()
-        if s["sim"] is None or s["sim"]["surface"] is None:
+        if s.sim is None or s.sim.surface is None:
             print("error: this example needs the simulator with a wall ahead (pliant serve --sim-surface-x 1.2)",
                   file=sys.stderr)  # fmt: skip
             return 2
@@ -73,11 +73,13 @@ def main(argv: list[str] | None = None) -> int:
                 for st in w.stream_state(rate_hz=20):
                     if stop.is_set():
                         return
-                    peak["ft_N"] = max(peak["ft_N"], st["sim"]["ft_sensor_N"])
-                    lvl = (st["folding"] or {}).get("level", "ok")
+                    if st.sim is None:
+                        continue
+                    peak["ft_N"] = max(float(peak["ft_N"]), st.sim.ft_sensor_N)
+                    lvl = st.folding.level if st.folding else "ok"
                     if lvl == "critical" or (lvl == "caution" and peak["level"] == "ok"):
                         peak["level"] = lvl
-                    peak["folded"] = peak["folded"] or st["sim"]["folded"]
+                    peak["folded"] = peak["folded"] or st.sim.folded
 
         t = threading.Thread(target=watch, daemon=True)
         t.start()
@@ -86,18 +88,17 @@ def main(argv: list[str] | None = None) -> int:
         except PliantAPIError as exc:
             print(f"mission refused: {exc}", file=sys.stderr)
             return 1
-        print(f"mission {m['id']} started")
-        done = c.wait_mission(m["id"], timeout_s=300)
+        print(f"mission {m.id} started")
+        done = c.wait_mission(m.id, timeout_s=300)
         stop.set()
-    print(f"mission {done['state']}: {done['result'] or done['message']}")
-    for step in done["steps"]:
+    print(f"mission {done.state}: {done.result or done.message}")
+    for step in done.steps:
         print(
-            f"  {step['index'] + 1}. {step['type']}: {step['outcome']}"
-            + (f" — {step['result']}" if step["result"] else "")
+            f"  {step.index + 1}. {step.type}: {step.outcome}" + (f" — {step.result}" if step.result else "")
         )
     print(f"peak wall F/T force {peak['ft_N']:.2f} N; highest folding level {peak['level']}; "
           f"arm {'folded (' + peak['folded'] + ')' if peak['folded'] else 'not folded'}")  # fmt: skip
-    return 0 if done["state"] == "done" else 1
+    return 0 if done.state == "done" else 1
 
 
 if __name__ == "__main__":

@@ -42,6 +42,18 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "RateLimited": ("pliant.web.client", "RateLimited"),
     "Unavailable": ("pliant.web.client", "Unavailable"),
     "ConnectionLost": ("pliant.web.client", "ConnectionLost"),
+    "Restarted": ("pliant.web.client", "Restarted"),
+    "Teleop": ("pliant.web.client", "Teleop"),
+    "AsyncTeleop": ("pliant.web.client", "AsyncTeleop"),
+    # the typed state and answers (every field's unit, frame and meaning in its description)
+    "Snapshot": ("pliant.server.messages", "Snapshot"),
+    "Refusal": ("pliant.server.messages", "Refusal"),
+    "CommandOutcome": ("pliant.web.models", "CommandOutcome"),
+    "Health": ("pliant.web.models", "Health"),
+    "MissionStatus": ("pliant.web.models", "MissionStatus"),
+    "MissionLogRow": ("pliant.web.models", "MissionLogRow"),
+    # the mission documents the console offers (a copy to start from: name -> document)
+    "MISSION_PRESETS": ("pliant.web.missions", "PRESETS"),
     # parameters
     "Params": ("pliant.control.params", "Params"),
     "load_params": ("pliant.control.params", "load_params"),
@@ -73,6 +85,16 @@ __all__ = [
     "RateLimited",
     "Unavailable",
     "ConnectionLost",
+    "Restarted",
+    "Teleop",
+    "AsyncTeleop",
+    "Snapshot",
+    "Refusal",
+    "CommandOutcome",
+    "Health",
+    "MissionStatus",
+    "MissionLogRow",
+    "MISSION_PRESETS",
     "Params",
     "load_params",
     "default_params",
@@ -103,8 +125,10 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from pliant.control.params import Params, default_params, load_params
     from pliant.server.experiments import EXPERIMENTS, experiment_options
     from pliant.server.experiments import run as run_experiment
+    from pliant.server.messages import Refusal, Snapshot
     from pliant.web.client import (
         AsyncClient,
+        AsyncTeleop,
         Client,
         Conflict,
         ConnectionLost,
@@ -112,9 +136,13 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
         NotFound,
         PliantAPIError,
         RateLimited,
+        Restarted,
+        Teleop,
         Unauthorized,
         Unavailable,
     )
+    from pliant.web.missions import PRESETS as MISSION_PRESETS
+    from pliant.web.models import CommandOutcome, Health, MissionLogRow, MissionStatus
 
 
 def __getattr__(name: str) -> Any:

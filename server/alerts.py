@@ -41,10 +41,10 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 from pliant.control.folding import level_rank
-from pliant.server.messages import AlertsView, AlertView, FoldingDisplayView, Snapshot
+from pliant.server.messages import AlertsView, AlertView, BatteryLevel, FoldingDisplayView, Snapshot
 
 SEVERITIES = ("info", "warning", "critical")
 Severity = Literal["info", "warning", "critical"]
@@ -174,7 +174,10 @@ class AlertLog:
     def _refresh_view(self) -> None:
         latched = sum(1 for a in self._alerts if a.latched)
         self._view = AlertsView(
-            seq=self._seq, latched=latched, folding=self.folding, battery=self.battery_level
+            seq=self._seq,
+            latched=latched,
+            folding=self.folding,
+            battery=cast(BatteryLevel, self.battery_level),
         )
 
     def raise_(self, severity: str, source: str, text: str, t_wall: float | None = None) -> AlertView:

@@ -104,12 +104,17 @@ def resume(sessions: Sessions, sid: int, protection_name: str) -> None:
 
 
 def check(
-    cmd: m.Command, sessions: Sessions, protection_name: str, reason: str = "", gate: bool = True
+    cmd: m.Command,
+    sessions: Sessions,
+    protection_name: str,
+    reason: str = "",
+    gate: bool = True,
+    by: str = "",
 ) -> None:
     """Raise :class:`Refused` unless ``cmd`` may be applied now (see the module's docstring);
     ``reason``: why the protection in force was entered (for the refusal's message). ``gate``
     False: not the resume gate (the channel reader's check before a latest-wins slot; the loop
-    checks the gate when it applies)."""
+    checks the gate when it applies). ``by``: who caused the protection in force (``label #id``)."""
     sid = cmd.session
     if isinstance(cmd, m.Kill):
         return
@@ -136,7 +141,7 @@ def check(
         raise Refused(
             f"{protection_name} is in force{why}: {cat} inputs are refused until it ends "
             "(see the safety contract, docs/safety.md)",
-            m.Refusal(kind="protection", name=protection_name),
+            m.Refusal(kind="protection", name=protection_name, by_label=by),
         )
     if lock is not None:
         raise Refused(

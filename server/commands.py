@@ -108,6 +108,7 @@ class CommandProcessor:
         protection: Callable[[], str] = lambda: "",
         acknowledge: Callable[[int, int], int] = lambda seq, by: 0,
         protection_reason: Callable[[], str] = lambda: "",
+        protection_by: Callable[[], str] = lambda: "",
     ) -> None:
         self.c = controller
         self.params = params
@@ -116,6 +117,7 @@ class CommandProcessor:
         #: the protection in force now ("" when none): the supervisor's, with the kill latch
         self.protection = protection
         self.protection_reason = protection_reason
+        self.protection_by = protection_by
         self._acknowledge = acknowledge
         self.home: V3 = tuple(home_position(params.delta).tolist())
         self.arming = False
@@ -135,7 +137,9 @@ class CommandProcessor:
             raise CommandError(f"unknown command {type(cmd).__name__}") from None
         try:
             prot = self.protection_now()
-            authority.check(cmd, self.sessions, prot, self.protection_reason() if prot else "")
+            authority.check(
+                cmd, self.sessions, prot, self.protection_reason() if prot else "", by=self.protection_by()
+            )
         except authority.Refused as exc:
             raise CommandError(str(exc), exc.status, exc.refusal) from None
         try:

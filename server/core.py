@@ -117,6 +117,7 @@ class FlightCore:
             self.sessions,
             protection=lambda: self.supervisor.protection(),
             protection_reason=lambda: self.supervisor.protection_reason(),
+            protection_by=lambda: self.supervisor.protection_by(),
             acknowledge=lambda seq, by: self.alerts.acknowledge(seq, self.sessions.who(by)),
         )
         from pliant.server.supervisor import Supervisor
@@ -162,6 +163,7 @@ class FlightCore:
         for lk in self._links.values():
             lk.protection = self.supervisor.protection
             lk.protection_reason = self.supervisor.protection_reason
+            lk.protection_by = self.supervisor.protection_by
         self.started_wall = time.time()
         self.priority = "normal priority"
 

@@ -114,6 +114,7 @@ class FrontLink:
         #: the alerts a web process that says hello gets first (the core wires its alert list in)
         self.alert_history: Callable[[], list[m.AlertView]] = list
         self.protection_reason: Callable[[], str] = lambda: ""
+        self.protection_by: Callable[[], str] = lambda: ""  # who caused it (refusals name it)
         self._sender = threading.Thread(target=self._send_loop, name="pliant-core-sender", daemon=True)
         self._sender.start()
 
@@ -322,7 +323,12 @@ class FrontLink:
             try:
                 prot = self.protection_now()
                 authority.check(
-                    msg, self.sessions, prot, self.protection_reason() if prot else "", gate=False
+                    msg,
+                    self.sessions,
+                    prot,
+                    self.protection_reason() if prot else "",
+                    gate=False,
+                    by=self.protection_by(),
                 )
             except authority.Refused as exc:
                 self.answer(
@@ -404,7 +410,7 @@ class FrontLink:
         if prot:
             return (
                 f"{prot} is in force: a mission never starts into it ({self.protection_reason()})",
-                m.Refusal(kind="protection", name=prot),
+                m.Refusal(kind="protection", name=prot, by_label=self.protection_by()),
             )
         why = self.sessions.may_command(starter)
         if why is not None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -106,6 +107,8 @@ class ControlLoop:
         self._snapshot: m.Snapshot | None = None
         self._cond = threading.Condition()
         self._seq = 0
+        # this start of the flight core, in every snapshot: a client tells a restart by it
+        self.boot_id = uuid.uuid4().hex
         self._last: TickResult | None = None
         self._dev_cache: tuple[float, m.DevicesView | None] = (-1.0, None)
         self._next_record = 0.0
@@ -306,6 +309,7 @@ class ControlLoop:
         ks = self.controller.kill_switch
         parts = Parts(
             seq=self._seq,
+            boot_id=self.boot_id,
             mono_time=now,
             wall_time=time.time(),
             loop=self.ticker.cached_stats(),

@@ -24,7 +24,7 @@ one clock for every process on the machine.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
@@ -342,44 +342,56 @@ class Welcome(Message, frozen=True, kw_only=True):
 
 
 class Refusal(msgspec.Struct, frozen=True, kw_only=True):
-    """Why a command was refused, as data: ``kind`` principal (no such session, or a viewer),
-    control (another principal holds control: ``by``, ``by_label``), protection (``name``: the
-    safety state, ``landing`` or ``killed`` in force), resume (the stream must resume after
-    protection ``name``), stale (a stream frame older than the deadman time), state (the phase or
-    the vehicle does not allow it), invalid (the values)."""
+    """Why a command was refused, as data (the contract: docs/safety.md)."""
 
-    kind: Literal["principal", "control", "protection", "resume", "stale", "state", "invalid"]
-    name: str = ""
-    by: int = 0
-    by_label: str = ""
+    kind: Annotated[
+        Literal["principal", "control", "protection", "resume", "stale", "state", "invalid"],
+        msgspec.Meta(
+            description="principal: no such session, or a viewer; control: another principal holds control"
+            " (by, by_label); protection: a safety state, a landing or the kill is in force (name); resume:"
+            " the stream must resume after protection name; stale: a stream frame older than the deadman"
+            " time; state: the phase or the vehicle does not allow it; invalid: the values (name: the field)"
+        ),
+    ]
+    name: Annotated[
+        str,
+        msgspec.Meta(description="the protection in force (a safety state, landing, killed), or the field"),
+    ] = ""
+    by: Annotated[
+        int,
+        msgspec.Meta(
+            description="session id of the principal that caused it (holds control, landed, killed)"
+        ),
+    ] = 0
+    by_label: Annotated[str, msgspec.Meta(description="that principal's label: who")] = ""
+
+
+def _a(text: str) -> msgspec.Meta:
+    return msgspec.Meta(description=text)
 
 
 class Applied(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, forbid_unknown_fields=True):
     """What a command changed, as the core applied it (every field optional: a command sets those
-    it changed). Arm: ``p_DE`` (D, m) with ``clamped`` and ``clamped_by_mm`` when the target was
-    clamped into the workspace, ``stiffness_N_per_m``, ``height_mm``, ``k_N_per_m``; ``moved`` what an
-    end-effector target moved (arm or body); body: ``p_WB`` (W, NED, m), ``pitch_deg``, ``yaw_deg``;
-    ``torque``, ``compensate``; take-off ``altitude_m``; a landing's ``by`` (who); principals:
-    ``session``, ``holder``, ``key`` (a new session's key); ``acknowledged`` (alerts)."""
+    it changed)."""
 
-    p_DE: tuple[float, float, float] | None = None
-    clamped: bool | None = None
-    clamped_by_mm: float | None = None
-    stiffness_N_per_m: float | None = None
-    height_mm: float | None = None
-    k_N_per_m: float | None = None
-    moved: Literal["arm", "body"] | None = None
-    p_WB: tuple[float, float, float] | None = None
-    pitch_deg: float | None = None
-    yaw_deg: float | None = None
-    torque: bool | None = None
-    compensate: bool | None = None
-    altitude_m: float | None = None
-    by: str | None = None
-    session: int | None = None
-    holder: int | None = None
-    key: str | None = None
-    acknowledged: int | None = None
+    p_DE: Annotated[tuple[float, float, float] | None, _a("the arm target applied, D, m")] = None
+    clamped: Annotated[bool | None, _a("the target was clamped into the workspace")] = None
+    clamped_by_mm: Annotated[float | None, _a("by how much it was clamped, mm")] = None
+    stiffness_N_per_m: Annotated[float | None, _a("the stiffness of the applied arm height, N/m")] = None
+    height_mm: Annotated[float | None, _a("the applied arm height along z_D, mm")] = None
+    k_N_per_m: Annotated[float | None, _a("the applied stiffness, N/m")] = None
+    moved: Annotated[Literal["arm", "body"] | None, _a("what an end-effector target moved")] = None
+    p_WB: Annotated[tuple[float, float, float] | None, _a("the body target applied, W (NED), m")] = None
+    pitch_deg: Annotated[float | None, _a("the pitch reference applied, deg")] = None
+    yaw_deg: Annotated[float | None, _a("the yaw reference applied, deg")] = None
+    torque: Annotated[bool | None, _a("the arm servo torque set")] = None
+    compensate: Annotated[bool | None, _a("the body-motion compensation set")] = None
+    altitude_m: Annotated[float | None, _a("the take-off altitude, m")] = None
+    by: Annotated[str | None, _a("a landing's or a kill's principal: who")] = None
+    session: Annotated[int | None, _a("a session id (a new session's, or the one a key resolves to)")] = None
+    holder: Annotated[int | None, _a("the control holder's session id after the command")] = None
+    key: Annotated[str | None, _a("a new session's key")] = None
+    acknowledged: Annotated[int | None, _a("how many alerts were acknowledged")] = None
 
     def as_dict(self) -> dict[str, Any]:
         """The fields it has (what the HTTP answer's ``applied`` shows)."""
@@ -404,6 +416,41 @@ class Outcome(Message, frozen=True, kw_only=True):
 
 
 # --- the snapshot -----------------------------------------------------------------------------
+#
+# Every field says its unit, frame and meaning (``Annotated[..., Meta(description=...)]``): the one
+# definition, read by the Python client's type checker and published in the OpenAPI schema
+# (tests/unit/test_schema_docs.py fails on a field without one).
+
+#: the vehicle's phase (pliant.server.controller.Phase)
+PhaseName = Literal["idle", "takeoff", "flying", "landing", "killed"]
+#: the safety state (pliant.server.safety.SafetyState; the contract table: docs/safety.md)
+SafetyStateName = Literal[
+    "nominal",
+    "teleop_hold",
+    "fold_retract",
+    "operator_hold",
+    "arm_retract",
+    "arm_torque_off",
+    "link_hold",
+    "shutdown_landing",
+    "operator_landing",
+    "link_landing",
+    "killed",
+]
+#: a folding level (pliant.control.folding)
+FoldLevel = Literal["ok", "caution", "critical"]
+#: an alert's or a state's severity
+Severity = Literal["info", "warning", "critical"]
+#: a mission's state (pliant.web.missions): ``interrupted`` when a restart ended it
+MissionState = Literal["pending", "running", "aborting", "done", "aborted", "failed", "interrupted"]
+#: the battery's level (pliant.server.alerts)
+BatteryLevel = Literal["ok", "warning", "critical"]
+#: a link's health (pliant.hardware.backend.LinkStatus)
+LinkState = Literal["ok", "degraded", "lost"]
+
+
+def _d(text: str) -> msgspec.Meta:
+    return msgspec.Meta(description=text)
 
 
 class View(msgspec.Struct, frozen=True, kw_only=True):
@@ -411,272 +458,286 @@ class View(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class FoldingView(View, frozen=True, kw_only=True):
-    """The critical-folding monitor's output at this tick (pliant.control.folding): ``level`` ok,
-    caution or critical (joint-limit and workspace cautions included); ``knee_margin``,
-    ``ankle_margin`` fractions (1 unloaded, 0 at the fold) and their levels ``knee_level``,
-    ``ankle_level``; ``mode`` the nearer fold; ``load_N`` the fold-relevant load; the fold forces
-    at this configuration; ``compression_to_fold_mm``; ``reason`` a sentence for the operator. The
-    level every screen shows (debounced workspace cautions) is ``Snapshot.alerts.folding``."""
+    """The critical-folding monitor's output at this tick (pliant.control.folding). The level every
+    screen shows (debounced workspace cautions) is ``Snapshot.alerts.folding``."""
 
-    level: str
-    knee_margin: float
-    ankle_margin: float
-    knee_level: str = "ok"
-    ankle_level: str = "ok"
-    mode: str
-    load_N: float
-    knee_force_N: float
-    ankle_force_N: float
-    compression_to_fold_mm: float
-    reason: str
+    level: Annotated[FoldLevel, _d("the monitor's level: joint-limit and workspace cautions included")]
+    knee_margin: Annotated[float, _d("knee fold margin, a fraction: 1 unloaded, 0 at the fold")]
+    ankle_margin: Annotated[float, _d("ankle fold margin, a fraction: 1 unloaded, 0 at the fold")]
+    knee_level: Annotated[FoldLevel, _d("the knee margin's level alone")] = "ok"
+    ankle_level: Annotated[FoldLevel, _d("the ankle margin's level alone")] = "ok"
+    mode: Annotated[Literal["knee", "ankle"], _d("the fold nearer to happening")]
+    load_N: Annotated[
+        float, _d("the fold-relevant contact load, N (axial push plus a weighted lateral part)")
+    ]
+    knee_force_N: Annotated[float, _d("the load at which the knee folds at this configuration, N")]
+    ankle_force_N: Annotated[float, _d("the load at which the ankle folds at this configuration, N")]
+    compression_to_fold_mm: Annotated[float, _d("further compression of the arm until the nearer fold, mm")]
+    reason: Annotated[str, _d("a sentence for the operator (empty when ok)")]
 
 
 class ActuatorsView(View, frozen=True, kw_only=True):
-    T12_N: float
-    T34_N: float
-    T5_N: float
-    alpha0_deg: float
-    alpha1_deg: float
-    omega_rad_s: tuple[float, ...]
-    saturated: bool
-    limited: tuple[str, ...]
-    sent: bool
+    """The allocation's output this tick (pliant.control.allocation): rotor thrusts and tilts."""
+
+    T12_N: Annotated[float, _d("thrust of the front rotor pair (rotors 1 and 2), N")]
+    T34_N: Annotated[float, _d("thrust of the rear rotor pair (rotors 3 and 4), N")]
+    T5_N: Annotated[float, _d("thrust of the tail rotor (rotor 5), N")]
+    alpha0_deg: Annotated[float, _d("tilt of the first tiltrotor, deg")]
+    alpha1_deg: Annotated[float, _d("tilt of the second tiltrotor, deg")]
+    omega_rad_s: Annotated[tuple[float, ...], _d("rotor speeds, rad/s, one per rotor")]
+    saturated: Annotated[bool, _d("an actuator limit cut the demanded wrench")]
+    limited: Annotated[tuple[str, ...], _d("the allocation stages that were cut (empty: none)")]
+    sent: Annotated[bool, _d("the commands went to the flight controller this tick")]
 
 
 class BatteryView(View, frozen=True, kw_only=True):
-    voltage_V: float
-    remaining: float
-    flight_time_remaining_s: float
+    """The flight battery."""
+
+    voltage_V: Annotated[float, _d("pack voltage, V")]
+    remaining: Annotated[float, _d("charge remaining, a fraction in [0, 1]")]
+    flight_time_remaining_s: Annotated[float, _d("estimated hover time left at this charge, s")]
 
 
 class ServoView(View, frozen=True, kw_only=True):
-    ok: bool
-    fault: str
-    temperature_C: float
+    """One arm servo (hip 1, 2, 3 in order)."""
+
+    ok: Annotated[bool, _d("the servo answers with no fault")]
+    fault: Annotated[str, _d("its fault (overload, overheat, missing, ...); empty when none")]
+    temperature_C: Annotated[float, _d("its temperature, degrees Celsius")]
 
 
 class LoopStats(View, frozen=True, kw_only=True):
-    rate_hz: float
-    ticks: int
-    period_mean_ms: float
-    jitter_p50_ms: float
-    jitter_p99_ms: float
-    jitter_max_ms: float
-    overruns: int
-    tick_cost_p50_ms: float
-    priority: str = ""
+    """The fixed-rate control loop's statistics since start (or the last reset)."""
+
+    rate_hz: Annotated[float, _d("measured tick rate, Hz")]
+    ticks: Annotated[int, _d("ticks run")]
+    period_mean_ms: Annotated[float, _d("mean tick period, ms")]
+    jitter_p50_ms: Annotated[float, _d("median deviation of a tick's start from its schedule, ms")]
+    jitter_p99_ms: Annotated[float, _d("99th percentile of that deviation, ms")]
+    jitter_max_ms: Annotated[float, _d("largest deviation, ms")]
+    overruns: Annotated[int, _d("ticks that ran past their period")]
+    tick_cost_p50_ms: Annotated[float, _d("median compute time of one tick, ms")]
+    priority: Annotated[str, _d("the scheduling the flight core got (real-time or normal)")] = ""
 
 
 class TeleopView(View, frozen=True, kw_only=True):
-    """The deadman of the control holder's teleop session: ``active`` when it has sent a teleop
-    message; ``age_s`` since the last one was received; ``deadman_tripped`` while the hold is on."""
+    """The deadman of the control holder's teleop session."""
 
-    active: bool
-    deadman_tripped: bool
-    session: int = 0
-    age_s: float | None = None
+    active: Annotated[bool, _d("the holder has sent a teleop message")]
+    deadman_tripped: Annotated[bool, _d("the holder's deadman tripped: the teleop hold is on")]
+    session: Annotated[int, _d("the holder's session id (0: none)")] = 0
+    age_s: Annotated[float | None, _d("time since its last teleop message was received, s")] = None
 
 
 class SafetyView(View, frozen=True, kw_only=True):
-    """The safety state (pliant.server.safety: nominal, teleop_hold, fold_retract, operator_hold,
-    arm_retract, arm_torque_off, link_hold, shutdown_landing, operator_landing, link_landing,
-    killed), the reason it was entered, and its ``severity`` (info, warning, critical) as the core
-    rates it: what every screen shows."""
+    """The safety state (pliant.server.safety; the contract: docs/safety.md): what every screen shows."""
 
-    state: str
-    reason: str
-    severity: str = "info"
+    state: Annotated[SafetyStateName, _d("the safety state in force")]
+    reason: Annotated[str, _d("why it was entered, a sentence")]
+    severity: Annotated[Severity, _d("how the core rates it")] = "info"
 
 
 class ControlView(View, frozen=True, kw_only=True):
-    """The operator lock: ``holder`` session id (0: nobody), its label and ``kind`` (console, teleop,
-    script, mission), ``since`` (wall time, s since the epoch), open ``sessions``; ``last_by``: the
-    principal whose command the core applied last (who moved the robot last), its label."""
+    """The operator lock (pliant.server.sessions): who holds control, who moved the robot last."""
 
-    holder: int
-    label: str
-    since: float | None
-    sessions: int
-    kind: str = ""
-    last_by: int = 0
-    last_by_label: str = ""
+    holder: Annotated[int, _d("session id of the control holder (0: nobody)")]
+    label: Annotated[str, _d("the holder's label (console, teleop, a mission's name, ...)")]
+    since: Annotated[float | None, _d("when the holder took control, wall time, s since the Unix epoch")]
+    sessions: Annotated[int, _d("open sessions (principals)")]
+    kind: Annotated[str, _d("the holder's role: console, teleop, script or mission (empty: nobody)")] = ""
+    last_by: Annotated[int, _d("session id of the principal whose command the core applied last")] = 0
+    last_by_label: Annotated[str, _d("that principal's label: who moved the robot last")] = ""
 
 
 class ContactView(View, frozen=True, kw_only=True):
-    """The contact force on the end effector as the robot knows it: estimated from the arm servos'
-    currents through the arm's statics (``source``). ``estimate_N`` is the push along the arm's axis
-    (-f_z in D, >= 0): the force a mission regulates; ``estimate_D`` the whole vector (N, D). The
-    folding monitor's ``load_N`` adds a weighted lateral part (see pliant.control.folding)."""
+    """The contact force on the end effector as the robot knows it (the folding monitor's ``load_N``
+    adds a weighted lateral part, see pliant.control.folding)."""
 
-    estimate_N: float
-    estimate_D: V3
-    source: str = "servo currents"
+    estimate_N: Annotated[
+        float, _d("the push along the arm's axis, -f_z in D, N (>= 0): what a mission regulates")
+    ]
+    estimate_D: Annotated[V3, _d("the whole estimated contact force, in D, N")]
+    source: Annotated[
+        str, _d("where the estimate comes from (the arm servos' currents through its statics)")
+    ] = "servo currents"
 
 
 class MissionView(View, frozen=True, kw_only=True):
     """The mission the web front runs (None when none runs)."""
 
-    id: str
-    name: str
-    state: str
-    step_index: int
-    step_type: str
-    progress: float
-    message: str
+    id: Annotated[str, _d("the mission's id")]
+    name: Annotated[str, _d("its name (from its document)")]
+    state: Annotated[MissionState, _d("its state")]
+    step_index: Annotated[int, _d("the running step, from 0 (-1: none yet)")]
+    step_type: Annotated[str, _d("the running step's type (takeoff, goto, push, ...)")]
+    progress: Annotated[float, _d("of the whole mission, a fraction in [0, 1]")]
+    message: Annotated[str, _d("what it is doing, a sentence")]
 
 
 class SurfaceView(View, frozen=True, kw_only=True):
-    point_W: V3
-    normal_W: V3
+    """A plane in the simulated world (the wall)."""
+
+    point_W: Annotated[V3, _d("a point of the plane, W (NED), m")]
+    normal_W: Annotated[V3, _d("its unit normal, W (NED), pointing out of the wall towards the robot")]
 
 
 class SimView(View, frozen=True, kw_only=True):
-    """The simulator's truth (only when the simulator flies the vehicle): what no real robot knows.
-    ``contact_true_N`` the true normal contact force; ``ft_sensor_N`` what a force/torque sensor on
-    the wall would read (the paper's way of measuring, with its noise)."""
+    """The simulator's truth (only when the simulator flies the vehicle): what no real robot knows."""
 
-    p_WB_true: V3
-    ee_W_true: V3
-    contact_true_N: float
-    ft_sensor_N: float
-    folded: str
-    surface: SurfaceView | None
+    p_WB_true: Annotated[V3, _d("true body position, W (NED), m")]
+    ee_W_true: Annotated[V3, _d("true end-effector position, W (NED), m")]
+    contact_true_N: Annotated[float, _d("true normal contact force on the wall, N")]
+    ft_sensor_N: Annotated[float, _d("what a force/torque sensor on the wall reads (with its noise), N")]
+    folded: Annotated[str, _d("the fold the simulated arm is in (knee or ankle); empty when not folded")]
+    surface: Annotated[SurfaceView | None, _d("the simulated wall (None: no wall)")]
 
 
 class DevicesView(View, frozen=True, kw_only=True):
-    flight: str
-    arm: str
-    flight_mode: str = ""
-    flight_events: tuple[str, ...] = ()
-    flight_counters: dict[str, int] = {}
-    arm_errors: tuple[str, ...] = ()
-    arm_bus_hz: float = 0.0
-    error: str = ""
+    """The drivers' status (refreshed at 2 Hz)."""
+
+    flight: Annotated[str, _d("the flight backend's driver")]
+    arm: Annotated[str, _d("the arm backend's driver")]
+    flight_mode: Annotated[str, _d("the flight controller's mode, as it reports it")] = ""
+    flight_events: Annotated[tuple[str, ...], _d("the flight driver's latest events, oldest first")] = ()
+    flight_counters: Annotated[dict[str, int], _d("the flight link's message counters, by name")] = {}
+    arm_errors: Annotated[tuple[str, ...], _d("the arm driver's latest errors, oldest first")] = ()
+    arm_bus_hz: Annotated[float, _d("the arm bus's read-write cycle rate, Hz")] = 0.0
+    error: Annotated[str, _d("why the status could not be read (empty: it was)")] = ""
 
 
 class RecorderView(View, frozen=True, kw_only=True):
-    """The flight record: file, messages written, messages dropped (bounded queue full)."""
+    """The flight record (MCAP)."""
 
-    path: str
-    written: int
-    dropped: int
-    rate_hz: float
+    path: Annotated[str, _d("the file being written")]
+    written: Annotated[int, _d("messages written")]
+    dropped: Annotated[int, _d("messages dropped (its bounded queue was full)")]
+    rate_hz: Annotated[float, _d("the rate the state is recorded at now, Hz")]
 
 
 class LinkView(View, frozen=True, kw_only=True):
-    """The operator link (the web front) as the core sees it: ``up``, age of its last heartbeat."""
+    """The operator link (the web front) as the core sees it."""
 
-    up: bool
-    age_s: float | None
-    restarts: int
+    up: Annotated[bool, _d("the web front's heartbeats arrive")]
+    age_s: Annotated[float | None, _d("time since its last heartbeat, s (None: none yet)")]
+    restarts: Annotated[int, _d("how often the web front was restarted")]
 
 
 class AlertView(msgspec.Struct, frozen=True, kw_only=True):
-    """One alert of the core's list (pliant.server.alerts). ``t_wall``: wall-clock time (s since the
-    epoch) of the event, ``t_last`` of its latest repeat (``count``); ``latched``: a critical alert
-    not yet acknowledged; ``acked_by``/``acked_t`` who acknowledged it and when; ``replaces``: the
-    seq of the alert this one updates (0: a new alert)."""
+    """One alert of the core's list (pliant.server.alerts)."""
 
-    seq: int
-    t_wall: float
-    t_last: float
-    severity: Literal["info", "warning", "critical"]
-    source: str
-    text: str
-    count: int = 1
-    latched: bool = False
-    acked_by: str = ""
-    acked_t: float | None = None
-    replaces: int = 0
+    seq: Annotated[int, _d("its number, from 1, increasing")]
+    t_wall: Annotated[float, _d("wall time of the event, s since the Unix epoch")]
+    t_last: Annotated[float, _d("wall time of its latest repeat, s since the Unix epoch")]
+    severity: Annotated[Severity, _d("info, warning or critical")]
+    source: Annotated[str, _d("where it comes from (safety, folding, battery, mission, ...)")]
+    text: Annotated[str, _d("what a person reads")]
+    count: Annotated[int, _d("how often it happened (repeats fold into one alert)")] = 1
+    latched: Annotated[bool, _d("a critical alert not yet acknowledged")] = False
+    acked_by: Annotated[str, _d("who acknowledged it (empty: nobody yet)")] = ""
+    acked_t: Annotated[float | None, _d("when, wall time, s since the Unix epoch")] = None
+    replaces: Annotated[int, _d("the seq of the alert this one updates (0: a new alert)")] = 0
 
 
 class FoldingDisplayView(msgspec.Struct, frozen=True, kw_only=True):
-    """The folding level every screen shows, computed once in the core: ``level`` the worst of the
-    knee, ankle and (debounced) workspace bars; ``knee_level``/``ankle_level`` the margins' levels;
-    ``workspace`` a joint-limit or workspace caution shown; ``last_critical`` (and its wall time) the
-    newest critical level's reason, kept."""
+    """The folding level every screen shows, computed once in the core."""
 
-    level: str = "ok"
-    knee_level: str = "ok"
-    ankle_level: str = "ok"
-    workspace: bool = False
-    reason: str = ""
-    last_critical: str = ""
-    last_critical_t: float | None = None
+    level: Annotated[FoldLevel, _d("the worst of the knee, ankle and (debounced) workspace bars")] = "ok"
+    knee_level: Annotated[FoldLevel, _d("the knee margin's level")] = "ok"
+    ankle_level: Annotated[FoldLevel, _d("the ankle margin's level")] = "ok"
+    workspace: Annotated[bool, _d("a joint-limit or workspace caution is shown")] = False
+    reason: Annotated[str, _d("why, a sentence (empty when ok)")] = ""
+    last_critical: Annotated[str, _d("the newest critical level's reason, kept after it ended")] = ""
+    last_critical_t: Annotated[float | None, _d("its wall time, s since the Unix epoch")] = None
 
 
 class AlertsView(msgspec.Struct, frozen=True, kw_only=True):
-    """The alerts in one snapshot: ``seq`` of the newest, how many criticals are ``latched`` (not
-    yet acknowledged), the shown ``folding`` level, the ``battery`` level (ok, warning, critical)."""
+    """The alerts in one snapshot (the list itself: ``GET /api/alerts``)."""
 
-    seq: int = 0
-    latched: int = 0
-    folding: FoldingDisplayView = FoldingDisplayView()
-    battery: str = "ok"
+    seq: Annotated[int, _d("seq of the newest alert (0: none)")] = 0
+    latched: Annotated[int, _d("critical alerts not yet acknowledged")] = 0
+    folding: Annotated[FoldingDisplayView, _d("the folding level every screen shows")] = FoldingDisplayView()
+    battery: Annotated[BatteryLevel, _d("the battery's level")] = "ok"
 
 
 class Snapshot(View, frozen=True, kw_only=True):
     """Everything the UI and the API show, at one tick. Immutable: readers never see a half update.
 
-    Body state in W (NED): ``p_WB`` m, ``v_WB`` m/s, ``q_WB`` wxyz, ``euler_deg`` (roll, pitch, yaw).
-    References: ``p_WB_target`` (the body target the operator set), ``body_ref`` (the shaped
-    reference the controller holds: the target, ramped in take-off and landing), ``pitch_ref_deg``,
-    ``yaw_ref_deg``; arm ``p_DE_ref`` (D, m), ``p_DE_cmd`` what was commanded this tick,
-    ``p_DE_meas`` the FK of the measured angles; ``ee_W``/``ee_ref_W`` the end effector and its
-    reference in W, ``ee_error_m`` the distance between them. ``stiffness_N_per_m`` is the arm's
-    physical stiffness at its measured configuration (it moves as contact compresses the arm);
-    ``stiffness_target_N_per_m`` the stiffness of the commanded height. ``contact`` is the robot's
-    own estimate of the contact force; ``sim`` holds the simulator's truth when it flies."""
+    Frames (STYLE.md): W world (NED: z down, so altitude is ``-p_WB[2]``), B body (FRD, at the centre
+    of mass), D the delta arm's base, E the end effector. SI units unless a suffix says otherwise."""
 
-    seq: int
-    t_s: float
-    wall_time: float
-    mono_time: float
-    phase: str
-    armed: bool
-    landed: bool
-    link: str
-    p_WB: V3
-    v_WB: V3
-    q_WB: Q4
-    euler_deg: V3
-    body_ref: V3
-    p_WB_target: V3
-    pitch_ref_deg: float
-    yaw_ref_deg: float
-    compensate: bool
-    p_DE_ref: V3
-    p_DE_cmd: V3
-    p_DE_meas: V3 | None
-    theta_meas: V3
-    theta_cmd: V3 | None
-    arm_clamped: bool
-    arm_reason: str
-    ee_W: V3 | None
-    ee_ref_W: V3
-    stiffness_N_per_m: float | None
-    stiffness_target_N_per_m: float
-    arm_height_mm: float | None
-    ee_error_m: float | None
-    folding: FoldingView | None
-    contact: ContactView
-    actuators: ActuatorsView | None
-    battery: BatteryView
-    servos: tuple[ServoView, ...]
-    loop: LoopStats
-    teleop: TeleopView
-    warnings: tuple[str, ...]
-    safety: SafetyView
-    error: str
-    sim: SimView | None
-    devices: DevicesView | None
-    arm_torque_enabled: bool
-    killed: bool
-    control: ControlView
-    recorder: RecorderView | None
-    operator_link: LinkView
-    mission: MissionView | None
-    alerts: AlertsView = AlertsView()
+    seq: Annotated[
+        int, _d("snapshot number, from 1 at the flight core's start (it restarts with it: see boot_id)")
+    ]
+    boot_id: Annotated[
+        str, _d("the flight core's start: a new random id each time it starts (a restart changes it)")
+    ] = ""
+    t_s: Annotated[
+        float, _d("the vehicle's clock, s: the simulator's time since its start, or the flight controller's")
+    ]
+    wall_time: Annotated[float, _d("wall-clock time of this snapshot, s since the Unix epoch (time.time())")]
+    mono_time: Annotated[
+        float,
+        _d(
+            "CLOCK_MONOTONIC of this snapshot, s (time.monotonic(); one clock for every process of the machine)"
+        ),
+    ]
+    phase: Annotated[PhaseName, _d("the vehicle's phase")]
+    armed: Annotated[bool, _d("the motors are armed")]
+    landed: Annotated[bool, _d("on the ground")]
+    link: Annotated[LinkState, _d("the flight controller link's health")]
+    p_WB: Annotated[V3, _d("body position, W (NED), m")]
+    v_WB: Annotated[V3, _d("body velocity, W (NED), m/s")]
+    q_WB: Annotated[Q4, _d("body attitude, quaternion w, x, y, z (B to W)")]
+    euler_deg: Annotated[V3, _d("body attitude as roll, pitch, yaw (ZYX), deg")]
+    body_ref: Annotated[
+        V3,
+        _d(
+            "the shaped body reference the controller holds (the target, ramped in take-off and landing), W (NED), m"
+        ),
+    ]
+    p_WB_target: Annotated[V3, _d("the body target set, W (NED), m")]
+    pitch_ref_deg: Annotated[float, _d("pitch reference, deg")]
+    yaw_ref_deg: Annotated[float, _d("yaw reference, deg")]
+    compensate: Annotated[bool, _d("the arm compensates the body's motion")]
+    p_DE_ref: Annotated[V3, _d("the arm's reference: end effector in D, m")]
+    p_DE_cmd: Annotated[V3, _d("what was commanded to the arm this tick, D, m")]
+    p_DE_meas: Annotated[
+        V3 | None, _d("forward kinematics of the measured hip angles, D, m (None: no arm state)")
+    ]
+    theta_meas: Annotated[V3, _d("measured hip angles, rad (project convention, pliant.control.delta)")]
+    theta_cmd: Annotated[V3 | None, _d("commanded hip angles this tick, rad (None: none commanded)")]
+    arm_clamped: Annotated[bool, _d("the arm's target was clamped into the workspace")]
+    arm_reason: Annotated[str, _d("why it was clamped (empty: it was not)")]
+    ee_W: Annotated[V3 | None, _d("end effector, W (NED), m, from the measured arm (None: no arm state)")]
+    ee_ref_W: Annotated[V3, _d("the end effector's reference, W (NED), m")]
+    stiffness_N_per_m: Annotated[
+        float | None,
+        _d(
+            "the arm's physical stiffness at its measured configuration, N/m (it moves as contact compresses the arm)"
+        ),
+    ]
+    stiffness_target_N_per_m: Annotated[float, _d("the stiffness of the commanded arm height, N/m")]
+    arm_height_mm: Annotated[float | None, _d("the measured arm height along z_D, mm")]
+    ee_error_m: Annotated[float | None, _d("distance between ee_W and ee_ref_W, m")]
+    folding: Annotated[FoldingView | None, _d("the folding monitor this tick (None: no arm state)")]
+    contact: Annotated[ContactView, _d("the robot's own estimate of the contact force")]
+    actuators: Annotated[ActuatorsView | None, _d("the allocation's output this tick (None: none computed)")]
+    battery: Annotated[BatteryView, _d("the flight battery")]
+    servos: Annotated[tuple[ServoView, ...], _d("the arm servos, hip 1, 2, 3")]
+    loop: Annotated[LoopStats, _d("the control loop's statistics")]
+    teleop: Annotated[TeleopView, _d("the control holder's teleop deadman")]
+    warnings: Annotated[tuple[str, ...], _d("current warnings, sentences")]
+    safety: Annotated[SafetyView, _d("the safety state")]
+    error: Annotated[str, _d("the tick's error, if one raised (empty: none)")]
+    sim: Annotated[SimView | None, _d("the simulator's truth (None: not flying the simulator)")]
+    devices: Annotated[DevicesView | None, _d("the drivers' status (None: not known)")]
+    arm_torque_enabled: Annotated[bool, _d("the arm servos' torque is on")]
+    killed: Annotated[bool, _d("the kill is latched (motors off until a reset)")]
+    control: Annotated[ControlView, _d("the operator lock: who holds control, who acted last")]
+    recorder: Annotated[RecorderView | None, _d("the flight record (None: not recording)")]
+    operator_link: Annotated[LinkView, _d("the link to the web front, as the core sees it")]
+    mission: Annotated[MissionView | None, _d("the running mission (None: none runs)")]
+    alerts: Annotated[AlertsView, _d("the alerts' summary")] = AlertsView()
 
 
 class AlertMsg(Message, frozen=True, kw_only=True):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal, cast
 
 from pliant.control import _fast
 from pliant.control.battery import flight_time_min, remaining_time_s
@@ -26,6 +27,7 @@ from pliant.server.messages import (
     ControlView,
     DevicesView,
     FoldingView,
+    FoldLevel,
     LinkView,
     LoopStats,
     MissionView,
@@ -63,6 +65,7 @@ class Parts:
     kill_reason: str = ""
     mission: MissionView | None = None
     alerts: AlertsView = AlertsView()
+    boot_id: str = ""  # this start of the flight core (pliant.server.loop)
 
 
 def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts) -> Snapshot:
@@ -83,12 +86,12 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
     if out is not None and out.folding is not None:
         f = out.folding
         fold = FoldingView(
-            level=f.level,
+            level=cast(FoldLevel, f.level),
             knee_margin=f.knee_margin,
             ankle_margin=f.ankle_margin,
-            knee_level=margin_level(f.knee_margin, P.folding),
-            ankle_level=margin_level(f.ankle_margin, P.folding),
-            mode=f.mode,
+            knee_level=cast(FoldLevel, margin_level(f.knee_margin, P.folding)),
+            ankle_level=cast(FoldLevel, margin_level(f.ankle_margin, P.folding)),
+            mode=cast(Literal["knee", "ankle"], f.mode),
             load_N=f.load_N,
             knee_force_N=f.knee_force_N,
             ankle_force_N=f.ankle_force_N,
@@ -139,6 +142,7 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         )
     return Snapshot(
         seq=parts.seq,
+        boot_id=parts.boot_id,
         t_s=vs.t_s,
         wall_time=parts.wall_time,
         mono_time=parts.mono_time,

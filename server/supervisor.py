@@ -8,12 +8,12 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 from pliant.server import authority
 from pliant.server.alerts import SAFETY_SEVERITY
 from pliant.server.controller import Controller, Phase, TickResult
-from pliant.server.messages import SafetyView
+from pliant.server.messages import SafetyView, Severity
 from pliant.server.safety import (
     SafetyActions,
     SafetyConfig,
@@ -62,7 +62,7 @@ class Supervisor:
         return SafetyView(
             state=self.state.value,
             reason=self.reason,
-            severity=SAFETY_SEVERITY.get(self.state.value, "warning"),
+            severity=cast(Severity, SAFETY_SEVERITY.get(self.state.value, "warning")),
         )
 
     def protection(self) -> str:
@@ -73,6 +73,17 @@ class Supervisor:
         if st == SafetyState.TELEOP_HOLD and not self.sessions.tripped:
             st = SafetyState.NOMINAL  # ended now (a resume, a take-over): the next tick records it
         return protection(st, c.phase == Phase.LANDING, c.kill_switch.latched)
+
+    def protection_by(self) -> str:
+        """Who caused the protection in force, ``label #id`` (a commanded landing's principal, a
+        kill's), or "" (a failsafe, or none): refusals name it."""
+        c = self.c
+        if c.kill_switch.latched:
+            _, sep, who = c.kill_switch.reason.rpartition("; by ")
+            return who if sep else ""
+        if self.state == SafetyState.NOMINAL and c.phase == Phase.LANDING:
+            return c.landing_by
+        return ""
 
     def protection_reason(self) -> str:
         c = self.c

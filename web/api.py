@@ -18,6 +18,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, S
 
 from pliant.server import messages as m
 from pliant.server.jsonsafe import strict_dumps
+from pliant.web import models
 from pliant.web.arrival import ArrivalClock
 from pliant.web.auth import Role, Tokens
 from pliant.web.commands import CommandError, CommandResult, Commands
@@ -62,12 +63,12 @@ class BodyTargetIn(_In):
 
 
 class AttitudeIn(_In):
-    pitch_deg: Finite | None = None
-    yaw_deg: Finite | None = None
+    pitch_deg: Finite | None = Field(None, description="body pitch reference, deg (null: unchanged)")
+    yaw_deg: Finite | None = Field(None, description="body yaw reference, deg (null: unchanged)")
 
 
 class CompensationIn(_In):
-    enabled: StrictBool
+    enabled: StrictBool = Field(description="the arm compensates the body's motion (true) or not")
 
 
 class TorqueIn(_In):
@@ -94,26 +95,6 @@ class KillIn(_In):
     )
 
 
-class RefusalOut(BaseModel):
-    """Why the flight core refused, as data: ``kind`` principal, control (``by``: who holds it),
-    protection (``name``: the safety state, landing or killed in force), resume, stale, state,
-    invalid."""
-
-    kind: str
-    name: str = ""
-    by: int = 0
-    by_label: str = ""
-
-
-class ErrorOut(BaseModel):
-    """Every refusal: ``detail`` says why (a person can act on it); 422 adds ``errors``, one per
-    field; a refusal of the flight core adds ``refusal``."""
-
-    detail: str
-    errors: list[dict[str, Any]] | None = None
-    refusal: RefusalOut | None = None
-
-
 #: the header by which an HTTP request acts as an open session (its key, from a teleop hello)
 SESSION_KEY_HEADER = "X-Pliant-Session-Key"
 
@@ -121,13 +102,15 @@ SESSION_KEY_HEADER = "X-Pliant-Session-Key"
 class RefusedError(HTTPException):
     """An HTTP error carrying the core's :class:`~pliant.server.messages.Refusal`."""
 
-    def __init__(self, status: int, detail: str, refusal: m.Refusal | None) -> None:
+    def __init__(self, status: int, detail: str, refusal: m.Refusal | None, field: str = "") -> None:
         super().__init__(status, detail)
         self.refusal = refusal
+        self.field = field
 
 
-def refusal_error(exc: CommandError) -> RefusedError:
-    return RefusedError(exc.status, str(exc), exc.refusal)
+def refusal_error(exc: CommandError, field: str = "") -> RefusedError:
+    """The HTTP error of a refused command; an invalid value (422) names ``field``, the request's."""
+    return RefusedError(exc.status, str(exc), exc.refusal, field if exc.status == 422 else "")
 
 
 async def refused_handler(request: Request, exc: Exception) -> JSONResponse:
@@ -135,33 +118,57 @@ async def refused_handler(request: Request, exc: Exception) -> JSONResponse:
     body: dict[str, Any] = {"detail": exc.detail}
     if exc.refusal is not None:
         body["refusal"] = msgspec.to_builtins(exc.refusal)
+    if exc.status_code == 422:  # out of range: the field, as a validation error names it
+        loc = ["body", exc.field] if exc.field else ["body"]
+        body["errors"] = [{"loc": loc, "msg": exc.detail, "type": "value_error"}]
     return JSONResponse(body, status_code=exc.status_code, headers=exc.headers)
 
 
+_ERROR = {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorOut"}}}}
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
-    401: {"model": ErrorOut, "description": "no credential, or a wrong one"},
-    403: {"model": ErrorOut, "description": "the viewer token cannot command"},
-    404: {"model": ErrorOut, "description": "no such mission"},
+    401: {**_ERROR, "description": "no credential, or a wrong one"},
+    403: {**_ERROR, "description": "the viewer token cannot command"},
+    404: {**_ERROR, "description": "no such mission"},
     409: {
-        "model": ErrorOut,
-        "description": "not in this state (phase, control held by another, a mission running)",
+        **_ERROR,
+        "description": "not now: a protection in force, control held by another, the phase, a mission running",
     },
-    413: {"model": ErrorOut, "description": "body over the size limit"},
-    422: {"model": ErrorOut, "description": "invalid: not numbers, not finite, out of range, unknown fields"},
-    429: {"model": ErrorOut, "description": "rate limit"},
-    503: {"model": ErrorOut, "description": "a device or the flight core did not answer; not applied"},
+    413: {**_ERROR, "description": "body over the size limit"},
+    422: {**_ERROR, "description": "invalid: not numbers, not finite, out of range, unknown fields"},
+    429: {**_ERROR, "description": "rate limit"},
+    503: {**_ERROR, "description": "a device or the flight core did not answer; not applied"},
 }
 
 
-class CommandOut(BaseModel):
-    ok: bool
-    message: str = ""
-    warnings: list[str] = []
-    applied: dict[str, Any] = {}
+_json = msgspec.json.Encoder()
 
 
-def _out(r: CommandResult) -> CommandOut:
-    return CommandOut(ok=r.ok, message=r.message, warnings=r.warnings, applied=r.applied)
+def ok_response(name: str, description: str = "applied") -> dict[int | str, dict[str, Any]]:
+    """A 200 answer whose schema is struct ``name`` (pliant.web.models, published in the document)."""
+    return {200: {"description": description,
+                  "content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{name}"}}}}}  # fmt: skip
+
+
+def list_response(name: str, description: str) -> dict[int | str, dict[str, Any]]:
+    """A 200 answer: a list of struct ``name``."""
+    schema = {"type": "array", "items": {"$ref": f"#/components/schemas/{name}"}}
+    return {200: {"description": description, "content": {"application/json": {"schema": schema}}}}
+
+
+def _struct(obj: Any, status: int = 200) -> Response:
+    """A struct (or a list of them) as strict JSON (a non-finite float is null, never NaN)."""
+    return Response(_json.encode(obj), status_code=status, media_type="application/json")
+
+
+def outcome_response(r: CommandResult) -> Response:
+    applied = msgspec.convert(r.applied, m.Applied)
+    return _struct(
+        models.CommandOutcome(ok=r.ok, message=r.message, warnings=list(r.warnings), applied=applied)
+    )
+
+
+def _mission(st: Any, status: int = 200) -> Response:
+    return _struct(msgspec.convert(st.as_dict(), models.MissionStatus), status)
 
 
 def make_router(tokens: Tokens) -> APIRouter:
@@ -211,24 +218,28 @@ def make_router(tokens: Tokens) -> APIRouter:
         """The commands of this request's principal (resolved by :func:`principal`)."""
         return request.state.pliant_commands
 
-    async def run(coro: Any) -> CommandOut:
+    async def run(coro: Any, field: str = "") -> Response:
         try:
-            return _out(await coro)
+            return outcome_response(await coro)
         except CommandError as exc:
-            raise refusal_error(exc) from None
+            raise refusal_error(exc, field) from None
 
-    @r.get("/health")
-    async def health(request: Request) -> dict[str, Any]:
-        """Alive: the flight core answers and its state is fresh."""
+    @r.get("/health", responses=ok_response("Health", "alive, and which start of the flight core answers"))
+    async def health(request: Request) -> Response:
+        """Alive: the flight core answers and its state is fresh; ``boot_id`` changes when the server
+        restarts."""
         lk: CoreLink = request.app.state.link
+        boot = ""
         try:
-            age = time.monotonic() - lk.snapshot().mono_time
+            snap = lk.snapshot()
+            age: float | None = time.monotonic() - snap.mono_time
+            boot = snap.boot_id
         except Exception:  # noqa: BLE001 - no state yet
             age = None
         ok = lk.up and age is not None and age < 1.0
         # teleop_port: the teleop gateway's (0: none); clients open /ws/teleop there
-        return {"ok": ok, "backend": request.app.state.settings.backend, "state_age_s": age,
-                "teleop_port": request.app.state.teleop_port}  # fmt: skip
+        return _struct(models.Health(ok=ok, backend=request.app.state.settings.backend, state_age_s=age,
+                                     teleop_port=request.app.state.teleop_port, boot_id=boot))  # fmt: skip
 
     @r.get(
         "/state",
@@ -245,8 +256,8 @@ def make_router(tokens: Tokens) -> APIRouter:
             raise HTTPException(503, "no state from the flight core") from None
         return Response(data, media_type="application/json")
 
-    @r.get("/params", dependencies=view)
-    def params(request: Request) -> dict[str, Any]:
+    @r.get("/params", dependencies=view, responses=ok_response("Params", "the parameters"))
+    def params(request: Request) -> Response:
         from dataclasses import asdict
 
         P = request.app.state.params
@@ -256,89 +267,91 @@ def make_router(tokens: Tokens) -> APIRouter:
             out[name] = {k: v for k, v in d.items() if not k.startswith("_")}
         out["mount"] = {"p_BD_m": P.mount.p_BD.tolist(), "R_BD": P.mount.R_BD.tolist()}
         out["sources"] = P.sources
-        return json.loads(json.dumps(out, default=float))
+        return _struct(msgspec.convert(json.loads(json.dumps(out, default=float)), models.Params))
 
-    @r.post("/arm/target", dependencies=auth)
-    async def arm_target(body: ArmTargetIn, request: Request) -> CommandOut:
-        return await run(cmds(request).set_arm_target(body.p_DE_m, body.clamp))
+    @r.post("/arm/target", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def arm_target(body: ArmTargetIn, request: Request) -> Response:
+        return await run(cmds(request).set_arm_target(body.p_DE_m, body.clamp), "p_DE_m")
 
-    @r.post("/arm/height", dependencies=auth)
-    async def arm_height(body: HeightIn, request: Request) -> CommandOut:
-        return await run(cmds(request).set_arm_height(body.height_mm))
+    @r.post("/arm/height", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def arm_height(body: HeightIn, request: Request) -> Response:
+        return await run(cmds(request).set_arm_height(body.height_mm), "height_mm")
 
-    @r.post("/arm/stiffness", dependencies=auth)
-    async def arm_stiffness(body: StiffnessIn, request: Request) -> CommandOut:
-        return await run(cmds(request).set_stiffness(body.k_N_per_m))
+    @r.post("/arm/stiffness", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def arm_stiffness(body: StiffnessIn, request: Request) -> Response:
+        return await run(cmds(request).set_stiffness(body.k_N_per_m), "k_N_per_m")
 
-    @r.post("/arm/compensation", dependencies=auth)
-    async def compensation(body: CompensationIn, request: Request) -> CommandOut:
+    @r.post("/arm/compensation", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def compensation(body: CompensationIn, request: Request) -> Response:
         return await run(cmds(request).set_compensation(body.enabled))
 
-    @r.post("/arm/torque", dependencies=auth)
-    async def arm_torque(body: TorqueIn, request: Request) -> CommandOut:
+    @r.post("/arm/torque", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def arm_torque(body: TorqueIn, request: Request) -> Response:
         return await run(cmds(request).set_arm_torque(body.enabled))
 
-    @r.post("/ee/target", dependencies=auth)
-    async def ee_target(body: EeTargetIn, request: Request) -> CommandOut:
-        return await run(cmds(request).set_ee_target(body.p_WE_m, body.mode, body.clamp))
+    @r.post("/ee/target", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def ee_target(body: EeTargetIn, request: Request) -> Response:
+        return await run(cmds(request).set_ee_target(body.p_WE_m, body.mode, body.clamp), "p_WE_m")
 
-    @r.post("/body/target", dependencies=auth)
-    async def body_target(body: BodyTargetIn, request: Request) -> CommandOut:
-        return await run(cmds(request).set_body_target(body.p_WB_m))
+    @r.post("/body/target", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def body_target(body: BodyTargetIn, request: Request) -> Response:
+        return await run(cmds(request).set_body_target(body.p_WB_m), "p_WB_m")
 
-    @r.post("/body/attitude", dependencies=auth)
-    async def attitude(body: AttitudeIn, request: Request) -> CommandOut:
+    @r.post("/body/attitude", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def attitude(body: AttitudeIn, request: Request) -> Response:
         return await run(cmds(request).set_attitude(body.pitch_deg, body.yaw_deg))
 
-    @r.post("/vehicle/arm", dependencies=auth)
-    async def arm(request: Request) -> CommandOut:
+    @r.post("/vehicle/arm", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def arm(request: Request) -> Response:
         return await run(cmds(request).arm())
 
-    @r.post("/vehicle/disarm", dependencies=auth)
-    async def disarm(request: Request) -> CommandOut:
+    @r.post("/vehicle/disarm", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def disarm(request: Request) -> Response:
         return await run(cmds(request).disarm())
 
-    @r.post("/vehicle/takeoff", dependencies=auth)
-    async def takeoff(request: Request, body: TakeoffIn | None = None) -> CommandOut:
-        return await run(cmds(request).takeoff((body or TakeoffIn()).altitude_m))
+    @r.post("/vehicle/takeoff", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def takeoff(request: Request, body: TakeoffIn | None = None) -> Response:
+        return await run(cmds(request).takeoff((body or TakeoffIn()).altitude_m), "altitude_m")
 
-    @r.post("/vehicle/land", dependencies=auth)
-    async def land(request: Request) -> CommandOut:
+    @r.post("/vehicle/land", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def land(request: Request) -> Response:
         return await run(cmds(request).land())
 
-    @r.post("/vehicle/kill", dependencies=[Depends(require_operator)])
-    async def kill(body: KillIn, request: Request) -> CommandOut:
+    @r.post(
+        "/vehicle/kill", dependencies=[Depends(require_operator)], responses=ok_response("CommandOutcome")
+    )
+    async def kill(body: KillIn, request: Request) -> Response:
         """Motors off now. It waits for nothing: not even for its principal to be resolved (the core
         does that itself, from the session key the request carries, for the record)."""
         c: Commands = request.app.state.commands
         return await run(c.kill("operator (HTTP)", key=request.headers.get(SESSION_KEY_HEADER, "")[:100]))
 
-    @r.post("/vehicle/reset", dependencies=auth)
-    async def reset_kill(body: KillIn, request: Request) -> CommandOut:
+    @r.post("/vehicle/reset", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def reset_kill(body: KillIn, request: Request) -> Response:
         """After a kill, once landed with the motors disarmed: allow arming again (needs confirm)."""
         return await run(cmds(request).reset_kill())
 
-    @r.post("/diagnostics/loop/reset", dependencies=auth)
-    async def reset_loop_stats(request: Request) -> CommandOut:
+    @r.post("/diagnostics/loop/reset", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def reset_loop_stats(request: Request) -> Response:
         """Start the control loop's statistics (jitter, tick cost, rate) afresh, e.g. before a measurement."""
         o = await request.app.state.link.call(m.ResetLoopStats, session=cmds(request).session, origin="http")
         if not o.ok:
             raise refusal_error(CommandError(o.message, o.status, o.refusal))
-        return CommandOut(ok=True, message=o.message)
+        return _struct(models.CommandOutcome(ok=True, message=o.message))
 
-    @r.post("/control/take", dependencies=auth)
-    async def take_control(request: Request) -> CommandOut:
+    @r.post("/control/take", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def take_control(request: Request) -> Response:
         """This principal (the script, or the session of the key it carries) takes control from
         whoever holds it: the holder's commands are refused from then on (a mission ends)."""
         return await run(cmds(request).take_control())
 
-    @r.post("/control/release", dependencies=auth)
-    async def release_control(request: Request) -> CommandOut:
+    @r.post("/control/release", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def release_control(request: Request) -> Response:
         """Give control up: nobody holds it (scripts may then command, a console may take it)."""
         return await run(cmds(request).release_control())
 
-    @r.post("/control/resume", dependencies=auth)
-    async def resume(request: Request) -> CommandOut:
+    @r.post("/control/resume", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def resume(request: Request) -> Response:
         """After a protection: this principal's stream acts again; ends a teleop hold (the holder's,
         or one nobody holds control over). Refused while another protection is in force."""
         return await run(cmds(request).resume())
@@ -354,36 +367,47 @@ def make_router(tokens: Tokens) -> APIRouter:
             "latched": [a.seq for a in mirror.latched()],
         }
 
-    @r.post("/alerts/ack", dependencies=auth)
-    async def ack_alerts(body: AckIn, request: Request) -> CommandOut:
+    @r.post("/alerts/ack", dependencies=auth, responses=ok_response("CommandOutcome"))
+    async def ack_alerts(body: AckIn, request: Request) -> Response:
         """Acknowledge latched critical alert ``seq`` (0: every one): for every screen."""
         return await run(cmds(request).ack_alert(body.seq))
 
     def missions(request: Request) -> MissionRunner:
         return request.app.state.missions
 
-    @r.post("/missions", dependencies=auth, status_code=201)
-    async def start_mission(spec: MissionSpec, request: Request) -> dict[str, Any]:
+    @r.post("/missions", dependencies=auth, status_code=201,
+            responses={201: ok_response("MissionStatus", "started")[200]})  # fmt: skip
+    async def start_mission(spec: MissionSpec, request: Request) -> Response:
         """Start a mission: it runs as a principal of its own that holds control until it ends (the
         starter, this request's principal, must hold control or find it free; never into a hold)."""
         try:
-            return (await missions(request).start(spec, cmds(request).session)).as_dict()
+            return _mission(await missions(request).start(spec, cmds(request).session), 201)
         except CommandError as exc:
             raise refusal_error(exc) from None
 
-    @r.get("/missions", dependencies=view)
-    async def list_missions(request: Request) -> list[dict[str, Any]]:
+    @r.get("/missions", dependencies=view, responses=list_response("MissionStatus", "every mission kept"))
+    async def list_missions(request: Request) -> Response:
         """Every mission kept (the last 200), newest last; they survive restarts."""
-        return [st.as_dict() for st in missions(request).missions.values()]
+        sts = [
+            msgspec.convert(st.as_dict(), models.MissionStatus) for st in missions(request).missions.values()
+        ]
+        return _struct(sts)
 
-    @r.get("/missions/{mid}", dependencies=view)
-    async def get_mission(mid: str, request: Request) -> dict[str, Any]:
+    @r.get(
+        "/missions/{mid}", dependencies=view, responses=ok_response("MissionStatus", "the mission's status")
+    )
+    async def get_mission(mid: str, request: Request) -> Response:
+        """A mission's status: its state, step, progress, message, result, journal and steps."""
         st = missions(request).missions.get(mid)
         if st is None:
             raise HTTPException(404, f"no mission {mid}")
-        return st.as_dict()
+        return _mission(st)
 
-    @r.get("/missions/{mid}/log", dependencies=view)
+    @r.get(
+        "/missions/{mid}/log",
+        dependencies=view,
+        responses=list_response("MissionLogRow", "the log's rows (json)"),
+    )
     def mission_log(mid: str, request: Request, format: Literal["json", "csv"] = "json") -> Response:
         """The samples a mission with ``log_rate_hz`` took (force, end-effector error, stiffness, ...)."""
         runner = missions(request)
@@ -403,8 +427,8 @@ def make_router(tokens: Tokens) -> APIRouter:
                 w.writerow({k: json.dumps(v) if isinstance(v, list) else v for k, v in row.items()})
         return Response(buf.getvalue(), media_type="text/csv")
 
-    @r.post("/missions/{mid}/abort", dependencies=auth)
-    async def abort_mission(mid: str, request: Request) -> dict[str, Any]:
+    @r.post("/missions/{mid}/abort", dependencies=auth, responses=ok_response("MissionStatus", "ended"))
+    async def abort_mission(mid: str, request: Request) -> Response:
         """Abort a mission; answers once it has ended in its safe state (at most 15 s later)."""
         runner = missions(request)
         try:
@@ -414,7 +438,7 @@ def make_router(tokens: Tokens) -> APIRouter:
         if st.state not in st.ENDED:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(runner.wait_ended(mid), 15.0)
-        return runner.missions[mid].as_dict()
+        return _mission(runner.missions[mid])
 
     return r
 
@@ -670,20 +694,22 @@ async def _close_on_frames(ws: WebSocket) -> None:
 
 
 class TeleopIn(_In):
-    p_DE_m: Vec3 | None = None
-    p_WE_m: Vec3 | None = None
-    mode: Literal["auto", "arm", "body"] = "auto"
+    """One frame of ``/ws/teleop`` (a JSON text message); every frame gets one answer."""
+
+    p_DE_m: Vec3 | None = Field(None, description="arm (end-effector) target in the delta frame D, m")
+    p_WE_m: Vec3 | None = Field(None, description="end-effector target in the world frame (NED), m")
+    mode: Literal["auto", "arm", "body"] = Field("auto", description="with p_WE_m: what moves to reach it")
     height_mm: Finite | None = Field(
         None, description="arm height along z_D, mm (the lateral offset is kept)"
     )
-    heartbeat: StrictBool | None = None
+    heartbeat: StrictBool | None = Field(None, description="feeds the deadman, moves nothing")
     takeover: StrictBool | None = Field(None, description="take control from the operator who holds it")
     release: StrictBool | None = Field(None, description="give control up (nobody holds it then)")
     resume: StrictBool | None = Field(
         None, description="after a protection: this stream acts again (ends its teleop hold); a fresh action"
     )
     kill: StrictBool | None = Field(None, description="motors off now (latched until a reset)")
-    id: StrictInt | None = Field(None, description="echoed back, for latency measurement")
+    id: StrictInt | None = Field(None, description="echoed back in the answer (to match it, or for latency)")
 
 
 def _first_error(exc: ValidationError) -> str:

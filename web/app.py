@@ -342,10 +342,17 @@ def openapi_with_snapshot(app: FastAPI) -> dict[str, Any]:
         import msgspec
 
         doc = app.openapi()
+        from pliant.web.models import SCHEMAS
+
         _, components = msgspec.json.schema_components(
-            [m.Snapshot], ref_template="#/components/schemas/{name}"
+            [m.Snapshot, *SCHEMAS], ref_template="#/components/schemas/{name}"
         )
-        doc.setdefault("components", {}).setdefault("schemas", {}).update(components)
+        schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+        schemas.update(components)
+        # the teleop socket's frames (a WebSocket route: not in FastAPI's document by itself)
+        from pliant.web.api import TeleopIn
+
+        schemas["TeleopIn"] = TeleopIn.model_json_schema(ref_template="#/components/schemas/{model}")
         app.openapi_schema = doc
     return app.openapi_schema
 

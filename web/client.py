@@ -1,23 +1,32 @@
 """The Python client of pliant's API, for scripts and missions: :class:`Client` (blocking) and
-:class:`AsyncClient` (asyncio), the same methods.
+:class:`AsyncClient` (asyncio), the same methods (a test compares them).
 
     from pliant import Client
 
     with Client("http://127.0.0.1:8000", token) as c:
         with c.flight(altitude_m=1.2):            # arms, takes off, waits; lands on exit or error
             c.set_stiffness(200)
-            for s in c.stream_state(rate_hz=20):  # reconnects across server restarts
-                print(s["contact"]["estimate_N"])
+            for s in c.stream_state(rate_hz=20):  # typed snapshots; reconnects across restarts
+                print(s.contact.estimate_N)       # N, along the arm's axis
                 break
         m = c.start_mission(doc)
-        c.wait_mission(m["id"])
+        c.wait_mission(m.id)
 
-Errors are typed (every one a :class:`PliantAPIError` with ``status`` and ``message``):
+**Typed.** The state is :class:`~pliant.server.messages.Snapshot` (attribute access; every field's
+unit, frame and meaning in its description, the same text as the OpenAPI schema's); commands answer
+a :class:`~pliant.web.models.CommandOutcome`, missions a :class:`~pliant.web.models.MissionStatus`.
+
+**Errors are typed** (every one a :class:`PliantAPIError` with ``status``, ``message`` and, when the
+flight core refused, ``refusal``: its kind, the protection in force, who holds control or landed):
 :class:`Unauthorized` (401/403), :class:`NotFound` (404), :class:`Conflict` (409: not now),
-:class:`InvalidRequest` (422, with ``fields``), :class:`RateLimited` (429), :class:`Unavailable`
-(503: a device or the flight core did not answer; not applied), :class:`ConnectionLost` (the
-server cannot be reached). Commands are never retried by the client (a retry could apply one
-twice); reads and waits ride out a server restart for ``reconnect_s``.
+:class:`InvalidRequest` (422, with ``fields``; NaN, infinity and non-numbers are refused by the client
+before anything is sent), :class:`RateLimited` (429), :class:`Unavailable` (503: a device or the
+flight core did not answer; not applied), :class:`ConnectionLost` (the server cannot be reached).
+
+**Restarts.** Commands are never retried by the client (a retry could apply one twice); reads and
+waits ride out a server restart for ``reconnect_s`` (default :data:`RECONNECT_S`, 60 s: a restart
+on a slow machine takes up to half a minute). Streams reconnect for ever and report a restart as a
+:class:`Restarted` event (the snapshot's ``boot_id`` changed), never as a silent gap.
 
 **Kill, land and disarm travel on a connection kept for them** (:class:`_SafetyLane`): opened at the
 client's first request, its sign-in (in the background: it never waits for the server), to the teleop
@@ -37,27 +46,73 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
+import math
 import ssl
 import threading
 import time
 import urllib.parse
 from collections.abc import AsyncIterator, Callable, Iterator
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
 
 import httpx
+import msgspec
+
+from pliant.server.messages import Refusal, Snapshot
+from pliant.web.models import CommandOutcome, Health, MissionLogRow, MissionStatus, Params
+
+__all__ = [
+    "AsyncClient",
+    "AsyncTeleop",
+    "Client",
+    "CommandOutcome",
+    "Conflict",
+    "ConnectionLost",
+    "Health",
+    "InvalidRequest",
+    "MissionLogRow",
+    "MissionStatus",
+    "NotFound",
+    "Params",
+    "PliantAPIError",
+    "RateLimited",
+    "Restarted",
+    "Snapshot",
+    "Teleop",
+    "Unauthorized",
+    "Unavailable",
+]
+
+log = logging.getLogger("pliant.client")
 
 V3 = tuple[float, float, float] | list[float]
-State = dict[str, Any]
+#: the state: the flight core's snapshot, typed (every field's unit and frame in its docstring)
+State = Snapshot
+T = TypeVar("T")
+
+#: how long reads, waits and streams keep trying to reach a server that went away (a restart on a
+#: slow machine takes up to half a minute: the flight core, the web front and the gateway start anew)
+RECONNECT_S = 60.0
+#: mission states after which a mission changes no more
+ENDED = ("done", "aborted", "failed", "interrupted")
 
 
 class PliantAPIError(Exception):
-    """A request the server refused (``status``, ``message``) or could not be made."""
+    """A request the server refused (``status``, ``message``) or could not be made. ``refusal``: the
+    flight core's reason as data (who holds control, the protection in force, who landed), when it
+    gave one."""
 
     def __init__(self, status: int, message: str, body: Any = None) -> None:
         super().__init__(f"{status}: {message}")
         self.status = status
         self.message = message
         self.body = body
+        ref = body.get("refusal") if isinstance(body, dict) else None
+        self.refusal: Refusal | None = None
+        if isinstance(ref, dict):
+            with contextlib.suppress(msgspec.ValidationError):
+                self.refusal = msgspec.convert(ref, Refusal)
 
 
 class Unauthorized(PliantAPIError):
@@ -69,11 +124,14 @@ class NotFound(PliantAPIError):
 
 
 class Conflict(PliantAPIError):
-    """409: not in this state (the phase, control held by another, a mission running)."""
+    """409: not now: the phase, a protection in force (``refusal.name``: the safety state, landing,
+    killed; ``refusal.by_label``: who landed or killed), control held by another principal
+    (``refusal.by``, ``refusal.by_label``), a mission running."""
 
 
 class InvalidRequest(PliantAPIError):
-    """422: invalid values; ``fields`` lists each field and what is wrong with it."""
+    """422, or refused by the client before sending (NaN, infinity, not a number): invalid values;
+    ``fields`` lists each field (``loc``) and what is wrong with it (``msg``)."""
 
     def __init__(self, status: int, message: str, body: Any = None) -> None:
         super().__init__(status, message, body)
@@ -119,11 +177,79 @@ def _checked(r: httpx.Response) -> Any:
     return r.json()
 
 
-def _vec(p: V3, name: str) -> list[float]:
-    v = [float(x) for x in p]
-    if len(v) != 3:
-        raise ValueError(f"{name} needs 3 numbers, got {len(v)}")
+def _as(t: type[T], data: Any) -> T:
+    """The server's answer as its typed model (pliant.web.models, pliant.server.messages)."""
+    return msgspec.convert(data, t)
+
+
+def _invalid(field: str, what: str, value: Any) -> InvalidRequest:
+    msg = f"{field}: {what}, got {value!r}"[:300]
+    return InvalidRequest(
+        422, msg, {"detail": msg, "errors": [{"loc": ["body", field], "msg": what, "type": "client"}]}
+    )
+
+
+def _num(x: Any, field: str) -> float:
+    """A finite number (int or float, never a bool or a string): else :class:`InvalidRequest` naming
+    ``field``, raised before anything is sent (the server would answer 422 the same)."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise _invalid(field, "must be a number", x)
+    v = float(x)
+    if not math.isfinite(v):
+        raise _invalid(field, "must be finite (not NaN or infinity)", x)
     return v
+
+
+def _vec(p: Any, name: str) -> list[float]:
+    """Three finite numbers (see :func:`_num`); ``name[i]`` names the bad one."""
+    try:
+        items = list(p)
+    except TypeError:
+        raise _invalid(name, "must be 3 numbers", p) from None
+    if len(items) != 3:
+        raise _invalid(name, f"needs 3 numbers, got {len(items)}", p)
+    return [_num(x, f"{name}[{i}]") for i, x in enumerate(items)]
+
+
+def _flag(x: Any, field: str) -> bool:
+    if not isinstance(x, bool):
+        raise _invalid(field, "must be true or false", x)
+    return x
+
+
+@dataclass(frozen=True)
+class Restarted:
+    """A server restart seen by a stream: the flight core that answers now is another start
+    (``Snapshot.boot_id``) than the one before. ``old_boot_id``/``new_boot_id``; ``gap_s`` the time
+    without state, s; ``last_seq`` the last snapshot's ``seq`` before it (``seq`` restarts from 1)."""
+
+    old_boot_id: str
+    new_boot_id: str
+    gap_s: float
+    last_seq: int
+
+
+class _BootWatch:
+    """Tells a restart in a stream of snapshots by their ``boot_id``: never by a clock going back."""
+
+    def __init__(self, on_restart: Callable[[Restarted], Any] | None) -> None:
+        self.on_restart = on_restart
+        self.boot = ""
+        self.seq = 0
+        self.t_last = 0.0
+
+    def see(self, s: Snapshot) -> Restarted | None:
+        now = time.monotonic()
+        ev = None
+        if self.boot and s.boot_id != self.boot:
+            ev = Restarted(self.boot, s.boot_id, now - self.t_last, self.seq)
+            log.warning("the server restarted (boot %s -> %s, %.1f s without state)", ev.old_boot_id,
+                        ev.new_boot_id, ev.gap_s)  # fmt: skip
+        self.boot, self.seq, self.t_last = s.boot_id, s.seq, now
+        return ev
+
+
+_snap_dec = msgspec.json.Decoder(Snapshot)
 
 
 def _ws_url(base_url: str, path: str, **query: Any) -> str:
@@ -155,26 +281,63 @@ def _ssl_for(verify: Any) -> ssl.SSLContext | None:
 
 
 class _Common:
-    """What both clients share: the requests each method makes."""
+    """What both clients share: the requests each method makes, their values checked before
+    anything is sent (NaN, infinity, a string or a bool for a number: :class:`InvalidRequest`)."""
 
     base_url: str
     token: str
     reconnect_s: float
 
     def _arm_target(self, p_DE_m: V3, allow_clamp: bool) -> tuple[str, str, dict[str, Any]]:
-        return "POST", "/api/arm/target", {"p_DE_m": _vec(p_DE_m, "p_DE_m"), "clamp": allow_clamp}
+        body = {"p_DE_m": _vec(p_DE_m, "p_DE_m"), "clamp": _flag(allow_clamp, "allow_clamp")}
+        return "POST", "/api/arm/target", body
 
     def _ee_target(self, p_WE_m: V3, mode: str, allow_clamp: bool) -> tuple[str, str, dict[str, Any]]:
-        return (
-            "POST",
-            "/api/ee/target",
-            {"p_WE_m": _vec(p_WE_m, "p_WE_m"), "mode": mode, "clamp": allow_clamp},
-        )
+        body = {
+            "p_WE_m": _vec(p_WE_m, "p_WE_m"),
+            "mode": _mode(mode),
+            "clamp": _flag(allow_clamp, "allow_clamp"),
+        }
+        return "POST", "/api/ee/target", body
+
+    @staticmethod
+    def _height(height_mm: float) -> tuple[str, str, dict[str, Any]]:
+        return "POST", "/api/arm/height", {"height_mm": _num(height_mm, "height_mm")}
+
+    @staticmethod
+    def _stiffness(k_N_per_m: float) -> tuple[str, str, dict[str, Any]]:
+        return "POST", "/api/arm/stiffness", {"k_N_per_m": _num(k_N_per_m, "k_N_per_m")}
+
+    @staticmethod
+    def _body(p_WB_m: V3) -> tuple[str, str, dict[str, Any]]:
+        return "POST", "/api/body/target", {"p_WB_m": _vec(p_WB_m, "p_WB_m")}
+
+    @staticmethod
+    def _attitude(pitch_deg: float | None, yaw_deg: float | None) -> tuple[str, str, dict[str, Any]]:
+        body = {
+            "pitch_deg": None if pitch_deg is None else _num(pitch_deg, "pitch_deg"),
+            "yaw_deg": None if yaw_deg is None else _num(yaw_deg, "yaw_deg"),
+        }
+        return "POST", "/api/body/attitude", body
+
+    @staticmethod
+    def _takeoff(altitude_m: float) -> tuple[str, str, dict[str, Any]]:
+        return "POST", "/api/vehicle/takeoff", {"altitude_m": _num(altitude_m, "altitude_m")}
 
     @staticmethod
     def _confirm(confirm: bool, what: str) -> None:
         if confirm is not True:
             raise ValueError(f"{what} needs confirm=True from the caller (it is never a stray call)")
+
+
+def _mode(mode: Any) -> str:
+    if mode not in ("auto", "arm", "body"):
+        raise _invalid("mode", "must be auto, arm or body", mode)
+    return str(mode)
+
+
+def _near(a: tuple[float, ...], b: list[float], tol: float) -> bool:
+    return math.dist(a, b) < tol
 
 
 #: how often the kept connection is used when idle (the server closes idle ones after 5 s)
@@ -276,7 +439,7 @@ class Client(_Common):
         base_url: str,
         token: str,
         timeout_s: float = 10.0,
-        reconnect_s: float = 10.0,
+        reconnect_s: float = RECONNECT_S,
         verify: Any = True,
         http: httpx.Client | None = None,
         keepalive_s: float = KEEPALIVE_S,
@@ -328,7 +491,11 @@ class Client(_Common):
                     if self.session_key and method != "GET"
                     else None
                 )
-                return _checked(self._http.request(method, path, json=body, headers=hdr))
+                r = self._http.request(method, path, json=body, headers=hdr)
+                if retry and r.status_code == 503 and time.monotonic() < t_end:
+                    time.sleep(0.2)  # starting: no state from the flight core yet
+                    continue
+                return _checked(r)
             except httpx.TransportError as exc:
                 if time.monotonic() >= t_end:
                     raise ConnectionLost(
@@ -336,8 +503,8 @@ class Client(_Common):
                     ) from None
                 time.sleep(0.2)
 
-    def _command(self, method: str, path: str, body: Any = None) -> dict[str, Any]:
-        return self._request(method, path, body)
+    def _command(self, method: str, path: str, body: Any = None) -> CommandOutcome:
+        return _as(CommandOutcome, self._request(method, path, body))
 
     def _safety(self, path: str, body: Any = None) -> dict[str, Any]:
         """Kill, land or disarm: on the kept connection."""
@@ -352,41 +519,55 @@ class Client(_Common):
 
     # --- reading ------------------------------------------------------------------------------
 
-    def health(self) -> dict[str, Any]:
-        """``{"ok": ..., "backend": ..., "state_age_s": ..., "teleop_port": ...}`` (no token needed;
-        ``teleop_port``: the teleop gateway's, 0 for none)."""
-        return self._request("GET", "/api/health", retry=True)
+    def health(self) -> Health:
+        """Whether the server is alive (no token needed): ``teleop_port`` the teleop gateway's (0:
+        none), ``boot_id`` the flight core's start (it changes when the server restarts)."""
+        return _as(Health, self._request("GET", "/api/health", retry=True))
 
-    def state(self) -> State:
-        """The latest snapshot (see ``GET /openapi.json``, schema ``Snapshot``)."""
-        return self._request("GET", "/api/state", retry=True)
+    def state(self) -> Snapshot:
+        """The latest snapshot, typed: ``s.contact.estimate_N``, ``s.safety.state`` (every field's
+        unit, frame and meaning: :class:`~pliant.server.messages.Snapshot`). Rides out a server
+        restart for ``reconnect_s``."""
+        return _as(Snapshot, self._request("GET", "/api/state", retry=True))
 
-    def params(self) -> dict[str, Any]:
+    def params(self) -> Params:
         """The robot parameters the server runs with."""
-        return self._request("GET", "/api/params", retry=True)
+        return _as(Params, self._request("GET", "/api/params", retry=True))
 
-    def wait_for(self, pred: Callable[[State], bool], timeout_s: float = 30.0, poll_s: float = 0.05) -> State:
+    def wait_for(
+        self, pred: Callable[[Snapshot], bool], timeout_s: float = 30.0, poll_s: float = 0.05
+    ) -> Snapshot:
         """Poll the state until ``pred(state)``; TimeoutError with the last phase. Rides out restarts."""
         t_end = time.monotonic() + timeout_s
-        s: State = {}
+        s: Snapshot | None = None
         while True:
-            with contextlib.suppress(ConnectionLost):
+            with contextlib.suppress(ConnectionLost, Unavailable):
                 s = self.state()
                 if pred(s):
                     return s
             if time.monotonic() > t_end:
-                raise TimeoutError(f"condition not met in {timeout_s} s (phase {s.get('phase')})")
+                phase = s.phase if s is not None else "unknown"
+                raise TimeoutError(f"condition not met in {timeout_s} s (phase {phase})")
             time.sleep(poll_s)
 
     def stream_state(
-        self, rate_hz: float = 10.0, typed: bool = False, reconnect: bool = True
-    ) -> Iterator[Any]:
-        """Snapshots at ``rate_hz`` from ``/ws/state``, forever; reconnects (with a back-off) when the
-        server restarts, unless ``reconnect`` is False. ``typed``: pliant.server.messages.Snapshot."""
+        self,
+        rate_hz: float = 10.0,
+        reconnect: bool = True,
+        on_restart: Callable[[Restarted], Any] | None = None,
+    ) -> Iterator[Snapshot]:
+        """Snapshots at ``rate_hz`` (0.1-250) from ``/ws/state``, typed, for as long as the caller
+        iterates (closing the iterator, or leaving the ``for``, closes the socket).
+
+        A lost connection is reconnected (back-off up to 2 s) for ever, unless ``reconnect`` is
+        False (then :class:`ConnectionLost`). A server restart is never a silent gap: the first
+        snapshot of the new start (another ``boot_id``; its ``seq`` starts again from 1) is preceded
+        by ``on_restart(Restarted(...))`` and a warning on the ``pliant.client`` logger."""
         from websockets.exceptions import ConnectionClosed, InvalidMessage, InvalidStatus
         from websockets.sync.client import connect
 
-        url = _ws_url(self.base_url, "/ws/state", rate_hz=rate_hz)
+        url = _ws_url(self.base_url, "/ws/state", rate_hz=_num(rate_hz, "rate_hz"))
+        watch = _BootWatch(on_restart)
         delay = 0.2
         while True:
             try:
@@ -394,8 +575,11 @@ class Client(_Common):
                              ssl=_ssl_for(self.verify), max_size=None, open_timeout=5) as ws:  # fmt: skip
                     delay = 0.2
                     while True:
-                        d = json.loads(ws.recv())
-                        yield _typed(d) if typed else d
+                        s = _snap_dec.decode(ws.recv())
+                        ev = watch.see(s)
+                        if ev is not None and on_restart is not None:
+                            on_restart(ev)
+                        yield s
             except InvalidStatus as exc:
                 if exc.response.status_code in (401, 403):
                     raise Unauthorized(
@@ -413,88 +597,87 @@ class Client(_Common):
 
     # --- the arm ------------------------------------------------------------------------------
 
-    def set_arm_target(self, p_DE_m: V3, allow_clamp: bool = True) -> dict[str, Any]:
+    def set_arm_target(self, p_DE_m: V3, allow_clamp: bool = True) -> CommandOutcome:
         """Arm target in the delta frame D (m). Out of reach it is clamped into the workspace (the
         answer's ``warnings`` say by how much); with ``allow_clamp=False`` the server refuses it
         instead (:class:`InvalidRequest`)."""
         return self._command(*self._arm_target(p_DE_m, allow_clamp))
 
-    def set_arm_height(self, height_mm: float) -> dict[str, Any]:
+    def set_arm_height(self, height_mm: float) -> CommandOutcome:
         """Arm height along z_D (mm); a lateral offset is kept."""
-        return self._command("POST", "/api/arm/height", {"height_mm": float(height_mm)})
+        return self._command(*self._height(height_mm))
 
-    def set_stiffness(self, k_N_per_m: float) -> dict[str, Any]:
+    def set_stiffness(self, k_N_per_m: float) -> CommandOutcome:
         """Arm stiffness (N/m, within the characterised range): the arm moves to the height with that
-        stiffness; a lateral offset is kept."""
-        return self._command("POST", "/api/arm/stiffness", {"k_N_per_m": float(k_N_per_m)})
+        stiffness; a lateral offset is kept. Out of the range: :class:`InvalidRequest` naming
+        ``k_N_per_m``."""
+        return self._command(*self._stiffness(k_N_per_m))
 
-    def set_compensation(self, enabled: bool) -> dict[str, Any]:
+    def set_compensation(self, enabled: bool) -> CommandOutcome:
         """Whether the arm compensates the body's motion (keeps the end effector still)."""
-        return self._command("POST", "/api/arm/compensation", {"enabled": bool(enabled)})
+        return self._command("POST", "/api/arm/compensation", {"enabled": _flag(enabled, "enabled")})
 
-    def set_arm_torque(self, enabled: bool) -> dict[str, Any]:
+    def set_arm_torque(self, enabled: bool) -> CommandOutcome:
         """Arm servo torque on or off (on is refused while a servo reports a fault)."""
-        return self._command("POST", "/api/arm/torque", {"enabled": bool(enabled)})
+        return self._command("POST", "/api/arm/torque", {"enabled": _flag(enabled, "enabled")})
 
-    def set_ee_target(self, p_WE_m: V3, mode: str = "auto", allow_clamp: bool = True, wait: bool = False,
-                      tolerance_m: float = 0.005, timeout_s: float = 10.0) -> dict[str, Any]:  # fmt: skip
+    def set_ee_target(self, p_WE_m: V3, mode: Literal["auto", "arm", "body"] = "auto", allow_clamp: bool = True,
+                      wait: bool = False, tolerance_m: float = 0.005, timeout_s: float = 10.0) -> CommandOutcome:  # fmt: skip
         """End-effector target in the world (NED, m); ``mode`` "arm", "body" or "auto" (the arm when
         it reaches, else the body). ``wait``: until the end effector is within ``tolerance_m``."""
         r = self._command(*self._ee_target(p_WE_m, mode, allow_clamp))
         if wait:
-            self.wait_for(lambda s: s["ee_error_m"] is not None and s["ee_error_m"] < tolerance_m, timeout_s)
+            self.wait_for(lambda s: s.ee_error_m is not None and s.ee_error_m < tolerance_m, timeout_s)
         return r
 
     # --- the body -----------------------------------------------------------------------------
 
     def set_body_target(self, p_WB_m: V3, wait: bool = False, tolerance_m: float = 0.05,
-                        timeout_s: float = 30.0) -> dict[str, Any]:  # fmt: skip
+                        timeout_s: float = 30.0) -> CommandOutcome:  # fmt: skip
         """Body position target (NED, m; z = -altitude), in flight. ``wait``: until within ``tolerance_m``."""
-        p = _vec(p_WB_m, "p_WB_m")
-        r = self._command("POST", "/api/body/target", {"p_WB_m": p})
+        req = self._body(p_WB_m)
+        r = self._command(*req)
         if wait:
-            self.wait_for(lambda s: sum((a - b) ** 2 for a, b in zip(s["p_WB"], p, strict=True)) ** 0.5 < tolerance_m,
-                          timeout_s)  # fmt: skip
+            p = req[2]["p_WB_m"]
+            self.wait_for(lambda s: _near(s.p_WB, p, tolerance_m), timeout_s)
         return r
 
-    def set_attitude(self, pitch_deg: float | None = None, yaw_deg: float | None = None) -> dict[str, Any]:
+    def set_attitude(self, pitch_deg: float | None = None, yaw_deg: float | None = None) -> CommandOutcome:
         """Pitch and/or yaw references (deg)."""
-        return self._command("POST", "/api/body/attitude", {"pitch_deg": pitch_deg, "yaw_deg": yaw_deg})
+        return self._command(*self._attitude(pitch_deg, yaw_deg))
 
     # --- the vehicle --------------------------------------------------------------------------
 
-    def arm(self) -> dict[str, Any]:
+    def arm(self) -> CommandOutcome:
         """Arm the motors (on the ground)."""
         return self._command("POST", "/api/vehicle/arm")
 
-    def disarm(self) -> dict[str, Any]:
+    def disarm(self) -> CommandOutcome:
         """Disarm the motors (on the ground). On the kept connection."""
-        return self._safety("/api/vehicle/disarm")
+        return _as(CommandOutcome, self._safety("/api/vehicle/disarm"))
 
-    def takeoff(self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0) -> dict[str, Any]:
+    def takeoff(self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0) -> CommandOutcome:
         """Take off to ``altitude_m`` (armed, on the ground). ``wait``: until flying there (5 cm)."""
-        r = self._command("POST", "/api/vehicle/takeoff", {"altitude_m": float(altitude_m)})
+        r = self._command(*self._takeoff(altitude_m))
         if wait:
-            self.wait_for(
-                lambda s: s["phase"] == "flying" and abs(-s["p_WB"][2] - altitude_m) < 0.05, timeout_s
-            )
+            self.wait_for(lambda s: s.phase == "flying" and abs(-s.p_WB[2] - altitude_m) < 0.05, timeout_s)
         return r
 
-    def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
+    def land(self, wait: bool = False, timeout_s: float = 60.0) -> CommandOutcome:
         """Land (the motors disarm on the ground). ``wait``: until landed and disarmed. On the kept
         connection."""
-        r = self._safety("/api/vehicle/land")
+        r = _as(CommandOutcome, self._safety("/api/vehicle/land"))
         if wait:
-            self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
+            self.wait_for(lambda s: s.landed and s.phase == "idle", timeout_s)
         return r
 
-    def kill(self, confirm: bool = False) -> dict[str, Any]:
+    def kill(self, confirm: bool = False) -> CommandOutcome:
         """Motors off now: the robot falls. Needs ``confirm=True`` from the caller. On the kept
         connection: it never waits for a free one."""
         self._confirm(confirm, "kill")
-        return self._safety("/api/vehicle/kill", {"confirm": True})
+        return _as(CommandOutcome, self._safety("/api/vehicle/kill", {"confirm": True}))
 
-    def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
+    def reset_kill(self, confirm: bool = False) -> CommandOutcome:
         """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""
         self._confirm(confirm, "reset_kill")
         return self._command("POST", "/api/vehicle/reset", {"confirm": True})
@@ -503,89 +686,167 @@ class Client(_Common):
     def flight(self, altitude_m: float = 1.0, timeout_s: float = 60.0) -> Iterator[Client]:
         """Arm, take off and wait; on leaving the block (normally or by an exception) land and wait."""
         s = self.state()
-        if s["phase"] != "flying":
-            if not s["armed"]:
+        if s.phase != "flying":
+            if not s.armed:
                 self.arm()
             self.takeoff(altitude_m, wait=True, timeout_s=timeout_s)
         try:
             yield self
         finally:
-            if self.state()["phase"] in ("flying", "takeoff"):
+            if self.state().phase in ("flying", "takeoff"):
                 self.land(wait=True, timeout_s=timeout_s)
 
-    def teleop(self, rate_hz: float = 20.0, takeover: bool = True) -> Teleop:
+    def teleop(
+        self,
+        rate_hz: float = 20.0,
+        takeover: bool = True,
+        on_refusal: Callable[[PliantAPIError], Any] | None = None,
+    ) -> Teleop:
         """A teleop session (``with c.teleop() as t: t.arm_target(...)``): heartbeats at ``rate_hz``
         keep the deadman fed while the block runs; leaving it closes the session cleanly (control is
         released; the robot keeps its last targets). While it is open this client's HTTP commands
         act as that session (one principal: they are not refused for the lock it holds). After a
-        protection (a hold, the fold retract), its stream waits for :meth:`Teleop.resume`."""
-        return Teleop(self, rate_hz, takeover)
+        protection (a hold, the fold retract), its stream waits for :meth:`Teleop.resume`.
+
+        Entering raises :class:`Conflict` when the session does not get control: another principal
+        holds it and ``takeover`` is False (``refusal.by``/``by_label`` name it), or the take-over is
+        refused. A refused target (a protection in force, control lost, a value out of range) raises
+        its typed error from the session's next call, or from leaving the block; with
+        ``on_refusal`` it goes to that callback instead (from the session's reader thread)."""
+        return Teleop(self, rate_hz, takeover, on_refusal)
 
     # --- control (the operator lock, pliant.server.sessions) ----------------------------------
 
-    def take_control(self) -> dict[str, Any]:
+    def take_control(self) -> CommandOutcome:
         """Take control from whoever holds it (a console, a mission: which then ends)."""
         return self._command("POST", "/api/control/take")
 
-    def release_control(self) -> dict[str, Any]:
+    def release_control(self) -> CommandOutcome:
         """Give control up (nobody holds it then)."""
         return self._command("POST", "/api/control/release")
 
-    def resume(self) -> dict[str, Any]:
+    def resume(self) -> CommandOutcome:
         """After a protection: this principal's stream acts again; ends its teleop hold."""
         return self._command("POST", "/api/control/resume")
 
     # --- missions -----------------------------------------------------------------------------
 
-    def start_mission(self, spec: dict[str, Any]) -> dict[str, Any]:
-        """Start a mission document (see web/missions.py); returns its status (``id``)."""
-        return self._request("POST", "/api/missions", spec)
+    def start_mission(self, spec: dict[str, Any]) -> MissionStatus:
+        """Start a mission document (the schema ``MissionSpec``); returns its status (``id``)."""
+        return _as(MissionStatus, self._request("POST", "/api/missions", spec))
 
-    def mission(self, mid: str) -> dict[str, Any]:
+    def mission(self, mid: str) -> MissionStatus:
         """A mission's status: state, step, progress, message, result, log, steps."""
-        return self._request("GET", f"/api/missions/{mid}", retry=True)
+        return _as(MissionStatus, self._request("GET", f"/api/missions/{mid}", retry=True))
 
-    def missions(self) -> list[dict[str, Any]]:
+    def missions(self) -> list[MissionStatus]:
         """Every mission kept (they survive restarts)."""
-        return self._request("GET", "/api/missions", retry=True)
+        return _as(list[MissionStatus], self._request("GET", "/api/missions", retry=True))
 
-    def mission_log(self, mid: str) -> list[dict[str, Any]]:
+    def mission_log(self, mid: str) -> list[MissionLogRow]:
         """The samples a mission with ``log_rate_hz`` took."""
-        return self._request("GET", f"/api/missions/{mid}/log", retry=True)
+        return _as(list[MissionLogRow], self._request("GET", f"/api/missions/{mid}/log", retry=True))
 
-    def abort_mission(self, mid: str) -> dict[str, Any]:
+    def abort_mission(self, mid: str) -> MissionStatus:
         """Abort a mission; returns its status once it ended in its safe state."""
-        return self._request("POST", f"/api/missions/{mid}/abort")
+        return _as(MissionStatus, self._request("POST", f"/api/missions/{mid}/abort"))
 
-    def wait_mission(self, mid: str, timeout_s: float = 300.0) -> dict[str, Any]:
-        """Wait until a mission has ended (done, aborted, failed, interrupted); rides out restarts."""
+    def wait_mission(self, mid: str, timeout_s: float = 300.0) -> MissionStatus:
+        """Wait until a mission has ended (done, aborted, failed, interrupted); rides out restarts
+        (a mission the restart ended is ``interrupted``)."""
         t_end = time.monotonic() + timeout_s
-        m: dict[str, Any] = {}
+        st: MissionStatus | None = None
         while True:
-            with contextlib.suppress(ConnectionLost):
-                m = self.mission(mid)
-                if m["state"] in ("done", "aborted", "failed", "interrupted"):
-                    return m
+            with contextlib.suppress(ConnectionLost, Unavailable):
+                st = self.mission(mid)
+                if st.state in ENDED:
+                    return st
             if time.monotonic() > t_end:
-                raise TimeoutError(f"mission {mid} still {m.get('state')} after {timeout_s} s")
+                raise TimeoutError(f"mission {mid} still {st.state if st else '?'} after {timeout_s} s")
             time.sleep(0.1)
 
 
-class Teleop:
-    """A blocking teleop session over ``/ws/teleop`` (from :meth:`Client.teleop`)."""
+def _reply_error(d: dict[str, Any], field: str) -> PliantAPIError:
+    """A refused teleop frame's answer as the typed error an HTTP request would have raised."""
+    status = int(d.get("status") or 0)
+    msg = str(d.get("error") or d.get("message") or "refused")
+    body: dict[str, Any] = {"detail": msg}
+    if d.get("refusal") is not None:
+        body["refusal"] = d["refusal"]
+    if status == 422:
+        body["errors"] = [{"loc": ["body", field] if field else ["body"], "msg": msg, "type": "value_error"}]
+    return _BY_STATUS.get(status, PliantAPIError)(status, msg, body)
 
-    def __init__(self, client: Client, rate_hz: float, takeover: bool) -> None:
-        self.client = client
-        self.period_s = 1.0 / rate_hz
+
+def _control_refusal(holder: int, label: str) -> Conflict:
+    msg = f"control is held by {label} #{holder}: teleop(takeover=True) takes it"
+    return Conflict(
+        409, msg, {"detail": msg, "refusal": {"kind": "control", "by": holder, "by_label": label}}
+    )
+
+
+class _TeleopBase:
+    """What both teleop sessions share: the frames, the refusals kept for the next call."""
+
+    def __init__(
+        self, rate_hz: float, takeover: bool, on_refusal: Callable[[PliantAPIError], Any] | None
+    ) -> None:
+        self.period_s = 1.0 / _num(rate_hz, "rate_hz")
         self.takeover = takeover
+        self.on_refusal = on_refusal
+        #: every answer, oldest first (the last 1000)
         self.replies: list[dict[str, Any]] = []
+        #: refusals not raised yet (raised from the next call, or on leaving the block)
+        self.refused: list[PliantAPIError] = []
+        self._fields: dict[int, str] = {}  # a target frame's id -> its field (for a 422's name)
+        self._id = 0
+        self.url = ""  # where the session's socket is: the teleop gateway, or the main port
+        self.session = 0  # its session in the flight core (from the socket's hello)
+
+    def _frame(self, msg: dict[str, Any], field: str) -> tuple[int, str]:
+        self._id += 1
+        if field:
+            self._fields[self._id] = field
+            if len(self._fields) > 1000:
+                self._fields.pop(next(iter(self._fields)))
+        return self._id, json.dumps({**msg, "id": self._id}, allow_nan=False)
+
+    def _got(self, d: dict[str, Any]) -> PliantAPIError | None:
+        """An answer; returns the error of a refused target (or resume) frame, else None."""
+        self.replies.append(d)
+        del self.replies[:-1000]
+        if d.get("ok", True) or "hello" in d or "notice" in d:
+            return None
+        i = d.get("id")
+        field = self._fields.pop(i, "") if isinstance(i, int) else ""
+        if not field:
+            return None  # a heartbeat's: in ``replies`` only
+        err = _reply_error(d, "" if field == "resume" else field)
+        if self.on_refusal is not None:
+            self.on_refusal(err)
+        else:
+            self.refused.append(err)
+        return err
+
+    def _raise_refused(self) -> None:
+        if self.refused:
+            err = self.refused.pop(0)
+            raise err
+
+
+class Teleop(_TeleopBase):
+    """A blocking teleop session over ``/ws/teleop`` (from :meth:`Client.teleop`): lifetime the
+    ``with`` block."""
+
+    def __init__(self, client: Client, rate_hz: float, takeover: bool,
+                 on_refusal: Callable[[PliantAPIError], Any] | None = None) -> None:  # fmt: skip
+        super().__init__(rate_hz, takeover, on_refusal)
+        self.client = client
         self._ws: Any = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._last = 0.0
-        self._id = 0
-        self.url = ""  # where the session's socket is: the teleop gateway, or the main port
-        self.session = 0  # its session in the flight core (from the socket's hello)
+        self._waiting: dict[int, tuple[threading.Event, list[dict[str, Any]]]] = {}
 
     def __enter__(self) -> Teleop:
         from websockets.exceptions import InvalidMessage
@@ -595,7 +856,7 @@ class Teleop:
         hdr = {"Authorization": f"Bearer {c.token}"}
         main = _ws_url(c.base_url, "/ws/teleop", key=1)
         urls = [main]
-        port = c.health().get("teleop_port") or 0
+        port = c.health().teleop_port
         if port:  # the teleop gateway first (its own process: lower latency), then the main port
             urls.insert(0, _on_port(main, int(port)))
         err: Exception | None = None
@@ -609,22 +870,34 @@ class Teleop:
                 err = exc
         else:
             assert err is not None
-            raise err
+            raise ConnectionLost(0, f"cannot open a teleop session at {c.base_url}: {err}")
         hello = json.loads(self._ws.recv(timeout=10))["hello"]  # the session and its key
         self.session = int(hello["session"])
+        holder = int(hello.get("holder") or 0)
+        self._threads = [threading.Thread(target=self._read, daemon=True, name="pliant-teleop-read")]
+        self._threads[0].start()
+        try:
+            if self.takeover:
+                d = self._send({"takeover": True}, wait=True)
+                if not d.get("ok"):
+                    raise _reply_error(d, "")
+            elif holder != self.session:
+                ctl = c.state().control
+                label = ctl.label if ctl.holder == holder else "another principal"
+                raise _control_refusal(holder, label)
+        except BaseException:
+            self.close()
+            raise
         c.session_key = hello["key"]
-        if self.takeover:
-            self._send({"takeover": True})
-        self._threads = [
-            threading.Thread(target=self._beat, daemon=True),
-            threading.Thread(target=self._read, daemon=True),
-        ]
-        for t in self._threads:
-            t.start()
+        beat = threading.Thread(target=self._beat, daemon=True, name="pliant-teleop-beat")
+        self._threads.append(beat)
+        beat.start()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *exc: object) -> None:
         self.close()
+        if exc_type is None:
+            self._raise_refused()
 
     def close(self) -> None:
         """End the session cleanly: control is released (a lost connection, not this, holds)."""
@@ -634,17 +907,30 @@ class Teleop:
         with contextlib.suppress(Exception):
             self._ws.close()
 
-    def resume(self) -> int:
-        """After a protection: the stream acts again (ends this session's teleop hold)."""
-        return self._send({"resume": True})
+    def resume(self, wait: bool = True) -> dict[str, Any]:
+        """After a protection: the stream acts again (ends this session's teleop hold). Refusals
+        kept from before it are dropped (the resume answers them); ``wait``: raise if refused."""
+        self.refused.clear()
+        return self._send({"resume": True}, field="resume", wait=wait)
 
-    def _send(self, msg: dict[str, Any]) -> int:
+    def _send(
+        self, msg: dict[str, Any], field: str = "", wait: bool = False, timeout_s: float = 10.0
+    ) -> dict[str, Any]:
+        ev: threading.Event | None = None
+        slot: list[dict[str, Any]] = []
         with self._lock:
-            self._id += 1
-            msg = {**msg, "id": self._id}
-            self._ws.send(json.dumps(msg))
+            i, text = self._frame(msg, field)
+            if wait:
+                ev = threading.Event()
+                self._waiting[i] = (ev, slot)
+            self._ws.send(text)
             self._last = time.monotonic()
-            return self._id
+        if ev is None:
+            return {"id": i}
+        if not ev.wait(timeout_s):
+            self._waiting.pop(i, None)
+            raise ConnectionLost(0, f"no answer to teleop frame {i} in {timeout_s} s")
+        return slot[0]
 
     def _beat(self) -> None:
         while not self._stop.wait(self.period_s / 2):
@@ -655,35 +941,186 @@ class Teleop:
     def _read(self) -> None:
         while not self._stop.is_set():
             try:
-                self.replies.append(json.loads(self._ws.recv(timeout=0.5)))
-                del self.replies[:-1000]
+                d = json.loads(self._ws.recv(timeout=0.5))
             except TimeoutError:
                 continue
             except Exception:  # noqa: BLE001 - closed
                 return
+            w = self._waiting.pop(d.get("id"), None) if isinstance(d.get("id"), int) else None
+            if w is not None:
+                self._fields.pop(d["id"], None)  # its caller raises
+                self.replies.append(d)
+                w[1].append(d)
+                w[0].set()
+                continue
+            with contextlib.suppress(Exception):
+                self._got(d)
 
-    def arm_target(self, p_DE_m: V3) -> int:
-        """Send an arm target (D, m); returns its id (its answer arrives in ``replies``)."""
-        return self._send({"p_DE_m": _vec(p_DE_m, "p_DE_m")})
+    def _target(self, msg: dict[str, Any], field: str, wait: bool) -> int:
+        self._raise_refused()
+        d = self._send(msg, field=field, wait=wait)
+        if wait and not d.get("ok"):
+            raise _reply_error(d, field)
+        return int(d["id"])
 
-    def ee_target(self, p_WE_m: V3, mode: str = "auto") -> int:
-        """Send an end-effector target (W, m)."""
-        return self._send({"p_WE_m": _vec(p_WE_m, "p_WE_m"), "mode": mode})
+    def arm_target(self, p_DE_m: V3, wait: bool = False) -> int:
+        """Send an arm target (D, m); returns its id. ``wait``: until its answer, raising if refused
+        (else a refusal raises from the next call: see :meth:`Client.teleop`)."""
+        return self._target({"p_DE_m": _vec(p_DE_m, "p_DE_m")}, "p_DE_m", wait)
+
+    def ee_target(self, p_WE_m: V3, mode: Literal["auto", "arm", "body"] = "auto", wait: bool = False) -> int:
+        """Send an end-effector target (W, NED, m)."""
+        return self._target({"p_WE_m": _vec(p_WE_m, "p_WE_m"), "mode": _mode(mode)}, "p_WE_m", wait)
+
+    def arm_height(self, height_mm: float, wait: bool = False) -> int:
+        """Send an arm height along z_D (mm; the lateral offset is kept)."""
+        return self._target({"height_mm": _num(height_mm, "height_mm")}, "height_mm", wait)
 
 
-def _typed(d: dict[str, Any]) -> Any:
-    import msgspec
+class AsyncTeleop(_TeleopBase):
+    """An asyncio teleop session over ``/ws/teleop`` (from :meth:`AsyncClient.teleop`): lifetime the
+    ``async with`` block; the same frames, refusals and entry checks as :class:`Teleop`."""
 
-    from pliant.server.messages import Snapshot
+    def __init__(self, client: AsyncClient, rate_hz: float, takeover: bool,
+                 on_refusal: Callable[[PliantAPIError], Any] | None = None) -> None:  # fmt: skip
+        super().__init__(rate_hz, takeover, on_refusal)
+        self.client = client
+        self._ws: Any = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._last = 0.0
+        self._waiting: dict[int, asyncio.Future[dict[str, Any]]] = {}
 
-    return msgspec.convert(d, Snapshot)
+    async def __aenter__(self) -> AsyncTeleop:
+        from websockets.asyncio.client import connect
+        from websockets.exceptions import InvalidMessage
+
+        c = self.client
+        hdr = {"Authorization": f"Bearer {c.token}"}
+        main = _ws_url(c.base_url, "/ws/teleop", key=1)
+        urls = [main]
+        port = (await c.health()).teleop_port
+        if port:
+            urls.insert(0, _on_port(main, int(port)))
+        err: Exception | None = None
+        for url in urls:
+            try:
+                self._ws = await connect(url, additional_headers=hdr, ssl=_ssl_for(c.verify), open_timeout=5)
+                self.url = url
+                break
+            except (InvalidMessage, OSError, TimeoutError) as exc:
+                err = exc
+        else:
+            raise ConnectionLost(0, f"cannot open a teleop session at {c.base_url}: {err}")
+        hello = json.loads(await asyncio.wait_for(self._ws.recv(), 10))["hello"]
+        self.session = int(hello["session"])
+        holder = int(hello.get("holder") or 0)
+        loop = asyncio.get_running_loop()
+        self._tasks.append(loop.create_task(self._read()))
+        try:
+            if self.takeover:
+                d = await self._send({"takeover": True}, wait=True)
+                if not d.get("ok"):
+                    raise _reply_error(d, "")
+            elif holder != self.session:
+                ctl = (await c.state()).control
+                label = ctl.label if ctl.holder == holder else "another principal"
+                raise _control_refusal(holder, label)
+        except BaseException:
+            await self.aclose()
+            raise
+        c.session_key = hello["key"]
+        self._tasks.append(loop.create_task(self._beat()))
+        return self
+
+    async def __aexit__(self, exc_type: object, *exc: object) -> None:
+        await self.aclose()
+        if exc_type is None:
+            self._raise_refused()
+
+    async def aclose(self) -> None:
+        """End the session cleanly: control is released."""
+        if self.client.session_key and self.session:
+            self.client.session_key = ""
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(BaseException):
+                await t
+        if self._ws is not None:
+            with contextlib.suppress(Exception):
+                await self._ws.close()
+
+    async def resume(self, wait: bool = True) -> dict[str, Any]:
+        """After a protection: the stream acts again (see :meth:`Teleop.resume`)."""
+        self.refused.clear()
+        return await self._send({"resume": True}, field="resume", wait=wait)
+
+    async def _send(self, msg: dict[str, Any], field: str = "", wait: bool = False,
+                    timeout_s: float = 10.0) -> dict[str, Any]:  # fmt: skip
+        i, text = self._frame(msg, field)
+        fut: asyncio.Future[dict[str, Any]] | None = None
+        if wait:
+            fut = asyncio.get_running_loop().create_future()
+            self._waiting[i] = fut
+        await self._ws.send(text)
+        self._last = time.monotonic()
+        if fut is None:
+            return {"id": i}
+        try:
+            return await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            self._waiting.pop(i, None)
+            raise ConnectionLost(0, f"no answer to teleop frame {i} in {timeout_s} s") from None
+
+    async def _beat(self) -> None:
+        while True:
+            await asyncio.sleep(self.period_s / 2)
+            if time.monotonic() - self._last >= self.period_s:
+                with contextlib.suppress(Exception):
+                    await self._send({"heartbeat": True})
+
+    async def _read(self) -> None:
+        with contextlib.suppress(Exception):
+            async for raw in self._ws:
+                d = json.loads(raw)
+                i = d.get("id")
+                fut = self._waiting.pop(i, None) if isinstance(i, int) else None
+                if fut is not None:
+                    self._fields.pop(i, None)
+                    self.replies.append(d)
+                    if not fut.done():
+                        fut.set_result(d)
+                    continue
+                self._got(d)
+
+    async def _target(self, msg: dict[str, Any], field: str, wait: bool) -> int:
+        self._raise_refused()
+        d = await self._send(msg, field=field, wait=wait)
+        if wait and not d.get("ok"):
+            raise _reply_error(d, field)
+        return int(d["id"])
+
+    async def arm_target(self, p_DE_m: V3, wait: bool = False) -> int:
+        """Send an arm target (D, m); see :meth:`Teleop.arm_target`."""
+        return await self._target({"p_DE_m": _vec(p_DE_m, "p_DE_m")}, "p_DE_m", wait)
+
+    async def ee_target(
+        self, p_WE_m: V3, mode: Literal["auto", "arm", "body"] = "auto", wait: bool = False
+    ) -> int:
+        """Send an end-effector target (W, NED, m)."""
+        return await self._target({"p_WE_m": _vec(p_WE_m, "p_WE_m"), "mode": _mode(mode)}, "p_WE_m", wait)
+
+    async def arm_height(self, height_mm: float, wait: bool = False) -> int:
+        """Send an arm height along z_D (mm)."""
+        return await self._target({"height_mm": _num(height_mm, "height_mm")}, "height_mm", wait)
 
 
 class AsyncClient(_Common):
-    """Asynchronous client: the same methods as :class:`Client`, awaitable. The connection kept for
-    kill, land and disarm is opened on entering ``async with`` (or at the first of them)."""
+    """Asynchronous client: the same methods as :class:`Client`, awaitable (``aclose`` for
+    ``close``). The connection kept for kill, land and disarm is opened on entering ``async with``
+    (or at the first of them)."""
 
-    def __init__(self, base_url: str, token: str, timeout_s: float = 10.0, reconnect_s: float = 10.0,
+    def __init__(self, base_url: str, token: str, timeout_s: float = 10.0, reconnect_s: float = RECONNECT_S,
                  verify: Any = True, http: httpx.AsyncClient | None = None,
                  keepalive_s: float = KEEPALIVE_S) -> None:  # fmt: skip
         self.base_url = base_url.rstrip("/")
@@ -692,8 +1129,10 @@ class AsyncClient(_Common):
         self.verify = verify
         self._http = http or httpx.AsyncClient(base_url=self.base_url, timeout=timeout_s, verify=verify)
         self._http.headers["Authorization"] = f"Bearer {token}"
+        self.session_key = ""  # an open teleop session's: this client's HTTP commands act as it
         self._lane_args = None if http is not None else (timeout_s, keepalive_s)
         self._lane: httpx.AsyncClient | None = None
+        self._lane_up = False
         self._where = _Where(self.base_url)
         self._keeper: asyncio.Task[None] | None = None
 
@@ -703,6 +1142,11 @@ class AsyncClient(_Common):
 
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
+
+    @property
+    def safety_lane_open(self) -> bool:
+        """Whether the connection kept for kill, land and disarm has answered (and is kept)."""
+        return self._lane is not None and self._lane_up
 
     def _open_lane(self) -> None:
         if self._lane_args is None or self._lane is not None:
@@ -723,37 +1167,38 @@ class AsyncClient(_Common):
                                 up = (await lane.get(f"{gw}/api/health")).status_code == 200
                             if up:
                                 where.url = gw
+                    self._lane_up = True
                 except (httpx.HTTPError, ValueError):
+                    self._lane_up = False
                     where.url = where.main
                 await asyncio.sleep(keepalive_s)
 
         self._keeper = asyncio.get_running_loop().create_task(keep())
 
-    async def _safety(self, path: str, body: Any = None) -> dict[str, Any]:
+    async def _safety(self, path: str, body: Any = None) -> CommandOutcome:
         """Kill, land or disarm: on the kept connection."""
         self._open_lane()
         if self._lane is None:
-            return await self._request("POST", path, body)
+            return _as(CommandOutcome, await self._request("POST", path, body))
         async with self._lane_lock:
-            return await self._lane_post(path, body)
+            return _as(CommandOutcome, await self._lane_post(path, body))
 
     async def _lane_post(self, path: str, body: Any) -> dict[str, Any]:
         assert self._lane is not None
         where = self._where
         url = where.url
+        hdr = {"X-Pliant-Session-Key": self.session_key} if self.session_key else None
         try:
             try:
                 try:
-                    r = await self._lane.post(f"{url}{path}", json=body)
-                except _STALE:
-                    r = await self._lane.post(
-                        f"{url}{path}", json=body
-                    )  # idempotent: see the module docstring
+                    r = await self._lane.post(f"{url}{path}", json=body, headers=hdr)
+                except _STALE:  # idempotent: see the module docstring
+                    r = await self._lane.post(f"{url}{path}", json=body, headers=hdr)
             except httpx.TransportError:
                 if url == where.main:
                     raise
                 where.url = where.main  # the gateway went away: the main port, at once
-                r = await self._lane.post(f"{where.main}{path}", json=body)
+                r = await self._lane.post(f"{where.main}{path}", json=body, headers=hdr)
         except httpx.TransportError as exc:
             raise ConnectionLost(0, f"cannot reach {self.base_url}: {type(exc).__name__}: {exc}") from None
         return _checked(r)
@@ -772,7 +1217,16 @@ class AsyncClient(_Common):
         t_end = time.monotonic() + (self.reconnect_s if retry else 0.0)
         while True:
             try:
-                return _checked(await self._http.request(method, path, json=body))
+                hdr = (
+                    {"X-Pliant-Session-Key": self.session_key}
+                    if self.session_key and method != "GET"
+                    else None
+                )
+                r = await self._http.request(method, path, json=body, headers=hdr)
+                if retry and r.status_code == 503 and time.monotonic() < t_end:
+                    await asyncio.sleep(0.2)  # starting: no state from the flight core yet
+                    continue
+                return _checked(r)
             except httpx.TransportError as exc:
                 if time.monotonic() >= t_end:
                     raise ConnectionLost(
@@ -780,44 +1234,50 @@ class AsyncClient(_Common):
                     ) from None
                 await asyncio.sleep(0.2)
 
-    async def _command(self, method: str, path: str, body: Any = None) -> dict[str, Any]:
-        return await self._request(method, path, body)
+    async def _command(self, method: str, path: str, body: Any = None) -> CommandOutcome:
+        return _as(CommandOutcome, await self._request(method, path, body))
 
-    async def health(self) -> dict[str, Any]:
-        """``{"ok": ..., "backend": ..., "state_age_s": ...}``."""
-        return await self._request("GET", "/api/health", retry=True)
+    async def health(self) -> Health:
+        """See :meth:`Client.health`."""
+        return _as(Health, await self._request("GET", "/api/health", retry=True))
 
-    async def state(self) -> State:
-        """The latest snapshot."""
-        return await self._request("GET", "/api/state", retry=True)
+    async def state(self) -> Snapshot:
+        """The latest snapshot, typed (see :meth:`Client.state`)."""
+        return _as(Snapshot, await self._request("GET", "/api/state", retry=True))
 
-    async def params(self) -> dict[str, Any]:
+    async def params(self) -> Params:
         """The robot parameters the server runs with."""
-        return await self._request("GET", "/api/params", retry=True)
+        return _as(Params, await self._request("GET", "/api/params", retry=True))
 
     async def wait_for(
-        self, pred: Callable[[State], bool], timeout_s: float = 30.0, poll_s: float = 0.05
-    ) -> State:
-        """Poll the state until ``pred(state)``; TimeoutError with the last phase."""
+        self, pred: Callable[[Snapshot], bool], timeout_s: float = 30.0, poll_s: float = 0.05
+    ) -> Snapshot:
+        """Poll the state until ``pred(state)``; TimeoutError with the last phase. Rides out restarts."""
         t_end = time.monotonic() + timeout_s
-        s: State = {}
+        s: Snapshot | None = None
         while True:
-            with contextlib.suppress(ConnectionLost):
+            with contextlib.suppress(ConnectionLost, Unavailable):
                 s = await self.state()
                 if pred(s):
                     return s
             if time.monotonic() > t_end:
-                raise TimeoutError(f"condition not met in {timeout_s} s (phase {s.get('phase')})")
+                phase = s.phase if s is not None else "unknown"
+                raise TimeoutError(f"condition not met in {timeout_s} s (phase {phase})")
             await asyncio.sleep(poll_s)
 
     async def stream_state(
-        self, rate_hz: float = 10.0, typed: bool = False, reconnect: bool = True
-    ) -> AsyncIterator[Any]:
-        """Snapshots at ``rate_hz``, forever; reconnects across server restarts."""
+        self,
+        rate_hz: float = 10.0,
+        reconnect: bool = True,
+        on_restart: Callable[[Restarted], Any] | None = None,
+    ) -> AsyncIterator[Snapshot]:
+        """``async for s in c.stream_state(20)``: see :meth:`Client.stream_state` (the same
+        lifetime, reconnection and restart event)."""
         from websockets.asyncio.client import connect
         from websockets.exceptions import ConnectionClosed, InvalidMessage, InvalidStatus
 
-        url = _ws_url(self.base_url, "/ws/state", rate_hz=rate_hz)
+        url = _ws_url(self.base_url, "/ws/state", rate_hz=_num(rate_hz, "rate_hz"))
+        watch = _BootWatch(on_restart)
         delay = 0.2
         while True:
             try:
@@ -825,8 +1285,11 @@ class AsyncClient(_Common):
                                    ssl=_ssl_for(self.verify), max_size=None, open_timeout=5) as ws:  # fmt: skip
                     delay = 0.2
                     async for raw in ws:
-                        d = json.loads(raw)
-                        yield _typed(d) if typed else d
+                        s = _snap_dec.decode(raw)
+                        ev = watch.see(s)
+                        if ev is not None and on_restart is not None:
+                            on_restart(ev)
+                        yield s
             except InvalidStatus as exc:
                 if exc.response.status_code in (401, 403):
                     raise Unauthorized(
@@ -835,150 +1298,157 @@ class AsyncClient(_Common):
                 if not reconnect:
                     raise ConnectionLost(0, f"state stream refused: {exc}") from None
             except (ConnectionClosed, InvalidMessage, OSError, TimeoutError) as exc:
-                # InvalidMessage: the port took the connection and closed it before answering (a
-                # server starting or stopping on it)
                 if not reconnect:
                     raise ConnectionLost(0, f"state stream lost: {exc}") from None
             await asyncio.sleep(delay)
             delay = min(2.0, delay * 2)
 
-    async def set_arm_target(self, p_DE_m: V3, allow_clamp: bool = True) -> dict[str, Any]:
-        """Arm target in D (m); clamped when out of reach, or refused with ``allow_clamp=False``."""
+    async def set_arm_target(self, p_DE_m: V3, allow_clamp: bool = True) -> CommandOutcome:
+        """See :meth:`Client.set_arm_target`."""
         return await self._command(*self._arm_target(p_DE_m, allow_clamp))
 
-    async def set_arm_height(self, height_mm: float) -> dict[str, Any]:
+    async def set_arm_height(self, height_mm: float) -> CommandOutcome:
         """Arm height along z_D (mm); a lateral offset is kept."""
-        return await self._command("POST", "/api/arm/height", {"height_mm": float(height_mm)})
+        return await self._command(*self._height(height_mm))
 
-    async def set_stiffness(self, k_N_per_m: float) -> dict[str, Any]:
-        """Arm stiffness (N/m); a lateral offset is kept."""
-        return await self._command("POST", "/api/arm/stiffness", {"k_N_per_m": float(k_N_per_m)})
+    async def set_stiffness(self, k_N_per_m: float) -> CommandOutcome:
+        """See :meth:`Client.set_stiffness`."""
+        return await self._command(*self._stiffness(k_N_per_m))
 
-    async def set_compensation(self, enabled: bool) -> dict[str, Any]:
+    async def set_compensation(self, enabled: bool) -> CommandOutcome:
         """Whether the arm compensates the body's motion."""
-        return await self._command("POST", "/api/arm/compensation", {"enabled": bool(enabled)})
+        return await self._command("POST", "/api/arm/compensation", {"enabled": _flag(enabled, "enabled")})
 
-    async def set_arm_torque(self, enabled: bool) -> dict[str, Any]:
+    async def set_arm_torque(self, enabled: bool) -> CommandOutcome:
         """Arm servo torque on or off."""
-        return await self._command("POST", "/api/arm/torque", {"enabled": bool(enabled)})
+        return await self._command("POST", "/api/arm/torque", {"enabled": _flag(enabled, "enabled")})
 
-    async def set_ee_target(self, p_WE_m: V3, mode: str = "auto", allow_clamp: bool = True, wait: bool = False,
-                            tolerance_m: float = 0.005, timeout_s: float = 10.0) -> dict[str, Any]:  # fmt: skip
-        """End-effector target in the world (m); ``wait``: until within ``tolerance_m``."""
+    async def set_ee_target(self, p_WE_m: V3, mode: Literal["auto", "arm", "body"] = "auto",
+                            allow_clamp: bool = True, wait: bool = False, tolerance_m: float = 0.005,
+                            timeout_s: float = 10.0) -> CommandOutcome:  # fmt: skip
+        """See :meth:`Client.set_ee_target`."""
         r = await self._command(*self._ee_target(p_WE_m, mode, allow_clamp))
         if wait:
-            await self.wait_for(
-                lambda s: s["ee_error_m"] is not None and s["ee_error_m"] < tolerance_m, timeout_s
-            )
+            await self.wait_for(lambda s: s.ee_error_m is not None and s.ee_error_m < tolerance_m, timeout_s)
         return r
 
     async def set_body_target(self, p_WB_m: V3, wait: bool = False, tolerance_m: float = 0.05,
-                              timeout_s: float = 30.0) -> dict[str, Any]:  # fmt: skip
-        """Body position target (NED, m), in flight; ``wait``: until within ``tolerance_m``."""
-        p = _vec(p_WB_m, "p_WB_m")
-        r = await self._command("POST", "/api/body/target", {"p_WB_m": p})
+                              timeout_s: float = 30.0) -> CommandOutcome:  # fmt: skip
+        """See :meth:`Client.set_body_target`."""
+        req = self._body(p_WB_m)
+        r = await self._command(*req)
         if wait:
-            await self.wait_for(lambda s: sum((a - b) ** 2 for a, b in zip(s["p_WB"], p, strict=True)) ** 0.5
-                                < tolerance_m, timeout_s)  # fmt: skip
+            p = req[2]["p_WB_m"]
+            await self.wait_for(lambda s: _near(s.p_WB, p, tolerance_m), timeout_s)
         return r
 
     async def set_attitude(
         self, pitch_deg: float | None = None, yaw_deg: float | None = None
-    ) -> dict[str, Any]:
+    ) -> CommandOutcome:
         """Pitch and/or yaw references (deg)."""
-        return await self._command("POST", "/api/body/attitude", {"pitch_deg": pitch_deg, "yaw_deg": yaw_deg})
+        return await self._command(*self._attitude(pitch_deg, yaw_deg))
 
-    async def arm(self) -> dict[str, Any]:
+    async def arm(self) -> CommandOutcome:
         """Arm the motors (on the ground)."""
         return await self._command("POST", "/api/vehicle/arm")
 
-    async def disarm(self) -> dict[str, Any]:
+    async def disarm(self) -> CommandOutcome:
         """Disarm the motors (on the ground). On the kept connection."""
         return await self._safety("/api/vehicle/disarm")
 
     async def takeoff(
         self, altitude_m: float = 1.0, wait: bool = False, timeout_s: float = 30.0
-    ) -> dict[str, Any]:
-        """Take off to ``altitude_m``; ``wait``: until flying there."""
-        r = await self._command("POST", "/api/vehicle/takeoff", {"altitude_m": float(altitude_m)})
+    ) -> CommandOutcome:
+        """See :meth:`Client.takeoff`."""
+        r = await self._command(*self._takeoff(altitude_m))
         if wait:
             await self.wait_for(
-                lambda s: s["phase"] == "flying" and abs(-s["p_WB"][2] - altitude_m) < 0.05, timeout_s
+                lambda s: s.phase == "flying" and abs(-s.p_WB[2] - altitude_m) < 0.05, timeout_s
             )
         return r
 
-    async def land(self, wait: bool = False, timeout_s: float = 60.0) -> dict[str, Any]:
+    async def land(self, wait: bool = False, timeout_s: float = 60.0) -> CommandOutcome:
         """Land; ``wait``: until landed and disarmed. On the kept connection."""
         r = await self._safety("/api/vehicle/land")
         if wait:
-            await self.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s)
+            await self.wait_for(lambda s: s.landed and s.phase == "idle", timeout_s)
         return r
 
-    async def kill(self, confirm: bool = False) -> dict[str, Any]:
+    async def kill(self, confirm: bool = False) -> CommandOutcome:
         """Motors off now. Needs ``confirm=True`` from the caller. On the kept connection."""
         self._confirm(confirm, "kill")
         return await self._safety("/api/vehicle/kill", {"confirm": True})
 
-    async def reset_kill(self, confirm: bool = False) -> dict[str, Any]:
+    async def reset_kill(self, confirm: bool = False) -> CommandOutcome:
         """After a kill, landed and disarmed: allow arming again. Needs ``confirm=True``."""
         self._confirm(confirm, "reset_kill")
         return await self._command("POST", "/api/vehicle/reset", {"confirm": True})
-
-    async def take_control(self) -> dict[str, Any]:
-        """Take control from whoever holds it (a console, a mission: which then ends)."""
-        return await self._command("POST", "/api/control/take")
-
-    async def release_control(self) -> dict[str, Any]:
-        """Give control up (nobody holds it then)."""
-        return await self._command("POST", "/api/control/release")
-
-    async def resume(self) -> dict[str, Any]:
-        """After a protection: this principal's stream acts again; ends its teleop hold."""
-        return await self._command("POST", "/api/control/resume")
 
     @contextlib.asynccontextmanager
     async def flight(self, altitude_m: float = 1.0, timeout_s: float = 60.0) -> AsyncIterator[AsyncClient]:
         """Arm, take off and wait; on leaving the block (normally or by an exception) land and wait."""
         s = await self.state()
-        if s["phase"] != "flying":
-            if not s["armed"]:
+        if s.phase != "flying":
+            if not s.armed:
                 await self.arm()
             await self.takeoff(altitude_m, wait=True, timeout_s=timeout_s)
         try:
             yield self
         finally:
-            if (await self.state())["phase"] in ("flying", "takeoff"):
+            if (await self.state()).phase in ("flying", "takeoff"):
                 await self.land(wait=True, timeout_s=timeout_s)
 
-    async def start_mission(self, spec: dict[str, Any]) -> dict[str, Any]:
+    def teleop(
+        self,
+        rate_hz: float = 20.0,
+        takeover: bool = True,
+        on_refusal: Callable[[PliantAPIError], Any] | None = None,
+    ) -> AsyncTeleop:
+        """``async with c.teleop() as t: await t.arm_target(...)``: see :meth:`Client.teleop` (the
+        same entry checks and refusals)."""
+        return AsyncTeleop(self, rate_hz, takeover, on_refusal)
+
+    async def take_control(self) -> CommandOutcome:
+        """Take control from whoever holds it (a console, a mission: which then ends)."""
+        return await self._command("POST", "/api/control/take")
+
+    async def release_control(self) -> CommandOutcome:
+        """Give control up (nobody holds it then)."""
+        return await self._command("POST", "/api/control/release")
+
+    async def resume(self) -> CommandOutcome:
+        """After a protection: this principal's stream acts again; ends its teleop hold."""
+        return await self._command("POST", "/api/control/resume")
+
+    async def start_mission(self, spec: dict[str, Any]) -> MissionStatus:
         """Start a mission document; returns its status."""
-        return await self._request("POST", "/api/missions", spec)
+        return _as(MissionStatus, await self._request("POST", "/api/missions", spec))
 
-    async def mission(self, mid: str) -> dict[str, Any]:
+    async def mission(self, mid: str) -> MissionStatus:
         """A mission's status."""
-        return await self._request("GET", f"/api/missions/{mid}", retry=True)
+        return _as(MissionStatus, await self._request("GET", f"/api/missions/{mid}", retry=True))
 
-    async def missions(self) -> list[dict[str, Any]]:
+    async def missions(self) -> list[MissionStatus]:
         """Every mission kept."""
-        return await self._request("GET", "/api/missions", retry=True)
+        return _as(list[MissionStatus], await self._request("GET", "/api/missions", retry=True))
 
-    async def mission_log(self, mid: str) -> list[dict[str, Any]]:
+    async def mission_log(self, mid: str) -> list[MissionLogRow]:
         """The samples a mission with ``log_rate_hz`` took."""
-        return await self._request("GET", f"/api/missions/{mid}/log", retry=True)
+        return _as(list[MissionLogRow], await self._request("GET", f"/api/missions/{mid}/log", retry=True))
 
-    async def abort_mission(self, mid: str) -> dict[str, Any]:
+    async def abort_mission(self, mid: str) -> MissionStatus:
         """Abort a mission; returns its status once it ended."""
-        return await self._request("POST", f"/api/missions/{mid}/abort")
+        return _as(MissionStatus, await self._request("POST", f"/api/missions/{mid}/abort"))
 
-    async def wait_mission(self, mid: str, timeout_s: float = 300.0) -> dict[str, Any]:
+    async def wait_mission(self, mid: str, timeout_s: float = 300.0) -> MissionStatus:
         """Wait until a mission has ended; rides out restarts."""
         t_end = time.monotonic() + timeout_s
-        m: dict[str, Any] = {}
+        st: MissionStatus | None = None
         while True:
-            with contextlib.suppress(ConnectionLost):
-                m = await self.mission(mid)
-                if m["state"] in ("done", "aborted", "failed", "interrupted"):
-                    return m
+            with contextlib.suppress(ConnectionLost, Unavailable):
+                st = await self.mission(mid)
+                if st.state in ENDED:
+                    return st
             if time.monotonic() > t_end:
-                raise TimeoutError(f"mission {mid} still {m.get('state')} after {timeout_s} s")
+                raise TimeoutError(f"mission {mid} still {st.state if st else '?'} after {timeout_s} s")
             await asyncio.sleep(0.1)

@@ -26,7 +26,7 @@ from collections.abc import AsyncIterator, Sequence
 from typing import Any
 
 import uvicorn
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, Response
 
 from pliant.control.params import default_params, load_params
 from pliant.server import messages as m
@@ -36,9 +36,10 @@ from pliant.server.settings import Settings
 from pliant.web.api import (
     ERROR_RESPONSES,
     SESSION_KEY_HEADER,
-    CommandOut,
     KillIn,
     make_teleop_router,
+    ok_response,
+    outcome_response,
     refusal_error,
 )
 from pliant.web.app import install_log_redaction
@@ -81,25 +82,25 @@ def make_safety_router() -> APIRouter:
             )
         return base.as_principal(sid)
 
-    async def run(coro: Any) -> CommandOut:
+    async def run(coro: Any) -> Response:
         try:
             res = await coro
         except CommandError as exc:
             raise refusal_error(exc) from None
-        return CommandOut(ok=res.ok, message=res.message, warnings=res.warnings, applied=res.applied)
+        return outcome_response(res)
 
-    @r.post("/kill", dependencies=[Depends(operator)])
-    async def kill(body: KillIn, request: Request) -> CommandOut:
+    @r.post("/kill", dependencies=[Depends(operator)], responses=ok_response("CommandOutcome"))
+    async def kill(body: KillIn, request: Request) -> Response:
         c: Commands = request.app.state.commands
         key = request.headers.get(SESSION_KEY_HEADER, "")[:100]
         return await run(c.kill("operator (HTTP, teleop gateway)", key=key))
 
-    @r.post("/land", dependencies=[Depends(operator)])
-    async def land(request: Request) -> CommandOut:
+    @r.post("/land", dependencies=[Depends(operator)], responses=ok_response("CommandOutcome"))
+    async def land(request: Request) -> Response:
         return await run((await principal(request)).land())
 
-    @r.post("/disarm", dependencies=[Depends(operator)])
-    async def disarm(request: Request) -> CommandOut:
+    @r.post("/disarm", dependencies=[Depends(operator)], responses=ok_response("CommandOutcome"))
+    async def disarm(request: Request) -> Response:
         return await run((await principal(request)).disarm())
 
     return r

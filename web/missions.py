@@ -29,7 +29,7 @@ import os
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, cast
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
@@ -50,18 +50,18 @@ class _Step(BaseModel):
 
 
 class TakeoffStep(_Step):
-    type: Literal["takeoff"]
-    altitude_m: Finite = Field(1.0, gt=0, le=20)
+    type: Literal["takeoff"] = Field(description="the step's type")
+    altitude_m: Finite = Field(1.0, gt=0, le=20, description="take-off altitude above the ground, m")
 
 
 class GotoStep(_Step):
-    type: Literal["goto"]
+    type: Literal["goto"] = Field(description="the step's type")
     p_WB_m: Vec3 = Field(validation_alias=AliasChoices("p_WB_m", "p_WB"), description="body position, NED, m")
-    tolerance_m: Finite = Field(0.05, gt=0, le=5)
+    tolerance_m: Finite = Field(0.05, gt=0, le=5, description="reached when the body is this close, m")
 
 
 class EeMoveStep(_Step):
-    type: Literal["ee_move"]
+    type: Literal["ee_move"] = Field(description="the step's type")
     p_m: Vec3 = Field(description="the end-effector target (m) in ``frame``")
     frame: Literal["world", "world_offset", "arm"] = Field(
         "world",
@@ -73,16 +73,16 @@ class EeMoveStep(_Step):
 
 
 class SetPitchStep(_Step):
-    type: Literal["set_pitch"]
-    pitch_deg: Finite = Field(ge=-60, le=60)
-    settle_s: Finite = Field(2.0, ge=0, le=60)
+    type: Literal["set_pitch"] = Field(description="the step's type")
+    pitch_deg: Finite = Field(ge=-60, le=60, description="body pitch reference, deg")
+    settle_s: Finite = Field(2.0, ge=0, le=60, description="then wait this long, s")
 
 
 class SetArmStep(_Step):
-    type: Literal["set_arm"]
+    type: Literal["set_arm"] = Field(description="the step's type")
     height_mm: Finite | None = Field(None, description="arm height along z_D, mm")
     k_N_per_m: Finite | None = Field(None, description="or a stiffness, N/m")
-    settle_s: Finite = Field(1.0, ge=0, le=60)
+    settle_s: Finite = Field(1.0, ge=0, le=60, description="then wait this long, s")
 
     @model_validator(mode="after")
     def _one(self) -> SetArmStep:
@@ -92,24 +92,24 @@ class SetArmStep(_Step):
 
 
 class ApproachStep(_Step):
-    type: Literal["approach"]
+    type: Literal["approach"] = Field(description="the step's type")
     speed_m_s: Finite = Field(
         0.05, gt=0, le=0.3, description="forward speed of the body reference until contact"
     )
     contact_N: Finite = Field(0.3, gt=0, le=10, description="the contact force to end at")
     margin_N: Finite = Field(0.15, gt=0, le=5, description="end within this of contact_N")
-    max_distance_m: Finite = Field(1.0, gt=0, le=5)
+    max_distance_m: Finite = Field(1.0, gt=0, le=5, description="the step fails after moving this far without contact, m")
 
 
 class PushStep(_Step):
-    type: Literal["push"]
+    type: Literal["push"] = Field(description="the step's type")
     force_N: Finite | None = Field(None, gt=0, le=20, description="push to this contact force and hold it")
     hold_s: Finite = Field(3.0, ge=0, le=600, description="hold force_N (within tolerance_N) this long")
-    tolerance_N: Finite = Field(0.2, gt=0, le=5)
+    tolerance_N: Finite = Field(0.2, gt=0, le=5, description="the band around force_N the hold counts in, and the peak allowed above it, N")
     stiffness_to_N_per_m: Finite | None = Field(
         None, description="or raise the stiffness to this (paper's push)"
     )
-    ramp_s: Finite = Field(20.0, gt=0, le=600)
+    ramp_s: Finite = Field(20.0, gt=0, le=600, description="the stiffness ramp's duration, s")
     base_speed_m_s: Finite = Field(0.0, ge=0, le=0.2, description="or push further with the base")
     duration_s: Finite = Field(20.0, gt=0, le=600, description="the paper's pushes: at most this long")
     stop_at: Literal["caution", "critical"] | None = Field(
@@ -132,17 +132,17 @@ class PushStep(_Step):
 
 
 class HoldStep(_Step):
-    type: Literal["hold"]
-    duration_s: Finite = Field(1.0, ge=0, le=600)
+    type: Literal["hold"] = Field(description="the step's type")
+    duration_s: Finite = Field(1.0, ge=0, le=600, description="hold the position this long, s")
 
 
 class RetractStep(_Step):
-    type: Literal["retract"]
-    back_off_m: Finite = Field(0.2, ge=0, le=2)
+    type: Literal["retract"] = Field(description="the step's type")
+    back_off_m: Finite = Field(0.2, ge=0, le=2, description="back the body off the surface this far, m")
 
 
 class LandStep(_Step):
-    type: Literal["land"]
+    type: Literal["land"] = Field(description="the step's type")
 
 
 Step = Annotated[
@@ -164,8 +164,8 @@ class MissionSpec(BaseModel):
     """A mission document."""
 
     model_config = ConfigDict(extra="forbid")
-    name: str = Field("mission", max_length=100)
-    steps: list[Step] = Field(min_length=1, max_length=200)
+    name: str = Field("mission", max_length=100, description="a name, for the journal and the record")
+    steps: list[Step] = Field(min_length=1, max_length=200, description="the steps, run in order")
     abort_on: Literal["critical", "caution", "never"] = Field(
         "critical", description="the folding level that aborts the mission (failsafes always do)"
     )
@@ -205,7 +205,7 @@ class MissionStatus:
 
     def view(self) -> msgs.MissionView:
         return msgs.MissionView(
-            id=self.id, name=self.name, state=self.state, step_index=self.step_index,
+            id=self.id, name=self.name, state=cast(msgs.MissionState, self.state), step_index=self.step_index,
             step_type=self.step_type, progress=self.progress, message=self.message,
         )  # fmt: skip
 

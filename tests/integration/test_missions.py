@@ -10,6 +10,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from bench.serve import ServeProcess
+from pliant.server.messages import Snapshot
 from pliant.server.settings import Settings
 from pliant.web import client as client_mod
 from pliant.web.app import create_app
@@ -21,6 +22,7 @@ from pliant.web.client import (
     InvalidRequest,
     NotFound,
     RateLimited,
+    Restarted,
     Unauthorized,
     Unavailable,
 )
@@ -36,18 +38,18 @@ def test_mission_a_land_from_the_operator_ends_the_mission(api, client):
     m = api.start_mission(
         {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60}]}
     )
-    api.wait_for(lambda s: s["mission"] is not None and s["mission"]["step_type"] == "hold", timeout_s=30)
+    api.wait_for(lambda s: s.mission is not None and s.mission.step_type == "hold", timeout_s=30)
     # while it runs, a target from elsewhere is refused, naming the mission
     with pytest.raises(Conflict) as e:
         api.set_body_target([0.0, 0.0, -1.5])
-    assert m["id"] in e.value.message and "abort it first" in e.value.message
+    assert m.id in e.value.message and "abort it first" in e.value.message
     with pytest.raises(Conflict):
         api.set_stiffness(150)
     api.land()  # allowed: it ends the mission
-    done = api.wait_mission(m["id"], timeout_s=30)
-    assert done["state"] == "aborted" and "landed by the operator" in done["message"]
-    s = api.wait_for(lambda s: s["landed"] and s["phase"] == "idle", timeout_s=30)
-    assert s["mission"] is None
+    done = api.wait_mission(m.id, timeout_s=30)
+    assert done.state == "aborted" and "landed by the operator" in done.message
+    s = api.wait_for(lambda s: s.landed and s.phase == "idle", timeout_s=30)
+    assert s.mission is None
     api.set_stiffness(150)  # no mission: commands are accepted again
 
 
@@ -55,33 +57,33 @@ def test_mission_taking_control_ends_it_and_a_mission_never_starts_into_a_hold(a
     m = api.start_mission(
         {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60}]}
     )
-    api.wait_for(lambda s: s["mission"] is not None and s["mission"]["step_type"] == "hold", timeout_s=30)
+    api.wait_for(lambda s: s.mission is not None and s.mission.step_type == "hold", timeout_s=30)
     with client.websocket_connect(f"/ws/teleop?token={TOKEN}") as ws:
         # an operator takes control: the mission, which held it, ends, naming who took it
         ws.send_text(json.dumps({"takeover": True, "heartbeat": True}))
         ws.receive_json()
-        done = api.wait_mission(m["id"], timeout_s=30)
-        assert done["state"] == "aborted" and "control taken by teleop" in done["message"]
+        done = api.wait_mission(m.id, timeout_s=30)
+        assert done.state == "aborted" and "control taken by teleop" in done.message
         ws.send_text(json.dumps({"p_DE_m": [0.0, 0.0, 0.14]}))
         assert ws.receive_json()["ok"]
         # silence: the new holder's deadman trips; a mission is refused while the hold is on
-        api.wait_for(lambda s: s["safety"]["state"] == "teleop_hold", timeout_s=30)
+        api.wait_for(lambda s: s.safety.state == "teleop_hold", timeout_s=30)
         with pytest.raises(Conflict) as e:
             api.start_mission({"steps": [{"type": "hold", "duration_s": 1}]})
         assert "teleop_hold" in e.value.message
         ws.send_text(json.dumps({"resume": True}))
         assert ws.receive_json()["ok"]
     # the teleop socket closed cleanly: nobody holds control, a script's mission runs to done
-    api.wait_for(lambda s: s["control"]["holder"] == 0 and s["safety"]["state"] == "nominal", timeout_s=30)
-    done = api.wait_mission(api.start_mission({"steps": [{"type": "hold", "duration_s": 1}]})["id"], 30)
-    assert done["state"] == "done", done
+    api.wait_for(lambda s: s.control.holder == 0 and s.safety.state == "nominal", timeout_s=30)
+    done = api.wait_mission(api.start_mission({"steps": [{"type": "hold", "duration_s": 1}]}).id, 30)
+    assert done.state == "done", done
 
 
 def test_mission_step_failure_is_reported_and_ends_safe(api):
     m = api.start_mission({"steps": [{"type": "land"}]})  # cannot land on the ground
-    done = api.wait_mission(m["id"], timeout_s=10)
-    assert done["state"] == "failed" and "cannot land" in done["message"]
-    assert done["result"].startswith("failed at step 1 (land)")
+    done = api.wait_mission(m.id, timeout_s=10)
+    assert done.state == "failed" and "cannot land" in done.message
+    assert done.result.startswith("failed at step 1 (land)")
 
 
 def test_mission_takeoff_is_skipped_in_the_air(api):
@@ -90,18 +92,18 @@ def test_mission_takeoff_is_skipped_in_the_air(api):
     m = api.start_mission(
         {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 0.2}]}
     )
-    done = api.wait_mission(m["id"], timeout_s=30)
-    assert done["state"] == "done" and done["steps"][0]["outcome"] == "skipped"
-    assert "already flying" in done["steps"][0]["result"] and done["progress"] == 1.0
+    done = api.wait_mission(m.id, timeout_s=30)
+    assert done.state == "done" and done.steps[0].outcome == "skipped"
+    assert "already flying" in done.steps[0].result and done.progress == 1.0
 
 
 def test_mission_abort_answers_once_it_has_ended(api):
     m = api.start_mission(
         {"steps": [{"type": "takeoff", "altitude_m": 1.0}, {"type": "hold", "duration_s": 60}]}
     )
-    api.wait_for(lambda s: s["phase"] == "flying", timeout_s=30)
-    r = api.abort_mission(m["id"])
-    assert r["state"] == "aborted" and "operator" in r["message"] and "retracted" in r["log"]
+    api.wait_for(lambda s: s.phase == "flying", timeout_s=30)
+    r = api.abort_mission(m.id)
+    assert r.state == "aborted" and "operator" in r.message and "retracted" in r.log
     with pytest.raises(NotFound):
         api.mission("m999")
 
@@ -109,10 +111,10 @@ def test_mission_abort_answers_once_it_has_ended(api):
 def test_mission_stiffness_and_height_keep_a_lateral_offset(api):
     api.set_arm_target([0.02, -0.01, 0.14])
     r = api.set_stiffness(200)
-    assert r["applied"]["p_DE"][:2] == pytest.approx([0.02, -0.01])
-    assert any("kept the arm's lateral offset" in w for w in r["warnings"])
+    assert r.applied.p_DE is not None and r.applied.p_DE[:2] == pytest.approx([0.02, -0.01])
+    assert any("kept the arm's lateral offset" in w for w in r.warnings)
     r = api.set_arm_height(150)
-    assert r["applied"]["p_DE"] == pytest.approx([0.02, -0.01, 0.150])
+    assert r.applied.p_DE == pytest.approx([0.02, -0.01, 0.150])
 
 
 def test_mission_ids_survive_a_restart_and_are_never_reused(tmp_path):
@@ -123,8 +125,8 @@ def test_mission_ids_survive_a_restart_and_are_never_reused(tmp_path):
             c.headers["Authorization"] = f"Bearer {TOKEN}"
             api = Client("http://testserver", TOKEN, http=c)
             m = api.start_mission({"steps": [{"type": "hold", "duration_s": 0.1}]})
-            assert api.wait_mission(m["id"], 10)["state"] == "done"
-            return m["id"]
+            assert api.wait_mission(m.id, 10).state == "done"
+            return m.id
 
     first = run_one()
     second = run_one()
@@ -132,7 +134,7 @@ def test_mission_ids_survive_a_restart_and_are_never_reused(tmp_path):
     with TestClient(create_app(s, TOKEN)) as c:
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         api = Client("http://testserver", TOKEN, http=c)
-        assert api.mission(first)["state"] == "done" and api.mission(second)["state"] == "done"
+        assert api.mission(first).state == "done" and api.mission(second).state == "done"
 
 
 class _ClosesFirst:
@@ -155,7 +157,10 @@ class _ClosesFirst:
         return None
 
     def _handler(self, ws) -> None:  # noqa: ANN001
-        ws.send(json.dumps({"seq": 1, "t_s": 1.0}))
+        from pliant.server.messages import snapshot_json
+        from tests.unit.test_core_alerts import snap
+
+        ws.send(snapshot_json(snap(1)).decode())
 
     def __enter__(self):  # noqa: ANN204
         return self
@@ -172,17 +177,17 @@ def test_client_state_stream_rides_out_a_port_that_closes_before_answering():
 
     with _ClosesFirst(2) as srv:
         c = Client(f"http://127.0.0.1:{srv.port}", TOKEN)
-        assert next(c.stream_state(rate_hz=10))["seq"] == 1
+        assert next(c.stream_state(rate_hz=10)).seq == 1
         assert srv.closed == 2
     with _ClosesFirst(2) as srv:
 
-        async def first() -> dict:
+        async def first() -> Snapshot:
             async with AsyncClient(f"http://127.0.0.1:{srv.port}", TOKEN) as ac:
                 async for s in ac.stream_state(rate_hz=10):
                     return s
             raise AssertionError("the stream ended")
 
-        assert asyncio.run(first())["seq"] == 1
+        assert asyncio.run(first()).seq == 1
         assert srv.closed == 2
     with _ClosesFirst(1) as srv:
         with pytest.raises(ConnectionLost, match="state stream lost"):
@@ -191,15 +196,18 @@ def test_client_state_stream_rides_out_a_port_that_closes_before_answering():
 
 def test_client_state_stream_reconnects_across_a_server_restart():
     """The stream is an iterator that outlives the server: `pliant serve` stopped and started again on
-    the same port, the same iterator goes on with the new server's snapshots."""
+    the same port, the same iterator goes on with the new server's snapshots, and says so: the new
+    flight core has another ``boot_id`` (also in ``/api/health``), and ``on_restart`` is called once,
+    before the new start's first snapshot, with both ids (never a silent gap)."""
     a = ServeProcess(token=TOKEN).start()
     port = a.port
     c = Client(a.url, TOKEN)
-    it = c.stream_state(rate_hz=20)
+    events: list[Restarted] = []
+    it = c.stream_state(rate_hz=20, on_restart=events.append)
     try:
         first = next(it)
-        while first["t_s"] < 8.0:  # up a while: the new server's clock will be behind this one
-            first = next(it)
+        old_boot = first.boot_id
+        assert old_boot and c.health().boot_id == old_boot
     except BaseException:
         a.stop()
         raise
@@ -207,22 +215,27 @@ def test_client_state_stream_reconnects_across_a_server_restart():
     b = ServeProcess(token=TOKEN)
     b.port = port
     b.start()
-    seen: list[dict] = []
+    seen: list[Snapshot] = []
+    at_event: list[int] = []
 
     def read_on() -> None:  # the same iterator: the old stream's end, then the new server's
-        prev = first
         for s in it:
+            if events and not at_event:
+                at_event.append(len(seen))  # how many snapshots had come before the event
             seen.append(s)
-            if s["t_s"] < prev["t_s"]:  # the simulated clock went back: another server's snapshot
+            if s.boot_id != old_boot:
                 return
-            prev = s
 
     reader = threading.Thread(target=read_on, daemon=True)
     try:
         reader.start()
         reader.join(120)
-        assert seen and seen[-1]["t_s"] < first["t_s"], "the stream did not come back with the new server"
-        assert c.state()["seq"] >= seen[-1]["seq"]
+        assert seen and seen[-1].boot_id != old_boot, "the stream did not come back with the new server"
+        assert all(s.boot_id == old_boot for s in seen[:-1])  # the old start's, then the new one's
+        assert len(events) == 1 and events[0].old_boot_id == old_boot
+        assert events[0].new_boot_id == seen[-1].boot_id == c.health().boot_id
+        assert at_event == [len(seen) - 1]  # the event came before the new start's first snapshot
+        assert c.state().boot_id == seen[-1].boot_id
     finally:
         c.close()
         b.stop()
@@ -290,10 +303,10 @@ def test_client_rate_limit_is_typed():
 def test_client_flight_context_lands_on_error(api):
     with pytest.raises(RuntimeError, match="boom"):
         with api.flight(altitude_m=1.0):
-            assert api.state()["phase"] == "flying"
+            assert api.state().phase == "flying"
             raise RuntimeError("boom")
     s = api.state()
-    assert s["landed"] and s["phase"] == "idle"
+    assert s.landed and s.phase == "idle"
 
 
 def test_client_async_variant(client):
@@ -312,7 +325,7 @@ def test_client_async_variant(client):
             return s, r
 
     s, r = asyncio.run(go())
-    assert s["phase"] == "idle" and r["ok"]
+    assert s.phase == "idle" and r.ok
 
 
 class _StalledRunner:

@@ -196,7 +196,7 @@ def test_gateway_python_client_teleop_uses_it_and_its_targets_apply(srv):
     from pliant.web.client import Client
 
     c = Client(srv.url, TOKEN)
-    assert c.health()["teleop_port"] == srv.teleop_port
+    assert c.health().teleop_port == srv.teleop_port
     with c.teleop(rate_hz=20.0) as t:
         assert t.url.split("?")[0] == srv.teleop_ws  # the gateway, not the main port
         i = t.arm_target((0.0, 0.0, 0.15))
