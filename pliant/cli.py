@@ -469,6 +469,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--record-dir", dest="record_dir", help="flight records directory (default ./records; '' = off)"
     )
     ss.add_argument(
+        "--state-dir",
+        dest="state_dir",
+        help="missions kept across restarts (default ~/.local/state/pliant; '' = in memory only)",
+    )
+    ss.add_argument(
         "--fc", help="flight controller URI (serial:///dev/ttyACM0:921600, udpin://, udpout://, tcp://)"
     )
     ss.add_argument("--arm", help="arm servo bus URI (dynamixel:///dev/ttyUSB0?baud=1000000&ids=1,2,3)")

@@ -103,6 +103,14 @@ def resume(sessions: Sessions, sid: int, protection_name: str) -> None:
     sessions.resume(sid)
 
 
+def caused_by(protection_name: str, by: str) -> m.Refusal:
+    """A protection's refusal naming who caused it: ``by`` is ``label #id`` (Sessions.who)."""
+    label, _, sid = by.rpartition(" #")
+    if label and sid.isdigit():
+        return m.Refusal(kind="protection", name=protection_name, by=int(sid), by_label=label)
+    return m.Refusal(kind="protection", name=protection_name, by_label=by)
+
+
 def check(
     cmd: m.Command,
     sessions: Sessions,
@@ -141,7 +149,7 @@ def check(
         raise Refused(
             f"{protection_name} is in force{why}: {cat} inputs are refused until it ends "
             "(see the safety contract, docs/safety.md)",
-            m.Refusal(kind="protection", name=protection_name, by_label=by),
+            caused_by(protection_name, by),
         )
     if lock is not None:
         raise Refused(

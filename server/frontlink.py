@@ -410,7 +410,7 @@ class FrontLink:
         if prot:
             return (
                 f"{prot} is in force: a mission never starts into it ({self.protection_reason()})",
-                m.Refusal(kind="protection", name=prot, by_label=self.protection_by()),
+                authority.caused_by(prot, self.protection_by()),
             )
         why = self.sessions.may_command(starter)
         if why is not None:

@@ -609,7 +609,8 @@ def make_teleop_router() -> APIRouter:
                     if any(e.get("type") == "json_invalid" for e in exc.errors()):
                         await ws.close(code=1007, reason="malformed frame: not JSON")
                         break
-                    reply({"ok": False, "seq": seq, "status": 422, "error": _first_error(exc)})
+                    reply({"ok": False, "seq": seq, "id": _frame_id(text), "status": 422, "error": _first_error(exc),
+                           "errors": _field_errors(exc)})  # fmt: skip
                     continue
                 if msg.kill:  # ahead of everything, on the socket the operator already has
                     _, fut = lk.submit(
@@ -710,6 +711,21 @@ class TeleopIn(_In):
     )
     kill: StrictBool | None = Field(None, description="motors off now (latched until a reset)")
     id: StrictInt | None = Field(None, description="echoed back in the answer (to match it, or for latency)")
+
+
+def _frame_id(text: str) -> int | None:
+    """The ``id`` of a frame that failed validation (echoed in its answer), when it has one."""
+    try:
+        i = json.loads(text).get("id")
+    except (ValueError, AttributeError):
+        return None
+    return i if isinstance(i, int) and not isinstance(i, bool) else None
+
+
+def _field_errors(exc: ValidationError) -> list[dict[str, Any]]:
+    return [
+        {"loc": list(e.get("loc", ())), "msg": e.get("msg"), "type": e.get("type")} for e in exc.errors()[:20]
+    ]
 
 
 def _first_error(exc: ValidationError) -> str:

@@ -773,7 +773,9 @@ def _reply_error(d: dict[str, Any], field: str) -> PliantAPIError:
     body: dict[str, Any] = {"detail": msg}
     if d.get("refusal") is not None:
         body["refusal"] = d["refusal"]
-    if status == 422:
+    if status == 422 and d.get("errors"):  # the frame's validation: each field, as the server names it
+        body["errors"] = [{**e, "loc": ["body", *e.get("loc", ())]} for e in d["errors"]]
+    elif status == 422:  # the core's: the frame's field
         body["errors"] = [{"loc": ["body", field] if field else ["body"], "msg": msg, "type": "value_error"}]
     return _BY_STATUS.get(status, PliantAPIError)(status, msg, body)
 

@@ -98,14 +98,21 @@ class ApproachStep(_Step):
     )
     contact_N: Finite = Field(0.3, gt=0, le=10, description="the contact force to end at")
     margin_N: Finite = Field(0.15, gt=0, le=5, description="end within this of contact_N")
-    max_distance_m: Finite = Field(1.0, gt=0, le=5, description="the step fails after moving this far without contact, m")
+    max_distance_m: Finite = Field(
+        1.0, gt=0, le=5, description="the step fails after moving this far without contact, m"
+    )
 
 
 class PushStep(_Step):
     type: Literal["push"] = Field(description="the step's type")
     force_N: Finite | None = Field(None, gt=0, le=20, description="push to this contact force and hold it")
     hold_s: Finite = Field(3.0, ge=0, le=600, description="hold force_N (within tolerance_N) this long")
-    tolerance_N: Finite = Field(0.2, gt=0, le=5, description="the band around force_N the hold counts in, and the peak allowed above it, N")
+    tolerance_N: Finite = Field(
+        0.2,
+        gt=0,
+        le=5,
+        description="the band around force_N the hold counts in, and the peak allowed above it, N",
+    )
     stiffness_to_N_per_m: Finite | None = Field(
         None, description="or raise the stiffness to this (paper's push)"
     )

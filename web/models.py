@@ -67,7 +67,8 @@ class ErrorOut(msgspec.Struct, frozen=True, kw_only=True):
     detail: Annotated[str, _d("why, a sentence a person can act on")]
     errors: Annotated[list[FieldError] | None, _d("422: one per invalid field")] = None
     refusal: Annotated[
-        Refusal | None, _d("the flight core's reason as data: its kind, the protection in force, who caused it")
+        Refusal | None,
+        _d("the flight core's reason as data: its kind, the protection in force, who caused it"),
     ] = None
 
 

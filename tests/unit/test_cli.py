@@ -23,3 +23,13 @@ def test_cli_params_check_reports_the_bad_key(tmp_path, capsys):
     f.write_text(default_params_text().replace("value = 0.070, source", "value = -0.07, source"))
     assert main(["params", "check", str(f)]) == 2
     assert "delta.l_p" in capsys.readouterr().err
+
+
+def test_cli_serve_takes_the_state_dir_as_every_setting(tmp_path):
+    """``pliant serve --state-dir DIR`` (the missions kept across restarts), like PLIANT_STATE_DIR."""
+    from pliant.cli import build_parser
+    from pliant.server.settings import Settings
+
+    args = build_parser().parse_args(["serve", "--state-dir", str(tmp_path), "--record-dir", ""])
+    over = {k: v for k, v in vars(args).items() if k in Settings.model_fields and v is not None}
+    assert Settings(**over).state_dir == str(tmp_path) and over["record_dir"] == ""

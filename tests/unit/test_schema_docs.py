@@ -41,7 +41,13 @@ def test_schema_every_field_of_every_schema_has_a_description(document):
 
 def test_schema_enumerations_are_published(document):
     s = document["components"]["schemas"]
-    assert set(s["Snapshot"]["properties"]["phase"]["enum"]) == {"idle", "takeoff", "flying", "landing", "killed"}
+    assert set(s["Snapshot"]["properties"]["phase"]["enum"]) == {
+        "idle",
+        "takeoff",
+        "flying",
+        "landing",
+        "killed",
+    }
     assert "fold_retract" in s["SafetyView"]["properties"]["state"]["enum"]
     assert set(s["FoldingView"]["properties"]["level"]["enum"]) == {"ok", "caution", "critical"}
     assert "interrupted" in s["MissionStatus"]["properties"]["state"]["enum"]
@@ -60,7 +66,9 @@ def test_schema_routes_answer_their_published_types(document):
     paths = document["paths"]
 
     def ref(path: str, method: str, status: str = "200") -> str:
-        return paths[path][method]["responses"][status]["content"]["application/json"]["schema"].get("$ref", "")
+        return paths[path][method]["responses"][status]["content"]["application/json"]["schema"].get(
+            "$ref", ""
+        )
 
     assert ref("/api/health", "get").endswith("/Health")
     assert ref("/api/state", "get").endswith("/Snapshot")
