@@ -16,6 +16,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@# MAVProxy for the interop test, daemon mode only: its GUI dependencies are not needed.
 	$(BIN)/python -m pip install --quiet --no-deps 'mavproxy==1.8.75'
+	@$(MAKE) --no-print-directory typecheck-tree
 	@touch $(STAMP)
 
 # The compiled core (pliant/accel.py): the hot modules compiled with mypyc into the venv, rebuilt
@@ -34,7 +35,7 @@ venv: $(STAMP) $(CORE)
 serve: $(STAMP) $(CORE)
 	$(BIN)/pliant serve $(ARGS)
 
-test: $(STAMP) $(CORE)
+test: $(STAMP) $(CORE) typecheck-tree
 	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile --durations=20 $(ARGS)
 
 bench: $(STAMP) $(CORE)
@@ -53,11 +54,21 @@ lint: $(STAMP) typecheck-tree
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-# The installed package's layout, as links, for mypy (it cannot follow the editable-install finder).
+# The installed package's layout, as links, for mypy (it cannot follow the editable-install finder):
+# `make lint` checks it, and a .pth in the venv shows it to mypy on any user's script (so `import
+# pliant` resolves, typed). Every other program drops that path again at start-up (the .pth's import
+# line keeps it only in mypy, which reads its search path from its own sys.path): at run time the
+# editable install alone imports pliant.
+TYPECHECK_PTH = "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/pliant-typecheck.pth"
 typecheck-tree:
 	@mkdir -p .typecheck/pliant
-	@cp pliant/__init__.py pliant/py.typed .typecheck/pliant/
+	@for f in pliant/*.py pliant/py.typed; do ln -sfn ../../$$f .typecheck/pliant/$${f#pliant/}; done
 	@for d in control hardware server web; do ln -sfn ../../$$d .typecheck/pliant/$$d; done
+	@test ! -x $(BIN)/python || printf '%s\n' \
+		'# for mypy: the link tree of the installed package (see the Makefile, typecheck-tree)' \
+		"$(CURDIR)/.typecheck" \
+		"import os, sys; sys.path[:] = [p for p in sys.path if p != '$(CURDIR)/.typecheck' or any(os.path.basename(a) in ('mypy', 'dmypy', 'pyinfo.py') for a in sys.orig_argv[1:3])]" \
+		> $(TYPECHECK_PTH)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .typecheck

@@ -21,6 +21,7 @@ Missions are kept in the state directory (``missions.json``): after a restart th
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import copy
 import json
 import logging
@@ -225,6 +226,11 @@ class MissionAbort(Exception):
         self.safe_action = safe_action
 
 
+class MissionInterrupted(Exception):
+    """The server is stopping (its shutdown landing has begun, or the web front stops): the mission
+    ends ``interrupted``, the state a restart reports for it, and the failsafe lands."""
+
+
 class StepFailed(Exception):
     """A step could not do what it says (a timeout, no contact): the mission fails, safely."""
 
@@ -333,6 +339,7 @@ class MissionRunner:
         self._allow_level: str | None = None
         self._last_pub = 0.0
         self._bias = 0.0  # the contact estimate's free-air level (from the last approach)
+        self._stopping = False  # the web front stops: a running mission is interrupted
 
     @property
     def active(self) -> MissionStatus | None:
@@ -390,6 +397,7 @@ class MissionRunner:
         return self.missions[mid]
 
     async def stop(self) -> None:
+        self._stopping = True
         for mid in list(self._tasks):
             self._abort[mid] = "server stopping"
         for t in self._tasks.values():
@@ -417,9 +425,13 @@ class MissionRunner:
     def _check(self, spec: MissionSpec, st: MissionStatus) -> Any:
         """Abort conditions; returns the latest snapshot."""
         reason = self._abort.get(st.id)
+        if self._stopping:
+            raise MissionInterrupted("the server stopped")
         if reason:
             raise MissionAbort(reason)
         snap = self._snap()
+        if snap.safety.state == "shutdown_landing":
+            raise MissionInterrupted(f"the server is stopping ({snap.safety.reason})")
         if snap.killed or snap.phase == "killed":
             raise MissionAbort("the motors were killed", safe_action=False)
         c = snap.control
@@ -504,6 +516,7 @@ class MissionRunner:
         st.state = "running"
         st.started_at = time.time()
         self._publish(st)
+        self.store.save()  # on disk while it runs: a restart, however abrupt, reports it interrupted
         sampler = asyncio.get_running_loop().create_task(self._sampler(spec, st))
         try:
             for i, step in enumerate(spec.steps):
@@ -525,6 +538,8 @@ class MissionRunner:
             st.result = (
                 "; ".join(s["result"] for s in st.steps if s["result"] and s["type"] == "push") or st.message
             )
+        except MissionInterrupted as exc:
+            self._interrupted(st, str(exc))
         except MissionAbort as exc:
             st.state, st.message = "aborting", str(exc)
             self._publish(st)
@@ -535,6 +550,9 @@ class MissionRunner:
             st.state = "aborted"
             st.result = f"aborted at step {st.step_index + 1} ({st.step_type}): {exc}"
         except (CommandError, StepFailed) as exc:
+            if self._server_stopping():  # refused because the shutdown landing began
+                self._interrupted(st, f"the server is stopping ({exc})")
+                return
             st.message = str(exc)
             self._say(st, f"failed: {exc}")
             self._warn(f"mission {st.id} failed at step {st.step_index + 1} ({st.step_type}): {exc}")
@@ -542,7 +560,7 @@ class MissionRunner:
             st.state = "failed"
             st.result = f"failed at step {st.step_index + 1} ({st.step_type}): {exc}"
         except asyncio.CancelledError:
-            st.state, st.message = "aborted", "cancelled (the web front is stopping)"
+            self._interrupted(st, "the server stopped (the web front is stopping)")
         except Exception as exc:  # a bug must end the mission visibly, never leave it "running"
             log.exception("mission %s failed", st.id)
             st.state, st.message = "failed", f"internal error: {type(exc).__name__}: {exc}"
@@ -567,6 +585,22 @@ class MissionRunner:
             self.store.save_log(st)
             self.store.prune()
             self.store.save()
+
+    def _server_stopping(self) -> bool:
+        if self._stopping:
+            return True
+        try:
+            return bool(self._snap().safety.state == "shutdown_landing")
+        except Exception:  # noqa: BLE001 - no state: the core went away
+            return True
+
+    def _interrupted(self, st: MissionStatus, why: str) -> None:
+        """End ``st`` interrupted (the failsafe lands; a restart reports it so)."""
+        st.state, st.message = "interrupted", f"interrupted: {why}"
+        st.result = f"interrupted at step {st.step_index + 1} ({st.step_type}): {why}"
+        self._say(st, st.message)
+        with contextlib.suppress(Exception):
+            self._warn(f"mission {st.id} {st.message}")
 
     async def _safe_state(self, spec: MissionSpec, st: MissionStatus, act: bool) -> None:
         """End in the mission's safe state (unless a failsafe or the operator already acts)."""

@@ -27,6 +27,7 @@ from pliant.web.client import (
     Unavailable,
 )
 from tests.integration.conftest import TOKEN, core_of
+from tests.polling import wait_for
 
 
 @pytest.fixture
@@ -199,15 +200,30 @@ def test_client_state_stream_reconnects_across_a_server_restart():
     the same port, the same iterator goes on with the new server's snapshots, and says so: the new
     flight core has another ``boot_id`` (also in ``/api/health``), and ``on_restart`` is called once,
     before the new start's first snapshot, with both ids (never a silent gap)."""
+    import asyncio
+
     a = ServeProcess(token=TOKEN).start()
     port = a.port
     c = Client(a.url, TOKEN)
     events: list[Restarted] = []
     it = c.stream_state(rate_hz=20, on_restart=events.append)
+    async_events: list[Restarted] = []
+    async_boots: list[str] = []
+
+    async def async_stream() -> None:  # the async client's stream, across the same restart
+        async with AsyncClient(a.url, TOKEN) as ac:
+            async for s in ac.stream_state(rate_hz=20, on_restart=async_events.append):
+                async_boots.append(s.boot_id)
+                if async_events:
+                    return
+
+    async_reader = threading.Thread(target=lambda: asyncio.run(async_stream()), daemon=True)
     try:
         first = next(it)
         old_boot = first.boot_id
         assert old_boot and c.health().boot_id == old_boot
+        async_reader.start()
+        assert wait_for(lambda: async_boots, 60, 0.05), "the async stream did not start"
     except BaseException:
         a.stop()
         raise
@@ -236,9 +252,44 @@ def test_client_state_stream_reconnects_across_a_server_restart():
         assert events[0].new_boot_id == seen[-1].boot_id == c.health().boot_id
         assert at_event == [len(seen) - 1]  # the event came before the new start's first snapshot
         assert c.state().boot_id == seen[-1].boot_id
+        async_reader.join(120)
+        assert len(async_events) == 1 and async_events[0].old_boot_id == old_boot == async_boots[0]
+        assert async_events[0].new_boot_id == async_boots[-1] == seen[-1].boot_id
     finally:
         c.close()
         b.stop()
+
+
+def test_mission_a_restart_mid_mission_reports_it_interrupted_in_both_clients():
+    """SIGTERM to `pliant serve` while a mission flies: the flight core's shutdown landing begins,
+    the mission ends ``interrupted`` (never aborted or failed by the landing it caused), and after
+    the restart (the same state directory) both clients read it so, with the reason."""
+    import asyncio
+    import signal
+
+    a = ServeProcess(token=TOKEN).start()
+    try:
+        with Client(a.url, TOKEN) as c:
+            m = c.start_mission({"name": "long hold", "steps": [{"type": "takeoff", "altitude_m": 1.0},
+                                                               {"type": "hold", "duration_s": 300}]})  # fmt: skip
+            c.wait_for(lambda s: s.mission is not None and s.mission.step_type == "hold", timeout_s=60)
+        a.signal(signal.SIGTERM)
+        assert a.wait_exit(120) == 0
+    finally:
+        a.stop()
+    b = ServeProcess(token=TOKEN, env={"PLIANT_STATE_DIR": a.env["PLIANT_STATE_DIR"]})
+    with b:
+        with Client(b.url, TOKEN) as c:
+            st = c.mission(m.id)
+        assert st.state == "interrupted", (st.state, st.message, st.log)
+        assert "stop" in st.message and st.ended_at is not None
+        assert not any("aborted" in line or "failed" in line for line in st.log), st.log
+
+        async def read() -> str:
+            async with AsyncClient(b.url, TOKEN) as ac:
+                return (await ac.mission(m.id)).state
+
+        assert asyncio.run(read()) == "interrupted"
 
 
 def test_client_every_public_method_has_a_signature_and_a_docstring():

@@ -27,3 +27,26 @@ def test_typecheck_the_package_is_mypy_clean(tmp_path):
         cwd=ROOT, env={**os.environ, "MYPYPATH": str(tree.parent)}, capture_output=True, text=True,
     )  # fmt: skip
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+
+
+def test_typecheck_a_users_script_resolves_pliant_and_its_typed_state(tmp_path):
+    """mypy from the venv `make` builds, on a script outside the repository: ``import pliant``
+    resolves (the venv's .pth shows mypy the link tree, Makefile ``typecheck-tree``), the state is
+    typed (a wrong field name is an error, a right one is not), and the import is the package's."""
+    script = tmp_path / "inspect_wall.py"
+    script.write_text(
+        "from pliant import Client, Snapshot\n\n"
+        "def force(c: Client) -> float:\n"
+        "    s: Snapshot = c.state()\n"
+        "    return s.contact.estimate_N + s.contact.estimate_newtons\n\n"
+        "def phase(c: Client) -> str:\n"
+        "    return c.state().safety.state\n"
+    )
+    r = subprocess.run(
+        [str(Path(sys.executable).parent / "mypy"), "--no-incremental", "--no-error-summary", script.name],
+        cwd=tmp_path, env={k: v for k, v in os.environ.items() if k != "MYPYPATH"}, capture_output=True, text=True,
+    )  # fmt: skip
+    out = r.stdout + r.stderr
+    assert "import-not-found" not in out and "Cannot find" not in out, out
+    assert 'inspect_wall.py:5: error: "ContactView" has no attribute "estimate_newtons"' in out, out
+    assert out.count("error:") == 1, out
