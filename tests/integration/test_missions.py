@@ -277,7 +277,8 @@ def test_mission_a_restart_mid_mission_reports_it_interrupted_in_both_clients():
         assert a.wait_exit(120) == 0
     finally:
         a.stop()
-    b = ServeProcess(token=TOKEN, env={"PLIANT_STATE_DIR": a.env["PLIANT_STATE_DIR"]})
+    b = ServeProcess(token=TOKEN)
+    b.env["PLIANT_STATE_DIR"] = a.env["PLIANT_STATE_DIR"]  # the same state directory: a restart
     with b:
         with Client(b.url, TOKEN) as c:
             st = c.mission(m.id)
