@@ -8,12 +8,12 @@ ARGS ?=
 # such as the browser tests' servers, and its order stay together). WORKERS=0 runs it in this process.
 WORKERS ?= 2
 
-.PHONY: serve test bench lint venv clean typecheck-tree mutation
+.PHONY: serve test bench lint venv clean typecheck-tree mutation docs
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,docs]'
 	@# MAVProxy for the interop test, daemon mode only: its GUI dependencies are not needed.
 	$(BIN)/python -m pip install --quiet --no-deps 'mavproxy==1.8.75'
 	@$(MAKE) --no-print-directory typecheck-tree
@@ -49,6 +49,10 @@ mutation: $(STAMP)
 	$(BIN)/python -m tests.mutation.named
 	$(BIN)/python -m tests.mutation.run $(ARGS)
 
+# The documentation site, static, into site/ (offline; strict: a broken link or reference fails).
+docs: $(STAMP) typecheck-tree
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict $(ARGS)
+
 lint: $(STAMP) typecheck-tree
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
@@ -71,4 +75,4 @@ typecheck-tree:
 		> $(TYPECHECK_PTH)
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .typecheck
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache .typecheck site
