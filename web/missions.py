@@ -817,22 +817,26 @@ class MissionRunner:
 
     async def _push_force(self, spec: MissionSpec, st: MissionStatus, step: PushStep) -> tuple[str, str]:
         """Push with the base until the contact force is ``force_N``, then hold it within
-        ``tolerance_N`` for ``hold_s`` (continuously); the step ends there, with the statistics."""
+        ``tolerance_N`` for ``hold_s`` (continuously); the step ends there, with the statistics:
+        the held force's mean, min and max, the hold's watched time (a stall between two checks is
+        not counted) and the push's peak."""
         assert step.force_N is not None
         s0 = self._snap()
         start = tuple(s0.p_WB_target)
         t0 = time.monotonic()
         offset, held, last = 0.0, 0.0, time.monotonic()
         during: list[float] = []
+        peak = 0.0
         while held < step.hold_s:
             if time.monotonic() - t0 > step.timeout_s:
                 raise StepFailed(f"could not hold {step.force_N} +- {step.tolerance_N} N for {step.hold_s:.1f} s "
-                                 f"within {step.timeout_s:.0f} s")  # fmt: skip
+                                 f"within {step.timeout_s:.0f} s (peak {peak:.2f} N)")  # fmt: skip
             offset, f = await self._regulate(
                 spec, st, step.force_N, start, offset, self.MAX_PUSH_SPEED_M_S, 0.3
             )
             if f > step.max_force_N:
                 raise MissionAbort(f"push force {f:.2f} N above the step's limit {step.max_force_N} N")
+            peak = max(peak, f)
             now = time.monotonic()
             if abs(f - step.force_N) <= step.tolerance_N:
                 # Only watched time counts: a runner stalled between two checks (a busy machine; the
@@ -847,7 +851,7 @@ class MissionRunner:
             during = [self._snap().contact.estimate_N]
         mean = sum(during) / len(during)
         return "ok", (f"held {mean:.2f} N (min {min(during):.2f}, max {max(during):.2f}) for {held:.1f} s, "
-                      f"asked {step.force_N} +- {step.tolerance_N} N")  # fmt: skip
+                      f"asked {step.force_N} +- {step.tolerance_N} N; peak {peak:.2f} N")  # fmt: skip
 
     def _fold_level(self, snap: Any) -> str:
         """The folding level from the fold margins alone (knee and ankle). The monitor's ``level`` also
