@@ -913,7 +913,10 @@ class Teleop(_TeleopBase):
         """After a protection: the stream acts again (ends this session's teleop hold). Refusals
         kept from before it are dropped (the resume answers them); ``wait``: raise if refused."""
         self.refused.clear()
-        return self._send({"resume": True}, field="resume", wait=wait)
+        d = self._send({"resume": True}, field="resume", wait=wait)
+        if wait and not d.get("ok"):
+            raise _reply_error(d, "")
+        return d
 
     def _send(
         self, msg: dict[str, Any], field: str = "", wait: bool = False, timeout_s: float = 10.0
@@ -1055,7 +1058,10 @@ class AsyncTeleop(_TeleopBase):
     async def resume(self, wait: bool = True) -> dict[str, Any]:
         """After a protection: the stream acts again (see :meth:`Teleop.resume`)."""
         self.refused.clear()
-        return await self._send({"resume": True}, field="resume", wait=wait)
+        d = await self._send({"resume": True}, field="resume", wait=wait)
+        if wait and not d.get("ok"):
+            raise _reply_error(d, "")
+        return d
 
     async def _send(self, msg: dict[str, Any], field: str = "", wait: bool = False,
                     timeout_s: float = 10.0) -> dict[str, Any]:  # fmt: skip
