@@ -41,10 +41,12 @@ from typing import Any, BinaryIO
 
 import msgspec
 
-from pliant.server.messages import RecorderView
+from pliant.control.params import Params
+from pliant.server.messages import RecorderView, Snapshot
 
 log = logging.getLogger("pliant.recorder")
 
+#: pliant's own topics (JSON); the Foxglove channels derived from them are in server/foxglove_channels.py
 TOPICS = {
     "/state": "pliant state snapshot (pliant.server.messages.Snapshot)",
     "/command": "an operator command: its message, and its outcome",
@@ -53,6 +55,9 @@ TOPICS = {
     "/params": "the robot parameters and settings of this run (no secrets)",
     "/mission": "the running mission's progress and each step's outcome (from the web front)",
 }
+#: derived channels' rates (Hz, at most; of the recorded states): the frame tree and the moving scene
+TF_HZ = 25.0
+SCENE_HZ = 10.0
 
 
 def _default(obj: Any) -> Any:
@@ -69,6 +74,93 @@ MESSAGE_OVERHEAD_BYTES = 31
 
 def _open_file(path: Path) -> BinaryIO:
     return open(path, "wb")  # noqa: SIM115 - owned by the writer thread until close()
+
+
+class RecordWriter:
+    """One record file in Foxglove's schemas (server/foxglove_channels.py): every pliant topic as
+    JSON with its JSON schema, and from each ``/state`` the frame tree (at most ``tf_hz``), the moving
+    scene (at most ``scene_hz``) and the plot channels (every state); warnings and safety transitions
+    also as ``foxglove.Log``. The static scene is written at the head and whenever it changes (the
+    wall). Chunked with zstd; :meth:`flush` closes the chunk, so a crash loses at most what came
+    after the last flush. Not thread-safe (one owner)."""
+
+    def __init__(
+        self, f: BinaryIO, params: Params | None = None, tf_hz: float = TF_HZ, scene_hz: float = SCENE_HZ
+    ) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        from pliant.control.params import default_params
+        from pliant.server.foxglove_channels import RECORD_FORMAT, FoxgloveConverter, channel_specs
+
+        self._f = f
+        # chunks are cut by flush() (every flush_s), never by size first
+        self._w = Writer(f, chunk_size=64 * 1024 * 1024, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="pliant")
+        self._w.add_metadata("pliant.record", {"format": RECORD_FORMAT})
+        self.conv = FoxgloveConverter(params or default_params())
+        self._channels: dict[str, int] = {}
+        for spec in channel_specs().values():
+            sid = self._w.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
+            self._channels[spec.topic] = self._w.register_channel(
+                spec.topic, spec.encoding, sid, metadata=spec.metadata
+            )
+        self._tf_every_ns = int(1e9 / tf_hz)
+        self._scene_every_ns = int(1e9 / scene_hz)
+        self._next_tf = self._next_scene = 0
+        self._static_key: Any = ()
+        self.states = 0  # /state messages written
+
+    def _add(self, topic: str, t: int, data: bytes) -> None:
+        self._w.add_message(self._channels[topic], log_time=t, publish_time=t, data=data)
+
+    def write(self, topic: str, t: int, data: Any, strict: bool = False) -> int:
+        """Write one pliant message (and what derives from it); returns the JSON payload's size. A
+        ``/state`` that is not a :class:`Snapshot` (a converted record's dict) is read as one; one
+        that is not one at all is written as it is, with nothing derived (``strict``: raises
+        ``msgspec.ValidationError`` instead)."""
+        snap = data
+        if topic == "/state" and not isinstance(data, Snapshot):
+            try:
+                snap = msgspec.convert(data, Snapshot)
+            except msgspec.ValidationError:
+                if strict:
+                    raise
+                snap = None
+        payload = _enc.encode(data)
+        self._add(topic, t, payload)
+        if topic == "/state":
+            self.states += 1
+            if snap is not None:
+                self._derive(snap, t)
+        else:
+            log_msg = self.conv.log(topic, data, t)
+            if log_msg is not None:
+                self._add("/log", t, log_msg)
+        return len(payload)
+
+    def _derive(self, s: Snapshot, t: int) -> None:
+        c = self.conv
+        surf = s.sim.surface if s.sim is not None else None
+        key = (surf.point_W, surf.normal_W) if surf is not None else None
+        if key != self._static_key:
+            self._static_key = key
+            self._add("/scene/static", t, c.static_scene(s, t))
+        if t >= self._next_tf:
+            self._next_tf = t + self._tf_every_ns
+            self._add("/tf", t, c.frame_transforms(s, t))
+        if t >= self._next_scene:
+            self._next_scene = t + self._scene_every_ns
+            self._add("/scene", t, c.scene(s, t))
+        for topic, payload in c.plots(s, t):
+            self._add(topic, t, payload)
+
+    def flush(self) -> None:
+        """Close the chunk in progress and flush the file."""
+        self._w.flush()
+
+    def finish(self) -> None:
+        """The summary and index (a clean stop)."""
+        self._w.finish()
 
 
 def free_bytes(directory: Path) -> int | None:
@@ -98,8 +190,12 @@ class FlightRecorder:
         warn: Callable[[str], None] | None = None,
         retry_s: float = 1.0,
         open_file: Callable[[Path], BinaryIO] = _open_file,
+        params: Params | None = None,
+        tf_hz: float = TF_HZ,
+        scene_hz: float = SCENE_HZ,
     ) -> None:
-        """``open_file``: how a record file is opened (tests give one whose disk fills up)."""
+        """``open_file``: how a record file is opened (tests give one whose disk fills up);
+        ``params``: the robot whose frames and scene are drawn (default: the shipped parameters)."""
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.stem = stem or f"pliant-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -109,12 +205,14 @@ class FlightRecorder:
         self._flush_s = flush_s
         self._q: queue.Queue[tuple[str, int, Any] | None] = queue.Queue(maxsize=max_queue)
         self._closed = False
-        self.written = 0
+        self.written = 0  # records on disk (counted at each flush: a chunk reaches the file then)
         self._dropped_queue = 0  # by record(): the queue was full
         self._dropped_write = 0  # by the writer thread: the disk refused them
         self.rate_hz = 0.0
         self.retry_s = retry_s
         self._open_file = open_file
+        self._params = params
+        self._rates = (tf_hz, scene_hz)
         self.failure = ""  # why writing stopped ("" while writing)
         self.failures = 0  # how many times writing stopped (each told once)
         self._since_flush = 0  # records written since the last successful flush
@@ -143,32 +241,20 @@ class FlightRecorder:
         return self._dropped_queue + self._dropped_write
 
     def _open_next(self) -> None:
-        from mcap.writer import Writer
-
         self._part += 1
         name = f"{self.stem}.mcap" if self._part == 1 else f"{self.stem}-{self._part:03d}.mcap"
         path = self.directory / name
         self._f = self._open_file(path)
         self.paths.append(path)
-        self._w = Writer(self._f, use_chunking=False)
-        self._w.start(profile="", library="pliant")
-        self._channels: dict[str, int] = {}
-        for topic, desc in TOPICS.items():
-            sid = self._w.register_schema(
-                name=topic.strip("/"),
-                encoding="jsonschema",
-                data=json.dumps({"type": "object", "description": desc}).encode(),
-            )
-            self._channels[topic] = self._w.register_channel(
-                topic=topic, message_encoding="json", schema_id=sid
-            )
-        self._f.flush()
+        self._w = RecordWriter(self._f, self._params, *self._rates)
+        self._w.flush()
+        self._flushed_at = (self._f.tell(), 0)
         for topic, t, data in self._first:
             self._write(topic, t, data)
 
-    def keep_at_head(self, topic: str, data: Any) -> None:
+    def keep_at_head(self, topic: str, data: Any, t_ns: int | None = None) -> None:
         """Record ``data`` now and again at the head of every later file of this run."""
-        item = (topic, time.time_ns(), data)
+        item = (topic, time.time_ns() if t_ns is None else t_ns, data)
         self._first.append(item)
         self.record(topic, data, item[1])
 
@@ -207,11 +293,7 @@ class FlightRecorder:
         return room / per if per > 0 else None
 
     def _write(self, topic: str, t: int, data: Any) -> None:
-        payload = _enc.encode(data)
-        self._w.add_message(self._channels[topic], log_time=t, publish_time=t, data=payload)
-        if topic == "/state":
-            n = len(payload) + MESSAGE_OVERHEAD_BYTES
-            self._state_bytes = n if not self._state_bytes else 0.99 * self._state_bytes + 0.01 * n
+        self._w.write(topic, t, data)
 
     def _run(self) -> None:
         last_flush = time.monotonic()
@@ -236,7 +318,6 @@ class FlightRecorder:
                 if item:
                     topic, t, data = item
                     self._write(topic, t, data)
-                    self.written += 1
                     self._since_flush += 1
                 if now - last_flush >= self._flush_s:
                     self._flush()
@@ -259,18 +340,25 @@ class FlightRecorder:
                 self._flush()
 
     def _flush(self) -> None:
-        self._f.flush()
+        self._w.flush()
         if os.fstat(self._f.fileno()).st_nlink == 0:
             # writes to a removed file (or a file in a removed directory) succeed and go nowhere
             raise FileNotFoundError(f"{self.path.name} was removed")
+        self.written += self._since_flush
         self._since_flush = 0
+        # a /state's share of the disk, with everything derived from it (for room_s)
+        size, states = self._f.tell(), self._w.states
+        size0, states0 = self._flushed_at
+        if states > states0:
+            n = (size - size0) / (states - states0)
+            self._state_bytes = n if not self._state_bytes else 0.9 * self._state_bytes + 0.1 * n
+        self._flushed_at = (size, states)
 
     def _fail(self, exc: OSError) -> None:
         """Writing stopped: abandon this file (readable up to its last whole message), count what
         it may have lost, and say so once."""
         self.failures += 1
         self.failure = exc.strerror or str(exc)
-        self.written -= self._since_flush
         self._dropped_write += self._since_flush + 1
         self._since_flush = 0
         self._dropped_at_failure = self.dropped
@@ -363,9 +451,12 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 def read_record(path: str | Path) -> list[tuple[str, int, dict[str, Any]]]:
-    """(topic, log_time_ns, message) of every message, in file order. Works on files cut short by a
-    crash (no summary): it reads the records sequentially. Raises RecordError for a file that is
-    not MCAP at all."""
+    """(topic, log_time_ns, message) of every pliant message (the JSON channels: ``/state``,
+    ``/command``, ``/warning``, ``/safety``, ``/params``, ``/mission`` and, in a record of the
+    Foxglove format, the plot channels), in file order. Reads both formats: the first (JSON only,
+    unchunked) and the Foxglove one (chunked; its protobuf channels are left out here, read them with
+    the ``mcap`` reader). Works on files cut short by a crash (no summary): it reads the records
+    sequentially. Raises RecordError for a file that is not MCAP at all."""
     from mcap.exceptions import McapError
     from mcap.records import Channel as McapChannel
     from mcap.records import Message as McapMessage
@@ -373,6 +464,7 @@ def read_record(path: str | Path) -> list[tuple[str, int, dict[str, Any]]]:
 
     out = []
     channels: dict[int, str] = {}
+    json_channels: set[int] = set()
     try:
         with open(path, "rb") as f:
             head = f.read(len(MCAP_MAGIC))
@@ -385,11 +477,72 @@ def read_record(path: str | Path) -> list[tuple[str, int, dict[str, Any]]]:
             for rec in StreamReader(f, skip_magic=False).records:
                 if isinstance(rec, McapChannel):
                     channels[rec.id] = rec.topic
-                elif isinstance(rec, McapMessage):
-                    out.append((channels.get(rec.channel_id, "?"), rec.log_time, json.loads(rec.data)))
-        except (McapError, EOFError, ValueError, json.JSONDecodeError, struct.error):
+                    if rec.message_encoding == "json":
+                        json_channels.add(rec.id)
+                elif isinstance(rec, McapMessage) and rec.channel_id in json_channels:
+                    out.append((channels[rec.channel_id], rec.log_time, json.loads(rec.data)))
+        except (McapError, EOFError, ValueError, json.JSONDecodeError, struct.error, KeyError):
             pass  # a record cut by the crash: everything before it is kept
     return out
+
+
+def record_format(path: str | Path) -> str:
+    """``"foxglove-1"`` for a record in Foxglove's schemas, ``"json-1"`` for the first format
+    (pliant's own JSON only). Raises RecordError for a file that is not MCAP."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel as McapChannel
+    from mcap.records import Message as McapMessage
+    from mcap.records import Metadata
+    from mcap.stream_reader import StreamReader
+
+    try:
+        with open(path, "rb") as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise RecordError(f"{path} is not an MCAP file (no MCAP magic at its start)")
+            f.seek(0)
+            try:
+                for rec in StreamReader(f, skip_magic=False).records:
+                    if isinstance(rec, Metadata) and rec.name == "pliant.record":
+                        return rec.metadata.get("format", "foxglove-1")
+                    if isinstance(rec, McapChannel) and rec.topic == "/tf":
+                        return "foxglove-1"
+                    if isinstance(rec, McapMessage):
+                        break  # the first format's head holds no metadata
+            except (McapError, EOFError, ValueError, struct.error):
+                pass
+    except OSError as exc:
+        raise RecordError(f"cannot read {path}: {exc.strerror}") from None
+    return "json-1"
+
+
+def convert_record(old: str | Path, new: str | Path, params: Params | None = None) -> int:
+    """Rewrite a record of the first format (``old``) in the Foxglove format (``new``, which must
+    not exist): every message kept, with its log time, and the frame tree, scene, plots and log
+    derived from its states with ``params`` (the robot that flew: default the shipped parameters).
+    Returns the number of pliant messages written. Raises RecordError for a file that is not a
+    record, is already in the new format, or whose states are not this version's snapshots."""
+    fmt = record_format(old)
+    if fmt != "json-1":
+        raise RecordError(f"{old} is already in the Foxglove format ({fmt})")
+    msgs = read_record(old)
+    new = Path(new)
+    if new.exists():
+        raise RecordError(f"{new} exists: give a new file name")
+    n = 0
+    with open(new, "xb") as f:
+        w = RecordWriter(f, params)
+        try:
+            for topic, t, data in msgs:
+                try:
+                    w.write(topic, t, data, strict=True)
+                except msgspec.ValidationError as exc:
+                    raise RecordError(
+                        f"{old}: a {topic} message at {t / 1e9:.3f} s is not this version's ({exc})"
+                    ) from None
+                n += 1
+        finally:
+            w.finish()
+    return n
 
 
 def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
