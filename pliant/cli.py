@@ -365,6 +365,26 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_record(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pliant.control.params import default_params, load_params
+    from pliant.server.recorder import RecordError, convert_record
+
+    src, dst = Path(args.old), Path(args.new)
+    if not src.is_file():
+        print(f"error: no such record: {src}", file=sys.stderr)
+        return 2
+    try:
+        params = load_params(args.params) if args.params else default_params()
+        n = convert_record(src, dst, params)
+    except (RecordError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{dst}: {n} messages of {src}, in Foxglove's schemas ({dst.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -543,6 +563,20 @@ def build_parser() -> argparse.ArgumentParser:
     sx.add_argument("--csv", action="store_true", default=True, help="CSV tables (the only format)")
     sx.add_argument("--out", metavar="DIR", help="output directory (default: next to the record)")
     sx.set_defaults(func=_cmd_export)
+    sk = sub.add_parser(
+        "record", help="flight records: convert one of the first format to Foxglove's schemas"
+    )
+    ksub = sk.add_subparsers(dest="action", metavar="ACTION", required=True)
+    kc = ksub.add_parser(
+        "convert",
+        help="rewrite a record of the first format (JSON only) in Foxglove's schemas (docs/foxglove.md)",
+    )
+    kc.add_argument("old", help="a .mcap flight record of the first format")
+    kc.add_argument("new", help="the new record's file (must not exist)")
+    kc.add_argument(
+        "--params", metavar="FILE", help="the parameters of the robot that flew (default: the shipped ones)"
+    )
+    kc.set_defaults(func=_cmd_record)
     sr = sub.add_parser(
         "replay", help="play a flight record into the 3D view with a timeline (loopback only)"
     )

@@ -184,6 +184,7 @@ class FlightCore:
             return None
         rec = FlightRecorder(
             Path(s.record_dir),
+            params=self.params,
             file_max_bytes=int(s.record_file_max_mb * 1e6),
             dir_max_bytes=int(s.record_max_mb * 1e6),
         )

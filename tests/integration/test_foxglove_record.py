@@ -17,7 +17,8 @@ from mcap.reader import make_reader
 
 from pliant.server.foxglove_channels import FRAMES
 from pliant.server.messages import Snapshot
-from pliant.server.recorder import convert_record, read_record, record_format
+from pliant import cli
+from pliant.server.recorder import RecordError, convert_record, read_record, record_format
 from tests.flightrec import fly_and_record
 
 #: today's record (the first format) in flight at 50 Hz, per the issue
@@ -171,11 +172,24 @@ def test_foxglove_record_reads_back_and_an_old_record_converts(flight, tmp_path)
         w.finish()
     assert record_format(old) == "json-1"
     new = tmp_path / "new.mcap"
-    n = convert_record(old, new)
-    assert n == sum(1 for m in msgs if m[0] in ch)
+    assert cli.main(["record", "convert", str(old), str(new)]) == 0
+    assert cli.main(["record", "convert", str(old), str(new)]) == 2  # never overwrites
+    with pytest.raises(RecordError, match="already in the Foxglove format"):
+        convert_record(new, tmp_path / "again.mcap")
     assert record_format(new) == "foxglove-1"
     back = read_record(new)
     assert [m[:2] for m in back if m[0] == "/state"] == [m[:2] for m in st]
     with open(new, "rb") as f:
         topics = {c.topic for _, c, _ in make_reader(f).iter_messages()}
-    assert {"/tf", "/scene", "/scene/static", "/contact", "/log"} <= topics
+    assert {"/tf", "/scene", "/scene/static", "/contact", "/stiffness", "/ee", "/folding"} <= topics
+    # `pliant replay` reads both formats (its reader: the states and the events)
+    from pliant.web.replay import ReplayUI
+
+    for p in (old, new):
+        ui = ReplayUI(p)
+        try:
+            assert len(ui.states) == len(st) and len(ui.events) == sum(
+                1 for m in msgs if m[0] in ("/warning", "/safety", "/command")
+            )
+        finally:
+            ui.stop()
