@@ -15,9 +15,9 @@ import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
+from pliant import cli
 from pliant.server.foxglove_channels import FRAMES
 from pliant.server.messages import Snapshot
-from pliant import cli
 from pliant.server.recorder import RecordError, convert_record, read_record, record_format
 from tests.flightrec import fly_and_record
 
