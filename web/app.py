@@ -45,6 +45,7 @@ from pliant.web.arrival import ArrivalClock
 from pliant.web.auth import COOKIE, VIEWER_ALLOWED_VISER_MESSAGES, Role, Tokens
 from pliant.web.commands import Commands
 from pliant.web.edge import PUBLIC, StrictJSONResponse, install_edge
+from pliant.web.foxglove_live import FoxgloveFeed, make_foxglove_router
 from pliant.web.link import CoreLink
 from pliant.web.missions import MissionRunner
 from pliant.web.operator_console import (
@@ -145,6 +146,7 @@ def create_app(
         app.state.missions = MissionRunner(commands.with_origin("mission"), s.state_dir or None)
         beat = asyncio.get_running_loop().create_task(lk.beat_forever())
         app.state.arrival = ArrivalClock()
+        app.state.foxglove = FoxgloveFeed(lk, params)  # the live feed in Foxglove (/ws/foxglove)
         app.state.ui = None
         if s.ui:
             from pliant.web.ui import OperatorUI
@@ -198,6 +200,7 @@ def create_app(
     app.include_router(make_ws_router(tokens))
     app.include_router(make_teleop_router())
     app.include_router(make_console_router())
+    app.include_router(make_foxglove_router())
     # The edge (host, credential, Origin, rate and size checks) wraps everything, before any body.
     install_edge(app, s, tokens, hsts=tls)
 

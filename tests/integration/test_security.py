@@ -307,10 +307,12 @@ def _ws_refused(url: str, **kw) -> int | None:
 def test_security_every_websocket_refuses_foreign_origins_forged_hosts_and_bad_tokens(srv):
     before = _robot(srv)
     ws_paths = [r["path"] for r in _routes(srv) if r["kind"] == "websocket"]
-    assert set(ws_paths) == {"/viser", "/ws/state", "/ws/teleop"}
+    assert set(ws_paths) == {"/viser", "/ws/state", "/ws/teleop", "/ws/foxglove"}
     base = f"ws://127.0.0.1:{srv.port}"
     for path in ws_paths:
         kw = {"subprotocols": [PROTO]} if path == "/viser" else {}
+        if path == "/ws/foxglove":
+            kw = {"subprotocols": ["foxglove.sdk.v1"]}
         assert _ws_refused(f"{base}{path}", **kw) is not None
         assert _ws_refused(f"{base}{path}?token=wrong", **kw) is not None
         assert (
