@@ -11,6 +11,7 @@ loop's own figures are read back (rate from the mean period, period jitter p50/p
    `/ws/teleop` in alternating 2.5 s segments;
 2. 50 MB chunked JSON bodies without a token, back to back;
 3. teleop at 1000 messages/s from the control holder;
+5. five live Foxglove clients on ``/ws/foxglove`` (every channel, the viewer token);
 4. two CPU-bound processes at normal priority.
 
 Then the tick cost p50 in flight with recording off and on: within one core, recording switched off
@@ -30,6 +31,7 @@ import threading
 import time
 from typing import Any
 
+from bench.foxglove_clients import foxglove_clients
 from bench.serve import ServeProcess
 
 TOKEN = "bench-core-token"
@@ -263,6 +265,13 @@ def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
             fast.pop(k, None)
         res["3 teleop client"] = fast
 
+        # (5) five live Foxglove clients (/ws/foxglove), every channel subscribed, viewer token
+        fox: dict[str, Any] = {}
+        res["5 five live Foxglove clients"] = loop_figures(
+            srv, seconds, lambda t_end: foxglove_clients(srv.port, srv.viewer_token, 5, t_end, fox)
+        )
+        res["5 Foxglove clients"] = fox
+
         # (4) two CPU-bound processes at normal priority
         hogs: list[subprocess.Popen[bytes]] = []
 
@@ -303,7 +312,7 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
     r = run_core_bench(seconds=5.0 if quick else 20.0)
     rows = []
     for key in ("0 nothing", "1 20+20 viewers, 200 req/s", "2 50 MB chunked, no token", "3 teleop 1000 msg/s",
-                "4 two CPU-bound processes"):  # fmt: skip
+                "5 five live Foxglove clients", "4 two CPU-bound processes"):  # fmt: skip
         f = r[key]
         rows.append((f"loop under: {key[2:]}", f"{f['rate_hz']:.2f} Hz", f"p99 {f['jitter_p99_ms']:.3f} ms",
                      f"p50 {f['jitter_p50_ms']:.3f}, max {f['jitter_max_ms']:.2f} ms, {f['overruns']} overruns, "
@@ -311,6 +320,9 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
         rows.append((f"  the front under: {key[2:]}: its longest event-loop stall; API command p95",
                      f"{f['front_stall_max_ms']:.0f} ms", f"p95 {f['api_p95_ms']:.1f} ms",
                      f"POST /api/arm/target at 5 Hz, {f['api_n']} samples; goal: stall < 100 ms, p95 < 20 ms"))  # fmt: skip
+    fx = r["5 Foxglove clients"]
+    rows.append(("  the 5 live Foxglove clients received (all channels, viewer token)", f"{fx['messages']} messages",
+                 f"{fx['bytes'] / 1e6:.1f} MB", f"{fx['clients']} connected, {fx['errors']} errors"))  # fmt: skip
     t = r["1 teleop 50 Hz"]
     tf = r["1 teleop 50 Hz via the front"]
     rows.append(("command → servo goal via the teleop gateway under load (1)", f"{t['latency_p50_ms']:.2f} ms",
