@@ -1,12 +1,16 @@
-"""Flight records: every run writes MCAP files (readable in Foxglove) with the state snapshots, every
-command with its outcome, warnings, safety transitions and the parameters.
+"""Flight records: every run writes MCAP files in Foxglove's well-known schemas (docs/foxglove.md):
+the state snapshots, every command with its outcome, warnings, safety transitions and the
+parameters as JSON with a JSON schema each, and from the states the frame tree, the 3D scene, the
+plot channels and the log (server/foxglove_channels.py).
 
-Messages are JSON (``message_encoding="json"`` with a JSON schema per topic). The control loop only
-hands an immutable record to a bounded queue (:meth:`FlightRecorder.record` never blocks and never
-encodes); one writer thread encodes and writes. When the queue is full the record is dropped and
-counted (the status shows it). The file is written unchunked and flushed every ``flush_s`` (0.5 s),
-so a crash or a ``kill -9`` loses at most the last half second; a clean stop also writes MCAP's
-summary and index.
+The control loop only hands an immutable record to a bounded queue (:meth:`FlightRecorder.record`
+never blocks and never encodes); one writer thread encodes, converts and writes. When the queue is
+full the record is dropped and counted (the status shows it). The file is chunked and compressed
+(zstd), and every ``flush_s`` (0.5 s) the chunk in progress is closed and flushed, so a crash or a
+``kill -9`` loses at most the last half second; a clean stop also writes MCAP's summary and index.
+``written`` counts the records on disk (at each flush). :func:`read_record` reads records of this
+format and of the first one (JSON only, unchunked); :func:`convert_record` rewrites the first
+format in this one.
 
 Bounded on disk: a file that reaches ``file_max_bytes`` is closed and the run continues in the next
 (``pliant-…-002.mcap``), and whenever the directory's records exceed ``dir_max_bytes`` the oldest
