@@ -291,6 +291,8 @@ class FoxgloveConverter:
         # arrows point along their pose's +x: turned onto a disc's -z (its thrust, Ry(+90 deg))
         self._q_down = self._quat(_q_axis(1, math.pi / 2))
         self._q_up = self._quat(_q_axis(1, -math.pi / 2))
+        self._legs_key: Any = None
+        self._legs_val: tuple[LegPose, ...] = ()
 
     # small builders
     def _vec(self, p: Any) -> Any:
@@ -311,6 +313,14 @@ class FoxgloveConverter:
     def _color(self, rgb: tuple[float, float, float], a: float = 1.0) -> Any:
         return self.M.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
 
+    def _legs(self, s: Snapshot) -> tuple[LegPose, ...]:
+        """The legs at ``s`` (kept for the next call with the same configuration)."""
+        p_DE = s.p_DE_meas if s.p_DE_meas is not None else s.p_DE_cmd
+        key = (s.theta_meas, p_DE)
+        if self._legs_key != key:
+            self._legs_key, self._legs_val = key, leg_poses(self.params, s.theta_meas, p_DE)
+        return self._legs_val
+
     # --- the frame tree ---------------------------------------------------------------------
 
     def transforms(self, s: Snapshot) -> list[tuple[str, str, V3, Q4]]:
@@ -327,7 +337,7 @@ class FoxgloveConverter:
         out.append(("body", "tail", self._otail, (1.0, 0.0, 0.0, 0.0)))
         out.append(("body", "delta", self._p_BD, self._q_BD))
         p_DE = s.p_DE_meas if s.p_DE_meas is not None else s.p_DE_cmd
-        for i, leg in enumerate(leg_poses(self.params, s.theta_meas, p_DE), start=1):
+        for i, leg in enumerate(self._legs(s), start=1):
             out.append(("delta", f"leg{i}_proximal", leg.hip_D, leg.q_D_proximal))
             out.append((f"leg{i}_proximal", f"leg{i}_distal", (0.0, self.params.delta.l_p, 0.0),
                         leg.q_proximal_distal))  # fmt: skip
@@ -418,7 +428,7 @@ class FoxgloveConverter:
         col = self._color(margin_color(margin))
         p_DE = s.p_DE_meas if s.p_DE_meas is not None else s.p_DE_cmd
         pts = []
-        for leg in leg_poses(self.params, s.theta_meas, p_DE):
+        for leg in self._legs(s):
             pts += [self._pt(leg.hip_D), self._pt(leg.knee_D), self._pt(leg.knee_D), self._pt(leg.ankle_D)]
         ents.append(self._entity(ts, "delta", "arm", lines=[M.LinePrimitive(
             type=M.LinePrimitiveLineType.LineList, pose=self._pose(), thickness=0.006, scale_invariant=False,

@@ -59,7 +59,8 @@ TOPICS = {
     "/params": "the robot parameters and settings of this run (no secrets)",
     "/mission": "the running mission's progress and each step's outcome (from the web front)",
 }
-#: derived channels' rates (Hz, at most; of the recorded states): the frame tree and the moving scene
+#: derived channels' rates (Hz, at most; of the recorded states): the frame tree with the plot
+#: channels, and the moving scene (the recorder's cost on the flight core: docs/foxglove.md)
 TF_HZ = 25.0
 SCENE_HZ = 10.0
 
@@ -83,7 +84,7 @@ def _open_file(path: Path) -> BinaryIO:
 class RecordWriter:
     """One record file in Foxglove's schemas (server/foxglove_channels.py): every pliant topic as
     JSON with its JSON schema, and from each ``/state`` the frame tree (at most ``tf_hz``), the moving
-    scene (at most ``scene_hz``) and the plot channels (every state); warnings and safety transitions
+    scene (at most ``scene_hz``) and the plot channels (with the frame tree); warnings and safety transitions
     also as ``foxglove.Log``. The static scene is written at the head and whenever it changes (the
     wall). Chunked with zstd; :meth:`flush` closes the chunk, so a crash loses at most what came
     after the last flush. Not thread-safe (one owner)."""
@@ -149,14 +150,14 @@ class RecordWriter:
         if key != self._static_key:
             self._static_key = key
             self._add("/scene/static", t, c.static_scene(s, t))
-        if t >= self._next_tf:
+        if t >= self._next_tf:  # the frame tree and the plots, at the same rate
             self._next_tf = t + self._tf_every_ns
             self._add("/tf", t, c.frame_transforms(s, t))
+            for topic, payload in c.plots(s, t):
+                self._add(topic, t, payload)
         if t >= self._next_scene:
             self._next_scene = t + self._scene_every_ns
             self._add("/scene", t, c.scene(s, t))
-        for topic, payload in c.plots(s, t):
-            self._add(topic, t, payload)
 
     def flush(self) -> None:
         """Close the chunk in progress and flush the file."""

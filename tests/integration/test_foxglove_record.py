@@ -116,9 +116,9 @@ def test_foxglove_record_decodes_every_message_and_its_frame_tree_matches_the_st
     topics = {ch.topic for ch in summary.channels.values()}
     assert {t for t in topics if counts[t] == 0} == {"/mission"}
     assert counts["/state"] == len(snaps) == 3000
-    # decimated as documented: the frame tree at 25 Hz, the scene at 10 Hz, plots with every state
+    # decimated as documented: the frame tree and the plots at 25 Hz, the scene at 10 Hz
     assert 1400 <= counts["/tf"] <= 1600 and 550 <= counts["/scene"] <= 650
-    assert counts["/contact"] == counts["/stiffness"] == counts["/ee"] == counts["/folding"] == 3000
+    assert counts["/contact"] == counts["/stiffness"] == counts["/ee"] == counts["/folding"] == counts["/tf"]
     # the frame tree: every frame at every message, each reaching the root
     worst = 0.0
     for t, msg in tfs:

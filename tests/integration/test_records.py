@@ -43,9 +43,14 @@ def test_record_survives_kill_9_and_exports_csv(tmp_path):
             httpx.post(f"{base}/api/arm/target", headers=h, json={"p_DE_m": [0, 0, 0.5]}).status_code == 200
         )
         assert httpx.post(f"{base}/api/arm/stiffness", headers=h, json={"k_N_per_m": 999}).status_code == 422
-        # wait until the recorder has written a good stretch of flight (no sleep as synchronisation)
+        # wait until the recorder has written a good stretch of flight (no sleep as synchronisation),
+        # past the commands above: ``written`` counts what is on disk (a chunk at each flush), and the
+        # commands were queued before the count read here
+        w0 = httpx.get(f"{base}/api/state", headers=h).json()["recorder"]["written"]
         t0 = time.monotonic()
-        while (s := httpx.get(f"{base}/api/state", headers=h).json())["recorder"]["written"] < 120:
+        while (s := httpx.get(f"{base}/api/state", headers=h).json())["recorder"]["written"] < max(
+            120, w0 + 50
+        ):
             assert time.monotonic() - t0 < 60, s["recorder"]
             time.sleep(0.05)
         assert s["recorder"]["dropped"] == 0
