@@ -180,7 +180,6 @@ class FoxgloveFeed:
                 last_warnings, last_safety = s.warnings, s.safety.state
                 k += 1
             await asyncio.sleep(max(0.0, period - (time.perf_counter() - t0)))
-        self._task = None
 
     # --- one client ---------------------------------------------------------------------------
 
@@ -206,7 +205,7 @@ class FoxgloveFeed:
             )
         )
         self.clients.add(client)
-        if self._task is None:
+        if self._task is None or self._task.done():  # (a task that saw no client left is ending)
             self._task = asyncio.get_running_loop().create_task(self.run())
         sender = asyncio.get_running_loop().create_task(self._send(client))
         try:
