@@ -39,9 +39,10 @@ from pliant.server.messages import Snapshot
 log = logging.getLogger("pliant.foxglove")
 
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
-#: the frame tree, the state and the plots (Hz); the moving scene
-LIVE_HZ = 20.0
-SCENE_HZ = 10.0
+#: the frame tree, the state and the plots (Hz); the moving scene (Hz): what the front can send to
+#: 5 clients without stalling its event loop for long on a busy machine (docs/foxglove.md)
+LIVE_HZ = 10.0
+SCENE_HZ = 5.0
 #: at most this many live clients at once (a further one is refused, 4429)
 MAX_CLIENTS = 16
 #: messages queued per client before its oldest are dropped
