@@ -13,6 +13,15 @@ The load on the folds is the compressive axial contact force plus ``lateral_weig
 force. Each fold's margin is ``1 - load / F_fold``: 1 unloaded, 0 at the fold, negative beyond it.
 The level is ``critical`` below ``critical_margin``, ``caution`` below ``caution_margin`` (or near a
 joint limit, the workspace boundary or an IK singularity) and ``ok`` otherwise.
+
+An *identified* law (``[folding_law]``, fitted to fold tests by ``pliant params fit-folding``,
+:mod:`pliant.control.folding_fit`) replaces the formula: each mode's fold force is measured at nodes
+of height and load direction (the angle of the load off the arm's axis). Between nodes the
+reciprocal ``1 / F`` is interpolated linearly: the margin ``1 - load / F`` is then the interpolation
+of the nodes' margins under the same load, and for fold forces that fall with height as a power law
+(``1 / F`` convex) it is conservative. The load is the whole contact force's magnitude. Outside the
+measured nodes the law extrapolates ``1 / F`` along the edge's slope (never below the edge's) and
+divides by ``unmeasured_factor``: conservative, and the status says ``unmeasured``.
 """
 
 from __future__ import annotations
@@ -25,7 +34,7 @@ from numpy.typing import ArrayLike
 
 from pliant.control._check import finite, vec
 from pliant.control.delta import DeltaGeometry, WorkspaceMargins, margins_tuple
-from pliant.control.params import FoldingParams
+from pliant.control.params import FoldingLaw, FoldingParams
 from pliant.control.stiffness import StiffnessModel
 
 OK = "ok"
@@ -47,7 +56,8 @@ class FoldingStatus(NamedTuple):
     load; ``knee_force_N``/``ankle_force_N`` the fold forces at this configuration;
     ``compression_to_fold_m`` how much further the arm can be compressed at its stiffness before the
     nearer fold; ``height_m`` and ``stiffness_N_per_m`` the configuration; ``workspace`` the arm's
-    other margins; ``reason`` a sentence for the operator.
+    other margins; ``reason`` a sentence for the operator; ``unmeasured`` True when an identified
+    law is extrapolated here (the height, or a load's direction, outside the fold tests' range).
     """
 
     level: str
@@ -62,6 +72,7 @@ class FoldingStatus(NamedTuple):
     stiffness_N_per_m: float
     workspace: WorkspaceMargins
     reason: str
+    unmeasured: bool = False
 
     @property
     def folded(self) -> bool:
@@ -91,6 +102,51 @@ def fold_forces(h: float, p: FoldingParams) -> tuple[float, float]:
     return fk, fa
 
 
+#: Below this fraction of the fold force a load's direction does not make the configuration
+#: "unmeasured": the force estimate's noise in free flight points every way.
+UNMEASURED_LOAD_FRACTION = 0.1
+
+
+def _interp_compliance(xs: tuple[float, ...], cs: list[float], x: float, factor: float) -> tuple[float, bool]:
+    """``1 / F`` at ``x`` from the nodes (xs ascending, cs their 1 / F): linear between nodes;
+    outside, the edge's value or its slope's extrapolation (the larger), divided by ``factor``.
+    Returns (1 / F, outside)."""
+    n = len(xs)
+    if n == 1:
+        return (cs[0], False) if abs(x - xs[0]) < 1e-9 else (cs[0] / factor, True)
+    if x < xs[0] - 1e-9 or x > xs[-1] + 1e-9:
+        i, j = (0, 1) if x < xs[0] else (n - 1, n - 2)
+        slope = (cs[i] - cs[j]) / (xs[i] - xs[j])
+        ext = cs[i] + slope * (x - xs[i])
+        return max(cs[i], ext) / factor, True
+    k = 1
+    while k < n - 1 and xs[k] < x:
+        k += 1
+    a = (x - xs[k - 1]) / (xs[k] - xs[k - 1])
+    a = min(max(a, 0.0), 1.0)
+    return cs[k - 1] + a * (cs[k] - cs[k - 1]), False
+
+
+def law_forces(law: FoldingLaw, z: float, direction_rad: float) -> tuple[float, float, bool, bool]:
+    """(F_knee, F_ankle, height outside, direction outside) of an identified law at height ``z`` (m)
+    and a load ``direction_rad`` off the arm's axis (0 along it; beyond 90 deg extrapolated as 90)."""
+    d = min(max(direction_rad, 0.0), math.pi / 2)
+    out = []
+    h_out = d_out = False
+    for table in (law.knee_force_N, law.ankle_force_N):
+        per_dir = []
+        for j in range(len(law.directions_rad)):
+            c, o = _interp_compliance(
+                law.heights_m, [1.0 / row[j] for row in table], z, law.unmeasured_factor
+            )
+            per_dir.append(c)
+            h_out = h_out or o
+        c, o = _interp_compliance(law.directions_rad, per_dir, d, law.unmeasured_factor)
+        d_out = d_out or o or direction_rad > math.pi / 2 + 1e-9
+        out.append(1.0 / c)
+    return out[0], out[1], h_out, d_out
+
+
 def assess_tuple(
     p_DE: tuple[float, float, float],
     f_D: tuple[float, float, float],
@@ -110,11 +166,20 @@ def assess_tuple(
     if k is None or not math.isfinite(k) or k <= 0.0:
         k = model.stiffness_clamped(z)
     fx, fy, fz = f_D
-    load = max(0.0, -fz) + p.lateral_weight * math.hypot(fx, fy)
-    fk, fa = fold_forces(h, p)
+    unmeasured = False
+    if p.law is not None:
+        lat = math.hypot(fx, fy)
+        load = math.hypot(lat, fz)
+        fk, fa, h_out, d_out = law_forces(p.law, z, math.atan2(lat, -fz))
+        unmeasured = h_out or (d_out and load >= UNMEASURED_LOAD_FRACTION * min(fk, fa))
+    else:
+        load = max(0.0, -fz) + p.lateral_weight * math.hypot(fx, fy)
+        fk, fa = fold_forces(h, p)
     mk = 1.0 - load / fk
     ma = 1.0 - load / fa
-    mode = "knee" if mk <= ma else "ankle"
+    # A tie (a node where only one mode was seen to fold holds the other at the same lower bound):
+    # the paper's modes, the knee when extended, the ankle when retracted.
+    mode = "knee" if (mk < ma or (mk == ma and h >= 0.5)) else "ankle"
     m = min(mk, ma)
     f_fold = fk if mode == "knee" else fa
     to_fold = max(f_fold - load, 0.0) / k
@@ -134,7 +199,9 @@ def assess_tuple(
     reason = ""
     if with_reason:
         reason = _reason(level, mode, m, load, f_fold, to_fold, z, k, ws, p)
-    return FoldingStatus(level, mk, ma, mode, load, fk, fa, to_fold, z, k, ws, reason)
+        if unmeasured:
+            reason += "; unmeasured configuration: the fold law is extrapolated (conservatively)"
+    return FoldingStatus(level, mk, ma, mode, load, fk, fa, to_fold, z, k, ws, reason, unmeasured)
 
 
 def _reason(
@@ -205,5 +272,8 @@ def assess(
 def force_to_fold_N(p_DE: ArrayLike, model: StiffnessModel, params: FoldingParams) -> float:
     """Axial push (N) that folds the arm at this configuration: min(F_knee, F_ankle)."""
     z = float(np.asarray(p_DE, dtype=np.float64)[2])
+    if params.law is not None:
+        fk, fa, _, _ = law_forces(params.law, z, 0.0)
+        return min(fk, fa)
     fk, fa = fold_forces((z - model.z_min) / (model.z_max - model.z_min), params)
     return min(fk, fa)

@@ -82,8 +82,44 @@ class MountParams:
 
 
 @dataclass(frozen=True)
+class FoldingLaw:
+    """An identified fold law (``[folding_law]``, written by ``pliant params fit-folding``): the
+    conservative fold force of each mode at measured nodes, ``knee_force_N[i][j]`` and
+    ``ankle_force_N[i][j]`` at height ``heights_m[i]`` and load direction ``directions_rad[j]`` off
+    the arm's axis (both ascending). Outside the nodes' range the law is extrapolated and scaled by
+    ``unmeasured_factor`` (<= 1): conservative, and the monitor flags the configuration unmeasured.
+    ``source`` and ``data_date`` say where the data came from and when it was taken."""
+
+    heights_m: tuple[float, ...]
+    directions_rad: tuple[float, ...]
+    knee_force_N: tuple[tuple[float, ...], ...]
+    ankle_force_N: tuple[tuple[float, ...], ...]
+    unmeasured_factor: float
+    source: str
+    data_date: str
+
+    def __post_init__(self) -> None:
+        nh, nd = len(self.heights_m), len(self.directions_rad)
+        if nh < 1 or nd < 1:
+            raise ParamsError("folding_law: needs at least one height and one direction")
+        for name, xs in (("heights_mm", self.heights_m), ("directions_deg", self.directions_rad)):
+            if any(not math.isfinite(x) for x in xs) or any(b <= a for a, b in zip(xs, xs[1:], strict=False)):
+                raise ParamsError(f"folding_law.{name} must be finite and strictly ascending")
+        if self.directions_rad[0] < 0.0 or self.directions_rad[-1] > math.pi / 2:
+            raise ParamsError("folding_law.directions_deg must lie within 0..90 deg off the arm's axis")
+        for name, t in (("knee_force_N", self.knee_force_N), ("ankle_force_N", self.ankle_force_N)):
+            if len(t) != nh or any(len(r) != nd for r in t):
+                raise ParamsError(f"folding_law.{name} must be {nh} rows (heights) of {nd} (directions)")
+            if any(not (math.isfinite(v) and 0.0 < v < 1e3) for r in t for v in r):
+                raise ParamsError(f"folding_law.{name}: every fold force must be in (0, 1000) N")
+        if not 0.0 < self.unmeasured_factor <= 1.0:
+            raise ParamsError("folding_law.unmeasured_factor must be in (0, 1]")
+
+
+@dataclass(frozen=True)
 class FoldingParams:
-    """Critical-folding model and monitor thresholds (control/folding.py)."""
+    """Critical-folding model and monitor thresholds (control/folding.py). ``law``: the identified
+    fold law when the file has one (``[folding_law]``); else the formula of the ``[folding]`` keys."""
 
     knee_force_extended_N: float
     ankle_force_retracted_N: float
@@ -96,6 +132,7 @@ class FoldingParams:
     joint_limit_caution: float  # rad
     workspace_caution_m: float
     singularity_caution: float
+    law: FoldingLaw | None = None
 
 
 @dataclass(frozen=True)
@@ -355,7 +392,7 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
                 errors.append(str(exc))
                 continue
             sources[where] = src
-    errors += [f"unknown section [{s}]" for s in sorted(set(doc) - set(SCHEMA))]
+    errors += [f"unknown section [{s}]" for s in sorted(set(doc) - set(SCHEMA) - {"folding_law"})]
     if errors:
         raise ParamsError(f"{path}: " + "; ".join(errors), errors=[f"{path}: {e}" for e in errors])
 
@@ -415,6 +452,7 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
         math.radians(f["joint_limit_caution_deg"]),
         f["workspace_caution_m"],
         f["singularity_caution"],
+        folding_law_from_dict(doc["folding_law"], path) if "folding_law" in doc else None,
     )
     b = vals["battery"]
     if (
@@ -443,6 +481,56 @@ def params_from_dict(doc: dict[str, Any], path: str = "<dict>") -> Params:
         int(a["profile_acceleration"]),
     )
     return Params(vehicle, delta, mount, stiffness, folding, battery, control, arm_servo, sources, path)
+
+
+_LAW_KEYS = (
+    "source",
+    "data_date",
+    "heights_mm",
+    "directions_deg",
+    "knee_force_N",
+    "ankle_force_N",
+    "unmeasured_factor",
+)
+
+
+def folding_law_from_dict(d: Any, path: str = "<dict>") -> FoldingLaw:
+    """Validate a ``[folding_law]`` section (see :class:`FoldingLaw`)."""
+    if not isinstance(d, dict):
+        raise ParamsError(f"{path}: [folding_law] must be a table")
+    unknown = sorted(set(d) - set(_LAW_KEYS))
+    missing = [k for k in _LAW_KEYS if k not in d]
+    if unknown or missing:
+        what = [f"unknown key folding_law.{k}" for k in unknown] + [
+            f"missing key folding_law.{k}" for k in missing
+        ]
+        raise ParamsError(f"{path}: " + "; ".join(what))
+
+    def nums(x: Any, where: str) -> tuple[float, ...]:
+        if not isinstance(x, list) or not x:
+            raise ParamsError(f"{path}: folding_law.{where}: expected a list of numbers, got {x!r}")
+        return tuple(_number(e, f"folding_law.{where}[{i}]") for i, e in enumerate(x))
+
+    def table(x: Any, where: str) -> tuple[tuple[float, ...], ...]:
+        if not isinstance(x, list) or not x:
+            raise ParamsError(f"{path}: folding_law.{where}: expected a list of rows, got {x!r}")
+        return tuple(nums(r, f"{where}[{i}]") for i, r in enumerate(x))
+
+    for k in ("source", "data_date"):
+        if not isinstance(d[k], str) or not d[k].strip():
+            raise ParamsError(f"{path}: folding_law.{k} must be a non-empty string")
+    try:
+        return FoldingLaw(
+            tuple(h / 1000.0 for h in nums(d["heights_mm"], "heights_mm")),
+            tuple(math.radians(a) for a in nums(d["directions_deg"], "directions_deg")),
+            table(d["knee_force_N"], "knee_force_N"),
+            table(d["ankle_force_N"], "ankle_force_N"),
+            _number(d["unmeasured_factor"], "folding_law.unmeasured_factor"),
+            d["source"],
+            d["data_date"],
+        )
+    except ParamsError as exc:
+        raise ParamsError(f"{path}: {exc}") from None
 
 
 def load_params(path: str | Path) -> Params:

@@ -18,6 +18,8 @@ def _cmd_params(args: argparse.Namespace) -> int:
     if args.action == "default":
         sys.stdout.write(default_params_text())
         return 0
+    if args.action == "fit-folding":
+        return _fit_folding(args)
     if args.action == "check" and not args.file:
         print("error: give the file to check: pliant params check FILE (`pliant params show` summarises the "
               "shipped defaults)", file=sys.stderr)  # fmt: skip
@@ -47,6 +49,68 @@ def _cmd_params(args: argparse.Namespace) -> int:
     print(f"  {len(p.sources)} values, {n_assumed} of them assumptions (see the file's sources)")
     if args.action == "check":
         print("ok")
+    return 0
+
+
+def _fit_folding(args: argparse.Namespace) -> int:
+    import datetime as dt
+    import math
+    from pathlib import Path
+
+    from pliant.control.errors import InvalidInputError
+    from pliant.control.folding_fit import fit_folding_law, law_toml, parse_fold_csv, with_law
+    from pliant.control.params import default_params_text, params_from_dict
+
+    if not args.file:
+        print(
+            "error: give the fold-test data: pliant params fit-folding DATA.csv (docs/folding.md)",
+            file=sys.stderr,
+        )
+        return 2
+    data_path = Path(args.file)
+    try:
+        text = data_path.read_text(encoding="utf-8")
+        mdate = dt.datetime.fromtimestamp(data_path.stat().st_mtime, dt.UTC).date().isoformat()
+        data = parse_fold_csv(text, default_date=args.date or mdate, default_source=str(data_path))
+        if args.date:
+            data = type(data)(data.samples, data.source, args.date, data.skipped)
+        base = Path(args.params).read_text(encoding="utf-8") if args.params else default_params_text()
+        rep = fit_folding_law(data, args.sigmas, args.unmeasured_factor, args.source)
+        out_text = with_law(base, law_toml(rep.law, rep))
+        import tomllib
+
+        params_from_dict(tomllib.loads(out_text), args.out)  # the written file loads
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (InvalidInputError, ParamsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    Path(args.out).write_text(out_text, encoding="utf-8")
+    law = rep.law
+    print(
+        f"fitted {rep.folds} folds ({data.skipped} pushes without a fold) from {data.source}, taken {law.data_date}"
+    )
+    print(
+        f"  nodes: {len(law.heights_m)} heights {law.heights_m[0] * 1e3:.0f}-{law.heights_m[-1] * 1e3:.0f} mm x "
+        f"{len(law.directions_rad)} directions 0-{math.degrees(law.directions_rad[-1]):.0f} deg off the axis"
+    )
+    print(
+        f"  margin: mean x (1 - {rep.sigmas:g} relative SD), pooled relative SD {100 * rep.pooled_rel_sd:.1f} %; "
+        f"{rep.below_law} of {rep.folds} folds below the law"
+    )
+    print(
+        "  height   "
+        + "  ".join(f"{math.degrees(d):>5.0f} deg" for d in law.directions_rad)
+        + "   (N, lower mode)"
+    )
+    for h, rk, ra in zip(law.heights_m, law.knee_force_N, law.ankle_force_N, strict=True):
+        cells = "  ".join(
+            f"{min(a, b):>5.2f} {'k' if a < b else 'a' if b < a else '='}  "
+            for a, b in zip(rk, ra, strict=True)
+        )
+        print(f"  {h * 1e3:>4.0f} mm  {cells}")
+    print(f"wrote {args.out} (outside the measured range: x {law.unmeasured_factor:g}, flagged unmeasured)")
     return 0
 
 
@@ -390,12 +454,38 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("params", help="show, check or print the robot parameters")
     sp.add_argument(
         "action",
-        choices=["show", "check", "default"],
+        choices=["show", "check", "default", "fit-folding"],
         nargs="?",
         default="show",
-        help="show a summary (default), check a file, or print the default file",
+        help="show a summary (default), check a file, print the default file, or fit the folding "
+        "monitor's law to fold-test data (fit-folding DATA.csv; docs/folding.md)",
     )
-    sp.add_argument("file", nargs="?", help="a parameter TOML file (default: the shipped one)")
+    sp.add_argument(
+        "file",
+        nargs="?",
+        help="a parameter TOML file (default: the shipped one); for fit-folding the data CSV",
+    )
+    sp.add_argument(
+        "--params",
+        metavar="FILE",
+        help="fit-folding: the parameter file the law goes into (default: the shipped one)",
+    )
+    sp.add_argument(
+        "--out", default="params_folding.toml", metavar="FILE", help="fit-folding: the file to write"
+    )
+    sp.add_argument(
+        "--sigmas", type=float, default=2.33, help="fit-folding: margin in standard deviations of the scatter"
+    )
+    sp.add_argument(
+        "--unmeasured-factor",
+        type=float,
+        default=0.8,
+        help="fit-folding: fold forces outside the measured range are scaled by this (<= 1)",
+    )
+    sp.add_argument("--source", default=None, help="fit-folding: the data's source (default: the CSV's)")
+    sp.add_argument(
+        "--date", default=None, help="fit-folding: the data's date (default: the CSV's, else its mtime)"
+    )
     sp.set_defaults(func=_cmd_params)
     from pliant.server.experiments import EXPERIMENTS
 

@@ -28,6 +28,8 @@ class Experiment:
     run: Callable[[Params, argparse.Namespace], tuple[dict[str, Any], Any]]
     summary: Callable[[dict[str, Any]], str]
     metrics: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = field(default_factory=dict)
+    #: True when the experiment draws its ``--runs`` plants itself (the fold map's grid).
+    own_runs: bool = False
 
 
 def _plant(p: Params, a: argparse.Namespace) -> Any:
@@ -193,20 +195,140 @@ def _stiff_summary(r: dict[str, Any]) -> str:
     )
 
 
-def _push_opts(ap: argparse.ArgumentParser) -> None:
+def _config_opts(ap: argparse.ArgumentParser, what: str) -> None:
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument(
+        "--height-mm", type=float, default=None, metavar="MM", help=f"arm height {what}, mm (80-195)"
+    )
+    g.add_argument(
+        "--stiffness",
+        type=float,
+        default=None,
+        metavar="N_PER_M",
+        help=f"arm stiffness {what}, N/m (its height)",
+    )
+    ap.add_argument(
+        "--direction-deg",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="the wall turned DEG about the vertical: the push comes DEG off the arm's axis (default 0)",
+    )
+
+
+def _push_stiff_opts(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--duration", type=float, default=40.0, metavar="S", help="longest run, s (default 40)")
+    _config_opts(ap, "where the ramp to 290 N/m starts (default: 200 N/m)")
+
+
+def _push_soft_opts(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--duration", type=float, default=40.0, metavar="S", help="longest run, s (default 40)")
+    _config_opts(ap, "held while the base pushes (default: the softest)")
+    ap.add_argument(
+        "--push-speed", type=float, default=0.01, metavar="M_S", help="base push speed, m/s (default 0.01)"
+    )
+    ap.add_argument(
+        "--retract",
+        action="store_true",
+        help="with the safety state machine's fold retract (server/safety.py)",
+    )
 
 
 def _push_stiff(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.contact import push_stiff
 
-    return push_stiff(p, a.seed, a.duration, plant=_plant(p, a))
+    return push_stiff(
+        p,
+        a.seed,
+        a.duration,
+        plant=_plant(p, a),
+        height_mm=getattr(a, "height_mm", None),
+        stiffness=getattr(a, "stiffness", None),
+        direction_deg=getattr(a, "direction_deg", 0.0),
+    )
 
 
 def _push_soft(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     from pliant.server.experiments.contact import push_soft
 
-    return push_soft(p, a.seed, a.duration, plant=_plant(p, a))
+    return push_soft(
+        p,
+        a.seed,
+        a.duration,
+        getattr(a, "push_speed", 0.01),
+        plant=_plant(p, a),
+        height_mm=getattr(a, "height_mm", None),
+        stiffness=getattr(a, "stiffness", None),
+        direction_deg=getattr(a, "direction_deg", 0.0),
+        retract=getattr(a, "retract", False),
+    )
+
+
+def _fold_map_opts(ap: argparse.ArgumentParser) -> None:
+    from pliant.server.experiments.folds import DEFAULT_DIRECTIONS_DEG, DEFAULT_HEIGHTS_MM
+
+    ap.add_argument(
+        "--heights-mm",
+        type=float,
+        nargs="+",
+        default=list(DEFAULT_HEIGHTS_MM),
+        metavar="MM",
+        help="arm heights of the grid, mm (default 80 103 126 149 172 195)",
+    )
+    ap.add_argument(
+        "--directions-deg",
+        type=float,
+        nargs="+",
+        default=list(DEFAULT_DIRECTIONS_DEG),
+        metavar="DEG",
+        help="push directions off the arm's axis, deg (default -30 -15 0 15 30)",
+    )
+    ap.add_argument(
+        "--push-speed", type=float, default=0.01, metavar="M_S", help="base push speed, m/s (default 0.01)"
+    )
+    ap.add_argument("--duration", type=float, default=40.0, metavar="S", help="longest push, s (default 40)")
+    ap.add_argument(
+        "--retract", action="store_true", help="with the fold retract: does it keep the arm from folding?"
+    )
+
+
+def _fold_map(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
+    from pliant.server.experiments.folds import fold_map
+
+    return fold_map(
+        p,
+        a.seed,
+        max(1, int(a.runs)),
+        tuple(a.heights_mm),
+        tuple(a.directions_deg),
+        a.push_speed,
+        a.duration,
+        getattr(a, "physics", "builtin"),
+        getattr(a, "plant", None),
+        getattr(a, "nominal", False),
+        a.retract,
+        int(getattr(a, "jobs", 0) or 0),
+    )
+
+
+def _fold_map_summary(r: dict[str, Any]) -> str:
+    lines = [
+        f"{r['pushes']} pushes ({len(r['heights_mm'])} heights x {len(r['directions_deg'])} directions x "
+        f"{len(r['seeds'])} plants, {r['physics']}), {r['folds']} folds; law: {r['law']}",
+        f"warned in time (critical >= 0.3 s and caution >= 1 s before the fold): {r['warned_in_time']} of "
+        f"{r['folds']} ({_f(_pct(r['warned_share']), '.1f')} %); critical missed in {r['missed_critical']}",
+    ]
+    if r.get("fold_retract"):
+        lines.append(f"fold retract on: {r['prevented']} of {r['pushes']} pushes kept from folding")
+    lines.append("height  dir   folds knee  fold force median [min-max] N   in time  crit. lead min")
+    for n in r["per_node"]:
+        lines.append(
+            f"{n['height_mm']:>5.0f} {n['direction_deg']:>+5.0f}  {n['folds']:>4d} {n['knee']:>4d}   "
+            f"{_f(n['fold_force_median_N'], '.2f')} [{_f(n['fold_force_min_N'], '.2f')}-"
+            f"{_f(n['fold_force_max_N'], '.2f')}]          {_f(_pct(n['warned_share']), '.0f')} %   "
+            f"{_f(n['critical_lead_min_s'], '.2f')} s"
+        )
+    return "\n".join(lines)
 
 
 def _push_summary(r: dict[str, Any]) -> str:
@@ -317,7 +439,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             "push-stiff",
             "in contact, raise the stiffness to 290 N/m until the arm folds",
-            _push_opts,
+            _push_stiff_opts,
             _push_stiff,
             _push_summary,
             _PUSH_METRICS,
@@ -325,10 +447,18 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             "push-soft",
             "softest arm, push with the base until the arm folds",
-            _push_opts,
+            _push_soft_opts,
             _push_soft,
             _push_summary,
             _PUSH_METRICS,
+        ),
+        Experiment(
+            "fold-map",
+            "push to the fold over a grid of heights and directions on drawn plants (the fold test)",
+            _fold_map_opts,
+            _fold_map,
+            _fold_map_summary,
+            own_runs=True,
         ),
         Experiment(
             "flight-time",
@@ -365,14 +495,20 @@ def run_experiment(
     """Run one experiment (or ``args.runs`` of them), write its files, return (result, summary)."""
     e = EXPERIMENTS[name]
     res, fig, text = _run(name, params, args)
+    csv_text = res.pop("_csv", None)
     res = {"experiment": name, "seed": args.seed, **res}
     jpath, ppath = write_outputs(out_dir, name, res, fig)
-    return res, f"{name}: {e.help}\n{text}\nwrote {jpath} and {ppath}"
+    wrote = f"{jpath} and {ppath}"
+    if csv_text is not None:
+        cpath = out_dir / f"{name}.csv"
+        cpath.write_text(csv_text)
+        wrote = f"{jpath}, {cpath} and {ppath}"
+    return res, f"{name}: {e.help}\n{text}\nwrote {wrote}"
 
 
 def _run(name: str, params: Params, args: argparse.Namespace) -> tuple[dict[str, Any], Any, str]:
     e = EXPERIMENTS[name]
-    if getattr(args, "runs", 1) > 1:
+    if getattr(args, "runs", 1) > 1 and not e.own_runs:
         from pliant.server.experiments.runs import run_batch
 
         res, fig = run_batch(name, params, args)
@@ -454,6 +590,7 @@ def run(
         res, _ = run_experiment(name, p, ns, Path(out_dir))
         return res
     res, fig, _ = _run(name, p, ns)
+    res.pop("_csv", None)
     import matplotlib.pyplot as plt
 
     plt.close(fig)

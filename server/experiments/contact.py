@@ -167,6 +167,34 @@ def _plain_fit(H: np.ndarray, D: np.ndarray, F: np.ndarray) -> _PlainFit:
 # Pushing until the arm folds
 
 BODY_P = (0.0, 0.0, -1.0)
+#: How far the fold retract backs the body off (the server's default, server/supervisor.py).
+RETRACT_BACK_OFF_M = 0.2
+
+
+def wall_normal_W(direction_deg: float) -> tuple[float, float, float]:
+    """The wall's normal (towards the robot) for a push ``direction_deg`` off the arm axis, in the
+    horizontal plane: 0 is a wall square to the arm; positive turns the normal towards +y_W. The wall
+    is frictionless on the built-in plant, so the contact force on the end effector is along this
+    normal: the load comes ``direction_deg`` off the arm's axis."""
+    a = np.radians(direction_deg)
+    return (-float(np.cos(a)), -float(np.sin(a)), 0.0)
+
+
+def _retract_targets(
+    params: Params, p_WB: tuple[float, ...], yaw: float, p_DE: tuple[float, ...]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The fold retract's targets (server/supervisor.py ``apply``): the body backed off along its
+    heading, the arm centred and never extended while backing off a surface."""
+    from pliant.control.delta import home_position
+
+    h = home_position(params.delta)
+    d = RETRACT_BACK_OFF_M
+    body = (p_WB[0] - d * np.cos(yaw), p_WB[1] - d * np.sin(yaw), p_WB[2])
+    return (float(body[0]), float(body[1]), float(body[2])), (
+        float(h[0]),
+        float(h[1]),
+        float(min(h[2], p_DE[2])),
+    )
 
 
 def _push(
@@ -174,57 +202,91 @@ def _push(
     seed: int,
     mode: str,
     duration: float,
-    k_start: float,
-    k_end: float,
+    z_start: float,
+    z_end: float,
     preload_mm: float,
     base_push_m_s: float,
     ramp_s: float,
     plant: PlantLike | None = None,
+    direction_deg: float = 0.0,
+    retract: bool = False,
+    after_fold_s: float = 2.0,
+    settle_s: float = 3.0,
 ) -> tuple[dict[str, Any], Any]:
+    """Push on a wall ahead: the arm's height ramps from ``z_start`` to ``z_end`` (m) over ``ramp_s``
+    while the base target advances at ``base_push_m_s``, until the plant's arm folds. ``retract``: the
+    safety state machine's fold retract acts on the monitor's level (server/safety.py ``evaluate``;
+    the retract outranks the push: the operator's inputs stop while it holds)."""
+    from pliant.server.safety import SafetyConfig, SafetyInputs, SafetyState, evaluate
+
     model = params.stiffness
-    z0 = model.height_for(k_start)
-    # A wall ahead (normal -x_W), placed so that the end effector at z0 presses it by preload_mm.
-    ee_x = BODY_P[0] + params.mount.p_BD[0] + z0
-    wall_x = ee_x - preload_mm / 1000.0
-    surface = Surface((wall_x, 0.0, -1.0), (-1.0, 0.0, 0.0))
+    z0 = z_start
+    # A wall ahead, placed so that the end effector at z0 presses it by preload_mm along its normal.
+    n_W = wall_normal_W(direction_deg)
+    ee = (BODY_P[0] + params.mount.p_BD[0] + z0, BODY_P[1], BODY_P[2])
+    point = tuple(float(ee[i] + preload_mm / 1000.0 * n_W[i]) for i in range(3))
+    surface = Surface(point, n_W)  # type: ignore[arg-type]
     targets = Targets(p_WB=BODY_P, p_DE=(0.0, 0.0, z0), compensate=False)
     rig = make_rig(params, SimConfig(seed=seed, surface=None), targets, plant)
     ctl = rig.controller
-    run(rig, 3.0)  # settle in free flight
+    run(rig, settle_s)  # settle in free flight
     rig.sim.set_surface(surface)
     run(rig, 2.0)  # settle in contact
     log: dict[str, list[float]] = {
         k: [] for k in ("t", "ft", "k", "level", "fold_level", "knee", "ankle", "est", "x", "true", "pred")
     }
     t0 = rig.sim.t
+    safety: dict[str, Any] = {"state": SafetyState.NOMINAL, "since": None, "clear_from": None}
+    cfg_log: list[tuple[Any, Any, float, bool]] = []
+    fp = params.folding
 
     def rec(rig_, r) -> None:  # noqa: ANN001
         sim = rig_.sim
         t = sim.t - t0
-        # The operator's inputs: the stiffness slider (the arm height follows) or the base pushing.
-        frac = min(max(t / ramp_s, 0.0), 1.0)
-        k = k_start + (k_end - k_start) * frac
-        z = model.height_for(k)
-        bx = BODY_P[0] + base_push_m_s * t
-        ctl.set_targets(p_DE=(0.0, 0.0, z), p_WB=(bx, BODY_P[1], BODY_P[2]))
         f = r.out.folding if r.out is not None else None
+        m = min(f.knee_margin, f.ankle_margin) if f else 1.0
+        level = f.level if f else "ok"
+        if retract:
+            if level == "critical":
+                safety["clear_from"] = None
+            elif safety["clear_from"] is None:
+                safety["clear_from"] = t
+            clear = 0.0 if safety["clear_from"] is None else t - safety["clear_from"]
+            new, _act, why = evaluate(
+                safety["state"], SafetyInputs(t, fold_level=level, fold_clear_for_s=clear), SafetyConfig()
+            )
+            if why is not None and new != safety["state"]:
+                if new == SafetyState.FOLD_RETRACT:
+                    safety["since"] = safety["since"] if safety["since"] is not None else t
+                    vs = rig_.sim.state
+                    body, arm = _retract_targets(params, vs[0], 0.0, ctl.targets.p_DE)
+                    ctl.set_targets(p_WB=body, p_DE=arm)
+                safety["state"] = new
+        if safety["state"] != SafetyState.FOLD_RETRACT and safety["since"] is None:
+            # The operator's inputs: the arm height (stiffness) ramp, the base pushing.
+            frac = min(max(t / ramp_s, 0.0), 1.0)
+            z = z_start + (z_end - z_start) * frac
+            bx = BODY_P[0] + base_push_m_s * t
+            ctl.set_targets(p_DE=(0.0, 0.0, z), p_WB=(bx, BODY_P[1], BODY_P[2]))
         log["t"].append(t)
         log["ft"].append(sim.ft_normal_N())
-        log["k"].append(k)
-        log["level"].append(level_rank(f.level) if f else 0)
+        log["k"].append(model.stiffness_clamped(ctl.targets.p_DE[2]))
+        log["level"].append(level_rank(level))
         # The folding warning proper: the fold margin below the caution / critical thresholds.
-        m = min(f.knee_margin, f.ankle_margin) if f else 1.0
-        fp = params.folding
         log["fold_level"].append(2 if m < fp.critical_margin else (1 if m < fp.caution_margin else 0))
         log["knee"].append(f.knee_margin if f else 1.0)
         log["ankle"].append(f.ankle_margin if f else 1.0)
         log["est"].append(f.load_N if f else 0.0)
         log["x"].append(sim.state[0][0])
         log["true"].append(sim.contact_N)
-        # The monitor's prediction of the fold force at this configuration (its nominal law).
+        # The monitor's prediction of the fold force at this configuration (its law).
         log["pred"].append(min(f.knee_force_N, f.ankle_force_N) if f else float("nan"))
+        cfg_log.append(
+            (sim.contact_W, sim.state[2], f.height_m if f else float("nan"), bool(f and f.unmeasured))
+        )
 
-    # Run until the fold (plus 2 s to see the force drop) or the duration.
+    # Run until the fold (plus after_fold_s to see the force drop) or the duration; with the retract,
+    # until it has held the arm clear for 3 s.
     t_end = duration
     step = 0.5
     t = 0.0
@@ -232,7 +294,9 @@ def _push(
         run(rig, step, rec)
         t += step
         if rig.sim.folded and t_end == duration:
-            t_end = min(duration, (rig.sim.fold_time or 0.0) - t0 + 2.0)
+            t_end = min(duration, (rig.sim.fold_time or 0.0) - t0 + after_fold_s)
+        if retract and safety["since"] is not None and not rig.sim.folded and t > safety["since"] + 3.0:
+            break
     sim = rig.sim
     ts = np.array(log["t"])
     ft = np.array(log["ft"])
@@ -251,6 +315,8 @@ def _push(
     i_f = int(np.nonzero(before)[0][-1]) if before.any() else len(ts) - 1
     actual = float(tru[i_f]) if fold_t is not None else None
     predicted = float(pred[i_f]) if fold_t is not None else None
+    # The configuration and the load direction at the fold (or at the peak force without one).
+    cfg = _configuration(params, cfg_log[i_f] if cfg_log else None)
     res = {
         "mode": mode,
         "fold_mode": sim.folded or None,
@@ -264,8 +330,11 @@ def _push(
         "critical_lead_s": (fold_t - first_critical)
         if (fold_t is not None and first_critical is not None)
         else None,
-        "stiffness_start_N_per_m": k_start,
-        "stiffness_end_N_per_m": k_end,
+        "stiffness_start_N_per_m": model.stiffness_clamped(z_start),
+        "stiffness_end_N_per_m": model.stiffness_clamped(z_end),
+        "height_start_mm": 1000.0 * z_start,
+        "height_end_mm": 1000.0 * z_end,
+        "direction_deg": direction_deg,
         "base_push_m_s": base_push_m_s,
         "actual_fold_force_N": actual,
         "monitor_fold_force_N": predicted,
@@ -273,6 +342,10 @@ def _push(
         if (actual is not None and predicted is not None)
         else None,
         "monitor_load_at_fold_N": float(est[i_f]) if fold_t is not None else None,
+        "fold_retract": retract,
+        "retract_time_s": safety["since"],
+        "fold_prevented": (retract and fold_t is None and safety["since"] is not None),
+        **cfg,
         "real_time_factor": rig.real_time_factor,
         "series": {
             "t_s": ts.tolist()[::5],
@@ -316,25 +389,88 @@ def _push(
     return res, fig
 
 
+def _configuration(params: Params, entry: tuple[Any, Any, float, bool] | None) -> dict[str, Any]:
+    """The configuration at the fold: the monitor's height, the true contact force's direction off
+    the arm's axis in D (signed in the wall's tilt plane, at the body's attitude), its magnitude, and
+    whether the monitor called the configuration unmeasured."""
+    if entry is None:
+        return {"fold_height_mm": None, "load_direction_deg": None, "unmeasured_at_fold": None}
+    f_W, q, h, unmeasured = entry
+    R = rot_of(q)
+    f_D = params.mount.R_BD.T @ (R.T @ np.asarray(f_W, dtype=float))
+    # The load on the plate pushes towards the base (-z_D); its angle off that axis, signed by the
+    # lateral component in the plane the wall turns in (y_W at level flight: D's axis R_DB y_B).
+    y_D = params.mount.R_BD.T @ np.array([0.0, 1.0, 0.0])
+    axial = -float(f_D[2])
+    lat = float(f_D @ y_D)
+    ang = float(np.degrees(np.arctan2(-lat, axial))) if np.hypot(axial, lat) > 1e-9 else 0.0
+    return {
+        "fold_height_mm": 1000.0 * h if np.isfinite(h) else None,
+        "load_direction_deg": ang,
+        "load_D_N": [float(x) for x in f_D],
+        "unmeasured_at_fold": unmeasured,
+    }
+
+
+def configuration_height(
+    params: Params, height_mm: float | None = None, stiffness: float | None = None, default_k: float = 0.0
+) -> float:
+    """The arm height (m) of a push: ``height_mm``, or the height of stiffness ``stiffness`` (N/m) on
+    the parameter file's model, or that of ``default_k``. Both given, or one outside the
+    characterised range, is an error."""
+    model = params.stiffness
+    if height_mm is not None and stiffness is not None:
+        raise InvalidInputError("give the configuration as a height or as a stiffness, not both")
+    if height_mm is not None:
+        z = float(height_mm) / 1000.0
+        if not (np.isfinite(z) and model.z_min - 1e-9 <= z <= model.z_max + 1e-9):
+            raise InvalidInputError(
+                f"height {height_mm} mm is outside the characterised range "
+                f"{model.z_min * 1e3:.0f}-{model.z_max * 1e3:.0f} mm"
+            )
+        return z
+    k = default_k if stiffness is None else float(stiffness)
+    lo, hi = model.k_range
+    if not (np.isfinite(k) and lo - 1e-6 <= k <= hi + 1e-6):
+        raise InvalidInputError(f"stiffness {k} N/m is outside the arm's range {lo:.0f}-{hi:.0f} N/m")
+    return float(model.height_for(min(max(k, lo), hi)))
+
+
+def _direction(direction_deg: float) -> float:
+    d = float(direction_deg)
+    if not (np.isfinite(d) and abs(d) <= 60.0):
+        raise InvalidInputError(
+            f"push direction {direction_deg} deg: must be within +-60 deg of the arm's axis"
+        )
+    return d
+
+
 def push_stiff(
     params: Params,
     seed: int = 0,
     duration: float = 40.0,
     ramp_s: float = 24.0,
     plant: PlantLike | None = None,
+    height_mm: float | None = None,
+    stiffness: float | None = None,
+    direction_deg: float = 0.0,
 ) -> tuple[dict[str, Any], Any]:
-    """In light contact, raise the stiffness to 290 N/m by extending the arm until it folds."""
+    """In light contact, raise the stiffness to 290 N/m by extending the arm until it folds; the
+    ramp starts at ``height_mm`` or ``stiffness`` (default 200 N/m), on a wall ``direction_deg`` off
+    the arm's axis."""
+    z0 = configuration_height(params, height_mm, stiffness, 200.0)
     return _push(
         params,
         seed,
         "stiff",
         duration,
-        k_start=200.0,
-        k_end=model_max(params),
+        z_start=z0,
+        z_end=params.stiffness.height_for(model_max(params)),
         preload_mm=3.0,
         base_push_m_s=0.0,
         ramp_s=ramp_s,
         plant=plant,
+        direction_deg=_direction(direction_deg),
     )
 
 
@@ -344,20 +480,30 @@ def push_soft(
     duration: float = 40.0,
     push_m_s: float = 0.01,
     plant: PlantLike | None = None,
+    height_mm: float | None = None,
+    stiffness: float | None = None,
+    direction_deg: float = 0.0,
+    retract: bool = False,
+    after_fold_s: float = 2.0,
 ) -> tuple[dict[str, Any], Any]:
-    """Keep the softest configuration and push further with the base until the arm folds."""
-    k0 = params.stiffness.k_range[0]
+    """Keep one configuration (default the softest; ``height_mm`` or ``stiffness``) and push further
+    with the base at ``push_m_s`` on a wall ``direction_deg`` off the arm's axis until the arm
+    folds (``retract``: with the safety state machine's fold retract)."""
+    z = configuration_height(params, height_mm, stiffness, params.stiffness.k_range[0])
     return _push(
         params,
         seed,
         "soft",
         duration,
-        k_start=k0,
-        k_end=k0,
+        z_start=z,
+        z_end=z,
         preload_mm=1.0,
         base_push_m_s=push_m_s,
         ramp_s=1.0,
         plant=plant,
+        direction_deg=_direction(direction_deg),
+        retract=retract,
+        after_fold_s=after_fold_s,
     )
 
 
