@@ -5,11 +5,14 @@ plants, or repeated pushes of one real arm on a load cell); each push gives the 
 (knee or ankle). The law (:class:`pliant.control.params.FoldingLaw`) holds, per node and mode, a
 conservative fold force from the data's scatter::
 
-    F_law = mean * (1 - sigmas * s_rel),   s_rel = max(the node's relative SD, the pooled one)
+    F_law = mean * (1 - k(n) * s_rel),   s_rel = max(the node's relative SD, the pooled one)
 
-(``sigmas`` 2.33: one fold in a hundred below the law if the scatter is normal), never above the
-lowest fold seen there. The pooled relative SD (all nodes' residuals about their means) stands in for
-a node with fewer than three folds of that mode. A mode not seen at a node (the other folded first)
+never above the lowest fold seen there. ``k(n)`` is the one-sided normal tolerance factor for ``n``
+folds (Natrella's approximation): with 95 % confidence at most the quantile ``sigmas`` (2.33: one fold
+in a hundred) of the plants folds below the law, however few the folds (k = 3.3 for 20, 2.9 for 40):
+a scatter estimated from few plants is not trusted as if it were known. The pooled relative SD (every
+node's folds about their mean; its ``n`` the largest node's, since one plant's creases are weak at
+every node alike) stands in for a node with fewer than three folds of that mode. A mode not seen at a node (the other folded first)
 is bounded below by the node's fold force: the law holds it at that bound. Directions are angles off
 the arm's axis; pushes on either side of it are pooled (the law is indexed by the angle's size).
 
@@ -66,6 +69,7 @@ class FitReport:
     below_law: int
     folds: int
     sigmas: float
+    k_pooled: float
 
 
 def parse_fold_csv(text: str, default_date: str | None = None, default_source: str = "") -> FoldData:
@@ -129,6 +133,23 @@ def parse_fold_csv(text: str, default_date: str | None = None, default_source: s
     return FoldData(tuple(samples), source, date, skipped)
 
 
+#: Confidence of the tolerance bound (one-sided normal quantile of 95 %).
+Z_CONFIDENCE = 1.645
+
+
+def tolerance_factor(n: int, z_p: float, z_c: float = Z_CONFIDENCE) -> float:
+    """One-sided normal tolerance factor: the mean minus ``k`` SDs of ``n`` samples is below the
+    ``z_p`` quantile with confidence ``z_c`` (Natrella 1963; the exact factor for n = 20, 99 %, 95 %
+    is 3.295, this gives 3.27)."""
+    if n < 2:
+        raise InvalidInputError("a tolerance bound needs at least two samples")
+    a = 1.0 - z_c * z_c / (2.0 * (n - 1))
+    b = z_p * z_p - z_c * z_c / n
+    if a <= 0.0 or z_p * z_p - a * b < 0.0:
+        return z_p + 3.0 * z_c  # too few samples for the approximation: a wide bound
+    return (z_p + math.sqrt(z_p * z_p - a * b)) / a
+
+
 def _key(x: float, step: float) -> float:
     return round(x / step) * step
 
@@ -161,6 +182,8 @@ def fit_folding_law(
                 mu = sum(f) / len(f)
                 resid += [x / mu - 1.0 for x in f]
     pooled = math.sqrt(sum(r * r for r in resid) / max(len(resid) - 1, 1)) if len(resid) >= 2 else 0.05
+    n_pooled = max(2, max(max(sum(1 for s in ss if s.mode == m) for m in MODES) for ss in nodes.values()))
+    k_pooled = tolerance_factor(n_pooled, sigmas)
     tables: dict[str, list[list[float]]] = {m: [[0.0] * len(ds) for _ in hs] for m in MODES}
     for i, h in enumerate(hs):
         for j, d in enumerate(ds):
@@ -171,11 +194,11 @@ def fit_folding_law(
                 if not f:
                     continue
                 mu = sum(f) / len(f)
-                rel = pooled
+                margin = k_pooled * pooled
                 if len(f) >= MIN_PER_NODE:
                     sd = math.sqrt(sum((x - mu) ** 2 for x in f) / (len(f) - 1))
-                    rel = max(sd / mu, pooled)
-                fitted[m] = max(min(mu * (1.0 - sigmas * rel), min(f)), 1e-3)
+                    margin = max(tolerance_factor(len(f), sigmas) * sd / mu, margin)
+                fitted[m] = max(min(mu * (1.0 - margin), min(f)), 1e-3)
             low = min(fitted.values())
             for m in MODES:
                 # Unseen here: it did not fold before the other mode did; bounded below by that fold.
@@ -194,7 +217,7 @@ def fit_folding_law(
         i, j = hs.index(_key(s.height_mm, 0.5)), ds.index(_key(abs(s.direction_deg), 0.5))
         if s.force_N < min(tables["knee"][i][j], tables["ankle"][i][j]):
             below += 1
-    return FitReport(law, pooled, below, len(data.samples), sigmas)
+    return FitReport(law, pooled, below, len(data.samples), sigmas, k_pooled)
 
 
 def law_toml(law: FoldingLaw, report: FitReport | None = None) -> str:
@@ -209,8 +232,9 @@ def law_toml(law: FoldingLaw, report: FitReport | None = None) -> str:
     lines = ["[folding_law]"]
     if report is not None:
         lines.append(
-            f"# fitted by `pliant params fit-folding`: {report.folds} folds, fold force = mean x (1 - "
-            f"{report.sigmas:g} x relative SD), pooled relative SD {100 * report.pooled_rel_sd:.1f} %; "
+            f"# fitted by `pliant params fit-folding`: {report.folds} folds; fold force = mean x (1 - k x "
+            f"relative SD), k the 95 %-confidence tolerance factor of the {report.sigmas:g}-sigma quantile "
+            f"(pooled: k = {report.k_pooled:.2f}, relative SD {100 * report.pooled_rel_sd:.1f} %); "
             f"{report.below_law} of the folds fell below the law"
         )
     lines += [

@@ -96,7 +96,8 @@ def _fit_folding(args: argparse.Namespace) -> int:
         f"{len(law.directions_rad)} directions 0-{math.degrees(law.directions_rad[-1]):.0f} deg off the axis"
     )
     print(
-        f"  margin: mean x (1 - {rep.sigmas:g} relative SD), pooled relative SD {100 * rep.pooled_rel_sd:.1f} %; "
+        f"  margin: mean x (1 - k relative SD), k the 95 %-confidence tolerance factor of the {rep.sigmas:g}-sigma "
+        f"quantile (pooled k = {rep.k_pooled:.2f}, relative SD {100 * rep.pooled_rel_sd:.1f} %); "
         f"{rep.below_law} of {rep.folds} folds below the law"
     )
     print(
@@ -474,7 +475,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", default="params_folding.toml", metavar="FILE", help="fit-folding: the file to write"
     )
     sp.add_argument(
-        "--sigmas", type=float, default=2.33, help="fit-folding: margin in standard deviations of the scatter"
+        "--sigmas",
+        type=float,
+        default=2.33,
+        help="fit-folding: the scatter's quantile (in SDs) the law must stay below, with 95 %% confidence "
+        "(default 2.33: 1 %% of the plants)",
     )
     sp.add_argument(
         "--unmeasured-factor",

@@ -415,8 +415,10 @@ class FoldingView(View, frozen=True, kw_only=True):
     caution or critical (joint-limit and workspace cautions included); ``knee_margin``,
     ``ankle_margin`` fractions (1 unloaded, 0 at the fold) and their levels ``knee_level``,
     ``ankle_level``; ``mode`` the nearer fold; ``load_N`` the fold-relevant load; the fold forces
-    at this configuration; ``compression_to_fold_mm``; ``reason`` a sentence for the operator. The
-    level every screen shows (debounced workspace cautions) is ``Snapshot.alerts.folding``."""
+    at this configuration; ``compression_to_fold_mm``; ``reason`` a sentence for the operator;
+    ``unmeasured`` the identified fold law is extrapolated here (outside the fold tests' heights or
+    load directions). The level every screen shows (debounced workspace cautions) is
+    ``Snapshot.alerts.folding``."""
 
     level: str
     knee_margin: float
@@ -429,6 +431,7 @@ class FoldingView(View, frozen=True, kw_only=True):
     ankle_force_N: float
     compression_to_fold_mm: float
     reason: str
+    unmeasured: bool = False
 
 
 class ActuatorsView(View, frozen=True, kw_only=True):

@@ -94,6 +94,7 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
             ankle_force_N=f.ankle_force_N,
             compression_to_fold_mm=f.compression_to_fold_m * 1e3,
             reason=f.reason,
+            unmeasured=f.unmeasured,
         )
     act = None
     if out is not None:

@@ -27,8 +27,8 @@ Physics at 1 kHz, deterministic for a seed:
 * Arm compliance: a massless spring in D (the plant's stiffness, lateral ``lateral_stiffness_ratio``
   times stiffer), deflected quasi-statically by contact, the moving mass's weight and a payload.
 * Folding from mechanics (:mod:`pliant.hardware.sim.creases`): the plant's creases give way under the
-  true link forces; a folded arm ignores its targets, loses most of its stiffness and collapses until
-  :meth:`Simulator.reset_fold`.
+  true link forces, in contact and in free flight (a payload's weight); a folded arm ignores its
+  targets, loses most of its stiffness and collapses until :meth:`Simulator.reset_fold`.
 * Servo load sensing: the hip torques that hold the true plate load, read as XL-330 current (the
   plant's torque constant, noise, 1 mA steps) and reported through the parameter file's constant,
   as the Dynamixel driver does.
@@ -391,7 +391,36 @@ class Simulator:
                 self._com_kin_key = kin
                 self._update_mass_properties()
 
+        # Folding in free flight (every 5th slow update, 20 ms): the creases under the moving parts'
+        # weight, a payload's and their inertia, with no contact (in contact, _contact checks every
+        # step with the free load included). A heavy payload folds the arm in hover.
+        if not self.folded and self.contact_N == 0.0 and self._slow_count % 5 == 2:
+            self._free_fold_check()
+
     _com_kin_key: V3 | None = None
+
+    def _free_fold_check(self) -> None:
+        pl = self.plant
+        R = _fast.quat_to_mat(self._com_state()[2])
+        fl = self._free_load_D(R)
+        th = (self.theta[0], self.theta[1], self.theta[2])
+        cl = crease_loads(
+            pl.delta,
+            th,
+            self.p_DE_kin,
+            fl,
+            pl.knee_bending_stiffness,
+            pl.knee_capacity,
+            pl.knee_eccentricity,
+            pl.ankle_capacity,
+            pl.ankle_exponent,
+        )
+        if cl is None:
+            return
+        self.fold_ratio = cl.ratio
+        if cl.ratio >= 1.0:
+            self.folded = cl.mode
+            self.fold_time = self.t
 
     def _pack_voltage(self) -> float:
         b = self.params.battery

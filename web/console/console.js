@@ -533,7 +533,7 @@
     setBar("bar-ws", ws ? 0.5 : 1, ws ? "caution" : "ok", ws ? "near" : "clear");
     $("fold-chip").textContent = lvl;
     $("fold-chip").className = `chip ${lvl}`;
-    $("fold-reason").textContent = `${f.mode} nearer · ${fmt(f.load_N, 2)} N load · ${f.reason}`;
+    $("fold-reason").textContent = `${f.unmeasured ? "UNMEASURED configuration · " : ""}${f.mode} nearer · ${fmt(f.load_N, 2)} N load · ${f.reason}`;
   }
 
   // --- alerts ----------------------------------------------------------------------------------
