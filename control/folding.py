@@ -170,8 +170,14 @@ def assess_tuple(
     if p.law is not None:
         lat = math.hypot(fx, fy)
         load = math.hypot(lat, fz)
-        fk, fa, h_out, d_out = law_forces(p.law, z, math.atan2(lat, -fz))
-        unmeasured = h_out or (d_out and load >= UNMEASURED_LOAD_FRACTION * min(fk, fa))
+        psi = math.atan2(lat, -fz)
+        fk, fa, h_out, d_out = law_forces(p.law, z, psi)
+        if d_out and not h_out:
+            # Against the fold force of the nearest measured direction, not the extrapolated one.
+            dirs = p.law.directions_rad
+            ek, ea, _, _ = law_forces(p.law, z, min(max(psi, dirs[0]), dirs[-1]))
+            d_out = load >= UNMEASURED_LOAD_FRACTION * min(ek, ea)
+        unmeasured = h_out or d_out
     else:
         load = max(0.0, -fz) + p.lateral_weight * math.hypot(fx, fy)
         fk, fa = fold_forces(h, p)

@@ -273,7 +273,7 @@ def _fold_map_opts(ap: argparse.ArgumentParser) -> None:
         nargs="+",
         default=list(DEFAULT_HEIGHTS_MM),
         metavar="MM",
-        help="arm heights of the grid, mm (default 80 103 126 149 172 195)",
+        help="arm heights of the grid, mm (default 80 118 157 195)",
     )
     ap.add_argument(
         "--directions-deg",
@@ -281,7 +281,7 @@ def _fold_map_opts(ap: argparse.ArgumentParser) -> None:
         nargs="+",
         default=list(DEFAULT_DIRECTIONS_DEG),
         metavar="DEG",
-        help="push directions off the arm's axis, deg (default -30 -15 0 15 30)",
+        help="push directions off the arm's axis, deg (default -30 0 30)",
     )
     ap.add_argument(
         "--push-speed", type=float, default=0.01, metavar="M_S", help="base push speed, m/s (default 0.01)"
@@ -309,6 +309,24 @@ def _fold_map(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
         a.retract,
         int(getattr(a, "jobs", 0) or 0),
     )
+
+
+def _payload_fold_opts(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument(
+        "--payload", type=float, default=0.5, metavar="KG", help="final payload, kg (default 0.5)"
+    )
+    ap.add_argument(
+        "--ramp", type=float, default=5.0, metavar="S", help="the load grows over S s (default 5)"
+    )
+    ap.add_argument(
+        "--height-mm", type=float, default=None, metavar="MM", help="arm height, mm (default: home)"
+    )
+
+
+def _payload_fold(p: Params, a: argparse.Namespace) -> tuple[dict[str, Any], Any]:
+    from pliant.server.experiments.folds import payload_fold
+
+    return payload_fold(p, a.seed, a.payload, a.ramp, a.height_mm, plant=_plant(p, a))
 
 
 def _fold_map_summary(r: dict[str, Any]) -> str:
@@ -459,6 +477,23 @@ EXPERIMENTS: dict[str, Experiment] = {
             _fold_map,
             _fold_map_summary,
             own_runs=True,
+        ),
+        Experiment(
+            "payload-fold",
+            "a payload growing at the end effector in hover: is the fold warned critical first?",
+            _payload_fold_opts,
+            _payload_fold,
+            lambda r: (
+                f"fold: {r['fold_mode'] or 'none'} at {_f(r['fold_time_s'], '.2f')} s "
+                f"({_f(r['payload_at_fold_kg'], '.3f')} kg); critical at {_f(r['first_critical_time_s'], '.2f')} s "
+                f"({_f(r['payload_at_critical_kg'], '.3f')} kg): lead {_f(r['critical_lead_s'], '.2f')} s; "
+                f"peak fold ratio {r['peak_fold_ratio']:.2f}"
+            ),
+            {
+                "critical_lead_s": (lambda r: r["critical_lead_s"], "min"),
+                "payload_at_fold_kg": (lambda r: r["payload_at_fold_kg"], "min"),
+                "payload_at_critical_kg": (lambda r: r["payload_at_critical_kg"], "max"),
+            },
         ),
         Experiment(
             "flight-time",

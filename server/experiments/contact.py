@@ -212,6 +212,7 @@ def _push(
     retract: bool = False,
     after_fold_s: float = 2.0,
     settle_s: float = 3.0,
+    contact_settle_s: float = 2.0,
 ) -> tuple[dict[str, Any], Any]:
     """Push on a wall ahead: the arm's height ramps from ``z_start`` to ``z_end`` (m) over ``ramp_s``
     while the base target advances at ``base_push_m_s``, until the plant's arm folds. ``retract``: the
@@ -231,7 +232,7 @@ def _push(
     ctl = rig.controller
     run(rig, settle_s)  # settle in free flight
     rig.sim.set_surface(surface)
-    run(rig, 2.0)  # settle in contact
+    run(rig, contact_settle_s)  # settle in contact
     log: dict[str, list[float]] = {
         k: [] for k in ("t", "ft", "k", "level", "fold_level", "knee", "ankle", "est", "x", "true", "pred")
     }
@@ -485,6 +486,8 @@ def push_soft(
     direction_deg: float = 0.0,
     retract: bool = False,
     after_fold_s: float = 2.0,
+    settle_s: float = 3.0,
+    contact_settle_s: float = 2.0,
 ) -> tuple[dict[str, Any], Any]:
     """Keep one configuration (default the softest; ``height_mm`` or ``stiffness``) and push further
     with the base at ``push_m_s`` on a wall ``direction_deg`` off the arm's axis until the arm
@@ -504,6 +507,8 @@ def push_soft(
         direction_deg=_direction(direction_deg),
         retract=retract,
         after_fold_s=after_fold_s,
+        settle_s=settle_s,
+        contact_settle_s=contact_settle_s,
     )
 
 

@@ -27,8 +27,8 @@ from pliant.control.folding import assess_tuple
 from pliant.control.params import Params
 from pliant.server.experiments.common import figure, plant_for
 
-DEFAULT_HEIGHTS_MM = (80.0, 103.0, 126.0, 149.0, 172.0, 195.0)
-DEFAULT_DIRECTIONS_DEG = (-30.0, -15.0, 0.0, 15.0, 30.0)
+DEFAULT_HEIGHTS_MM = (80.0, 118.0, 157.0, 195.0)
+DEFAULT_DIRECTIONS_DEG = (-30.0, 0.0, 30.0)
 #: Columns of the fold-map CSV; ``pliant params fit-folding`` needs the first four (docs/folding.md).
 CSV_COLUMNS = (
     "height_mm",
@@ -73,6 +73,8 @@ def _fold_job(job: tuple[Any, ...]) -> dict[str, Any]:
         direction_deg=d_deg,
         retract=retract,
         after_fold_s=0.2,
+        settle_s=1.5,  # the rig starts in hover at its target: 1.5 s settles it
+        contact_settle_s=1.0,
     )
     import matplotlib.pyplot as plt
 
@@ -278,3 +280,89 @@ def _figure(params: Params, res: dict[str, Any]) -> Any:
     a2.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def payload_fold(
+    params: Params,
+    seed: int = 0,
+    payload_kg: float = 0.5,
+    ramp_s: float = 5.0,
+    height_mm: float | None = None,
+    plant: Any = None,
+    hover_s: float = 2.0,
+    after_s: float = 2.0,
+) -> tuple[dict[str, Any], Any]:
+    """A payload taken up in free flight: hovering with the arm at ``height_mm`` (default: where the
+    rig starts), the load at the end effector grows to ``payload_kg`` over ``ramp_s`` (a container
+    filling, a grasped object lifted off its support). Does the monitor warn critical before the
+    plant's arm folds under it?"""
+    from pliant.hardware.sim import SimConfig
+    from pliant.server.controller import Targets
+    from pliant.server.experiments.common import make_rig, run
+    from pliant.server.experiments.contact import configuration_height
+
+    if not (math.isfinite(payload_kg) and payload_kg > 0.0) or not ramp_s > 0.0:
+        raise ValueError("payload_kg and ramp_s must be positive")
+    z = configuration_height(params, height_mm) if height_mm is not None else None
+    targets = Targets(p_WB=(0.0, 0.0, -1.0), compensate=False)
+    if z is not None:
+        targets = Targets(p_WB=(0.0, 0.0, -1.0), p_DE=(0.0, 0.0, z), compensate=False)
+    rig = make_rig(params, SimConfig(seed=seed), targets, plant)
+    run(rig, hover_s)
+    t0 = rig.sim.t
+    log: dict[str, list[Any]] = {"t": [], "m": [], "level": [], "load": [], "unmeasured": [], "ratio": []}
+
+    def rec(rig_, r) -> None:  # noqa: ANN001
+        t = rig_.sim.t - t0
+        m = payload_kg * min(max(t / ramp_s, 0.0), 1.0)
+        rig_.sim.attach_payload(m)
+        f = r.out.folding if r.out is not None else None
+        log["t"].append(t)
+        log["m"].append(m)
+        log["level"].append(f.level if f else "ok")
+        log["load"].append(f.load_N if f else 0.0)
+        log["unmeasured"].append(bool(f and f.unmeasured))
+        log["ratio"].append(float(getattr(rig_.sim, "fold_ratio", 0.0)))
+
+    t = 0.0
+    while t < ramp_s + after_s:
+        run(rig, 0.25, rec)
+        t += 0.25
+        if rig.sim.folded and t > (rig.sim.fold_time - t0) + 0.5:
+            break
+    sim = rig.sim
+    fold_t = (sim.fold_time - t0) if sim.fold_time is not None else None
+    ts = np.array(log["t"])
+    crit = [x for x, lv in zip(ts, log["level"], strict=True) if lv == "critical"]
+    first_crit = float(crit[0]) if crit else None
+    m_at = (lambda x: float(np.interp(x, ts, log["m"]))) if ts.size else (lambda x: math.nan)
+    res = {
+        "payload_kg": payload_kg,
+        "ramp_s": ramp_s,
+        "fold_mode": sim.folded or None,
+        "fold_time_s": fold_t,
+        "payload_at_fold_kg": m_at(fold_t) if fold_t is not None else None,
+        "first_critical_time_s": first_crit,
+        "payload_at_critical_kg": m_at(first_crit) if first_crit is not None else None,
+        "critical_lead_s": (fold_t - first_crit) if (fold_t is not None and first_crit is not None) else None,
+        "warned_before_fold": first_crit is not None and (fold_t is None or first_crit < fold_t),
+        "unmeasured_at_critical": bool(log["unmeasured"][crit and log["t"].index(crit[0]) or 0])
+        if crit
+        else None,
+        "peak_fold_ratio": float(max(log["ratio"])) if log["ratio"] else 0.0,
+    }
+    fig, ax = figure(figsize=(8, 4))
+    ax.plot(ts, log["load"], label="monitor's load (N)")
+    ax.plot(ts, np.array(log["m"]) * params.vehicle.gravity, "--", label="payload weight (N)")
+    ax2 = ax.twinx()
+    ax2.plot(ts, log["ratio"], color="C3", lw=0.8, label="plant's fold ratio")
+    ax2.set_ylabel("plant's crease load / capacity", color="C3")
+    if fold_t is not None:
+        ax.axvline(fold_t, color="k", ls="--", label=f"{sim.folded} fold")
+    if first_crit is not None:
+        ax.axvline(first_crit, color="red", ls=":", label="critical")
+    ax.set_xlabel("time since the payload began to load (s)")
+    ax.set_title(f"payload to {payload_kg:.2f} kg over {ramp_s:.0f} s in hover")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3)
+    return res, fig
