@@ -232,11 +232,12 @@ def _push(
     ctl = rig.controller
     run(rig, settle_s)  # settle in free flight
     rig.sim.set_surface(surface)
-    run(rig, contact_settle_s)  # settle in contact
     log: dict[str, list[float]] = {
         k: [] for k in ("t", "ft", "k", "level", "fold_level", "knee", "ankle", "est", "x", "true", "pred")
     }
-    t0 = rig.sim.t
+    # Time counts from the push's start; the settle in contact is logged too (t < 0): an arm that
+    # folds under the preload folds in the log, with its force.
+    t0 = rig.sim.t + contact_settle_s
     safety: dict[str, Any] = {"state": SafetyState.NOMINAL, "since": None, "clear_from": None}
     cfg_log: list[tuple[Any, Any, float, bool]] = []
     fp = params.folding
@@ -263,7 +264,7 @@ def _push(
                     body, arm = _retract_targets(params, vs[0], 0.0, ctl.targets.p_DE)
                     ctl.set_targets(p_WB=body, p_DE=arm)
                 safety["state"] = new
-        if safety["state"] != SafetyState.FOLD_RETRACT and safety["since"] is None:
+        if safety["state"] != SafetyState.FOLD_RETRACT and safety["since"] is None and t >= 0.0:
             # The operator's inputs: the arm height (stiffness) ramp, the base pushing.
             frac = min(max(t / ramp_s, 0.0), 1.0)
             z = z_start + (z_end - z_start) * frac
@@ -288,7 +289,10 @@ def _push(
 
     # Run until the fold (plus after_fold_s to see the force drop) or the duration; with the retract,
     # until it has held the arm clear for 3 s.
+    run(rig, contact_settle_s, rec)  # settle in contact
     t_end = duration
+    if rig.sim.folded:  # folded under the preload, before the push
+        t_end = (rig.sim.fold_time or 0.0) - t0 + after_fold_s
     step = 0.5
     t = 0.0
     while t < t_end:
@@ -488,10 +492,12 @@ def push_soft(
     after_fold_s: float = 2.0,
     settle_s: float = 3.0,
     contact_settle_s: float = 2.0,
+    preload_mm: float = 1.0,
 ) -> tuple[dict[str, Any], Any]:
     """Keep one configuration (default the softest; ``height_mm`` or ``stiffness``) and push further
     with the base at ``push_m_s`` on a wall ``direction_deg`` off the arm's axis until the arm
-    folds (``retract``: with the safety state machine's fold retract)."""
+    folds (``retract``: with the safety state machine's fold retract). ``preload_mm`` < 0 starts with
+    a gap: the contact is made by the push itself."""
     z = configuration_height(params, height_mm, stiffness, params.stiffness.k_range[0])
     return _push(
         params,
@@ -500,7 +506,7 @@ def push_soft(
         duration,
         z_start=z,
         z_end=z,
-        preload_mm=1.0,
+        preload_mm=preload_mm,
         base_push_m_s=push_m_s,
         ramp_s=1.0,
         plant=plant,
