@@ -75,7 +75,7 @@ def _fold_job(job: tuple[Any, ...]) -> dict[str, Any]:
         after_fold_s=0.2,
         settle_s=1.5,  # the rig starts in hover at its target: 1.5 s settles it
         contact_settle_s=1.0,
-        preload_mm=-2.0,  # a 2 mm gap: the push makes the contact, no preload step at the start
+        preload_mm=-5.0,  # a 5 mm gap (beyond the plants' reach errors): the push makes the contact
     )
     import matplotlib.pyplot as plt
 
