@@ -222,16 +222,22 @@ def _push(
 
     model = params.stiffness
     z0 = z_start
-    # A wall ahead, placed so that the end effector at z0 presses it by preload_mm along its normal.
     n_W = wall_normal_W(direction_deg)
-    ee = (BODY_P[0] + params.mount.p_BD[0] + z0, BODY_P[1], BODY_P[2])
-    point = tuple(float(ee[i] + preload_mm / 1000.0 * n_W[i]) for i in range(3))
-    surface = Surface(point, n_W)  # type: ignore[arg-type]
     targets = Targets(p_WB=BODY_P, p_DE=(0.0, 0.0, z0), compensate=False)
     rig = make_rig(params, SimConfig(seed=seed, surface=None), targets, plant)
     ctl = rig.controller
     run(rig, settle_s)  # settle in free flight
-    rig.sim.set_surface(surface)
+    # A wall ahead, placed so that the end effector, where it hovers now, presses it by preload_mm
+    # along its normal (a gap when negative), as an experimenter places it: a drawn plant's mount and
+    # link errors put its end effector millimetres from the nominal one, and a tilted wall placed by
+    # the nominal one could start a push several millimetres deep.
+    ee = rig.sim.truth().p_WE
+    point = (
+        float(ee[0] + preload_mm / 1000.0 * n_W[0]),
+        float(ee[1] + preload_mm / 1000.0 * n_W[1]),
+        float(ee[2] + preload_mm / 1000.0 * n_W[2]),
+    )
+    rig.sim.set_surface(Surface(point, n_W))
     log: dict[str, list[float]] = {
         k: [] for k in ("t", "ft", "k", "level", "fold_level", "knee", "ankle", "est", "x", "true", "pred")
     }
