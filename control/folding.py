@@ -107,18 +107,30 @@ def fold_forces(h: float, p: FoldingParams) -> tuple[float, float]:
 UNMEASURED_LOAD_FRACTION = 0.1
 
 
-def _interp_compliance(xs: tuple[float, ...], cs: list[float], x: float, factor: float) -> tuple[float, bool]:
+#: How far beyond a measured edge a configuration still counts as measured: the arm's measured height
+#: scatters by a fraction of a millimetre about its commanded one (servo quantisation and zero
+#: offsets) and a push's direction by a degree about the wall's, so the grid's own edge nodes would
+#: otherwise read "unmeasured" half the time. Within it the edge's slope is extrapolated, unscaled.
+EDGE_TOLERANCE_M = 0.002
+EDGE_TOLERANCE_RAD = math.radians(2.0)
+
+
+def _interp_compliance(
+    xs: tuple[float, ...], cs: list[float], x: float, factor: float, tol: float
+) -> tuple[float, bool]:
     """``1 / F`` at ``x`` from the nodes (xs ascending, cs their 1 / F): linear between nodes;
-    outside, the edge's value or its slope's extrapolation (the larger), divided by ``factor``.
-    Returns (1 / F, outside)."""
+    outside, the edge's value or its slope's extrapolation (the larger), divided by ``factor`` when
+    more than ``tol`` beyond the edge. Returns (1 / F, outside)."""
     n = len(xs)
     if n == 1:
-        return (cs[0], False) if abs(x - xs[0]) < 1e-9 else (cs[0] / factor, True)
-    if x < xs[0] - 1e-9 or x > xs[-1] + 1e-9:
+        return (cs[0], False) if abs(x - xs[0]) <= tol else (cs[0] / factor, True)
+    if x < xs[0] or x > xs[-1]:
         i, j = (0, 1) if x < xs[0] else (n - 1, n - 2)
         slope = (cs[i] - cs[j]) / (xs[i] - xs[j])
-        ext = cs[i] + slope * (x - xs[i])
-        return max(cs[i], ext) / factor, True
+        ext = max(cs[i], cs[i] + slope * (x - xs[i]))
+        if abs(x - xs[i]) <= tol:
+            return ext, False
+        return ext / factor, True
     k = 1
     while k < n - 1 and xs[k] < x:
         k += 1
@@ -137,11 +149,11 @@ def law_forces(law: FoldingLaw, z: float, direction_rad: float) -> tuple[float, 
         per_dir = []
         for j in range(len(law.directions_rad)):
             c, o = _interp_compliance(
-                law.heights_m, [1.0 / row[j] for row in table], z, law.unmeasured_factor
+                law.heights_m, [1.0 / row[j] for row in table], z, law.unmeasured_factor, EDGE_TOLERANCE_M
             )
             per_dir.append(c)
             h_out = h_out or o
-        c, o = _interp_compliance(law.directions_rad, per_dir, d, law.unmeasured_factor)
+        c, o = _interp_compliance(law.directions_rad, per_dir, d, law.unmeasured_factor, EDGE_TOLERANCE_RAD)
         d_out = d_out or o or direction_rad > math.pi / 2 + 1e-9
         out.append(1.0 / c)
     return out[0], out[1], h_out, d_out

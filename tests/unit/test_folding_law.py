@@ -58,9 +58,9 @@ def test_folding_law_interpolates_the_margin_between_nodes():
 
 def test_folding_law_outside_its_range_is_conservative_and_unmeasured():
     inside = law_forces(LAW, 0.195, 0.0)
-    fk, _fa, h_out, _ = law_forces(LAW, 0.197, 0.0)
+    fk, _fa, h_out, _ = law_forces(LAW, 0.198, 0.0)
     assert h_out and fk < 0.8 * inside[0] + 1e-9
-    s = _status(0.197, 0.5)
+    s = _status(0.198, 0.5)
     assert s.unmeasured and "unmeasured configuration" in s.reason
     # a lateral load (a payload's weight across the arm) beyond the measured 30 deg
     s = _status(0.195, 1.0, 90.0)
@@ -68,6 +68,14 @@ def test_folding_law_outside_its_range_is_conservative_and_unmeasured():
     # a small load's direction does not make a measured height unmeasured (free-flight noise)
     s = _status(0.195, 0.02, 90.0)
     assert not s.unmeasured and s.level == OK
+
+
+def test_folding_law_edges_count_as_measured_within_their_tolerance():
+    # the arm's measured height scatters by a fraction of a millimetre about a commanded edge node
+    fk, _fa, h_out, d_out = law_forces(LAW, 0.19508, math.radians(30.4))
+    assert not h_out and not d_out
+    assert fk <= law_forces(LAW, 0.195, math.radians(30))[0] + 1e-12  # the edge's slope, not above it
+    assert not _status(0.0799, 1.0, 30.5).unmeasured
 
 
 def test_folding_law_levels_follow_the_law_not_the_formula():
