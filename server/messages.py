@@ -474,6 +474,10 @@ class FoldingView(View, frozen=True, kw_only=True):
     ankle_force_N: Annotated[float, _d("the load at which the ankle folds at this configuration, N")]
     compression_to_fold_mm: Annotated[float, _d("further compression of the arm until the nearer fold, mm")]
     reason: Annotated[str, _d("a sentence for the operator (empty when ok)")]
+    unmeasured: Annotated[
+        bool,
+        _d("the identified fold law is extrapolated here: outside the fold tests' heights or load directions"),
+    ] = False
 
 
 class ActuatorsView(View, frozen=True, kw_only=True):
