@@ -9,8 +9,9 @@ the web front computes a level or a severity.
 What becomes an alert, and with which severity:
 
 * safety transitions: the landings and a servo fault's retract or torque-off ``critical``; a kill
-  ``critical`` once, with who killed; the holds and the fold retract ``warning``; the end of a
-  protection (back to nominal) ``info``;
+  ``critical`` once, with who killed; the holds and the fold retract ``warning``, but a teleop hold
+  (the deadman, every time the keys are released) ``info`` and its end no alert; the end of any
+  other protection (back to nominal) ``info``;
 * the folding level rising: ``critical`` (latched), ``warning`` for a caution;
 * a servo fault ``critical``, the battery crossing its thresholds, a change of control holder
   ``info``; every journal line with its own severity (a routine mission step is ``info``, a mission
@@ -63,6 +64,12 @@ SAFETY_SEVERITY = {
     "link_landing": "critical",
     "killed": "critical",
 }
+
+
+#: the severity of a safety transition's *alert*: as the state's, but a teleop hold is routine (the
+#: deadman holds the robot whenever the keys are released: the status bar shows it, the alert list
+#: says so as info), and its end (the operator pressing again) is no alert at all
+ALERT_SEVERITY = {**SAFETY_SEVERITY, "teleop_hold": "info"}
 
 
 @dataclass
@@ -311,8 +318,9 @@ class AlertLog:
     def _update_safety(self, s: Snapshot, t: float) -> None:
         st = s.safety.state
         if st != self._safety:
-            if self._safety is not None:
-                sev = SAFETY_SEVERITY.get(st, "warning")
+            routine_end = self._safety == "teleop_hold" and st == "nominal"
+            if self._safety is not None and not routine_end:
+                sev = ALERT_SEVERITY.get(st, "warning")
                 if st == "killed":
                     text = f"KILLED: the motors are off ({s.safety.reason}); reset once landed and disarmed"
                 else:

@@ -47,6 +47,27 @@ FLYING = (Phase.FLYING, Phase.TAKEOFF, Phase.LANDING)
 #: a state snapshot's encoded size before one has been recorded (measured: about 3 kB in flight)
 STATE_BYTES_GUESS = 3000
 
+#: the vehicle commands the core logs with who sent them (arm, take-off, land, the kill reset)
+_VEHICLE: dict[type, str] = {
+    m.ArmMotors: "arm",
+    m.DisarmMotors: "disarm",
+    m.Takeoff: "take-off",
+    m.Land: "land",
+    m.ResetKill: "kill reset",
+}
+#: commands about sessions and alerts, never logged (their effects are their own alerts)
+_UNLOGGED = (
+    m.TeleopBeat,
+    m.AckAlert,
+    m.OpenSession,
+    m.CloseSession,
+    m.ResolveKey,
+    m.Resume,
+    m.ReleaseControl,
+    m.TakeControl,
+    m.ResetLoopStats,
+)
+
 
 @dataclass
 class LoopOutputs:
@@ -214,7 +235,24 @@ class ControlLoop:
                             ),
                         )
                     )
+                self._log_outcome(cmd, o)
                 self.out.answer(cmd, o)
+
+    def _log_outcome(self, cmd: m.Command, o: m.Outcome) -> None:
+        """The journal (and so the alert list, with the true time) says who armed, took off,
+        landed, reset the kill, and every refusal of a single command (a click, a script's call):
+        an operator reads them back after a reload. Stream frames are not logged (20 Hz; a
+        protection that refuses them is its own alert)."""
+        if cmd.stream or isinstance(cmd, _UNLOGGED):
+            return
+        name = _VEHICLE.get(type(cmd))
+        who = self.sessions.who(cmd.session)
+        if o.ok:
+            if name:
+                self.journal.info(f"{name} ({who}): {o.message or 'done'}")
+            return
+        what = name or type(cmd).__name__
+        self.journal.say("warning" if name else "info", f"{what} refused ({who}): {o.message}"[:300])
 
     def _apply(self, now: float) -> list[tuple[m.Command, m.Outcome]]:
         targets, cmds = self.inbox.take()

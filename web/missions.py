@@ -518,6 +518,7 @@ class MissionRunner:
             st.result = (
                 "; ".join(s["result"] for s in st.steps if s["result"] and s["type"] == "push") or st.message
             )
+            self._warn(f"mission {st.id} ({spec.name}) done: {st.result}"[:400], "info")
         except MissionAbort as exc:
             st.state, st.message = "aborting", str(exc)
             self._publish(st)

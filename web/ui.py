@@ -409,8 +409,9 @@ class OperatorUI:
                 f"({GIZMO_MAX_STEP_M:.2f} m). In *{c.mode}* mode the "
                 f"{'body' if c.mode == 'body' else 'arm, or the body if the arm cannot reach,'} moves there."
             )
-            yes = client.gui.add_button("Move there", color="orange")
+            # the safe choice first (it takes the focus, as the console's dialogs do)
             no = client.gui.add_button("Cancel")
+            yes = client.gui.add_button("Move there", color="orange")
         c.modal = modal
 
         def answer(ok: bool) -> None:  # viser's thread pool

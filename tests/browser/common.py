@@ -195,3 +195,17 @@ def press_through_holds(page, key, until, timeout=180.0, repress=lambda: True):
             page.keyboard.down(key)
         time.sleep(0.1)  # pacing: a poll of the page and the state
     return False
+
+
+def hold_to_confirm(page):
+    """Confirm the console's open dialog as an operator does: hold its action button down until the
+    dialog closes (a click alone never confirms)."""
+    dlg = page.locator("#confirm")
+    dlg.wait_for(state="visible", timeout=120000)
+    box = page.locator("#confirm-yes").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    try:
+        dlg.wait_for(state="hidden", timeout=120000)
+    finally:
+        page.mouse.up()

@@ -22,6 +22,7 @@ from tests.browser.common import (
     _state,
     _until,
     ensure_flying,
+    hold_to_confirm,
     needs_chromium,
     open_console,
 )
@@ -85,7 +86,10 @@ def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
     assert not _state(sim)["killed"]
     page.locator("#kill").click()
     dlg.wait_for(state="visible", timeout=120000)
-    page.locator("#confirm-yes").click()
+    page.locator("#confirm-yes").click()  # a tap is not a confirmation: the button must be held
+    assert dlg.is_visible() and not _state(sim)["killed"]
+    assert page.evaluate("() => document.activeElement.id") != "confirm-yes"
+    hold_to_confirm(page)
     _until(sim, lambda s: s["killed"] and not s["armed"], 120, "killed")
     page.wait_for_function(
         "() => document.getElementById('sb-armed').textContent === 'KILLED'", timeout=120000
@@ -96,8 +100,7 @@ def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
     assert "kill" in crit.inner_text().lower()
     _until(sim, lambda s: s["landed"], 120, "landed")
     page.locator("#reset").click()
-    dlg.wait_for(state="visible", timeout=120000)
-    page.locator("#confirm-yes").click()
+    hold_to_confirm(page)
     _until(sim, lambda s: not s["killed"], 120, "the kill reset")
     # one kill, one critical (with who killed), latched in the core until acknowledged
     assert page.locator("#critical .crit").count() == 1
@@ -118,7 +121,9 @@ def test_browser_viewer_console_has_no_command_controls(sim, browser):
     controls = page.evaluate(
         "() => Array.from(document.querySelectorAll('button, input, select, textarea')).map((e) => e.id || e.textContent)"
     )
-    assert set(controls) <= {"ack-all", "confirm-no", "confirm-yes", "Acknowledge"}, controls
+    watching = {"ack-all", "confirm-no", "confirm-yes", "Acknowledge", "tab-view", "tab-panel", "tab-alerts"}
+    watching |= {"plot-pause", "plot-span", "plot-time", "plot-scroll", "signin-token", "signin-go"}
+    assert set(controls) <= watching, controls
     page.wait_for_function(
         "() => document.getElementById('sb-control').textContent.length > 0", timeout=120000
     )

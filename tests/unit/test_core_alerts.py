@@ -124,7 +124,7 @@ def test_alerts_safety_transitions_kill_servo_and_control():
     feed(log, [snap(4, servos=[{"ok": False, "fault": "overload", "temperature_C": 60.0}] * 3,
                     control={"holder": 2})], t0=3)  # fmt: skip
     got = {(a.severity, a.source) for a in log.since(0)}
-    assert ("warning", "safety") in got  # a teleop hold: the robot holds, the operator must act
+    assert ("info", "safety") in got  # a teleop hold: routine (the deadman whenever the keys are released)
     kills = [a for a in log.since(0) if a.severity == "critical" and "KILL" in a.text.upper()]
     assert len(kills) == 1 and "operator" in kills[0].text  # one kill, one critical, with its reason
     assert sum(1 for a in log.since(0) if a.source == "arm" and a.severity == "critical") == 3

@@ -28,6 +28,9 @@
   const st = {
     snap: null,
     rx: 0,
+    freshAt: 0,
+    down: false,
+    askedToken: false,
     session: 0,
     key: "",
     teleop: null,
@@ -54,16 +57,59 @@
     while ($("toasts").children.length > 5) $("toasts").firstChild.remove();
   }
 
-  function confirmDialog(title, body, yes, danger) {
+  /** The one confirmation for every action that moves or stops the robot: a dialog that says what
+   * will happen, Cancel focused (Escape or a tap cancels), and the action's button confirms only
+   * when held down for `holdMs` (a pointer, a gloved finger, or Space/Enter held): a stray tap or a
+   * key bounce never moves the robot. Resolves true once held, false when cancelled. */
+  function confirmDialog(title, body, yes, danger, holdMs = 800) {
     return new Promise((resolve) => {
       const d = $("confirm");
+      const btn = $("confirm-yes");
       $("confirm-title").textContent = title;
       $("confirm-body").textContent = body;
       $("confirm-body").style.whiteSpace = "pre-line";
-      $("confirm-yes").textContent = yes || "OK";
+      $("confirm-yes-label").textContent = `Hold: ${yes || "OK"}`;
+      $("confirm-hint").textContent = `Hold the button ${(holdMs / 1000).toFixed(1)} s to confirm; release early to think again.`;
       d.classList.toggle("danger", !!danger);
       d.returnValue = "";
-      d.onclose = () => resolve(d.returnValue === "ok");
+      let timer = null, start = 0, raf = 0;
+      const fill = $("confirm-fill");
+      const stop = () => {
+        if (timer) clearTimeout(timer);
+        timer = null;
+        cancelAnimationFrame(raf);
+        fill.style.width = "0%";
+      };
+      const grow = () => {
+        fill.style.width = `${clamp((performance.now() - start) / holdMs, 0, 1) * 100}%`;
+        if (timer) raf = requestAnimationFrame(grow);
+      };
+      const begin = (ev) => {
+        if (ev) ev.preventDefault();
+        if (timer) return;
+        start = performance.now();
+        timer = setTimeout(() => {
+          timer = null;
+          d.close("ok");
+        }, holdMs);
+        raf = requestAnimationFrame(grow);
+      };
+      btn.onpointerdown = (ev) => {
+        btn.setPointerCapture && ev.pointerId !== undefined && btn.setPointerCapture(ev.pointerId);
+        begin(ev);
+      };
+      btn.onpointerup = btn.onpointercancel = btn.onpointerleave = stop;
+      btn.onkeydown = (ev) => {
+        if (ev.key === " " || ev.key === "Enter") begin(ev);
+      };
+      btn.onkeyup = (ev) => {
+        if (ev.key === " " || ev.key === "Enter") stop();
+      };
+      btn.onclick = (ev) => ev.preventDefault(); // a click alone does not confirm
+      d.onclose = () => {
+        stop();
+        resolve(d.returnValue === "ok");
+      };
       d.showModal();
       $("confirm-no").focus();
     });
@@ -76,20 +122,30 @@
     renderAlerts();
   }
 
-  function refuse(what, why) {
+  /** A refusal: a toast; in the alert list only when this page refused it itself (the flight core
+   * logs every refusal it makes, with the true time, for every screen and after a reload). */
+  function refuse(what, why, byServer) {
     toast("error", `${what} refused: ${why}`);
-    localAlert("warning", "console", `${what} refused: ${why}`);
+    if (!byServer) localAlert("info", "this page", `${what} not sent: ${why}`);
   }
 
   async function post(path, body) {
     const headers = { "Content-Type": "application/json" };
     if (st.key) headers["X-Pliant-Session-Key"] = st.key; // this page's principal (who killed, who reset)
-    const r = await fetch(path, {
-      method: "POST",
-      headers,
-      body: JSON.stringify(body),
-      credentials: "same-origin",
-    });
+    let r;
+    try {
+      r = await fetch(path, {
+        method: "POST",
+        headers,
+        body: JSON.stringify(body),
+        credentials: "same-origin",
+      });
+    } catch (e) {
+      st.down = true;
+      throw new Error("no answer from the server (no link): not delivered");
+    }
+    st.down = false;
+    if (r.status === 401) askToken("the server did not accept this browser's sign-in (it may have restarted with a new token)");
     let d = null;
     try {
       d = await r.json();
@@ -98,14 +154,28 @@
     }
     if (!r.ok) {
       const det = d && d.detail !== undefined ? d.detail : `${r.status} ${r.statusText}`;
-      throw new Error(typeof det === "string" ? det : JSON.stringify(det));
+      const e = new Error(typeof det === "string" ? det : JSON.stringify(det));
+      e.status = r.status;
+      throw e;
     }
     return d;
   }
 
   async function getJSON(path) {
-    const r = await fetch(path, { credentials: "same-origin", cache: "no-store" });
-    if (!r.ok) throw new Error(`${r.status}`);
+    let r;
+    try {
+      r = await fetch(path, { credentials: "same-origin", cache: "no-store" });
+    } catch (e) {
+      st.down = true; // no answer at all: the server (or the network to it) is down
+      throw e;
+    }
+    st.down = false;
+    if (r.status === 401) askToken("the server did not accept this browser's sign-in (it may have restarted with a new token)");
+    if (!r.ok) {
+      const e = new Error(`${r.status}`);
+      e.status = r.status;
+      throw e;
+    }
     return r.json();
   }
 
@@ -120,21 +190,84 @@
       for (const w of (d && d.warnings) || []) toast("warning", `${what}: ${w}`);
       return d;
     } catch (e) {
-      refuse(what, e.message);
+      refuse(what, e.message, !!e.status);
       return null;
     }
   }
 
   // --- the state stream ------------------------------------------------------------------------
 
+  // Freshness: the data's age is the time since a snapshot with a new seq arrived (a front that
+  // repeats the core's last snapshot, or a socket that stays open to a stalled server, is not fresh).
+  const STALE_S = 0.75;
+  let stateDelay = 1000;
   function connectState() {
     const ws = new WebSocket(`${WS}/ws/state?rate_hz=20`);
+    ws.onopen = () => (stateDelay = 1000);
     ws.onmessage = (ev) => {
-      st.snap = JSON.parse(ev.data);
+      const s = JSON.parse(ev.data);
       st.rx = performance.now();
+      if (!st.snap || s.seq !== st.snap.seq || s.t_s !== st.snap.t_s) st.freshAt = st.rx;
+      st.snap = s;
       onSnapshot(st.snap);
     };
-    ws.onclose = () => setTimeout(connectState, 1000);
+    ws.onclose = (ev) => {
+      if (ev.code === 4401) askToken("the server no longer accepts this browser's sign-in");
+      setTimeout(connectState, stateDelay);
+      stateDelay = Math.min(stateDelay * 2, 8000); // back off while the server is down
+    };
+  }
+
+  /** The data's age in seconds (Infinity: none yet). */
+  function dataAge() {
+    return st.freshAt ? (performance.now() - st.freshAt) / 1000 : Infinity;
+  }
+
+  function ageText(age) {
+    if (!isFinite(age)) return "no data";
+    return age < 1 ? `${Math.round(age * 1000)} ms` : age < 120 ? `${age.toFixed(age < 10 ? 1 : 0)} s` : `${Math.round(age / 60)} min`;
+  }
+
+  /** The whole page says when its data is old: a banner, greyed values, what KILL can and cannot do. */
+  function renderFreshness() {
+    const age = dataAge();
+    const stale = age > STALE_S;
+    document.body.classList.toggle("stale", stale);
+    const b = $("nolink");
+    b.hidden = !stale;
+    if (!stale) return;
+    const down = st.down ? " · the server does not answer" : "";
+    $("nolink-title").textContent = st.snap ? `NO LINK · data ${ageText(age)} old${down}` : `NO LINK · no data yet${down}`;
+    $("nolink-body").textContent = OP
+      ? `Every value on this page is the last one received, not the robot now. KILL here is sent only through this link: while it is down a press cannot reach the robot (the page says so if it fails). ` +
+        `Without this link the flight core acts by itself: teleop stops within ${CFG.deadman_s} s (the deadman holds the robot), and with the web server gone it holds, then lands.`
+      : "Every value on this page is the last one received, not the robot now.";
+  }
+
+  // --- signing in again (a server restarted with a new token) ----------------------------------
+
+  function askToken(why) {
+    if (st.askedToken) return;
+    st.askedToken = true;
+    $("signin-why").textContent = why;
+    $("signin").hidden = false;
+    $("signin-token").focus();
+  }
+
+  /** Polling that backs off while the server is away (0.5 s, doubling to 15 s; reset by an answer). */
+  function poll(fn, baseMs) {
+    let delay = baseMs;
+    const run = async () => {
+      let ok = true;
+      try {
+        ok = (await fn()) !== false;
+      } catch (e) {
+        ok = false;
+      }
+      delay = ok ? baseMs : Math.min(delay * 2, 15000);
+      setTimeout(run, delay);
+    };
+    setTimeout(run, baseMs);
   }
 
   // --- the operator session: its socket and the teleop sender live in a worker -----------------
@@ -164,7 +297,7 @@
         renderTeleop();
       } else if (m.type === "live") {
         tp.live = m.live;
-        if (!m.live && m.why !== "released") localAlert("warning", "teleop", `teleop stopped: ${m.why}`);
+        if (!m.live && m.why !== "released") localAlert("warning", "this page", `teleop stopped: ${m.why}`);
         renderTeleop();
       } else if (m.type === "closed") {
         const had = st.teleopUp;
@@ -198,8 +331,8 @@
         tp.lastErr = now;
         refuse("Teleop", d.error || d.message || `status ${d.status}`);
       }
-    } else if (d.warnings && d.warnings.length && now - tp.lastErr > 2000) {
-      tp.lastErr = now;
+    } else if (d.applied && d.applied.clamped && d.warnings && d.warnings.length && now - tp.lastErr > 2000) {
+      tp.lastErr = now; // at the workspace's edge: said (the lateral-offset note is not news in a stream)
       toast("warning", `Teleop: ${d.warnings[0]}`);
     }
   }
@@ -351,17 +484,20 @@
   const shown = (sev) => (sev === "info" ? "ok" : sev || "ok");
 
   function renderLink() {
+    renderFreshness();
     const s = st.snap;
     if (!s) {
       setCell("sb-link", "no state", "critical");
       return;
     }
-    const age = (performance.now() - st.rx) / 1000;
+    const age = dataAge();
     const rate = s.loop ? s.loop.rate_hz : NaN;
-    const lvl = age > 2 || s.link !== "ok" ? "critical" : age > 0.5 || (num(rate) && rate < 0.8 * CFG.control_rate_hz) ? "warning" : "ok";
-    const ageText = age < 10 ? `${Math.round(age * 1000)} ms` : `${Math.round(age)} s`;
-    setCell("sb-link", `${s.link} · ${ageText} · ${fmt(rate, 0)} Hz`, lvl,
-      `flight link ${s.link}; last state ${ageText} ago; control loop ${fmt(rate, 0)} Hz (jitter p99 ${fmt(s.loop.jitter_p99_ms)} ms)`);
+    const stale = age > STALE_S;
+    const lvl = stale || s.link !== "ok" ? "critical" : age > 0.3 || (num(rate) && rate < 0.8 * CFG.control_rate_hz) ? "warning" : "ok";
+    const at = ageText(age);
+    // the data's age first: a link that is "ok" with old data is no link
+    setCell("sb-link", stale ? `NO LINK · ${at} old` : `${s.link} · ${at} · ${fmt(rate, 0)} Hz`, lvl,
+      `flight link ${s.link}; the data on screen is ${at} old; control loop ${fmt(rate, 0)} Hz (jitter p99 ${fmt(s.loop.jitter_p99_ms)} ms)`);
   }
 
   function stiffnessOf(z_m) {
@@ -411,17 +547,57 @@
     setCell("sb-batt", `${fmt(100 * bt.remaining, 0)} % · ${fmt(bt.voltage_V, 1)} V · ${fmt(bt.flight_time_remaining_s / 60, 1)} min`,
       shown(s.alerts && s.alerts.battery), "battery: remaining, voltage, flight time left");
     setCell("sb-safety", s.safety.state, shown(s.safety.severity), s.safety.reason || "nominal");
+    renderStiffness(s);
     renderControl(s);
     renderTeleop();
     // history for the plots
     const err = s.ee_W ? Math.hypot(s.ee_W[0] - s.ee_ref_W[0], s.ee_W[1] - s.ee_ref_W[1], s.ee_W[2] - s.ee_ref_W[2]) * 1000 : NaN;
-    st.hist.push([s.t_s, s.contact ? s.contact.estimate_N : NaN, stiffnessOf(s.p_DE_ref[2]), err]);
-    while (st.hist.length && st.hist[st.hist.length - 1][0] - st.hist[0][0] > 30) st.hist.shift();
+    recordPlots(s, err);
     const now = performance.now();
     if (now - lastPanels > 100) {
       lastPanels = now;
       renderPanels(s);
     }
+  }
+
+  // --- the arm's stiffness: a move that changes it says so where the operator looks -------------
+
+  /** This page set the stiffness or the height itself: the next values are the operator's choice. */
+  function ownStiffness() {
+    st.kOwnUntil = performance.now() + 2500;
+  }
+
+  function renderStiffness(s) {
+    const k = s.stiffness_target_N_per_m, km = s.stiffness_N_per_m;
+    const notice = $("stiff-notice");
+    if (!num(k)) return;
+    if (st.kBase === undefined || (st.kOwnUntil || 0) > performance.now()) {
+      st.kBase = k;
+      notice.hidden = true;
+    }
+    const changed = Math.abs(k - st.kBase) > 8;
+    setCell("sb-stiff", `${fmt(k, 0)} N/m${num(km) ? ` (${fmt(km, 0)})` : ""}${changed ? ` · was ${fmt(st.kBase, 0)}` : ""}`,
+      changed ? "warning" : "", "the arm's stiffness: commanded (measured at its configuration)");
+    if (!changed) {
+      notice.hidden = true;
+      return;
+    }
+    let why = "a target in auto mode moved the arm (its height sets the stiffness), or another client set it";
+    if (tp.live && OP && $("tp-mode").value === "auto") why = "teleop in auto mode moves the arm to reach, and the arm's height sets its stiffness (body mode keeps it)";
+    else if (s.mission && s.mission.state === "running") why = "the mission set it";
+    notice.hidden = false;
+    if (!notice.firstChild) {
+      notice.append(document.createElement("span"), document.createTextNode(" "));
+      const ok = document.createElement("button");
+      ok.className = "btn small";
+      ok.textContent = "OK, keep it";
+      ok.onclick = () => {
+        st.kBase = st.snap ? st.snap.stiffness_target_N_per_m : st.kBase;
+        notice.hidden = true;
+      };
+      notice.appendChild(ok);
+    }
+    notice.firstChild.textContent = `Arm stiffness now ${fmt(k, 0)} N/m (was ${fmt(st.kBase, 0)} N/m): ${why}.`;
   }
 
   /** What flies the robot: the simulator, or the drivers (MAVLink with its command mode, the arm bus). */
@@ -540,15 +716,23 @@
 
   async function pollAlerts() {
     try {
-      const d = await getJSON(`/console/alerts?after=${st.alertSeq}`);
+      let d = await getJSON(`/console/alerts?after=${st.alertSeq}`);
+      if (d.seq < st.alertSeq) {
+        // a new flight core (the server restarted): its list, from the start
+        for (const k of Array.from(st.alerts.keys())) if (k.startsWith("core-")) st.alerts.delete(k);
+        st.alertSeq = 0;
+        d = await getJSON("/console/alerts?after=0");
+        renderAlerts();
+      }
       for (const a of d.alerts) {
         if (a.replaces) st.alerts.delete(`core-${a.replaces}`);
         st.alerts.set(`core-${a.seq}`, { ...a, key: `core-${a.seq}` });
         st.alertSeq = Math.max(st.alertSeq, a.seq);
       }
       if (d.alerts.length) renderAlerts();
+      return true;
     } catch (e) {
-      /* the state stream says when the server is away */
+      return false; // the banner says when the server is away; the poll backs off
     }
   }
 
@@ -600,6 +784,7 @@
       if (a.severity === "warning") nw += 1;
     }
     $("alert-counts").textContent = `${nc} critical · ${nw} warning · ${all.length} in all`;
+    $("tab-alerts-n").textContent = crit.length ? `(${crit.length} critical)` : "";
     const banner = $("critical");
     banner.textContent = "";
     for (const a of crit.slice(0, 3)) {
@@ -625,7 +810,34 @@
     }
   }
 
-  // --- plots (seconds since the flight core started, live values in the legend) ---------------
+  // --- plots: 20 minutes of history at 10 Hz, wall-clock or flight time, pause and scroll ------
+
+  const PLOT_KEEP_S = 20 * 60;
+  const PLOTS = {
+    "plot-force": { unit: "N", digits: 2, series: [{ col: 2, label: "contact force (estimate)", color: "#2563eb" }] },
+    "plot-stiff": {
+      unit: "N/m", digits: 0,
+      series: [
+        { col: 3, label: "commanded", color: "#dc2626" },
+        { col: 4, label: "measured", color: "#7c3aed", dash: [4, 3] },
+      ],
+    },
+    "plot-err": { unit: "mm", digits: 1, series: [{ col: 5, label: "end-effector error", color: "#16a34a" }] },
+  };
+  const pl = { paused: false, flightT0: null, lastT: -Infinity, wasLanded: true };
+
+  /** One row: [wall time s, core time s, force N, k commanded, k measured, error mm]. */
+  function recordPlots(s, err) {
+    if (s.phase === "takeoff" && (pl.flightT0 === null || pl.wasLanded)) pl.flightT0 = s.t_s;
+    pl.wasLanded = s.landed;
+    if (s.t_s - pl.lastT < 0.1 && s.t_s >= pl.lastT) return;
+    pl.lastT = s.t_s;
+    st.hist.push([s.wall_time, s.t_s, s.contact ? s.contact.estimate_N : NaN, s.stiffness_target_N_per_m, s.stiffness_N_per_m, err]);
+    const keep = s.wall_time - PLOT_KEEP_S;
+    let n = 0;
+    while (n < st.hist.length && st.hist[n][0] < keep) n += 1;
+    if (n) st.hist.splice(0, n);
+  }
 
   function niceStep(span, n) {
     const raw = span / n;
@@ -634,9 +846,29 @@
     return 10 * p;
   }
 
-  function drawPlot(cv, col) {
+  /** The time axis: wall clock (the core's clock), or seconds since the last take-off. */
+  function timeLabel(row, step) {
+    if ($("plot-time").value === "flight") {
+      if (pl.flightT0 === null) return "–";
+      const t = row[1] - pl.flightT0;
+      return `${t.toFixed(step < 1 ? 1 : 0)} s`;
+    }
+    return new Date(row[0] * 1000).toLocaleTimeString([], { hour12: false });
+  }
+
+  function plotWindow() {
+    const H = st.hist;
+    if (!H.length) return [0, 0];
+    const span = Number($("plot-span").value);
+    const first = H[0][0], last = H[H.length - 1][0];
+    const back = pl.paused ? -Number($("plot-scroll").value) : 0; // seconds back from the newest
+    const end = clamp(last - back, first + Math.min(span, last - first), last);
+    return [end - span, end];
+  }
+
+  function drawPlot(cv, spec, t0, t1) {
     const dpr = window.devicePixelRatio || 1;
-    const w = cv.clientWidth || 380, h = 120;
+    const w = cv.clientWidth || 380, h = 130;
     if (cv.width !== Math.round(w * dpr)) {
       cv.width = Math.round(w * dpr);
       cv.height = Math.round(h * dpr);
@@ -644,22 +876,33 @@
     const g = cv.getContext("2d");
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
     g.clearRect(0, 0, w, h);
-    const H = st.hist.filter((r) => num(r[col]));
-    const L = 46, R = 8, T = 20, B = 18;
+    const L = 50, R = 8, T = 22, B = 30;
     g.font = "11px system-ui, sans-serif";
+    const H = st.hist.filter((r) => r[0] >= t0 && r[0] <= t1);
+    // the legend: each series with its value at the window's end
+    let x = L;
+    for (const se of spec.series) {
+      const vals = H.filter((r) => num(r[se.col]));
+      const last = vals.length ? vals[vals.length - 1][se.col] : NaN;
+      g.fillStyle = se.color;
+      g.fillRect(x, 6, 14, 3);
+      g.fillStyle = "#111827";
+      const txt = `${se.label}: ${fmt(last, spec.digits)} ${spec.unit}`;
+      g.fillText(txt, x + 18, 12);
+      x += 26 + g.measureText(txt).width;
+    }
+    // the y axis's unit, always
     g.fillStyle = "#374151";
-    const last = H.length ? H[H.length - 1][col] : NaN;
-    const digits = cv.dataset.unit === "N" ? 2 : cv.dataset.unit === "mm" ? 1 : 0;
-    g.fillStyle = cv.dataset.color;
-    g.fillRect(L, 6, 14, 3);
-    g.fillStyle = "#111827";
-    g.fillText(`${cv.dataset.label}: ${fmt(last, digits)} ${cv.dataset.unit}`, L + 20, 12);
-    if (H.length < 2) return;
-    const t1 = H[H.length - 1][0], t0 = Math.max(H[0][0], t1 - 30);
+    g.fillText(spec.unit, 4, 12);
     let y0 = Infinity, y1 = -Infinity;
-    for (const r of H) {
-      y0 = Math.min(y0, r[col]);
-      y1 = Math.max(y1, r[col]);
+    for (const r of H) for (const se of spec.series) if (num(r[se.col])) {
+      y0 = Math.min(y0, r[se.col]);
+      y1 = Math.max(y1, r[se.col]);
+    }
+    if (!isFinite(y0)) {
+      g.fillStyle = "#6b7280";
+      g.fillText("no data in this window", L, h / 2);
+      return;
     }
     if (y1 - y0 < 1e-6) {
       y0 -= 1;
@@ -679,27 +922,83 @@
       g.moveTo(L, Y(y));
       g.lineTo(w - R, Y(y));
       g.stroke();
-      g.fillText(y.toFixed(ys < 1 ? 1 : 0), 4, Y(y) + 4);
+      g.fillText(`${y.toFixed(ys < 1 ? (ys < 0.1 ? 2 : 1) : 0)}`, 4, Y(y) + 4);
     }
-    const ts = niceStep(Math.max(t1 - t0, 1), 5);
+    const ts = niceStep(Math.max(t1 - t0, 1), Math.max(2, Math.floor((w - L) / 90)));
     for (let t = Math.ceil(t0 / ts) * ts; t <= t1; t += ts) {
       g.beginPath();
       g.moveTo(X(t), T);
       g.lineTo(X(t), h - B);
       g.stroke();
-      g.fillText(`${t.toFixed(ts < 1 ? 1 : 0)} s`, X(t) - 10, h - 4);
+      // the label of the nearest row (wall clock or flight time)
+      let near = H[0];
+      for (const r of H) if (Math.abs(r[0] - t) < Math.abs(near[0] - t)) near = r;
+      const lab = near ? timeLabel([t, near[1] + (t - near[0])], ts) : "";
+      g.fillText(lab, X(t) - g.measureText(lab).width / 2, h - B + 13);
     }
-    g.strokeStyle = cv.dataset.color;
-    g.lineWidth = 1.6;
-    g.beginPath();
-    H.forEach((r, i) => (i ? g.lineTo(X(r[0]), Y(r[col])) : g.moveTo(X(r[0]), Y(r[col]))));
-    g.stroke();
+    g.fillStyle = "#374151";
+    const axis = $("plot-time").value === "flight" ? "flight time (s since take-off)" : "wall clock (the robot's)";
+    g.fillText(axis, w - R - g.measureText(axis).width, h - 3);
+    for (const se of spec.series) {
+      g.strokeStyle = se.color;
+      g.lineWidth = 1.6;
+      g.setLineDash(se.dash || []);
+      g.beginPath();
+      let pen = false;
+      // at most ~2 points a pixel: a 20-minute window stays cheap to draw
+      const stride = Math.max(1, Math.floor(H.length / ((w - L - R) * 2)));
+      for (let i = 0; i < H.length; i += stride) {
+        const r = H[i];
+        if (!num(r[se.col])) {
+          pen = false;
+          continue;
+        }
+        if (pen) g.lineTo(X(r[0]), Y(r[se.col]));
+        else g.moveTo(X(r[0]), Y(r[se.col]));
+        pen = true;
+      }
+      g.stroke();
+      g.setLineDash([]);
+    }
   }
 
   function drawPlots() {
-    drawPlot($("plot-force"), 1);
-    drawPlot($("plot-stiff"), 2);
-    drawPlot($("plot-err"), 3);
+    if (document.body.dataset.tab !== "panel" && window.matchMedia("(max-width: 1000px)").matches) return;
+    const H = st.hist;
+    const sc = $("plot-scroll");
+    const have = H.length ? H[H.length - 1][0] - H[0][0] : 0;
+    sc.min = String(-Math.max(0, Math.floor(have)));
+    sc.max = "0";
+    sc.disabled = !pl.paused;
+    const [t0, t1] = plotWindow();
+    for (const [id, spec] of Object.entries(PLOTS)) drawPlot($(id), spec, t0, t1);
+    $("plot-where").textContent = pl.paused
+      ? `paused · showing to ${timeLabel([t1, H.length ? H[H.length - 1][1] - (H[H.length - 1][0] - t1) : 0], 1)} · ${Math.round(have / 60)} min kept`
+      : `live · ${Math.floor(have / 60)} min ${Math.round(have % 60)} s kept (up to ${PLOT_KEEP_S / 60} min)`;
+  }
+
+  function wirePlots() {
+    $("plot-pause").onclick = () => {
+      pl.paused = !pl.paused;
+      $("plot-pause").textContent = pl.paused ? "Resume" : "Pause";
+      $("plot-pause").setAttribute("aria-pressed", String(pl.paused));
+      if (!pl.paused) $("plot-scroll").value = "0";
+      drawPlots();
+    };
+    $("plot-scroll").addEventListener("input", drawPlots);
+    $("plot-span").addEventListener("change", drawPlots);
+    $("plot-time").addEventListener("change", drawPlots);
+    // the wheel over a paused plot scrolls it back and forth in time
+    for (const id of Object.keys(PLOTS)) {
+      $(id).addEventListener("wheel", (ev) => {
+        if (!pl.paused) return;
+        ev.preventDefault();
+        const sc = $("plot-scroll");
+        const step = Number($("plot-span").value) / 10;
+        sc.value = String(clamp(Number(sc.value) + (ev.deltaY > 0 ? step : -step), Number(sc.min), 0));
+        drawPlots();
+      }, { passive: false });
+    }
   }
 
   // --- missions --------------------------------------------------------------------------------
@@ -766,8 +1065,10 @@
     try {
       renderMission(await getJSON(`/api/missions/${encodeURIComponent(st.mission)}`));
     } catch (e) {
-      /* gone (server restarted) */
+      if (e.status === 404) st.mission = null; // gone (the server restarted)
+      return !!e.status;
     }
+    return true;
   }
 
   function renderResult(r) {
@@ -805,11 +1106,7 @@
       li.textContent = String(line);
       log.appendChild(li);
     }
-    if (["done", "aborted", "failed"].includes(state) && st.missionEnded !== m.id) {
-      st.missionEnded = m.id;
-      const sev = state === "done" ? "info" : "warning";
-      localAlert(sev, "mission", `mission ${m.name || m.id} ${state}${m.message ? ": " + m.message : ""}${txt ? " · " + txt.split("\n")[0] : ""}`);
-    }
+    // (how it ended is in the core's alert list, at the time it ended: not added here)
   }
 
   async function latestMission() {
@@ -855,7 +1152,9 @@
 
   function wireOperator() {
     $("kill").onclick = async () => {
-      const yes = await confirmDialog("Kill the motors?", "The motors stop NOW and the robot falls.\nUse only in an emergency.", "KILL now", true);
+      const age = dataAge();
+      const warn = age > STALE_S ? `\nNO LINK: this page's data is ${ageText(age)} old; the kill is sent through this link and may not arrive (the page says if it does not).` : "";
+      const yes = await confirmDialog("Kill the motors?", `The motors stop NOW and the robot falls.\nUse only in an emergency.${warn}`, "KILL now", true, 500);
       if (!yes) return;
       try {
         await post("/api/vehicle/kill", { confirm: true });
@@ -880,10 +1179,18 @@
     $("takeover").onclick = () => {
       if (!sendTeleop({ takeover: true }, "takeover")) refuse("Take control", "this console's session is not connected");
     };
-    $("arm").onclick = () => command("arm", {}, "Arm");
-    $("disarm").onclick = () => command("disarm", {}, "Disarm");
-    $("land").onclick = () => command("land", {}, "Land");
-    $("torque").onclick = () => command("set_arm_torque", { enabled: true }, "Arm torque");
+    $("arm").onclick = async () => {
+      if (await confirmDialog("Arm the motors?", "The motors are armed: the propellers may spin. Stand clear of the robot.", "Arm", true)) command("arm", {}, "Arm");
+    };
+    $("disarm").onclick = async () => {
+      if (await confirmDialog("Disarm the motors?", "The motors stop (only on the ground: the flight core refuses in the air).", "Disarm")) command("disarm", {}, "Disarm");
+    };
+    $("land").onclick = async () => {
+      if (await confirmDialog("Land now?", "The robot descends where it is and lands; the arm is centred.", "Land", false, 500)) command("land", {}, "Land");
+    };
+    $("torque").onclick = async () => {
+      if (await confirmDialog("Arm torque on?", "The arm's servos hold again: the arm moves to its reference.", "Torque on")) command("set_arm_torque", { enabled: true }, "Arm torque");
+    };
     $("takeoff").onclick = async () => {
       const alt = Number($("alt").value);
       if (!num(alt)) return refuse("Take off", "the altitude is not a number");
@@ -891,11 +1198,34 @@
       command("takeoff", { altitude_m: alt }, "Take off");
     };
     const z = CFG.arm.z_mm, k = CFG.arm.k_N_per_m;
-    wireSlider("height", "height-n", z[0], z[1], (v) => command("set_arm_height", { height_mm: v }, "Arm height"));
+    wireSlider("height", "height-n", z[0], z[1], (v) => {
+      ownStiffness();
+      command("set_arm_height", { height_mm: v }, "Arm height").then(ownStiffness);
+    });
     wireSlider("stiff", "stiff-n", k[0], k[1], (v) => {
       $("height").value = heightFor(v);
-      command("set_stiffness", { k_N_per_m: v }, "Stiffness");
+      ownStiffness();
+      command("set_stiffness", { k_N_per_m: v }, "Stiffness").then((d) => {
+        ownStiffness();
+        if (!d) {
+          // refused: the boxes show the robot's value again, not the refused one
+          touched.delete("stiff");
+          touched.delete("stiff-n");
+          touched.delete("height");
+          touched.delete("height-n");
+          if (document.activeElement === $("stiff-n")) $("stiff-n").blur();
+        }
+      });
     });
+    const modeHint = () => {
+      $("tp-mode-hint").textContent = {
+        auto: "auto: the arm reaches for the target while it can, so its height and its stiffness change; beyond its reach the body flies. R/F set the arm's height (and stiffness).",
+        arm: "arm only: the arm moves, the body holds; the stiffness follows the arm's height.",
+        body: "body: the body flies and the arm keeps its height and stiffness (R/F still set the height).",
+      }[$("tp-mode").value];
+    };
+    $("tp-mode").addEventListener("change", modeHint);
+    modeHint();
     wireSlider("pitch", "pitch-n", -CFG.pitch_max_deg, CFG.pitch_max_deg, (v) => command("set_attitude", { pitch_deg: v }, "Pitch"));
     wireSlider("yaw", "yaw-n", -180, 180, (v) => command("set_attitude", { yaw_deg: v }, "Yaw"));
     $("comp").addEventListener("change", () => {
@@ -952,7 +1282,8 @@
     $("mission-run").onclick = runMission;
     $("mission-abort").onclick = () => {
       if (!st.mission) return refuse("Abort", "no mission has been started from here");
-      command("mission_abort", { id: st.mission }, "Abort mission");
+      confirmDialog("Abort the mission?", "The mission stops and the robot goes to its safe state (the arm retracts; the mission's abort action).", "Abort", false, 500)
+        .then((ok) => ok && command("mission_abort", { id: st.mission }, "Abort mission"));
     };
   }
 
@@ -971,7 +1302,16 @@
     }
   });
 
+  // small screens: the 3D view, the controls and the alerts in tabs (the CSS shows the tab bar)
+  document.body.dataset.tab = "view";
+  for (const b of document.querySelectorAll("#tabs .tab")) {
+    b.onclick = () => {
+      document.body.dataset.tab = b.dataset.tab;
+      for (const o of document.querySelectorAll("#tabs .tab")) o.setAttribute("aria-pressed", String(o === b));
+    };
+  }
   $("viewonly").hidden = OP;
+  wirePlots();
   renderFooter();
   connectState();
   if (OP) {
@@ -982,10 +1322,10 @@
   } else {
     loadView();
   }
-  setInterval(renderLink, 250);
+  setInterval(renderLink, 200);
   setInterval(drawPlots, 250);
-  setInterval(pollAlerts, 500);
-  setInterval(pollMission, 500);
+  poll(pollAlerts, 500);
+  poll(pollMission, 500);
   pollAlerts();
   latestMission();
   window.pliantConsole = { state: st, teleop: tp }; // for tests and the curious

@@ -62,8 +62,12 @@ function connect() {
     }
     const kind = pending.get(d.id);
     pending.delete(d.id);
-    if (kind === "teleop" && (!d.ok || (d.warnings && d.warnings.length) || (d.applied && d.applied.clamped))) {
-      resync = true; // refused or at a limit: start again from where the core holds the target
+    // Refused or clamped at a limit: start again from where the core holds the target. A warning
+    // alone (say, "kept the arm's lateral offset") is no reason: the target was applied as sent, and
+    // starting again from the page's last snapshot (older than the stream) would undo the last
+    // steps on every frame (R/F did nothing in flight, where the arm has a lateral offset).
+    if (kind === "teleop" && (!d.ok || (d.applied && d.applied.clamped))) {
+      resync = true;
     }
     const r = d.refusal;
     if (kind === "teleop" && r && (r.kind === "resume" || r.kind === "protection" || r.kind === "stale") && !gate) {
