@@ -103,11 +103,17 @@ def test_browser_the_whole_console_says_no_link_when_the_server_stops_mid_flight
         "() => document.getElementById('nolink-title').textContent.includes('does not answer')",
         timeout=120000,
     )
-    # While it is down the polls back off: count the alert polls while the banner stays up.
-    seen = []
-    page.on("request", lambda r: seen.append(time.monotonic()) if "/console/alerts" in r.url else None)
-    assert wait_for(lambda: len(seen) >= 4, 180, 0.2), "the alert poll stopped altogether"
-    gaps = [b - a for a, b in zip(seen, seen[1:], strict=False)]
+    # While it is down the polls back off: the page's alert polls, timed in the page.
+    page.evaluate(
+        """() => { window.__polls = []; const f = window.fetch;
+        window.fetch = (u, o) => { if (String(u).includes('/console/alerts')) window.__polls.push(performance.now());
+        return f(u, o); }; }"""
+    )
+    assert wait_for(lambda: page.evaluate("() => window.__polls.length") >= 4, 180, 0.2), (
+        "the alert poll stopped"
+    )
+    seen = page.evaluate("() => window.__polls")
+    gaps = [(b - a) / 1000 for a, b in zip(seen, seen[1:], strict=False)]
     print(f"alert polls while down, gaps (s): {[round(g, 2) for g in gaps]}")
     assert gaps[-1] > gaps[0], gaps  # backing off, not a steady 500 ms
     shot(page, "field_nolink_down")

@@ -297,6 +297,7 @@
         renderTeleop();
       } else if (m.type === "live") {
         tp.live = m.live;
+        tp.liveAt = performance.now();
         if (!m.live && m.why !== "released") localAlert("warning", "this page", `teleop stopped: ${m.why}`);
         renderTeleop();
       } else if (m.type === "closed") {
@@ -329,7 +330,7 @@
     if (!d.ok) {
       if (now - tp.lastErr > 2000) {
         tp.lastErr = now;
-        refuse("Teleop", d.error || d.message || `status ${d.status}`);
+        refuse("Teleop", d.error || d.message || `status ${d.status}`, true);
       }
     } else if (d.applied && d.applied.clamped && d.warnings && d.warnings.length && now - tp.lastErr > 2000) {
       tp.lastErr = now; // at the workspace's edge: said (the lateral-offset note is not news in a stream)
@@ -367,8 +368,10 @@
     if (!$("tp-enable").checked) return;
     ev.preventDefault();
     ev.stopImmediatePropagation(); // the 3D view's camera keys do not also move the camera
-    if (down) tp.keys.add(ev.code);
-    else tp.keys.delete(ev.code);
+    if (down) {
+      tp.keys.add(ev.code);
+      tp.lastKey = ev.code;
+    } else tp.keys.delete(ev.code);
     postInput();
   }
 
@@ -573,18 +576,26 @@
     if (!num(k)) return;
     if (st.kBase === undefined || (st.kOwnUntil || 0) > performance.now()) {
       st.kBase = k;
+      st.kWhy = "";
       notice.hidden = true;
     }
     const changed = Math.abs(k - st.kBase) > 8;
+    if (!changed) st.kWhy = "";
     setCell("sb-stiff", `${fmt(k, 0)} N/m${num(km) ? ` (${fmt(km, 0)})` : ""}${changed ? ` · was ${fmt(st.kBase, 0)}` : ""}`,
       changed ? "warning" : "", "the arm's stiffness: commanded (measured at its configuration)");
     if (!changed) {
       notice.hidden = true;
       return;
     }
-    let why = "a target in auto mode moved the arm (its height sets the stiffness), or another client set it";
-    if (tp.live && OP && $("tp-mode").value === "auto") why = "teleop in auto mode moves the arm to reach, and the arm's height sets its stiffness (body mode keeps it)";
-    else if (s.mission && s.mission.state === "running") why = "the mission set it";
+    // the cause, as it was when the change was first seen
+    if (!st.kWhy) {
+      st.kWhy = "a target in auto mode moved the arm (its height sets the stiffness), or another client set it";
+      const teleopNow = OP && (tp.live || performance.now() - (tp.liveAt || 0) < 1500);
+      if (teleopNow && ["KeyR", "KeyF"].includes(tp.lastKey)) st.kWhy = "R/F set the arm's height, and the height sets its stiffness";
+      else if (teleopNow && $("tp-mode").value === "auto") st.kWhy = "teleop in auto mode moves the arm to reach, and the arm's height sets its stiffness (body mode keeps it)";
+      else if (s.mission && s.mission.state === "running") st.kWhy = "the mission set it";
+    }
+    const why = st.kWhy;
     notice.hidden = false;
     if (!notice.firstChild) {
       notice.append(document.createElement("span"), document.createTextNode(" "));
@@ -593,6 +604,7 @@
       ok.textContent = "OK, keep it";
       ok.onclick = () => {
         st.kBase = st.snap ? st.snap.stiffness_target_N_per_m : st.kBase;
+        st.kWhy = "";
         notice.hidden = true;
       };
       notice.appendChild(ok);
@@ -963,7 +975,7 @@
   }
 
   function drawPlots() {
-    if (document.body.dataset.tab !== "panel" && window.matchMedia("(max-width: 1000px)").matches) return;
+    if (document.body.dataset.tab !== "panel" && window.matchMedia("(max-width: 1100px)").matches) return;
     const H = st.hist;
     const sc = $("plot-scroll");
     const have = H.length ? H[H.length - 1][0] - H[0][0] : 0;
