@@ -368,13 +368,17 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pliant.web.replay import replay
-
     if not Path(args.file).is_file():
         print(f"error: no such record: {args.file}", file=sys.stderr)
         return 2
     try:
-        return replay(args.file, port=args.port, seconds=args.seconds)
+        if args.viser:
+            from pliant.web.replay import replay
+
+            return replay(args.file, port=args.port, seconds=args.seconds)
+        from pliant.web.replay_console import replay_console
+
+        return replay_console(args.file, port=args.port, seconds=args.seconds)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -544,10 +548,11 @@ def build_parser() -> argparse.ArgumentParser:
     sx.add_argument("--out", metavar="DIR", help="output directory (default: next to the record)")
     sx.set_defaults(func=_cmd_export)
     sr = sub.add_parser(
-        "replay", help="play a flight record into the 3D view with a timeline (loopback only)"
+        "replay", help="play a flight record in the operator console, with a timeline (loopback only)"
     )
     sr.add_argument("file", help="a .mcap flight record")
-    sr.add_argument("--port", type=int, default=0, help="viser port on 127.0.0.1 (default: any free)")
+    sr.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: any free)")
+    sr.add_argument("--viser", action="store_true", help="the older replay in viser's own panel instead")
     sr.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
     sr.set_defaults(func=_cmd_replay)
     sy = sub.add_parser("safety", help="the safety contract: every safety state, what ends it, how to resume")

@@ -123,6 +123,7 @@ def test_browser_viewer_console_has_no_command_controls(sim, browser):
     )
     watching = {"ack-all", "confirm-no", "confirm-yes", "Acknowledge", "tab-view", "tab-panel", "tab-alerts"}
     watching |= {"plot-pause", "plot-span", "plot-time", "plot-scroll", "signin-token", "signin-go"}
+    watching |= {"rp-play", "rp-speed", "rp-seek", "rp-f-safety", "rp-f-alert", "rp-f-command"}  # replay only
     assert set(controls) <= watching, controls
     page.wait_for_function(
         "() => document.getElementById('sb-control').textContent.length > 0", timeout=120000

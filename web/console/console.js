@@ -13,6 +13,7 @@
 (function () {
   const CFG = JSON.parse(document.getElementById("pliant-config").textContent);
   const OP = CFG.role === "operator";
+  const REPLAY = CFG.replay || null; // `pliant replay`: the recorded robot, nothing to command
   const $ = (id) => document.getElementById(id);
   const WS = location.origin.replace(/^http/, "ws"); // from the browser's own location, never a header
   // The operator session's socket goes to the teleop gateway (its own process and port: teleop
@@ -220,7 +221,8 @@
 
   /** The data's age in seconds (Infinity: none yet). */
   function dataAge() {
-    return st.freshAt ? (performance.now() - st.freshAt) / 1000 : Infinity;
+    const at = REPLAY ? st.rx : st.freshAt; // a paused replay repeats its snapshot: fresh while it comes
+    return at ? (performance.now() - at) / 1000 : Infinity;
   }
 
   function ageText(age) {
@@ -339,6 +341,10 @@
   }
 
   function loadView() {
+    if (REPLAY) {
+      $("viser").src = `/ui?websocket=${encodeURIComponent(REPLAY.viser_ws)}`;
+      return;
+    }
     let ws = `${WS}/viser`;
     if (OP) {
       if (!st.key) return;
@@ -781,13 +787,15 @@
         sp.textContent = v;
         li.appendChild(sp);
       }
+      if (a.severity === "critical" && a.latched) {
+        crit.push(a); // on every screen until an operator acknowledges it
+      }
       if (a.severity === "critical" && a.latched && OP) {
         const btn = document.createElement("button");
         btn.className = "btn small";
         btn.textContent = "Acknowledge";
         btn.onclick = () => ack(a);
         li.appendChild(btn);
-        crit.push(a);
       } else li.appendChild(document.createElement("span"));
       ol.appendChild(li);
     }
@@ -840,6 +848,7 @@
 
   /** One row: [wall time s, core time s, force N, k commanded, k measured, error mm]. */
   function recordPlots(s, err) {
+    if (REPLAY) return; // the record's whole history is loaded once (replayHistory)
     if (s.phase === "takeoff" && (pl.flightT0 === null || pl.wasLanded)) pl.flightT0 = s.t_s;
     pl.wasLanded = s.landed;
     if (s.t_s - pl.lastT < 0.1 && s.t_s >= pl.lastT) return;
@@ -872,7 +881,8 @@
     const H = st.hist;
     if (!H.length) return [0, 0];
     const span = Number($("plot-span").value);
-    const first = H[0][0], last = H[H.length - 1][0];
+    const first = H[0][0];
+    const last = REPLAY && st.snap ? st.snap.wall_time : H[H.length - 1][0];
     const back = pl.paused ? -Number($("plot-scroll").value) : 0; // seconds back from the newest
     const end = clamp(last - back, first + Math.min(span, last - first), last);
     return [end - span, end];
@@ -1011,6 +1021,83 @@
         drawPlots();
       }, { passive: false });
     }
+  }
+
+  // --- replay: the timeline, playback, the record's history ------------------------------------
+
+  const rp = { events: [], status: null, t0Wall: 0 };
+
+  async function replayHistory() {
+    const d = await getJSON("/replay/history");
+    st.hist = d.rows.map((r) => r.map((x) => (x === null ? NaN : x)));
+  }
+
+  async function replayControl(body) {
+    try {
+      rp.status = await post("/replay/control", body);
+      renderReplay();
+    } catch (e) {
+      toast("error", `Replay: ${e.message}`);
+    }
+  }
+
+  function eventRow(e) {
+    const li = document.createElement("li");
+    li.className = `sev-${e.severity} ev-${e.kind}`;
+    li.textContent = `${hhmmss(e.t_wall)} · +${e.t_s.toFixed(1)} s · ${e.severity.toUpperCase()} · ${e.source}: ${e.text}${e.count > 1 ? ` (×${e.count})` : ""}`;
+    li.title = "go there";
+    li.onclick = () => replayControl({ seek_s: Math.max(0, e.t_s + 0.02) }); // just after it began
+    return li;
+  }
+
+  function renderTimeline() {
+    const show = { safety: $("rp-f-safety").checked, alert: $("rp-f-alert").checked, command: $("rp-f-command").checked };
+    const saf = $("rp-safety"), all = $("rp-all");
+    saf.textContent = "";
+    all.textContent = "";
+    // safety events first: the protections, the folding levels, the criticals (worst first, then in time)
+    const rank = { critical: 0, warning: 1, info: 2 };
+    const safety = rp.events.filter((e) => e.kind === "safety" && show.safety)
+      .sort((a, b) => rank[a.severity] - rank[b.severity] || a.t_s - b.t_s);
+    for (const e of safety) saf.appendChild(eventRow(e));
+    if (!safety.length) saf.textContent = show.safety ? "no safety events in this record" : "";
+    for (const e of rp.events.filter((x) => show[x.kind]).slice(0, 2000)) all.appendChild(eventRow(e));
+  }
+
+  function renderReplay() {
+    const s = rp.status;
+    if (!s) return;
+    $("rp-play").textContent = s.playing ? "Pause" : "Play";
+    $("rp-chip").textContent = s.playing ? `playing ${s.speed}×` : "paused";
+    $("rp-time").textContent = `${hhmmss(s.t_wall)} · t = ${s.t_s.toFixed(1)} of ${s.duration_s.toFixed(1)} s`;
+    const sk = $("rp-seek");
+    sk.max = String(s.duration_s);
+    if (!sk.dataset.drag) sk.value = String(s.t_s);
+  }
+
+  async function pollReplay() {
+    rp.status = await getJSON("/replay/status");
+    renderReplay();
+  }
+
+  function wireReplay() {
+    $("card-replay").hidden = false;
+    $("viewonly").textContent = "REPLAY";
+    $("rp-play").onclick = () => replayControl({ playing: !(rp.status && rp.status.playing) });
+    $("rp-speed").onchange = () => replayControl({ speed: Number($("rp-speed").value) });
+    const sk = $("rp-seek");
+    sk.addEventListener("pointerdown", () => (sk.dataset.drag = "1"));
+    sk.addEventListener("change", () => {
+      delete sk.dataset.drag;
+      replayControl({ seek_s: Number(sk.value) });
+    });
+    for (const id of ["rp-f-safety", "rp-f-alert", "rp-f-command"]) $(id).addEventListener("change", renderTimeline);
+    getJSON("/replay/timeline").then((d) => {
+      rp.events = d.events;
+      renderTimeline();
+    });
+    replayHistory();
+    poll(pollReplay, 250);
   }
 
   // --- missions --------------------------------------------------------------------------------
@@ -1323,6 +1410,7 @@
     };
   }
   $("viewonly").hidden = OP;
+  if (REPLAY) wireReplay();
   wirePlots();
   renderFooter();
   connectState();
