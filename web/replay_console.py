@@ -26,6 +26,9 @@ from types import SimpleNamespace
 from typing import Any
 
 import msgspec
+from fastapi import FastAPI, HTTPException, Query, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse, Response
+from pydantic import BaseModel, ConfigDict
 
 from pliant.control.params import Params, default_params
 from pliant.server.alerts import AlertLog
@@ -50,6 +53,15 @@ class _ReadOnly:
             raise CommandError("this is a replay of a flight record: nothing can be commanded", 409)
 
         return refuse
+
+
+class ControlIn(BaseModel):
+    """Playback: play or pause, the speed, a seek (s from the record's start)."""
+
+    model_config = ConfigDict(extra="forbid")
+    playing: bool | None = None
+    speed: float | None = None
+    seek_s: float | None = None
 
 
 class Record:
@@ -197,13 +209,9 @@ class ReplayScene(OperatorUI):
         return rec.states[rec.index_at(self.player.now())][1]
 
 
-def make_replay_app(rec: Record, player: Player, viser_port: int) -> Any:
+def make_replay_app(rec: Record, player: Player, viser_port: int, params: Params | None = None) -> FastAPI:
     """The console's page and files, the state stream at the playback time, the alerts up to it,
     the timeline, the plots' history and the playback control."""
-    from fastapi import FastAPI, HTTPException, Query, WebSocket, WebSocketDisconnect
-    from fastapi.responses import HTMLResponse, Response
-    from pydantic import BaseModel, ConfigDict
-
     from pliant import __version__
     from pliant.web.app import _viser_index
     from pliant.web.auth import Role
@@ -211,6 +219,7 @@ def make_replay_app(rec: Record, player: Player, viser_port: int) -> Any:
 
     app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None)
     s0 = rec.states[0][1]
+    st = (params or default_params()).stiffness  # the page's stiffness curve (what a height means)
     cfg = {
         "version": __version__,
         "backend": "replay",
@@ -220,7 +229,11 @@ def make_replay_app(rec: Record, player: Player, viser_port: int) -> Any:
         "max_step_m": 0,
         "pitch_max_deg": 30,
         "altitude_m": [0, 0],
-        "arm": {"z_mm": [0, 0], "k_N_per_m": [0, 0], "c": [0, 0, 0]},
+        "arm": {
+            "z_mm": [st.z_min * 1e3, st.z_max * 1e3],
+            "k_N_per_m": list(st.k_range),
+            "c": [st.c0, st.c1, st.c2],
+        },
         "teleop": {},
         "missions": {},
         "replay": {"duration_s": rec.t1 - rec.t0, "viser_ws": f"ws://127.0.0.1:{viser_port}"},
@@ -278,12 +291,6 @@ def make_replay_app(rec: Record, player: Player, viser_port: int) -> Any:
     def history() -> dict[str, Any]:
         return {"rows": rec.history()}
 
-    class ControlIn(BaseModel):
-        model_config = ConfigDict(extra="forbid")
-        playing: bool | None = None
-        speed: float | None = None
-        seek_s: float | None = None
-
     @app.get("/replay/status")
     def status() -> dict[str, Any]:
         return player.status()
@@ -315,7 +322,7 @@ class ReplayConsole:
                 sk.bind(("127.0.0.1", 0))
                 port = int(sk.getsockname()[1])
         self.port = port
-        app = make_replay_app(self.record, self.player, self.scene.port)
+        app = make_replay_app(self.record, self.player, self.scene.port, params)
         self._server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
         self._thread = threading.Thread(target=self._server.run, name="pliant-replay-console", daemon=True)
         self._thread.start()

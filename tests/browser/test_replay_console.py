@@ -26,7 +26,8 @@ def push_record(tmp_path_factory):
     """A record of a teleop stream pushing the end effector into the wall at the stiffest arm, until
     the fold retract (the flight core's protection) has come and gone."""
     d = tmp_path_factory.mktemp("rec")
-    s = Settings(port=0, ui=False, record_dir=str(d), sim_surface_x_m=0.5, state_dir="")
+    # the deadman at 2 s: a starved test process must not hold the robot before the push is done
+    s = Settings(port=0, ui=False, record_dir=str(d), sim_surface_x_m=0.5, state_dir="", deadman_s=2.0)
     with EmbeddedServer(s, TOKEN) as srv:
         h = {"Authorization": f"Bearer {TOKEN}"}
         c = httpx.Client(base_url=srv.url, headers=h, timeout=10)
@@ -44,21 +45,27 @@ def push_record(tmp_path_factory):
         seen = set()
         ws_url = srv.url.replace("http", "ws") + "/ws/teleop"
         with connect(ws_url, additional_headers=h) as ws:
-            t0 = time.monotonic()
-            t_end = t0 + 40
-            i = 0
+            t0 = state()["t_s"]  # the robot's time: the push's speed is the robot's, however busy the machine
+            t_end = time.monotonic() + 120
+            i, resume, refused, now = 0, False, [], {"t_s": t0}
             while time.monotonic() < t_end:
-                x = start[0] + 0.05 * (time.monotonic() - t0)
-                ws.send(json.dumps({"p_WE_m": [x, start[1], start[2]], "mode": "auto", "id": i}))
-                ws.recv(timeout=10)
+                x = min(start[0] + 0.05 * (now["t_s"] - t0), 1.0)
+                frame = {"p_WE_m": [x, start[1], start[2]], "mode": "auto", "id": i}
+                if "fold_retract" not in seen and resume:
+                    frame["resume"] = True  # a deadman hold of a starved test process: go on
+                ws.send(json.dumps(frame))
+                a = json.loads(ws.recv(timeout=10))
+                r = a.get("refusal") or {}
+                if not a.get("ok"):
+                    refused.append(f"{r.get('kind')}: {a.get('message', '')[:80]}")
+                resume = not a.get("ok") and r.get("kind") == "resume"
                 i += 1
-                if i % 4 == 0:
-                    now = state()["safety"]["state"]
-                    if now == "fold_retract" and "fold_retract" not in seen:
-                        t_end = min(t_end, time.monotonic() + 3.0)  # the retract, and its end, recorded
-                    seen.add(now)
+                now = state()
+                if now["safety"]["state"] == "fold_retract" and "fold_retract" not in seen:
+                    t_end = min(t_end, time.monotonic() + 3.0)  # the retract, and its end, recorded
+                seen.add(now["safety"]["state"])
                 time.sleep(0.05)  # pacing: a 20 Hz teleop stream, as the console sends
-        assert "fold_retract" in seen, seen
+        assert "fold_retract" in seen, (seen, x, now["p_WB"], now["ee_W"], refused[-3:], len(refused), i)
     (path,) = d.glob("pliant-*.mcap")
     return path
 

@@ -233,7 +233,11 @@
   /** The whole page says when its data is old: a banner, greyed values, what KILL can and cannot do. */
   function renderFreshness() {
     const age = dataAge();
-    const stale = age > STALE_S;
+    // stale past STALE_S; fresh again only after a second of fresh data (no flicker on a busy link)
+    const now = performance.now();
+    if (age > STALE_S) st.staleAt = now;
+    const stale = age > STALE_S || now - (st.staleAt || -1e9) < 1000;
+    $("overlays").style.setProperty("--ov-top", `${$("banners").getBoundingClientRect().bottom}px`);
     document.body.classList.toggle("stale", stale);
     const b = $("nolink");
     b.hidden = !stale;
@@ -1410,6 +1414,7 @@
     };
   }
   $("viewonly").hidden = OP;
+  $("ack-all").hidden = !OP; // acknowledging is an operator's
   if (REPLAY) wireReplay();
   wirePlots();
   renderFooter();
