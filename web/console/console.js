@@ -237,7 +237,8 @@
     const now = performance.now();
     if (age > STALE_S) st.staleAt = now;
     const stale = age > STALE_S || now - (st.staleAt || -1e9) < 1000;
-    $("overlays").style.setProperty("--ov-top", `${$("banners").getBoundingClientRect().bottom}px`);
+    const top = `${Math.round($("banners").getBoundingClientRect().bottom)}px`;
+    if (st.ovTop !== top) $("overlays").style.setProperty("--ov-top", (st.ovTop = top));
     document.body.classList.toggle("stale", stale);
     const b = $("nolink");
     b.hidden = !stale;
@@ -988,7 +989,12 @@
     }
   }
 
+  let plotsSeen = true;
+  if (window.IntersectionObserver) {
+    new IntersectionObserver((es) => (plotsSeen = es.some((e) => e.isIntersecting))).observe($("plots"));
+  }
   function drawPlots() {
+    if (!plotsSeen) return; // scrolled away, or another tab: nothing to draw
     if (document.body.dataset.tab !== "panel" && window.matchMedia("(max-width: 1100px)").matches) return;
     const H = st.hist;
     const sc = $("plot-scroll");
