@@ -476,7 +476,9 @@ class FoldingView(View, frozen=True, kw_only=True):
     reason: Annotated[str, _d("a sentence for the operator (empty when ok)")]
     unmeasured: Annotated[
         bool,
-        _d("the identified fold law is extrapolated here: outside the fold tests' heights or load directions"),
+        _d(
+            "the identified fold law is extrapolated here: outside the fold tests' heights or load directions"
+        ),
     ] = False
 
 
