@@ -230,7 +230,6 @@ def test_client_state_stream_reconnects_across_a_server_restart():
     a.stop()
     b = ServeProcess(token=TOKEN)
     b.port = port
-    b.start()
     seen: list[Snapshot] = []
     at_event: list[int] = []
 
@@ -244,6 +243,7 @@ def test_client_state_stream_reconnects_across_a_server_restart():
 
     reader = threading.Thread(target=read_on, daemon=True)
     try:
+        b.start()  # inside: a server that fails to start is stopped too
         reader.start()
         reader.join(120)
         assert seen and seen[-1].boot_id != old_boot, "the stream did not come back with the new server"
