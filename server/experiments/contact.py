@@ -442,7 +442,7 @@ def configuration_height(
         return z
     k = default_k if stiffness is None else float(stiffness)
     lo, hi = model.k_range
-    if not (np.isfinite(k) and lo - 1e-6 <= k <= hi + 1e-6):
+    if not (np.isfinite(k) and lo - 0.5 <= k <= hi + 0.5):  # the model's ends are 79.996 and 289.98 N/m
         raise InvalidInputError(f"stiffness {k} N/m is outside the arm's range {lo:.0f}-{hi:.0f} N/m")
     return float(model.height_for(min(max(k, lo), hi)))
 

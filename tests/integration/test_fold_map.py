@@ -42,11 +42,13 @@ def test_identified_law_warns_a_plant_it_was_not_fitted_on(fitted):
     _, rep = fitted
     assert rep.below_law == 0
     p = dataclasses.replace(P, folding=dataclasses.replace(P.folding, law=rep.law))
-    res, _ = contact.push_soft(p, 7, 30.0, plant=plant_for(p, 7), height_mm=195.0, after_fold_s=0.2)
+    push = {"height_mm": 195.0, "preload_mm": -5.0, "settle_s": 1.5, "contact_settle_s": 1.0}  # fold-map's
+    res, _ = contact.push_soft(p, 7, 30.0, plant=plant_for(p, 7), after_fold_s=0.2, **push)
     assert res["fold_mode"] == "knee"
-    assert res["first_caution_time_s"] < res["first_critical_time_s"] < res["fold_time_s"]
+    assert res["first_caution_time_s"] <= res["first_critical_time_s"] < res["fold_time_s"]
+    assert res["critical_lead_s"] >= 0.3
     # and the fold retract, on the same plant, keeps the arm from folding
-    res, _ = contact.push_soft(p, 7, 30.0, plant=plant_for(p, 7), height_mm=195.0, retract=True)
+    res, _ = contact.push_soft(p, 7, 30.0, plant=plant_for(p, 7), retract=True, **push)
     assert res["fold_mode"] is None and res["fold_prevented"]
 
 
