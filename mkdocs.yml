@@ -50,6 +50,8 @@ nav:
       - Operator guide: operator.md
       - Security: security.md
       - Real hardware and SITL: hardware.md
+      - The console in the field: console.md
+      - Foxglove: foxglove.md
   - Scripting:
       - Tutorial: scripting.md
       - Missions and the client: missions.md
@@ -59,6 +61,7 @@ nav:
       - Safety contract: safety.md
       - Parameter files: parameters.md
       - The simulator and the experiments: simulator.md
+      - Folding monitor: folding.md
   - Results:
       - Benchmarks: benchmarks.md
       - Mutation testing: mutation.md
