@@ -520,8 +520,8 @@ def test_security_the_clients_kill_travels_on_the_connection_kept_since_sign_in(
             Attacking("viewers", port=srv.port, n=60, token=VIEW, max_s=60),
         ):
             time.sleep(2.0)
-            answers = [c.kill(confirm=True)["ok"] for _ in range(10)]
-            answers.append(c.disarm()["ok"])  # on the ground, killed: disarming is allowed
+            answers = [c.kill(confirm=True).ok for _ in range(10)]
+            answers.append(c.disarm().ok)  # on the ground, killed: disarming is allowed
             assert to_gateway() == [kept], pool.connections  # the same connection all along
         assert all(answers), answers
     with httpx.Client(base_url=srv.url, headers=H_OP) as h:  # put the robot back for the next tests
