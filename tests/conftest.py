@@ -47,10 +47,11 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001
 
 
 #: One unit of work, run one after the other on one worker: the browser tests (one chromium at a time:
-#: its software WebGL takes a core; two at once took longer than one after the other) and the examples
-#: (missions whose regulation runs in the web front at normal priority: beside chromium on a machine
-#: with two CPU hogs, the front starved for seconds).
-ONE_UNIT = ("tests/browser/", "tests/integration/test_examples.py")
+#: its software WebGL takes a core; two at once took longer than one after the other). The examples
+#: used to be in it too (missions whose regulation runs in the web front, kept away from chromium), but
+#: with the field console's browser tests the unit alone took the whole run (about 15 min of 15 on a
+#: quiet machine): the examples now start first on the other worker.
+ONE_UNIT = ("tests/browser/",)
 
 
 @pytest.hookimpl(optionalhook=True)

@@ -208,7 +208,10 @@ def test_browser_each_key_of_the_key_map_moves_what_it_says_in_flight(sim, brows
 
 def test_browser_the_alert_list_is_the_cores_and_survives_a_reload(sim, browser):
     page = open_console(browser, sim)
-    ensure_flying(sim, page)  # armed and taken off (through the API, as the page's principal)
+    # armed and taken off through the API as the page's principal (or still flying from the module's
+    # earlier test, whose take-off is in the core's history; its keys may have moved the body off 1 m)
+    if _state(sim)["phase"] != "flying":
+        ensure_flying(sim, page)
     page.wait_for_function(
         "() => document.getElementById('alerts').textContent.includes('take-off (console')", timeout=120000
     )

@@ -177,6 +177,9 @@ def test_browser_status_bar_and_kill_stay_on_screen_at_the_plots(sim, browser):
         [kill["x"] + kill["width"] / 2, kill["y"] + kill["height"] / 2],
     )
     assert on_top == "kill"  # nothing covers it
-    # the plots' time axis is seconds since the start (not dates), with live values
-    t = page.evaluate("() => window.pliantConsole.state.hist.map((r) => r[0])")
-    assert 0 <= t[0] < 1e6 and t[-1] > t[0]
+    # each plot row carries the robot's wall clock (the axis the operator reads by default) and the
+    # core's own time (seconds since the start: the flight-time axis), both live
+    rows = page.evaluate("() => window.pliantConsole.state.hist.map((r) => [r[0], r[1]])")
+    wall, core = [r[0] for r in rows], [r[1] for r in rows]
+    assert abs(wall[-1] - time.time()) < 600 and wall[-1] > wall[0]
+    assert 0 <= core[0] < 1e6 and core[-1] > core[0]
