@@ -112,7 +112,9 @@ def test_client_teleop_without_control_raises_at_entry_naming_the_holder(srv):
     a, b = Client(srv.url, TOKEN), Client(srv.url, TOKEN)
     try:
         with a.teleop() as ta:
-            assert a.state().control.holder == ta.session
+            # the session has control once entered; a snapshot published before the take shows it
+            # a tick later
+            assert wait_for(lambda: a.state().control.holder == ta.session, 30.0, 0.05), a.state().control
             with pytest.raises(Conflict) as e:
                 with b.teleop(takeover=False):
                     raise AssertionError("entered without control")
