@@ -2,7 +2,7 @@
 
 URI: ``dynamixel:///dev/ttyUSB0?baud=1000000&ids=1,2,3`` (options: ``latency_ms``, the SDK's
 USB latency allowance, default 1; ``rate_hz``, the slowest cycle rate when no goal arrives, default
-100; ``fault_ms``, how long reads may fail before it is a fault, default 50). One thread owns the port (PortHandler is not thread-safe, ../shared/notes/dynamixel.md);
+100; ``fault_ms``, how long reads may fail before it is a fault, default 50). One thread owns the port (dynamixel-sdk's PortHandler is not thread-safe);
 the backend methods only exchange the latest goal and state with it.
 
 Start-up: ping every ID and check its model (XL-330), torque off, position mode, the profile
@@ -39,7 +39,7 @@ from pliant.hardware.backend import V3, ArmBackend, ArmState, BackendError, Serv
 
 log = logging.getLogger("pliant.dynamixel")
 
-# XL-330 control table (e-manual; ../shared/notes/dynamixel.md).
+# XL-330 control table (ROBOTIS e-manual, XL330-M288-T).
 ADDR_BAUD = 8
 ADDR_RETURN_DELAY = 9
 ADDR_OPERATING_MODE = 11
