@@ -9,6 +9,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from pliant.control.params import default_params
 from tests.integration.conftest import TOKEN, robot
+from tests.polling import wait_for as poll_until
 
 
 def wait_for(client, pred, timeout=15.0, poll=0.05):
@@ -264,7 +265,8 @@ def test_api_loop_reset_never_touches_the_simulated_clock(client):
     overshot on resume."""
     core = client.app.state.core
     sim, loop = core.sim, core.loop
-    assert wait_for_value(lambda: sim.t > 1.0)  # the loop has run a while: a reset would freeze it ~1 s
+    # the loop has run a while: a reset would freeze it ~1 s
+    assert poll_until(lambda: sim.t > 1.0, 15.0, 0.02)
     ticks_before = loop.ticker.ticks
     assert client.post("/api/diagnostics/loop/reset").status_code == 200  # applied by a tick
     seq = loop.snapshot().seq
@@ -272,15 +274,6 @@ def test_api_loop_reset_never_touches_the_simulated_clock(client):
     loop.wait_snapshot(seq + 25, 5.0)  # 25 ticks later (0.1 s of a 250 Hz loop)
     assert loop.ticker.ticks < ticks_before  # the statistics were reset ...
     assert sim.t > t_before  # ... and the simulated world went on
-
-
-def wait_for_value(pred, timeout=15.0):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return bool(pred())
 
 
 def _little_room_client(tmp_path, refuse):
