@@ -52,6 +52,14 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "Health": ("pliant.web.models", "Health"),
     "MissionStatus": ("pliant.web.models", "MissionStatus"),
     "MissionLogRow": ("pliant.web.models", "MissionLogRow"),
+    # the telemetry topics (Client.stream): the snapshot cut by concern
+    "Topic": ("pliant.server.topics", "Topic"),
+    "PoseTopic": ("pliant.server.topics", "PoseTopic"),
+    "ArmTopic": ("pliant.server.topics", "ArmTopic"),
+    "ContactTopic": ("pliant.server.topics", "ContactTopic"),
+    "SafetyTopic": ("pliant.server.topics", "SafetyTopic"),
+    "MissionTopic": ("pliant.server.topics", "MissionTopic"),
+    "BatteryTopic": ("pliant.server.topics", "BatteryTopic"),
     # the mission documents the console offers (a copy to start from: name -> document)
     "MISSION_PRESETS": ("pliant.web.missions", "PRESETS"),
     # parameters
@@ -94,6 +102,13 @@ __all__ = [
     "Health",
     "MissionStatus",
     "MissionLogRow",
+    "Topic",
+    "PoseTopic",
+    "ArmTopic",
+    "ContactTopic",
+    "SafetyTopic",
+    "MissionTopic",
+    "BatteryTopic",
     "MISSION_PRESETS",
     "Params",
     "load_params",
@@ -126,6 +141,15 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from pliant.server.experiments import EXPERIMENTS, experiment_options
     from pliant.server.experiments import run as run_experiment
     from pliant.server.messages import Refusal, Snapshot
+    from pliant.server.topics import (
+        ArmTopic,
+        BatteryTopic,
+        ContactTopic,
+        MissionTopic,
+        PoseTopic,
+        SafetyTopic,
+        Topic,
+    )
     from pliant.web.client import (
         AsyncClient,
         AsyncTeleop,

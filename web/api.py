@@ -9,6 +9,7 @@ import contextlib
 import json
 import math
 import time
+from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -18,6 +19,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, S
 
 from pliant.server import messages as m
 from pliant.server.jsonsafe import strict_dumps
+from pliant.server.topics import TOPICS, Topic, topic_json
 from pliant.web import models
 from pliant.web.arrival import ArrivalClock
 from pliant.web.auth import Role, Tokens
@@ -443,6 +445,24 @@ def make_router(tokens: Tokens) -> APIRouter:
     return r
 
 
+_CUTS: dict[type[Topic], Callable[[m.Snapshot], bytes]] = {}
+
+
+def _shared_cut(topic: type[Topic]) -> Callable[[m.Snapshot], bytes]:
+    """The topic's JSON of a snapshot, encoded once per snapshot for every stream of the topic."""
+    enc = _CUTS.get(topic)
+    if enc is None:
+        last: list[Any] = [None, b""]
+
+        def enc(s: m.Snapshot) -> bytes:
+            if last[0] is not s:  # the very snapshot object: exact, whichever app it came from
+                last[0], last[1] = s, topic_json(topic, s)
+            return last[1]
+
+        _CUTS[topic] = enc
+    return enc
+
+
 def make_ws_router(tokens: Tokens) -> APIRouter:
     r = APIRouter()
 
@@ -450,10 +470,10 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
         """The role the edge found at the handshake (it closed the socket when there was none)."""
         return ws.scope.get("state", {}).get("pliant_role")
 
-    @r.websocket("/ws/state")
-    async def ws_state(ws: WebSocket, rate_hz: str = Query("30")) -> None:
-        """Snapshots at ``rate_hz`` (0.1-250). The stream takes no messages: a binary or malformed
-        frame closes it (1003/1007)."""
+    async def serve_stream(ws: WebSocket, rate_hz: str, encode: Callable[[m.Snapshot], bytes] | None) -> None:
+        """One stream's life: checked, then every new snapshot (``encode``d; None: the whole
+        snapshot's shared JSON) at most ``rate_hz`` times a second until the client leaves, sends a
+        frame, or the flight core's link closes (1012)."""
         if ws_role(ws) is None:
             await ws.close(code=4401, reason="missing or wrong token")
             return
@@ -482,12 +502,34 @@ def make_ws_router(tokens: Tokens) -> APIRouter:
                     snap = None
                 if snap is not None and snap.seq != last:
                     last = snap.seq
-                    await ws.send_text(lk.snapshot_json().decode())
+                    data = lk.snapshot_json() if encode is None else encode(snap)
+                    await ws.send_text(data.decode())
                 await asyncio.sleep(max(0.0, period - (time.perf_counter() - t0)))
         except (WebSocketDisconnect, RuntimeError):
             return
         finally:
             bad.cancel()
+
+    @r.websocket("/ws/state")
+    async def ws_state(ws: WebSocket, rate_hz: str = Query("30")) -> None:
+        """Snapshots at ``rate_hz`` (0.1-250). The stream takes no messages: a binary or malformed
+        frame closes it (1003/1007)."""
+        await serve_stream(ws, rate_hz, None)
+
+    @r.websocket("/ws/telemetry/{topic}")
+    async def ws_telemetry(ws: WebSocket, topic: str, rate_hz: str = Query("10")) -> None:
+        """One telemetry topic (pliant.server.topics: pose, arm, contact, safety, mission, battery)
+        at ``rate_hz`` (0.1-250): each message one record cut from a new snapshot. An unknown topic
+        closes with 4404 (the reason lists the topics); like ``/ws/state`` it takes no messages."""
+        t = TOPICS.get(topic)
+        if t is None:
+            if ws_role(ws) is None:
+                await ws.close(code=4401, reason="missing or wrong token")
+                return
+            await ws.accept()
+            await ws.close(code=4404, reason=f"no topic {topic[:20]!r}: one of {', '.join(TOPICS)}")
+            return
+        await serve_stream(ws, rate_hz, _shared_cut(t))
 
     return r
 

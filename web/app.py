@@ -345,10 +345,11 @@ def openapi_with_snapshot(app: FastAPI) -> dict[str, Any]:
         import msgspec
 
         doc = app.openapi()
+        from pliant.server.topics import TOPICS
         from pliant.web.models import SCHEMAS
 
         _, components = msgspec.json.schema_components(
-            [m.Snapshot, *SCHEMAS], ref_template="#/components/schemas/{name}"
+            [m.Snapshot, *TOPICS.values(), *SCHEMAS], ref_template="#/components/schemas/{name}"
         )
         schemas = doc.setdefault("components", {}).setdefault("schemas", {})
         schemas.update(components)

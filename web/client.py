@@ -60,6 +60,7 @@ import httpx
 import msgspec
 
 from pliant.server.messages import Refusal, Snapshot
+from pliant.server.topics import TOPICS, Topic
 from pliant.web.models import CommandOutcome, Health, MissionLogRow, MissionStatus, Params
 
 __all__ = [
@@ -90,6 +91,8 @@ V3 = tuple[float, float, float] | list[float]
 #: the state: the flight core's snapshot, typed (every field's unit and frame in its docstring)
 State = Snapshot
 T = TypeVar("T")
+#: a telemetry topic's record (pliant.server.topics)
+TopicT = TypeVar("TopicT", bound=Topic)
 
 #: how long reads, waits and streams keep trying to reach a server that went away (a restart on a
 #: slow machine takes up to half a minute: the flight core, the web front and the gateway start anew)
@@ -238,7 +241,7 @@ class _BootWatch:
         self.seq = 0
         self.t_last = 0.0
 
-    def see(self, s: Snapshot) -> Restarted | None:
+    def see(self, s: Snapshot | Topic) -> Restarted | None:
         now = time.monotonic()
         ev = None
         if self.boot and s.boot_id != self.boot:
@@ -250,6 +253,40 @@ class _BootWatch:
 
 
 _snap_dec = msgspec.json.Decoder(Snapshot)
+_topic_decs: dict[type[Topic], msgspec.json.Decoder[Any]] = {
+    t: msgspec.json.Decoder(t) for t in TOPICS.values()
+}
+
+
+def _rate(rate_hz: Any) -> float:
+    r = _num(rate_hz, "rate_hz")
+    if not 0.1 <= r <= 250.0:
+        raise _invalid("rate_hz", "must be within 0.1-250 (Hz)", rate_hz)
+    return r
+
+
+def _what(path: str) -> str:
+    """A stream's name in messages: ``state stream``, ``pose stream``."""
+    return f"{path.rsplit('/', 1)[-1]} stream"
+
+
+def _stream_refusal(code: int, reason: str) -> PliantAPIError:
+    """The server closed a stream at its start with a 44xx code: a refusal, never retried."""
+    if code in (4401, 4403):
+        return Unauthorized(code - 4000, reason or "the stream refused the token")
+    if code == 4404:
+        return NotFound(404, reason)
+    if code == 4422:
+        return InvalidRequest(422, reason, {"errors": [{"loc": ["query", "rate_hz"], "msg": reason}]})
+    return PliantAPIError(code - 4000, reason)
+
+
+def _topic_path(topic: Any) -> tuple[str, msgspec.json.Decoder[Any]]:
+    """The socket path and the decoder of a topic record class (refused before connecting)."""
+    if not (isinstance(topic, type) and topic in _topic_decs):
+        names = ", ".join(t.__name__ for t in TOPICS.values())
+        raise _invalid("topic", f"must be one of the topic records ({names})", topic)
+    return f"/ws/telemetry/{topic.NAME}", _topic_decs[topic]
 
 
 def _ws_url(base_url: str, path: str, **query: Any) -> str:
@@ -456,6 +493,8 @@ class Client(_Common):
         # the connection kept for kill, land and disarm: opened at the first request (sign-in)
         self._lane_args = None if http is not None else (verify, timeout_s, keepalive_s)
         self._lane: _SafetyLane | None = None
+        self._closed = False
+        self._streams: set[Any] = set()  # the open streams' sockets: closing the client ends them
 
     def _open_lane(self) -> None:
         if self._lane is None and self._lane_args is not None:
@@ -469,7 +508,11 @@ class Client(_Common):
         self.close()
 
     def close(self) -> None:
-        """Close the connections (the kept one included)."""
+        """Close the connections (the kept one and the streams' included: their iterations end)."""
+        self._closed = True
+        for ws in list(self._streams):
+            with contextlib.suppress(Exception):
+                ws.close()
         if self._lane is not None:
             self._lane.close()
         self._http.close()
@@ -556,42 +599,89 @@ class Client(_Common):
         reconnect: bool = True,
         on_restart: Callable[[Restarted], Any] | None = None,
     ) -> Iterator[Snapshot]:
-        """Snapshots at ``rate_hz`` (0.1-250) from ``/ws/state``, typed, for as long as the caller
-        iterates (closing the iterator, or leaving the ``for``, closes the socket).
+        """Whole snapshots at ``rate_hz`` (0.1-250) from ``/ws/state``, typed; the lifetime, the
+        reconnection and the restart event of :meth:`stream`."""
+        return self._stream("/ws/state", _snap_dec, rate_hz, reconnect, on_restart)
 
-        A lost connection is reconnected (back-off up to 2 s) for ever, unless ``reconnect`` is
-        False (then :class:`ConnectionLost`). A server restart is never a silent gap: the first
-        snapshot of the new start (another ``boot_id``; its ``seq`` starts again from 1) is preceded
-        by ``on_restart(Restarted(...))`` and a warning on the ``pliant.client`` logger."""
+    def stream(
+        self,
+        topic: type[TopicT],
+        rate_hz: float = 10.0,
+        reconnect: bool = True,
+        on_restart: Callable[[Restarted], Any] | None = None,
+    ) -> Iterator[TopicT]:
+        """One telemetry topic (:mod:`pliant.server.topics`: ``PoseTopic``, ``ArmTopic``,
+        ``ContactTopic``, ``SafetyTopic``, ``MissionTopic``, ``BatteryTopic``) at ``rate_hz``
+        (0.1-250): typed records, each cut from one new snapshot, at most ``rate_hz`` a second.
+
+        Lifetime: the socket opens at the first ``next()`` and lives for as long as the caller
+        iterates; leaving the ``for`` (or ``close()`` on the iterator) closes it, and so does
+        closing the client (the iteration then ends). A lost connection is reconnected (back-off up
+        to 2 s) for ever, unless ``reconnect`` is False (then :class:`ConnectionLost`). A server
+        restart is never a silent gap: the first record of the new start (another ``boot_id``; its
+        ``seq`` starts again from 1) is preceded by ``on_restart(Restarted(...))`` and a warning on
+        the ``pliant.client`` logger. A topic that is not one of these raises
+        :class:`InvalidRequest` before anything is sent."""
+        path, dec = _topic_path(topic)
+        return self._stream(path, dec, rate_hz, reconnect, on_restart)
+
+    def _stream(
+        self,
+        path: str,
+        dec: msgspec.json.Decoder[Any],
+        rate_hz: float,
+        reconnect: bool,
+        on_restart: Callable[[Restarted], Any] | None,
+    ) -> Iterator[Any]:
+        url = _ws_url(self.base_url, path, rate_hz=_rate(rate_hz))
+        return self._stream_from(url, _what(path), dec, reconnect, on_restart)
+
+    def _stream_from(
+        self,
+        url: str,
+        what: str,
+        dec: msgspec.json.Decoder[Any],
+        reconnect: bool,
+        on_restart: Callable[[Restarted], Any] | None,
+    ) -> Iterator[Any]:
         from websockets.exceptions import ConnectionClosed, InvalidMessage, InvalidStatus
         from websockets.sync.client import connect
 
-        url = _ws_url(self.base_url, "/ws/state", rate_hz=_num(rate_hz, "rate_hz"))
         watch = _BootWatch(on_restart)
         delay = 0.2
-        while True:
+        while not self._closed:
             try:
                 with connect(url, additional_headers={"Authorization": f"Bearer {self.token}"},
                              ssl=_ssl_for(self.verify), max_size=None, open_timeout=5) as ws:  # fmt: skip
-                    delay = 0.2
-                    while True:
-                        s = _snap_dec.decode(ws.recv())
-                        ev = watch.see(s)
-                        if ev is not None and on_restart is not None:
-                            on_restart(ev)
-                        yield s
+                    self._streams.add(ws)
+                    try:
+                        delay = 0.2
+                        while True:
+                            s = dec.decode(ws.recv())
+                            ev = watch.see(s)
+                            if ev is not None and on_restart is not None:
+                                on_restart(ev)
+                            yield s
+                    finally:
+                        self._streams.discard(ws)
             except InvalidStatus as exc:
                 if exc.response.status_code in (401, 403):
-                    raise Unauthorized(
-                        exc.response.status_code, "the state stream refused the token"
-                    ) from None
+                    raise Unauthorized(exc.response.status_code, f"the {what} refused the token") from None
                 if not reconnect:
-                    raise ConnectionLost(0, f"state stream refused: {exc}") from None
+                    raise ConnectionLost(0, f"{what} refused: {exc}") from None
             except (ConnectionClosed, InvalidMessage, OSError, TimeoutError) as exc:
                 # InvalidMessage: the port took the connection and closed it before answering (a
                 # server starting or stopping on it)
+                if self._closed:
+                    return
+                if (
+                    isinstance(exc, ConnectionClosed)
+                    and exc.rcvd is not None
+                    and 4400 <= exc.rcvd.code < 4500
+                ):
+                    raise _stream_refusal(exc.rcvd.code, exc.rcvd.reason) from None
                 if not reconnect:
-                    raise ConnectionLost(0, f"state stream lost: {exc}") from None
+                    raise ConnectionLost(0, f"{what} lost: {exc}") from None
             time.sleep(delay)
             delay = min(2.0, delay * 2)
 
@@ -1143,6 +1233,8 @@ class AsyncClient(_Common):
         self._lane_up = False
         self._where = _Where(self.base_url)
         self._keeper: asyncio.Task[None] | None = None
+        self._closed = False
+        self._streams: set[Any] = set()  # the open streams' sockets: closing the client ends them
 
     async def __aenter__(self) -> AsyncClient:
         self._open_lane()
@@ -1212,7 +1304,11 @@ class AsyncClient(_Common):
         return _checked(r)
 
     async def aclose(self) -> None:
-        """Close the connections (the kept one included)."""
+        """Close the connections (the kept one and the streams' included: their iterations end)."""
+        self._closed = True
+        for ws in list(self._streams):
+            with contextlib.suppress(Exception):
+                await ws.close()
         if self._keeper is not None:
             self._keeper.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -1281,33 +1377,72 @@ class AsyncClient(_Common):
     ) -> AsyncIterator[Snapshot]:
         """``async for s in c.stream_state(20)``: see :meth:`Client.stream_state` (the same
         lifetime, reconnection and restart event)."""
+        url = _ws_url(self.base_url, "/ws/state", rate_hz=_rate(rate_hz))
+        async for s in self._stream_from(url, "state stream", _snap_dec, reconnect, on_restart):
+            yield s
+
+    async def stream(
+        self,
+        topic: type[TopicT],
+        rate_hz: float = 10.0,
+        reconnect: bool = True,
+        on_restart: Callable[[Restarted], Any] | None = None,
+    ) -> AsyncIterator[TopicT]:
+        """``async for p in c.stream(PoseTopic, 5)``: see :meth:`Client.stream` (the same topics,
+        lifetime, reconnection and restart event; ``aclose()`` on the client ends the iteration)."""
+        path, dec = _topic_path(topic)
+        url = _ws_url(self.base_url, path, rate_hz=_rate(rate_hz))
+        async for s in self._stream_from(url, _what(path), dec, reconnect, on_restart):
+            yield s
+
+    async def _stream_from(
+        self,
+        url: str,
+        what: str,
+        dec: msgspec.json.Decoder[Any],
+        reconnect: bool,
+        on_restart: Callable[[Restarted], Any] | None,
+    ) -> AsyncIterator[Any]:
         from websockets.asyncio.client import connect
         from websockets.exceptions import ConnectionClosed, InvalidMessage, InvalidStatus
 
-        url = _ws_url(self.base_url, "/ws/state", rate_hz=_num(rate_hz, "rate_hz"))
         watch = _BootWatch(on_restart)
         delay = 0.2
-        while True:
+        while not self._closed:
             try:
                 async with connect(url, additional_headers={"Authorization": f"Bearer {self.token}"},
                                    ssl=_ssl_for(self.verify), max_size=None, open_timeout=5) as ws:  # fmt: skip
-                    delay = 0.2
-                    async for raw in ws:
-                        s = _snap_dec.decode(raw)
-                        ev = watch.see(s)
-                        if ev is not None and on_restart is not None:
-                            on_restart(ev)
-                        yield s
+                    self._streams.add(ws)
+                    try:
+                        delay = 0.2
+                        async for raw in ws:
+                            s = dec.decode(raw)
+                            ev = watch.see(s)
+                            if ev is not None and on_restart is not None:
+                                on_restart(ev)
+                            yield s
+                    finally:
+                        self._streams.discard(ws)
+                    if ws.close_code is not None and 4400 <= ws.close_code < 4500:
+                        raise _stream_refusal(ws.close_code, ws.close_reason or "")
             except InvalidStatus as exc:
                 if exc.response.status_code in (401, 403):
-                    raise Unauthorized(
-                        exc.response.status_code, "the state stream refused the token"
-                    ) from None
+                    raise Unauthorized(exc.response.status_code, f"the {what} refused the token") from None
                 if not reconnect:
-                    raise ConnectionLost(0, f"state stream refused: {exc}") from None
+                    raise ConnectionLost(0, f"{what} refused: {exc}") from None
             except (ConnectionClosed, InvalidMessage, OSError, TimeoutError) as exc:
+                if self._closed:
+                    return
+                if (
+                    isinstance(exc, ConnectionClosed)
+                    and exc.rcvd is not None
+                    and 4400 <= exc.rcvd.code < 4500
+                ):
+                    raise _stream_refusal(exc.rcvd.code, exc.rcvd.reason) from None
                 if not reconnect:
-                    raise ConnectionLost(0, f"state stream lost: {exc}") from None
+                    raise ConnectionLost(0, f"{what} lost: {exc}") from None
+            if self._closed:
+                return
             await asyncio.sleep(delay)
             delay = min(2.0, delay * 2)
 

@@ -163,6 +163,35 @@ def test_api_ws_state_streams_new_snapshots_at_most_at_the_requested_rate(client
     assert exc.value.code == 4422
 
 
+def test_api_ws_telemetry_streams_each_topic_cut_from_new_snapshots(client):
+    import msgspec
+
+    from pliant.server.topics import TOPICS
+
+    boot = client.get("/api/health").json()["boot_id"]
+    for name, topic in TOPICS.items():
+        with client.websocket_connect(f"/ws/telemetry/{name}?token={TOKEN}&rate_hz=20") as ws:
+            recs = [msgspec.json.decode(ws.receive_text(), type=topic) for _ in range(3)]
+        assert all(type(r) is topic and r.boot_id == boot for r in recs), name
+        assert [r.seq for r in recs] == sorted({r.seq for r in recs}), name  # each one newer
+    with client.websocket_connect(f"/ws/telemetry/battery?token={TOKEN}&rate_hz=20") as ws:
+        b = msgspec.json.decode(ws.receive_text(), type=TOPICS["battery"])
+    assert b.battery.voltage_V == pytest.approx(
+        client.get("/api/state").json()["battery"]["voltage_V"], abs=0.2
+    )
+    for path, code, said in (
+        (f"/ws/telemetry/nope?token={TOKEN}", 4404, "pose, arm, contact, safety, mission, battery"),
+        (f"/ws/telemetry/pose?token={TOKEN}&rate_hz=1e9", 4422, "rate_hz"),
+        (f"/ws/telemetry/pose?token={TOKEN}&rate_hz=nan", 4422, "rate_hz"),
+        ("/ws/telemetry/pose", 4401, "token"),
+        ("/ws/telemetry/nope", 4401, "token"),  # the token first: no topic list for strangers
+    ):
+        with pytest.raises(WebSocketDisconnect) as exc:
+            with client.websocket_connect(path, headers={"Authorization": ""}) as ws:
+                ws.receive_text()
+        assert exc.value.code == code and said in (exc.value.reason or ""), (path, exc.value)
+
+
 def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):
     fly(client)
     with client.websocket_connect("/ws/teleop", headers={"Authorization": f"Bearer {TOKEN}"}) as ws:

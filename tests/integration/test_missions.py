@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 from bench.serve import ServeProcess
 from pliant.server.messages import Snapshot
 from pliant.server.settings import Settings
+from pliant.server.topics import PoseTopic
 from pliant.web import client as client_mod
 from pliant.web.app import create_app
 from pliant.web.client import (
@@ -199,7 +200,8 @@ def test_client_state_stream_reconnects_across_a_server_restart():
     """The stream is an iterator that outlives the server: `pliant serve` stopped and started again on
     the same port, the same iterator goes on with the new server's snapshots, and says so: the new
     flight core has another ``boot_id`` (also in ``/api/health``), and ``on_restart`` is called once,
-    before the new start's first snapshot, with both ids (never a silent gap)."""
+    before the new start's first snapshot, with both ids (never a silent gap); a topic stream (PoseTopic)
+    the same."""
     import asyncio
 
     a = ServeProcess(token=TOKEN).start()
@@ -210,12 +212,25 @@ def test_client_state_stream_reconnects_across_a_server_restart():
     async_events: list[Restarted] = []
     async_boots: list[str] = []
 
-    async def async_stream() -> None:  # the async client's stream, across the same restart
+    topic_events: list[Restarted] = []
+    topic_boots: list[str] = []
+
+    async def async_stream() -> None:  # the async client's streams (a topic too), across the same restart
         async with AsyncClient(a.url, TOKEN) as ac:
-            async for s in ac.stream_state(rate_hz=20, on_restart=async_events.append):
-                async_boots.append(s.boot_id)
-                if async_events:
-                    return
+
+            async def state() -> None:
+                async for s in ac.stream_state(rate_hz=20, on_restart=async_events.append):
+                    async_boots.append(s.boot_id)
+                    if async_events:
+                        return
+
+            async def topic() -> None:
+                async for p in ac.stream(PoseTopic, rate_hz=5, on_restart=topic_events.append):
+                    topic_boots.append(p.boot_id)
+                    if topic_events:
+                        return
+
+            await asyncio.gather(state(), topic())
 
     async_reader = threading.Thread(target=lambda: asyncio.run(async_stream()), daemon=True)
     try:
@@ -223,7 +238,7 @@ def test_client_state_stream_reconnects_across_a_server_restart():
         old_boot = first.boot_id
         assert old_boot and c.health().boot_id == old_boot
         async_reader.start()
-        assert wait_for(lambda: async_boots, 60, 0.05), "the async stream did not start"
+        assert wait_for(lambda: async_boots and topic_boots, 60, 0.05), "the async streams did not start"
     except BaseException:
         a.stop()
         raise
@@ -255,6 +270,10 @@ def test_client_state_stream_reconnects_across_a_server_restart():
         async_reader.join(120)
         assert len(async_events) == 1 and async_events[0].old_boot_id == old_boot == async_boots[0]
         assert async_events[0].new_boot_id == async_boots[-1] == seen[-1].boot_id
+        # the topic's stream: the same event, before the new start's first record
+        assert len(topic_events) == 1 and topic_events[0].old_boot_id == old_boot == topic_boots[0]
+        assert topic_events[0].new_boot_id == topic_boots[-1] == seen[-1].boot_id
+        assert topic_boots.count(topic_boots[-1]) == 1
     finally:
         c.close()
         b.stop()

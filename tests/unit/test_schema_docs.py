@@ -33,7 +33,8 @@ def test_schema_every_field_of_every_schema_has_a_description(document):
     schemas = document["components"]["schemas"]
     for name in ("Snapshot", "SafetyView", "ControlView", "MissionView", "CommandOutcome", "Applied",
                  "Health", "MissionStatus", "MissionLogRow", "Params", "ErrorOut", "Refusal", "TeleopIn",
-                 "MissionSpec", "PushStep"):  # fmt: skip
+                 "MissionSpec", "PushStep", "PoseTopic", "ArmTopic", "ContactTopic", "SafetyTopic",
+                 "MissionTopic", "BatteryTopic"):  # fmt: skip
         assert name in schemas, name
     assert len(schemas["Snapshot"]["properties"]) >= 50
     assert undescribed(schemas) == []
