@@ -35,12 +35,16 @@ def test_typecheck_a_users_script_resolves_pliant_and_its_typed_state(tmp_path):
     typed (a wrong field name is an error, a right one is not), and the import is the package's."""
     script = tmp_path / "inspect_wall.py"
     script.write_text(
-        "from pliant import Client, Snapshot\n\n"
+        "from pliant import BatteryTopic, Client, Snapshot\n\n"
         "def force(c: Client) -> float:\n"
         "    s: Snapshot = c.state()\n"
         "    return s.contact.estimate_N + s.contact.estimate_newtons\n\n"
         "def phase(c: Client) -> str:\n"
-        "    return c.state().safety.state\n"
+        "    return c.state().safety.state\n\n"
+        "def battery(c: Client) -> float:\n"
+        "    for b in c.stream(BatteryTopic, rate_hz=1):\n"
+        "        return b.battery.remaining + b.battery.percent\n"
+        "    return 0.0\n"
     )
     r = subprocess.run(
         [str(Path(sys.executable).parent / "mypy"), "--no-incremental", "--no-error-summary", script.name],
@@ -49,4 +53,6 @@ def test_typecheck_a_users_script_resolves_pliant_and_its_typed_state(tmp_path):
     out = r.stdout + r.stderr
     assert "import-not-found" not in out and "Cannot find" not in out, out
     assert 'inspect_wall.py:5: error: "ContactView" has no attribute "estimate_newtons"' in out, out
-    assert out.count("error:") == 1, out
+    # a topic stream is typed by the topic asked for
+    assert 'inspect_wall.py:12: error: "BatteryView" has no attribute "percent"' in out, out
+    assert out.count("error:") == 2, out
