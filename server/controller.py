@@ -215,9 +215,10 @@ class Controller:
         self.arm.send_joint_targets(theta)
         return TickResult(vs.t_s, vs, ast, out, self.phase, ref, sent, theta)
 
-    def kill(self, reason: str = "") -> None:
-        """Motors off now, from any thread; latched (see :class:`KillSwitch`)."""
-        self.kill_switch.kill(reason)
+    def kill(self, reason: str = "") -> bool:
+        """Motors off now, from any thread; latched (see :class:`KillSwitch`). True when this kill
+        latched (False: it was latched already, by an earlier kill)."""
+        return self.kill_switch.kill(reason)
 
     def reset_kill(self) -> None:
         """After a kill, on the ground and disarmed: the phase is idle again and arming is allowed."""

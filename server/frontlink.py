@@ -295,9 +295,11 @@ class FrontLink:
             # who killed: the session of the key it came with (a console page's), else its principal
             sid = self.sessions.resolve(msg.key) or (msg.session if self.sessions.exists(msg.session) else 0)
             who = self.sessions.who(sid) if sid else "an unnamed principal"
-            self.controller.kill(f"{msg.reason}; by {who}")
-            self.journal.warn(f"KILL: motors stopped ({msg.reason}; by {who})")
-            self.answer(msg, m.Outcome(id=msg.id, ok=True, message="killed: motors stopped"))
+            if self.controller.kill(f"{msg.reason}; by {who}"):
+                self.journal.warn(f"KILL: motors stopped ({msg.reason}; by {who})")
+                self.answer(msg, m.Outcome(id=msg.id, ok=True, message="killed: motors stopped"))
+            else:  # a second copy (the console sends each kill two ways): one kill, one record
+                self.answer(msg, m.Outcome(id=msg.id, ok=True, message="killed already: motors stopped"))
             return
         if msg.stream and msg.received and now - msg.received > self.sessions.deadman_s:
             # a frame that waited (a stopped or starved web process, a full socket): it proves no

@@ -30,11 +30,16 @@ class KillSwitch:
     def latched(self) -> bool:
         return self._latched
 
-    def kill(self, reason: str = "") -> None:
+    def kill(self, reason: str = "") -> bool:
+        """Motors off (again, if latched already: a kill is idempotent). True when this one latched;
+        the reason kept is the first kill's (who killed)."""
         with self._lock:
-            self.reason = reason or self.reason or "kill"  # before the latch: a reader sees both
+            first = not self._latched
+            if first:
+                self.reason = reason or "kill"  # before the latch: a reader sees both
             self._latched = True
             self._flight.kill()
+            return first
 
     def guarded(self, send: Callable[..., Any], *args: Any) -> bool:
         with self._lock:

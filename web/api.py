@@ -546,7 +546,8 @@ def make_teleop_router() -> APIRouter:
     async def ws_teleop(ws: WebSocket) -> None:
         """Messages: ``{"p_DE_m": [x, y, z]}`` or ``{"p_WE_m": [..], "mode": ..}`` or
         ``{"height_mm": h}`` or ``{"heartbeat": true}``; ``{"takeover": true}``, ``{"release":
-        true}``, ``{"resume": true}`` (may come with a target), ``{"kill": true}`` (``"id"`` is
+        true}``, ``{"resume": true}`` (may come with a target), ``{"kill": true}``, ``{"land": true}``,
+        ``{"disarm": true}`` (the safety commands, on the socket the operator already has; ``"id"`` is
         echoed). Each gets exactly one answer ``{"ok": .., "seq": .., "id": .., ...}`` with the
         flight core's outcome (``superseded`` when a newer target took its place first;
         ``t_received``/``t_applied``: CLOCK_MONOTONIC when the frame entered this process, at the
@@ -660,6 +661,12 @@ def make_teleop_router() -> APIRouter:
                     )
                     answer_later(fut, seq, msg.id, rx)
                     continue
+                if msg.land or msg.disarm:  # the safety commands too ride the socket already open
+                    _, fut = lk.submit(
+                        m.Land if msg.land else m.DisarmMotors, 2.0, session=sid, origin="teleop"
+                    )
+                    answer_later(fut, seq, msg.id, rx)
+                    continue
                 if msg.takeover:
                     o = await lk.call(m.TakeControl, session=sid)
                     if not o.ok or (
@@ -752,6 +759,8 @@ class TeleopIn(_In):
         None, description="after a protection: this stream acts again (ends its teleop hold); a fresh action"
     )
     kill: StrictBool | None = Field(None, description="motors off now (latched until a reset)")
+    land: StrictBool | None = Field(None, description="land where it is (the robot's own landing)")
+    disarm: StrictBool | None = Field(None, description="disarm the motors (refused in flight)")
     id: StrictInt | None = Field(None, description="echoed back in the answer (to match it, or for latency)")
 
 

@@ -75,8 +75,23 @@ def test_browser_console_shows_the_robot_and_the_operator_controls_it(server, br
 
 
 def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
+    """...and Land and KILL arrive on the connection the page kept since sign-in (its operator
+    socket): with every new HTTP request for them refused, the robot still lands and is killed."""
     page = open_console(browser, sim)
     ensure_flying(sim, page)
+    page.wait_for_function("() => window.pliantConsole.state.teleopUp", timeout=120000)
+    blocked: list[str] = []
+
+    def refuse(route):
+        blocked.append(route.request.url)
+        route.abort()
+
+    for path in ("**/api/vehicle/kill", "**/api/vehicle/land", "**/console/command"):
+        page.route(path, refuse)
+    page.locator("#land").click()
+    hold_to_confirm(page)
+    _until(sim, lambda s: s["phase"] in ("landing", "idle"), 120, "landing")
+    assert not any("/console/command" in u for u in blocked)  # the socket answered: no fallback
     page.locator("#kill").click()
     dlg = page.locator("#confirm")
     dlg.wait_for(state="visible", timeout=120000)
@@ -91,6 +106,10 @@ def test_browser_kill_asks_first_and_the_reset_asks_too(sim, browser):
     assert page.evaluate("() => document.activeElement.id") != "confirm-yes"
     hold_to_confirm(page)
     _until(sim, lambda s: s["killed"] and not s["armed"], 120, "killed")
+    page.wait_for_function("() => window.pliantConsole.state.lastKillVia === 'session'", timeout=120000)
+    assert any("/api/vehicle/kill" in u for u in blocked)  # its POST copy was refused: the socket did it
+    for path in ("**/api/vehicle/kill", "**/api/vehicle/land", "**/console/command"):
+        page.unroute(path)
     page.wait_for_function(
         "() => document.getElementById('sb-armed').textContent === 'KILLED'", timeout=120000
     )

@@ -146,6 +146,11 @@ def test_api_kill_needs_confirmation_and_stops_the_motors(client):
     wait_for(client, lambda s: s["phase"] == "killed" and not s["armed"] and s["safety"]["state"] == "killed",
              timeout=30)  # fmt: skip
     assert client.post("/api/vehicle/arm").status_code == 409
+    # a second copy (the console sends a kill two ways at once) kills again and records nothing new
+    r2 = client.post("/api/vehicle/kill", json={"confirm": True}).json()
+    assert r2["ok"] and "already" in r2["message"]
+    kills = [a for a in client.get("/api/alerts").json()["alerts"] if a["text"].startswith("KILL")]
+    assert len(kills) == 1 and kills[0]["count"] == 1, kills
 
 
 def test_api_ws_state_streams_new_snapshots_at_most_at_the_requested_rate(client):
@@ -190,6 +195,24 @@ def test_api_ws_telemetry_streams_each_topic_cut_from_new_snapshots(client):
             with client.websocket_connect(path, headers={"Authorization": ""}) as ws:
                 ws.receive_text()
         assert exc.value.code == code and said in (exc.value.reason or ""), (path, exc.value)
+
+
+def test_api_ws_teleop_carries_land_and_disarm_on_the_open_socket(client):
+    """The safety commands ride the operator's socket (the console's kept connection): disarm in
+    flight is the core's refusal, land lands, disarm on the ground disarms; each answered once."""
+    fly(client)
+    with client.websocket_connect("/ws/teleop", headers={"Authorization": f"Bearer {TOKEN}"}) as ws:
+        ws.send_text(json.dumps({"disarm": True, "id": 1}))
+        r = ws.receive_json()
+        assert r["id"] == 1 and not r["ok"] and r["status"] == 409 and "ground" in r["error"]
+        ws.send_text(json.dumps({"land": True, "id": 2}))
+        r = ws.receive_json()
+        assert r["id"] == 2 and r["ok"], r
+        wait_for(client, lambda s: s["landed"] and s["phase"] in ("idle", "landing"), timeout=60.0)
+        ws.send_text(json.dumps({"disarm": True, "id": 3}))
+        r = ws.receive_json()
+        assert r["id"] == 3 and r["ok"], r
+    wait_for(client, lambda s: not s["armed"], timeout=30.0)
 
 
 def test_api_ws_teleop_moves_the_arm_validates_and_has_a_deadman(client):

@@ -24,12 +24,14 @@ def test_killswitch_latched_sends_nothing_until_reset():
     f = Flight()
     ks = KillSwitch(f)  # type: ignore[arg-type]
     assert not ks.latched and ks.guarded(f.send, 1) and f.sent == [1]
-    ks.kill("operator; by console #3")
+    assert ks.kill("operator; by console #3") is True  # this one latched
     assert ks.latched and f.killed == 1 and ks.reason == "operator; by console #3"
     for i in range(5):
         assert ks.guarded(f.send, i) is False
     assert f.sent == [1]  # nothing after the kill
-    ks.kill("")  # a second kill keeps the first reason and kills again
+    # a second kill (another copy, or another principal's) kills again, says it latched nothing and
+    # keeps the first reason: who killed
+    assert ks.kill("operator; by script #5") is False
     assert f.killed == 2 and ks.reason == "operator; by console #3"
     ks.reset()
     assert not ks.latched and ks.reason == "" and ks.guarded(f.send, 9) and f.sent == [1, 9]

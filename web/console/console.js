@@ -327,7 +327,78 @@
     return true;
   }
 
+  // --- KILL, Land and Disarm ride the connection this page keeps -------------------------------
+  // They go on this page's operator socket (/ws/teleop, open since sign-in and kept alive by the
+  // worker, to the teleop gateway's own process when the server has one): never on a new
+  // connection, which a crowded server may not accept. KILL is also POSTed at the same moment (the
+  // socket may be down, or its process starved): a kill is idempotent and the flight core records
+  // the first copy. Land and Disarm are POSTed only when the socket is not connected or has not
+  // answered within SAFETY_SOCKET_MS (a second land would be refused and logged).
+  const SAFETY_SOCKET_MS = 1000;
+  const safetyWaits = new Map(); // "kill" | "land" | "disarm" -> [{resolve, reject}], oldest first
+
+  function viaSession(name, ms) {
+    return new Promise((resolve, reject) => {
+      if (!sendTeleop({ [name]: true }, name)) {
+        reject(new Error("this console's session is not connected"));
+        return;
+      }
+      const w = { resolve, reject };
+      const list = safetyWaits.get(name) || [];
+      list.push(w);
+      safetyWaits.set(name, list);
+      setTimeout(() => {
+        const l = safetyWaits.get(name) || [];
+        const i = l.indexOf(w);
+        if (i >= 0) l.splice(i, 1);
+        reject(new Error(`no answer on the operator session within ${ms} ms`));
+      }, ms);
+    });
+  }
+
+  function onSafetyReply(kind, d) {
+    const w = (safetyWaits.get(kind) || []).shift();
+    if (!w) return;
+    if (d.ok) {
+      w.resolve({ ...d, via: "session" });
+    } else {
+      const e = new Error(d.error || d.message || `status ${d.status}`);
+      e.status = d.status; // refused by the core (an answer), or undefined: not delivered
+      w.reject(e);
+    }
+  }
+
+  /** KILL: on the kept socket and as a POST, at once; the first success is the answer. */
+  async function sendKill() {
+    const http = post("/api/vehicle/kill", { confirm: true }).then((d) => ({ ...d, via: "http" }));
+    try {
+      return await Promise.any([viaSession("kill", 5000), http]);
+    } catch (agg) {
+      const errs = agg.errors || [agg];
+      throw errs.find((e) => e.status) || errs[errs.length - 1];
+    }
+  }
+
+  /** Land or Disarm: on the kept socket; POSTed only if that socket is down or silent. */
+  async function sendSafety(name, what) {
+    try {
+      const d = await viaSession(name, SAFETY_SOCKET_MS);
+      for (const w of d.warnings || []) toast("warning", `${what}: ${w}`);
+      return d;
+    } catch (e) {
+      if (e.status) {
+        refuse(what, e.message, true); // the core's answer: it refused, nothing to send again
+        return null;
+      }
+    }
+    return command(name, {}, what);
+  }
+
   function onTeleopReply(kind, d) {
+    if (kind === "kill" || kind === "land" || kind === "disarm") {
+      onSafetyReply(kind, d);
+      return;
+    }
     if (kind === "takeover") {
       if (d.ok) toast("info", d.message || "you hold control");
       else refuse("Take control", d.message || d.error || "refused");
@@ -1266,7 +1337,8 @@
       const yes = await confirmDialog("Kill the motors?", `The motors stop NOW and the robot falls.\nUse only in an emergency.${warn}`, "KILL now", true, 500);
       if (!yes) return;
       try {
-        await post("/api/vehicle/kill", { confirm: true });
+        const d = await sendKill();
+        st.lastKillVia = d.via; // which way arrived first (the tests look)
         toast("critical", "KILLED: the motors are off");
       } catch (e) {
         refuse("KILL", e.message);
@@ -1292,10 +1364,10 @@
       if (await confirmDialog("Arm the motors?", "The motors are armed: the propellers may spin. Stand clear of the robot.", "Arm", true)) command("arm", {}, "Arm");
     };
     $("disarm").onclick = async () => {
-      if (await confirmDialog("Disarm the motors?", "The motors stop (only on the ground: the flight core refuses in the air).", "Disarm")) command("disarm", {}, "Disarm");
+      if (await confirmDialog("Disarm the motors?", "The motors stop (only on the ground: the flight core refuses in the air).", "Disarm")) sendSafety("disarm", "Disarm");
     };
     $("land").onclick = async () => {
-      if (await confirmDialog("Land now?", "The robot descends where it is and lands; the arm is centred.", "Land", false, 500)) command("land", {}, "Land");
+      if (await confirmDialog("Land now?", "The robot descends where it is and lands; the arm is centred.", "Land", false, 500)) sendSafety("land", "Land");
     };
     $("torque").onclick = async () => {
       if (await confirmDialog("Arm torque on?", "The arm's servos hold again: the arm moves to its reference.", "Torque on")) command("set_arm_torque", { enabled: true }, "Arm torque");
