@@ -411,7 +411,7 @@ def run(
                 be = core.backends
                 what = be.description if s.backend == "hardware" else "simulator"
                 say(
-                    f"pliant: {s.backend} backend ({what}), web front pid {front.pid}",
+                    f"pliant: {s.backend} backend ({what}), web front pid {front.pid}: {core.link.peer_priority}",
                     flush=True,
                 )
                 for child in children[1:]:

@@ -5,9 +5,10 @@ thread holds the lock gets the CPU: raising only the loop thread would leave it 
 lock holder that ordinary processes preempt. So every thread of the core process is raised
 (:func:`raise_process_priority`: the threads that exist, and the main thread whose policy later
 threads inherit), and the loop thread then asks for one step more. The web front is started with
-ordinary scheduling (:func:`spawn_normal`, ``posix_spawn``'s scheduler argument); the teleop
-gateway then asks for a nice value of its own (``gateway_nice``, -5 by default: above the front, below
-the core, whose fallback is -10; :func:`raise_nice`).
+ordinary scheduling (:func:`spawn_normal`, ``posix_spawn``'s scheduler argument); each then asks for a
+nice value of its own (:func:`raise_nice`): the front ``front_nice`` (-3 by default: above ordinary
+processes), the teleop gateway ``gateway_nice`` (-5: above the front), both below the core, whose
+fallback is -10.
 
 Order of preference: ``SCHED_FIFO`` (needs CAP_SYS_NICE or an RLIMIT_RTPRIO), else a negative nice
 value, else nothing. Each call returns a sentence saying what it got, printed at start-up.

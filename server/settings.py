@@ -124,6 +124,14 @@ class Settings(BaseSettings):
         "the core. Measured under load (1): its read of a teleop message p95 3.1-4.1 ms at 0 and 2.4-2.7 ms "
         "at -5 (docs/benchmarks.md). SCHED_FIFO 1 gave 1.0 ms but slowed a browser on the same machine ~1.7x",
     )
+    front_nice: int = Field(
+        -3,
+        ge=-19,
+        le=0,
+        description="web front: the nice value to ask for (0: ordinary), below the teleop gateway and the core, "
+        "above ordinary processes (an onboard vision job, a build): the operator's HTTP, state streams and 3D "
+        "view are not starved by them. Measured with two CPU-bound processes plus load (1): see docs/benchmarks.md",
+    )
     link_hold_s: float = Field(
         3.0, gt=0.0, le=60.0, description="flight link lost: hold this long, then land"
     )

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import uvicorn
 
 from pliant.server.channel import Channel
-from pliant.server.realtime import normal_priority
+from pliant.server.realtime import normal_priority, raise_nice
 from pliant.server.settings import Settings
 from pliant.web.app import create_app, install_log_redaction
 from pliant.web.link import CoreLink
@@ -31,10 +31,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--channel-fd", type=int, required=True)
     ap.add_argument("--listen-fd", type=int, required=True)
     args = ap.parse_args(argv)
-    normal_priority()  # whatever the core got, the front runs at ordinary priority
+    normal_priority()  # whatever the core got (SCHED_FIFO is not inherited); then its own nice value
     link = CoreLink(Channel.from_fd(args.channel_fd))
     welcome = link.start()
     settings = Settings.model_validate_json(welcome.settings_json)
+    # Above ordinary processes, below the gateway and every thread of the flight core: under a
+    # CPU-bound neighbour the front's event loop (the operator's requests) stalled for seconds.
+    link.priority = raise_nice(settings.front_nice)  # told to the core with Ready (it prints it)
     sock = socket.socket(fileno=args.listen_fd)
     app = create_app(settings, link=link, tls=settings.tls)
     install_log_redaction()

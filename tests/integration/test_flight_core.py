@@ -250,6 +250,13 @@ def test_core_sigterm_in_flight_lands_and_disarms_before_exit(tmp_path):
 
 def test_core_sigterm_on_the_ground_exits_at_once(tmp_path):
     with ServeProcess(token="core-token-4") as srv:
+        # (and each web process runs at its own priority, as its start-up line says: the front above
+        # ordinary processes, the gateway above the front; the line says so where the OS refused)
+        front_line = next(x for x in srv.lines if "web front pid" in x)
+        gw_line = next(x for x in srv.lines if "on port" in x and "/ws/teleop" in x)
+        if "refused" not in front_line + gw_line:
+            assert os.getpriority(os.PRIO_PROCESS, srv.front_pid) == -3 and front_line.endswith("nice -3")
+            assert os.getpriority(os.PRIO_PROCESS, srv.gateway_pid) == -5 and gw_line.endswith("nice -5")
         n = len(srv.lines)
         srv.signal(signal.SIGTERM)
         assert srv.wait_exit(30) == 0
