@@ -138,6 +138,35 @@ def _integrate(
     return i, ki * i
 
 
+def _hold_projection(e: V3, h: V3, ki: V3) -> V3:
+    """The error ``e`` (heading frame) the integral may integrate when its force must hold still along
+    the direction of ``h`` (heading frame, length in [0, 1]: the share held).
+
+    The integral's force is ``K_i I`` (``K_i`` diagonal), so an increment ``dI`` changes the force
+    along a unit ``d`` by ``(K_i d) . dI``: removing ``e``'s component along ``u = K_i d / |K_i d|``
+    (scaled by the share ``|h|``) leaves the force along ``d`` unchanged (to first order in the share:
+    exactly when fully held), whatever ``K_i``'s anisotropy, and every other direction integrates.
+
+    Why, in contact: the pose loop's integral removes steady offsets the model does not know (wind, a
+    thrust shortfall). Against a surface the position error along the push is asked for (the contact
+    force is ``K_p`` times it), and integrating it makes the loop infinitely stiff at DC: the contact
+    force is then set by the integral, whose slowest pole against a surface of stiffness ``k_s`` moves
+    from about ``-K_i / K_p`` to ``-K_i / (K_p + k_s)`` (-0.53 to -0.07 1/s at K_p,x = 30 N/m, K_i,x =
+    16 N/(m s), k_s = 200 N/m): the force answers a reference step in seconds, and a force regulator
+    around it (an integrator too) overshoots. Held, the loop is the spring ``K_p`` in series with the
+    contact: ``F = K_p k_s / (K_p + k_s) dp_ref``, with the poles of ``m s^2 + D_p s + K_p + k_s``."""
+    n2 = h[0] * h[0] + h[1] * h[1] + h[2] * h[2]
+    if n2 <= 0.0:
+        return e
+    share = min(1.0, math.sqrt(n2))
+    u = (ki[0] * h[0], ki[1] * h[1], ki[2] * h[2])
+    nu2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+    if nu2 <= 0.0:
+        return e
+    c = share * (e[0] * u[0] + e[1] * u[1] + e[2] * u[2]) / nu2
+    return (e[0] - c * u[0], e[1] - c * u[1], e[2] - c * u[2])
+
+
 def pose_tuple(
     p: V3,
     v: V3,
@@ -203,10 +232,13 @@ def pose_tuple_i(
     dw_ref_W: V3 = (0.0, 0.0, 0.0),
     freeze: bool = False,
     attitude_integral: bool = True,
+    hold_W: V3 = (0.0, 0.0, 0.0),
 ) -> tuple[tuple[float, float, float, float, float], V3, _fast.Mat3, V3, V3, V3, V3]:
     """Plain-float controller with both integrals: (wrench, f_c_B, R_d, e_p_B, e_R, integral_W,
     integral_R). ``integral_R`` (3,) rad s is the attitude integral's state; ``freeze`` holds both
-    integrals (the allocation saturated on the previous step)."""
+    integrals (the allocation saturated on the previous step). ``hold_W`` (3,) in W: a direction
+    along which the position integral's force holds still (conditional integration in contact, see
+    :func:`_hold_projection`); its length in [0, 1] is the share held (0: integrate freely)."""
     m = veh.mass
     g = veh.gravity
     lim_c = gains
@@ -238,9 +270,19 @@ def pose_tuple_i(
         dv0, dv1, dv2 = v_ref[0] - v[0], v_ref[1] - v[1], v_ref[2] - v[2]
         dvh0 = cy * dv0 + sy * dv1
         dvh1 = -sy * dv0 + cy * dv1
+        eh2 = ex_W[2]
+        if hold_W != _ZERO:  # clipped before and scaled after, so that no clip undoes the projection
+            eh0, eh1, eh2 = _hold_projection(
+                (_clip(eh0, zone), _clip(eh1, zone), _clip(eh2, zone)),
+                (cy * hold_W[0] + sy * hold_W[1], -sy * hold_W[0] + cy * hold_W[1], hold_W[2]),
+                ki,
+            )
+            big = max(abs(eh0), abs(eh1), abs(eh2))
+            if big > zone:
+                eh0, eh1, eh2 = eh0 * zone / big, eh1 * zone / big, eh2 * zone / big
         iw0, fh0 = _integrate(iw0, eh0, ki[0], lim, zone, dt, freeze or not -vz_ < dvh0 < vz_)
         iw1, fh1 = _integrate(iw1, eh1, ki[1], lim, zone, dt, freeze or not -vz_ < dvh1 < vz_)
-        iw2, fi2 = _integrate(iw2, ex_W[2], ki[2], lim, zone, dt, freeze or not -vz_ < dv2 < vz_)
+        iw2, fi2 = _integrate(iw2, eh2, ki[2], lim, zone, dt, freeze or not -vz_ < dv2 < vz_)
         fi0 = cy * fh0 - sy * fh1
         fi1 = sy * fh0 + cy * fh1
     else:

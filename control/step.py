@@ -77,6 +77,9 @@ class ControllerMemory(NamedTuple):
     saturated: bool = False
     margins_theta: V3 | None = None  # the angles the cached workspace margins were computed at
     statics: tuple[V3, tuple[tuple[float, ...], V3]] | None = None  # (angles, arm statics A, B)
+    # In contact, the arm's axis z_D in W scaled by the share of the position integral held along it
+    # (pliant.control.pose._hold_projection), from the last step's contact force: one step late.
+    contact_hold_W: V3 = (0.0, 0.0, 0.0)
 
 
 class StepOutput(NamedTuple):
@@ -199,6 +202,7 @@ def control_step(
         params.control,
         veh,
         freeze=mem.saturated,
+        hold_W=mem.contact_hold_W,
     )
     u, limited = allocate_tuple(wrench, veh)
     T12, T34, T5, a0, a1 = setpoint_of_u(u, veh)
@@ -327,6 +331,18 @@ def control_step(
         Rd,
         folding,
     )
+    # Pushing on a surface (the same compressive force along z_D that stops the arm extending): the
+    # position integral holds its force along the arm's axis, so that the contact force is the pose
+    # loop's spring K_p times the reference's offset, not the integral's slow wind-up against the
+    # surface (pliant.control.pose._hold_projection derives the poles).
+    share = 1.0 - _axial_weight(-f_used[2], params.control)
+    if share > 0.0:
+        R_BD_m = params.mount.R_BD_t
+        zD_B = (R_BD_m[2], R_BD_m[5], R_BD_m[8])
+        zD_W = _fast.mv(R, zD_B)  # type: ignore[arg-type]
+        hold: V3 = (share * zD_W[0], share * zD_W[1], share * zD_W[2])
+    else:
+        hold = (0.0, 0.0, 0.0)
     return out, ControllerMemory(
         integ,
         th,  # type: ignore[arg-type]
@@ -339,6 +355,7 @@ def control_step(
         if ok
         else None,
         statics,
+        hold,
     )
 
 

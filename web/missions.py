@@ -321,7 +321,8 @@ class MissionRunner:
     """Runs at most one mission at a time, as an asyncio task on the front's event loop."""
 
     POLL_S = 0.02  # 50 Hz: the contact steps regulate the force at this rate
-    GAIN_M_S_PER_N = 0.02  # push/approach: reference speed per newton of force error
+    #: push/approach: the force regulator's closed-loop bandwidth, 1/s (see :meth:`_force_gain`)
+    FORCE_BANDWIDTH_1_S = 1.0
     MAX_PUSH_SPEED_M_S = 0.03
 
     def __init__(self, commands: Commands, state_dir: str | Path | None = None) -> None:
@@ -742,13 +743,34 @@ class MissionRunner:
                              f"(error {e * 1e3 if e is not None else float('nan'):.1f} mm)")  # fmt: skip
         return "ok", f"end-effector error {self._snap().ee_error_m * 1e3:.1f} mm"
 
+    def _force_gain(self, snap: Any) -> float:
+        """The regulator's gain G (m/s of body reference per newton of force error), from the loop's
+        known dynamics.
+
+        In contact the flight core holds the position integral's force along the arm's axis
+        (pliant.control.pose), so the contact force answers the body reference as the pose loop's
+        spring ``K_p,x`` in series with the arm's ``k_s``: ``F = K dx_ref`` with ``K = K_p,x k_s /
+        (K_p,x + k_s)`` (26 N/m at 30 and 200 N/m), after the fast poles of ``m s^2 + D_p,x s + K_p,x +
+        k_s`` (about 11 rad/s, damping 0.28). The regulator integrates the force error,
+        ``dx_ref/dt = G (F* - F)``, so the loop is first order, ``dF/dt = G K (F* - F)``: no overshoot,
+        bandwidth ``a = G K``. ``G = a / K`` with ``a`` = :attr:`FORCE_BANDWIDTH_1_S` (1 1/s): a
+        tenth of the inner poles' frequency (phase margin above 80 deg; the inner resonance, 1 / (2
+        zeta) = 1.8 high, meets the loop at a / omega_n x 1.8 = 0.17). Per check the reference moves
+        ``G (F* - F) POLL_S`` whatever the wall time since the last one, so a runner stalled between
+        two checks pauses the loop (the inner loop settles meanwhile: the step is ``F += a POLL_S
+        (F* - F)``, 2 % of the error) instead of jumping. A wrong ``k_s`` only moves ``a`` (a
+        stiffness of 80 or 290 N/m: a = 0.7 or 1.0 1/s), never makes it overshoot."""
+        kp = self.commands.params.control.kp[0]
+        k_s = max(1.0, float(snap.stiffness_N_per_m))
+        return self.FORCE_BANDWIDTH_1_S * (kp + k_s) / (kp * k_s)
+
     async def _regulate(self, spec: MissionSpec, st: MissionStatus, target_N: float, start: tuple[float, ...],
                         offset: float, max_speed: float, max_offset: float) -> tuple[float, float]:  # fmt: skip
         """One regulation period: move the body reference along the heading by a speed
-        proportional to the force error; returns (new offset, force)."""
+        proportional to the force error (:meth:`_force_gain`); returns (new offset, force)."""
         snap = self._check(spec, st)
         f = snap.contact.estimate_N - self._bias  # the free-air level measured before the contact
-        v = max(-max_speed, min(max_speed, self.GAIN_M_S_PER_N * (target_N - f)))
+        v = max(-max_speed, min(max_speed, self._force_gain(snap) * (target_N - f)))
         offset = max(-max_offset, min(max_offset, offset + v * self.POLL_S))
         d = self._heading(snap)
         await self.commands.set_body_target(tuple(start[i] + offset * d[i] for i in range(3)))
@@ -826,6 +848,7 @@ class MissionRunner:
         start = tuple(s0.p_WB_target)
         t0 = time.monotonic()
         offset, held, last = 0.0, 0.0, time.monotonic()
+        hold_t0 = last  # the wall clock at the hold's first watched instant
         during: list[float] = []
         peak = 0.0
         while held < step.hold_s:
@@ -842,6 +865,8 @@ class MissionRunner:
             if abs(f - step.force_N) <= step.tolerance_N:
                 # Only watched time counts: a runner stalled between two checks (a busy machine; the
                 # front runs at normal priority) claims at most two periods of hold, not the stall.
+                if not during:
+                    hold_t0 = last
                 held += min(now - last, 2 * self.POLL_S)
                 during.append(f)
             else:
@@ -851,8 +876,10 @@ class MissionRunner:
         if not during:
             during = [self._snap().contact.estimate_N]
         mean = sum(during) / len(during)
-        return "ok", (f"held {mean:.2f} N (min {min(during):.2f}, max {max(during):.2f}) for {held:.1f} s, "
-                      f"asked {step.force_N} +- {step.tolerance_N} N; peak {peak:.2f} N")  # fmt: skip
+        wall = time.monotonic() - hold_t0 if step.hold_s > 0 else 0.0
+        return "ok", (f"held {mean:.2f} N (min {min(during):.2f}, max {max(during):.2f}) for {held:.1f} s "
+                      f"watched ({wall:.1f} s of wall time, {len(during)} checks), asked {step.force_N} +- "
+                      f"{step.tolerance_N} N; peak {peak:.2f} N")  # fmt: skip
 
     def _fold_level(self, snap: Any) -> str:
         """The folding level from the fold margins alone (knee and ankle). The monitor's ``level`` also

@@ -175,3 +175,27 @@ def test_step_in_contact_the_arm_still_retracts_to_compensate():
     # a pull (tension along z_D) is not a push on a surface: the compensation is whole
     out, _ = control_step(_inp(p_WB=BEHIND, f_contact_D=(0.0, 0.0, 1.0)), ControllerMemory(), P, 0.004)
     assert out.p_DE_cmd == pytest.approx(_cmd(BEHIND, 0.0), abs=1e-12)
+
+
+def test_step_in_contact_the_position_integral_holds_its_force_along_the_arm():
+    """Pushing on a surface with the reference 5 cm past the body (the contact force is the pose loop's
+    spring times it), the position integral does not wind up along the arm's axis: its forward force
+    holds still over 2 s of contact, while in free air the same error integrates, and the height error
+    integrates in contact too (the axis across the push)."""
+    c = P.control
+
+    def run(f_compress_N):
+        mem = ControllerMemory()
+        inp = _inp(p_WB_ref=(0.05, 0.0, -1.01), f_contact_D=(0.0, 0.0, -f_compress_N))
+        for _ in range(500):
+            _out, mem = control_step(inp, mem, P, 0.004)
+        return mem.integral_W
+
+    free, pushing = run(0.0), run(1.5)
+    assert free[0] == pytest.approx(0.05 * 2.0, rel=0.01)  # free air: 5 cm for 2 s
+    assert pushing[0] == pytest.approx(
+        0.05 * 0.004, rel=1e-6
+    )  # the first step only (the hold is a step late)
+    assert c.ki[0] * pushing[0] < 0.01 * c.ki[0] * free[0]
+    assert pushing[2] == pytest.approx(free[2], rel=1e-9)  # down: integrates, contact or not
+    assert pushing[2] == pytest.approx(-0.01 * 2.0, rel=0.01)  # 1 cm up (NED) for 2 s
