@@ -58,6 +58,8 @@ class StepInput(NamedTuple):
     stiffness_N_per_m: float | None = None
     joint_torque_Nm: V3 | None = None  # measured servo loads; when given, the contact force for the
     # folding monitor is the one they hold (statics through the arm), not ``f_contact_D``
+    force_hold: bool = False  # the body reference is a force regulator's: in contact the position
+    # integral holds its force along the arm's axis (see control_step)
 
 
 class ControllerMemory(NamedTuple):
@@ -331,11 +333,13 @@ def control_step(
         Rd,
         folding,
     )
-    # Pushing on a surface (the same compressive force along z_D that stops the arm extending): the
-    # position integral holds its force along the arm's axis, so that the contact force is the pose
-    # loop's spring K_p times the reference's offset, not the integral's slow wind-up against the
-    # surface (pliant.control.pose._hold_projection derives the poles).
-    share = 1.0 - _axial_weight(-f_used[2], params.control)
+    # A force regulator pushing on a surface (the same compressive force along z_D that stops the arm
+    # extending): the position integral holds its force along the arm's axis, so that the contact
+    # force is the pose loop's spring K_p in series with the arm times the reference's offset, not
+    # the integral's slow wind-up against the surface (pliant.control.pose._hold_projection derives
+    # the poles). Without a regulator (the paper's pushes: a fixed body target, the arm extending)
+    # the integral keeps the body where it was asked to be, as in free flight.
+    share = 1.0 - _axial_weight(-f_used[2], params.control) if inp.force_hold else 0.0
     if share > 0.0:
         R_BD_m = params.mount.R_BD_t
         zD_B = (R_BD_m[2], R_BD_m[5], R_BD_m[8])

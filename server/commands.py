@@ -231,15 +231,15 @@ class CommandProcessor:
                 f"target altitude {alt:.2f} m outside [{s.altitude_min_m}, {s.altitude_max_m}] m (NED: z = -altitude)"
             )
 
-    def _body_to(self, p: V3) -> Result:
+    def _body_to(self, p: V3, force_hold: bool = False) -> Result:
         self._check_body(p)
         if self.c.phase != Phase.FLYING:
             raise CommandError(f"cannot go to a position while {self.c.phase.value}", 409)
-        self.c.set_targets(p_WB=p)
+        self.c.set_targets(p_WB=p, force_hold=force_hold)  # any other body move clears the hold
         return Result(applied={"p_WB": list(p)})
 
     def body_target(self, t: m.BodyTarget) -> Result:
-        return self._body_to(_vec3(t.p_WB, "p_WB"))
+        return self._body_to(_vec3(t.p_WB, "p_WB"), bool(t.force_hold))
 
     def pitch(self, t: m.Pitch) -> Result:
         pd = _num(t.pitch_deg, "pitch_deg")

@@ -44,13 +44,16 @@ class Phase(StrEnum):
 @dataclass(frozen=True)
 class Targets:
     """What the operator asked for. ``p_WB`` body position (W, m), ``pitch``/``yaw`` rad, ``p_DE`` arm
-    reference (D, m), ``compensate`` whether the arm compensates body motion."""
+    reference (D, m), ``compensate`` whether the arm compensates body motion, ``force_hold`` whether
+    the body target is a force regulator's (in contact the position integral then holds its force
+    along the arm's axis: pliant.control.step)."""
 
     p_WB: V3 = (0.0, 0.0, -1.0)
     pitch: float = 0.0
     yaw: float = 0.0
     p_DE: V3 = (0.0, 0.0, 0.1375)
     compensate: bool = True
+    force_hold: bool = False
 
 
 @dataclass
@@ -115,6 +118,8 @@ class Controller:
 
     def set_targets(self, **changes: object) -> Targets:
         """Replace some targets (validated: finite, arm target reachable or clamped by the step)."""
+        if "p_WB" in changes and "force_hold" not in changes:
+            changes["force_hold"] = False  # a body target of anyone but a force regulator clears it
         t = replace(self.targets, **changes)  # type: ignore[arg-type]
         for name in ("p_WB", "p_DE"):
             vals = getattr(t, name)
@@ -170,7 +175,9 @@ class Controller:
             # Landed: the next flight starts from plain references, not the last mission's (no hidden
             # state): level (pitch 0), the arm centred at mid-height, compensation on; the heading
             # is kept.
-            self.targets = replace(self.targets, pitch=0.0, p_DE=self._home, compensate=True)
+            self.targets = replace(
+                self.targets, pitch=0.0, p_DE=self._home, compensate=True, force_hold=False
+            )
             self.landings += 1
         ref = self._shaped_reference(vs, dt_s) if self.phase != Phase.IDLE else vs.p_WB
         tg = self.targets
@@ -187,6 +194,7 @@ class Controller:
             tg.p_DE,
             compensate=tg.compensate and self.phase == Phase.FLYING,
             joint_torque_Nm=ast.torque_Nm,
+            force_hold=tg.force_hold and self.phase == Phase.FLYING,
         )
         try:
             out, mem = control_step(inp, self.mem, P, dt_s)

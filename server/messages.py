@@ -148,9 +148,11 @@ class EeTarget(Target, frozen=True, kw_only=True):
 
 
 class BodyTarget(Target, frozen=True, kw_only=True):
-    """Body position target, NED (m)."""
+    """Body position target, NED (m). ``force_hold``: the target is a force regulator's (a mission's
+    contact step): in contact the position integral holds its force along the arm's axis."""
 
     p_WB: V3
+    force_hold: bool = False
 
     @property
     def slot(self) -> str:

@@ -176,8 +176,12 @@ class Commands:
     async def set_compensation(self, enabled: bool, **kw: Any) -> CommandResult:
         return await self.run("set_compensation", enabled, **kw)
 
-    async def set_body_target(self, p_WB: Any, **kw: Any) -> CommandResult:
-        return await self.run("set_body_target", p_WB, **kw)
+    async def set_body_target(self, p_WB: Any, force_hold: bool = False, **kw: Any) -> CommandResult:
+        """Body position target (W, m). ``force_hold``: the caller regulates a contact force with it
+        (the missions' approach and push): in contact the flight core's position integral then holds
+        its force along the arm's axis (pliant.control.pose), so the force answers the target as a
+        spring with known dynamics. Any other body target clears it."""
+        return await self.run("set_body_target", p_WB, force_hold, **kw)
 
     async def set_attitude(self, pitch_deg: Any = None, yaw_deg: Any = None, **kw: Any) -> CommandResult:
         return await self.run("set_attitude", pitch_deg, yaw_deg, **kw)
@@ -258,7 +262,9 @@ _BUILD: dict[str, Any] = {
     "set_stiffness": lambda k: _one(m.Stiffness, k_N_per_m=_num(k, "k_N_per_m")),
     "set_arm_torque": lambda on: _one(m.ArmTorque, enabled=_bool(on, "enabled")),
     "set_compensation": lambda on: _one(m.Compensation, enabled=_bool(on, "enabled")),
-    "set_body_target": lambda p: _one(m.BodyTarget, p_WB=_vec3(p, "p_WB")),
+    "set_body_target": lambda p, force_hold=False: _one(
+        m.BodyTarget, p_WB=_vec3(p, "p_WB"), force_hold=_bool(force_hold, "force_hold")
+    ),
     "set_attitude": _attitude,
     "set_ee_target": lambda p, mode="auto", clamp=True: _one(
         m.EeTarget, p_WE=_vec3(p, "p_WE"), mode=_mode(mode), clamp=_bool(clamp, "clamp")

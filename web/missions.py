@@ -747,8 +747,8 @@ class MissionRunner:
         """The regulator's gain G (m/s of body reference per newton of force error), from the loop's
         known dynamics.
 
-        In contact the flight core holds the position integral's force along the arm's axis
-        (pliant.control.pose), so the contact force answers the body reference as the pose loop's
+        The regulator's body targets carry ``force_hold``: in contact the flight core then holds the
+        position integral's force along the arm's axis (pliant.control.pose), so the contact force answers the body reference as the pose loop's
         spring ``K_p,x`` in series with the arm's ``k_s``: ``F = K dx_ref`` with ``K = K_p,x k_s /
         (K_p,x + k_s)`` (26 N/m at 30 and 200 N/m), after the fast poles of ``m s^2 + D_p,x s + K_p,x +
         k_s`` (about 11 rad/s, damping 0.28). The regulator integrates the force error,
@@ -773,7 +773,9 @@ class MissionRunner:
         v = max(-max_speed, min(max_speed, self._force_gain(snap) * (target_N - f)))
         offset = max(-max_offset, min(max_offset, offset + v * self.POLL_S))
         d = self._heading(snap)
-        await self.commands.set_body_target(tuple(start[i] + offset * d[i] for i in range(3)))
+        await self.commands.set_body_target(
+            tuple(start[i] + offset * d[i] for i in range(3)), force_hold=True
+        )
         await asyncio.sleep(self.POLL_S)
         return offset, f
 

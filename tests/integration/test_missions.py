@@ -3,6 +3,8 @@ no hidden state, kept across restarts; and the Python client."""
 
 import inspect
 import json
+import math
+import re
 import socket
 import threading
 
@@ -455,3 +457,48 @@ def test_mission_push_advances_by_watched_time_not_by_a_stall(monkeypatch):
     out, result = held.run(monkeypatch, {"force_N": 1.5, "hold_s": 3.0, "timeout_s": 600})
     assert out == "ok" and "for 3.0 s" in result
     assert len(held.body) >= 3.0 / 0.04  # 75 checks in the band, not 3 one-second stalls
+
+
+PUSH_HOLD = {
+    "name": "push-hold",
+    "log_rate_hz": 50,
+    "steps": [
+        {"type": "takeoff", "altitude_m": 1.2},
+        {"type": "set_pitch", "pitch_deg": 10, "settle_s": 3},
+        {"type": "set_arm", "k_N_per_m": 200, "settle_s": 1},
+        {"type": "approach", "speed_m_s": 0.05, "contact_N": 0.3, "margin_N": 0.15, "max_distance_m": 1.5,
+         "timeout_s": 60},
+        {"type": "push", "force_N": 1.5, "hold_s": 5, "tolerance_N": 0.2, "timeout_s": 120},
+        {"type": "retract"},
+        {"type": "land"},
+    ],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("k_N_per_m", [200, 290])
+def test_mission_push_keeps_its_peak_within_tolerance_and_holds_for_watched_time(api, k_N_per_m):
+    """A push to 1.5 +- 0.2 N held 5 s, through the real runner on the simulator: the push's peak
+    stays within the tolerance (it was 1.84-1.90 N when the pose loop's integral wound up against the
+    wall under the runner's force regulator), by the regulated estimate and by the simulator's true
+    contact force along the arm, and the result states the hold's watched time."""
+    doc = json.loads(json.dumps(PUSH_HOLD))
+    doc["steps"][2]["k_N_per_m"] = k_N_per_m
+    m = api.start_mission(doc)
+    done = api.wait_mission(m.id, timeout_s=600)
+    assert done.state == "done", (done.message, done.log)
+    push = next(s for s in done.steps if s.type == "push")
+    assert push.outcome == "ok", push.result
+    peak = float(re.search(r"peak (\d+\.\d+) N", push.result).group(1))
+    assert peak <= 1.5 + 0.2, push.result  # the runner's own peak: the estimate it regulates
+    assert "for 5.0 s watched" in push.result, push.result
+    lo, hi = (float(x) for x in re.search(r"min (\d+\.\d+), max (\d+\.\d+)", push.result).groups())
+    assert 1.3 <= lo and hi <= 1.7, push.result
+    rows = [r for r in api.mission_log(m.id) if r.step_type == "push"]
+    assert len(rows) > 100  # the push was seen at 50 Hz (at least 2 s of it)
+    pitch = math.radians(10)
+    axial_true = [(r.contact_true_N or 0.0) * math.cos(pitch) for r in rows]
+    # The truth, sampled between the runner's checks: within the tolerance all through the push
+    # (the estimate tracks it to its 0.05 N noise; see docs/missions.md).
+    assert max(axial_true) <= 1.5 + 0.2, max(axial_true)
+    s = api.state()
+    assert s.landed and s.phase == "idle"

@@ -178,20 +178,22 @@ def test_step_in_contact_the_arm_still_retracts_to_compensate():
 
 
 def test_step_in_contact_the_position_integral_holds_its_force_along_the_arm():
-    """Pushing on a surface with the reference 5 cm past the body (the contact force is the pose loop's
-    spring times it), the position integral does not wind up along the arm's axis: its forward force
+    """A force regulator pushing on a surface with the reference 5 cm past the body (the contact force
+    is the pose loop's spring times it): the position integral does not wind up along the arm's axis: its forward force
     holds still over 2 s of contact, while in free air the same error integrates, and the height error
     integrates in contact too (the axis across the push)."""
     c = P.control
 
-    def run(f_compress_N):
+    def run(f_compress_N, force_hold=True):
         mem = ControllerMemory()
-        inp = _inp(p_WB_ref=(0.05, 0.0, -1.01), f_contact_D=(0.0, 0.0, -f_compress_N))
+        inp = _inp(p_WB_ref=(0.05, 0.0, -1.01), f_contact_D=(0.0, 0.0, -f_compress_N), force_hold=force_hold)
         for _ in range(500):
             _out, mem = control_step(inp, mem, P, 0.004)
         return mem.integral_W
 
     free, pushing = run(0.0), run(1.5)
+    # without a force regulator (the paper's pushes: the body holds its place) it integrates as ever
+    assert run(1.5, force_hold=False) == pytest.approx(free, rel=1e-12)
     assert free[0] == pytest.approx(0.05 * 2.0, rel=0.01)  # free air: 5 cm for 2 s
     assert pushing[0] == pytest.approx(
         0.05 * 0.004, rel=1e-6
