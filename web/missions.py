@@ -322,7 +322,7 @@ class MissionRunner:
 
     POLL_S = 0.02  # 50 Hz: the contact steps regulate the force at this rate
     #: push/approach: the force regulator's closed-loop bandwidth, 1/s (see :meth:`_force_gain`)
-    FORCE_BANDWIDTH_1_S = 1.0
+    FORCE_BANDWIDTH_1_S = 2.0
     MAX_PUSH_SPEED_M_S = 0.03
 
     def __init__(self, commands: Commands, state_dir: str | Path | None = None) -> None:
@@ -748,18 +748,23 @@ class MissionRunner:
         known dynamics.
 
         The regulator's body targets carry ``force_hold``: in contact the flight core then holds the
-        position integral's force along the arm's axis (pliant.control.pose), so the contact force answers the body reference as the pose loop's
-        spring ``K_p,x`` in series with the arm's ``k_s``: ``F = K dx_ref`` with ``K = K_p,x k_s /
-        (K_p,x + k_s)`` (26 N/m at 30 and 200 N/m), after the fast poles of ``m s^2 + D_p,x s + K_p,x +
-        k_s`` (about 11 rad/s, damping 0.28). The regulator integrates the force error,
-        ``dx_ref/dt = G (F* - F)``, so the loop is first order, ``dF/dt = G K (F* - F)``: no overshoot,
-        bandwidth ``a = G K``. ``G = a / K`` with ``a`` = :attr:`FORCE_BANDWIDTH_1_S` (1 1/s): a
-        tenth of the inner poles' frequency (phase margin above 80 deg; the inner resonance, 1 / (2
-        zeta) = 1.8 high, meets the loop at a / omega_n x 1.8 = 0.17). Per check the reference moves
-        ``G (F* - F) POLL_S`` whatever the wall time since the last one, so a runner stalled between
-        two checks pauses the loop (the inner loop settles meanwhile: the step is ``F += a POLL_S
-        (F* - F)``, 2 % of the error) instead of jumping. A wrong ``k_s`` only moves ``a`` (a
-        stiffness of 80 or 290 N/m: a = 0.7 or 1.0 1/s), never makes it overshoot."""
+        position integral's force along the arm's axis (pliant.control.pose), so the contact force
+        answers the body reference as the pose loop's spring ``K_p,x`` in series with the arm's
+        ``k_s``: ``F = K dx_ref``, ``K = K_p,x k_s / (K_p,x + k_s)`` (26 N/m at 30 and 200 N/m), after
+        the fast poles of ``m s^2 + D_p,x s + K_p,x + k_s`` (omega_n about 11 rad/s, damping 0.28).
+        (Without the hold the integral's slowest pole sits at ``-K_i / (K_p + k_s)``, -0.07 1/s: the
+        force creeps after the reference for seconds and an integrating regulator on it overshoots;
+        measured 1.84-1.90 N for 1.5 N.) The regulator integrates the force error, ``dx_ref/dt = G (F*
+        - F)``, so the loop is first order, ``dF/dt = G K (F* - F)``: no overshoot, bandwidth ``a = G
+        K``, and ``G = a / K`` with ``a`` = :attr:`FORCE_BANDWIDTH_1_S` (2 1/s), a fifth of omega_n:
+        phase margin about 75 deg with 60 ms of delay (the check, the link, the estimate); the inner
+        resonance (1 / (2 zeta) = 1.8 high) meets the loop at a / omega_n x 1.8 = 0.34, a gain margin
+        of 3. Per check the reference moves ``G (F* - F) POLL_S`` whatever the wall time since the
+        last one, so a runner stalled between two checks pauses the loop (the inner loop settles
+        meanwhile; each check takes ``a POLL_S`` = 4 % of the error) instead of jumping. A wrong
+        ``k_s`` only moves ``a`` (an arm at 80 or 290 N/m taken for 200: a = 1.7 or 2.1 1/s), never
+        makes the loop overshoot. The speed bound ``MAX_PUSH_SPEED_M_S`` limits the force's rise to
+        ``K`` times it (0.8 N/s)."""
         kp = self.commands.params.control.kp[0]
         k_s = max(1.0, float(snap.stiffness_N_per_m))
         return self.FORCE_BANDWIDTH_1_S * (kp + k_s) / (kp * k_s)
