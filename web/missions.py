@@ -324,6 +324,10 @@ class MissionRunner:
     #: push/approach: the force regulator's closed-loop bandwidth, 1/s (see :meth:`_force_gain`)
     FORCE_BANDWIDTH_1_S = 2.0
     MAX_PUSH_SPEED_M_S = 0.03
+    #: the regulated force is the mean of the estimate's last checks (0.1 s at 50 Hz): the servo
+    #: currents' estimate is noisy near full extension (+-0.27 N about the true force at 290 N/m,
+    #: +-0.1 N at 200 N/m); the mean of 5 halves that, for 40 ms of delay (5 deg of phase at 2 1/s)
+    FORCE_MEAN_CHECKS = 5
 
     def __init__(self, commands: Commands, state_dir: str | Path | None = None) -> None:
         self._base = commands
@@ -340,6 +344,7 @@ class MissionRunner:
         self._allow_level: str | None = None
         self._last_pub = 0.0
         self._bias = 0.0  # the contact estimate's free-air level (from the last approach)
+        self._recent: list[float] = []  # the force regulator's last estimates (FORCE_MEAN_CHECKS)
         self._stopping = False  # the web front stops: a running mission is interrupted
 
     @property
@@ -772,9 +777,13 @@ class MissionRunner:
     async def _regulate(self, spec: MissionSpec, st: MissionStatus, target_N: float, start: tuple[float, ...],
                         offset: float, max_speed: float, max_offset: float) -> tuple[float, float]:  # fmt: skip
         """One regulation period: move the body reference along the heading by a speed
-        proportional to the force error (:meth:`_force_gain`); returns (new offset, force)."""
+        proportional to the force error (:meth:`_force_gain`); returns (new offset, force: the mean
+        of the last ``FORCE_MEAN_CHECKS`` estimates, the force the step judges too)."""
         snap = self._check(spec, st)
-        f = snap.contact.estimate_N - self._bias  # the free-air level measured before the contact
+        r = self._recent
+        r.append(snap.contact.estimate_N - self._bias)  # the free-air level measured before the contact
+        del r[: -self.FORCE_MEAN_CHECKS]
+        f = sum(r) / len(r)
         v = max(-max_speed, min(max_speed, self._force_gain(snap) * (target_N - f)))
         offset = max(-max_offset, min(max_offset, offset + v * self.POLL_S))
         d = self._heading(snap)
@@ -824,6 +833,7 @@ class MissionRunner:
                 self._progress(st, offset / step.max_distance_m)
                 await asyncio.sleep(self.POLL_S)
             touched_at = offset
+            self._recent = []
             settled, lost, last = 0.0, 0.0, time.monotonic()
             while settled < 0.5 and lost < 0.5:  # phase 2: regulate to the contact force
                 if time.monotonic() - t0 > step.timeout_s:
@@ -856,6 +866,7 @@ class MissionRunner:
         t0 = time.monotonic()
         offset, held, last = 0.0, 0.0, time.monotonic()
         hold_t0 = last  # the wall clock at the hold's first watched instant
+        self._recent = []
         during: list[float] = []
         peak = 0.0
         while held < step.hold_s:
