@@ -404,7 +404,7 @@ class _StalledRunner:
             async def set_stiffness(self, k: float) -> None:
                 outer.stiffness.append(k)
 
-            async def set_body_target(self, p: tuple[float, ...]) -> None:
+            async def set_body_target(self, p: tuple[float, ...], force_hold: bool = False) -> None:
                 outer.body.append(p)
 
         self.snap = NS(contact=NS(estimate_N=force_N), folding=None, stiffness_target_N_per_m=200.0,
@@ -491,14 +491,17 @@ def test_mission_push_keeps_its_peak_within_tolerance_and_holds_for_watched_time
     peak = float(re.search(r"peak (\d+\.\d+) N", push.result).group(1))
     assert peak <= 1.5 + 0.2, push.result  # the runner's own peak: the estimate it regulates
     assert "for 5.0 s watched" in push.result, push.result
-    lo, hi = (float(x) for x in re.search(r"min (\d+\.\d+), max (\d+\.\d+)", push.result).groups())
-    assert 1.3 <= lo and hi <= 1.7, push.result
+    held = float(re.search(r"held (\d+\.\d+) N", push.result).group(1))
+    assert abs(held - 1.5) < 0.06, push.result  # measured 1.47-1.50 N (the hold counts from the band's edge)
     rows = [r for r in api.mission_log(m.id) if r.step_type == "push"]
     assert len(rows) > 100  # the push was seen at 50 Hz (at least 2 s of it)
     pitch = math.radians(10)
     axial_true = [(r.contact_true_N or 0.0) * math.cos(pitch) for r in rows]
-    # The truth, sampled between the runner's checks: within the tolerance all through the push
-    # (the estimate tracks it to its 0.05 N noise; see docs/missions.md).
+    # The truth, sampled between the runner's checks: below the tolerance all through the push
+    # (measured 1.54-1.59 N; the estimate reads up to 0.1 N off it at 200 N/m, 0.27 N at 290 N/m, which
+    # the runner's mean of 5 checks halves: docs/missions.md), and within it over the hold's last 4 s.
     assert max(axial_true) <= 1.5 + 0.2, max(axial_true)
+    late = [f for r, f in zip(rows, axial_true, strict=True) if r.t_s >= rows[-1].t_s - 4.0]
+    assert len(late) > 50 and all(abs(f - 1.5) <= 0.2 for f in late), (min(late), max(late))
     s = api.state()
     assert s.landed and s.phase == "idle"
