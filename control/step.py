@@ -343,7 +343,7 @@ def control_step(
     if share > 0.0:
         R_BD_m = params.mount.R_BD_t
         zD_B = (R_BD_m[2], R_BD_m[5], R_BD_m[8])
-        zD_W = _fast.mv(R, zD_B)  # type: ignore[arg-type]
+        zD_W = _fast.mv(R, zD_B)
         hold: V3 = (share * zD_W[0], share * zD_W[1], share * zD_W[2])
     else:
         hold = (0.0, 0.0, 0.0)
