@@ -321,8 +321,13 @@ class MissionRunner:
     """Runs at most one mission at a time, as an asyncio task on the front's event loop."""
 
     POLL_S = 0.02  # 50 Hz: the contact steps regulate the force at this rate
-    GAIN_M_S_PER_N = 0.02  # push/approach: reference speed per newton of force error
+    #: push/approach: the force regulator's closed-loop bandwidth, 1/s (see :meth:`_force_gain`)
+    FORCE_BANDWIDTH_1_S = 2.0
     MAX_PUSH_SPEED_M_S = 0.03
+    #: the regulated force is the mean of the estimate's last checks (0.1 s at 50 Hz): the servo
+    #: currents' estimate is noisy near full extension (+-0.27 N about the true force at 290 N/m,
+    #: +-0.1 N at 200 N/m); the mean of 5 halves that, for 40 ms of delay (5 deg of phase at 2 1/s)
+    FORCE_MEAN_CHECKS = 5
 
     def __init__(self, commands: Commands, state_dir: str | Path | None = None) -> None:
         self._base = commands
@@ -339,6 +344,7 @@ class MissionRunner:
         self._allow_level: str | None = None
         self._last_pub = 0.0
         self._bias = 0.0  # the contact estimate's free-air level (from the last approach)
+        self._recent: list[float] = []  # the force regulator's last estimates (FORCE_MEAN_CHECKS)
         self._stopping = False  # the web front stops: a running mission is interrupted
 
     @property
@@ -742,16 +748,48 @@ class MissionRunner:
                              f"(error {e * 1e3 if e is not None else float('nan'):.1f} mm)")  # fmt: skip
         return "ok", f"end-effector error {self._snap().ee_error_m * 1e3:.1f} mm"
 
+    def _force_gain(self, snap: Any) -> float:
+        """The regulator's gain G (m/s of body reference per newton of force error), from the loop's
+        known dynamics.
+
+        The regulator's body targets carry ``force_hold``: in contact the flight core then holds the
+        position integral's force along the arm's axis (pliant.control.pose), so the contact force
+        answers the body reference as the pose loop's spring ``K_p,x`` in series with the arm's
+        ``k_s``: ``F = K dx_ref``, ``K = K_p,x k_s / (K_p,x + k_s)`` (26 N/m at 30 and 200 N/m), after
+        the fast poles of ``m s^2 + D_p,x s + K_p,x + k_s`` (omega_n about 11 rad/s, damping 0.28).
+        (Without the hold the integral's slowest pole sits at ``-K_i / (K_p + k_s)``, -0.07 1/s: the
+        force creeps after the reference for seconds and an integrating regulator on it overshoots;
+        measured 1.84-1.90 N for 1.5 N.) The regulator integrates the force error, ``dx_ref/dt = G (F*
+        - F)``, so the loop is first order, ``dF/dt = G K (F* - F)``: no overshoot, bandwidth ``a = G
+        K``, and ``G = a / K`` with ``a`` = :attr:`FORCE_BANDWIDTH_1_S` (2 1/s), a fifth of omega_n:
+        phase margin about 75 deg with 60 ms of delay (the check, the link, the estimate); the inner
+        resonance (1 / (2 zeta) = 1.8 high) meets the loop at a / omega_n x 1.8 = 0.34, a gain margin
+        of 3. Per check the reference moves ``G (F* - F) POLL_S`` whatever the wall time since the
+        last one, so a runner stalled between two checks pauses the loop (the inner loop settles
+        meanwhile; each check takes ``a POLL_S`` = 4 % of the error) instead of jumping. A wrong
+        ``k_s`` only moves ``a`` (an arm at 80 or 290 N/m taken for 200: a = 1.7 or 2.1 1/s), never
+        makes the loop overshoot. The speed bound ``MAX_PUSH_SPEED_M_S`` limits the force's rise to
+        ``K`` times it (0.8 N/s)."""
+        kp = self.commands.params.control.kp[0]
+        k_s = max(1.0, float(snap.stiffness_N_per_m))
+        return self.FORCE_BANDWIDTH_1_S * (kp + k_s) / (kp * k_s)
+
     async def _regulate(self, spec: MissionSpec, st: MissionStatus, target_N: float, start: tuple[float, ...],
                         offset: float, max_speed: float, max_offset: float) -> tuple[float, float]:  # fmt: skip
         """One regulation period: move the body reference along the heading by a speed
-        proportional to the force error; returns (new offset, force)."""
+        proportional to the force error (:meth:`_force_gain`); returns (new offset, force: the mean
+        of the last ``FORCE_MEAN_CHECKS`` estimates, the force the step judges too)."""
         snap = self._check(spec, st)
-        f = snap.contact.estimate_N - self._bias  # the free-air level measured before the contact
-        v = max(-max_speed, min(max_speed, self.GAIN_M_S_PER_N * (target_N - f)))
+        r = self._recent
+        r.append(snap.contact.estimate_N - self._bias)  # the free-air level measured before the contact
+        del r[: -self.FORCE_MEAN_CHECKS]
+        f = sum(r) / len(r)
+        v = max(-max_speed, min(max_speed, self._force_gain(snap) * (target_N - f)))
         offset = max(-max_offset, min(max_offset, offset + v * self.POLL_S))
         d = self._heading(snap)
-        await self.commands.set_body_target(tuple(start[i] + offset * d[i] for i in range(3)))
+        await self.commands.set_body_target(
+            tuple(start[i] + offset * d[i] for i in range(3)), force_hold=True
+        )
         await asyncio.sleep(self.POLL_S)
         return offset, f
 
@@ -795,6 +833,7 @@ class MissionRunner:
                 self._progress(st, offset / step.max_distance_m)
                 await asyncio.sleep(self.POLL_S)
             touched_at = offset
+            self._recent = []
             settled, lost, last = 0.0, 0.0, time.monotonic()
             while settled < 0.5 and lost < 0.5:  # phase 2: regulate to the contact force
                 if time.monotonic() - t0 > step.timeout_s:
@@ -826,6 +865,8 @@ class MissionRunner:
         start = tuple(s0.p_WB_target)
         t0 = time.monotonic()
         offset, held, last = 0.0, 0.0, time.monotonic()
+        hold_t0 = last  # the wall clock at the hold's first watched instant
+        self._recent = []
         during: list[float] = []
         peak = 0.0
         while held < step.hold_s:
@@ -842,6 +883,8 @@ class MissionRunner:
             if abs(f - step.force_N) <= step.tolerance_N:
                 # Only watched time counts: a runner stalled between two checks (a busy machine; the
                 # front runs at normal priority) claims at most two periods of hold, not the stall.
+                if not during:
+                    hold_t0 = last
                 held += min(now - last, 2 * self.POLL_S)
                 during.append(f)
             else:
@@ -851,8 +894,10 @@ class MissionRunner:
         if not during:
             during = [self._snap().contact.estimate_N]
         mean = sum(during) / len(during)
-        return "ok", (f"held {mean:.2f} N (min {min(during):.2f}, max {max(during):.2f}) for {held:.1f} s, "
-                      f"asked {step.force_N} +- {step.tolerance_N} N; peak {peak:.2f} N")  # fmt: skip
+        wall = time.monotonic() - hold_t0 if step.hold_s > 0 else 0.0
+        return "ok", (f"held {mean:.2f} N (min {min(during):.2f}, max {max(during):.2f}) for {held:.1f} s "
+                      f"watched ({wall:.1f} s of wall time, {len(during)} checks), asked {step.force_N} +- "
+                      f"{step.tolerance_N} N; peak {peak:.2f} N")  # fmt: skip
 
     def _fold_level(self, snap: Any) -> str:
         """The folding level from the fold margins alone (knee and ankle). The monitor's ``level`` also
