@@ -32,6 +32,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
+import msgspec
+
 from pliant.control.delta import home_position
 from pliant.control.params import Params
 from pliant.server import messages as m
@@ -106,6 +108,8 @@ class FlightCore:
         # The alerts: kept here, mirrored by the web front (the gateway shows none)
         self.alerts = AlertLog()
         self.alerts.on_alert.append(lambda a: self.link.push(m.AlertMsg(alert=a)))
+        # and in the flight record, as the operator saw them (a replay's alert list is this one)
+        self.alerts.on_alert.append(lambda a: self.journal.record("/alert", msgspec.to_builtins(a)))
         self.journal.on_line.append(self.alerts.journal_line)
         self.link.alert_history = self.alerts.history
         self.teleop_port = 0

@@ -153,6 +153,12 @@ def channel_specs() -> dict[str, ChannelSpec]:
             "pliant.SafetyTransition",
             {"from": {"type": "string"}, "to": {"type": "string"}, "reason": {"type": "string"}, "t_mono": _NUM},
             "a failsafe state transition"), {"frame_id": "", "units": "t_mono s (CLOCK_MONOTONIC)"}),
+        ChannelSpec("/alert", "json", "pliant.Alert", "jsonschema", _json_schema(
+            "pliant.Alert",
+            {"seq": {"type": "integer"}, "t_wall": _NUM, "severity": {"type": "string"},
+             "source": {"type": "string"}, "text": {"type": "string"}, "replaces": {"type": "integer"}},
+            "an alert of the flight core's list, new or changed (a change names the alert it replaces)"),
+            {"frame_id": "", "units": "t_wall, t_last, acked_t s since the Unix epoch"}),
         ChannelSpec("/params", "json", "pliant.Params", "jsonschema", _json_schema(
             "pliant.Params", {}, "the robot parameters and settings of this run (no secrets)"),
             {"frame_id": "", "units": "SI (angles in rad) unless a suffix says otherwise"}),

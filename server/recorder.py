@@ -56,6 +56,7 @@ TOPICS = {
     "/command": "an operator command: its message, and its outcome",
     "/warning": "a warning shown to the operator",
     "/safety": "a failsafe state transition",
+    "/alert": "an alert of the core's list, new or changed (pliant.server.messages.AlertView)",
     "/params": "the robot parameters and settings of this run (no secrets)",
     "/mission": "the running mission's progress and each step's outcome (from the web front)",
 }

@@ -49,6 +49,9 @@ def fly_and_record(
                                    "t_mono": t}, EPOCH_NS + int(t * 1e9))  # fmt: skip
             rec.record("/warning", {"text": "test: a push on the wall", "severity": "warning"},
                        EPOCH_NS + int(t * 1e9))  # fmt: skip
+            rec.record("/alert", {"seq": 1, "t_wall": EPOCH_NS / 1e9 + t, "t_last": EPOCH_NS / 1e9 + t,
+                                  "severity": "warning", "source": "safety", "text": "test: a push on the wall"},
+                       EPOCH_NS + int(t * 1e9))  # fmt: skip
         if rg.sim.config.surface is not None:  # the push: the body target moves into the wall
             dt = t - state["t_push"]
             rg.controller.set_targets(p_WB=(BODY[0] + 0.01 * min(dt, 5.0), BODY[1], BODY[2]))

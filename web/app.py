@@ -10,7 +10,8 @@ our own that draws the status bar, alerts, controls, teleop and plots from ``/ws
 HTTP API, and embeds the 3D view: viser, which runs its own HTTP/websocket server on loopback only
 and is reached through this app. ``/ui`` serves viser's bundled client pointed (``?websocket=``) at
 ``/viser``, a websocket proxy that checks the credential before it connects upstream, joins the
-console page's operator session (``?session_key=``) and holds the operator lock for the 3D view.
+console page's operator session (``?session=N`` and that session's cookie, :data:`VIEW_COOKIE`, or
+``?session_key=``) and holds the operator lock for the 3D view.
 Nothing but ``/api/health`` and the sign-in page answers without the token.
 """
 
@@ -306,9 +307,10 @@ def create_app(
 
     @app.websocket("/viser")
     async def viser_proxy(ws: WebSocket) -> None:
-        """The 3D view. ``?session_key=`` (an operator's console page) joins that page's operator
-        session; an operator without one opens a session of its own (label ``browser``); a viewer
-        has none. The lock is held here: see :func:`proxy_websocket`."""
+        """The 3D view. ``?session=N`` with the cookie ``pliant_view_N`` holding the session key
+        (the console page's way: no key in the URL that viser's panel shows) or ``?session_key=``
+        (a script's) joins that page's operator session; an operator without one opens a session
+        of its own (label ``browser``); a viewer has none. The lock is held here: see :func:`proxy_websocket`."""
         r = ws.scope["state"]["pliant_role"]
         ui_ = ws.app.state.ui
         if ui_ is None:
@@ -317,6 +319,10 @@ def create_app(
         lk: CoreLink = ws.app.state.link
         pages: PageSessions = ws.app.state.pages
         key = ws.query_params.get("session_key") or ""
+        if not key and (n := ws.query_params.get("session", "")).isdigit():
+            # the console page's way: the key in a cookie of this session's own name, never in the
+            # URL (viser's panel shows its websocket URL on screen)
+            key = ws.cookies.get(f"{VIEW_COOKIE}{int(n)}", "")
         sid, own, ended = 0, False, None
         if r == Role.OPERATOR and key:
             sid = await pages.resolve(key)
@@ -377,6 +383,11 @@ _SIGN_IN_PAGE = """<!doctype html><meta charset="utf-8"><meta name="referrer" co
 or enter the token:</p><!--msg-->
 <form method="post" action="/signin"><input name="token" type="password" autocomplete="off" size="40">
 <button type="submit">Sign in</button></form>"""
+
+
+#: the console page's session key for its 3D view travels in the cookie ``pliant_view_<session>``
+#: (path ``/viser``), set by the page: never in the websocket URL, which viser's panel shows
+VIEW_COOKIE = "pliant_view_"
 
 
 def _viser_index() -> str:

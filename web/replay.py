@@ -111,12 +111,14 @@ class ReplayUI(OperatorUI):
 
     def _show_recorded_inputs(self, s: Any) -> None:
         """Put the operator's recorded inputs on the (inert) controls."""
+        p = self.panel
+        assert p is not None
         if s.p_DE_ref:
-            self.s_height.value = round(s.p_DE_ref[2] * 1e3 * 2) / 2
-            self.s_stiff.value = round(self.params.stiffness.stiffness_clamped(s.p_DE_ref[2]))
-        self.s_pitch.value = round(s.pitch_ref_deg * 2) / 2
-        self.s_yaw.value = round(s.yaw_ref_deg)
-        self.c_comp.value = bool(s.compensate)
+            p.s_height.value = round(s.p_DE_ref[2] * 1e3 * 2) / 2
+            p.s_stiff.value = round(self.params.stiffness.stiffness_clamped(s.p_DE_ref[2]))
+        p.s_pitch.value = round(s.pitch_ref_deg * 2) / 2
+        p.s_yaw.value = round(s.yaw_ref_deg)
+        p.c_comp.value = bool(s.compensate)
 
     def state_at(self, t: float) -> dict[str, Any]:
         i = max(0, bisect.bisect_right(self.times, t) - 1)
@@ -132,8 +134,9 @@ class ReplayUI(OperatorUI):
             seek, self._seek_to = self._seek_to, None
             if seek is not None:  # the seek's frame shows the instant sought, then playback goes on
                 self.t_play = seek
-                self._hist.clear()
-                self._trail.clear()
+                if self.panel is not None:
+                    self.panel.hist.clear()
+                self.scene.trail_points.clear()
             advanced = self.playing and seek is None
             if advanced:
                 self.t_play = min(self.t1, self.t_play + (now - last) * self.speed)
@@ -143,9 +146,9 @@ class ReplayUI(OperatorUI):
             last = now
             d = self.state_at(self.t_play)
             s = _snapshot(d)
-            self._snap_gizmo_to_target = True  # the recorded target, every frame
             try:
-                self._sync(lambda s=s: self._show_recorded_inputs(s))
+                if self.panel is not None:
+                    self.panel.sync(lambda s=s: self._show_recorded_inputs(s))
                 fut = asyncio.run_coroutine_threadsafe(
                     self._update_async(s, k % plot_every == 0), self._viser_loop
                 )

@@ -6,9 +6,11 @@ recorded robot at the playback time, and a timeline card plays, pauses, seeks an
 record's events with the safety events first, filters, and the wall-clock time of each.
 
 The record is read only through :func:`pliant.server.recorder.read_record` (topic, log time,
-message), whatever its format on disk. The alerts are the flight core's own
-(:class:`~pliant.server.alerts.AlertLog`) fed with the recorded snapshots and journal lines in
-order, so the severities and the true times are those the operator saw. The 3D view is the live
+message), whatever its format on disk. The alerts are the flight core's own list, recorded as it
+changed (``/alert``); a record from before that channel has them rebuilt by an
+:class:`~pliant.server.alerts.AlertLog` fed with the recorded snapshots and journal lines in order
+(which misses a level that lasted less than the time between two recorded states). Either way the
+severities and the true times are those the operator saw. The 3D view is the live
 console's viser scene (:class:`~pliant.web.ui.OperatorUI` without its side panel), drawn from the
 recorded snapshot at the playback time. Everything listens on loopback only.
 """
@@ -99,6 +101,20 @@ class Record:
                 j += 1
             log.update(s, now=t)
         self.alerts: list[AlertView] = log.history()
+        recorded = [m for topic, _, m in msgs if topic == "/alert" and isinstance(m, dict)]
+        if recorded:
+            # the core's own list, as the operator saw it (a one-tick critical folding level that
+            # fell between two recorded states included); a record from before it was kept is rebuilt
+            kept: dict[int, AlertView] = {}
+            for d in recorded:
+                try:
+                    a = msgspec.convert(d, AlertView)
+                except msgspec.ValidationError:
+                    continue
+                if a.replaces:
+                    kept.pop(a.replaces, None)
+                kept[a.seq] = a
+            self.alerts = sorted(kept.values(), key=lambda a: a.seq)
         self.commands = [(t / 1e9, m) for topic, t, m in msgs if topic == "/command" and isinstance(m, dict)]
 
     def wall(self, t: float) -> float:

@@ -113,7 +113,7 @@ def project(page, p_W):
     return box["x"] + (xn + 1) / 2 * box["width"], box["y"] + (1 - yn) / 2 * box["height"]
 
 
-GIZMO_SCALE = 0.3  # web/ui.py: the gizmo's arrows are this long, m
+GIZMO_SCALE = 0.3  # web/view_clients.py: the gizmo's arrows are this long, m
 X_RED = np.array([255, 32, 96])  # the gizmo's x arrow
 
 

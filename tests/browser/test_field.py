@@ -237,3 +237,41 @@ def test_browser_the_alert_list_is_the_cores_and_survives_a_reload(sim, browser)
         "() => Array.from(document.querySelectorAll('#alerts li')).filter((li) => /take-off \\(|arm \\(/.test(li.textContent)).map((li) => li.className)"
     )
     assert all("sev-info" in c for c in sev), sev
+
+
+_EVERY_TEXT = """() => {
+  const out = [location.href, document.documentElement.outerHTML, document.body.innerText];
+  for (const e of document.querySelectorAll('input, textarea')) out.push(e.value);
+  for (const e of document.querySelectorAll('iframe')) out.push(e.src);
+  return out.join('\\n');
+}"""
+
+
+def test_browser_no_credential_on_screen_at_a_phones_width_not_even_in_the_3d_views_panel(sim, browser):
+    """viser's own panel (inside the 3D view's iframe) shows its websocket URL: the page's session
+    key never is in it, nor anywhere in the page or the iframe (text, attributes, input values)."""
+    page = open_console(browser, sim)
+    page.set_viewport_size({"width": 390, "height": 844})
+    key = page.evaluate("() => window.pliantConsole.state.key")
+    assert len(key) > 16
+    view = page.frame_locator("#viser")
+    frame = next(f for f in page.frames if f.parent_frame is not None)
+    # the 3D view is connected (its panel and its server URL field are drawn)
+    frame.wait_for_function(
+        "() => Array.from(document.querySelectorAll('input')).some((e) => e.value.includes('/viser'))",
+        timeout=120000,
+    )
+    view.locator("canvas").first.wait_for(state="attached", timeout=120000)
+    url = frame.evaluate(
+        "() => Array.from(document.querySelectorAll('input')).map((e) => e.value).find((v) => v.includes('/viser'))"
+    )
+    assert "session=" in url, url  # the session's number (shown on the page anyway), not its key
+    for where, text in (
+        ("the console page", page.evaluate(_EVERY_TEXT)),
+        ("the 3D view", frame.evaluate(_EVERY_TEXT)),
+    ):
+        assert key not in text, f"the session key is in {where}"
+        assert TOKEN not in text, f"the token is in {where}"
+    # the 3D view joined the page's operator session all the same: its gizmo is drawn for it
+    _post(sim, "/api/vehicle/arm", None, page) if not _state(sim)["armed"] else None
+    shot(page, "field_phone_no_credential")

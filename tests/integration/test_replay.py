@@ -67,8 +67,10 @@ def test_replay_plays_the_record_and_seeks(record):
             assert wait_for(lambda: abs(ui.t_play - (ui.t0 + 1.0)) <= 1e-6, 30, 0.05), ui.t_play
             # the body drawn is the recorded one at that time
             want_p = ui.state_at(ui.t_play)["p_WB"]
-            assert wait_for(lambda: tuple(ui.body.position) == pytest.approx(want_p, abs=1e-6), 30, 0.05), (
-                tuple(ui.body.position),
+            assert wait_for(
+                lambda: tuple(ui.scene.body.position) == pytest.approx(want_p, abs=1e-6), 30, 0.05
+            ), (
+                tuple(ui.scene.body.position),
                 want_p,
             )
         with pytest.raises(Exception, match="replay"):

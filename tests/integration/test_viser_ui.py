@@ -118,9 +118,13 @@ def drag(ws, gizmo, position):
 
 
 @contextlib.contextmanager
-def console_view(c, key):
-    """The 3D view of a console page: the proxy joined to the page's session; (ws, first messages)."""
-    with c.websocket_connect(f"/viser?session_key={key}", subprotocols=[PROTO]) as ws:
+def console_view(c, key, session=0):
+    """The 3D view of a console page: the proxy joined to the page's session; (ws, first messages).
+    With ``session``, as the console page does it: the key in that session's cookie, not the URL."""
+    url, hdr = f"/viser?session_key={key}", {}
+    if session:
+        url, hdr = f"/viser?session={session}", {"cookie": f"pliant_view_{session}={key}"}
+    with c.websocket_connect(url, subprotocols=[PROTO], headers=hdr) as ws:
         send(ws, **CAMERA)  # viser connects a client (and builds its per-client view) on its first camera
         msgs = collect_until(
             ws, lambda m: m["type"] == "TransformControlsMessage" and m.get("name") == "/ned/ee_target"
@@ -197,7 +201,10 @@ def test_viser_proxy_needs_the_token(ui_client):
 # --- one page, one session ------------------------------------------------------------------------
 
 
-def test_console_key_joins_the_3d_view_to_the_pages_session(ui_client):
+@pytest.mark.parametrize("via", ["cookie", "query"])
+def test_console_key_joins_the_3d_view_to_the_pages_session(ui_client, via):
+    """The console page's way (``via="cookie"``: the key in the session's cookie, viser's URL naming
+    only the session) and a script's (``?session_key=``) join the same session alike."""
     c = ui_client
     with c.websocket_connect("/ws/teleop?client=console") as t:
         h = hello(t)
@@ -205,7 +212,8 @@ def test_console_key_joins_the_3d_view_to_the_pages_session(ui_client):
         s = wait_state(c, lambda s: s["control"]["holder"] == h["session"])
         # two principals: this console and the web front's script principal (HTTP)
         assert s["control"]["label"] == "console" and s["control"]["sessions"] == 2
-        with console_view(c, h["key"]) as (ws, msgs):
+        sid = h["session"] if via == "cookie" else 0
+        with console_view(c, h["key"], sid) as (ws, msgs):
             assert c.get("/api/state").json()["control"]["sessions"] == 2  # the 3D view is no other session
             # the gizmo sits on the target, and a drag moves the target by the drag. On the ground the
             # target follows the measured body position (mocap noise 0.5 mm per axis): the gizmo and s0
@@ -219,7 +227,7 @@ def test_console_key_joins_the_3d_view_to_the_pages_session(ui_client):
             wait_state(c, lambda s: abs(s["p_DE_ref"][2] - (h0 - 0.02)) < 0.003)
         # the page's teleop socket closes: its key is gone and the 3D view with it
         with pytest.raises(WebSocketDisconnect) as exc:
-            with console_view(c, h["key"]) as (ws, _):
+            with console_view(c, h["key"], sid) as (ws, _):
                 t.close()
                 while True:
                     ws.receive_bytes()
@@ -246,6 +254,11 @@ def test_console_keys_cannot_be_guessed_or_used_by_a_viewer():
                     with c.websocket_connect(
                         f"/viser?session_key={bad}", subprotocols=[PROTO], headers=op
                     ) as ws:
+                        ws.receive_bytes()
+                assert exc.value.code == 4409, bad
+                with pytest.raises(WebSocketDisconnect) as exc:  # the same in the session's cookie
+                    with c.websocket_connect(f"/viser?session={h['session']}", subprotocols=[PROTO],
+                                             headers={**op, "cookie": f"pliant_view_{h['session']}={bad}"}) as ws:  # fmt: skip
                         ws.receive_bytes()
                 assert exc.value.code == 4409, bad
             # a viewer holding the operator's key is still a viewer: no gizmo, its frames dropped

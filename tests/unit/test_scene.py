@@ -1,6 +1,6 @@
 """The 3D view's rotor drawing agrees with the allocation: for random feasible wrenches, each drawn
 thrust arrow points along R_WB times that rotor group's thrust direction, and each disc is tilted so
-that its -z axis is that direction (web/ui.py, from control/allocation.py and ERRATA 1)."""
+that its -z axis is that direction (web/scene.py, from control/allocation.py and ERRATA 1)."""
 
 import math
 

@@ -310,6 +310,7 @@
       } else if (m.type === "closed") {
         const had = st.teleopUp;
         st.teleopUp = false;
+        if (st.session) document.cookie = `pliant_view_${st.session}=; path=/viser; max-age=0`; // a closed session's key
         st.key = "";
         st.session = 0;
         tp.live = false;
@@ -423,8 +424,12 @@
     }
     let ws = `${WS}/viser`;
     if (OP) {
-      if (!st.key) return;
-      ws += `?session_key=${encodeURIComponent(st.key)}`;
+      if (!st.key || !st.session) return;
+      // The key in a cookie named for this session (path /viser), the URL naming only the session:
+      // viser's own panel shows its websocket URL on screen, and a key is a credential.
+      const secure = location.protocol === "https:" ? "; secure" : "";
+      document.cookie = `pliant_view_${st.session}=${encodeURIComponent(st.key)}; path=/viser; samesite=strict${secure}`;
+      ws += `?session=${st.session}`;
     }
     if (st.view === ws) return;
     st.view = ws;
