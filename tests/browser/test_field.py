@@ -250,6 +250,10 @@ _EVERY_TEXT = """() => {
 def test_browser_no_credential_on_screen_at_a_phones_width_not_even_in_the_3d_views_panel(sim, browser):
     """viser's own panel (inside the 3D view's iframe) shows its websocket URL: the page's session
     key never is in it, nor anywhere in the page or the iframe (text, attributes, input values)."""
+    # no console page open (an earlier test's has closed): the web front's own principals only
+    n0 = _until(sim, lambda s: s["control"]["sessions"] <= 2, 120, "no console session")["control"][
+        "sessions"
+    ]
     page = open_console(browser, sim)
     page.set_viewport_size({"width": 390, "height": 844})
     key = page.evaluate("() => window.pliantConsole.state.key")
@@ -272,6 +276,9 @@ def test_browser_no_credential_on_screen_at_a_phones_width_not_even_in_the_3d_vi
     ):
         assert key not in text, f"the session key is in {where}"
         assert TOKEN not in text, f"the token is in {where}"
-    # the 3D view joined the page's operator session all the same: its gizmo is drawn for it
-    _post(sim, "/api/vehicle/arm", None, page) if not _state(sim)["armed"] else None
+    # the 3D view joined the page's operator session all the same (through the session's cookie):
+    # no session of its own ("browser")
+    _until(sim, lambda s: s["control"]["sessions"] == n0 + 1, 120,
+           "one more session: the page's (the 3D view joined it, no session of its own)")  # fmt: skip
+    assert _state(sim)["control"]["holder"] == page.evaluate("() => window.pliantConsole.state.session")
     shot(page, "field_phone_no_credential")
