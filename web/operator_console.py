@@ -9,8 +9,9 @@ API, and embeds viser's client (``/ui``, an iframe) for the 3D view.
 the page's operator session in the flight core (label ``console``; the first one to open takes
 control, the lock is the core's, server/sessions.py). Its first message is a hello with the session
 id and a *session key* (256 random bits, issued by the flight core with the session, known only to
-that socket's page, valid while the socket is open; :mod:`pliant.web.pages`). The page passes the key to its 3D view (``/viser?session_key=``)
-and with every click (``POST /console/command``): the proxy and the routes map it back to the same
+that socket's page, valid while the socket is open; :mod:`pliant.web.pages`). The page passes the
+key to its 3D view in a cookie of that session (``/viser?session=N``: never in the URL, which
+viser's panel shows) and with every click (``POST /console/command``): the proxy and the routes map it back to the same
 session, so the iframe, the teleop socket and the clicks act as one operator, and the lock is not
 weakened: a key is honoured only with the operator credential (a viewer never gets a session, a
 key or control), a guessed key cannot be, and a closed socket ends the session and its key.
