@@ -244,7 +244,12 @@
     b.hidden = !stale;
     if (!stale) return;
     const down = st.down ? " · the server does not answer" : "";
-    $("nolink-title").textContent = st.snap ? `NO LINK · data ${ageText(age)} old${down}` : `NO LINK · no data yet${down}`;
+    // fresh data again, within the second the page waits before it trusts the link: never "0 ms old"
+    $("nolink-title").textContent = !st.snap
+      ? `NO LINK · no data yet${down}`
+      : age <= STALE_S
+        ? "LINK BACK · fresh data again, checking that it stays fresh"
+        : `NO LINK · data ${ageText(age)} old${down}`;
     $("nolink-body").textContent = OP
       ? `Every value on this page is the last one received, not the robot now. KILL here is sent only through this link: while it is down a press cannot reach the robot (the page says so if it fails). ` +
         `Without this link the flight core acts by itself: teleop stops within ${CFG.deadman_s} s (the deadman holds the robot), and with the web server gone it holds, then lands.`
