@@ -686,6 +686,7 @@
       if (teleopNow && ["KeyR", "KeyF"].includes(tp.lastKey)) st.kWhy = "R/F set the arm's height, and the height sets its stiffness";
       else if (teleopNow && $("tp-mode").value === "auto") st.kWhy = "teleop in auto mode moves the arm to reach, and the arm's height sets its stiffness (body mode keeps it)";
       else if (s.mission && s.mission.state === "running") st.kWhy = "the mission set it";
+      else if (s.phase === "landing" || (s.landed && !s.armed)) st.kWhy = "the landing centred the arm (a landing resets the references)";
     }
     const why = st.kWhy;
     notice.hidden = false;
