@@ -244,7 +244,12 @@
     b.hidden = !stale;
     if (!stale) return;
     const down = st.down ? " · the server does not answer" : "";
-    $("nolink-title").textContent = st.snap ? `NO LINK · data ${ageText(age)} old${down}` : `NO LINK · no data yet${down}`;
+    // fresh data again, within the second the page waits before it trusts the link: never "0 ms old"
+    $("nolink-title").textContent = !st.snap
+      ? `NO LINK · no data yet${down}`
+      : age <= STALE_S
+        ? "LINK BACK · fresh data again, checking that it stays fresh"
+        : `NO LINK · data ${ageText(age)} old${down}`;
     $("nolink-body").textContent = OP
       ? `Every value on this page is the last one received, not the robot now. KILL here is sent only through this link: while it is down a press cannot reach the robot (the page says so if it fails). ` +
         `Without this link the flight core acts by itself: teleop stops within ${CFG.deadman_s} s (the deadman holds the robot), and with the web server gone it holds, then lands.`
@@ -310,6 +315,7 @@
       } else if (m.type === "closed") {
         const had = st.teleopUp;
         st.teleopUp = false;
+        if (st.session) document.cookie = `pliant_view_${st.session}=; path=/viser; max-age=0`; // a closed session's key
         st.key = "";
         st.session = 0;
         tp.live = false;
@@ -423,8 +429,12 @@
     }
     let ws = `${WS}/viser`;
     if (OP) {
-      if (!st.key) return;
-      ws += `?session_key=${encodeURIComponent(st.key)}`;
+      if (!st.key || !st.session) return;
+      // The key in a cookie named for this session (path /viser), the URL naming only the session:
+      // viser's own panel shows its websocket URL on screen, and a key is a credential.
+      const secure = location.protocol === "https:" ? "; secure" : "";
+      document.cookie = `pliant_view_${st.session}=${encodeURIComponent(st.key)}; path=/viser; samesite=strict${secure}`;
+      ws += `?session=${st.session}`;
     }
     if (st.view === ws) return;
     st.view = ws;
@@ -676,6 +686,7 @@
       if (teleopNow && ["KeyR", "KeyF"].includes(tp.lastKey)) st.kWhy = "R/F set the arm's height, and the height sets its stiffness";
       else if (teleopNow && $("tp-mode").value === "auto") st.kWhy = "teleop in auto mode moves the arm to reach, and the arm's height sets its stiffness (body mode keeps it)";
       else if (s.mission && s.mission.state === "running") st.kWhy = "the mission set it";
+      else if (s.phase === "landing" || (s.landed && !s.armed)) st.kWhy = "the landing centred the arm (a landing resets the references)";
     }
     const why = st.kWhy;
     notice.hidden = false;
