@@ -84,18 +84,18 @@
           <joint name="hip0" type="hinge" axis="1 0 0" ref="0.705063675" range="-0.35 1.92" damping="0.0481481" armature="0.0008"/>
           <geom class="link" fromto="0 0 0 0 0.0533099201 0.0453657626" mass="0.0054"/>
           <body name="kseg0" pos="0 0.0533099201 0.0453657626">
-            <joint name="knee0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.0005" damping="2e-05"/>
+            <joint name="knee0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.00025" damping="2e-05"/>
             <geom class="link" fromto="0 0 0 0 -0.0115155003 0.00337538933" mass="0.0008"/>
             <body name="bar0" pos="0 -0.0115155003 0.00337538933">
-              <joint name="kfold0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.012" damping="2e-05"/>
+              <joint name="kfold0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.006" damping="2e-05"/>
               <joint name="kpiv0" armature="5e-07" type="hinge" axis="0 -0.702609731 -0.711575411" stiffness="0.0012" damping="2e-05"/>
               <geom class="link" fromto="0 0 0 0 -0.0782732952 0.0772870704" mass="0.0044"/>
               <body name="aseg0" pos="0 -0.0782732952 0.0772870704">
                 <joint name="apiv0" armature="5e-07" type="hinge" axis="0 -0.702609731 -0.711575411" stiffness="0.0012" damping="2e-05"/>
-                <joint name="afold0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.012" damping="2e-05"/>
+                <joint name="afold0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.006" damping="2e-05"/>
                 <geom class="link" fromto="0 0 0 0 -0.00352112455 0.0114717776" mass="0.0008"/>
                 <body name="flap0" pos="0 -0.00352112455 0.0114717776">
-                  <joint name="ankle0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.003" damping="2e-05"/>
+                  <joint name="ankle0" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.0015" damping="2e-05"/>
                   <geom class="visual" type="sphere" size="0.003" mass="0.0004" density="1000"/>
                   <body name="plate" pos="0 -0.02 0" quat="1 0 0 -0">
                     <geom name="plate" type="cylinder" size="0.024 0.002" pos="0 0 0.001" mass="0.0138"/>
@@ -110,18 +110,18 @@
           <joint name="hip1" type="hinge" axis="1 0 0" ref="0.705063675" range="-0.35 1.92" damping="0.0481481" armature="0.0008"/>
           <geom class="link" fromto="0 0 0 0 0.0533099201 0.0453657626" mass="0.0054"/>
           <body name="kseg1" pos="0 0.0533099201 0.0453657626">
-            <joint name="knee1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.0005" damping="2e-05"/>
+            <joint name="knee1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.00025" damping="2e-05"/>
             <geom class="link" fromto="0 0 0 0 -0.0115155003 0.00337538933" mass="0.0008"/>
             <body name="bar1" pos="0 -0.0115155003 0.00337538933">
-              <joint name="kfold1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.012" damping="2e-05"/>
+              <joint name="kfold1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.006" damping="2e-05"/>
               <joint name="kpiv1" armature="5e-07" type="hinge" axis="0 -0.702609731 -0.711575411" stiffness="0.0012" damping="2e-05"/>
               <geom class="link" fromto="0 0 0 0 -0.0782732952 0.0772870704" mass="0.0044"/>
               <body name="aseg1" pos="0 -0.0782732952 0.0772870704">
                 <joint name="apiv1" armature="5e-07" type="hinge" axis="0 -0.702609731 -0.711575411" stiffness="0.0012" damping="2e-05"/>
-                <joint name="afold1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.012" damping="2e-05"/>
+                <joint name="afold1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.006" damping="2e-05"/>
                 <geom class="link" fromto="0 0 0 0 -0.00352112455 0.0114717776" mass="0.0008"/>
                 <body name="flap1" pos="0 -0.00352112455 0.0114717776">
-                  <joint name="ankle1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.003" damping="2e-05"/>
+                  <joint name="ankle1" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.0015" damping="2e-05"/>
                   <geom class="visual" type="sphere" size="0.003" mass="0.0004" density="1000"/>
                 </body>
               </body>
@@ -132,18 +132,18 @@
           <joint name="hip2" type="hinge" axis="1 0 0" ref="0.705063675" range="-0.35 1.92" damping="0.0481481" armature="0.0008"/>
           <geom class="link" fromto="0 0 0 0 0.0533099201 0.0453657626" mass="0.0054"/>
           <body name="kseg2" pos="0 0.0533099201 0.0453657626">
-            <joint name="knee2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.0005" damping="2e-05"/>
+            <joint name="knee2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.00025" damping="2e-05"/>
             <geom class="link" fromto="0 0 0 0 -0.0115155003 0.00337538933" mass="0.0008"/>
             <body name="bar2" pos="0 -0.0115155003 0.00337538933">
-              <joint name="kfold2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.012" damping="2e-05"/>
+              <joint name="kfold2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.006" damping="2e-05"/>
               <joint name="kpiv2" armature="5e-07" type="hinge" axis="0 -0.702609731 -0.711575411" stiffness="0.0012" damping="2e-05"/>
               <geom class="link" fromto="0 0 0 0 -0.0782732952 0.0772870704" mass="0.0044"/>
               <body name="aseg2" pos="0 -0.0782732952 0.0772870704">
                 <joint name="apiv2" armature="5e-07" type="hinge" axis="0 -0.702609731 -0.711575411" stiffness="0.0012" damping="2e-05"/>
-                <joint name="afold2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.012" damping="2e-05"/>
+                <joint name="afold2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.006" damping="2e-05"/>
                 <geom class="link" fromto="0 0 0 0 -0.00352112455 0.0114717776" mass="0.0008"/>
                 <body name="flap2" pos="0 -0.00352112455 0.0114717776">
-                  <joint name="ankle2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.003" damping="2e-05"/>
+                  <joint name="ankle2" armature="5e-07" type="hinge" axis="1 0 0" stiffness="0.0015" damping="2e-05"/>
                   <geom class="visual" type="sphere" size="0.003" mass="0.0004" density="1000"/>
                 </body>
               </body>
@@ -164,9 +164,9 @@
   <actuator>
     <position name="tilt0" joint="tilt0" kp="1.5" forcerange="-0.39 0.39"/>
     <position name="tilt1" joint="tilt1" kp="1.5" forcerange="-0.39 0.39"/>
-    <position name="hip0" joint="hip0" kp="0.6" forcerange="-0.52 0.52"/>
-    <position name="hip1" joint="hip1" kp="0.6" forcerange="-0.52 0.52"/>
-    <position name="hip2" joint="hip2" kp="0.6" forcerange="-0.52 0.52"/>
+    <position name="hip0" joint="hip0" kp="1.2" forcerange="-0.52 0.52"/>
+    <position name="hip1" joint="hip1" kp="1.2" forcerange="-0.52 0.52"/>
+    <position name="hip2" joint="hip2" kp="1.2" forcerange="-0.52 0.52"/>
     <general name="motor_r1" joint="spin_r1" gainprm="0.0687271696" biastype="affine" biasprm="0 0 -0.000741577544"/>
     <general name="motor_r2" joint="spin_r2" gainprm="0.0687271696" biastype="affine" biasprm="0 0 -0.000741577544"/>
     <general name="motor_r3" joint="spin_r3" gainprm="0.0687271696" biastype="affine" biasprm="0 0 -0.000741577544"/>
