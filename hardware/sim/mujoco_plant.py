@@ -153,8 +153,10 @@ class MujocoSimulator:
         names = [m.joint(j).name for j in range(m.njnt) if arm0 <= m.jnt_qposadr[j] < arm1]
         cr = d_.values["creases"]
         # The knee and ankle creases are the mechanism's hinges (they turn through the workspace); the
-        # fold creases hold the fold segments' kink and yield when bent past it.
-        yield_of = {"kfold": cr["knee_fold_yield_rad"], "afold": cr["ankle_fold_yield_rad"]}
+        # fold creases hold the fold segments' kink and yield when the moment they carry reaches the
+        # laminate's capacity (a moment, so its scatter scatters the fold force in proportion: a yield
+        # bend on the hardening crease, F ~ bend^3, tripled it).
+        yield_of = {"kfold": cr["knee_fold_yield_Nm"], "afold": cr["ankle_fold_yield_Nm"]}
         self._crease_names = names
         self._yield = np.array([yield_of.get(n.rstrip("012"), math.inf) for n in names])
         # The fold creases stiffen as they close (the laminate's plates bear on each other): the
@@ -167,9 +169,9 @@ class MujocoSimulator:
         self._k30 = self._k3.copy()
         self._yield0 = self._yield.copy()
         self._fold_residual = cr["fold_residual_stiffness"]
-        # (qpos address, cubic coefficient, yield angle) of each fold crease.
+        # (qpos address, cubic coefficient, yield moment, linear stiffness) of each fold crease.
         self._fold_terms0 = [
-            (arm0 + i, float(self._k3[i]), float(self._yield[i]))
+            (arm0 + i, float(self._k3[i]), float(self._yield[i]), float(self._stiff0[i]))
             for i in range(len(names))
             if self._k3[i] > 0.0
         ]
@@ -430,16 +432,16 @@ class MujocoSimulator:
         self._apply_rotor_forces()
         qpos, spring, qf = d.qpos, m.qpos_spring, d.qfrc_applied
         # The fold creases' hardening (the cubic part of their moment; MuJoCo has the linear one).
-        for qa, k3, _ in self._fold_terms:
+        for qa, k3, _, _ in self._fold_terms:
             e = float(qpos[qa]) - float(spring[qa])
             qf[qa - 1] = -k3 * e * e * e
         self._mujoco.mj_step(m, d)
         # A fold crease bent past its yield gives way: it keeps the whole bend and is left with a
         # fraction of its stiffness (the creased laminate is broken), so the arm stays folded until it
         # is unfolded by hand (reset_fold).
-        for n, (qa, _, y) in enumerate(self._fold_terms):
+        for n, (qa, k3, y, k1) in enumerate(self._fold_terms):
             e = float(qpos[qa]) - float(spring[qa])
-            if abs(e) > y:
+            if abs(e * (k1 + k3 * e * e)) > y:
                 self._give_way(n, e)
         self.t += c.dt_s
         self.k += 1
@@ -447,12 +449,12 @@ class MujocoSimulator:
 
     def _give_way(self, n: int, e: float) -> None:
         m, d = self.model, self.data
-        qa, k3, y = self._fold_terms[n]
+        qa, k3, y, k1 = self._fold_terms[n]
         r = self._fold_residual
         i = qa - self._arm_q.start
         m.qpos_spring[qa] = d.qpos[qa]
         m.jnt_stiffness[self._arm_jnt[i]] = r * self._stiff0[i]
-        self._fold_terms[n] = (qa, r * k3, math.inf)
+        self._fold_terms[n] = (qa, r * k3, math.inf, r * k1)
         if not self.folded:
             self.folded = self._mode_of[i]
             self.fold_time = self.t
@@ -559,9 +561,11 @@ class MujocoSimulator:
         v_oc = self._cells * (self._v_empty + (self._v_full - self._v_empty) * self._soc)
         self._i_pack = P / max(self._voltage, 1.0)
         self._voltage = v_oc - self._r_int * self._i_pack
-        # Fold ratio: the most bent fold crease against its yield.
+        # Fold ratio: the most loaded fold crease's moment against its capacity.
         self.fold_ratio = max(
-            abs(float(d.qpos[qa]) - float(m.qpos_spring[qa])) / y for qa, _, y in self._fold_terms
+            abs(e * (k1 + k3 * e * e)) / y
+            for qa, k3, y, k1 in self._fold_terms
+            for e in (float(d.qpos[qa]) - float(m.qpos_spring[qa]),)
         )
 
     # --- measurements ----------------------------------------------------------------------------

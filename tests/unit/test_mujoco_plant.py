@@ -205,3 +205,18 @@ def test_mujoco_thrust_experiment_reports_the_plants_thrust_to_weight():
     assert b["mass_kg"] == pytest.approx(2.0, abs=0.001)
     # the plant's own rotors: the paper's k_f and omega_max, less the coaxial loss of the lower rotors
     assert 2.0 < a["thrust_to_weight"] < 2.43
+
+
+def test_mujoco_arm_stiffness_rises_with_height_from_its_creases():
+    """The load-cell experiment on the nominal plant: the arm is soft retracted and stiff extended, the
+    paper's 80 -> 290 N/m, because the creases in series carry the push along inclined legs (with the
+    servos at their datasheet stiffness; at half of it the servos' Jacobian made the curve U-shaped,
+    stiffest at 80 mm after 195 mm)."""
+    from pliant.server.experiments.contact import stiffness
+
+    res, _ = stiffness(P, 0, 23.0, plant=mjcf.load_description())
+    k = res["stiffness_N_per_m"]
+    # measured (23 mm steps): 72, 76, 90, 113, 157, 296 N/m at 80 .. 195 mm
+    assert all(b > a for a, b in zip(k, k[1:], strict=False))
+    assert k[0] == pytest.approx(80.0, rel=0.15)
+    assert k[-1] == pytest.approx(290.0, rel=0.15)
