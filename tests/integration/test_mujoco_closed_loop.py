@@ -15,14 +15,14 @@ P = default_params()
 
 def test_mujoco_push_stiff_folds_at_the_knee_near_4N():
     res, _ = contact.push_stiff(P, 0, plant=mjcf.load_description())
-    # measured 3.87 N (knee) at the converged 1 ms step; the paper: ~4 N, knee
+    # measured 4.13 N (knee) at the converged 1 ms step (20 drawn plants: median 3.85 N); the paper: ~4 N
     assert res["fold_mode"] == "knee"
     assert res["actual_fold_force_N"] == pytest.approx(4.0, abs=0.5)
 
 
 def test_mujoco_push_soft_folds_at_the_ankle_near_2N():
     res, _ = contact.push_soft(P, 0, plant=mjcf.load_description())
-    # measured 2.27 N (ankle); the paper: ~2 N, ankle
+    # measured 2.21 N (ankle; 20 drawn plants: median 2.00 N); the paper: ~2 N, ankle
     assert res["fold_mode"] == "ankle"
     assert res["actual_fold_force_N"] == pytest.approx(2.0, abs=0.4)
 
