@@ -169,9 +169,16 @@ class MujocoSimulator:
         self._k30 = self._k3.copy()
         self._yield0 = self._yield.copy()
         self._fold_residual = cr["fold_residual_stiffness"]
-        # (qpos address, cubic coefficient, yield moment, linear stiffness) of each fold crease.
+        # (qpos address, cubic coefficient, yield moment, linear stiffness, rest angle) of each fold
+        # crease.
         self._fold_terms0 = [
-            (arm0 + i, float(self._k3[i]), float(self._yield[i]), float(self._stiff0[i]))
+            (
+                arm0 + i,
+                float(self._k3[i]),
+                float(self._yield[i]),
+                float(self._stiff0[i]),
+                float(m.qpos_spring[arm0 + i]),
+            )
             for i in range(len(names))
             if self._k3[i] > 0.0
         ]
@@ -293,9 +300,10 @@ class MujocoSimulator:
             self.command_actuators(*(2 * 9.80665 * self.plant.mass / 4.0,) * 2, 0.0, 0.0, 0.0)
         self._apply_rotor_forces()
         mujoco.mj_forward(m, d)
+        self._creases_after_step()
         # Motion capture latency buffer.
         n = max(1, int(round(mc["latency_s"] / c.dt_s)) + 1)
-        self._history: collections.deque[tuple[np.ndarray, ...]] = collections.deque(maxlen=n)
+        self._history: collections.deque[tuple[list[float], list[float]]] = collections.deque(maxlen=n)
         self._record()
         self._slow_update()
 
@@ -372,6 +380,7 @@ class MujocoSimulator:
         self._fold_terms = list(self._fold_terms0)
         d.qpos[self._arm_q] = m.qpos0[self._arm_q]
         d.qvel[self._arm_v] = 0.0
+        self._creases_after_step()
         self.folded = ""
         self.fold_time = None
 
@@ -425,43 +434,47 @@ class MujocoSimulator:
             qf[dof] = -kq * s
 
     def step(self) -> None:
-        m, d = self.model, self.data
-        c = self.config
         if self.k % self._slow_every == 0 and self.k > 0:
             self._slow_update()
         self._apply_rotor_forces()
-        qpos, spring, qf = d.qpos, m.qpos_spring, d.qfrc_applied
-        # The fold creases' hardening (the cubic part of their moment; MuJoCo has the linear one).
-        for qa, k3, _, _ in self._fold_terms:
-            e = float(qpos[qa]) - float(spring[qa])
-            qf[qa - 1] = -k3 * e * e * e
-        self._mujoco.mj_step(m, d)
-        # A fold crease bent past its yield gives way: it keeps the whole bend and is left with a
-        # fraction of its stiffness (the creased laminate is broken), so the arm stays folded until it
-        # is unfolded by hand (reset_fold).
-        for n, (qa, k3, y, k1) in enumerate(self._fold_terms):
-            e = float(qpos[qa]) - float(spring[qa])
-            if abs(e * (k1 + k3 * e * e)) > y:
-                self._give_way(n, e)
-        self.t += c.dt_s
+        d = self.data
+        self._mujoco.mj_step(self.model, d)
+        self._creases_after_step()
+        self.t += self.config.dt_s
         self.k += 1
-        self._record()
+        # The pose for the motion capture's latency queue (plain lists: cheaper than array copies).
+        self._history.append((d.qpos[0:7].tolist(), d.qvel[0:6].tolist()))
 
-    def _give_way(self, n: int, e: float) -> None:
+    def _creases_after_step(self) -> None:
+        """One pass over the fold creases after a step (their bend read once): a crease whose moment
+        has reached its capacity gives way (it keeps the whole bend and is left with a fraction of its
+        stiffness: the creased laminate is broken, so the arm stays folded until it is unfolded by
+        hand, :meth:`reset_fold`); the others' hardening, the cubic part of their moment (MuJoCo
+        carries the linear one), is applied for the next step."""
+        qpos, qf = self.data.qpos, self.data.qfrc_applied
+        for n, (qa, k3, y, k1, q0) in enumerate(self._fold_terms):
+            e = float(qpos[qa]) - q0
+            if abs(e * (k1 + k3 * e * e)) > y:
+                self._give_way(n)
+                qf[qa - 1] = 0.0
+            else:
+                qf[qa - 1] = -k3 * e * e * e
+
+    def _give_way(self, n: int) -> None:
         m, d = self.model, self.data
-        qa, k3, y, k1 = self._fold_terms[n]
+        qa, k3, _, k1, _ = self._fold_terms[n]
         r = self._fold_residual
         i = qa - self._arm_q.start
         m.qpos_spring[qa] = d.qpos[qa]
         m.jnt_stiffness[self._arm_jnt[i]] = r * self._stiff0[i]
-        self._fold_terms[n] = (qa, r * k3, math.inf, r * k1)
+        self._fold_terms[n] = (qa, r * k3, math.inf, r * k1, float(d.qpos[qa]))
         if not self.folded:
             self.folded = self._mode_of[i]
             self.fold_time = self.t
 
     def _record(self) -> None:
         d = self.data
-        self._history.append((d.qpos[0:7].copy(), d.qvel[0:6].copy()))
+        self._history.append((d.qpos[0:7].tolist(), d.qvel[0:6].tolist()))
 
     def run(self, seconds: float) -> None:
         for _ in range(int(round(seconds / self.config.dt_s))):
@@ -551,7 +564,7 @@ class MujocoSimulator:
     def _battery(self, dts: float) -> None:
         """The motors' electrical power (V I, through the ESCs) and the avionics drain the pack; its
         voltage is the open-circuit voltage of its charge less the sag through its resistance."""
-        m, d = self.model, self.data
+        d = self.data
         V = d.ctrl[self._motor_act0 : self._motor_act0 + 5]
         w = d.qvel[self._rotor_dofs]
         current = (V - self._k_t * w) / self._R_ohm
@@ -564,8 +577,8 @@ class MujocoSimulator:
         # Fold ratio: the most loaded fold crease's moment against its capacity.
         self.fold_ratio = max(
             abs(e * (k1 + k3 * e * e)) / y
-            for qa, k3, y, k1 in self._fold_terms
-            for e in (float(d.qpos[qa]) - float(m.qpos_spring[qa]),)
+            for qa, k3, y, k1, q0 in self._fold_terms
+            for e in (float(d.qpos[qa]) - q0,)
         )
 
     # --- measurements ----------------------------------------------------------------------------
