@@ -10,9 +10,9 @@ capture's pose, the servos' angles and currents, the wall's force sensor.
 
 Per physics step (MuJoCo, ``config.dt_s``), in Python: each rotor's thrust ``k_f w|w|`` (the lower rotor
 of a coaxial pair times its slipstream factor, near the floor the ground effect) and aerodynamic torque
-``k_q w|w|`` from its spinning joint's speed; the creases' plasticity (a crease bent past its yield
-angle keeps the bend: a folded arm stays folded until :meth:`reset_fold`). Everything else (the DC
-motors, the servos' stiffness, torque limit and back-EMF damping, the gyroscopic and reaction torques
+``k_q w|w|`` from its spinning joint's speed; the creases' hardening and plasticity (a fold crease
+whose moment reaches its capacity gives way and keeps the bend: a folded arm stays folded until
+:meth:`reset_fold`). Everything else (the DC motors, the servos' stiffness, torque limit and back-EMF damping, the gyroscopic and reaction torques
 of the spinning rotors, the arm's closed chains, contact with friction) is MuJoCo's. At the control
 rate (4 ms): airframe and rotor drag against the gusty air, the battery (the motors' electrical power
 drains it; its voltage sags through its internal resistance), the F/T sensor's filter and the
@@ -146,7 +146,7 @@ class MujocoSimulator:
         self._wall = m.body("wall").id
         self._wall_mocap = int(m.body_mocapid[self._wall])
         self._ft_adr = int(m.sensor_adr[m.sensor("wall_force").id])
-        # Arm creases: qpos addresses (contiguous: the three legs follow the rotors), their yield angles.
+        # Arm creases: qpos addresses (contiguous: the three legs follow the rotors), their yield moments.
         arm0 = int(m.jnt_qposadr[jid("hip0")])
         arm1 = int(m.jnt_qposadr[jid("ankle2")]) + 1
         self._arm_q = slice(arm0, arm1)

@@ -224,8 +224,7 @@ def test_mujoco_arm_stiffness_rises_with_height_from_its_creases():
 
 def test_mujoco_fold_crease_gives_way_at_its_yield_moment():
     """A fold crease yields at a moment (its capacity): 10 % more capacity folds the extended arm at
-    about 10 % more force (as a yield bend on the hardening crease it was ~30 %), and the plant's own
-    fold ratio (moment over capacity) reaches 1 where it folds."""
+    about 10 % more force (as a yield bend on the hardening crease it was ~30 %)."""
     d = mjcf.load_description().with_values(creases__ankle_fold_yield_Nm=1.0)  # the knee's alone
     c = d["creases.knee_fold_yield_Nm"]
     f1, m1 = _push_until_fold(_bench(desc=d), 0.195)
