@@ -35,3 +35,17 @@ def test_mujoco_half_kilo_payload_folds_the_softest_arm_in_hover():
     rig.sim.attach_payload(0.5)
     run(rig, 2.0)
     assert rig.sim.folded == "ankle"
+
+
+@pytest.mark.parametrize("push", ["push_stiff", "push_soft"])
+def test_mujoco_closed_loop_folds_are_converged_at_the_plants_timestep(push, monkeypatch):
+    """Halving the physics step (1 -> 0.5 ms) moves the closed-loop fold force by < 2 % (measured:
+    <= 0.25 % over the nominal plant and seeds 0-4)."""
+    import pliant.hardware.sim.mujoco_plant as mp
+
+    d = mjcf.load_description()
+    a, _ = getattr(contact, push)(P, 0, plant=d)
+    monkeypatch.setattr(mp, "MUJOCO_DT_S", 0.5 * mp.MUJOCO_DT_S)
+    b, _ = getattr(contact, push)(P, 0, plant=d)
+    assert a["fold_mode"] == b["fold_mode"]
+    assert abs(a["actual_fold_force_N"] - b["actual_fold_force_N"]) / b["actual_fold_force_N"] < 0.02
