@@ -10,9 +10,9 @@ capture's pose, the servos' angles and currents, the wall's force sensor.
 
 Per physics step (MuJoCo, ``config.dt_s``), in Python: each rotor's thrust ``k_f w|w|`` (the lower rotor
 of a coaxial pair times its slipstream factor, near the floor the ground effect) and aerodynamic torque
-``k_q w|w|`` from its spinning joint's speed; the creases' plasticity (a crease bent past its yield
-angle keeps the bend: a folded arm stays folded until :meth:`reset_fold`). Everything else (the DC
-motors, the servos' stiffness, torque limit and back-EMF damping, the gyroscopic and reaction torques
+``k_q w|w|`` from its spinning joint's speed; the creases' hardening and plasticity (a fold crease
+whose moment reaches its capacity gives way and keeps the bend: a folded arm stays folded until
+:meth:`reset_fold`). Everything else (the DC motors, the servos' stiffness, torque limit and back-EMF damping, the gyroscopic and reaction torques
 of the spinning rotors, the arm's closed chains, contact with friction) is MuJoCo's. At the control
 rate (4 ms): airframe and rotor drag against the gusty air, the battery (the motors' electrical power
 drains it; its voltage sags through its internal resistance), the F/T sensor's filter and the
@@ -146,15 +146,17 @@ class MujocoSimulator:
         self._wall = m.body("wall").id
         self._wall_mocap = int(m.body_mocapid[self._wall])
         self._ft_adr = int(m.sensor_adr[m.sensor("wall_force").id])
-        # Arm creases: qpos addresses (contiguous: the three legs follow the rotors), their yield angles.
+        # Arm creases: qpos addresses (contiguous: the three legs follow the rotors), their yield moments.
         arm0 = int(m.jnt_qposadr[jid("hip0")])
         arm1 = int(m.jnt_qposadr[jid("ankle2")]) + 1
         self._arm_q = slice(arm0, arm1)
         names = [m.joint(j).name for j in range(m.njnt) if arm0 <= m.jnt_qposadr[j] < arm1]
         cr = d_.values["creases"]
         # The knee and ankle creases are the mechanism's hinges (they turn through the workspace); the
-        # fold creases hold the fold segments' kink and yield when bent past it.
-        yield_of = {"kfold": cr["knee_fold_yield_rad"], "afold": cr["ankle_fold_yield_rad"]}
+        # fold creases hold the fold segments' kink and yield when the moment they carry reaches the
+        # laminate's capacity (a moment, so its scatter scatters the fold force in proportion: a yield
+        # bend on the hardening crease, F ~ bend^3, tripled it).
+        yield_of = {"kfold": cr["knee_fold_yield_Nm"], "afold": cr["ankle_fold_yield_Nm"]}
         self._crease_names = names
         self._yield = np.array([yield_of.get(n.rstrip("012"), math.inf) for n in names])
         # The fold creases stiffen as they close (the laminate's plates bear on each other): the
@@ -167,9 +169,16 @@ class MujocoSimulator:
         self._k30 = self._k3.copy()
         self._yield0 = self._yield.copy()
         self._fold_residual = cr["fold_residual_stiffness"]
-        # (qpos address, cubic coefficient, yield angle) of each fold crease.
+        # (qpos address, cubic coefficient, yield moment, linear stiffness, rest angle) of each fold
+        # crease.
         self._fold_terms0 = [
-            (arm0 + i, float(self._k3[i]), float(self._yield[i]))
+            (
+                arm0 + i,
+                float(self._k3[i]),
+                float(self._yield[i]),
+                float(self._stiff0[i]),
+                float(m.qpos_spring[arm0 + i]),
+            )
             for i in range(len(names))
             if self._k3[i] > 0.0
         ]
@@ -291,9 +300,10 @@ class MujocoSimulator:
             self.command_actuators(*(2 * 9.80665 * self.plant.mass / 4.0,) * 2, 0.0, 0.0, 0.0)
         self._apply_rotor_forces()
         mujoco.mj_forward(m, d)
+        self._creases_after_step()
         # Motion capture latency buffer.
         n = max(1, int(round(mc["latency_s"] / c.dt_s)) + 1)
-        self._history: collections.deque[tuple[np.ndarray, ...]] = collections.deque(maxlen=n)
+        self._history: collections.deque[tuple[list[float], list[float]]] = collections.deque(maxlen=n)
         self._record()
         self._slow_update()
 
@@ -370,6 +380,7 @@ class MujocoSimulator:
         self._fold_terms = list(self._fold_terms0)
         d.qpos[self._arm_q] = m.qpos0[self._arm_q]
         d.qvel[self._arm_v] = 0.0
+        self._creases_after_step()
         self.folded = ""
         self.fold_time = None
 
@@ -423,43 +434,47 @@ class MujocoSimulator:
             qf[dof] = -kq * s
 
     def step(self) -> None:
-        m, d = self.model, self.data
-        c = self.config
         if self.k % self._slow_every == 0 and self.k > 0:
             self._slow_update()
         self._apply_rotor_forces()
-        qpos, spring, qf = d.qpos, m.qpos_spring, d.qfrc_applied
-        # The fold creases' hardening (the cubic part of their moment; MuJoCo has the linear one).
-        for qa, k3, _ in self._fold_terms:
-            e = float(qpos[qa]) - float(spring[qa])
-            qf[qa - 1] = -k3 * e * e * e
-        self._mujoco.mj_step(m, d)
-        # A fold crease bent past its yield gives way: it keeps the whole bend and is left with a
-        # fraction of its stiffness (the creased laminate is broken), so the arm stays folded until it
-        # is unfolded by hand (reset_fold).
-        for n, (qa, _, y) in enumerate(self._fold_terms):
-            e = float(qpos[qa]) - float(spring[qa])
-            if abs(e) > y:
-                self._give_way(n, e)
-        self.t += c.dt_s
+        d = self.data
+        self._mujoco.mj_step(self.model, d)
+        self._creases_after_step()
+        self.t += self.config.dt_s
         self.k += 1
-        self._record()
+        # The pose for the motion capture's latency queue (plain lists: cheaper than array copies).
+        self._history.append((d.qpos[0:7].tolist(), d.qvel[0:6].tolist()))
 
-    def _give_way(self, n: int, e: float) -> None:
+    def _creases_after_step(self) -> None:
+        """One pass over the fold creases after a step (their bend read once): a crease whose moment
+        has reached its capacity gives way (it keeps the whole bend and is left with a fraction of its
+        stiffness: the creased laminate is broken, so the arm stays folded until it is unfolded by
+        hand, :meth:`reset_fold`); the others' hardening, the cubic part of their moment (MuJoCo
+        carries the linear one), is applied for the next step."""
+        qpos, qf = self.data.qpos, self.data.qfrc_applied
+        for n, (qa, k3, y, k1, q0) in enumerate(self._fold_terms):
+            e = float(qpos[qa]) - q0
+            if abs(e * (k1 + k3 * e * e)) > y:
+                self._give_way(n)
+                qf[qa - 1] = 0.0
+            else:
+                qf[qa - 1] = -k3 * e * e * e
+
+    def _give_way(self, n: int) -> None:
         m, d = self.model, self.data
-        qa, k3, y = self._fold_terms[n]
+        qa, k3, _, k1, _ = self._fold_terms[n]
         r = self._fold_residual
         i = qa - self._arm_q.start
         m.qpos_spring[qa] = d.qpos[qa]
         m.jnt_stiffness[self._arm_jnt[i]] = r * self._stiff0[i]
-        self._fold_terms[n] = (qa, r * k3, math.inf)
+        self._fold_terms[n] = (qa, r * k3, math.inf, r * k1, float(d.qpos[qa]))
         if not self.folded:
             self.folded = self._mode_of[i]
             self.fold_time = self.t
 
     def _record(self) -> None:
         d = self.data
-        self._history.append((d.qpos[0:7].copy(), d.qvel[0:6].copy()))
+        self._history.append((d.qpos[0:7].tolist(), d.qvel[0:6].tolist()))
 
     def run(self, seconds: float) -> None:
         for _ in range(int(round(seconds / self.config.dt_s))):
@@ -549,7 +564,7 @@ class MujocoSimulator:
     def _battery(self, dts: float) -> None:
         """The motors' electrical power (V I, through the ESCs) and the avionics drain the pack; its
         voltage is the open-circuit voltage of its charge less the sag through its resistance."""
-        m, d = self.model, self.data
+        d = self.data
         V = d.ctrl[self._motor_act0 : self._motor_act0 + 5]
         w = d.qvel[self._rotor_dofs]
         current = (V - self._k_t * w) / self._R_ohm
@@ -559,9 +574,11 @@ class MujocoSimulator:
         v_oc = self._cells * (self._v_empty + (self._v_full - self._v_empty) * self._soc)
         self._i_pack = P / max(self._voltage, 1.0)
         self._voltage = v_oc - self._r_int * self._i_pack
-        # Fold ratio: the most bent fold crease against its yield.
+        # Fold ratio: the most loaded fold crease's moment against its capacity.
         self.fold_ratio = max(
-            abs(float(d.qpos[qa]) - float(m.qpos_spring[qa])) / y for qa, _, y in self._fold_terms
+            abs(e * (k1 + k3 * e * e)) / y
+            for qa, k3, y, k1, q0 in self._fold_terms
+            for e in (float(d.qpos[qa]) - q0,)
         )
 
     # --- measurements ----------------------------------------------------------------------------

@@ -205,3 +205,29 @@ def test_mujoco_thrust_experiment_reports_the_plants_thrust_to_weight():
     assert b["mass_kg"] == pytest.approx(2.0, abs=0.001)
     # the plant's own rotors: the paper's k_f and omega_max, less the coaxial loss of the lower rotors
     assert 2.0 < a["thrust_to_weight"] < 2.43
+
+
+def test_mujoco_arm_stiffness_rises_with_height_from_its_creases():
+    """The load-cell experiment on the nominal plant: the arm is soft retracted and stiff extended, the
+    paper's 80 -> 290 N/m, because the creases in series carry the push along inclined legs (with the
+    servos at their datasheet stiffness; at half of it the servos' Jacobian made the curve U-shaped,
+    stiffest at 80 mm after 195 mm)."""
+    from pliant.server.experiments.contact import stiffness
+
+    res, _ = stiffness(P, 0, 23.0, plant=mjcf.load_description())
+    k = res["stiffness_N_per_m"]
+    # measured (23 mm steps): 72, 76, 90, 113, 157, 296 N/m at 80 .. 195 mm
+    assert all(b > a for a, b in zip(k, k[1:], strict=False))
+    assert k[0] == pytest.approx(80.0, rel=0.15)
+    assert k[-1] == pytest.approx(290.0, rel=0.15)
+
+
+def test_mujoco_fold_crease_gives_way_at_its_yield_moment():
+    """A fold crease yields at a moment (its capacity): 10 % more capacity folds the extended arm at
+    about 10 % more force (as a yield bend on the hardening crease it was ~30 %)."""
+    d = mjcf.load_description().with_values(creases__ankle_fold_yield_Nm=1.0)  # the knee's alone
+    c = d["creases.knee_fold_yield_Nm"]
+    f1, m1 = _push_until_fold(_bench(desc=d), 0.195)
+    f2, m2 = _push_until_fold(_bench(desc=d.with_values(creases__knee_fold_yield_Nm=1.1 * c)), 0.195)
+    assert m1 == m2 == "knee"
+    assert 1.05 < f2 / f1 < 1.16
