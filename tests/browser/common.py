@@ -5,7 +5,9 @@ has the servers and the browser)."""
 import math
 import os
 import shutil
+import tempfile
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -30,6 +32,31 @@ FLAGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
+
+
+def _ordinary_priority_chromium() -> str:
+    """Chromium as the browser tests start it. As root (CI), Chromium raises its own browser and GPU
+    processes to nice -8: above the web front (-3) and the teleop gateway (-5) under test, so a
+    browser rendering WebGL in software on the same two cores starved the server it was testing. An
+    operator's browser runs on another machine; here it starts without CAP_SYS_NICE (util-linux
+    ``setpriv``), so it stays at ordinary priority."""
+    if os.geteuid() != 0 or not shutil.which("setpriv") or not os.path.exists(CHROMIUM):
+        return CHROMIUM
+    path = Path(tempfile.gettempdir()) / "pliant-tests-chromium.sh"
+    script = f'#!/bin/sh\nexec setpriv --bounding-set -sys_nice {CHROMIUM} "$@"\n'
+    if not path.exists() or path.read_text() != script:
+        tmp = path.with_suffix(f".{os.getpid()}")
+        tmp.write_text(script)
+        tmp.chmod(0o755)
+        tmp.replace(path)  # atomic: the two workers may write it at once
+    return str(path)
+
+
+def launch(pw, extra_flags=()):
+    """Chromium for a test (headless, Debian's, at ordinary priority)."""
+    return pw.chromium.launch(executable_path=_ordinary_priority_chromium(), args=FLAGS + list(extra_flags))
+
+
 TOKEN = "browser-test-token"
 VIEWER = "browser-test-viewer"
 VIEWPORT = {"width": 1400, "height": 900}

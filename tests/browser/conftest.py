@@ -3,7 +3,7 @@
 import pytest
 
 from bench.serve import ServeProcess
-from tests.browser.common import BROWSER_DEADMAN_S, CHROMIUM, FLAGS, TOKEN, VIEWER
+from tests.browser.common import BROWSER_DEADMAN_S, TOKEN, VIEWER, launch
 
 
 @pytest.fixture(params=["sim", "https", "sitl"])
@@ -67,7 +67,7 @@ def pw():
 @pytest.fixture
 def browser(pw, request):
     srv = request.node.funcargs.get("server") or request.node.funcargs.get("sim")
-    b = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS + getattr(srv, "browser_flags", []))
+    b = launch(pw, getattr(srv, "browser_flags", []))
     yield b
     b.close()
 

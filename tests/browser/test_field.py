@@ -58,9 +58,9 @@ def own_server():
 
 @pytest.fixture
 def browser_own(pw):
-    from tests.browser.common import CHROMIUM, FLAGS
+    from tests.browser.common import launch
 
-    b = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+    b = launch(pw)
     yield b
     b.close()
 

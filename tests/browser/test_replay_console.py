@@ -24,13 +24,12 @@ import pytest
 from bench.serve import ServeProcess, free_port
 from tests.browser.common import (
     BROWSER_DEADMAN_S,
-    CHROMIUM,
-    FLAGS,
     TOKEN,
     _post,
     _state,
     _until,
     ensure_flying,
+    launch,
     needs_chromium,
 )
 from tests.browser.test_field import shot
@@ -160,7 +159,7 @@ def replay(push_record):
 
 @pytest.fixture
 def chromium(pw):
-    b = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+    b = launch(pw)
     yield b
     b.close()
 
