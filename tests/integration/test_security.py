@@ -24,6 +24,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from bench.serve import ServeProcess
+from pliant.server.topics import TOPICS
 from tests.integration.conftest import robot
 from tests.polling import wait_closed, wait_for
 
@@ -307,9 +308,11 @@ def _ws_refused(url: str, **kw) -> int | None:
 def test_security_every_websocket_refuses_foreign_origins_forged_hosts_and_bad_tokens(srv):
     before = _robot(srv)
     ws_paths = [r["path"] for r in _routes(srv) if r["kind"] == "websocket"]
-    assert set(ws_paths) == {"/viser", "/ws/state", "/ws/teleop", "/ws/foxglove"}
+    assert set(ws_paths) == {"/viser", "/ws/state", "/ws/teleop", "/ws/foxglove", "/ws/telemetry/{topic}"}
     base = f"ws://127.0.0.1:{srv.port}"
-    for path in ws_paths:
+    # every telemetry topic, and one that is not (no topic list before the credential)
+    probe = [p for p in ws_paths if "{" not in p] + [f"/ws/telemetry/{t}" for t in (*TOPICS, "nope")]
+    for path in probe:
         kw = {"subprotocols": [PROTO]} if path == "/viser" else {}
         if path == "/ws/foxglove":
             kw = {"subprotocols": ["foxglove.sdk.v1"]}
@@ -327,7 +330,7 @@ def test_security_every_websocket_refuses_foreign_origins_forged_hosts_and_bad_t
         )
     assert _ws_refused(f"{base}/ws/teleop?token={VIEW}") is not None  # viewers cannot teleoperate
     # binary and malformed frames get a clean close with a code and a reason
-    for path in ("/ws/teleop", "/ws/state"):
+    for path in ("/ws/teleop", "/ws/state", "/ws/telemetry/pose"):
         for frame, code in ((b"\x00\x01\x02", 1003), ("not json {", 1007)):
             with connect(
                 f"{base}{path}", additional_headers=H_OP, origin=f"http://127.0.0.1:{srv.port}"
