@@ -202,6 +202,9 @@ def test_browser_a_replayed_push_shows_its_fold_retract_first_on_the_timeline(re
     assert rows, "no safety event on the first screen"
     assert "CRITICAL" in rows[0] and "folding" in rows[0], rows
     assert any("fold_retract" in r for r in rows), rows
+    # what acted on the robot comes right after the criticals, before the levels that only warned
+    # (a folding caution, a battery warning): the fold retract is the first row that is not critical
+    assert "fold_retract" in next(r for r in rows if "CRITICAL" not in r), rows
     # each row starts with the robot's wall-clock time (hh:mm:ss, the page's local time), that of
     # the event in the record: a time of day from this flight, not seconds since a server started
     events = page.evaluate("() => fetch('/replay/timeline').then((r) => r.json()).then((d) => d.events)")

@@ -1178,10 +1178,12 @@
     const saf = $("rp-safety"), all = $("rp-all");
     saf.textContent = "";
     all.textContent = "";
-    // safety events first: the protections, the folding levels, the criticals (worst first, then in time)
-    const rank = { critical: 0, warning: 1, info: 2 };
+    // safety events first: the criticals, then what acted on the robot (the safety state's own
+    // warnings: a fold retract, a failsafe landing), then the levels that only warned (folding
+    // cautions, the battery), then the rest; in time within each
+    const rank = (e) => ({ critical: 0, warning: 1, info: 3 })[e.severity] + (e.severity === "warning" && e.source !== "safety" ? 1 : 0);
     const safety = rp.events.filter((e) => e.kind === "safety" && show.safety)
-      .sort((a, b) => rank[a.severity] - rank[b.severity] || a.t_s - b.t_s);
+      .sort((a, b) => rank(a) - rank(b) || a.t_s - b.t_s);
     for (const e of safety) saf.appendChild(eventRow(e));
     if (!safety.length) saf.textContent = show.safety ? "no safety events in this record" : "";
     for (const e of rp.events.filter((x) => show[x.kind]).slice(0, 2000)) all.appendChild(eventRow(e));
