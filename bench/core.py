@@ -77,10 +77,12 @@ def loop_figures(srv: ServeProcess, seconds: float, during: Any = None) -> dict[
             time.sleep(0.1)
         time.sleep(0.15)  # the stats shown are refreshed ten times a second
         lp = c.get("/api/state").json()["loop"]
-        stall = c.get("/api/diagnostics/front").json()["loop_stall_max_ms"]
+        front = c.get("/api/diagnostics/front").json()
+        stall = front["loop_stall_max_ms"]
         prober.join(15)
     return {
         "front_stall_max_ms": stall,
+        "front_gc_pause_max_ms": front.get("gc_pause_max_ms", float("nan")),
         "api_p95_ms": _q(api, 0.95),
         "api_n": len(api),
         "rate_hz": 1e3 / lp["period_mean_ms"] if lp["period_mean_ms"] else 0.0,
@@ -319,7 +321,8 @@ def bench_core(quick: bool) -> list[tuple[str, str, str, str]]:
                      f"{f['priority']}"))  # fmt: skip
         rows.append((f"  the front under: {key[2:]}: its longest event-loop stall; API command p95",
                      f"{f['front_stall_max_ms']:.0f} ms", f"p95 {f['api_p95_ms']:.1f} ms",
-                     f"POST /api/arm/target at 5 Hz, {f['api_n']} samples; goal: stall < 100 ms, p95 < 20 ms"))  # fmt: skip
+                     f"POST /api/arm/target at 5 Hz, {f['api_n']} samples; its longest garbage collection "
+                     f"{f['front_gc_pause_max_ms']:.0f} ms; goal: stall < 100 ms, p95 < 20 ms"))  # fmt: skip
     fx = r["5 Foxglove clients"]
     rows.append(("  the 5 live Foxglove clients received (all channels, viewer token)", f"{fx['messages']} messages",
                  f"{fx['bytes'] / 1e6:.1f} MB", f"{fx['clients']} connected, {fx['errors']} errors"))  # fmt: skip

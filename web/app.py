@@ -241,9 +241,14 @@ def create_app(
 
     @app.get("/api/diagnostics/front", tags=["diagnostics"])
     def front_stats(request: Request) -> dict[str, Any]:
-        """The web front's own figures: its event loop's longest stall since the last reset (the
-        heartbeat's lateness: the core holds the robot after ``operator_hold_s`` of it)."""
-        return {"loop_stall_max_ms": 1e3 * getattr(request.app.state.link, "worst_loop_lag_s", 0.0)}
+        """The web front's own figures since the last reset: its event loop's longest stall (the
+        heartbeat's lateness: the core holds the robot after ``operator_hold_s`` of it), and the
+        garbage collector's longest pause and pauses over 50 ms (every thread stops for them)."""
+        return {
+            "loop_stall_max_ms": 1e3 * getattr(request.app.state.link, "worst_loop_lag_s", 0.0),
+            "gc_pause_max_ms": 1e3 * _GC.worst_s,
+            "gc_pauses_over_50ms": _GC.over_50ms,
+        }
 
     @app.post("/api/diagnostics/front/reset", tags=["diagnostics"])
     def front_stats_reset(request: Request) -> dict[str, Any]:
@@ -251,6 +256,7 @@ def create_app(
         if role(request) != Role.OPERATOR:
             raise HTTPException(403, "viewers can watch but not command: use the operator token")
         request.app.state.link.worst_loop_lag_s = 0.0
+        _GC.worst_s, _GC.over_50ms = 0.0, 0
         return {"ok": True}
 
     @app.get("/openapi.json", include_in_schema=False)
@@ -343,6 +349,34 @@ def create_app(
                 lk.send(m.CloseSession(id=lk.next_id(), deadline=time.monotonic() + 5.0, session=sid))
 
     return app
+
+
+class _GcPauses:
+    """The garbage collector's pauses in this process (every thread stops for them): the longest, and
+    how many exceeded 50 ms, since the last reset (``/api/diagnostics/front``)."""
+
+    def __init__(self) -> None:
+        self.worst_s = 0.0
+        self.over_50ms = 0
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        dt = time.perf_counter() - self._t0
+        self.worst_s = max(self.worst_s, dt)
+        self.over_50ms += dt > 0.05
+
+
+_GC = _GcPauses()
+
+
+def install_gc_watch() -> None:
+    import gc
+
+    if _GC not in gc.callbacks:
+        gc.callbacks.append(_GC)
 
 
 def openapi_with_snapshot(app: FastAPI) -> dict[str, Any]:

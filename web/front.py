@@ -9,6 +9,7 @@ nothing to serve without it); when the front dies the core restarts it.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import socket
 import sys
@@ -19,7 +20,7 @@ import uvicorn
 from pliant.server.channel import Channel
 from pliant.server.realtime import normal_priority, raise_nice
 from pliant.server.settings import Settings
-from pliant.web.app import create_app, install_log_redaction
+from pliant.web.app import create_app, install_gc_watch, install_log_redaction
 from pliant.web.link import CoreLink
 from pliant.web.protocol import uvicorn_options
 
@@ -41,9 +42,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     sock = socket.socket(fileno=args.listen_fd)
     app = create_app(settings, link=link, tls=settings.tls)
     install_log_redaction()
+    install_gc_watch()
     config = uvicorn.Config(app, lifespan="on", **uvicorn_options(settings, app.state.admission))
     server = uvicorn.Server(config)
     link.on_close.append(lambda: setattr(server, "should_exit", True))
+    # Everything built so far (the modules, the app, the UI's definitions) lives as long as the
+    # process: out of the collector's reach, a full collection scans only what came since. The
+    # front's longest event-loop stalls under load were full collections (136 ms measured).
+    gc.collect()
+    gc.freeze()
     server.run(sockets=[sock])
     return 0
 
