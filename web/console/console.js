@@ -116,18 +116,8 @@
     });
   }
 
-  /** A notice of this page only, in the alert list. The same notice again (say, "teleop stopped: the
-   * page stopped responding" on a starved phone) folds into its row: a count and the latest time. */
   function localAlert(severity, source, text) {
     const t = Date.now() / 1000;
-    for (const a of st.alerts.values()) {
-      if (a.key.startsWith("local-") && a.severity === severity && a.source === source && a.text === text) {
-        a.count += 1;
-        a.t_wall = t;
-        renderAlerts();
-        return;
-      }
-    }
     st.localN += 1;
     st.alerts.set(`local-${st.localN}`, { key: `local-${st.localN}`, t_wall: t, severity, source, text, count: 1 });
     renderAlerts();
@@ -214,10 +204,7 @@
   let stateDelay = 1000;
   function connectState() {
     const ws = new WebSocket(`${WS}/ws/state?rate_hz=20`);
-    ws.onopen = () => {
-      stateDelay = 1000;
-      st.stateOpen = true;
-    };
+    ws.onopen = () => (stateDelay = 1000);
     ws.onmessage = (ev) => {
       const s = JSON.parse(ev.data);
       st.rx = performance.now();
@@ -226,7 +213,6 @@
       onSnapshot(st.snap);
     };
     ws.onclose = (ev) => {
-      st.stateOpen = false;
       if (ev.code === 4401) askToken("the server no longer accepts this browser's sign-in");
       setTimeout(connectState, stateDelay);
       stateDelay = Math.min(stateDelay * 2, 8000); // back off while the server is down
@@ -250,11 +236,7 @@
     // stale past STALE_S; fresh again only after a second of fresh data (no flicker on a busy link)
     const now = performance.now();
     if (age > STALE_S) st.staleAt = now;
-    // A replay has no link to lose: no banner before its first snapshot, none while it settles, none
-    // while a busy replay server is slow to send; only when the replay server itself has gone (its
-    // state socket closed, or no answer at all).
-    const gone = !st.stateOpen || st.down;
-    const stale = REPLAY ? !!st.snap && gone && age > STALE_S : age > STALE_S || now - (st.staleAt || -1e9) < 1000;
+    const stale = age > STALE_S || now - (st.staleAt || -1e9) < 1000;
     const top = `${Math.round($("banners").getBoundingClientRect().bottom)}px`;
     if (st.ovTop !== top) $("overlays").style.setProperty("--ov-top", (st.ovTop = top));
     document.body.classList.toggle("stale", stale);
@@ -263,9 +245,7 @@
     if (!stale) return;
     const down = st.down ? " · the server does not answer" : "";
     // fresh data again, within the second the page waits before it trusts the link: never "0 ms old"
-    $("nolink-title").textContent = REPLAY
-      ? `REPLAY STOPPED · the replay server does not answer (data ${ageText(age)} old)`
-      : !st.snap
+    $("nolink-title").textContent = !st.snap
       ? `NO LINK · no data yet${down}`
       : age <= STALE_S
         ? "LINK BACK · fresh data again, checking that it stays fresh"
@@ -425,11 +405,6 @@
       onSafetyReply(kind, d);
       return;
     }
-    if (kind === "resume") {
-      if (d.ok) toast("info", "teleop resumed");
-      else refuse("Resume", d.error || d.message || `status ${d.status}`, d.status !== undefined);
-      return;
-    }
     if (kind === "takeover") {
       if (d.ok) toast("info", d.message || "you hold control");
       else refuse("Take control", d.message || d.error || "refused");
@@ -585,12 +560,6 @@
     } else if (OP && !$("tp-enable").checked) text = "off";
     $("sb-teleop").textContent = OP ? text : s && s.teleop && s.teleop.active ? (s.teleop.deadman_tripped ? "hold" : "live") : "–";
     cell.className = `sb-cell ${cls}`;
-    // the Resume button: only while this page's stream waits for a fresh action (a protection, a hold)
-    if ($("tp-resume-row")) {
-      // (never while the stream is live: the snapshot can still say "held" for a moment after a press)
-      const gated = OP && mine && !tp.live && (st.gate === "release" || st.gate === "press" || hold);
-      $("tp-resume-row").hidden = !gated;
-    }
     if ($("teleop-chip")) {
       $("teleop-chip").textContent = tp.live ? "live" : hold ? "hold" : "idle";
       $("teleop-chip").className = `chip ${tp.live ? "live" : hold ? "hold" : ""}`;
@@ -618,7 +587,7 @@
     }
     const age = dataAge();
     const rate = s.loop ? s.loop.rate_hz : NaN;
-    const stale = age > STALE_S && (!REPLAY || !st.stateOpen || st.down); // a replay: only when its server has gone
+    const stale = age > STALE_S;
     const lvl = stale || s.link !== "ok" ? "critical" : age > 0.3 || (num(rate) && rate < 0.8 * CFG.control_rate_hz) ? "warning" : "ok";
     const at = ageText(age);
     // the data's age first: a link that is "ok" with old data is no link
@@ -1400,10 +1369,6 @@
       } catch (e) {
         refuse("Reset", e.message);
       }
-    };
-    // Resume: a fresh operator action on this page's operator socket (as a release and a new press)
-    $("tp-resume").onclick = () => {
-      if (!sendTeleop({ resume: true }, "resume")) refuse("Resume", "this console's session is not connected");
     };
     $("takeover").onclick = () => {
       if (!sendTeleop({ takeover: true }, "takeover")) refuse("Take control", "this console's session is not connected");
