@@ -181,29 +181,37 @@ def test_browser_each_key_of_the_key_map_moves_what_it_says_in_flight(sim, brows
     for k in "WSADEQRF":
         assert k in keymap
     focus(page)
-    for key, what, axis, sign in KEYS:
-        s0 = _state(sim)
-        v0 = s0["ee_ref_W"][axis] if what == "ee" else s0["p_DE_ref"][axis]
-        step = 0.02 if what == "ee" else 0.008  # m: 2 cm of the target, 8 mm of the arm
+    for key, what, axis, sign in KEYS[:6]:
+        _press_and_check(page, sim, key, what, axis, sign)
+    # R and F, the arm's height: F first when the tests before left the arm within reach of its top
+    rf = KEYS[6:]
+    if _state(sim)["p_DE_ref"][2] > 0.195 - 0.012:
+        rf = rf[::-1]
+    for key, what, axis, sign in rf:
+        _press_and_check(page, sim, key, what, axis, sign)
 
-        def moved(v0=v0, what=what, axis=axis, sign=sign, step=step):
-            s = _state(sim)
-            v = s["ee_ref_W"][axis] if what == "ee" else s["p_DE_ref"][axis]
-            return sign * (v - v0) > step
 
-        try:
-            assert press_through_holds(page, key, moved), (
-                f"{key} did not move {what}[{axis}] by {sign * step} m"
-            )
-        finally:
-            page.keyboard.up(key)
-        if key == "KeyR":
-            # the arm's height sets its stiffness: the console says so under the status bar
-            page.wait_for_function("() => !document.getElementById('stiff-notice').hidden", timeout=120000)
-            assert "stiffness now" in page.locator("#stiff-notice").inner_text()
-            shot(page, "field_stiffness_notice")
-        _until(sim, lambda s: s["teleop"]["deadman_tripped"] or s["safety"]["state"] == "nominal", 120,
-               "the keys released")  # fmt: skip
+def _press_and_check(page, sim, key, what, axis, sign):
+    s0 = _state(sim)
+    v0 = s0["ee_ref_W"][axis] if what == "ee" else s0["p_DE_ref"][axis]
+    step = 0.02 if what == "ee" else 0.008  # m: 2 cm of the target, 8 mm of the arm
+
+    def moved(v0=v0, what=what, axis=axis, sign=sign, step=step):
+        s = _state(sim)
+        v = s["ee_ref_W"][axis] if what == "ee" else s["p_DE_ref"][axis]
+        return sign * (v - v0) > step
+
+    try:
+        assert press_through_holds(page, key, moved), f"{key} did not move {what}[{axis}] by {sign * step} m"
+    finally:
+        page.keyboard.up(key)
+    if key == "KeyR":
+        # the arm's height sets its stiffness: the console says so under the status bar
+        page.wait_for_function("() => !document.getElementById('stiff-notice').hidden", timeout=120000)
+        assert "stiffness now" in page.locator("#stiff-notice").inner_text()
+        shot(page, "field_stiffness_notice")
+    _until(sim, lambda s: s["teleop"]["deadman_tripped"] or s["safety"]["state"] == "nominal", 120,
+           "the keys released")  # fmt: skip
 
 
 def test_browser_the_alert_list_is_the_cores_and_survives_a_reload(sim, browser):
