@@ -355,16 +355,17 @@ class _GcPauses:
     """The garbage collector's pauses in this process (every thread stops for them): the longest, and
     how many exceeded 50 ms, since the last reset (``/api/diagnostics/front``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Any = time.perf_counter) -> None:
         self.worst_s = 0.0
         self.over_50ms = 0
         self._t0 = 0.0
+        self._clock = clock
 
     def __call__(self, phase: str, info: dict[str, Any]) -> None:
         if phase == "start":
-            self._t0 = time.perf_counter()
+            self._t0 = self._clock()
             return
-        dt = time.perf_counter() - self._t0
+        dt = self._clock() - self._t0
         self.worst_s = max(self.worst_s, dt)
         self.over_50ms += dt > 0.05
 
