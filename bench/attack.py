@@ -10,8 +10,10 @@ every loop is bounded and stops by itself):
   teleop gateway, a ``/ws/teleop`` session's first answer; each try counts as a success when it is
   answered (200, or 409 for a command the state refuses) within ``within_s``.
 
-``python -m bench.attack`` runs the three scenarios against one ``pliant serve`` and prints the
-figures side by side; :func:`bench_attack` is ``make bench``'s section.
+``python -m bench.attack`` runs the three scenarios against one ``pliant serve`` on the simulator
+and prints the figures side by side (``--sitl``: the server on the SITL path, the simulator behind
+real MAVLink and Dynamixel Protocol 2.0 in a process of its own); :func:`bench_attack` is
+``make bench``'s section.
 """
 
 from __future__ import annotations
@@ -347,8 +349,8 @@ def scenarios(srv: ServeProcess, n: int = 100, per_addr: int = 60, viewers: int 
     return out
 
 
-def serve() -> ServeProcess:
-    return ServeProcess(token=TOKEN, env={"PLIANT_VIEWER_TOKEN": VIEWER})
+def serve(args: list[str] | None = None) -> ServeProcess:
+    return ServeProcess(token=TOKEN, env={"PLIANT_VIEWER_TOKEN": VIEWER}, args=args)
 
 
 def bench_attack(quick: bool) -> list[tuple[str, str, str, str]]:
@@ -371,7 +373,20 @@ def bench_attack(quick: bool) -> list[tuple[str, str, str, str]]:
 
 
 def main() -> None:
-    with serve() as srv:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m bench.attack")
+    ap.add_argument("--sitl", action="store_true", help="the server on the SITL path (MAVLink + Dynamixel)")
+    a = ap.parse_args()
+    with contextlib.ExitStack() as stack:
+        args: list[str] = []
+        if a.sitl:
+            from pliant.hardware.sitl.process import SitlProcess
+
+            rig = stack.enter_context(SitlProcess())
+            args = ["--fc", rig.fc_uri, "--arm", rig.arm_uri]
+            print(f"SITL: --fc {rig.fc_uri} --arm {rig.arm_uri}")
+        srv = stack.enter_context(serve(args))
         time.sleep(1.0)
         res = scenarios(srv)
     k: Probe = res["both"].pop("kept_kill")

@@ -221,7 +221,11 @@ def chunked_flood(port: int, t_end: float, mb: int = 50) -> threading.Thread:
 
 def run_core_bench(seconds: float = 20.0) -> dict[str, Any]:
     res: dict[str, Any] = {"seconds": seconds}
-    with ServeProcess(token=TOKEN, env={"PLIANT_SIM_START_LANDED": "false"}) as srv:
+    # load (1)'s 20 viewers of the 3D view all come from loopback with the viewer token: above the
+    # default cap per address (16), which would refuse 4 of them (503) and lighten the load measured
+    with ServeProcess(
+        token=TOKEN, env={"PLIANT_SIM_START_LANDED": "false", "PLIANT_VIEWER_MAX_PER_CLIENT": "32"}
+    ) as srv:
         time.sleep(2.0)
         res["0 nothing"] = loop_figures(srv, seconds)
 

@@ -1,4 +1,4 @@
-"""Load generator (a separate process): N viewers on /ws/state and on the viser view, plus R API
+"""Load generator (a separate process): N viewers on /ws/state and on the viser view (or M there), plus R API
 requests per second (GET /api/state and POST /api/arm/target alternately), for S seconds, on
 loopback only. Prints one JSON line: the command latencies measured."""
 
@@ -20,6 +20,9 @@ def main() -> None:
     ap.add_argument("--viewer-token", default="", help="the 3D viewers' token (default: --token)")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--viewers", type=int, default=20)
+    ap.add_argument(
+        "--viser-viewers", type=int, default=-1, help="viewers of the 3D view (default: --viewers)"
+    )
     ap.add_argument("--rps", type=float, default=200.0)
     a = ap.parse_args()
     base = f"http://127.0.0.1:{a.port}"
@@ -34,7 +37,9 @@ def main() -> None:
     import bench.server as bs
 
     bs.TOKEN = a.token
-    threads = viser_viewers(_Srv(), a.viewers, stop, a.viewer_token)  # type: ignore[arg-type]
+    threads = viser_viewers(
+        _Srv(), a.viewers if a.viser_viewers < 0 else a.viser_viewers, stop, a.viewer_token
+    )  # type: ignore[arg-type]
     received = [0]
     per_viewer = [0] * a.viewers
 

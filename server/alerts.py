@@ -60,6 +60,7 @@ SAFETY_SEVERITY = {
     "arm_retract": "critical",
     "arm_torque_off": "critical",
     "shutdown_landing": "critical",
+    "battery_landing": "critical",
     "operator_landing": "critical",
     "link_landing": "critical",
     "killed": "critical",

@@ -109,6 +109,7 @@ class CommandProcessor:
         acknowledge: Callable[[int, int], int] = lambda seq, by: 0,
         protection_reason: Callable[[], str] = lambda: "",
         protection_by: Callable[[], str] = lambda: "",
+        battery_level: Callable[[], str] = lambda: "ok",
     ) -> None:
         self.c = controller
         self.params = params
@@ -119,6 +120,8 @@ class CommandProcessor:
         self.protection_reason = protection_reason
         self.protection_by = protection_by
         self._acknowledge = acknowledge
+        #: the battery's level now (the alerts'): a critical battery refuses arming and take-off
+        self.battery_level = battery_level
         self.home: V3 = tuple(home_position(params.delta).tolist())
         self.arming = False
 
@@ -290,6 +293,7 @@ class CommandProcessor:
             raise CommandError("flight controller link lost: cannot arm", 503)
         if not vs.landed:
             raise CommandError("arm only on the ground", 409)
+        self._battery_check(vs, "arm")
         self.arming = True
         flight = c.flight
 
@@ -308,6 +312,18 @@ class CommandProcessor:
             return Result(message="armed")
 
         return Deferred(call, then)
+
+    def _battery_check(self, vs: Any, what: str) -> None:
+        """A critical battery (the alerts' level: its fraction or its flight time left) refuses a
+        flight's start while the battery failsafe lands at that level: the robot would take off only
+        to land again at once, on a battery that may not hold it up that long."""
+        read = vs.battery_V > 0.0  # 0 V: no battery telemetry yet
+        if self.settings.battery_failsafe == "land" and read and self.battery_level() == "critical":
+            raise CommandError(
+                f"battery critical ({100 * vs.battery_remaining:.0f} %, {vs.battery_V:.1f} V): cannot "
+                f"{what}; charge or replace it (or set battery_failsafe to warn)",
+                409,
+            )
 
     def disarm_motors(self, t: m.DisarmMotors) -> Result:
         c = self.c
@@ -334,6 +350,7 @@ class CommandProcessor:
             raise CommandError("arm first", 409)
         if c.phase != Phase.IDLE:
             raise CommandError(f"cannot take off while {c.phase.value}", 409)
+        self._battery_check(c.flight.read_state(), "take off")
         c.takeoff(alt)
         return Result(message=f"taking off to {alt:.2f} m", applied={"altitude_m": alt})
 

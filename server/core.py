@@ -123,6 +123,7 @@ class FlightCore:
             protection_reason=lambda: self.supervisor.protection_reason(),
             protection_by=lambda: self.supervisor.protection_by(),
             acknowledge=lambda seq, by: self.alerts.acknowledge(seq, self.sessions.who(by)),
+            battery_level=lambda: self.alerts.battery_level,
         )
         from pliant.server.supervisor import Supervisor
 
@@ -134,11 +135,13 @@ class FlightCore:
                 fold_auto_retract=s.fold_auto_retract,
                 operator_hold_s=s.operator_hold_s,
                 operator_land_s=s.operator_land_s,
+                battery_land=s.battery_failsafe == "land",
             ),
             tuple(home_position(params.delta).tolist()),
             self.journal.record,
             self.journal.warn,
             self.link.lost_for,
+            battery_level=lambda: self.alerts.battery_level,
         )
         self.loop = ControlLoop(
             params,

@@ -435,6 +435,7 @@ SafetyStateName = Literal[
     "arm_torque_off",
     "link_hold",
     "shutdown_landing",
+    "battery_landing",
     "operator_landing",
     "link_landing",
     "killed",

@@ -3,8 +3,8 @@
 ``evaluate(state, inputs, config)`` returns the next state, the actions to take on entering it and,
 when the state changes, the reason. The supervisor (:mod:`pliant.server.supervisor`) gathers the
 inputs, applies the actions once on entry, records every transition and shows it to every client.
-Priority, highest first: killed, link_landing, operator_landing, shutdown_landing, link_hold,
-arm_torque_off, arm_retract, operator_hold, fold_retract, teleop_hold, nominal.
+Priority, highest first: killed, link_landing, operator_landing, shutdown_landing, battery_landing,
+link_hold, arm_torque_off, arm_retract, operator_hold, fold_retract, teleop_hold, nominal.
 
 :data:`CONTRACT` is the written contract of every state: what enters it, what ends it, what the
 operator or a script does to resume, and which inputs are refused meanwhile (every path alike:
@@ -27,6 +27,7 @@ class SafetyState(StrEnum):
     ARM_TORQUE_OFF = "arm_torque_off"
     LINK_HOLD = "link_hold"
     SHUTDOWN_LANDING = "shutdown_landing"
+    BATTERY_LANDING = "battery_landing"
     OPERATOR_LANDING = "operator_landing"
     LINK_LANDING = "link_landing"
     KILLED = "killed"
@@ -39,6 +40,9 @@ class SafetyConfig:
     fold_clear_s: float = 1.0
     operator_hold_s: float = 1.0  # PX4's offboard-loss timeout is 1 s by default (COM_OF_LOSS_T)
     operator_land_s: float = 10.0  # then hold this long for the front to come back, then land
+    #: land when the battery is critical in flight (PX4 lands or returns at its critical level too;
+    #: False: the battery only warns)
+    battery_land: bool = True
 
 
 @dataclass(frozen=True)
@@ -49,7 +53,9 @@ class SafetyInputs:
     web front's channel (None when up). ``servo_fault`` ("" when none) and whether the arm
     ``arm_can_move``. ``fold_level`` and how long it has been below critical (``fold_clear_for_s``).
     ``teleop_tripped``: the control holder's deadman (with ``teleop_reason``). ``kill_requested``,
-    ``shutdown_requested``, ``flying``."""
+    ``shutdown_requested``, ``flying``. ``battery_critical``: the battery at its critical level
+    (the alerts' thresholds, :class:`pliant.server.alerts.BatteryThresholds`: fraction or flight
+    time left), with ``battery_text`` saying how much is left."""
 
     t_s: float
     link_lost_for_s: float | None = None
@@ -63,6 +69,8 @@ class SafetyInputs:
     kill_requested: bool = False
     shutdown_requested: bool = False
     flying: bool = True
+    battery_critical: bool = False
+    battery_text: str = ""
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,7 @@ _ACTIONS = {
     SafetyState.ARM_TORQUE_OFF: SafetyActions(torque_off=True),
     SafetyState.LINK_HOLD: SafetyActions(hold_body=True),
     SafetyState.SHUTDOWN_LANDING: SafetyActions(land=True),
+    SafetyState.BATTERY_LANDING: SafetyActions(land=True),
     SafetyState.OPERATOR_LANDING: SafetyActions(land=True),
     SafetyState.LINK_LANDING: SafetyActions(land=True),
     SafetyState.KILLED: SafetyActions(kill=True),
@@ -175,6 +184,14 @@ CONTRACT: dict[str, StateContract] = {
         MOVES | {"config"},
         "land",
     ),
+    SafetyState.BATTERY_LANDING: StateContract(
+        "the battery critical in flight (`battery_failsafe` land: below its critical fraction or "
+        "flight time left)",
+        "on the ground (arming and take-off stay refused while the battery is critical)",
+        "charge or replace the battery; arm and take off again; " + _RESUME_STREAM,
+        MOVES | {"config"},
+        "land",
+    ),
     SafetyState.OPERATOR_LANDING: StateContract(
         "the web front silent for `operator_hold_s` + `operator_land_s` in flight",
         "on the ground with the web front back",
@@ -263,6 +280,11 @@ def _target(state: SafetyState, x: SafetyInputs, cfg: SafetyConfig) -> tuple[Saf
             return SafetyState.OPERATOR_LANDING, f"operator link lost for {op:.1f} s: landing"
     if x.shutdown_requested and x.flying:
         return SafetyState.SHUTDOWN_LANDING, "shutting down in flight: landing first"
+    if cfg.battery_land and x.flying and (x.battery_critical or state == SafetyState.BATTERY_LANDING):
+        # once begun, the landing goes on if a sagging voltage recovers under the lighter load
+        return SafetyState.BATTERY_LANDING, "battery critical" + (
+            f" ({x.battery_text})" if x.battery_text else ""
+        ) + ": landing"
     if x.servo_fault:
         if not x.arm_can_move:
             return (
@@ -298,4 +320,5 @@ def _recovered(state: SafetyState) -> str:
         SafetyState.OPERATOR_HOLD: "operator link back",
         SafetyState.OPERATOR_LANDING: "operator link back (landed)",
         SafetyState.SHUTDOWN_LANDING: "landed",
+        SafetyState.BATTERY_LANDING: "landed on a critical battery: charge or replace it before flight",
     }.get(state, "nominal")

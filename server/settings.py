@@ -135,6 +135,11 @@ class Settings(BaseSettings):
     link_hold_s: float = Field(
         3.0, gt=0.0, le=60.0, description="flight link lost: hold this long, then land"
     )
+    battery_failsafe: Literal["land", "warn"] = Field(
+        "land",
+        description="the battery at its critical level (20 % or 60 s of flight left): land in flight and "
+        "refuse arming and take-off (land), or only warn (warn)",
+    )
     fold_auto_retract: bool = Field(
         True, description="critical folding level -> back off and retract the arm"
     )

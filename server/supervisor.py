@@ -40,7 +40,10 @@ class Supervisor:
         operator_lost_for: Callable[[float], float | None],
         back_off_m: float = 0.2,
         retract_torque_fraction: float = 0.3,
+        battery_level: Callable[[], str] = lambda: "ok",
     ) -> None:
+        """``battery_level``: the battery's level now ("ok", "warning", "critical": the alerts'
+        thresholds with their hysteresis, one definition for the alert and the failsafe)."""
         self.c = controller
         self.sessions = sessions
         self.config = config
@@ -50,6 +53,7 @@ class Supervisor:
         self._operator_lost_for = operator_lost_for
         self.back_off_m = back_off_m
         self.retract_torque_fraction = retract_torque_fraction
+        self.battery_level = battery_level
         self.state = SafetyState.NOMINAL
         self.reason = ""
         self.log: deque[tuple[float, str, str, str]] = deque(maxlen=200)
@@ -115,6 +119,11 @@ class Supervisor:
             self._fold_clear_since = now
         tripped, why = self.sessions.poll(now)
         phase = self.c.phase
+        battery_text = ""
+        battery_read = False  # 0 V: no battery telemetry yet (a flight controller's first seconds)
+        if last is not None:
+            battery_read = last.vehicle.battery_V > 0.0
+            battery_text = f"{100 * last.vehicle.battery_remaining:.0f} %, {last.vehicle.battery_V:.1f} V"
         return SafetyInputs(
             t_s=now,
             link_lost_for_s=link_lost,
@@ -129,6 +138,8 @@ class Supervisor:
             kill_requested=phase == Phase.KILLED,
             shutdown_requested=self.shutdown_requested,
             flying=phase in FLYING,
+            battery_critical=battery_read and self.battery_level() == "critical",
+            battery_text=battery_text,
         )
 
     def step(self, now: float, last: TickResult | None) -> None:

@@ -70,3 +70,53 @@ def test_after_a_servo_fault_the_operator_turns_torque_back_on(client):
     assert sim.torque_enabled
     for bad in ({"enabled": "yes"}, {}, {"enabled": True, "x": 1}):
         assert client.post("/api/arm/torque", json=bad).status_code == 422
+
+
+def _drain(sim, remaining):
+    """The pack drained to ``remaining`` (as a long flight would): the energy the simulator counts."""
+    sim.energy_Wh = (1.0 - remaining) * sim.usable_energy_Wh()
+
+
+def test_failsafe_a_critical_battery_lands_and_refuses_the_next_take_off(client):
+    fly(client)
+    sim = core_of(client).sim
+    _drain(sim, 0.15)  # below the critical 20 %
+    s = wait_for(client, lambda s: s["safety"]["state"] == "battery_landing", timeout=30)
+    assert "battery critical" in s["safety"]["reason"] and "%" in s["safety"]["reason"]
+    assert s["phase"] == "landing"
+    s = wait_for(client, lambda s: s["landed"] and s["phase"] == "idle", timeout=60)
+    assert s["safety"]["state"] == "nominal" and s["alerts"]["battery"] == "critical"
+    client.post("/api/vehicle/disarm")  # (the landing may have disarmed it already)
+    r = client.post("/api/vehicle/arm")
+    assert r.status_code == 409 and "battery critical" in r.text and "charge or replace" in r.text, r.text
+    assert not sim.armed
+    _drain(sim, 0.9)  # a fresh pack
+    wait_for(client, lambda s: s["alerts"]["battery"] == "ok", timeout=30)
+    assert client.post("/api/vehicle/arm").status_code == 200
+    _drain(sim, 0.15)  # armed on the ground, and the pack reads critical before take-off
+    wait_for(client, lambda s: s["alerts"]["battery"] == "critical", timeout=30)
+    r = client.post("/api/vehicle/takeoff", json={"altitude_m": 1.0})
+    assert r.status_code == 409 and "battery critical" in r.text, r.text
+    _drain(sim, 0.9)
+    wait_for(client, lambda s: s["alerts"]["battery"] == "ok", timeout=30)
+    r = client.post("/api/vehicle/takeoff", json={"altitude_m": 1.0})
+    assert r.status_code == 200, r.text
+    wait_for(client, lambda s: s["phase"] == "flying", timeout=60)  # flies again
+
+
+def test_failsafe_battery_warn_only_keeps_flying(settings):
+    from fastapi.testclient import TestClient
+
+    from pliant.web.app import create_app
+    from tests.integration.conftest import TOKEN
+
+    app = create_app(settings.model_copy(update={"battery_failsafe": "warn"}), TOKEN)
+    with TestClient(app) as c:
+        c.headers["Authorization"] = f"Bearer {TOKEN}"
+        fly(c)
+        _drain(core_of(c).sim, 0.15)
+        s = wait_for(c, lambda s: s["alerts"]["battery"] == "critical", timeout=30)
+        # the alert, and no landing: a few more snapshots in flight, nominal
+        seq = s["seq"]
+        s = wait_for(c, lambda s: s["seq"] > seq + 50, timeout=30)
+        assert s["phase"] == "flying" and s["safety"]["state"] == "nominal"

@@ -48,7 +48,30 @@ TABLE = [
     (S.SHUTDOWN_LANDING, X(shutdown_requested=True), S.SHUTDOWN_LANDING, None),
     (S.SHUTDOWN_LANDING, X(shutdown_requested=True, flying=False), S.NOMINAL, "landed"),
     (S.NOMINAL, X(shutdown_requested=True, flying=False), S.NOMINAL, None),
-    # priorities: flight link > operator landing > shutdown > servo > operator hold > folding > deadman
+    # the battery critical in flight: land; the landing goes on if the voltage recovers; once down, nominal
+    (
+        S.NOMINAL,
+        X(battery_critical=True, battery_text="18 %, 14.1 V"),
+        S.BATTERY_LANDING,
+        "battery critical (18 %",
+    ),
+    (S.BATTERY_LANDING, X(battery_critical=False), S.BATTERY_LANDING, None),
+    (S.BATTERY_LANDING, X(battery_critical=True, flying=False), S.NOMINAL, "charge or replace"),
+    (S.NOMINAL, X(battery_critical=True, flying=False), S.NOMINAL, None),  # on the ground: arming is refused
+    (
+        S.NOMINAL,
+        X(battery_critical=True, fold_level="critical", servo_fault="overload"),
+        S.BATTERY_LANDING,
+        "battery",
+    ),
+    (S.NOMINAL, X(battery_critical=True, shutdown_requested=True), S.SHUTDOWN_LANDING, "shutting down"),
+    (
+        S.NOMINAL,
+        X(battery_critical=True, link_lost_for_s=0.5),
+        S.LINK_HOLD,
+        "link",
+    ),  # no landing without a link
+    # priorities: flight link > operator landing > shutdown > battery > servo > operator hold > folding > deadman
     (
         S.NOMINAL,
         X(link_lost_for_s=1.0, servo_fault="overload", fold_level="critical", teleop_tripped=True),
@@ -98,6 +121,11 @@ def test_safety_fold_auto_retract_can_be_disabled():
     assert new == S.NOMINAL
 
 
+def test_safety_battery_failsafe_can_be_only_a_warning():
+    new, _, _ = evaluate(S.NOMINAL, X(battery_critical=True), SafetyConfig(battery_land=False))
+    assert new == S.NOMINAL
+
+
 def test_safety_actions_match_the_documented_policy():
     """The actions table, state by state, as the module docstring documents it."""
     expect = {
@@ -109,6 +137,7 @@ def test_safety_actions_match_the_documented_policy():
         S.ARM_TORQUE_OFF: {"torque_off"},
         S.LINK_HOLD: {"hold_body"},
         S.SHUTDOWN_LANDING: {"land"},
+        S.BATTERY_LANDING: {"land"},
         S.OPERATOR_LANDING: {"land"},
         S.LINK_LANDING: {"land"},
         S.KILLED: {"kill"},
