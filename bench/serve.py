@@ -44,6 +44,10 @@ class ServeProcess:
             "PLIANT_TOKEN": token,
             "PLIANT_RECORD_DIR": str(record_dir),
             "PLIANT_STATE_DIR": self._state.name,
+            # One server serves a whole test module or benchmark, which can fly longer than the
+            # simulated pack lasts (12 min of hover at 2 kg): its battery only warns here (the
+            # failsafe's own tests use the default, land; ``env`` overrides this).
+            "PLIANT_BATTERY_FAILSAFE": "warn",
         }
         self.env = dict(os.environ, **base, **(env or {}))
         self.timeout_s = timeout_s
