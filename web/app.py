@@ -150,16 +150,15 @@ def create_app(
         app.state.foxglove = FoxgloveFeed(lk, params)  # the live feed in Foxglove (/ws/foxglove)
         app.state.ui = None
         if s.ui:
-            from pliant.web.ui import OperatorUI
+            # the 3D view in a process of its own (web/view_process.py): viser's per-browser
+            # serialisation off this interpreter, the operator's requests never waiting on it
+            from pliant.web.view_process import ViewProcess
 
-            app.state.ui = OperatorUI(
-                commands.with_origin("ui"),
-                lk,
-                params,
-                app.state.missions,
-                asyncio.get_running_loop(),
-                port=s.viser_port,
-                panels=False,  # the console page draws the panels
+            def latest_json(link: CoreLink = lk) -> tuple[int, bytes]:
+                return link.snapshot().seq, link.snapshot_json()
+
+            app.state.ui = await asyncio.to_thread(
+                ViewProcess, commands.with_origin("ui"), latest_json, s.params or "", s.viser_port
             )
         ticking = asyncio.get_running_loop().create_task(app.state.arrival.run())  # serving from here
         lk.ready()
@@ -243,11 +242,15 @@ def create_app(
     def front_stats(request: Request) -> dict[str, Any]:
         """The web front's own figures since the last reset: its event loop's longest stall (the
         heartbeat's lateness: the core holds the robot after ``operator_hold_s`` of it), and the
-        garbage collector's longest pause and pauses over 50 ms (every thread stops for them)."""
+        garbage collector's longest pause and pauses over 50 ms (every thread stops for them);
+        the 3D view's process (its pid, 0 without one, and how often it was started again)."""
+        ui_ = request.app.state.ui
         return {
             "loop_stall_max_ms": 1e3 * getattr(request.app.state.link, "worst_loop_lag_s", 0.0),
             "gc_pause_max_ms": 1e3 * _GC.worst_s,
             "gc_pauses_over_50ms": _GC.over_50ms,
+            "view_pid": getattr(ui_, "pid", 0),
+            "view_restarts": getattr(ui_, "restarts", 0),
         }
 
     @app.post("/api/diagnostics/front/reset", tags=["diagnostics"])

@@ -9,6 +9,7 @@ either token.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -133,9 +134,24 @@ def _concrete(path: str) -> str:
 # --- the attacks ---------------------------------------------------------------------------------
 
 
+def children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (the front's: its 3D view's process)."""
+    kids: list[int] = []
+    for tid in os.listdir(f"/proc/{pid}/task"):  # each thread's own children (one spawned it)
+        with contextlib.suppress(FileNotFoundError), open(f"/proc/{pid}/task/{tid}/children") as f:
+            kids += [int(x) for x in f.read().split()]
+    return sorted(kids)
+
+
+def view_pid(srv) -> int:
+    kids = children(srv.front_pid)
+    assert len(kids) == 1, f"the front has one child, its 3D view's process: {kids}"
+    return kids[0]
+
+
 def test_security_every_listening_socket_is_known_and_guarded(srv):
     assert srv.gateway_pid and srv.teleop_port, "pliant serve starts the teleop gateway"
-    socks = listening([srv.core_pid, srv.front_pid, srv.gateway_pid])
+    socks = listening([srv.core_pid, srv.front_pid, srv.gateway_pid, view_pid(srv)])
     tcp = [(ip, port) for proto, ip, port, _ in socks if proto.startswith("tcp")]
     assert ("127.0.0.1", srv.port) in tcp
     assert ("127.0.0.1", srv.teleop_port) in tcp  # probed in the gateway's own test below
@@ -159,14 +175,15 @@ def test_security_every_listening_socket_is_known_and_guarded(srv):
 
 
 def test_security_each_process_holds_only_its_own_listening_sockets(srv):
-    """The front holds its port (and viser's loopback port), the gateway its own; neither holds the
-    other's (a front that held the gateway's listener kept it open when the gateway died). The
-    core binds both, to hand them to a restarted child."""
+    """The front holds its port, the gateway its own, the 3D view's process viser's loopback port;
+    none holds another's (a front that held the gateway's listener kept it open when the gateway
+    died). The core binds the front's and the gateway's, to hand them to a restarted child."""
+    view = view_pid(srv)
     ports = {pid: {port for proto, _, port, _ in listening([pid]) if proto.startswith("tcp")}
-             for pid in (srv.core_pid, srv.front_pid, srv.gateway_pid)}  # fmt: skip
+             for pid in (srv.core_pid, srv.front_pid, srv.gateway_pid, view)}  # fmt: skip
     assert ports[srv.gateway_pid] == {srv.teleop_port}, ports
-    assert srv.port in ports[srv.front_pid] and srv.teleop_port not in ports[srv.front_pid], ports
-    assert len(ports[srv.front_pid]) == 2, ports  # its own and viser's (127.0.0.1, checked above)
+    assert ports[srv.front_pid] == {srv.port}, ports
+    assert len(ports[view]) == 1 and not ports[view] & {srv.port, srv.teleop_port}, ports  # viser's
     assert {srv.port, srv.teleop_port} <= ports[srv.core_pid], ports
 
 

@@ -460,3 +460,45 @@ def test_alerts_route_reports_the_kill_and_the_scene_draws_no_thrust_while_disar
     s = c.get("/api/state").json()
     assert s["alerts"]["folding"]["level"] in ("ok", "caution", "critical") and s["alerts"]["latched"] >= 1
     assert c.get("/console/alerts?after=-1").status_code == 422
+
+
+def test_the_3d_view_runs_in_a_process_of_its_own_started_again_when_it_dies():
+    """viser's per-browser work is off the front's interpreter: in a child process, which the front
+    starts again if it dies (a new browser connection then reaches the new one), and which exits
+    with the front."""
+    import os
+    import signal
+
+    from fastapi.testclient import TestClient
+
+    from pliant.server.settings import Settings
+    from pliant.web.app import create_app
+
+    app = create_app(Settings(port=0, token=TOKEN, ui=True, record_dir="", state_dir=""), TOKEN)
+    with TestClient(app) as c:
+        c.headers["Authorization"] = f"Bearer {TOKEN}"
+        d = c.get("/api/diagnostics/front").json()
+        first = d["view_pid"]
+        assert first and first != os.getpid() and d["view_restarts"] == 0
+        os.kill(first, signal.SIGKILL)
+        assert wait_for(lambda: c.get("/api/diagnostics/front").json()["view_restarts"] >= 1, timeout=60)
+        assert wait_for(lambda: _listening_viser(c), timeout=60)
+        d = c.get("/api/diagnostics/front").json()
+        assert d["view_pid"] not in (0, first) and not _alive(first)
+        with c.websocket_connect("/ws/teleop?client=console") as t:  # the new view draws the scene
+            h = hello(t)
+            with console_view(c, h["key"]) as (_, msgs):
+                assert gizmo_of(msgs) is not None
+    assert wait_for(lambda: not _alive(d["view_pid"]), timeout=30)  # gone with the front's lifespan
+
+
+def _listening_viser(c) -> bool:
+    return bool(c.app.state.ui.port) and c.app.state.ui.proxy_secret != ""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+    except FileNotFoundError:
+        return False
