@@ -281,6 +281,7 @@ def _external_addresses(host: str) -> list[str]:
 
 
 def _cmd_sitl(args: argparse.Namespace) -> int:
+    import os
     import signal
     import threading
 
@@ -289,6 +290,10 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     from pliant.hardware.sitl.rig import SitlConfig, SitlRig
 
     faults = [_parse_fault(f) for f in args.fault]  # before anything starts
+    physics = args.physics or os.environ.get("PLIANT_PHYSICS", "builtin")
+    if physics not in ("builtin", "mujoco"):
+        print(f"error: physics must be builtin or mujoco, got {physics!r} (PLIANT_PHYSICS)", file=sys.stderr)
+        return 2
     try:
         p = load_params(args.params) if args.params else default_params()
         key = None
@@ -306,6 +311,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
             servo_baud_register=1 if args.factory_servos else 3,
             return_delay=250 if args.factory_servos else 0,
             wire_timing=not args.no_wire_timing,
+            physics=physics,
         )
         rig = SitlRig(p, cfg).start()
     except (PliantError, OSError, ValueError) as exc:
@@ -317,6 +323,7 @@ def _cmd_sitl(args: argparse.Namespace) -> int:
     print(f"pliant sitl: flight controller  {fc}", flush=True)
     print(f"pliant sitl: arm servos         {arm}", flush=True)
     print(f"pliant sitl: fly it with        pliant serve --fc {fc} --arm '{arm}'", flush=True)
+    print(f"pliant sitl: plant              {physics} physics", flush=True)
     for o in outs:
         print(
             f"pliant sitl: also sending MAVLink to {o[0]}:{o[1]} (a ground station listening there)",
@@ -583,6 +590,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--sim-gust", dest="sim_gust_m_s", type=float, help="simulated gusts, m/s RMS (default 0)"
     )
     ss.add_argument("--sim-seed", dest="sim_seed", type=int, help="simulator seed")
+    ss.add_argument(
+        "--physics",
+        choices=["builtin", "mujoco"],
+        help="the simulator's plant: builtin (default) or mujoco (the MuJoCo model of the robot); "
+        "env PLIANT_PHYSICS",
+    )
     ss.add_argument("--sim-surface-x", dest="sim_surface_x_m", help="wall ahead at this x (m), or 'none'")
     ss.add_argument(
         "--record-dir", dest="record_dir", help="flight records directory (default ./records; '' = off)"
@@ -636,6 +649,12 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--seed", type=int, default=0, help="simulator seed")
     st.add_argument("--gust", type=float, default=0.0, help="gusts, m/s RMS")
     st.add_argument("--params", metavar="FILE", help="robot parameter file (default: the shipped one)")
+    st.add_argument(
+        "--physics",
+        choices=["builtin", "mujoco"],
+        help="the plant behind the protocols: builtin or mujoco (the MuJoCo model of the robot); "
+        "default: env PLIANT_PHYSICS, else builtin",
+    )
     st.add_argument("--no-wire-timing", action="store_true", help="answer at once instead of at 1 Mbps")
     st.add_argument(
         "--factory-servos",

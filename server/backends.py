@@ -13,7 +13,8 @@ from pathlib import Path
 
 from pliant.control.params import Params
 from pliant.hardware.backend import ArmBackend, FlightBackend
-from pliant.hardware.sim import SimArm, SimConfig, SimFlight, Simulator, Surface
+from pliant.hardware.sim import AnySimulator, SimArm, SimConfig, SimFlight, Surface
+from pliant.hardware.sim import build_simulator as _build
 from pliant.server.messages import DevicesView
 from pliant.server.settings import Settings
 
@@ -22,7 +23,7 @@ from pliant.server.settings import Settings
 class Backends:
     flight: FlightBackend
     arm: ArmBackend
-    sim: Simulator | None  # advanced by the loop when any side runs on it
+    sim: AnySimulator | None  # advanced by the loop when any side runs on it
     sim_flies: bool  # the simulator is the flight side (its truth describes the flight)
     description: str
 
@@ -47,14 +48,15 @@ class Backends:
                 pass
 
 
-def build_simulator(params: Params, s: Settings) -> Simulator:
+def build_simulator(params: Params, s: Settings) -> AnySimulator:
+    """The simulator of the settings' world on the plant ``s.physics`` names."""
     surface = None
     if s.sim_surface_x_m is not None:
         surface = Surface((s.sim_surface_x_m, 0.0, -1.0), (-1.0, 0.0, 0.0))
     cfg = SimConfig(
         seed=s.sim_seed, gust_m_s=s.sim_gust_m_s, surface=surface, start_hovering=not s.sim_start_landed
     )
-    return Simulator(params, cfg)
+    return _build(s.physics, params, cfg)
 
 
 def build_backends(params: Params, s: Settings) -> Backends:
@@ -95,5 +97,6 @@ def build_backends(params: Params, s: Settings) -> Backends:
     except Exception:
         flight.close()
         raise
-    desc = f"flight: {s.fc or 'simulator'} ({s.fc_mode if s.fc else 'actuator'}), arm: {s.arm or 'simulator'}"
+    sim_name = f"simulator ({s.physics} physics)"
+    desc = f"flight: {s.fc or sim_name} ({s.fc_mode if s.fc else 'actuator'}), arm: {s.arm or sim_name}"
     return Backends(flight, arm, sim, not s.fc, desc)

@@ -413,7 +413,7 @@ def run(
             ):
                 announced = True
                 be = core.backends
-                what = be.description if s.backend == "hardware" else "simulator"
+                what = be.description if s.backend == "hardware" else f"simulator, {s.physics} physics"
                 say(
                     f"pliant: {s.backend} backend ({what}), web front pid {front.pid}: {core.link.peer_priority}",
                     flush=True,

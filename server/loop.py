@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import msgspec
 
 from pliant.control.params import Params
-from pliant.hardware.sim import Simulator
+from pliant.hardware.sim import AnySimulator
 from pliant.server import authority
 from pliant.server import messages as m
 from pliant.server.alerts import AlertLog
@@ -92,7 +92,7 @@ class ControlLoop:
         sessions: Sessions,
         journal: Journal,
         outputs: LoopOutputs,
-        sim: Simulator | None = None,
+        sim: AnySimulator | None = None,
         sim_truth: bool | None = None,
         devices: Callable[[], m.DevicesView] | None = None,
         record_rate_hz: float = 50.0,

@@ -79,6 +79,13 @@ class Settings(BaseSettings):
     viser_port: int = Field(0, ge=0, le=65535, description="viser's loopback port (0 = any free port)")
     ui: bool = Field(True, description="start the viser operator UI")
     # Simulator world.
+    physics: Literal["builtin", "mujoco"] = Field(
+        "builtin",
+        description="the simulator's plant: builtin (the in-house rigid body + quasi-static arm, fast) or "
+        "mujoco (the MuJoCo model of the robot built from its own description, hardware/sim/robot.toml: "
+        "rotors, tilt servos, the origami arm's creases and contact with friction; never the controller's "
+        "parameter file)",
+    )
     sim_seed: int = Field(0, description="simulator seed")
     sim_gust_m_s: float = Field(0.0, ge=0.0, le=10.0, description="simulated gusts, m/s RMS")
     sim_surface_x_m: float | None = Field(

@@ -1,10 +1,12 @@
-"""The built-in simulator (default backend)."""
+"""The simulator (default backend), on the built-in plant or the MuJoCo model of the robot."""
 
-from pliant.hardware.sim.backends import SimArm, SimFlight
+from pliant.hardware.sim.backends import PHYSICS, AnySimulator, SimArm, SimFlight, build_simulator
 from pliant.hardware.sim.plant import Plant, build_plant, nominal_plant, sample_plant
 from pliant.hardware.sim.simulator import SimConfig, SimTruth, Simulator, Surface
 
 __all__ = [
+    "PHYSICS",
+    "AnySimulator",
     "Plant",
     "SimArm",
     "SimConfig",
@@ -13,6 +15,7 @@ __all__ = [
     "Simulator",
     "Surface",
     "build_plant",
+    "build_simulator",
     "nominal_plant",
     "sample_plant",
 ]

@@ -1,7 +1,17 @@
-"""The simulator behind the backend interfaces of :mod:`pliant.hardware.backend`."""
+"""The simulator behind the backend interfaces of :mod:`pliant.hardware.backend`, on either plant.
+
+``physics`` chooses the plant the simulator flies: ``builtin`` (:class:`~pliant.hardware.sim.simulator.
+Simulator`, the in-house rigid body with a quasi-static arm) or ``mujoco``
+(:class:`~pliant.hardware.sim.mujoco_plant.MujocoSimulator`, the MuJoCo model built from the robot's
+own description, ``robot.toml``). Both offer the same interface to the backends, the loop and the SITL.
+"""
 
 from __future__ import annotations
 
+from dataclasses import replace
+from typing import Literal
+
+from pliant.control.params import Params
 from pliant.hardware.backend import (
     V3,
     ActuatorCommand,
@@ -12,7 +22,27 @@ from pliant.hardware.backend import (
     ServoStatus,
     VehicleState,
 )
+from pliant.hardware.sim.mujoco_plant import MUJOCO_DT_S, MujocoSimulator
 from pliant.hardware.sim.simulator import Simulator
+from pliant.hardware.sim.world import SimConfig
+
+#: A simulator on either plant (the same interface).
+AnySimulator = Simulator | MujocoSimulator
+Physics = Literal["builtin", "mujoco"]
+PHYSICS: tuple[Physics, ...] = ("builtin", "mujoco")
+
+
+def build_simulator(physics: str, params: Params, config: SimConfig) -> AnySimulator:
+    """The simulator on the chosen plant. ``mujoco``: the MuJoCo model of the shipped robot
+    description at the plant's converged step (:data:`MUJOCO_DT_S`, whatever ``config.dt_s`` says);
+    of the parameter file it gets only the constant the arm's driver converts servo current with
+    (``arm_servo.torque_per_amp``, the Dynamixel driver's, not the plant's): the plant itself never
+    reads the controller's parameters. ``builtin``: the in-house plant of the controller's model."""
+    if physics == "mujoco":
+        return MujocoSimulator(replace(config, dt_s=MUJOCO_DT_S), None, params.arm_servo.torque_per_amp)
+    if physics != "builtin":
+        raise ValueError(f"physics must be one of {', '.join(PHYSICS)}, got {physics!r}")
+    return Simulator(params, config)
 
 
 class SimFlight(FlightBackend):
@@ -22,7 +52,7 @@ class SimFlight(FlightBackend):
     telemetry link that stopped would; commands still reach the simulated vehicle, standing in for
     the autopilot's own hold and land failsafe."""
 
-    def __init__(self, sim: Simulator) -> None:
+    def __init__(self, sim: AnySimulator) -> None:
         self.sim = sim
         self._link_lost = False
         self._last: VehicleState | None = None
@@ -56,7 +86,7 @@ class SimFlight(FlightBackend):
 class SimArm(ArmBackend):
     """Arm side of the simulator: quantised angles, servo torques from the contact force."""
 
-    def __init__(self, sim: Simulator) -> None:
+    def __init__(self, sim: AnySimulator) -> None:
         self.sim = sim
 
     _status_cache: tuple[tuple[str, ...], tuple[ServoStatus, ...]] | None = None

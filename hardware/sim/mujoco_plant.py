@@ -306,6 +306,26 @@ class MujocoSimulator:
         self._history: collections.deque[tuple[list[float], list[float]]] = collections.deque(maxlen=n)
         self._record()
         self._slow_update()
+        if not c.start_hovering and not c.hold_body:
+            self._settle_on_floor()
+
+    def _settle_on_floor(self) -> None:
+        """Let the robot come to rest on its gear, motors off (placed at the gear's geometric height,
+        MuJoCo's soft contact settles it some millimetres from there and it slides a little), for at
+        most a second; then the run's clock starts at 0. A robot standing on the floor is landed from
+        the first step, as a real one is (the server arms only a landed robot)."""
+        d = self.data
+        n_min = int(round(0.2 / self.config.dt_s))
+        for _ in range(int(round(1.0 / self.config.dt_s))):
+            self.step()
+            if self.k >= n_min and self.landed and float(np.max(np.abs(d.qvel[0:6]))) < 0.01:
+                break
+        self.t = 0.0
+        self.k = 0
+        self.energy_Wh = 0.0
+        self._history.clear()
+        self._record()
+        self._slow_update()
 
     def _gear_clearance(self) -> float:
         """Height of the airframe's origin above the floor when it rests on its gear."""
@@ -691,7 +711,8 @@ class MujocoSimulator:
         if s is None:
             return 0.0
         n = s.normal_W
-        return -(self._ft[0] * n[0] + self._ft[1] * n[1] + self._ft[2] * n[2])
+        f = self._ft
+        return -(float(f[0]) * n[0] + float(f[1]) * n[1] + float(f[2]) * n[2])
 
     def battery_remaining(self) -> float:
         return self._soc

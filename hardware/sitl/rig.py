@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pliant.control.params import Params
-from pliant.hardware.sim import SimConfig, Simulator, Surface
+from pliant.hardware.sim import SimConfig, Surface, build_simulator
 from pliant.hardware.sitl.autopilot import SitlAutopilot
 from pliant.hardware.sitl.dxl_emulator import DxlBus, EmulatedServo, SimPlant
 
@@ -15,7 +15,9 @@ from pliant.hardware.sitl.dxl_emulator import DxlBus, EmulatedServo, SimPlant
 @dataclass
 class SitlConfig:
     """``pliant sitl`` options. ``servo_baud_register`` / ``return_delay`` set the emulated servos'
-    EEPROM (3 = 1 Mbps and 0 after ``pliant arm-setup``; factory servos are 1 = 57600 and 250)."""
+    EEPROM (3 = 1 Mbps and 0 after ``pliant arm-setup``; factory servos are 1 = 57600 and 250).
+    ``physics``: the plant behind the protocols (``builtin`` or ``mujoco``, the MuJoCo model of the
+    robot's own description)."""
 
     seed: int = 0
     gust_m_s: float = 0.0
@@ -28,6 +30,7 @@ class SitlConfig:
     return_delay: int = 0
     wire_timing: bool = True
     autopilot: dict[str, Any] = field(default_factory=dict)
+    physics: str = "builtin"
 
 
 class SitlRig:
@@ -36,8 +39,10 @@ class SitlRig:
         self.config = c
         self.params = params
         surface = Surface((c.surface_x_m, 0.0, -1.0), (-1.0, 0.0, 0.0)) if c.surface_x_m is not None else None
-        self.sim = Simulator(
-            params, SimConfig(seed=c.seed, gust_m_s=c.gust_m_s, surface=surface, start_hovering=False)
+        self.sim = build_simulator(
+            c.physics,
+            params,
+            SimConfig(seed=c.seed, gust_m_s=c.gust_m_s, surface=surface, start_hovering=False),
         )
         self.lock = threading.Lock()
         self.autopilot = SitlAutopilot(
