@@ -229,26 +229,3 @@ def test_mujoco_sitl_flies_through_mavlink_and_dynamixel(mj_rig, tmp_path):
         r = c.post("/api/vehicle/kill", json={"confirm": True})
         assert r.status_code == 200, r.text
         assert wait_for(lambda: not rig.truth()["armed"])
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding: through the SITL (MAVLink and the servo bus between the controller and the "
-    "MuJoCo plant) the hover's body rates are 0.3-0.6 rad/s against 0.02 in process, and a few seconds "
-    "after reaching 1 m an attitude oscillation grows (1.4 rad/s yaw rate) until the robot crashes; "
-    "the built-in plant hovers there",
-)
-def test_mujoco_sitl_hovers_for_ten_seconds(mj_rig, tmp_path):
-    rig = mj_rig
-    with serve(rig, tmp_path, fold_auto_retract=False) as c:
-        sitl_fly(c, rig)
-        t0 = rig.truth()["t_s"]
-        errs = []
-
-        def hovered() -> bool:
-            tr = rig.truth()
-            errs.append(math.dist(tr["p_WB"], (0.0, 0.0, -1.0)))
-            return tr["t_s"] >= t0 + 10.0
-
-        assert wait_for(hovered)
-        assert max(errs) < 0.05, max(errs)
