@@ -21,7 +21,6 @@ from pliant.web.app import create_app
 from pliant.web.client import Client
 from pliant.web.missions import PRESETS
 from tests.integration.conftest import TOKEN, core_of
-from tests.integration.test_sitl import fly as sitl_fly
 from tests.integration.test_sitl import serve
 from tests.polling import wait_for as _wait_for
 
