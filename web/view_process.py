@@ -31,6 +31,7 @@ import json
 import logging
 import os
 import select
+import signal
 import socket
 import struct
 import subprocess
@@ -298,6 +299,10 @@ def main(argv: list[str] | None = None) -> int:
     from pliant.control.params import default_params, load_params
     from pliant.web.ui import OperatorUI
 
+    # The front decides when its view ends (its end of the pair closes, or it says Q): a SIGTERM or
+    # SIGINT sent to the whole process group must not kill the view first, for the front to start again.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # Below the front (which the operator's requests wait on), at the ordinary priority: the
     # front's own nice (-3) is inherited, and lowering one's own priority needs no privilege.
     with contextlib.suppress(OSError):
