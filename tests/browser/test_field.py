@@ -290,3 +290,34 @@ def test_browser_no_credential_on_screen_at_a_phones_width_not_even_in_the_3d_vi
            "one more session: the page's (the 3D view joined it, no session of its own)")  # fmt: skip
     assert _state(sim)["control"]["holder"] == page.evaluate("() => window.pliantConsole.state.session")
     shot(page, "field_phone_no_credential")
+
+
+PAGE_HANG = "() => { const t = performance.now() + 1600; while (performance.now() < t) {} }"
+NOTICE = "teleop stopped: the page stopped responding"
+NOTICE_ROWS = f"""() => Array.from(document.querySelectorAll('#alerts li'))
+  .filter((li) => li.textContent.includes('{NOTICE}')).map((li) => li.textContent)"""
+
+
+def _notice_count(rows):
+    return sum(int(r.split("(×")[1].split(")")[0]) if "(×" in r else 1 for r in rows)
+
+
+def test_browser_the_same_page_notice_again_folds_into_one_row_with_a_count(sim, browser):
+    """A page that hangs (software WebGL on a phone) while a key is held: its teleop stops each time,
+    and the page's own notice "teleop stopped: the page stopped responding" is one row with a count,
+    not a row per hang."""
+    page = open_console(browser, sim)
+    ensure_flying(sim, page)
+    focus(page)
+    for n, key in enumerate(["KeyA", "KeyD", "KeyA"], start=1):
+        try:
+            live = lambda: page.evaluate("() => window.pliantConsole.teleop.live")  # noqa: E731
+            assert press_through_holds(page, key, live), f"{key}: teleop never went live"
+            page.evaluate(PAGE_HANG)  # the main thread hangs longer than the worker waits for input
+            assert wait_for(lambda n=n: _notice_count(page.evaluate(NOTICE_ROWS)) >= n, 120, 0.2), (
+                page.evaluate(NOTICE_ROWS)
+            )
+        finally:
+            page.keyboard.up(key)
+    rows = page.evaluate(NOTICE_ROWS)
+    assert len(rows) == 1 and _notice_count(rows) >= 3, rows  # one row, the count of every hang

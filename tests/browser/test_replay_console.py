@@ -164,6 +164,12 @@ def chromium(pw):
     b.close()
 
 
+# every text the link banner showed since the page began (polled faster than it could come and go)
+SEEN_BANNER = """window.__banners = [];
+setInterval(() => { const b = document.getElementById('nolink');
+  if (b && !b.hidden && !window.__banners.includes(b.innerText)) window.__banners.push(b.innerText); }, 20);"""
+
+
 def _first_screen(page, sel):
     """The text of the rows of ``sel`` drawn inside the viewport (what the first screen shows)."""
     return page.evaluate(
@@ -177,6 +183,7 @@ def _first_screen(page, sel):
 def test_browser_a_replayed_push_shows_its_fold_retract_first_on_the_timeline(replay, chromium):
     page = chromium.new_page(viewport={"width": 1400, "height": 900})
     page.set_default_timeout(120_000)
+    page.add_init_script(SEEN_BANNER)
     page.goto(replay)
     page.wait_for_function("() => window.pliantConsole && window.pliantConsole.state.snap", timeout=120000)
     page.wait_for_function("() => document.querySelectorAll('#rp-safety li').length > 0", timeout=120000)
@@ -210,6 +217,8 @@ def test_browser_a_replayed_push_shows_its_fold_retract_first_on_the_timeline(re
     for r in rows:
         assert re.match(r"^\d\d:\d\d:\d\d · \+\d+\.\d s", r), r
     shot(page, "replay_timeline")
+    # a replay has no link to lose: no NO LINK or LINK BACK banner, not even at its start
+    assert page.evaluate("() => window.__banners") == []
     # a click on the fold retract seeks there: the status bar shows the recorded safety state
     page.locator("#rp-safety li", has_text="fold_retract").first.click()
     page.wait_for_function(

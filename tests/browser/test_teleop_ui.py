@@ -80,6 +80,37 @@ def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
     assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)
 
 
+def test_browser_the_resume_button_shows_only_while_teleop_holds_and_ends_the_hold(sim, browser):
+    """The Resume button in the teleop card: hidden while the stream is live, shown while this page's
+    stream holds (the keys released: the deadman's hold), and a click resumes (a fresh operator
+    action on the page's operator socket) without moving the target."""
+    page = open_console(browser, sim)
+    ensure_flying(sim, page)
+    resume = page.locator("#tp-resume")
+    focus(page)
+    y0 = _state(sim)["ee_ref_W"][1]
+    hidden_while_live = []
+    try:
+
+        def moved_live() -> bool:
+            if page.evaluate("() => window.pliantConsole.teleop.live"):
+                hidden_while_live.append(not resume.is_visible())
+            return _state(sim)["ee_ref_W"][1] < y0 - 0.01 and bool(hidden_while_live)
+
+        assert press_through_holds(page, "KeyA", moved_live), "A did not move the target left"
+    finally:
+        page.keyboard.up("KeyA")
+    assert all(hidden_while_live), "the Resume button was shown while teleop was live"
+    _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
+           "the hold after the keys were released")  # fmt: skip
+    resume.wait_for(state="visible", timeout=120000)
+    held = _state(sim)["ee_ref_W"]
+    resume.click()
+    s = _until(sim, lambda s: not s["teleop"]["deadman_tripped"], 120, "the hold ended by Resume")
+    resume.wait_for(state="hidden", timeout=120000)
+    assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)  # a resume moves nothing by itself
+
+
 def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
     page = open_console(browser, sim, init_script=PAD)
     ensure_flying(sim, page)
@@ -149,6 +180,11 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     page.wait_for_function(
         "() => document.getElementById('sb-teleop').textContent.includes('press to resume')", timeout=120000
     )
+    # the stream waits after the fold retract: the Resume button says so and resumes it
+    page.locator("#tp-resume").wait_for(state="visible", timeout=120000)
+    page.locator("#tp-resume").click()
+    page.locator("#tp-resume").wait_for(state="hidden", timeout=120000)
+    assert "press to resume" not in teleop_text(page)
     # the critical level was latched as a CRITICAL alert, shown until acknowledged
     crit = page.locator("#critical .crit", has_text="folding critical")
     crit.first.wait_for(timeout=120000)

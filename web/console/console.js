@@ -116,8 +116,18 @@
     });
   }
 
+  /** A notice of this page only, in the alert list. The same notice again (say, "teleop stopped: the
+   * page stopped responding" on a starved phone) folds into its row: a count and the latest time. */
   function localAlert(severity, source, text) {
     const t = Date.now() / 1000;
+    for (const a of st.alerts.values()) {
+      if (a.key.startsWith("local-") && a.severity === severity && a.source === source && a.text === text) {
+        a.count += 1;
+        a.t_wall = t;
+        renderAlerts();
+        return;
+      }
+    }
     st.localN += 1;
     st.alerts.set(`local-${st.localN}`, { key: `local-${st.localN}`, t_wall: t, severity, source, text, count: 1 });
     renderAlerts();
@@ -236,7 +246,9 @@
     // stale past STALE_S; fresh again only after a second of fresh data (no flicker on a busy link)
     const now = performance.now();
     if (age > STALE_S) st.staleAt = now;
-    const stale = age > STALE_S || now - (st.staleAt || -1e9) < 1000;
+    // A replay has no link to lose: no banner before its first snapshot, none while it settles; only
+    // when the replay server itself stops answering.
+    const stale = REPLAY ? !!st.snap && age > STALE_S : age > STALE_S || now - (st.staleAt || -1e9) < 1000;
     const top = `${Math.round($("banners").getBoundingClientRect().bottom)}px`;
     if (st.ovTop !== top) $("overlays").style.setProperty("--ov-top", (st.ovTop = top));
     document.body.classList.toggle("stale", stale);
@@ -245,7 +257,9 @@
     if (!stale) return;
     const down = st.down ? " · the server does not answer" : "";
     // fresh data again, within the second the page waits before it trusts the link: never "0 ms old"
-    $("nolink-title").textContent = !st.snap
+    $("nolink-title").textContent = REPLAY
+      ? `REPLAY STOPPED · the replay server does not answer (data ${ageText(age)} old)`
+      : !st.snap
       ? `NO LINK · no data yet${down}`
       : age <= STALE_S
         ? "LINK BACK · fresh data again, checking that it stays fresh"
@@ -405,6 +419,11 @@
       onSafetyReply(kind, d);
       return;
     }
+    if (kind === "resume") {
+      if (d.ok) toast("info", "teleop resumed");
+      else refuse("Resume", d.error || d.message || `status ${d.status}`, d.status !== undefined);
+      return;
+    }
     if (kind === "takeover") {
       if (d.ok) toast("info", d.message || "you hold control");
       else refuse("Take control", d.message || d.error || "refused");
@@ -560,6 +579,11 @@
     } else if (OP && !$("tp-enable").checked) text = "off";
     $("sb-teleop").textContent = OP ? text : s && s.teleop && s.teleop.active ? (s.teleop.deadman_tripped ? "hold" : "live") : "–";
     cell.className = `sb-cell ${cls}`;
+    // the Resume button: only while this page's stream waits for a fresh action (a protection, a hold)
+    if ($("tp-resume-row")) {
+      const gated = OP && mine && (st.gate === "release" || st.gate === "press" || hold);
+      $("tp-resume-row").hidden = !gated;
+    }
     if ($("teleop-chip")) {
       $("teleop-chip").textContent = tp.live ? "live" : hold ? "hold" : "idle";
       $("teleop-chip").className = `chip ${tp.live ? "live" : hold ? "hold" : ""}`;
@@ -1369,6 +1393,10 @@
       } catch (e) {
         refuse("Reset", e.message);
       }
+    };
+    // Resume: a fresh operator action on this page's operator socket (as a release and a new press)
+    $("tp-resume").onclick = () => {
+      if (!sendTeleop({ resume: true }, "resume")) refuse("Resume", "this console's session is not connected");
     };
     $("takeover").onclick = () => {
       if (!sendTeleop({ takeover: true }, "takeover")) refuse("Take control", "this console's session is not connected");

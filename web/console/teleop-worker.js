@@ -74,6 +74,10 @@ function connect() {
       gate = "release"; // the core holds: this stream waits for a fresh action
       postMessage({ type: "gate", gate, protection: r.name || r.kind });
     }
+    if (kind === "resume" && d.ok && gate) {
+      gate = ""; // resumed: the stream acts again (a key still held moves the robot from here on)
+      postMessage({ type: "gate", gate });
+    }
     postMessage({ type: "reply", kind, d });
   };
   ws.onclose = (e) => {
