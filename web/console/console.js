@@ -214,7 +214,10 @@
   let stateDelay = 1000;
   function connectState() {
     const ws = new WebSocket(`${WS}/ws/state?rate_hz=20`);
-    ws.onopen = () => (stateDelay = 1000);
+    ws.onopen = () => {
+      stateDelay = 1000;
+      st.stateOpen = true;
+    };
     ws.onmessage = (ev) => {
       const s = JSON.parse(ev.data);
       st.rx = performance.now();
@@ -223,6 +226,7 @@
       onSnapshot(st.snap);
     };
     ws.onclose = (ev) => {
+      st.stateOpen = false;
       if (ev.code === 4401) askToken("the server no longer accepts this browser's sign-in");
       setTimeout(connectState, stateDelay);
       stateDelay = Math.min(stateDelay * 2, 8000); // back off while the server is down
@@ -246,9 +250,11 @@
     // stale past STALE_S; fresh again only after a second of fresh data (no flicker on a busy link)
     const now = performance.now();
     if (age > STALE_S) st.staleAt = now;
-    // A replay has no link to lose: no banner before its first snapshot, none while it settles; only
-    // when the replay server itself stops answering.
-    const stale = REPLAY ? !!st.snap && age > STALE_S : age > STALE_S || now - (st.staleAt || -1e9) < 1000;
+    // A replay has no link to lose: no banner before its first snapshot, none while it settles, none
+    // while a busy replay server is slow to send; only when the replay server itself has gone (its
+    // state socket closed, or no answer at all).
+    const gone = !st.stateOpen || st.down;
+    const stale = REPLAY ? !!st.snap && gone && age > STALE_S : age > STALE_S || now - (st.staleAt || -1e9) < 1000;
     const top = `${Math.round($("banners").getBoundingClientRect().bottom)}px`;
     if (st.ovTop !== top) $("overlays").style.setProperty("--ov-top", (st.ovTop = top));
     document.body.classList.toggle("stale", stale);
@@ -581,7 +587,8 @@
     cell.className = `sb-cell ${cls}`;
     // the Resume button: only while this page's stream waits for a fresh action (a protection, a hold)
     if ($("tp-resume-row")) {
-      const gated = OP && mine && (st.gate === "release" || st.gate === "press" || hold);
+      // (never while the stream is live: the snapshot can still say "held" for a moment after a press)
+      const gated = OP && mine && !tp.live && (st.gate === "release" || st.gate === "press" || hold);
       $("tp-resume-row").hidden = !gated;
     }
     if ($("teleop-chip")) {
@@ -611,7 +618,7 @@
     }
     const age = dataAge();
     const rate = s.loop ? s.loop.rate_hz : NaN;
-    const stale = age > STALE_S;
+    const stale = age > STALE_S && (!REPLAY || !st.stateOpen || st.down); // a replay: only when its server has gone
     const lvl = stale || s.link !== "ok" ? "critical" : age > 0.3 || (num(rate) && rate < 0.8 * CFG.control_rate_hz) ? "warning" : "ok";
     const at = ageText(age);
     // the data's age first: a link that is "ok" with old data is no link
