@@ -93,8 +93,12 @@ def test_browser_the_resume_button_shows_only_while_teleop_holds_and_ends_the_ho
     try:
 
         def moved_live() -> bool:
-            if page.evaluate("() => window.pliantConsole.teleop.live"):
-                hidden_while_live.append(not resume.is_visible())
+            # the stream's state and the button's, read together (the page renders both at once)
+            live, shown = page.evaluate(
+                "() => [window.pliantConsole.teleop.live, !document.getElementById('tp-resume-row').hidden]"
+            )
+            if live:
+                hidden_while_live.append(not shown)
             return _state(sim)["ee_ref_W"][1] < y0 - 0.01 and bool(hidden_while_live)
 
         assert press_through_holds(page, "KeyA", moved_live), "A did not move the target left"
