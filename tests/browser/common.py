@@ -176,20 +176,34 @@ def drag_gizmo(page, srv, dx):
     return e
 
 
-def ensure_flying(srv, page=None):
-    """Flying at 1 m, commanded through the API (as ``page``'s principal when a console page holds
-    control)."""
+def ensure_flying(srv, page=None, altitude_m=1.0):
+    """Flying at ``altitude_m``, commanded through the API (as ``page``'s principal when a console
+    page holds control), whatever the test before left: killed (reset), landed (arm, take off), or
+    flying at another height or with a teleop hold (the hold ended, the body sent to the height)."""
     s = _state(srv)
     if s["killed"]:
         _until(srv, lambda s: s["landed"], 120, "landed after the kill")
         _post(srv, "/api/vehicle/reset", {"confirm": True}, page)
-    s = _state(srv)
+    s = _until(srv, lambda s: s["phase"] in ("idle", "flying"), 120, "landed or flying (no phase under way)")
     if s["phase"] != "flying":
         if not s["armed"]:
             _post(srv, "/api/vehicle/arm", None, page)
-        _post(srv, "/api/vehicle/takeoff", {"altitude_m": 1.0}, page)
+        _post(srv, "/api/vehicle/takeoff", {"altitude_m": altitude_m}, page)
+    else:
+        # a test before may have held the stream (its keys released) or moved the body off the
+        # height (a target beyond the arm's reach flies the body): end the hold, then fly there
+        _until(
+            srv, lambda s: s["safety"]["state"] in ("nominal", "teleop_hold"), 120, "no protection in force"
+        )
+        if s["teleop"]["deadman_tripped"] or s["safety"]["state"] == "teleop_hold":
+            _post(srv, "/api/control/resume", None, page)
+        x, y, _ = s["p_WB_target"]
+        _post(srv, "/api/body/target", {"p_WB": [x, y, -altitude_m]}, page)
     return _until(
-        srv, lambda s: s["phase"] == "flying" and abs(s["body_ref"][2] + 1.0) < 0.02, 120, "hovering at 1 m"
+        srv,
+        lambda s: s["phase"] == "flying" and abs(s["body_ref"][2] + altitude_m) < 0.02,
+        120,
+        f"hovering at {altitude_m} m",
     )
 
 

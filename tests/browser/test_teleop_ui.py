@@ -113,6 +113,10 @@ def test_browser_the_resume_button_shows_only_while_teleop_holds_and_ends_the_ho
     s = _until(sim, lambda s: not s["teleop"]["deadman_tripped"], 120, "the hold ended by Resume")
     resume.wait_for(state="hidden", timeout=120000)
     assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)  # a resume moves nothing by itself
+    # the test leaves what the tests after it start from: nothing pressed, the stream held again by
+    # the deadman (no input after the resume), the page's control released
+    _until(sim, lambda s: s["teleop"]["deadman_tripped"], 120, "the deadman's hold after the resume")
+    _post(sim, "/api/control/release", None, page)
 
 
 def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
@@ -131,13 +135,17 @@ def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
         t_end = time.monotonic() + 180
         while _state(sim)["ee_ref_W"][1] <= e0[1] + 0.03:  # (a starved page's hold: the stick let go
             assert time.monotonic() < t_end, "the target did not move right"  # and pushed again)
-            if "release the keys" in teleop_text(page):
+            if "release the keys" in teleop_text(page) or "press to resume" in teleop_text(page):
                 page.evaluate("() => { window.__pad.axes[0] = 0.0; }")
                 page.wait_for_function(
                     "() => document.getElementById('sb-teleop').textContent.includes('press to resume')",
                     timeout=120000,
                 )
                 page.evaluate("() => { window.__pad.axes[0] = 1.0; }")
+                page.wait_for_function(
+                    "() => !document.getElementById('sb-teleop').textContent.includes('press to resume')",
+                    timeout=120000,
+                )
             time.sleep(0.1)  # pacing: a poll
     finally:
         page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # idle stick
