@@ -134,3 +134,15 @@ def end_effector_tuple(p_WB: V3, R_WB: _fast.Mat3, p_BD: V3, R_BD: _fast.Mat3, p
     """Plain-float :func:`end_effector_W` (rotations row-major, 9 floats): the one place the
     formula is written (the server's snapshots, the experiments, the simulator's plant)."""
     return _fast.add(p_WB, _fast.mv(R_WB, _fast.add(p_BD, _fast.mv(R_BD, p_DE))))
+
+
+def body_keeping_end_effector(
+    p_WB: ArrayLike, R_WB: ArrayLike, R_BD: ArrayLike, p_DE_from: ArrayLike, p_DE_to: ArrayLike
+) -> NDArray[np.float64]:
+    """Body position that keeps the end effector where it was when the arm's reference moves from
+    ``p_DE_from`` to ``p_DE_to`` (D, m) at attitude ``R_WB``: ``p_WB - R_WB R_BD (p_DE_to -
+    p_DE_from)``, shape (3,). A stiffness change (the arm's height) then moves the body, not the
+    end effector: :func:`end_effector_W` is the same before and after."""
+    R = rotation(R_WB, "R_WB")
+    d = vec(p_DE_to, 3, "p_DE_to") - vec(p_DE_from, 3, "p_DE_from")
+    return vec(p_WB, 3, "p_WB") - R @ rotation(R_BD, "R_BD") @ d

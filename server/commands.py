@@ -24,6 +24,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from pliant.control.coupling import body_keeping_end_effector
 from pliant.control.delta import IK_OK, clamp_tuple, home_position, ik_tuple
 from pliant.control.errors import InvalidInputError, OutOfRangeError
 from pliant.control.params import Params
@@ -94,6 +95,32 @@ def _num(x: Any, name: str) -> float:
     return v
 
 
+_ORIGIN = {
+    "teleop": "teleop",
+    "console": "the console",
+    "http": "the HTTP API",
+    "ui": "the 3D view",
+    "mission": "a mission",
+}
+
+
+def arm_change_text(cmd: m.Command) -> str:
+    """Why command ``cmd`` changed the arm's reference, in a sentence for the operator."""
+    who = _ORIGIN.get(cmd.origin, cmd.origin or "a client")
+    if isinstance(cmd, m.Stiffness):
+        return f"a stiffness command ({who}) set the arm's height, which sets its stiffness"
+    if isinstance(cmd, m.ArmHeight):
+        if cmd.origin == "teleop":
+            return "R/F (teleop) set the arm's height, and the height sets its stiffness"
+        return f"an arm-height command ({who}) set the arm's height, which sets its stiffness"
+    if isinstance(cmd, m.EeTarget):
+        return (
+            f"an end-effector target in {cmd.mode} mode ({who}) moved the arm to reach it, and the "
+            "arm's height sets its stiffness (body mode keeps it)"
+        )
+    return f"an arm target ({who}) moved the arm, and the arm's height sets its stiffness"
+
+
 class CommandProcessor:
     """Applies commands to the controller, each admitted first by the one authority
     (:mod:`pliant.server.authority`: the principal, the lock, the protections, the resume gate).
@@ -142,10 +169,13 @@ class CommandProcessor:
             )
         except authority.Refused as exc:
             raise CommandError(str(exc), exc.status, exc.refusal) from None
+        before = self.c.targets.p_DE
         try:
             res = handler(self, cmd)
         except InvalidInputError as exc:
             raise CommandError(str(exc)) from None
+        if self.c.targets.p_DE != before:
+            self.c.note_arm_ref("command", arm_change_text(cmd), cmd.origin)
         if not isinstance(cmd, (m.TeleopBeat, m.AckAlert, m.ResetLoopStats)):
             self.sessions.note_applied(cmd.session)
         return res
@@ -186,7 +216,46 @@ class CommandProcessor:
                 f"kept the arm's lateral offset ({cur[0] * 1e3:.1f}, {cur[1] * 1e3:.1f}) mm; the stiffness "
                 "model is characterised on the arm's axis"
             )
-        return self._arm_to((cur[0], cur[1], z), res)
+        res = self._arm_to((cur[0], cur[1], z), res)
+        return self._keep_end_effector(cur, res)
+
+    def _keep_end_effector(self, before: V3, res: Result) -> Result:
+        """After a change of the arm's height (its stiffness) in flight: the body moves so the end
+        effector stays where it was (the kinematic coupling, ``body_keeping_end_effector``); the arm
+        compensates the body's motion meanwhile. Where the body cannot move (on the ground, a force
+        regulator's push holding the body's target, a target outside the geofence) the end effector
+        moves along the arm, and the outcome says by how much."""
+        c = self.c
+        after = c.targets.p_DE
+        moved_mm = math.dist(before, after) * 1e3
+        res.applied["ee_moved_mm"] = 0.0
+        res.applied["body_moved_mm"] = 0.0
+        if moved_mm < 1e-6:
+            return res
+        why = ""
+        if c.phase != Phase.FLYING:
+            why = f"not flying ({c.phase.value})"
+        elif c.targets.force_hold:
+            why = "a force-regulated push holds the body's target"
+        else:
+            R = np.array(reference_rotation(c.targets.pitch, c.targets.yaw)).reshape(3, 3)
+            p: V3 = tuple(
+                body_keeping_end_effector(c.targets.p_WB, R, self.params.mount.R_BD, before, after).tolist()
+            )
+            try:
+                self._check_body(p)
+            except CommandError as exc:
+                why = f"the body cannot move there: {exc}"
+            else:
+                c.set_targets(p_WB=p)
+                res.applied["p_WB"] = list(p)
+                res.applied["body_moved_mm"] = moved_mm
+                return res
+        res.applied["ee_moved_mm"] = moved_mm
+        res.warnings.append(
+            f"the end effector moves {moved_mm:.0f} mm along the arm with this change (the body stays: {why})"
+        )
+        return res
 
     def arm_height(self, t: m.ArmHeight) -> Result:
         h = _num(t.height_mm, "height_mm") / 1e3

@@ -56,6 +56,18 @@ class Targets:
     force_hold: bool = False
 
 
+@dataclass(frozen=True)
+class ArmRefChange:
+    """What changed the arm's reference last: ``seq`` counts the changes, ``by`` the kind ("start",
+    "command", "safety", "landing"), ``origin`` the command's path (teleop, console, http, mission,
+    ui; empty otherwise), ``text`` the cause in a sentence."""
+
+    seq: int
+    by: str
+    origin: str
+    text: str
+
+
 @dataclass
 class TickResult:
     """Everything one tick saw and did."""
@@ -97,6 +109,9 @@ class Controller:
 
         self._home: V3 = tuple(home_position(params.delta).tolist())
         self.landings = 0  # completed landings (each resets the references, see tick)
+        #: what last changed the arm's reference (p_DE), as the core saw it: the snapshot's
+        #: ``arm_ref_change`` (a screen names the cause of a stiffness change from it, not a guess)
+        self.arm_ref_change = ArmRefChange(0, "start", "", "the arm's start reference (centred, mid-height)")
         self.landing_by = ""  # who commanded the landing under way (a principal, or a failsafe)
 
     @property
@@ -129,6 +144,10 @@ class Controller:
             raise InvalidInputError("pitch and yaw must be finite")
         self.targets = t
         return t
+
+    def note_arm_ref(self, by: str, text: str, origin: str = "") -> None:
+        """Record what just changed the arm's reference (see :attr:`arm_ref_change`)."""
+        self.arm_ref_change = ArmRefChange(self.arm_ref_change.seq + 1, by, origin, text)
 
     def takeoff(self, altitude_m: float) -> None:
         vs = self.flight.read_state()
@@ -175,6 +194,10 @@ class Controller:
             # Landed: the next flight starts from plain references, not the last mission's (no hidden
             # state): level (pitch 0), the arm centred at mid-height, compensation on; the heading
             # is kept.
+            if self.targets.p_DE != self._home:
+                self.note_arm_ref(
+                    "landing", "the landing reset the references (the arm centred at mid-height)"
+                )
             self.targets = replace(
                 self.targets, pitch=0.0, p_DE=self._home, compensate=True, force_hold=False
             )

@@ -319,6 +319,15 @@ class ControlLoop:
             "asked for (record_space_min_minutes): free space before a long flight"
         )
 
+    def _arm_ref_view(self) -> m.ArmRefChangeView:
+        """The controller's last change of the arm's reference, as a view (made once per change)."""
+        c = self.controller.arm_ref_change
+        v = getattr(self, "_arm_ref_cache", None)
+        if v is None or v.seq != c.seq:
+            v = m.ArmRefChangeView(seq=c.seq, by=c.by, origin=c.origin, text=c.text)  # type: ignore[arg-type]
+            self._arm_ref_cache = v
+        return v
+
     def _devices_view(self) -> m.DevicesView | None:
         """Driver status (refreshed at 2 Hz: it walks the drivers' event lists)."""
         if self.devices is None:
@@ -365,6 +374,7 @@ class ControlLoop:
             kill_reason=ks.reason,
             mission=self.out.mission(),
             alerts=self.alerts.view(),
+            arm_ref_change=self._arm_ref_view(),
         )
         snap = build_snapshot(r, self.controller.targets, self.params, parts)
         self.alerts.update(snap, now)

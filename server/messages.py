@@ -383,6 +383,15 @@ class Applied(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, for
     height_mm: Annotated[float | None, _a("the applied arm height along z_D, mm")] = None
     k_N_per_m: Annotated[float | None, _a("the applied stiffness, N/m")] = None
     moved: Annotated[Literal["arm", "body"] | None, _a("what an end-effector target moved")] = None
+    ee_moved_mm: Annotated[
+        float | None,
+        _a(
+            "how far an arm-height or stiffness change moves the end effector, mm (0: the body moved instead)"
+        ),
+    ] = None
+    body_moved_mm: Annotated[
+        float | None, _a("how far the body's target moved to keep the end effector where it was, mm")
+    ] = None
     p_WB: Annotated[tuple[float, float, float] | None, _a("the body target applied, W (NED), m")] = None
     pitch_deg: Annotated[float | None, _a("the pitch reference applied, deg")] = None
     yaw_deg: Annotated[float | None, _a("the yaw reference applied, deg")] = None
@@ -543,6 +552,21 @@ class SafetyView(View, frozen=True, kw_only=True):
     state: Annotated[SafetyStateName, _d("the safety state in force")]
     reason: Annotated[str, _d("why it was entered, a sentence")]
     severity: Annotated[Severity, _d("how the core rates it")] = "info"
+
+
+class ArmRefChangeView(View, frozen=True, kw_only=True):
+    """What changed the arm's reference last, as the core saw it (its height sets the stiffness: a
+    screen names a stiffness change's cause from this, not from a guess)."""
+
+    seq: Annotated[int, _d("counts the changes of the arm's reference since the core started")] = 0
+    by: Annotated[
+        Literal["start", "command", "safety", "landing"],
+        _d("the kind of cause: a command, a safety protection (a fold retract), a landing's reset"),
+    ] = "start"
+    origin: Annotated[str, _d("the command's path (teleop, console, http, ui, mission; empty otherwise)")] = (
+        ""
+    )
+    text: Annotated[str, _d("the cause, a sentence")] = ""
 
 
 class ControlView(View, frozen=True, kw_only=True):
@@ -746,6 +770,9 @@ class Snapshot(View, frozen=True, kw_only=True):
     operator_link: Annotated[LinkView, _d("the link to the web front, as the core sees it")]
     mission: Annotated[MissionView | None, _d("the running mission (None: none runs)")]
     alerts: Annotated[AlertsView, _d("the alerts' summary")] = AlertsView()
+    arm_ref_change: Annotated[
+        ArmRefChangeView, _d("what changed the arm's reference (and so its stiffness) last")
+    ] = ArmRefChangeView()
 
 
 class AlertMsg(Message, frozen=True, kw_only=True):

@@ -22,6 +22,7 @@ from pliant.server.controller import Targets, TickResult
 from pliant.server.messages import (
     ActuatorsView,
     AlertsView,
+    ArmRefChangeView,
     BatteryView,
     ContactView,
     ControlView,
@@ -66,6 +67,7 @@ class Parts:
     mission: MissionView | None = None
     alerts: AlertsView = AlertsView()
     boot_id: str = ""  # this start of the flight core (pliant.server.loop)
+    arm_ref_change: ArmRefChangeView = ArmRefChangeView()
 
 
 def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts) -> Snapshot:
@@ -194,4 +196,5 @@ def build_snapshot(r: TickResult, targets: Targets, params: Params, parts: Parts
         operator_link=parts.operator_link,
         mission=parts.mission,
         alerts=parts.alerts,
+        arm_ref_change=parts.arm_ref_change,
     )

@@ -182,7 +182,12 @@ class Supervisor:
             d = self.back_off_m
             c.set_targets(p_WB=(p[0] - d * math.cos(yaw), p[1] - d * math.sin(yaw), p[2]))
         if act.retract_arm:
-            c.set_targets(p_DE=self.retract_target(c.targets.p_DE, act.back_off))
+            before = c.targets.p_DE
+            c.set_targets(p_DE=self.retract_target(before, act.back_off))
+            if c.targets.p_DE != before:
+                c.note_arm_ref(
+                    "safety", f"the core's {self.state.value} protection reset the arm ({self.reason})"
+                )
             limit = getattr(c.arm, "limit_torque", None)
             if limit is not None and self.state == SafetyState.ARM_RETRACT:
                 limit(self.retract_torque_fraction)

@@ -3,6 +3,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from pliant.control.coupling import (
+    body_keeping_end_effector,
     compensated_arm_target,
     compensated_arm_target_clamped,
     end_effector_W,
@@ -67,3 +68,22 @@ def test_coupling_clamps_unreachable_targets_and_says_so():
     assert is_reachable(out.p_DE, G)
     ok = compensated_arm_target_clamped([0, 0, 0.13], p_ref, R, p_ref, R, p_BD, R_BD, G)
     assert not ok.clamped and ok.error_m == 0.0
+
+
+@given(
+    st.floats(-0.3, 0.3),
+    st.floats(-3.2, 3.2),
+    st.floats(0.09, 0.19),
+    st.floats(0.09, 0.19),
+    st.tuples(st.floats(-0.02, 0.02), st.floats(-0.02, 0.02)),
+)
+def test_coupling_body_keeping_end_effector_keeps_it_when_the_arm_height_changes(pitch, yaw, z0, z1, xy):
+    """A stiffness change (the arm's height from z0 to z1): the body moves, the end effector not."""
+    p_WB = np.array([0.4, -0.2, -1.0])
+    R = exp_so3([0.0, pitch, 0.0]) @ exp_so3([0.0, 0.0, yaw])
+    a, b = (xy[0], xy[1], z0), (xy[0], xy[1], z1)
+    q = body_keeping_end_effector(p_WB, R, R_BD, a, b)
+    before = end_effector_W(p_WB, R, p_BD, R_BD, a)
+    after = end_effector_W(q, R, p_BD, R_BD, b)
+    assert np.linalg.norm(after - before) < 1e-12
+    assert abs(np.linalg.norm(q - p_WB) - abs(z1 - z0)) < 1e-12  # the body moves by the arm's change

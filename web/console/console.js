@@ -710,14 +710,14 @@
       notice.hidden = true;
       return;
     }
-    // the cause, as it was when the change was first seen
-    if (!st.kWhy) {
-      st.kWhy = "a target in auto mode moved the arm (its height sets the stiffness), or another client set it";
-      const teleopNow = OP && (tp.live || performance.now() - (tp.liveAt || 0) < 1500);
-      if (teleopNow && ["KeyR", "KeyF"].includes(tp.lastKey)) st.kWhy = "R/F set the arm's height, and the height sets its stiffness";
-      else if (teleopNow && $("tp-mode").value === "auto") st.kWhy = "teleop in auto mode moves the arm to reach, and the arm's height sets its stiffness (body mode keeps it)";
-      else if (s.mission && s.mission.state === "running") st.kWhy = "the mission set it";
-      else if (s.phase === "landing" || (s.landed && !s.armed)) st.kWhy = "the landing centred the arm (a landing resets the references)";
+    // the cause: what the core says last changed the arm's reference (a command and its path, a
+    // protection such as the fold retract, a landing's reset), updated if a later change follows
+    const ch = s.arm_ref_change;
+    if (ch && ch.text && (!st.kWhy || st.kWhySeq !== ch.seq)) {
+      st.kWhy = ch.text;
+      st.kWhySeq = ch.seq;
+    } else if (!st.kWhy) {
+      st.kWhy = "the arm's reference changed (the core did not say why)";
     }
     const why = st.kWhy;
     notice.hidden = false;
@@ -1427,15 +1427,28 @@
       command("takeoff", { altitude_m: alt }, "Take off");
     };
     const z = CFG.arm.z_mm, k = CFG.arm.k_N_per_m;
+    // In flight the core keeps the end effector where it is and moves the body instead (the kinematic
+    // coupling); where it cannot (on the ground, a force-regulated push) its warning says how far the
+    // end effector moves. Either way the operator is told what moved.
+    const keptEe = (d) => {
+      const a = d && d.applied;
+      if (a && a.body_moved_mm > 1) {
+        toast("info", `the body moves ${fmt(a.body_moved_mm, 0)} mm to keep the end effector where it is`);
+      }
+    };
     wireSlider("height", "height-n", z[0], z[1], (v) => {
       ownStiffness();
-      command("set_arm_height", { height_mm: v }, "Arm height").then(ownStiffness);
+      command("set_arm_height", { height_mm: v }, "Arm height").then((d) => {
+        ownStiffness();
+        keptEe(d);
+      });
     });
     wireSlider("stiff", "stiff-n", k[0], k[1], (v) => {
       $("height").value = heightFor(v);
       ownStiffness();
       command("set_stiffness", { k_N_per_m: v }, "Stiffness").then((d) => {
         ownStiffness();
+        keptEe(d);
         if (!d) {
           // refused: the boxes show the robot's value again, not the refused one
           touched.delete("stiff");
