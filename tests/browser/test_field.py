@@ -22,6 +22,7 @@ from bench.serve import ServeProcess
 from tests.browser.common import (
     BROWSER_DEADMAN_S,
     TOKEN,
+    _post,
     _state,
     _until,
     ensure_flying,
@@ -321,3 +322,41 @@ def test_browser_the_same_page_notice_again_folds_into_one_row_with_a_count(sim,
             page.keyboard.up(key)
     rows = page.evaluate(NOTICE_ROWS)
     assert len(rows) == 1 and _notice_count(rows) >= 3, rows  # one row, the count of every hang
+
+
+_CLIPPED = """() => Array.from(document.querySelectorAll('#statusbar .sb-v'))
+  .filter((e) => e.offsetParent !== null
+    && (e.scrollWidth > e.clientWidth + 1 || e.scrollHeight > e.clientHeight + 1))
+  .map((e) => `${e.id}: ${e.textContent} (${e.scrollWidth}/${e.clientWidth} x ${e.scrollHeight}/${e.clientHeight})`)"""
+
+
+def test_browser_no_status_cell_is_cut_off_at_desktop_widths(sim, browser):
+    """At 1280, 1400 and 1920 px, with the bar's longest values (flying, the teleop hold "press to
+    resume", a stiffness changed from elsewhere: "· was"), every status cell's text is whole: none
+    overflows its box (an ellipsis), and KILL is on the bar."""
+    page = open_console(browser, sim)
+    ensure_flying(sim, page)
+    focus(page)
+    try:
+        live = lambda: page.evaluate("() => window.pliantConsole.teleop.live")  # noqa: E731
+        assert press_through_holds(page, "KeyA", live), "teleop never went live"
+    finally:
+        page.keyboard.up("KeyA")
+    page.wait_for_function(
+        "() => document.getElementById('sb-teleop').textContent.includes('press to resume')", timeout=120000
+    )
+    k = _state(sim)["stiffness_target_N_per_m"]
+    _post(sim, "/api/arm/stiffness", {"k_N_per_m": 120.0 if k > 200 else 290.0}, page)
+    page.wait_for_function(
+        "() => document.getElementById('sb-stiff').textContent.includes('was')", timeout=120000
+    )
+    for vw in (1280, 1400, 1920):
+        page.set_viewport_size({"width": vw, "height": 900})
+        page.wait_for_function(f"() => window.innerWidth === {vw}", timeout=120000)
+        shot(page, f"field_bar_{vw}")
+        clipped = page.evaluate(_CLIPPED)
+        assert not clipped, (vw, clipped)
+        for sel in ("#sb-phase", "#sb-teleop", "#sb-stiff", "#kill"):
+            _box_inside(page, sel, vw)
+        assert page.locator("#sb-phase").inner_text() == "flying"
+        assert "press to resume" in page.locator("#sb-teleop").inner_text()

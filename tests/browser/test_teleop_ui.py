@@ -160,6 +160,14 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     page = open_console(browser, sim)
     ensure_flying(sim, page)
     _post(sim, "/api/arm/stiffness", {"k_N_per_m": 290.0}, page)
+    # the operator keeps 290 N/m (the notice of a change made elsewhere, acknowledged): the fold
+    # retract's reset of the arm is then a change the notice must name
+    notice = page.locator("#stiff-notice")
+    page.wait_for_function(
+        "() => document.getElementById('sb-stiff').textContent.startsWith('290')", timeout=120000
+    )
+    if notice.is_visible():
+        notice.locator("button").click()
     # the console's default teleop speed (50 %: 0.075 m/s); at full speed the monitor's lead time,
     # not the authority, is the limit (tests/integration/test_authority.py)
     focus(page)
@@ -189,6 +197,10 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     finally:
         page.keyboard.up("KeyW")
     assert not folded, f"the arm folded ({folded})"
+    # the stiffness notice names the core's cause: the fold retract reset the arm, not teleop
+    notice.wait_for(state="visible", timeout=120000)
+    text = notice.inner_text()
+    assert "fold_retract" in text and "teleop in auto mode" not in text, text
     page.wait_for_function(
         "() => document.getElementById('sb-teleop').textContent.includes('press to resume')", timeout=120000
     )
