@@ -198,7 +198,7 @@ def ensure_flying(srv, page=None, altitude_m=1.0):
         if s["teleop"]["deadman_tripped"] or s["safety"]["state"] == "teleop_hold":
             _post(srv, "/api/control/resume", None, page)
         x, y, _ = s["p_WB_target"]
-        _post(srv, "/api/body/target", {"p_WB": [x, y, -altitude_m]}, page)
+        _post(srv, "/api/body/target", {"p_WB_m": [x, y, -altitude_m]}, page)
     return _until(
         srv,
         lambda s: s["phase"] == "flying" and abs(s["body_ref"][2] + altitude_m) < 0.02,
