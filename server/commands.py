@@ -209,7 +209,7 @@ class CommandProcessor:
     def arm_target(self, t: m.ArmTarget) -> Result:
         return self._arm_to(_vec3(t.p_DE, "p_DE"), Result(), t.clamp)
 
-    def _keep_offset(self, z: float, res: Result) -> Result:
+    def _keep_offset(self, z: float, res: Result, keep: str = "ee") -> Result:
         cur = self.c.targets.p_DE
         if abs(cur[0]) > 1e-6 or abs(cur[1]) > 1e-6:
             res.warnings.append(
@@ -217,9 +217,9 @@ class CommandProcessor:
                 "model is characterised on the arm's axis"
             )
         res = self._arm_to((cur[0], cur[1], z), res)
-        return self._keep_end_effector(cur, res)
+        return self._keep_end_effector(cur, res, keep)
 
-    def _keep_end_effector(self, before: V3, res: Result) -> Result:
+    def _keep_end_effector(self, before: V3, res: Result, keep: str = "ee") -> Result:
         """After a change of the arm's height (its stiffness) in flight: the body moves so the end
         effector stays where it was (the kinematic coupling, ``body_keeping_end_effector``); the arm
         compensates the body's motion meanwhile. Where the body cannot move (on the ground, a force
@@ -233,7 +233,9 @@ class CommandProcessor:
         if moved_mm < 1e-6:
             return res
         why = ""
-        if c.phase != Phase.FLYING:
+        if keep == "body":
+            why = "the command keeps the body"
+        elif c.phase != Phase.FLYING:
             why = f"not flying ({c.phase.value})"
         elif c.targets.force_hold:
             why = "a force-regulated push holds the body's target"
@@ -259,7 +261,7 @@ class CommandProcessor:
 
     def arm_height(self, t: m.ArmHeight) -> Result:
         h = _num(t.height_mm, "height_mm") / 1e3
-        res = self._keep_offset(h, Result())
+        res = self._keep_offset(h, Result(), t.keep)
         res.applied["stiffness_N_per_m"] = self.params.stiffness.stiffness_clamped(res.applied["p_DE"][2])
         return res
 
@@ -269,7 +271,7 @@ class CommandProcessor:
             z = self.params.stiffness.height_for(k)
         except OutOfRangeError as exc:
             raise CommandError(str(exc)) from None
-        res = self._keep_offset(z, Result())
+        res = self._keep_offset(z, Result(), t.keep)
         res.applied["height_mm"] = res.applied["p_DE"][2] * 1e3
         res.applied["k_N_per_m"] = k
         return res

@@ -124,15 +124,20 @@ class ArmTarget(Target, frozen=True, kw_only=True):
 
 
 class ArmHeight(Target, frozen=True, kw_only=True):
-    """Arm height along z_D (mm); the lateral offset is kept."""
+    """Arm height along z_D (mm); the lateral offset is kept. ``keep``: in flight, what stays where
+    it is: "ee" the end effector (the body moves by the arm's change), "body" the body (the end
+    effector moves along the arm: a mission's push that raises the stiffness against a wall)."""
 
     height_mm: float
+    keep: Literal["ee", "body"] = "ee"
 
 
 class Stiffness(Target, frozen=True, kw_only=True):
-    """Arm stiffness (N/m): the arm moves to the height with that stiffness; the lateral offset is kept."""
+    """Arm stiffness (N/m): the arm moves to the height with that stiffness; the lateral offset is
+    kept; ``keep`` as :class:`ArmHeight`'s."""
 
     k_N_per_m: float
+    keep: Literal["ee", "body"] = "ee"
 
 
 class EeTarget(Target, frozen=True, kw_only=True):

@@ -162,13 +162,15 @@ class Commands:
         refused with ``clamp`` false)."""
         return await self.run("set_arm_target", p_DE, clamp, **kw)
 
-    async def set_arm_height(self, height_mm: Any, **kw: Any) -> CommandResult:
-        """Arm height along z_D (mm); the lateral offset is kept."""
-        return await self.run("set_arm_height", height_mm, **kw)
+    async def set_arm_height(self, height_mm: Any, keep: str = "ee", **kw: Any) -> CommandResult:
+        """Arm height along z_D (mm); the lateral offset is kept. In flight ``keep`` "ee" keeps the
+        end effector where it is (the body moves), "body" keeps the body (the end effector moves)."""
+        return await self.run("set_arm_height", height_mm, keep, **kw)
 
-    async def set_stiffness(self, k_N_per_m: Any, **kw: Any) -> CommandResult:
-        """Arm stiffness (N/m): the arm moves to the height with that stiffness; the offset is kept."""
-        return await self.run("set_stiffness", k_N_per_m, **kw)
+    async def set_stiffness(self, k_N_per_m: Any, keep: str = "ee", **kw: Any) -> CommandResult:
+        """Arm stiffness (N/m): the arm moves to the height with that stiffness; the offset is kept;
+        ``keep`` as :meth:`set_arm_height`'s."""
+        return await self.run("set_stiffness", k_N_per_m, keep, **kw)
 
     async def set_arm_torque(self, enabled: bool, **kw: Any) -> CommandResult:
         return await self.run("set_arm_torque", enabled, **kw)
@@ -242,6 +244,12 @@ def _attitude(pitch_deg: Any = None, yaw_deg: Any = None) -> list[tuple[type[m.C
     return out
 
 
+def _keep(keep: Any) -> str:
+    if keep not in ("ee", "body"):
+        raise CommandError(f"keep must be 'ee' or 'body', got {keep!r}")
+    return str(keep)
+
+
 def _mode(mode: Any) -> str:
     if mode not in ("auto", "arm", "body"):
         raise CommandError("mode must be 'auto', 'arm' or 'body'")
@@ -258,8 +266,10 @@ _BUILD: dict[str, Any] = {
     "set_arm_target": lambda p, clamp=True: _one(
         m.ArmTarget, p_DE=_vec3(p, "p_DE"), clamp=_bool(clamp, "clamp")
     ),
-    "set_arm_height": lambda h: _one(m.ArmHeight, height_mm=_num(h, "height_mm")),
-    "set_stiffness": lambda k: _one(m.Stiffness, k_N_per_m=_num(k, "k_N_per_m")),
+    "set_arm_height": lambda h, keep="ee": _one(
+        m.ArmHeight, height_mm=_num(h, "height_mm"), keep=_keep(keep)
+    ),
+    "set_stiffness": lambda k, keep="ee": _one(m.Stiffness, k_N_per_m=_num(k, "k_N_per_m"), keep=_keep(keep)),
     "set_arm_torque": lambda on: _one(m.ArmTorque, enabled=_bool(on, "enabled")),
     "set_compensation": lambda on: _one(m.Compensation, enabled=_bool(on, "enabled")),
     "set_body_target": lambda p, force_hold=False: _one(

@@ -689,9 +689,9 @@ class MissionRunner:
             return "ok", f"pitch {self._snap().euler_deg[1]:.1f} deg"
         if isinstance(step, SetArmStep):
             r = await (
-                c.set_stiffness(step.k_N_per_m)
+                c.set_stiffness(step.k_N_per_m, keep="body")
                 if step.k_N_per_m is not None
-                else c.set_arm_height(step.height_mm)
+                else c.set_arm_height(step.height_mm, keep="body")
             )
             for w in r.warnings:
                 self._say(st, f"  note: {w}")
@@ -945,7 +945,8 @@ class MissionRunner:
                                    f"({lvl}: {snap.folding.reason if snap.folding else ''})")  # fmt: skip
             if step.stiffness_to_N_per_m is not None:
                 frac = min(el / step.ramp_s, 1.0)
-                await c.set_stiffness(k0 + (step.stiffness_to_N_per_m - k0) * frac)
+                # the body stays: the arm extends into the wall (the paper's push raises the force so)
+                await c.set_stiffness(k0 + (step.stiffness_to_N_per_m - k0) * frac, keep="body")
             if step.base_speed_m_s > 0:
                 dd = step.base_speed_m_s * el
                 d = self._heading(snap)

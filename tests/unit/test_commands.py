@@ -194,3 +194,24 @@ def test_commands_the_protection_in_force_refuses_its_rows_inputs_with_its_reaso
     assert e.status == 422 and e.refusal.kind == "principal"
     e = refused(proc, cmd(m.ArmHeight, 999, height_mm=150.0))
     assert e.status == 409 and e.refusal.kind == "principal"
+
+
+def test_commands_stiffness_in_flight_keeps_the_end_effector_unless_told_to_keep_the_body(rig):
+    from pliant.control.coupling import end_effector_W
+    from pliant.control.pose import reference_rotation
+
+    proc, ctl, _sim, _sessions, sid, _prot, _acks = rig
+
+    def ee() -> list[float]:
+        R = [reference_rotation(ctl.targets.pitch, ctl.targets.yaw)[i : i + 3] for i in (0, 3, 6)]
+        return end_effector_W(ctl.targets.p_WB, R, P.mount.p_BD, P.mount.R_BD, ctl.targets.p_DE).tolist()
+
+    e0, b0 = ee(), ctl.targets.p_WB
+    res = proc.apply(cmd(m.Stiffness, sid, k_N_per_m=290.0))
+    assert ee() == pytest.approx(e0, abs=1e-9) and ctl.targets.p_WB != b0
+    assert res.applied["ee_moved_mm"] == 0.0 and res.applied["body_moved_mm"] > 40
+    assert ctl.arm_ref_change.by == "command" and "stiffness" in ctl.arm_ref_change.text
+    e1, b1 = ee(), ctl.targets.p_WB
+    res = proc.apply(cmd(m.Stiffness, sid, k_N_per_m=120.0, keep="body"))  # a mission's push
+    assert ctl.targets.p_WB == b1 and math.dist(ee(), e1) * 1e3 == pytest.approx(res.applied["ee_moved_mm"])
+    assert res.applied["ee_moved_mm"] > 40 and any("keeps the body" in w for w in res.warnings)
