@@ -420,7 +420,8 @@ class _StalledRunner:
         class Commands:
             params = default_params()
 
-            async def set_stiffness(self, k: float) -> None:
+            async def set_stiffness(self, k: float, keep: str = "ee") -> None:
+                assert keep == "body"  # the push's base stays: the arm extends into the wall
                 outer.stiffness.append(k)
 
             async def set_body_target(self, p: tuple[float, ...], force_hold: bool = False) -> None:
