@@ -173,6 +173,10 @@ def drag_gizmo(page, srv, dx):
         page.mouse.move(xy0[0] + (xy1[0] - xy0[0]) * i / 15, xy0[1] + (xy1[1] - xy0[1]) * i / 15)
         time.sleep(0.04)  # pacing: the pointer moves as a hand would (fast moves miss the handle)
     page.mouse.up()
+    # the pointer away from the gizmo: a hovered handle is drawn highlighted, not red (the next
+    # drag's check that the gizmo is drawn on the target looks for its red arrow)
+    box = page.locator("#viser").bounding_box()
+    page.mouse.move(box["x"] + 8, box["y"] + box["height"] - 8)
     return e
 
 

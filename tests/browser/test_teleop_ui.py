@@ -43,6 +43,22 @@ def test_browser_gizmo_drag_moves_the_target_by_the_drag(sim, browser):
     assert abs(d[0] - 0.04) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
 
 
+def test_browser_a_second_gizmo_drag_on_the_same_page_moves_the_target_by_its_drag(sim, browser):
+    """Two drags in a row on one page (an operator's 4 cm drag once moved the target 8.4 cm): after
+    the first, the gizmo is drawn on the target again, and the second moves it by its own drag."""
+    page = open_console(browser, sim)
+    for dx in (0.04, -0.04):
+        s0 = _state(sim)
+        e0 = drag_gizmo(page, sim, dx)
+        assert e0 == pytest.approx(s0["ee_ref_W"], abs=1e-6)
+        s = _until(
+            sim, lambda s, e0=e0: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 120, "the target moved by the drag"
+        )
+        d = np.array(s["ee_ref_W"]) - e0
+        print(f"gizmo drag {dx * 100:+.0f} cm: the target moved {np.round(d * 1000, 1)} mm")
+        assert abs(d[0] - dx) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
+
+
 def test_browser_gizmo_sits_on_the_target_after_an_api_takeoff(sim, browser):
     page = open_console(browser, sim)
     ensure_flying(sim, page)  # commanded through the API (as the page's principal), not its buttons
