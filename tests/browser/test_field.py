@@ -336,6 +336,12 @@ def test_browser_no_status_cell_is_cut_off_at_desktop_widths(sim, browser):
     overflows its box (an ellipsis), and KILL is on the bar."""
     page = open_console(browser, sim)
     ensure_flying(sim, page)
+    # a stiffness change made elsewhere first (arm inputs are refused during the teleop hold)
+    k = _state(sim)["stiffness_target_N_per_m"]
+    _post(sim, "/api/arm/stiffness", {"k_N_per_m": 120.0 if k > 200 else 290.0}, page)
+    page.wait_for_function(
+        "() => document.getElementById('sb-stiff').textContent.includes('was')", timeout=120000
+    )
     focus(page)
     try:
         live = lambda: page.evaluate("() => window.pliantConsole.teleop.live")  # noqa: E731
@@ -344,11 +350,6 @@ def test_browser_no_status_cell_is_cut_off_at_desktop_widths(sim, browser):
         page.keyboard.up("KeyA")
     page.wait_for_function(
         "() => document.getElementById('sb-teleop').textContent.includes('press to resume')", timeout=120000
-    )
-    k = _state(sim)["stiffness_target_N_per_m"]
-    _post(sim, "/api/arm/stiffness", {"k_N_per_m": 120.0 if k > 200 else 290.0}, page)
-    page.wait_for_function(
-        "() => document.getElementById('sb-stiff').textContent.includes('was')", timeout=120000
     )
     for vw in (1280, 1400, 1920):
         page.set_viewport_size({"width": vw, "height": 900})

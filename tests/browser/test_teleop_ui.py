@@ -129,10 +129,11 @@ def test_browser_the_resume_button_shows_only_while_teleop_holds_and_ends_the_ho
     s = _until(sim, lambda s: not s["teleop"]["deadman_tripped"], 120, "the hold ended by Resume")
     resume.wait_for(state="hidden", timeout=120000)
     assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)  # a resume moves nothing by itself
-    # the test leaves what the tests after it start from: nothing pressed, the stream held again by
-    # the deadman (no input after the resume), the page's control released
-    _until(sim, lambda s: s["teleop"]["deadman_tripped"], 120, "the deadman's hold after the resume")
+    # the test leaves what the tests after it start from: nothing pressed, the page's control
+    # released cleanly (a page closed while its stream is live trips a hold for the next page)
     _post(sim, "/api/control/release", None, page)
+    _until(sim, lambda s: s["control"]["holder"] == 0 and not s["teleop"]["deadman_tripped"], 120,
+           "control released, no hold")  # fmt: skip
 
 
 def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
