@@ -231,13 +231,19 @@ def press_through_holds(page, key, until, timeout=180.0, repress=lambda: True):
     while time.monotonic() < t_end:
         if until():
             return True
-        if repress() and "release the keys" in teleop_text(page):
+        # (a page whose stream waits with the key already down says "press to resume" at once)
+        text = teleop_text(page)
+        if repress() and ("release the keys" in text or "press to resume" in text):
             page.keyboard.up(key)
             page.wait_for_function(
                 "() => document.getElementById('sb-teleop').textContent.includes('press to resume')",
                 timeout=120000,
             )
             page.keyboard.down(key)
+            page.wait_for_function(
+                "() => !document.getElementById('sb-teleop').textContent.includes('press to resume')",
+                timeout=120000,
+            )
         time.sleep(0.1)  # pacing: a poll of the page and the state
     return False
 
