@@ -22,6 +22,7 @@ from bench.serve import ServeProcess
 from tests.browser.common import (
     BROWSER_DEADMAN_S,
     TOKEN,
+    _post,
     _state,
     _until,
     ensure_flying,
@@ -290,3 +291,73 @@ def test_browser_no_credential_on_screen_at_a_phones_width_not_even_in_the_3d_vi
            "one more session: the page's (the 3D view joined it, no session of its own)")  # fmt: skip
     assert _state(sim)["control"]["holder"] == page.evaluate("() => window.pliantConsole.state.session")
     shot(page, "field_phone_no_credential")
+
+
+PAGE_HANG = "() => { const t = performance.now() + 1600; while (performance.now() < t) {} }"
+NOTICE = "teleop stopped: the page stopped responding"
+NOTICE_ROWS = f"""() => Array.from(document.querySelectorAll('#alerts li'))
+  .filter((li) => li.textContent.includes('{NOTICE}')).map((li) => li.textContent)"""
+
+
+def _notice_count(rows):
+    return sum(int(r.split("(×")[1].split(")")[0]) if "(×" in r else 1 for r in rows)
+
+
+def test_browser_the_same_page_notice_again_folds_into_one_row_with_a_count(sim, browser):
+    """A page that hangs (software WebGL on a phone) while a key is held: its teleop stops each time,
+    and the page's own notice "teleop stopped: the page stopped responding" is one row with a count,
+    not a row per hang."""
+    page = open_console(browser, sim)
+    ensure_flying(sim, page)
+    focus(page)
+    for n, key in enumerate(["KeyA", "KeyD", "KeyA"], start=1):
+        try:
+            live = lambda: page.evaluate("() => window.pliantConsole.teleop.live")  # noqa: E731
+            assert press_through_holds(page, key, live), f"{key}: teleop never went live"
+            page.evaluate(PAGE_HANG)  # the main thread hangs longer than the worker waits for input
+            assert wait_for(lambda n=n: _notice_count(page.evaluate(NOTICE_ROWS)) >= n, 120, 0.2), (
+                page.evaluate(NOTICE_ROWS)
+            )
+        finally:
+            page.keyboard.up(key)
+    rows = page.evaluate(NOTICE_ROWS)
+    assert len(rows) == 1 and _notice_count(rows) >= 3, rows  # one row, the count of every hang
+
+
+_CLIPPED = """() => Array.from(document.querySelectorAll('#statusbar .sb-v'))
+  .filter((e) => e.offsetParent !== null
+    && (e.scrollWidth > e.clientWidth + 1 || e.scrollHeight > e.clientHeight + 1))
+  .map((e) => `${e.id}: ${e.textContent} (${e.scrollWidth}/${e.clientWidth} x ${e.scrollHeight}/${e.clientHeight})`)"""
+
+
+def test_browser_no_status_cell_is_cut_off_at_desktop_widths(sim, browser):
+    """At 1280, 1400 and 1920 px, with the bar's longest values (flying, the teleop hold "press to
+    resume", a stiffness changed from elsewhere: "· was"), every status cell's text is whole: none
+    overflows its box (an ellipsis), and KILL is on the bar."""
+    page = open_console(browser, sim)
+    ensure_flying(sim, page)
+    # a stiffness change made elsewhere first (arm inputs are refused during the teleop hold)
+    k = _state(sim)["stiffness_target_N_per_m"]
+    _post(sim, "/api/arm/stiffness", {"k_N_per_m": 120.0 if k > 200 else 290.0}, page)
+    page.wait_for_function(
+        "() => document.getElementById('sb-stiff').textContent.includes('was')", timeout=120000
+    )
+    focus(page)
+    try:
+        live = lambda: page.evaluate("() => window.pliantConsole.teleop.live")  # noqa: E731
+        assert press_through_holds(page, "KeyA", live), "teleop never went live"
+    finally:
+        page.keyboard.up("KeyA")
+    page.wait_for_function(
+        "() => document.getElementById('sb-teleop').textContent.includes('press to resume')", timeout=120000
+    )
+    for vw in (1280, 1400, 1920):
+        page.set_viewport_size({"width": vw, "height": 900})
+        page.wait_for_function(f"() => window.innerWidth === {vw}", timeout=120000)
+        shot(page, f"field_bar_{vw}")
+        clipped = page.evaluate(_CLIPPED)
+        assert not clipped, (vw, clipped)
+        for sel in ("#sb-phase", "#sb-teleop", "#sb-stiff", "#kill"):
+            _box_inside(page, sel, vw)
+        assert page.locator("#sb-phase").inner_text() == "flying"
+        assert "press to resume" in page.locator("#sb-teleop").inner_text()

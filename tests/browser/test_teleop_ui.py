@@ -43,6 +43,20 @@ def test_browser_gizmo_drag_moves_the_target_by_the_drag(sim, browser):
     assert abs(d[0] - 0.04) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
 
 
+def test_browser_a_second_gizmo_drag_on_the_same_page_moves_the_target_by_its_drag(sim, browser):
+    """Two drags in a row on one page (an operator's 4 cm drag once moved the target 8.4 cm): after
+    the first, the gizmo is drawn on the target again, and the second moves it by its own drag."""
+    page = open_console(browser, sim)
+    for dx in (0.04, -0.04):
+        e0 = drag_gizmo(page, sim, dx)
+        s = _until(
+            sim, lambda s, e0=e0: abs(s["ee_ref_W"][0] - e0[0]) > 0.01, 120, "the target moved by the drag"
+        )
+        d = np.array(s["ee_ref_W"]) - e0
+        print(f"gizmo drag {dx * 100:+.0f} cm: the target moved {np.round(d * 1000, 1)} mm")
+        assert abs(d[0] - dx) < 0.016 and abs(d[1]) < 0.01 and abs(d[2]) < 0.01, d
+
+
 def test_browser_gizmo_sits_on_the_target_after_an_api_takeoff(sim, browser):
     page = open_console(browser, sim)
     ensure_flying(sim, page)  # commanded through the API (as the page's principal), not its buttons
@@ -80,6 +94,46 @@ def test_browser_keyboard_teleop_moves_then_holds_when_released(sim, browser):
     assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)
 
 
+def test_browser_the_resume_button_shows_only_while_teleop_holds_and_ends_the_hold(sim, browser):
+    """The Resume button in the teleop card: hidden while the stream is live, shown while this page's
+    stream holds (the keys released: the deadman's hold), and a click resumes (a fresh operator
+    action on the page's operator socket) without moving the target."""
+    page = open_console(browser, sim)
+    ensure_flying(sim, page)
+    resume = page.locator("#tp-resume")
+    focus(page)
+    y0 = _state(sim)["ee_ref_W"][1]
+    hidden_while_live = []
+    try:
+
+        def moved_live() -> bool:
+            # the stream's state and the button's, read together (the page renders both at once)
+            live, shown = page.evaluate(
+                "() => [window.pliantConsole.teleop.live, !document.getElementById('tp-resume-row').hidden]"
+            )
+            if live:
+                hidden_while_live.append(not shown)
+            return _state(sim)["ee_ref_W"][1] < y0 - 0.01 and bool(hidden_while_live)
+
+        assert press_through_holds(page, "KeyA", moved_live), "A did not move the target left"
+    finally:
+        page.keyboard.up("KeyA")
+    assert all(hidden_while_live), "the Resume button was shown while teleop was live"
+    _until(sim, lambda s: s["safety"]["state"] == "teleop_hold" and s["teleop"]["deadman_tripped"], 120,
+           "the hold after the keys were released")  # fmt: skip
+    resume.wait_for(state="visible", timeout=120000)
+    held = _state(sim)["ee_ref_W"]
+    resume.click()
+    s = _until(sim, lambda s: not s["teleop"]["deadman_tripped"], 120, "the hold ended by Resume")
+    resume.wait_for(state="hidden", timeout=120000)
+    assert s["ee_ref_W"] == pytest.approx(held, abs=1e-6)  # a resume moves nothing by itself
+    # the test leaves what the tests after it start from: nothing pressed, the page's control
+    # released cleanly (a page closed while its stream is live trips a hold for the next page)
+    _post(sim, "/api/control/release", None, page)
+    _until(sim, lambda s: s["control"]["holder"] == 0 and not s["teleop"]["deadman_tripped"], 120,
+           "control released, no hold")  # fmt: skip
+
+
 def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
     page = open_console(browser, sim, init_script=PAD)
     ensure_flying(sim, page)
@@ -96,13 +150,17 @@ def test_browser_gamepad_teleop_moves_then_holds_when_idle(sim, browser):
         t_end = time.monotonic() + 180
         while _state(sim)["ee_ref_W"][1] <= e0[1] + 0.03:  # (a starved page's hold: the stick let go
             assert time.monotonic() < t_end, "the target did not move right"  # and pushed again)
-            if "release the keys" in teleop_text(page):
+            if "release the keys" in teleop_text(page) or "press to resume" in teleop_text(page):
                 page.evaluate("() => { window.__pad.axes[0] = 0.0; }")
                 page.wait_for_function(
                     "() => document.getElementById('sb-teleop').textContent.includes('press to resume')",
                     timeout=120000,
                 )
                 page.evaluate("() => { window.__pad.axes[0] = 1.0; }")
+                page.wait_for_function(
+                    "() => !document.getElementById('sb-teleop').textContent.includes('press to resume')",
+                    timeout=120000,
+                )
             time.sleep(0.1)  # pacing: a poll
     finally:
         page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # idle stick
@@ -117,6 +175,14 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     page = open_console(browser, sim)
     ensure_flying(sim, page)
     _post(sim, "/api/arm/stiffness", {"k_N_per_m": 290.0}, page)
+    # the operator keeps 290 N/m (the notice of a change made elsewhere, acknowledged): the fold
+    # retract's reset of the arm is then a change the notice must name
+    notice = page.locator("#stiff-notice")
+    page.wait_for_function(
+        "() => document.getElementById('sb-stiff').textContent.startsWith('290')", timeout=120000
+    )
+    if notice.is_visible():
+        notice.locator("button").click()
     # the console's default teleop speed (50 %: 0.075 m/s); at full speed the monitor's lead time,
     # not the authority, is the limit (tests/integration/test_authority.py)
     focus(page)
@@ -146,9 +212,18 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     finally:
         page.keyboard.up("KeyW")
     assert not folded, f"the arm folded ({folded})"
+    # the stiffness notice names the core's cause: the fold retract reset the arm, not teleop
+    notice.wait_for(state="visible", timeout=120000)
+    text = notice.inner_text()
+    assert "fold_retract" in text and "teleop in auto mode" not in text, text
     page.wait_for_function(
         "() => document.getElementById('sb-teleop').textContent.includes('press to resume')", timeout=120000
     )
+    # the stream waits after the fold retract: the Resume button says so and resumes it
+    page.locator("#tp-resume").wait_for(state="visible", timeout=120000)
+    page.locator("#tp-resume").click()
+    page.locator("#tp-resume").wait_for(state="hidden", timeout=120000)
+    assert "press to resume" not in teleop_text(page)
     # the critical level was latched as a CRITICAL alert, shown until acknowledged
     crit = page.locator("#critical .crit", has_text="folding critical")
     crit.first.wait_for(timeout=120000)

@@ -116,8 +116,18 @@
     });
   }
 
+  /** A notice of this page only, in the alert list. The same notice again (say, "teleop stopped: the
+   * page stopped responding" on a starved phone) folds into its row: a count and the latest time. */
   function localAlert(severity, source, text) {
     const t = Date.now() / 1000;
+    for (const a of st.alerts.values()) {
+      if (a.key.startsWith("local-") && a.severity === severity && a.source === source && a.text === text) {
+        a.count += 1;
+        a.t_wall = t;
+        renderAlerts();
+        return;
+      }
+    }
     st.localN += 1;
     st.alerts.set(`local-${st.localN}`, { key: `local-${st.localN}`, t_wall: t, severity, source, text, count: 1 });
     renderAlerts();
@@ -204,7 +214,10 @@
   let stateDelay = 1000;
   function connectState() {
     const ws = new WebSocket(`${WS}/ws/state?rate_hz=20`);
-    ws.onopen = () => (stateDelay = 1000);
+    ws.onopen = () => {
+      stateDelay = 1000;
+      st.stateOpen = true;
+    };
     ws.onmessage = (ev) => {
       const s = JSON.parse(ev.data);
       st.rx = performance.now();
@@ -213,6 +226,7 @@
       onSnapshot(st.snap);
     };
     ws.onclose = (ev) => {
+      st.stateOpen = false;
       if (ev.code === 4401) askToken("the server no longer accepts this browser's sign-in");
       setTimeout(connectState, stateDelay);
       stateDelay = Math.min(stateDelay * 2, 8000); // back off while the server is down
@@ -236,7 +250,11 @@
     // stale past STALE_S; fresh again only after a second of fresh data (no flicker on a busy link)
     const now = performance.now();
     if (age > STALE_S) st.staleAt = now;
-    const stale = age > STALE_S || now - (st.staleAt || -1e9) < 1000;
+    // A replay has no link to lose: no banner before its first snapshot, none while it settles, none
+    // while a busy replay server is slow to send; only when the replay server itself has gone (its
+    // state socket closed, or no answer at all).
+    const gone = !st.stateOpen || st.down;
+    const stale = REPLAY ? !!st.snap && gone && age > STALE_S : age > STALE_S || now - (st.staleAt || -1e9) < 1000;
     const top = `${Math.round($("banners").getBoundingClientRect().bottom)}px`;
     if (st.ovTop !== top) $("overlays").style.setProperty("--ov-top", (st.ovTop = top));
     document.body.classList.toggle("stale", stale);
@@ -245,7 +263,9 @@
     if (!stale) return;
     const down = st.down ? " · the server does not answer" : "";
     // fresh data again, within the second the page waits before it trusts the link: never "0 ms old"
-    $("nolink-title").textContent = !st.snap
+    $("nolink-title").textContent = REPLAY
+      ? `REPLAY STOPPED · the replay server does not answer (data ${ageText(age)} old)`
+      : !st.snap
       ? `NO LINK · no data yet${down}`
       : age <= STALE_S
         ? "LINK BACK · fresh data again, checking that it stays fresh"
@@ -405,6 +425,11 @@
       onSafetyReply(kind, d);
       return;
     }
+    if (kind === "resume") {
+      if (d.ok) toast("info", "teleop resumed");
+      else refuse("Resume", d.error || d.message || `status ${d.status}`, d.status !== undefined);
+      return;
+    }
     if (kind === "takeover") {
       if (d.ok) toast("info", d.message || "you hold control");
       else refuse("Take control", d.message || d.error || "refused");
@@ -560,6 +585,12 @@
     } else if (OP && !$("tp-enable").checked) text = "off";
     $("sb-teleop").textContent = OP ? text : s && s.teleop && s.teleop.active ? (s.teleop.deadman_tripped ? "hold" : "live") : "–";
     cell.className = `sb-cell ${cls}`;
+    // the Resume button: only while this page's stream waits for a fresh action (a protection, a hold)
+    if ($("tp-resume-row")) {
+      // (never while the stream is live: the snapshot can still say "held" for a moment after a press)
+      const gated = OP && mine && !tp.live && (st.gate === "release" || st.gate === "press" || hold);
+      $("tp-resume-row").hidden = !gated;
+    }
     if ($("teleop-chip")) {
       $("teleop-chip").textContent = tp.live ? "live" : hold ? "hold" : "idle";
       $("teleop-chip").className = `chip ${tp.live ? "live" : hold ? "hold" : ""}`;
@@ -587,7 +618,7 @@
     }
     const age = dataAge();
     const rate = s.loop ? s.loop.rate_hz : NaN;
-    const stale = age > STALE_S;
+    const stale = age > STALE_S && (!REPLAY || !st.stateOpen || st.down); // a replay: only when its server has gone
     const lvl = stale || s.link !== "ok" ? "critical" : age > 0.3 || (num(rate) && rate < 0.8 * CFG.control_rate_hz) ? "warning" : "ok";
     const at = ageText(age);
     // the data's age first: a link that is "ok" with old data is no link
@@ -679,14 +710,14 @@
       notice.hidden = true;
       return;
     }
-    // the cause, as it was when the change was first seen
-    if (!st.kWhy) {
-      st.kWhy = "a target in auto mode moved the arm (its height sets the stiffness), or another client set it";
-      const teleopNow = OP && (tp.live || performance.now() - (tp.liveAt || 0) < 1500);
-      if (teleopNow && ["KeyR", "KeyF"].includes(tp.lastKey)) st.kWhy = "R/F set the arm's height, and the height sets its stiffness";
-      else if (teleopNow && $("tp-mode").value === "auto") st.kWhy = "teleop in auto mode moves the arm to reach, and the arm's height sets its stiffness (body mode keeps it)";
-      else if (s.mission && s.mission.state === "running") st.kWhy = "the mission set it";
-      else if (s.phase === "landing" || (s.landed && !s.armed)) st.kWhy = "the landing centred the arm (a landing resets the references)";
+    // the cause: what the core says last changed the arm's reference (a command and its path, a
+    // protection such as the fold retract, a landing's reset), updated if a later change follows
+    const ch = s.arm_ref_change;
+    if (ch && ch.text && (!st.kWhy || st.kWhySeq !== ch.seq)) {
+      st.kWhy = ch.text;
+      st.kWhySeq = ch.seq;
+    } else if (!st.kWhy) {
+      st.kWhy = "the arm's reference changed (the core did not say why)";
     }
     const why = st.kWhy;
     notice.hidden = false;
@@ -1370,6 +1401,10 @@
         refuse("Reset", e.message);
       }
     };
+    // Resume: a fresh operator action on this page's operator socket (as a release and a new press)
+    $("tp-resume").onclick = () => {
+      if (!sendTeleop({ resume: true }, "resume")) refuse("Resume", "this console's session is not connected");
+    };
     $("takeover").onclick = () => {
       if (!sendTeleop({ takeover: true }, "takeover")) refuse("Take control", "this console's session is not connected");
     };
@@ -1392,15 +1427,28 @@
       command("takeoff", { altitude_m: alt }, "Take off");
     };
     const z = CFG.arm.z_mm, k = CFG.arm.k_N_per_m;
+    // In flight the core keeps the end effector where it is and moves the body instead (the kinematic
+    // coupling); where it cannot (on the ground, a force-regulated push) its warning says how far the
+    // end effector moves. Either way the operator is told what moved.
+    const keptEe = (d) => {
+      const a = d && d.applied;
+      if (a && a.body_moved_mm > 1) {
+        toast("info", `the body moves ${fmt(a.body_moved_mm, 0)} mm to keep the end effector where it is`);
+      }
+    };
     wireSlider("height", "height-n", z[0], z[1], (v) => {
       ownStiffness();
-      command("set_arm_height", { height_mm: v }, "Arm height").then(ownStiffness);
+      command("set_arm_height", { height_mm: v }, "Arm height").then((d) => {
+        ownStiffness();
+        keptEe(d);
+      });
     });
     wireSlider("stiff", "stiff-n", k[0], k[1], (v) => {
       $("height").value = heightFor(v);
       ownStiffness();
       command("set_stiffness", { k_N_per_m: v }, "Stiffness").then((d) => {
         ownStiffness();
+        keptEe(d);
         if (!d) {
           // refused: the boxes show the robot's value again, not the refused one
           touched.delete("stiff");
