@@ -211,6 +211,24 @@ def ensure_flying(srv, page=None, altitude_m=1.0):
     )
 
 
+def center_arm(srv, page=None, z_m=None):
+    """The arm centred under its base, at its present height or at ``z_m``: a test before may have
+    left a lateral offset (a gizmo drag, the gamepad), which a stiffness change keeps and which
+    narrows the heights the arm can reach (290 N/m is the top of the workspace only on its axis), or
+    a height near the top, where the arm cannot move sideways (an end-effector target then moves
+    the body, which on the ground is refused)."""
+    z = _state(srv)["p_DE_ref"][2] if z_m is None else z_m
+    _post(srv, "/api/arm/target", {"p_DE_m": [0.0, 0.0, z]}, page)
+    return _until(
+        srv,
+        lambda s: (
+            abs(s["p_DE_ref"][0]) < 1e-3 and abs(s["p_DE_ref"][1]) < 1e-3 and abs(s["p_DE_ref"][2] - z) < 1e-3
+        ),
+        60,
+        "the arm centred",
+    )
+
+
 def focus(page):
     page.locator("#card-vehicle h2").click()  # the page has the keyboard (not a text box)
     page.wait_for_function("() => document.hasFocus()", timeout=120000)

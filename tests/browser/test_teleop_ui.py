@@ -23,6 +23,7 @@ from tests.browser.common import (
     _post,
     _state,
     _until,
+    center_arm,
     drag_gizmo,
     ensure_flying,
     focus,
@@ -47,6 +48,9 @@ def test_browser_a_second_gizmo_drag_on_the_same_page_moves_the_target_by_its_dr
     """Two drags in a row on one page (an operator's 4 cm drag once moved the target 8.4 cm): after
     the first, the gizmo is drawn on the target again, and the second moves it by its own drag."""
     page = open_console(browser, sim)
+    # the test before left the arm high (near the top of its workspace it cannot move sideways, and a
+    # target it cannot reach would move the body, refused on the ground): centred at mid height
+    center_arm(sim, page, z_m=0.137)
     for dx in (0.04, -0.04):
         e0 = drag_gizmo(page, sim, dx)
         s = _until(
@@ -174,6 +178,7 @@ def test_browser_holding_w_into_the_wall_at_the_stiffest_arm_never_folds_it(sim,
     and the critical level stays in the alert strip until acknowledged."""
     page = open_console(browser, sim)
     ensure_flying(sim, page)
+    center_arm(sim, page)  # the gamepad test before leaves a lateral offset: 290 N/m needs the arm's axis
     _post(sim, "/api/arm/stiffness", {"k_N_per_m": 290.0}, page)
     # the operator keeps 290 N/m (the notice of a change made elsewhere, acknowledged): the fold
     # retract's reset of the arm is then a change the notice must name
