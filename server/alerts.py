@@ -118,6 +118,12 @@ class _Debounce:
         return self.value
 
 
+def battery_critical(level: str, voltage_V: float) -> bool:
+    """What the battery failsafe acts on: the battery's level critical, from a reading (0 V is no
+    battery telemetry yet: a flight controller's first second, before its first status)."""
+    return level == "critical" and voltage_V > 0.0
+
+
 def _brank(level: str) -> int:
     return ("ok", "warning", "critical").index(level)
 

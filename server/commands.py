@@ -32,6 +32,7 @@ from pliant.control.pose import reference_rotation
 from pliant.hardware.backend import BackendError, DeviceTimeout, LinkLost
 from pliant.server import authority
 from pliant.server import messages as m
+from pliant.server.alerts import battery_critical
 from pliant.server.controller import Controller, Phase
 from pliant.server.sessions import Sessions
 from pliant.server.settings import Settings
@@ -388,8 +389,7 @@ class CommandProcessor:
         """A critical battery (the alerts' level: its fraction or its flight time left) refuses a
         flight's start while the battery failsafe lands at that level: the robot would take off only
         to land again at once, on a battery that may not hold it up that long."""
-        read = vs.battery_V > 0.0  # 0 V: no battery telemetry yet
-        if self.settings.battery_failsafe == "land" and read and self.battery_level() == "critical":
+        if self.settings.battery_failsafe == "land" and battery_critical(self.battery_level(), vs.battery_V):
             raise CommandError(
                 f"battery critical ({100 * vs.battery_remaining:.0f} %, {vs.battery_V:.1f} V): cannot "
                 f"{what}; charge or replace it (or set battery_failsafe to warn)",

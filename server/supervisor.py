@@ -11,7 +11,7 @@ from collections.abc import Callable
 from typing import Any, cast
 
 from pliant.server import authority
-from pliant.server.alerts import SAFETY_SEVERITY
+from pliant.server.alerts import SAFETY_SEVERITY, battery_critical
 from pliant.server.controller import Controller, Phase, TickResult
 from pliant.server.messages import SafetyView, Severity
 from pliant.server.safety import (
@@ -120,9 +120,9 @@ class Supervisor:
         tripped, why = self.sessions.poll(now)
         phase = self.c.phase
         battery_text = ""
-        battery_read = False  # 0 V: no battery telemetry yet (a flight controller's first seconds)
+        battery_V = 0.0
         if last is not None:
-            battery_read = last.vehicle.battery_V > 0.0
+            battery_V = last.vehicle.battery_V
             battery_text = f"{100 * last.vehicle.battery_remaining:.0f} %, {last.vehicle.battery_V:.1f} V"
         return SafetyInputs(
             t_s=now,
@@ -138,7 +138,7 @@ class Supervisor:
             kill_requested=phase == Phase.KILLED,
             shutdown_requested=self.shutdown_requested,
             flying=phase in FLYING,
-            battery_critical=battery_read and self.battery_level() == "critical",
+            battery_critical=battery_critical(self.battery_level(), battery_V),
             battery_text=battery_text,
         )
 
