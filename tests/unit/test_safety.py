@@ -163,3 +163,34 @@ def test_safety_a_retract_off_a_surface_never_extends_the_arm():
     assert sup.retract_target((0.01, -0.02, 0.09), in_contact=False) == home
     acts = actions_of(SafetyState.FOLD_RETRACT)
     assert acts.retract_arm and acts.back_off  # the fold retract is the in-contact case
+
+
+def test_safety_config_defaults_are_the_servers_settings():
+    """One set of defaults: the state machine's are the server's settings' (the core builds the
+    config from the settings; a test or a tool building it bare gets the same policy)."""
+    from pliant.server.settings import Settings
+
+    s, c = Settings(), SafetyConfig()
+    assert (c.link_hold_s, c.operator_hold_s, c.operator_land_s, c.fold_auto_retract) == (
+        s.link_hold_s,
+        s.operator_hold_s,
+        s.operator_land_s,
+        s.fold_auto_retract,
+    )
+    assert c.battery_land is (s.battery_failsafe == "land")
+    assert c.fold_clear_s == 1.0  # the folding level below critical this long ends a retract
+
+
+def test_safety_protection_in_force_kill_first_then_the_state_then_a_landing():
+    from pliant.server.safety import protection
+
+    assert protection(S.NOMINAL, landing=False, killed=False) == ""
+    assert protection(S.NOMINAL, landing=True, killed=False) == "landing"
+    assert protection(S.FOLD_RETRACT, landing=True, killed=False) == "fold_retract"
+    assert protection(S.BATTERY_LANDING, landing=False, killed=False) == "battery_landing"
+    assert protection(S.FOLD_RETRACT, landing=True, killed=True) == "killed"
+
+
+def test_safety_a_deadman_without_a_reason_still_says_why():
+    _, _, why = evaluate(S.NOMINAL, X(teleop_tripped=True), CFG)
+    assert why == "teleop deadman: holding"
